@@ -1,0 +1,1 @@
+"""The hardware edge: MCU serial link, cameras, and the simulator that speaks the same protocols."""

@@ -1,0 +1,1 @@
+"""Pure estimation: odometry model, EKF with parameter estimation, delayed visual updates."""

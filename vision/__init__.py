@@ -1,0 +1,1 @@
+"""Corridor vision from one grey image: lines, vanishing point, yaw and lateral position."""
