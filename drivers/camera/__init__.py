@@ -1,0 +1,1 @@
+"""Frame sources: V4L2 cameras, image files, and the simulator's camera."""

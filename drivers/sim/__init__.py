@@ -1,0 +1,1 @@
+"""Simulated robot: corridor world, differential-drive plant, MCU firmware over a pty, rendered camera."""
