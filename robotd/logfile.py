@@ -1,0 +1,381 @@
+"""The robotd log: a framed, append-only record file that survives being cut or corrupted.
+
+Layout (all integers little-endian; ``docs/log-format.md`` is the full specification)::
+
+    file    = MAGIC (8 bytes) , header frame , { data frame }
+    frame   = SYNC (4 bytes) , length N (uint32) , payload (N bytes) , CRC-32 (uint32)
+    header payload = msgpack map   {"format", "schema_version", "software_version", "config", ...}
+    data payload   = msgpack array [topic, seq, t_host_s, t_sensor_s or nil, body map]
+
+The CRC-32 (zlib / IEEE 802.3) covers the length field and the payload, so a corrupted length is
+caught as surely as a corrupted body. A reader that meets a bad frame searches forward for the next
+SYNC marker whose frame checks out, so a torn or damaged record costs only itself; the byte ranges it
+skipped are reported as :class:`Damage`.
+
+The writer hands each complete frame to the operating system in one ``write`` call, so a process
+killed with SIGKILL loses at most the record it was writing (which a reader then reports as a
+truncated tail).
+"""
+
+from __future__ import annotations
+
+import mmap
+import os
+import struct
+import zlib
+from pathlib import Path
+from typing import Any, Iterable, Iterator, NamedTuple
+
+import msgpack
+import numpy as np
+
+import robotd
+
+MAGIC = b"\x89RBTDLOG"
+"""First 8 bytes of every log file: a non-ASCII byte (so no text tool mistakes it for text) + name."""
+
+SYNC = b"\xc1RBL"
+"""Marker opening every frame. 0xC1 is the one byte msgpack never uses, so a marker is rare inside
+msgpack data; inside binary image data it can occur, which costs a failed CRC check, nothing more."""
+
+FORMAT_NAME = "robotd-log"
+SCHEMA_VERSION = 1
+"""Version of the record layout and of the topic bodies (see :mod:`robotd.records`)."""
+
+MAX_PAYLOAD_BYTES = 1 << 26
+"""64 MiB: larger than any frame robotd writes (a raw 4K grey image is 8 MiB); a length field above
+it is treated as corruption without reading that far."""
+
+_LENGTH = struct.Struct("<I")
+_FRAME_OVERHEAD_BYTES = len(SYNC) + 2 * _LENGTH.size
+
+
+class LogFormatError(ValueError):
+    """A file that cannot be read as a robotd log at all; the message names the file."""
+
+
+class Record(NamedTuple):
+    """One intact data record.
+
+    Attributes
+    ----------
+    topic : str
+        One of :data:`robotd.records.TOPICS` (other topics are allowed and passed through).
+    t_host_s : float
+        Host monotonic time the data was received, seconds.
+    t_sensor_s : float or None
+        Sensor time (encoder sample time, image exposure time), seconds; None when there is none.
+    seq : int
+        Writer's sequence number: 0 for the first record of a file, +1 per record, all topics.
+    body : dict
+        The topic's body (see :mod:`robotd.records`).
+    offset : int
+        Byte offset of the record's frame in the file.
+    """
+
+    topic: str
+    t_host_s: float
+    t_sensor_s: float | None
+    seq: int
+    body: dict
+    offset: int
+
+
+class Damage(NamedTuple):
+    """A byte range the reader skipped, with the reason (e.g. ``"CRC mismatch"``)."""
+
+    offset: int
+    length: int
+    reason: str
+
+
+def _pack_default(value: Any) -> Any:
+    # Bodies are often built from numpy results; store them as plain msgpack numbers and arrays.
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot store a {type(value).__name__} in a log record")
+
+
+def encode_frame(payload: bytes) -> bytes:
+    """Frame a payload: SYNC, length, payload, CRC-32 of length + payload."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ValueError(f"record of {len(payload)} bytes exceeds the {MAX_PAYLOAD_BYTES}-byte limit")
+    length = _LENGTH.pack(len(payload))
+    crc = zlib.crc32(payload, zlib.crc32(length))
+    return b"".join((SYNC, length, payload, _LENGTH.pack(crc)))
+
+
+class LogWriter:
+    """Write a robotd log, one frame per record.
+
+    Parameters
+    ----------
+    path : str or Path
+        File to create (an existing file is replaced).
+    config : dict
+        The configuration the run used, stored in the header (must be msgpack-serialisable).
+    software_version : str
+        Version of the software that wrote the log.
+    metadata : dict, optional
+        Extra header entries (e.g. ``{"source": "robotd-replay", "input": "run.log"}``). Keep
+        wall-clock times out of it where outputs must be reproducible.
+    flush_each_record : bool
+        Hand every record to the operating system as soon as it is written (the daemon's setting:
+        a crash then loses at most one record). Offline tools may pass False to buffer writes.
+
+    Examples
+    --------
+    >>> with LogWriter("run.log", config) as log:          # doctest: +SKIP
+    ...     log.write("encoder", 12.001, {"left_ticks": 5, "right_ticks": 7}, t_sensor_s=12.0)
+    """
+
+    def __init__(self, path: str | Path, config: dict, software_version: str = robotd.__version__,
+                 *, metadata: dict | None = None, flush_each_record: bool = True) -> None:
+        if not isinstance(config, dict):
+            raise TypeError(f"log config must be a dict, got {type(config).__name__}")
+        self.path = Path(path)
+        self._packer = msgpack.Packer(use_bin_type=True, default=_pack_default)
+        header = {"format": FORMAT_NAME, "schema_version": SCHEMA_VERSION,
+                  "software_version": str(software_version), "config": config}
+        for key, value in (metadata or {}).items():
+            if key in header:
+                raise ValueError(f"log metadata key '{key}' clashes with a header field")
+            header[key] = value
+        header_frame = encode_frame(self._packer.pack(header))
+        self._flush_each_record = flush_each_record
+        self._file = open(self.path, "wb", buffering=0 if flush_each_record else 1 << 20)
+        self._seq = 0
+        self._write(MAGIC + header_frame)
+
+    @property
+    def records_written(self) -> int:
+        """Number of data records written so far (the next record's ``seq``)."""
+        return self._seq
+
+    def write(self, topic: str, t_host_s: float, body: dict, t_sensor_s: float | None = None) -> int:
+        """Append one record; returns its sequence number.
+
+        Parameters
+        ----------
+        topic : str
+            Record topic, e.g. ``"encoder"``.
+        t_host_s : float
+            Host monotonic receive time, seconds.
+        body : dict
+            Topic body; numpy arrays and scalars are stored as msgpack arrays and numbers.
+        t_sensor_s : float, optional
+            Sensor or capture time, seconds.
+        """
+        if self._file.closed:
+            raise ValueError(f"{self.path}: log is closed")
+        if not isinstance(topic, str) or not topic:
+            raise ValueError(f"log topic must be a non-empty string, got {topic!r}")
+        if not isinstance(body, dict):
+            raise TypeError(f"body of a '{topic}' record must be a dict, got {type(body).__name__}")
+        sensor = None if t_sensor_s is None else float(t_sensor_s)
+        payload = self._packer.pack([topic, self._seq, float(t_host_s), sensor, body])
+        self._write(encode_frame(payload))
+        self._seq += 1
+        return self._seq - 1
+
+    def _write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:  # an unbuffered write may be partial (signals, pipes)
+            written = self._file.write(view)
+            view = view[written:]
+
+    def close(self) -> None:
+        """Flush and close the file (idempotent)."""
+        if not self._file.closed:
+            self._file.close()
+
+    def __enter__(self) -> "LogWriter":
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
+class LogReader:
+    """Read a robotd log, yielding every intact record and reporting damaged byte ranges.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log file. It may be cut anywhere or have corrupted bytes; only a file that is not a
+        robotd log at all (wrong magic and no frame anywhere) raises.
+
+    Attributes
+    ----------
+    header : dict or None
+        The header (``format``, ``schema_version``, ``software_version``, ``config``, metadata);
+        None when the header frame is damaged.
+    size_bytes : int
+        File size when opened.
+
+    Raises
+    ------
+    LogFormatError
+        If the file cannot be opened, is not a robotd log, or has a newer schema version.
+
+    Examples
+    --------
+    >>> with LogReader("run.log") as log:                    # doctest: +SKIP
+    ...     for record in log.records(topics={"encoder"}):
+    ...         print(record.t_sensor_s, record.body["left_ticks"])
+    ...     print(log.damage)
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self._file = open(self.path, "rb")
+        except OSError as exc:
+            raise LogFormatError(f"{self.path}: cannot open log: {exc.strerror or exc}") from None
+        self.size_bytes = os.fstat(self._file.fileno()).st_size
+        self._data: mmap.mmap | bytes = (
+            mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ) if self.size_bytes else b"")
+        self._damage: list[Damage] | None = None
+        self.header: dict | None = None
+        self._header_damage: list[Damage] = []
+        self._start = self._read_header()
+
+    def _read_header(self) -> int:
+        """Check the magic and decode the header frame; returns where the data records start."""
+        data, size = self._data, self.size_bytes
+        if data[:len(MAGIC)] != MAGIC:
+            if size < len(MAGIC) and MAGIC.startswith(bytes(data[:size])):
+                if size:
+                    self._header_damage.append(Damage(0, size, "truncated file header"))
+                return size
+            if data.find(SYNC) < 0:
+                self.close()
+                raise LogFormatError(f"{self.path}: not a robotd log (no '{FORMAT_NAME}' magic)")
+            first = data.find(SYNC)
+            self._header_damage.append(Damage(0, first, "bad magic"))
+            return first
+        start = len(MAGIC)
+        payload, end, reason = self._frame_at(start)
+        if payload is not None:
+            header = self._unpack(payload)
+            if isinstance(header, dict) and header.get("format") == FORMAT_NAME:
+                version = header.get("schema_version")
+                if not isinstance(version, int) or version > SCHEMA_VERSION:
+                    self.close()
+                    raise LogFormatError(
+                        f"{self.path}: log schema version {version!r} is not supported by this "
+                        f"reader (robotd {robotd.__version__} reads versions up to {SCHEMA_VERSION})")
+                self.header = header
+                return end
+            reason = "malformed header"
+        resync = self._next_sync(start)
+        self._header_damage.append(Damage(start, resync - start, f"damaged header ({reason})"))
+        return resync
+
+    def _next_sync(self, after: int) -> int:
+        found = self._data.find(SYNC, after + 1)
+        return self.size_bytes if found < 0 else found
+
+    def _frame_at(self, pos: int) -> tuple[bytes | None, int, str]:
+        """Check the frame starting at ``pos``: (payload, end offset, "") or (None, 0, reason)."""
+        data, size = self._data, self.size_bytes
+        marker = data[pos:pos + len(SYNC)]
+        if marker != SYNC:
+            torn = pos + len(marker) == size and SYNC.startswith(marker)
+            return None, 0, "truncated record" if torn else "no sync marker"
+        if pos + _FRAME_OVERHEAD_BYTES > size:
+            return None, 0, "truncated record"
+        (length,) = _LENGTH.unpack_from(data, pos + 4)
+        if length > MAX_PAYLOAD_BYTES:
+            return None, 0, "implausible record length"
+        end = pos + _FRAME_OVERHEAD_BYTES + length
+        if end > size:
+            return None, 0, "truncated record"
+        checked = data[pos + 4:pos + 8 + length]
+        (crc,) = _LENGTH.unpack_from(data, end - 4)
+        if zlib.crc32(checked) != crc:
+            return None, 0, "CRC mismatch"
+        return checked[4:], end, ""
+
+    @staticmethod
+    def _unpack(payload: bytes) -> Any:
+        try:
+            return msgpack.unpackb(payload, raw=False, strict_map_key=False)
+        except (ValueError, msgpack.UnpackException):
+            return None
+
+    @staticmethod
+    def _as_record(item: Any, offset: int) -> Record | None:
+        if not (isinstance(item, list) and len(item) == 5):
+            return None
+        topic, seq, t_host, t_sensor, body = item
+        if not (isinstance(topic, str) and isinstance(seq, int) and isinstance(body, dict)
+                and isinstance(t_host, (float, int)) and not isinstance(t_host, bool)
+                and (t_sensor is None or isinstance(t_sensor, (float, int)))):
+            return None
+        return Record(topic, float(t_host), None if t_sensor is None else float(t_sensor), seq, body,
+                      offset)
+
+    def records(self, topics: Iterable[str] | None = None) -> Iterator[Record]:
+        """Yield the intact records in file order, optionally only those of some topics.
+
+        A complete pass also fills :attr:`damage`.
+        """
+        wanted = None if topics is None else frozenset(topics)
+        if self._file.closed:
+            raise ValueError(f"{self.path}: log is closed")
+        damage = list(self._header_damage)
+
+        def skip(start: int, reason: str) -> int:
+            stop = self._next_sync(start)
+            if damage and damage[-1].offset + damage[-1].length == start:
+                # One damaged stretch may hold several false sync markers: report it once.
+                last = damage.pop()
+                damage.append(Damage(last.offset, stop - last.offset, last.reason))
+            else:
+                if reason == "truncated record" and stop == self.size_bytes:
+                    reason = "truncated record at end of file"
+                damage.append(Damage(start, stop - start, reason))
+            return stop
+
+        pos, size = self._start, self.size_bytes
+        while pos < size:
+            payload, end, reason = self._frame_at(pos)
+            if payload is None:
+                pos = skip(pos, reason)
+                continue
+            record = self._as_record(self._unpack(payload), pos)
+            if record is None:
+                pos = skip(pos, "malformed record")
+                continue
+            pos = end
+            if wanted is None or record.topic in wanted:
+                yield record
+        self._damage = damage
+
+    def __iter__(self) -> Iterator[Record]:
+        return self.records()
+
+    @property
+    def damage(self) -> list[Damage]:
+        """Damaged byte ranges (offset, length, reason), in file order; scans the file if needed."""
+        if self._damage is None:
+            for _ in self.records(topics=()):
+                pass
+        return list(self._damage or [])
+
+    def close(self) -> None:
+        """Release the file (idempotent)."""
+        if isinstance(self._data, mmap.mmap) and not self._data.closed:
+            self._data.close()
+        if not self._file.closed:
+            self._file.close()
+
+    def __enter__(self) -> "LogReader":
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
