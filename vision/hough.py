@@ -1,0 +1,535 @@
+"""Segmented Hough transform: straight segments with sub-pixel end points from one grey image.
+
+How it works (see docs/vision-lines.md for the parameters and their effect):
+
+1. Edges: Canny on 3x3 Sobel gradients, each edge pixel moved to the sub-pixel peak of the gradient
+   magnitude and kept with its gradient direction (:mod:`vision.edges`).
+2. The image is cut into square tiles. Tile-local pixel coordinates repeat from tile to tile, so ONE
+   lookup table ``rho_index[local_y, local_x, theta]`` (rho measured from the tile centre, 1 px bins)
+   serves every tile: no trigonometry at run time, and the small accumulator stays in cache. With
+   gradient-restricted voting an edge pixel votes only for the angles within a few bins of its own
+   gradient direction.
+3. Per tile, repeatedly: take the strongest cell, collect the remaining pixels within +-1 rho bin
+   whose gradient agrees with the cell's angle (and whose polarity, dark-to-bright side, is the
+   majority's), fit a total-least-squares line to their sub-pixel positions, keep the pixels within
+   ``fit_band_px`` of it, remove them from the accumulator, and look for the next peak.
+4. Segments in the same or neighbouring tiles are merged, best-aligned pairs first, when their angles
+   and polarities agree, their ends are close, and the union of their supporting pixels fits one line
+   (RMS orthogonal residual <= ``merge_rms_px`` and max <= ``merge_max_px``).
+5. Each merged line is the TLS fit to all its supporting pixels; its end points are the extreme
+   supporting pixels projected onto it.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .edges import detect_edges
+from .jit import njit_cached
+
+
+@dataclass(frozen=True)
+class HoughParams:
+    """Settings of :func:`detect_segments`; the defaults suit 320x240 to 640x480 corridor images.
+
+    Attributes
+    ----------
+    canny_low, canny_high : float
+        Canny hysteresis thresholds on the L1 Sobel magnitude (a step of C grey levels gives 4 C).
+        Lower finds fainter edges (and more texture).
+    tile_px : int
+        Tile side. Smaller tiles need fewer angle bins and follow curved edges less; larger tiles
+        collect more votes per line piece.
+    n_theta : int
+        Angle bins over [0, pi). About ``2 * tile_px`` keeps the quantisation below a pixel across
+        a tile; the final fit is continuous in any case.
+    gradient_window_bins : int or None
+        Each pixel votes for the angles within this many bins of its gradient direction; ``None``
+        votes over all angles (slower, and more spurious peaks through texture).
+    peak_votes : int
+        Minimum votes (pixels) for a peak inside one tile, about 0.4 x ``tile_px``.
+    orientation_tolerance_rad : float
+        A pixel supports a peak only if its gradient direction is within this angle of the peak's
+        normal (widened automatically to cover the voting window).
+    fit_band_px : float
+        After the first fit, pixels farther than this from the line are not part of the segment.
+    merge_angle_rad : float
+        Segments whose directions differ by more than this are not merge candidates.
+    merge_gap_px : float
+        Largest gap along the line between the ends of two segments that may merge.
+    merge_rms_px, merge_max_px : float
+        The union of the supporting pixels must fit one line within this RMS and maximum
+        orthogonal residual.
+    min_length_px : float
+        Shorter final segments are dropped.
+    """
+
+    canny_low: float = 40.0
+    canny_high: float = 100.0
+    tile_px: int = 32
+    n_theta: int = 64
+    gradient_window_bins: int | None = 2
+    peak_votes: int = 12
+    orientation_tolerance_rad: float = math.radians(12.0)
+    fit_band_px: float = 1.5
+    merge_angle_rad: float = math.radians(6.0)
+    merge_gap_px: float = 20.0
+    merge_rms_px: float = 1.0
+    merge_max_px: float = 2.5
+    min_length_px: float = 15.0
+
+    def __post_init__(self) -> None:
+        if self.tile_px < 4 or self.tile_px > 128:
+            raise ValueError(f"HoughParams.tile_px must be in 4..128, got {self.tile_px}")
+        if self.n_theta < 4 or self.n_theta > 1024:
+            raise ValueError(f"HoughParams.n_theta must be in 4..1024, got {self.n_theta}")
+        if self.gradient_window_bins is not None and self.gradient_window_bins < 0:
+            raise ValueError(f"HoughParams.gradient_window_bins must be >= 0 or None, "
+                             f"got {self.gradient_window_bins}")
+        if self.peak_votes < 2:
+            raise ValueError(f"HoughParams.peak_votes must be >= 2, got {self.peak_votes}")
+
+
+@dataclass(frozen=True)
+class Segments:
+    """Line segments found in one image.
+
+    Attributes
+    ----------
+    endpoints_px : ndarray, shape (N, 4), float64
+        x1, y1, x2, y2 in input-image (distorted) pixels.
+    support : ndarray, shape (N,), int32
+        Supporting edge pixels.
+    residual_px : ndarray, shape (N,), float64
+        RMS orthogonal residual of the supporting pixels to the fitted line.
+    edges_s, lines_s : float
+        Stage times, seconds: edge detection; voting, peaks, fitting and merging.
+    """
+
+    endpoints_px: np.ndarray
+    support: np.ndarray
+    residual_px: np.ndarray
+    edges_s: float
+    lines_s: float
+
+    def __len__(self) -> int:
+        return int(self.support.size)
+
+    @property
+    def lengths_px(self) -> np.ndarray:
+        """Segment lengths, shape (N,), pixels."""
+        e = self.endpoints_px
+        return np.hypot(e[:, 2] - e[:, 0], e[:, 3] - e[:, 1])
+
+
+@functools.lru_cache(maxsize=8)
+def rho_lookup_table(tile_px: int, n_theta: int) -> np.ndarray:
+    """The shared table ``rho_index[local_y, local_x, theta]``, shape (T, T, n_theta), uint8.
+
+    rho = (x - c) cos(theta) + (y - c) sin(theta) about the tile centre c = (T - 1) / 2, rounded
+    to 1 px bins and offset so that index 0 is the most negative rho.
+    """
+    centre = (tile_px - 1) / 2.0
+    offsets = np.arange(tile_px) - centre
+    theta = np.arange(n_theta) * (math.pi / n_theta)
+    rho = (offsets[None, :, None] * np.cos(theta)[None, None, :]
+           + offsets[:, None, None] * np.sin(theta)[None, None, :])
+    rho_max = math.ceil(centre * math.sqrt(2.0))
+    return np.ascontiguousarray((np.rint(rho).astype(np.int64) + rho_max).astype(np.uint8))
+
+
+def detect_segments(gray: np.ndarray, params: HoughParams = HoughParams()) -> Segments:
+    """Find straight segments in a grey image with the segmented Hough transform.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (H, W), uint8
+        Grey image (a colour image must be converted first).
+    params : HoughParams
+        Thresholds and tiling.
+
+    Returns
+    -------
+    Segments
+        End points in the input (distorted) image's pixels, support, residual and stage times.
+
+    Raises
+    ------
+    ValueError
+        If ``gray`` is not a 2-D uint8 array.
+    """
+    gray = np.asarray(gray)
+    if gray.ndim != 2 or gray.dtype != np.uint8:
+        raise ValueError(f"detect_segments needs a 2-D uint8 grey image, got shape {gray.shape} "
+                         f"dtype {gray.dtype}")
+    gray = np.ascontiguousarray(gray)
+    t0 = time.perf_counter()
+    edges = detect_edges(gray, params.canny_low, params.canny_high)
+    t1 = time.perf_counter()
+    height, width = gray.shape
+    window = params.n_theta if params.gradient_window_bins is None else params.gradient_window_bins
+    window = min(window, params.n_theta // 2)
+    bin_rad = math.pi / params.n_theta
+    orientation_tolerance = max(params.orientation_tolerance_rad, (window + 1) * bin_rad)
+    if params.gradient_window_bins is None:
+        orientation_tolerance = math.pi / 2.0
+    endpoints, support, residual = _segment_kernel(
+        edges.col_px, edges.row_px, edges.x_px, edges.y_px, edges.direction_rad,
+        width, height, params.tile_px, rho_lookup_table(params.tile_px, params.n_theta),
+        params.n_theta, window, params.peak_votes, orientation_tolerance, params.fit_band_px,
+        params.merge_angle_rad, params.merge_gap_px, params.merge_rms_px, params.merge_max_px,
+        params.min_length_px)
+    t2 = time.perf_counter()
+    return Segments(endpoints, support, residual, edges_s=t1 - t0, lines_s=t2 - t1)
+
+
+# --- compiled kernels ---------------------------------------------------------------------------
+
+@njit_cached
+def _tls_from_sums(n, sx, sy, sxx, sxy, syy):
+    """Centroid, direction angle and mean squared orthogonal residual of a point set's sums."""
+    mx = sx / n
+    my = sy / n
+    cxx = sxx / n - mx * mx
+    cxy = sxy / n - mx * my
+    cyy = syy / n - my * my
+    angle = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
+    half_trace = 0.5 * (cxx + cyy)
+    spread = math.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+    return mx, my, angle, max(0.0, half_trace - spread)
+
+
+@njit_cached
+def _folded_angle(a):
+    """Angle difference folded to [-pi/2, pi/2) (line directions are defined modulo pi)."""
+    return (a + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+
+
+@njit_cached
+def _fit_tile_segment(chosen, n_chosen, xs, ys, directions, fit_band_px, seg_pixels, store_at,
+                      sums_out, grad_out):
+    """TLS fit to the chosen pixels, then keep those within the band; returns how many.
+
+    The kept pixel indices go to ``seg_pixels[store_at:]``, their coordinate sums (n, sx, sy, sxx,
+    sxy, syy) to ``sums_out`` and the sum of their unit gradient vectors to ``grad_out``.
+    """
+    sx = 0.0
+    sy = 0.0
+    sxx = 0.0
+    sxy = 0.0
+    syy = 0.0
+    for k in range(n_chosen):
+        p = chosen[k]
+        sx += xs[p]
+        sy += ys[p]
+        sxx += xs[p] * xs[p]
+        sxy += xs[p] * ys[p]
+        syy += ys[p] * ys[p]
+    mx, my, angle, _ = _tls_from_sums(float(n_chosen), sx, sy, sxx, sxy, syy)
+    nx = -math.sin(angle)
+    ny = math.cos(angle)
+    count = 0
+    sums_out[:] = 0.0
+    grad_out[:] = 0.0
+    for k in range(n_chosen):
+        p = chosen[k]
+        if abs((xs[p] - mx) * nx + (ys[p] - my) * ny) > fit_band_px:
+            continue
+        seg_pixels[store_at + count] = p
+        count += 1
+        sums_out[1] += xs[p]
+        sums_out[2] += ys[p]
+        sums_out[3] += xs[p] * xs[p]
+        sums_out[4] += xs[p] * ys[p]
+        sums_out[5] += ys[p] * ys[p]
+        grad_out[0] += math.cos(directions[p])
+        grad_out[1] += math.sin(directions[p])
+    sums_out[0] = count
+    return count
+
+
+@njit_cached
+def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_lut, n_theta,
+                    window, peak_votes, orientation_tol, fit_band_px, merge_angle, merge_gap_px,
+                    merge_rms_px, merge_max_px, min_length_px):
+    n_pixels = cols.size
+    n_tx = (width + tile_px - 1) // tile_px
+    n_ty = (height + tile_px - 1) // tile_px
+    n_tiles = n_tx * n_ty
+    bin_rad = math.pi / n_theta
+
+    # Per pixel: normal angle in [0, pi) and its bin; bucket the pixels by tile (counting sort).
+    normal = np.empty(n_pixels, np.float64)
+    theta_bin = np.empty(n_pixels, np.int64)
+    tile_of = np.empty(n_pixels, np.int64)
+    tile_start = np.zeros(n_tiles + 1, np.int64)
+    for p in range(n_pixels):
+        a = directions[p] % math.pi
+        normal[p] = a
+        theta_bin[p] = int(a / bin_rad + 0.5) % n_theta
+        tile_of[p] = (rows[p] // tile_px) * n_tx + cols[p] // tile_px
+        tile_start[tile_of[p] + 1] += 1
+    for t in range(n_tiles):
+        tile_start[t + 1] += tile_start[t]
+    order = np.empty(n_pixels, np.int64)
+    fill = tile_start[:-1].copy()
+    for p in range(n_pixels):
+        order[fill[tile_of[p]]] = p
+        fill[tile_of[p]] += 1
+
+    n_rho = int(rho_lut.max()) + 1
+    acc = np.zeros((n_rho, n_theta), np.int32)
+    removed = np.zeros(n_pixels, np.bool_)
+    candidates = np.empty(n_pixels, np.int64)
+    chosen = np.empty(n_pixels, np.int64)
+
+    # Tile segments: supporting pixel lists in one buffer, plus sums for the merge step.
+    max_segments = n_pixels // 2 + 1
+    seg_pixels = np.empty(n_pixels, np.int64)
+    seg_first = np.empty(max_segments, np.int64)
+    seg_count = np.empty(max_segments, np.int64)
+    seg_tile = np.empty(max_segments, np.int64)
+    sums = np.empty((max_segments, 6), np.float64)      # n, sx, sy, sxx, sxy, syy
+    grad_sum = np.empty((max_segments, 2), np.float64)  # sum of unit gradient vectors (polarity)
+    n_segments = 0
+    n_stored = 0
+    max_peaks = n_rho * n_theta
+    peak_rho = np.empty(max_peaks, np.int64)
+    peak_theta_bin = np.empty(max_peaks, np.int64)
+    peak_votes_of = np.empty(max_peaks, np.int64)
+    tile_seg_start = np.zeros(n_tiles + 1, np.int64)
+
+    for tile in range(n_tiles):
+        tile_seg_start[tile] = n_segments
+        first = tile_start[tile]
+        last = tile_start[tile + 1]
+        if last - first < peak_votes:
+            continue
+        origin_x = (tile % n_tx) * tile_px
+        origin_y = (tile // n_tx) * tile_px
+        for k in range(first, last):
+            p = order[k]
+            lx = cols[p] - origin_x
+            ly = rows[p] - origin_y
+            for dt in range(-window, window + 1):
+                t = (theta_bin[p] + dt) % n_theta
+                acc[rho_lut[ly, lx, t], t] += 1
+        # Peaks: local maxima of the accumulator above the threshold, strongest first. Votes of
+        # pixels taken by an earlier, stronger line are not subtracted; instead each peak's
+        # support is recounted over the pixels still free, which costs one pass per peak.
+        n_peaks = 0
+        for r in range(n_rho):
+            for t in range(n_theta):
+                votes = acc[r, t]
+                if votes < peak_votes:
+                    continue
+                is_max = True
+                for dr in range(-1, 2):
+                    for dt in range(-1, 2):
+                        rr = r + dr
+                        tt = t + dt
+                        if (dr == 0 and dt == 0) or rr < 0 or rr >= n_rho or tt < 0 or tt >= n_theta:
+                            continue
+                        other = acc[rr, tt]
+                        # ties: only the first cell in scan order is a maximum
+                        if other > votes or (other == votes and (dr < 0 or (dr == 0 and dt < 0))):
+                            is_max = False
+                if is_max:
+                    peak_rho[n_peaks] = r
+                    peak_theta_bin[n_peaks] = t
+                    peak_votes_of[n_peaks] = votes
+                    n_peaks += 1
+        acc[:, :] = 0
+        peak_order = np.argsort(-peak_votes_of[:n_peaks])
+        for q in peak_order:
+            best_r = peak_rho[q]
+            best_t = peak_theta_bin[q]
+            peak_theta = best_t * bin_rad
+            # Free pixels in the +-1 bin band whose gradient agrees with the peak, by polarity
+            # (the two sides of a thin stripe are two lines, not one).
+            n_candidates = 0
+            for k in range(first, last):
+                p = order[k]
+                if removed[p]:
+                    continue
+                lx = cols[p] - origin_x
+                ly = rows[p] - origin_y
+                if abs(int(rho_lut[ly, lx, best_t]) - best_r) > 1:
+                    continue
+                if abs(_folded_angle(normal[p] - peak_theta)) > orientation_tol:
+                    continue
+                candidates[n_candidates] = p
+                n_candidates += 1
+            if n_candidates < peak_votes:
+                continue
+            for polarity in (1.0, -1.0):
+                n_chosen = 0
+                for k in range(n_candidates):
+                    p = candidates[k]
+                    if math.cos(directions[p] - peak_theta) * polarity > 0.0:
+                        chosen[n_chosen] = p
+                        n_chosen += 1
+                if n_chosen < peak_votes:
+                    continue
+                count = _fit_tile_segment(chosen, n_chosen, xs, ys, directions, fit_band_px,
+                                          seg_pixels, n_stored, sums[n_segments],
+                                          grad_sum[n_segments])
+                if count < peak_votes:
+                    continue
+                for k in range(n_stored, n_stored + count):
+                    removed[seg_pixels[k]] = True
+                seg_first[n_segments] = n_stored
+                seg_count[n_segments] = count
+                seg_tile[n_segments] = tile
+                n_stored += count
+                n_segments += 1
+    tile_seg_start[n_tiles] = n_segments
+
+    # Per tile segment: centroid, direction and extent along it, for the merge candidates.
+    centre = np.empty((n_segments, 2), np.float64)
+    seg_angle = np.empty(n_segments, np.float64)
+    extent = np.empty((n_segments, 2), np.float64)
+    for s in range(n_segments):
+        mx, my, angle, _ = _tls_from_sums(sums[s, 0], sums[s, 1], sums[s, 2], sums[s, 3],
+                                          sums[s, 4], sums[s, 5])
+        centre[s, 0] = mx
+        centre[s, 1] = my
+        seg_angle[s] = angle
+        ux = math.cos(angle)
+        uy = math.sin(angle)
+        lo = 1e300
+        hi = -1e300
+        for k in range(seg_first[s], seg_first[s] + seg_count[s]):
+            p = seg_pixels[k]
+            along = (xs[p] - mx) * ux + (ys[p] - my) * uy
+            lo = min(lo, along)
+            hi = max(hi, along)
+        extent[s, 0] = lo
+        extent[s, 1] = hi
+
+    # Merge candidates: the same tile or the next tiles to the right and below.
+    max_pairs = n_segments * 64 + 1
+    pair_a = np.empty(max_pairs, np.int64)
+    pair_b = np.empty(max_pairs, np.int64)
+    pair_cost = np.empty(max_pairs, np.float64)
+    n_pairs = 0
+    neighbour_dx = (0, 1, -1, 0, 1)
+    neighbour_dy = (0, 0, 1, 1, 1)
+    for s in range(n_segments):
+        tx = seg_tile[s] % n_tx
+        ty = seg_tile[s] // n_tx
+        ux = math.cos(seg_angle[s])
+        uy = math.sin(seg_angle[s])
+        for j in range(5):
+            ntx = tx + neighbour_dx[j]
+            nty = ty + neighbour_dy[j]
+            if ntx < 0 or ntx >= n_tx or nty >= n_ty:
+                continue
+            other_tile = nty * n_tx + ntx
+            for o in range(tile_seg_start[other_tile], tile_seg_start[other_tile + 1]):
+                if j == 0 and o <= s:
+                    continue
+                if n_pairs >= max_pairs:
+                    break
+                if grad_sum[s, 0] * grad_sum[o, 0] + grad_sum[s, 1] * grad_sum[o, 1] <= 0.0:
+                    continue  # opposite polarity: two sides of a stripe, not one edge
+                difference = abs(_folded_angle(seg_angle[o] - seg_angle[s]))
+                if difference > merge_angle:
+                    continue
+                # The other segment's ends, in this segment's line frame.
+                uox = math.cos(seg_angle[o])
+                uoy = math.sin(seg_angle[o])
+                lo = 1e300
+                hi = -1e300
+                far = 0.0
+                for e in range(2):
+                    ex = centre[o, 0] + extent[o, e] * uox
+                    ey = centre[o, 1] + extent[o, e] * uoy
+                    along = (ex - centre[s, 0]) * ux + (ey - centre[s, 1]) * uy
+                    across = -(ex - centre[s, 0]) * uy + (ey - centre[s, 1]) * ux
+                    lo = min(lo, along)
+                    hi = max(hi, along)
+                    far = max(far, abs(across))
+                if far > merge_max_px + merge_angle * (hi - lo):
+                    continue
+                gap = max(lo - extent[s, 1], extent[s, 0] - hi)
+                if gap > merge_gap_px:
+                    continue
+                pair_a[n_pairs] = s
+                pair_b[n_pairs] = o
+                pair_cost[n_pairs] = difference
+                n_pairs += 1
+
+    # Greedy union, best-aligned pairs first; accept only when the union fits one line.
+    parent = np.arange(n_segments)
+    group_sums = sums[:n_segments].copy()
+    next_in_group = np.full(n_segments, -1, np.int64)
+    group_tail = np.arange(n_segments)
+    for q in np.argsort(pair_cost[:n_pairs]):
+        a = pair_a[q]
+        while parent[a] != a:
+            a = parent[a]
+        b = pair_b[q]
+        while parent[b] != b:
+            b = parent[b]
+        if a == b:
+            continue
+        merged = group_sums[a] + group_sums[b]
+        mx, my, angle, mean_sq = _tls_from_sums(merged[0], merged[1], merged[2], merged[3],
+                                                merged[4], merged[5])
+        if mean_sq > merge_rms_px * merge_rms_px:
+            continue
+        nx = -math.sin(angle)
+        ny = math.cos(angle)
+        worst = 0.0
+        for root in (a, b):
+            s = root
+            while s >= 0 and worst <= merge_max_px:
+                for k in range(seg_first[s], seg_first[s] + seg_count[s]):
+                    p = seg_pixels[k]
+                    worst = max(worst, abs((xs[p] - mx) * nx + (ys[p] - my) * ny))
+                s = next_in_group[s]
+        if worst > merge_max_px:
+            continue
+        parent[b] = a
+        group_sums[a] = merged
+        next_in_group[group_tail[a]] = b
+        group_tail[a] = group_tail[b]
+
+    # Final lines: TLS over all supporting pixels, ends from the extreme pixels.
+    endpoints = np.empty((n_segments, 4), np.float64)
+    support = np.empty(n_segments, np.int32)
+    residual = np.empty(n_segments, np.float64)
+    n_lines = 0
+    for root in range(n_segments):
+        if parent[root] != root:
+            continue
+        g = group_sums[root]
+        mx, my, angle, mean_sq = _tls_from_sums(g[0], g[1], g[2], g[3], g[4], g[5])
+        ux = math.cos(angle)
+        uy = math.sin(angle)
+        lo = 1e300
+        hi = -1e300
+        s = root
+        while s >= 0:
+            for k in range(seg_first[s], seg_first[s] + seg_count[s]):
+                p = seg_pixels[k]
+                along = (xs[p] - mx) * ux + (ys[p] - my) * uy
+                lo = min(lo, along)
+                hi = max(hi, along)
+            s = next_in_group[s]
+        if hi - lo < min_length_px:
+            continue
+        endpoints[n_lines, 0] = mx + lo * ux
+        endpoints[n_lines, 1] = my + lo * uy
+        endpoints[n_lines, 2] = mx + hi * ux
+        endpoints[n_lines, 3] = my + hi * uy
+        support[n_lines] = int(g[0])
+        residual[n_lines] = math.sqrt(mean_sq)
+        n_lines += 1
+    return endpoints[:n_lines].copy(), support[:n_lines].copy(), residual[:n_lines].copy()
