@@ -1,0 +1,174 @@
+"""The visual measurement: model, Bayesian validity test and the Kalman update (no clocks, no I/O).
+
+Vision measures ``z = [yaw_rad, lateral_m]`` with covariance ``R`` (2x2). Because the vanishing
+points of +x and -x coincide, it reports yaw modulo 180 deg and the lateral position as if the
+robot faced +x. With the state ``x`` of :mod:`fusion.model`, the measurement model is therefore
+
+    facing +x  (cos yaw >= 0):  h(x) = [yaw,            y],  H = [e_yaw,  e_y]
+    facing -x  (cos yaw <  0):  h(x) = [wrap(yaw - pi), -y], H = [e_yaw, -e_y]
+
+and the branch is chosen from the prior. The innovation ``nu = z - h(x)`` has its yaw wrapped to
+[-pi, pi), and ``S = H P H^T + R``.
+
+Bayesian test (method notes section 5): H0, the measurement is valid, ``nu ~ N(0, S)`` with prior
+probability ``p0``; H1, an outlier, uniform over a validation volume ``V`` (yaw range x lateral
+range). ``P(H0 | z) = p0 N(nu; 0, S) / (p0 N(nu; 0, S) + (1 - p0) / V)``; the update is applied
+when it exceeds the acceptance threshold. That is a Mahalanobis gate whose threshold adapts to |S|.
+
+The update uses the Joseph form, ``P = (I - K H) P (I - K H)^T + K R K^T``, which keeps P
+symmetric positive definite under round-off.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import STATE_SIZE, Y, YAW, wrap_angle as wrap
+
+
+@dataclass(frozen=True)
+class GateParams:
+    """Settings of the Bayesian validity test.
+
+    Attributes
+    ----------
+    valid_probability : float
+        Prior probability p0 that a visual estimate is valid, in (0, 1).
+    accept_probability : float
+        Posterior P(H0 | z) above which the measurement is applied, in (0, 1).
+    yaw_range_rad, lateral_range_m : float
+        Extent of the outlier hypothesis in each measured component; the validation volume V is
+        their product (only the yaw range for a yaw-only measurement).
+    """
+
+    valid_probability: float = 0.9
+    accept_probability: float = 0.5
+    yaw_range_rad: float = math.pi
+    lateral_range_m: float = 2.0
+
+    def volume(self, with_lateral: bool) -> float:
+        """V for a [yaw, lateral] measurement, or a yaw-only one."""
+        return self.yaw_range_rad * (self.lateral_range_m if with_lateral else 1.0)
+
+
+@dataclass(frozen=True)
+class UpdateResult:
+    """What the test decided for one measurement.
+
+    Attributes
+    ----------
+    accepted : bool
+        Whether the update was applied.
+    probability : float
+        P(H0 | z), the posterior probability that the measurement is valid.
+    innovation : ndarray, shape (2,)
+        ``[yaw_rad, lateral_m]``, the measurement minus its prediction (yaw wrapped).
+    facing_back : bool
+        Whether the prior had the robot facing -x (the folded branch).
+    """
+
+    accepted: bool
+    probability: float
+    innovation: np.ndarray
+    facing_back: bool
+
+
+def is_facing_back(yaw_rad: float) -> bool:
+    """True when a robot at this yaw faces down the corridor's -x axis (|yaw| > 90 deg)."""
+    return math.cos(yaw_rad) < 0.0
+
+
+def fold(state: np.ndarray, cov: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """The state's yaw and lateral position as vision measures them, with their covariance.
+
+    Parameters
+    ----------
+    state : ndarray, shape (6,)
+    cov : ndarray, shape (6, 6)
+
+    Returns
+    -------
+    yaw_rad, lateral_m : float
+        Yaw relative to the +x axis modulo 180 deg, in [-pi/2, pi/2]; lateral position as if
+        facing +x (``-y`` when facing back).
+    cov : ndarray, shape (2, 2)
+        ``[yaw, lateral]`` covariance, rad^2 / m^2.
+    """
+    back = is_facing_back(state[YAW])
+    H = measurement_jacobian(back)
+    z = measurement_prediction(state, back)
+    return z[0], z[1], H @ cov @ H.T
+
+
+def measurement_prediction(state: np.ndarray, facing_back: bool) -> np.ndarray:
+    """h(x) for the chosen branch, shape (2,)."""
+    if facing_back:
+        return np.array([wrap(state[YAW] - math.pi), -state[Y]])
+    return np.array([state[YAW], state[Y]])
+
+
+def measurement_jacobian(facing_back: bool) -> np.ndarray:
+    """H = dh/dx for the chosen branch, shape (2, 6)."""
+    H = np.zeros((2, STATE_SIZE))
+    H[0, YAW] = 1.0
+    H[1, Y] = -1.0 if facing_back else 1.0
+    return H
+
+
+def validity_probability(innovation: np.ndarray, S: np.ndarray, valid_probability: float,
+                         outlier_volume: float) -> float:
+    """P(H0 | z) for an innovation ``nu`` (n,) with covariance ``S`` (n, n); computed in logs.
+
+    ``outlier_volume`` is V in the units of the measurement (rad, or rad * m).
+    """
+    n = innovation.shape[0]
+    d2 = float(innovation @ np.linalg.solve(S, innovation))
+    log_valid = (math.log(valid_probability) - 0.5 * d2 - 0.5 * n * math.log(2.0 * math.pi)
+                 - 0.5 * math.log(np.linalg.det(S)))
+    log_outlier = math.log(1.0 - valid_probability) - math.log(outlier_volume)
+    # p = 1 / (1 + exp(log_outlier - log_valid)), written so neither branch overflows
+    diff = log_outlier - log_valid
+    if diff > 0.0:
+        e = math.exp(-diff)
+        return e / (1.0 + e)
+    return 1.0 / (1.0 + math.exp(diff))
+
+
+def gated_update(state: np.ndarray, cov: np.ndarray, z: np.ndarray, R: np.ndarray,
+                 gate: GateParams) -> UpdateResult:
+    """Test a visual measurement and, if valid, apply it to ``state`` and ``cov`` in place.
+
+    Parameters
+    ----------
+    state : ndarray, shape (6,)
+    cov : ndarray, shape (6, 6)
+    z : ndarray, shape (2,)
+        Measured ``[yaw_rad, lateral_m]`` (folded, as vision reports it); a NaN lateral makes it a
+        yaw-only measurement.
+    R : ndarray, shape (2, 2)
+        Its covariance, symmetric positive definite (only ``R[0, 0]`` is used when yaw-only).
+    gate : GateParams
+    """
+    back = is_facing_back(state[YAW])
+    innovation = z - measurement_prediction(state, back)
+    innovation[0] = wrap(innovation[0])
+    with_lateral = not math.isnan(z[1])
+    rows = slice(0, 2 if with_lateral else 1)
+    H = measurement_jacobian(back)[rows]
+    nu = innovation[rows]
+    R = R[rows, rows]
+    PHt = cov @ H.T
+    S = H @ PHt + R
+    probability = validity_probability(nu, S, gate.valid_probability, gate.volume(with_lateral))
+    if not probability > gate.accept_probability:
+        return UpdateResult(False, probability, innovation, back)
+    K = np.linalg.solve(S, PHt.T).T            # S is symmetric: K = P H^T S^-1
+    state += K @ nu
+    state[YAW] = wrap(state[YAW])
+    I_KH = np.eye(STATE_SIZE) - K @ H
+    new_cov = I_KH @ cov @ I_KH.T + K @ R @ K.T
+    cov[:] = 0.5 * (new_cov + new_cov.T)
+    return UpdateResult(True, probability, innovation, back)

@@ -1,0 +1,403 @@
+"""The estimator's event-stream API: encoder samples and visual measurements in, estimates out.
+
+The same object runs in the daemon and in ``robotd-replay``; it is pure (no clocks, I/O or
+threads: every time is an argument), so a recorded stream replays to identical results.
+
+State and models: :mod:`fusion.model` (odometry with wheel scale and wheel-base parameters),
+:mod:`fusion.ekf` (visual measurement, Bayesian test, update), :mod:`fusion.history` (late
+measurements applied at their capture time). Input checking lives here: every rejected input is
+counted under a reason, and nothing non-finite ever reaches the state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .ekf import GateParams, fold
+from .history import History, VisionEvent
+from .model import STATE_SIZE, dead_reckon, motion_constants
+
+# Tick jumps: a wheel may exceed max_wheel_speed_mps briefly (wheel spin, a bump), and each count
+# is quantised, so allow this factor over the limit plus this many ticks before calling it a glitch.
+TICK_JUMP_SPEED_MARGIN = 1.5
+TICK_JUMP_SLACK_TICKS = 2
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Everything the estimator needs: nominal odometry, noise, history and the initial pose.
+
+    Attributes
+    ----------
+    wheel_radius_m, wheel_base_m : float
+        Nominal wheel radius and distance between the wheels' contact points, metres.
+    ticks_per_rev : int
+        Encoder ticks per wheel revolution.
+    tick_modulus : int
+        Cumulative tick counters wrap at this value (2**32 for the MCU's uint32 counters).
+    max_wheel_speed_mps : float
+        Fastest a wheel can turn; larger tick increments are rejected as glitches.
+    max_encoder_gap_s : float
+        Longest plausible interval between encoder samples; a longer forward jump is rejected.
+    wheel_noise_m2_per_m : float
+        Variance of each wheel's travel per metre it travels (kappa), m^2 / m.
+    wheel_scale_walk_per_m, wheel_base_walk_per_m : float
+        Random-walk variance added to k_r, k_l and to k_b per metre travelled, 1 / m.
+    wheel_scale_std, wheel_base_scale_std : float
+        Initial standard deviation of k_r, k_l and of k_b (unitless; 0.02 = 2 %).
+    x_m, y_m, yaw_rad : float
+        Initial pose in the corridor frame.
+    x_std_m, y_std_m, yaw_std_rad : float
+        Its standard deviations; large values mean an unknown start (yaw must be known to
+        better than 90 deg, since vision cannot tell +x from -x).
+    history_s : float
+        How late a visual measurement may arrive (behind the newest encoder sample), seconds.
+    max_history_samples : int
+        Bound on buffered encoder samples, whatever their rate (memory bound).
+    vision_valid_probability : float
+        Prior probability that a visual estimate is valid (p0 of the Bayesian test).
+    vision_accept_probability : float
+        Posterior probability of validity above which a visual estimate is applied.
+    outlier_yaw_range_rad, outlier_lateral_range_m : float
+        Extent of the outlier hypothesis (validation volume = their product).
+    """
+
+    wheel_radius_m: float = 0.05
+    wheel_base_m: float = 0.30
+    ticks_per_rev: int = 2048
+    tick_modulus: int = 2**32
+    max_wheel_speed_mps: float = 1.0
+    max_encoder_gap_s: float = 0.5
+    wheel_noise_m2_per_m: float = 1e-5
+    wheel_scale_walk_per_m: float = 1e-8
+    wheel_base_walk_per_m: float = 1e-8
+    wheel_scale_std: float = 0.03
+    wheel_base_scale_std: float = 0.05
+    x_m: float = 0.0
+    y_m: float = 0.0
+    yaw_rad: float = 0.0
+    x_std_m: float = 0.05
+    y_std_m: float = 0.05
+    yaw_std_rad: float = math.radians(2.0)
+    history_s: float = 1.0
+    max_history_samples: int = 4096
+    vision_valid_probability: float = 0.9
+    vision_accept_probability: float = 0.5
+    outlier_yaw_range_rad: float = math.pi
+    outlier_lateral_range_m: float = 2.0
+
+    def __post_init__(self) -> None:
+        for field in fields(self):
+            value = getattr(self, field.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"FusionConfig.{field.name} must be a finite number, got {value!r}")
+        positive = ("wheel_radius_m", "wheel_base_m", "ticks_per_rev", "tick_modulus",
+                    "max_wheel_speed_mps", "max_encoder_gap_s", "x_std_m", "y_std_m", "yaw_std_rad",
+                    "wheel_scale_std", "wheel_base_scale_std", "history_s", "max_history_samples",
+                    "outlier_yaw_range_rad", "outlier_lateral_range_m")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"FusionConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("wheel_noise_m2_per_m", "wheel_scale_walk_per_m", "wheel_base_walk_per_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"FusionConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("vision_valid_probability", "vision_accept_probability"):
+            if not 0.0 < getattr(self, name) < 1.0:
+                raise ValueError(f"FusionConfig.{name} must be in (0, 1), got {getattr(self, name)!r}")
+        for name in ("ticks_per_rev", "tick_modulus", "max_history_samples"):
+            if not isinstance(getattr(self, name), int):
+                raise ValueError(f"FusionConfig.{name} must be an integer, got {getattr(self, name)!r}")
+
+    def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Initial state (6,) and covariance (6, 6)."""
+        state = np.array([self.x_m, self.y_m, self.yaw_rad, 1.0, 1.0, 1.0])
+        std = np.array([self.x_std_m, self.y_std_m, self.yaw_std_rad,
+                        self.wheel_scale_std, self.wheel_scale_std, self.wheel_base_scale_std])
+        return state, np.diag(std**2)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The fused estimate after an event.
+
+    Attributes
+    ----------
+    t_s : float
+        Time of the newest encoder sample it includes, seconds (NaN before the first).
+    state : ndarray, shape (6,)
+        ``[x_m, y_m, yaw_rad, k_r, k_l, k_b]``; yaw in [-pi, pi).
+    cov : ndarray, shape (6, 6)
+        Its covariance.
+    odom_pose : ndarray, shape (3,)
+        Odometry-only ``[x_m, y_m, yaw_rad]`` with the nominal parameters, from the initial pose.
+    """
+
+    t_s: float
+    state: np.ndarray
+    cov: np.ndarray
+    odom_pose: np.ndarray
+
+
+@dataclass(frozen=True)
+class VisionDecision:
+    """What happened to one visual measurement.
+
+    Attributes
+    ----------
+    t_capture_s : float
+        Exposure time of its image, seconds.
+    accepted : bool
+        Whether it was applied.
+    probability : float
+        Posterior probability that it is valid (NaN when it was not tested).
+    reason : str
+        ``"accepted"``, ``"outlier"`` (failed the test), or why it was not tested:
+        ``"older_than_history"``, ``"no_encoder_yet"``, ``"non_finite"``, ``"bad_covariance"``.
+    innovation : ndarray, shape (2,)
+        ``[yaw_rad, lateral_m]`` measurement minus prediction (NaN where not computed).
+    """
+
+    t_capture_s: float
+    accepted: bool
+    probability: float
+    reason: str
+    innovation: np.ndarray
+
+
+class Estimator:
+    """EKF over pose and odometry parameters with delayed visual updates.
+
+    Parameters
+    ----------
+    config : FusionConfig
+    """
+
+    def __init__(self, config: FusionConfig):
+        self._config = config
+        self._consts = motion_constants(config.wheel_radius_m, config.ticks_per_rev, config.wheel_base_m,
+                                        config.wheel_noise_m2_per_m, config.wheel_scale_walk_per_m,
+                                        config.wheel_base_walk_per_m)
+        self._metres_per_tick = float(self._consts[0])
+        self._max_ticks_per_s = (config.max_wheel_speed_mps * TICK_JUMP_SPEED_MARGIN
+                                 / self._metres_per_tick)
+        gate = GateParams(config.vision_valid_probability, config.vision_accept_probability,
+                          config.outlier_yaw_range_rad, config.outlier_lateral_range_m)
+        self._history = History(self._consts, gate, config.history_s, config.max_history_samples)
+        self._initial_state, self._initial_cov = config.initial_state()
+        self._odom = np.array([config.x_m, config.y_m, config.yaw_rad])
+        self._reference: tuple[float, int, int] | None = None   # last accepted (t_s, left, right)
+        self._candidate: tuple[float, int, int] | None = None   # last rejected, for re-anchoring
+        self._arrivals = 0
+        self._counters: Counter[str] = Counter()
+
+    # ------------------------------------------------------------------ encoder
+    def add_encoder(self, t_s: float, left_ticks: int, right_ticks: int) -> Estimate | None:
+        """Predict through one encoder sample.
+
+        Parameters
+        ----------
+        t_s : float
+            Sample time, seconds (host monotonic).
+        left_ticks, right_ticks : int
+            Cumulative tick counts, wrapping at ``config.tick_modulus``.
+
+        Returns
+        -------
+        Estimate or None
+            The estimate after the sample, or None when the sample was rejected (counted under
+            ``encoder_rejected_<reason>``: ``non_finite``, ``non_integer_ticks``,
+            ``time_backwards``, ``time_repeated``, ``time_jump``, ``tick_jump``).
+
+        Notes
+        -----
+        After a glitch (a clock step, an MCU reset zeroing its counters) every later sample would
+        be rejected against the last good one; so when two consecutive rejected samples agree
+        with each other, the filter re-anchors on them (``encoder_reanchored``): the motion
+        across the glitch is lost, the history restarts, and the estimate continues.
+        """
+        sample = self._parse_encoder(t_s, left_ticks, right_ticks)
+        if isinstance(sample, str):
+            return self._reject_encoder(sample, None)
+        t_s, left, right = sample
+        if self._reference is None:
+            self._reference = sample
+            self._history.reset(t_s, self._initial_state, self._initial_cov)
+            self._counters["encoder_accepted"] += 1
+            return self.estimate
+        problem, d_left, d_right = self._check_step(self._reference, sample)
+        if problem is not None:
+            if self._candidate is None:
+                return self._reject_encoder(problem, sample)
+            again, d_left, d_right = self._check_step(self._candidate, sample)
+            if again is not None:
+                return self._reject_encoder(problem, sample)
+            # two rejected samples agree: restart from the first of them
+            self._history.reset(self._candidate[0], self._history.state.copy(), self._history.cov.copy())
+            self._counters["encoder_reanchored"] += 1
+        self._candidate = None
+        self._reference = sample
+        self._counters["encoder_accepted"] += 1
+        self._count_revisions(self._history.append(t_s, d_right, d_left))
+        dead_reckon(self._odom, d_right, d_left, self._metres_per_tick, self._config.wheel_base_m)
+        return self.estimate
+
+    def _parse_encoder(self, t_s, left_ticks, right_ticks) -> tuple[float, int, int] | str:
+        """(t, left, right) as float and ints, or the rejection reason."""
+        try:
+            t = float(t_s)
+            left_f, right_f = float(left_ticks), float(right_ticks)
+        except (TypeError, ValueError):
+            return "non_finite"
+        if not (math.isfinite(t) and math.isfinite(left_f) and math.isfinite(right_f)):
+            return "non_finite"
+        if not (left_f.is_integer() and right_f.is_integer()):
+            return "non_integer_ticks"
+        return t, int(left_ticks), int(right_ticks)
+
+    def _check_step(self, old: tuple[float, int, int], new: tuple[float, int, int]
+                    ) -> tuple[str | None, int, int]:
+        """Why ``new`` cannot follow ``old`` (or None), and the signed tick increments."""
+        dt = new[0] - old[0]
+        if dt < 0.0:
+            return "time_backwards", 0, 0
+        if dt == 0.0:
+            return "time_repeated", 0, 0
+        if dt > self._config.max_encoder_gap_s:
+            return "time_jump", 0, 0
+        # The same modular difference as drivers.samples.tick_delta, with the modulus from the
+        # config: fusion sits below drivers in the layering and must not import it.
+        modulus = self._config.tick_modulus
+        d_left = (new[1] - old[1] + modulus // 2) % modulus - modulus // 2
+        d_right = (new[2] - old[2] + modulus // 2) % modulus - modulus // 2
+        limit = self._max_ticks_per_s * dt + TICK_JUMP_SLACK_TICKS
+        if abs(d_left) > limit or abs(d_right) > limit:
+            return "tick_jump", 0, 0
+        return None, d_left, d_right
+
+    def _reject_encoder(self, reason: str, sample: tuple[float, int, int] | None) -> None:
+        self._counters[f"encoder_rejected_{reason}"] += 1
+        if sample is not None:
+            self._candidate = sample
+        return None
+
+    # ------------------------------------------------------------------ vision
+    def add_vision(self, t_capture_s: float, yaw_rad: float, lateral_m: float | None,
+                   cov: np.ndarray) -> VisionDecision:
+        """Test a visual measurement and apply it at its capture time.
+
+        Parameters
+        ----------
+        t_capture_s : float
+            Exposure time of the image, seconds; may be earlier than encoder samples already
+            added (up to ``config.history_s``) and earlier than other measurements.
+        yaw_rad : float
+            Robot yaw relative to the corridor axis, modulo 180 deg, as vision measures it.
+        lateral_m : float or None
+            Lateral position as if facing +x; None for a yaw-only measurement.
+        cov : array_like, shape (2, 2)
+            ``[yaw, lateral]`` covariance, rad^2 / m^2 (only ``cov[0, 0]`` matters if yaw-only).
+
+        Returns
+        -------
+        VisionDecision
+            Counted under ``vision_accepted`` or ``vision_rejected_<reason>``. Applying a late
+            measurement re-tests the later ones; a decision that flips is re-counted and
+            ``vision_revised`` incremented, so the counts match a filter fed in time order.
+        """
+        nan2 = np.full(2, np.nan)
+        try:
+            t = float(t_capture_s)
+            z = np.array([yaw_rad, np.nan if lateral_m is None else lateral_m], dtype=np.float64)
+            R = np.array(cov, dtype=np.float64)
+        except (TypeError, ValueError):
+            return self._reject_vision(float("nan"), "non_finite", nan2)
+        yaw_only = lateral_m is None
+        if not (math.isfinite(t) and np.isfinite(z[0]) and (yaw_only or np.isfinite(z[1]))):
+            return self._reject_vision(t, "non_finite", nan2)
+        if R.shape != (2, 2) or not _usable_covariance(R[:1, :1] if yaw_only else R):
+            return self._reject_vision(t, "bad_covariance", nan2)
+        if self._history.empty:
+            return self._reject_vision(t, "no_encoder_yet", nan2)
+        if t < self._history.oldest_replayable_time_s:
+            return self._reject_vision(t, "older_than_history", nan2)
+        event = VisionEvent(t, z, R, self._arrivals)
+        self._arrivals += 1
+        revised = self._history.insert(event)
+        result = event.result
+        self._counters["vision_accepted" if result.accepted else "vision_rejected_outlier"] += 1
+        self._count_revisions(revised)
+        return VisionDecision(t, result.accepted, result.probability,
+                              "accepted" if result.accepted else "outlier", result.innovation.copy())
+
+    def _reject_vision(self, t: float, reason: str, innovation: np.ndarray) -> VisionDecision:
+        self._counters[f"vision_rejected_{reason}"] += 1
+        return VisionDecision(t, False, float("nan"), reason, innovation)
+
+    def _count_revisions(self, revised: list[VisionEvent]) -> None:
+        for event in revised:
+            now_accepted = event.result.accepted
+            self._counters["vision_accepted"] += 1 if now_accepted else -1
+            self._counters["vision_rejected_outlier"] += -1 if now_accepted else 1
+            self._counters["vision_revised"] += 1
+
+    # ------------------------------------------------------------------ queries
+    def prior_at(self, t_s: float) -> tuple[float, float, np.ndarray]:
+        """The filter's [yaw, lateral] at time ``t_s`` as vision measures them (for its prior).
+
+        Parameters
+        ----------
+        t_s : float
+            Usually an image's capture time; the state after the last encoder sample at or
+            before it is used (the newest one for a later time, the oldest kept for an earlier).
+
+        Returns
+        -------
+        yaw_rad, lateral_m : float
+            Folded to the +x axis: yaw modulo 180 deg in [-pi/2, pi/2], lateral as if facing +x.
+        cov : ndarray, shape (2, 2)
+            ``[yaw, lateral]`` covariance, rad^2 / m^2.
+        """
+        if self._history.empty:
+            state, cov = self._initial_state, self._initial_cov
+        else:
+            state, cov = self._history.snapshot_at(float(t_s))
+        return fold(state, cov)
+
+    @property
+    def estimate(self) -> Estimate:
+        """The current estimate (after the newest accepted encoder sample)."""
+        if self._history.empty:
+            return Estimate(float("nan"), self._initial_state.copy(), self._initial_cov.copy(),
+                            self._odom.copy())
+        return Estimate(self._history.newest_time_s, self._history.state.copy(),
+                        self._history.cov.copy(), self._odom.copy())
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Accepted and rejected counts by reason (keys described in add_encoder / add_vision)."""
+        return {key: value for key, value in self._counters.items() if value}
+
+    @property
+    def config(self) -> FusionConfig:
+        return self._config
+
+
+def _usable_covariance(R: np.ndarray) -> bool:
+    """Finite, symmetric (to round-off) and positive definite."""
+    if not np.all(np.isfinite(R)):
+        return False
+    scale = float(np.max(np.abs(R)))
+    if not scale > 0.0 or np.any(np.abs(R - R.T) > 1e-9 * scale):
+        return False
+    try:
+        np.linalg.cholesky(R)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+__all__ = ["Estimate", "Estimator", "FusionConfig", "STATE_SIZE", "VisionDecision"]

@@ -1,0 +1,224 @@
+"""Bounded history of the filter, so a late visual measurement is applied at its image's time.
+
+Each accepted encoder sample is one *row*: its time, its tick increments and the state and
+covariance after it (after the visual updates attached to it as well). A visual measurement for
+an image exposed at ``t_capture`` is attached to the last row with ``t <= t_capture``; within a
+row, measurements are ordered by capture time, then by arrival. Inserting one recomputes the rows
+after it from the buffered increments, re-testing every later measurement, so the result is
+exactly what a filter fed in time order computes (same operations, same order, bit for bit).
+
+The oldest row is the *base*: its snapshot can be restored, but its own step cannot be replayed
+(its predecessor is gone), so a measurement must attach to a later row; anything older is
+rejected by the caller as older than the history. Rows are dropped once they are older than
+``history_s`` behind the newest or beyond ``max_rows``.
+
+Storage is a pair of preallocated arrays compacted to the front when full, so appending is O(1)
+amortised and the re-propagation runs over contiguous rows in one compiled call.
+"""
+
+from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass
+
+import numpy as np
+
+from .ekf import GateParams, UpdateResult, gated_update
+from .model import STATE_SIZE, append_step, propagate
+
+
+@dataclass(eq=False)
+class VisionEvent:
+    """A visual measurement held in the history (mutable: its decision is revised on replay).
+
+    Attributes
+    ----------
+    t_capture_s : float
+        Exposure time of the image, seconds.
+    z : ndarray, shape (2,)
+        ``[yaw_rad, lateral_m]`` (lateral NaN for yaw-only).
+    R : ndarray, shape (2, 2)
+        Measurement covariance.
+    arrival : int
+        Arrival counter, the tie-break between equal capture times.
+    row : int
+        Global number of the encoder row it follows.
+    result : UpdateResult | None
+        The latest decision for it.
+    """
+
+    t_capture_s: float
+    z: np.ndarray
+    R: np.ndarray
+    arrival: int
+    row: int = -1
+    result: UpdateResult | None = None
+
+    def key(self) -> tuple[int, float, int]:
+        return self.row, self.t_capture_s, self.arrival
+
+
+class History:
+    """Rows of (time, increments, state, covariance) plus the visual measurements between them.
+
+    Parameters
+    ----------
+    consts : ndarray, shape (5,)
+        Motion-model constants (:func:`fusion.model.motion_constants`).
+    gate : GateParams
+        Settings of the visual test, re-run on every replayed measurement.
+    history_s : float
+        How far behind the newest encoder sample rows are kept, seconds.
+    max_rows : int
+        Upper bound on the number of rows kept, whatever their times (memory bound).
+    """
+
+    def __init__(self, consts: np.ndarray, gate: GateParams, history_s: float, max_rows: int):
+        self._consts = consts
+        self._gate = gate
+        self._history_s = history_s
+        self._max_rows = max(2, max_rows)
+        capacity = 2 * self._max_rows + 2
+        self._times = np.zeros(capacity)
+        self._increments = np.zeros((capacity, 2))
+        self._states = np.zeros((capacity, STATE_SIZE))
+        self._covs = np.zeros((capacity, STATE_SIZE, STATE_SIZE))
+        self._lo = 0            # array index of the base row
+        self._hi = 0            # one past the newest row
+        self._offset = 0        # global row number of array index 0
+        self._visions: list[VisionEvent] = []   # sorted by VisionEvent.key()
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def empty(self) -> bool:
+        return self._hi == self._lo
+
+    @property
+    def newest_time_s(self) -> float:
+        return float(self._times[self._hi - 1])
+
+    @property
+    def oldest_replayable_time_s(self) -> float:
+        """Earliest capture time a measurement may have (the row after the base); inf if none."""
+        return float(self._times[self._lo + 1]) if self._hi - self._lo >= 2 else float("inf")
+
+    @property
+    def state(self) -> np.ndarray:
+        """State after the newest row, shape (6,) (a view: copy before keeping it)."""
+        return self._states[self._hi - 1]
+
+    @property
+    def cov(self) -> np.ndarray:
+        """Covariance after the newest row, shape (6, 6) (a view)."""
+        return self._covs[self._hi - 1]
+
+    def snapshot_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """State and covariance after the last row at or before ``t_s`` (the base if older), views."""
+        index = max(self._index_at(t_s), self._lo)
+        return self._states[index], self._covs[index]
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    # ------------------------------------------------------------------ updates
+    def reset(self, t_s: float, state: np.ndarray, cov: np.ndarray) -> None:
+        """Forget everything; the given state at ``t_s`` becomes the base row."""
+        self._offset += self._hi
+        self._lo, self._hi = 0, 1
+        self._times[0] = t_s
+        self._increments[0] = 0.0
+        self._states[0] = state
+        self._covs[0] = cov
+        self._visions.clear()
+
+    def append(self, t_s: float, right_ticks: int, left_ticks: int) -> list[VisionEvent]:
+        """Predict through one encoder sample (``t_s`` later than every row).
+
+        Measurements attached to the previous row but captured at or after ``t_s`` move behind
+        the new row, and are re-applied there. Returns the measurements whose decision changed.
+        """
+        if self._hi == self._times.shape[0]:
+            self._compact()
+        new = self._hi
+        self._hi += 1
+        visions = self._visions
+        # sorted, so only the newest measurement can sit on the previous row with a later capture
+        if visions and visions[-1].row == new - 1 + self._offset and visions[-1].t_capture_s >= t_s:
+            self._times[new] = t_s
+            self._increments[new] = (right_ticks, left_ticks)
+            for event in reversed(visions):
+                if event.row != new - 1 + self._offset or event.t_capture_s < t_s:
+                    break
+                event.row = new + self._offset
+            # their order among themselves is unchanged, and they now sort after everything else
+            revised = self._replay(new - 1)
+        else:
+            append_step(self._times, self._increments, self._states, self._covs, new, t_s,
+                        right_ticks, left_ticks, self._consts)
+            revised = []
+        if new - self._lo >= self._max_rows or self._times[self._lo + 1] < t_s - self._history_s:
+            self._evict()
+        return revised
+
+    def insert(self, event: VisionEvent) -> list[VisionEvent]:
+        """Attach a measurement at its capture time and re-apply everything after it.
+
+        The caller has checked ``event.t_capture_s >= oldest_replayable_time_s``. Sets
+        ``event.row`` and ``event.result``; returns the *other* measurements whose decision changed.
+        """
+        index = self._index_at(event.t_capture_s)
+        event.row = index + self._offset
+        position = bisect.bisect_right(self._visions, event.key(), key=VisionEvent.key)
+        self._visions.insert(position, event)
+        last_in_row = position + 1 == len(self._visions) or self._visions[position + 1].row != event.row
+        if last_in_row:
+            # the snapshot of its row already holds everything before it: update it in place
+            event.result = gated_update(self._states[index], self._covs[index], event.z, event.R,
+                                        self._gate)
+            return self._replay(index + 1)
+        return [v for v in self._replay(index) if v is not event]
+
+    # ------------------------------------------------------------------ internals
+    def _index_at(self, t_s: float) -> int:
+        """Array index of the last row with time <= t_s (``lo - 1`` if before the base)."""
+        return self._lo + int(np.searchsorted(self._times[self._lo:self._hi], t_s, side="right")) - 1
+
+    def _replay(self, first: int) -> list[VisionEvent]:
+        """Recompute rows ``first .. hi-1`` from row ``first - 1``, re-applying their measurements."""
+        revised: list[VisionEvent] = []
+        first_row = first + self._offset
+        start = bisect.bisect_left(self._visions, (first_row, -np.inf, -1), key=VisionEvent.key)
+        index = first
+        for event in self._visions[start:]:
+            row_index = event.row - self._offset
+            propagate(self._states, self._covs, self._increments, index, row_index + 1, self._consts)
+            index = max(index, row_index + 1)
+            before = event.result
+            event.result = gated_update(self._states[row_index], self._covs[row_index], event.z,
+                                        event.R, self._gate)
+            if before is not None and before.accepted != event.result.accepted:
+                revised.append(event)
+        propagate(self._states, self._covs, self._increments, index, self._hi, self._consts)
+        return revised
+
+    def _evict(self) -> None:
+        """Drop rows older than the time window or beyond the row limit, keeping at least two."""
+        horizon_s = self._times[self._hi - 1] - self._history_s
+        lo = self._lo
+        while self._hi - lo > 2 and (self._hi - lo > self._max_rows or self._times[lo + 1] < horizon_s):
+            lo += 1
+        if lo != self._lo:
+            self._lo = lo
+            # measurements attached to the base row are folded into its snapshot for good
+            first_kept = bisect.bisect_left(self._visions, (lo + 1 + self._offset, -np.inf, -1),
+                                            key=VisionEvent.key)
+            del self._visions[:first_kept]
+
+    def _compact(self) -> None:
+        """Move the kept rows to the front of the arrays."""
+        lo, hi = self._lo, self._hi
+        count = hi - lo
+        for array in (self._times, self._increments, self._states, self._covs):
+            array[:count] = array[lo:hi]
+        self._offset += lo
+        self._lo, self._hi = 0, count

@@ -1,0 +1,186 @@
+"""Differential-drive process model with odometry parameters: motion, Jacobians, noise.
+
+State ``x`` (shape (6,)): ``[x_m, y_m, yaw_rad, k_r, k_l, k_b]``; the pose of the wheel-axle
+midpoint in the corridor frame plus the right/left wheel scale factors and the wheel-base scale
+(all nominally 1). ``P`` (shape (6, 6)) is its covariance.
+
+For one encoder sample with tick increments ``dR, dL`` and ``m = 2 pi r / N`` metres per tick:
+
+    ds_R = k_r m dR,  ds_L = k_l m dL,  b = k_b b_nominal
+    ds = (ds_R + ds_L) / 2,  dyaw = (ds_R - ds_L) / b,  mid = yaw + dyaw / 2
+    x += ds cos(mid),  y += ds sin(mid),  yaw += dyaw
+
+Covariance: ``P <- F P F^T + G diag(kappa |ds_R|, kappa |ds_L|) G^T + diag(0, 0, 0, q_s, q_s, q_b)``
+with ``F = d f / d x`` and ``G = d f / d (ds_R, ds_L)``; the parameter random walk
+``q_s = scale_walk |ds|``, ``q_b = base_walk |ds|`` also grows with distance, so a robot standing
+still gains no uncertainty at all.
+
+The kernels are compiled with numba (``cache=True, nogil=True``; fusion sits below ``vision`` in
+the layering, so it does not use ``vision.jit``): a Python version of the same 6x6 propagation
+costs about ten times as much and the estimator's budget is 10 us per encoder sample.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+STATE_SIZE = 6
+X, Y, YAW, K_R, K_L, K_B = range(STATE_SIZE)
+STATE_NAMES = ("x_m", "y_m", "yaw_rad", "k_r", "k_l", "k_b")
+
+# Layout of the constants vector the kernels take (see :func:`motion_constants`).
+C_METRES_PER_TICK, C_WHEEL_BASE_M, C_WHEEL_NOISE, C_SCALE_WALK, C_BASE_WALK = range(5)
+
+_njit = numba.njit(cache=True, nogil=True)
+
+
+def motion_constants(wheel_radius_m: float, ticks_per_rev: int, wheel_base_m: float,
+                     wheel_noise_m2_per_m: float, scale_walk_per_m: float,
+                     base_walk_per_m: float) -> np.ndarray:
+    """Pack the model's constants for the kernels, shape (5,).
+
+    Parameters
+    ----------
+    wheel_radius_m, ticks_per_rev, wheel_base_m : nominal odometry parameters.
+    wheel_noise_m2_per_m : variance of each wheel's travel per metre that wheel travels (kappa), m^2/m.
+    scale_walk_per_m : variance added to k_r and k_l per metre the robot travels, 1/m.
+    base_walk_per_m : variance added to k_b per metre the robot travels, 1/m.
+    """
+    return np.array([2.0 * math.pi * wheel_radius_m / ticks_per_rev, wheel_base_m,
+                     wheel_noise_m2_per_m, scale_walk_per_m, base_walk_per_m], dtype=np.float64)
+
+
+@_njit
+def wrap_angle(angle_rad: float) -> float:
+    """Angle folded into [-pi, pi)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@_njit
+def _move(pose, ds_r, ds_l, base):
+    """Apply wheel travels ``ds_r, ds_l`` (m) to ``pose[0:3]`` in place; returns (ds, dyaw, cos, sin) of the step."""
+    ds = 0.5 * (ds_r + ds_l)
+    dyaw = (ds_r - ds_l) / base
+    mid = pose[YAW] + 0.5 * dyaw
+    c = math.cos(mid)
+    s = math.sin(mid)
+    pose[X] += ds * c
+    pose[Y] += ds * s
+    pose[YAW] = wrap_angle(pose[YAW] + dyaw)
+    return ds, dyaw, c, s
+
+
+@_njit
+def _predict_one(state_in, cov_in, right_ticks, left_ticks, consts, state_out, cov_out):
+    """One encoder sample: state and covariance from ``*_in`` into ``*_out`` (may not alias)."""
+    m = consts[C_METRES_PER_TICK]
+    k_r, k_l, k_b = state_in[K_R], state_in[K_L], state_in[K_B]
+    a_r = m * right_ticks              # d ds_R / d k_r
+    a_l = m * left_ticks               # d ds_L / d k_l
+    ds_r = k_r * a_r
+    ds_l = k_l * a_l
+    base = k_b * consts[C_WHEEL_BASE_M]
+    for i in range(STATE_SIZE):
+        state_out[i] = state_in[i]
+    ds, dyaw, c, s = _move(state_out, ds_r, ds_l, base)
+
+    # E = F - I, nonzero only in the three pose rows, columns yaw..k_b.
+    # d(mid)/dp = 0.5 d(dyaw)/dp, so each column is (d ds cos - ds s d mid, d ds sin + ds c d mid, d dyaw).
+    e = np.zeros((3, STATE_SIZE))
+    e[0, YAW] = -ds * s
+    e[1, YAW] = ds * c
+    d_ds = (0.5 * a_r, 0.5 * a_l, 0.0)
+    d_dyaw = (a_r / base, -a_l / base, -dyaw / k_b)
+    for j in range(3):
+        col = K_R + j
+        e[0, col] = d_ds[j] * c - ds * s * 0.5 * d_dyaw[j]
+        e[1, col] = d_ds[j] * s + ds * c * 0.5 * d_dyaw[j]
+        e[2, col] = d_dyaw[j]
+
+    # tmp = F P (only the pose rows change), then P' = tmp F^T (only the pose columns change).
+    for i in range(STATE_SIZE):
+        for k in range(STATE_SIZE):
+            cov_out[i, k] = cov_in[i, k]
+    for i in range(3):
+        for k in range(STATE_SIZE):
+            acc = 0.0
+            for j in range(YAW, STATE_SIZE):
+                acc += e[i, j] * cov_in[j, k]
+            cov_out[i, k] += acc
+    for i in range(STATE_SIZE):
+        row0 = 0.0
+        row1 = 0.0
+        row2 = 0.0
+        for j in range(YAW, STATE_SIZE):
+            t = cov_out[i, j]
+            row0 += t * e[0, j]
+            row1 += t * e[1, j]
+            row2 += t * e[2, j]
+        cov_out[i, 0] += row0
+        cov_out[i, 1] += row1
+        cov_out[i, 2] += row2
+
+    # Wheel-travel noise through G = d pose / d (ds_R, ds_L).
+    q_r = consts[C_WHEEL_NOISE] * abs(ds_r)
+    q_l = consts[C_WHEEL_NOISE] * abs(ds_l)
+    half_turn = 0.5 * ds / base
+    g_r = (0.5 * c - s * half_turn, 0.5 * s + c * half_turn, 1.0 / base)
+    g_l = (0.5 * c + s * half_turn, 0.5 * s - c * half_turn, -1.0 / base)
+    for i in range(3):
+        for k in range(3):
+            cov_out[i, k] += g_r[i] * q_r * g_r[k] + g_l[i] * q_l * g_l[k]
+    travel = abs(ds)
+    cov_out[K_R, K_R] += consts[C_SCALE_WALK] * travel
+    cov_out[K_L, K_L] += consts[C_SCALE_WALK] * travel
+    cov_out[K_B, K_B] += consts[C_BASE_WALK] * travel
+
+    # Keep P exactly symmetric so round-off never accumulates into an asymmetric matrix.
+    for i in range(STATE_SIZE):
+        for k in range(i + 1, STATE_SIZE):
+            avg = 0.5 * (cov_out[i, k] + cov_out[k, i])
+            cov_out[i, k] = avg
+            cov_out[k, i] = avg
+
+
+@_njit
+def propagate(states, covs, increments, start, stop, consts):
+    """Predict through buffered encoder samples in place.
+
+    Parameters
+    ----------
+    states : ndarray, shape (n, 6)
+        Row ``i`` becomes the state after sample ``i``, computed from row ``i - 1``.
+    covs : ndarray, shape (n, 6, 6)
+        Likewise for the covariance.
+    increments : ndarray, shape (n, 2)
+        Tick increments (right, left) of each sample.
+    start, stop : int
+        Rows ``start .. stop - 1`` are recomputed; ``start >= 1``.
+    consts : ndarray, shape (5,)
+        From :func:`motion_constants`.
+    """
+    for i in range(start, stop):
+        _predict_one(states[i - 1], covs[i - 1], increments[i, 0], increments[i, 1], consts,
+                     states[i], covs[i])
+
+
+@_njit
+def append_step(times, increments, states, covs, index, t_s, right_ticks, left_ticks, consts):
+    """Store one encoder sample at row ``index`` and predict into it from row ``index - 1``.
+
+    The single compiled call per sample keeps the estimator within its per-sample budget.
+    """
+    times[index] = t_s
+    increments[index, 0] = right_ticks
+    increments[index, 1] = left_ticks
+    _predict_one(states[index - 1], covs[index - 1], right_ticks, left_ticks, consts,
+                 states[index], covs[index])
+
+
+@_njit
+def dead_reckon(pose, right_ticks, left_ticks, metres_per_tick, wheel_base_m):
+    """Odometry-only pose update with nominal parameters, in place; ``pose`` is (x_m, y_m, yaw_rad)."""
+    _move(pose, metres_per_tick * right_ticks, metres_per_tick * left_ticks, wheel_base_m)
