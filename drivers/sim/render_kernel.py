@@ -1,0 +1,498 @@
+"""Compiled per-pixel ray caster behind :class:`drivers.sim.render.CorridorRenderer`.
+
+Each ray from the camera centre C along d (corridor frame) is intersected with the box of the
+corridor: of the three planes it heads towards (one per axis) the nearest is the surface it hits.
+Edges are anti-aliased analytically: with the ray differentials du, dv (the change of d from one
+(sub-)pixel to the next) every surface coordinate has a pixel-space gradient, and the share of a
+pixel's footprint on either side of an edge is the exact area of a pixel square on one side of the
+locally linear edge (:func:`_coverage`). The same holds for the corner lines between two planes:
+a pixel near a corner blends the two surfaces by that share.
+
+The world arrives packed by :mod:`drivers.sim.render` into a float64 parameter vector (indices
+``SC_*`` below), a table of wall rectangles and a table of ceiling lights, each with a per-metre
+cell index along x (compressed rows: ``start[cell]..start[cell + 1]`` index ``items``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vision.jit import njit_cached
+
+# --- scene parameter vector -------------------------------------------------------------------------
+SC_HALF_WIDTH = 0
+SC_HEIGHT = 1
+SC_X_MIN = 2
+SC_X_MAX = 3
+SC_WALL_ALBEDO = 4
+SC_FLOOR_ALBEDO = 5
+SC_CEILING_ALBEDO = 6
+SC_END_ALBEDO = 7
+SC_BASEBOARD_HEIGHT = 8
+SC_BASEBOARD_ALBEDO = 9
+SC_TILE_LENGTH = 10
+SC_TILE_WIDTH = 11
+SC_TILE_OFFSET_X = 12
+SC_TILE_OFFSET_Y = 13
+SC_SEAM_HALF_WIDTH = 14
+SC_SEAM_ALBEDO = 15
+SC_PANEL = 16
+SC_PANEL_SEAM_ALBEDO = 17
+SC_TEXTURE_AMPLITUDE = 18
+SC_TEXTURE_SCALE = 19
+SC_AMBIENT = 20
+SC_LIGHT_REACH = 21
+SC_FLOOR_GAIN = 22
+SC_WALL_GAIN = 23
+SC_CEILING_GAIN = 24
+SC_RECESS_GAIN = 25
+SC_FALLOFF_DEPTH = 26
+SC_FALLOFF_DISTANCE = 27
+SC_CELL = 28
+SC_N_CELLS = 29
+SC_SALT = 30
+SC_SIZE = 31
+
+# --- wall rectangle table columns (one row per rectangle, in drawing order) --------------------------
+WR_SIDE = 0          # +1 left wall, -1 right wall
+WR_X0 = 1
+WR_X1 = 2
+WR_Z0 = 3
+WR_Z1 = 4
+WR_ALBEDO = 5
+WR_RECESS = 6        # depth of a recessed opening behind the wall (0: painted rectangle)
+WR_JAMB_ALBEDO = 7   # jambs and head of a recessed opening
+WR_SIZE = 8
+
+# --- ceiling light table columns ---------------------------------------------------------------------
+LT_X0 = 0
+LT_X1 = 1
+LT_Y0 = 2
+LT_Y1 = 3
+LT_RADIANCE = 4
+LT_SIZE = 5
+
+# surfaces: which plane a ray hit
+FLOOR, CEILING, LEFT, RIGHT, END_NEAR, END_FAR = 0, 1, 2, 3, 4, 5
+_NO_SURFACE = -1
+_BIG = 1e30
+
+
+@njit_cached
+def _coverage(h, gu, gv):
+    """Share of a unit pixel square where h + gu * s + gv * t > 0, s, t uniform in [-1/2, 1/2].
+
+    ``h`` is a surface coordinate's signed distance from an edge at the pixel centre, (gu, gv)
+    its pixel-space gradient. The sum gu s + gv t has a trapezoidal density, so the share is
+    piecewise quadratic in h: exact for a straight edge across the pixel.
+    """
+    a = abs(gu)
+    b = abs(gv)
+    if a < b:
+        a, b = b, a
+    half = 0.5 * (a + b)
+    if h >= half:
+        return 1.0
+    if h <= -half:
+        return 0.0
+    inner = 0.5 * (a - b)
+    if h < -inner:
+        s = h + half
+        return s * s / (2.0 * a * b)
+    if h > inner:
+        s = half - h
+        return 1.0 - s * s / (2.0 * a * b)
+    return 0.5 + h / a
+
+
+@njit_cached
+def _interval(p, p0, p1, gu, gv):
+    """Share of the pixel footprint whose coordinate lies in [p0, p1]."""
+    reach = 0.5 * (abs(gu) + abs(gv))
+    if p + reach <= p0 or p - reach >= p1:
+        return 0.0
+    if p - reach >= p0 and p + reach <= p1:
+        return 1.0
+    return _coverage(p - p0, gu, gv) - _coverage(p - p1, gu, gv)
+
+
+@njit_cached
+def _seams(p, offset, period, half_width, gu, gv):
+    """Share of the footprint covered by seams of ``2 half_width`` repeating every ``period``."""
+    reach = 0.5 * (abs(gu) + abs(gv))
+    if reach > period:
+        # many seams in one pixel: their mean share (a box filter of the pattern)
+        return 2.0 * half_width / period
+    k = math.floor((p - offset) / period + 0.5)
+    r = p - offset - k * period
+    total = 0.0
+    for j in range(-1, 2):
+        c = r - j * period
+        total += _interval(c, -half_width, half_width, gu, gv)
+    return min(total, 1.0)
+
+
+@njit_cached
+def _hash01(ix, iy, salt):
+    """Deterministic pseudo-random number in [0, 1) for an integer lattice point."""
+    h = (ix * 374761393 + iy * 668265263 + salt * 2246822519) & 0xFFFFFFFF
+    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
+    h = h ^ (h >> 16)
+    return (h & 0xFFFFFF) / 16777216.0
+
+
+@njit_cached
+def _texture(p, q, reach, sc, salt):
+    """Smooth value noise in [-amplitude, amplitude], faded out where a pixel spans a feature."""
+    amplitude = sc[SC_TEXTURE_AMPLITUDE]
+    scale = sc[SC_TEXTURE_SCALE]
+    if amplitude <= 0.0 or reach >= scale:
+        return 0.0
+    fp = p / scale
+    fq = q / scale
+    ip = math.floor(fp)
+    iq = math.floor(fq)
+    sp = fp - ip
+    sq = fq - iq
+    sp = sp * sp * (3.0 - 2.0 * sp)
+    sq = sq * sq * (3.0 - 2.0 * sq)
+    a = _hash01(ip, iq, salt)
+    b = _hash01(ip + 1, iq, salt)
+    c = _hash01(ip, iq + 1, salt)
+    d = _hash01(ip + 1, iq + 1, salt)
+    value = (a + (b - a) * sp) + ((c + (d - c) * sp) - (a + (b - a) * sp)) * sq
+    return amplitude * (1.0 - reach / scale) * (2.0 * value - 1.0)
+
+
+@njit_cached
+def _cell(x, sc):
+    n = int(sc[SC_N_CELLS])
+    c = int((x - sc[SC_X_MIN]) / sc[SC_CELL])
+    if c < 0:
+        return 0
+    if c >= n:
+        return n - 1
+    return c
+
+
+@njit_cached
+def _light_pool(x, sc, lights, light_start, light_items):
+    """Relative irradiance from the light fittings at corridor position x, in [0, 1]."""
+    reach = sc[SC_LIGHT_REACH]
+    cell = _cell(x, sc)
+    total = 0.0
+    for j in range(light_start[cell], light_start[cell + 1]):
+        i = light_items[j]
+        half = 0.5 * (lights[i, LT_X1] - lights[i, LT_X0])
+        off = abs(x - 0.5 * (lights[i, LT_X0] + lights[i, LT_X1])) - half
+        if off < 0.0:
+            off = 0.0
+        r = off / reach
+        if r < 1.0:
+            w = 1.0 - r * r
+            total += w * w
+    return min(total, 1.0)
+
+
+@njit_cached
+def _illumination(x, gain, range_m, sc, lights, light_start, light_items):
+    ambient = sc[SC_AMBIENT]
+    light = ambient
+    if ambient < 1.0:
+        light += (1.0 - ambient) * _light_pool(x, sc, lights, light_start, light_items)
+    r2 = range_m * range_m
+    d2 = sc[SC_FALLOFF_DISTANCE] * sc[SC_FALLOFF_DISTANCE]
+    return gain * light * (1.0 - sc[SC_FALLOFF_DEPTH] * r2 / (r2 + d2))
+
+
+@njit_cached
+def _point_gradient(t, axis, d, du):
+    """d(hit point)/d(pixel) for a ray differential du, the hit lying on a plane normal to ``axis``."""
+    k = du[axis] / d[axis]
+    return (t * (du[0] - k * d[0]), t * (du[1] - k * d[1]), t * (du[2] - k * d[2]))
+
+
+@njit_cached
+def _floor_albedo(x, y, xu, xv, yu, yv, sc):
+    albedo = sc[SC_FLOOR_ALBEDO]
+    reach = 0.5 * max(abs(xu) + abs(xv), abs(yu) + abs(yv))
+    albedo *= 1.0 + _texture(x, y, reach, sc, int(sc[SC_SALT]))
+    seam = sc[SC_SEAM_ALBEDO]
+    hw = sc[SC_SEAM_HALF_WIDTH]
+    if sc[SC_TILE_WIDTH] > 0.0:
+        c = _seams(y, sc[SC_TILE_OFFSET_Y], sc[SC_TILE_WIDTH], hw, yu, yv)
+        albedo += (seam - albedo) * c
+    if sc[SC_TILE_LENGTH] > 0.0:
+        c = _seams(x, sc[SC_TILE_OFFSET_X], sc[SC_TILE_LENGTH], hw, xu, xv)
+        albedo += (seam - albedo) * c
+    return albedo
+
+
+@njit_cached
+def _ceiling_radiance(x, y, xu, xv, yu, yv, range_m, sc, lights, light_start, light_items):
+    albedo = sc[SC_CEILING_ALBEDO]
+    reach = 0.5 * max(abs(xu) + abs(xv), abs(yu) + abs(yv))
+    albedo *= 1.0 + _texture(x, y, reach, sc, int(sc[SC_SALT]) + 1)
+    panel = sc[SC_PANEL]
+    if panel > 0.0:
+        seam = sc[SC_PANEL_SEAM_ALBEDO]
+        hw = sc[SC_SEAM_HALF_WIDTH]
+        albedo += (seam - albedo) * _seams(y, 0.0, panel, hw, yu, yv)
+        albedo += (seam - albedo) * _seams(x, sc[SC_TILE_OFFSET_X], panel, hw, xu, xv)
+    radiance = albedo * _illumination(x, sc[SC_CEILING_GAIN], range_m, sc, lights, light_start,
+                                      light_items)
+    cell = _cell(x, sc)
+    for j in range(light_start[cell], light_start[cell + 1]):
+        i = light_items[j]
+        c = _interval(x, lights[i, LT_X0], lights[i, LT_X1], xu, xv)
+        if c > 0.0:
+            c *= _interval(y, lights[i, LT_Y0], lights[i, LT_Y1], yu, yv)
+            radiance += (lights[i, LT_RADIANCE] - radiance) * c
+    return radiance
+
+
+@njit_cached
+def _recess_albedo(p, t_wall, side, rect, d, du, dv, sc, walls):
+    """Albedo seen through a recessed opening: leaf, jamb, head or the floor of the recess.
+
+    The ray enters the box behind the opening at p (on the wall plane, distance t_wall along d)
+    and leaves it through the nearest face; a pixel straddling two faces blends them.
+    """
+    x0 = walls[rect, WR_X0]
+    x1 = walls[rect, WR_X1]
+    top = walls[rect, WR_Z1]
+    leaf_y = side * (sc[SC_HALF_WIDTH] + walls[rect, WR_RECESS])
+    # exits along each axis: (distance beyond p, axis, plane coordinate)
+    s_y = (leaf_y - p[1]) / d[1] if d[1] * side > 0.0 else _BIG
+    if d[0] > 0.0:
+        s_x, plane_x = (x1 - p[0]) / d[0], x1
+    elif d[0] < 0.0:
+        s_x, plane_x = (x0 - p[0]) / d[0], x0
+    else:
+        s_x, plane_x = _BIG, x0
+    if d[2] > 0.0:
+        s_z, plane_z = (top - p[2]) / d[2], top
+    elif d[2] < 0.0:
+        s_z, plane_z = -p[2] / d[2], 0.0
+    else:
+        s_z, plane_z = _BIG, 0.0
+    s_y = max(s_y, 0.0)
+    s_x = max(s_x, 0.0)
+    s_z = max(s_z, 0.0)
+    # nearest and second-nearest exit
+    if s_y <= s_x and s_y <= s_z:
+        a1, s1 = 1, s_y
+        a2, s2 = (0, s_x) if s_x <= s_z else (2, s_z)
+    elif s_x <= s_z:
+        a1, s1 = 0, s_x
+        a2, s2 = (1, s_y) if s_y <= s_z else (2, s_z)
+    else:
+        a1, s1 = 2, s_z
+        a2, s2 = (1, s_y) if s_y <= s_x else (0, s_x)
+    leaf = walls[rect, WR_ALBEDO]
+    jamb = walls[rect, WR_JAMB_ALBEDO]
+    floor = sc[SC_FLOOR_ALBEDO]
+    first = leaf if a1 == 1 else (jamb if a1 == 0 or plane_z > 0.0 else floor)
+    if s2 >= _BIG:
+        return first
+    second = leaf if a2 == 1 else (jamb if a2 == 0 or plane_z > 0.0 else floor)
+    if second == first:
+        return first
+    t1 = t_wall + s1
+    qu = _point_gradient(t1, a1, d, du)
+    qv = _point_gradient(t1, a1, d, dv)
+    q2 = p[a2] + s1 * d[a2]
+    plane2 = leaf_y if a2 == 1 else (plane_x if a2 == 0 else plane_z)
+    # signed distance of the first exit point from the second face's plane, inside the box positive
+    toward = 1.0 if d[a2] > 0.0 else -1.0
+    c = _coverage(toward * (plane2 - q2), -toward * qu[a2], -toward * qv[a2])
+    return second + (first - second) * c
+
+
+@njit_cached
+def _wall_radiance(side, p, t, d, du, dv, range_m, sc, walls, wall_start, wall_items,
+                   lights, light_start, light_items):
+    pu = _point_gradient(t, 1, d, du)
+    pv = _point_gradient(t, 1, d, dv)
+    x = p[0]
+    z = p[2]
+    xu, xv, zu, zv = pu[0], pv[0], pu[2], pv[2]
+    albedo = sc[SC_WALL_ALBEDO]
+    reach = 0.5 * max(abs(xu) + abs(xv), abs(zu) + abs(zv))
+    albedo *= 1.0 + _texture(x, z, reach, sc, int(sc[SC_SALT]) + 2 + side)
+    if sc[SC_BASEBOARD_HEIGHT] > 0.0:
+        c = _coverage(sc[SC_BASEBOARD_HEIGHT] - z, -zu, -zv)
+        albedo += (sc[SC_BASEBOARD_ALBEDO] - albedo) * c
+    key = (0 if side > 0 else int(sc[SC_N_CELLS])) + _cell(x, sc)
+    for j in range(wall_start[key], wall_start[key + 1]):
+        i = wall_items[j]
+        c = _interval(x, walls[i, WR_X0], walls[i, WR_X1], xu, xv)
+        if c <= 0.0:
+            continue
+        c *= _interval(z, walls[i, WR_Z0], walls[i, WR_Z1], zu, zv)
+        if c <= 0.0:
+            continue
+        if walls[i, WR_RECESS] > 0.0:
+            value = _recess_albedo(p, t, side, i, d, du, dv, sc, walls) * sc[SC_RECESS_GAIN]
+        else:
+            value = walls[i, WR_ALBEDO]
+        albedo += (value - albedo) * c
+    return albedo * _illumination(x, sc[SC_WALL_GAIN], range_m, sc, lights, light_start, light_items)
+
+
+@njit_cached
+def _end_wall_radiance(p, t, d, du, dv, range_m, sc, lights, light_start, light_items):
+    pu = _point_gradient(t, 0, d, du)
+    pv = _point_gradient(t, 0, d, dv)
+    albedo = sc[SC_END_ALBEDO]
+    reach = 0.5 * max(abs(pu[1]) + abs(pv[1]), abs(pu[2]) + abs(pv[2]))
+    albedo *= 1.0 + _texture(p[1], p[2], reach, sc, int(sc[SC_SALT]) + 5)
+    if sc[SC_BASEBOARD_HEIGHT] > 0.0:
+        c = _coverage(sc[SC_BASEBOARD_HEIGHT] - p[2], -pu[2], -pv[2])
+        albedo += (sc[SC_BASEBOARD_ALBEDO] - albedo) * c
+    return albedo * _illumination(p[0], sc[SC_WALL_GAIN], range_m, sc, lights, light_start,
+                                  light_items)
+
+
+@njit_cached
+def _surface_plane(surface, sc):
+    """(axis, plane coordinate, +1 if the corridor interior lies at larger coordinates)."""
+    if surface == FLOOR:
+        return 2, 0.0, 1.0
+    if surface == CEILING:
+        return 2, sc[SC_HEIGHT], -1.0
+    if surface == LEFT:
+        return 1, sc[SC_HALF_WIDTH], -1.0
+    if surface == RIGHT:
+        return 1, -sc[SC_HALF_WIDTH], 1.0
+    if surface == END_NEAR:
+        return 0, sc[SC_X_MIN], 1.0
+    return 0, sc[SC_X_MAX], -1.0
+
+
+@njit_cached
+def _radiance(surface, t, c, d, du, dv, d_norm, sc, walls, wall_start, wall_items,
+              lights, light_start, light_items):
+    p = (c[0] + t * d[0], c[1] + t * d[1], c[2] + t * d[2])
+    range_m = t * d_norm
+    if surface == LEFT or surface == RIGHT:
+        return _wall_radiance(1 if surface == LEFT else -1, p, t, d, du, dv, range_m, sc, walls,
+                              wall_start, wall_items, lights, light_start, light_items)
+    if surface == FLOOR or surface == CEILING:
+        pu = _point_gradient(t, 2, d, du)
+        pv = _point_gradient(t, 2, d, dv)
+        if surface == FLOOR:
+            albedo = _floor_albedo(p[0], p[1], pu[0], pv[0], pu[1], pv[1], sc)
+            return albedo * _illumination(p[0], sc[SC_FLOOR_GAIN], range_m, sc, lights,
+                                          light_start, light_items)
+        return _ceiling_radiance(p[0], p[1], pu[0], pv[0], pu[1], pv[1], range_m, sc, lights,
+                                 light_start, light_items)
+    return _end_wall_radiance(p, t, d, du, dv, range_m, sc, lights, light_start, light_items)
+
+
+@njit_cached
+def _sample(c, d, du, dv, sc, walls, wall_start, wall_items, lights, light_start, light_items):
+    """Radiance along one ray, blending the two nearest planes near the corner between them."""
+    t1 = _BIG
+    t2 = _BIG
+    s1 = _NO_SURFACE
+    s2 = _NO_SURFACE
+    for axis in range(3):
+        if d[axis] > 0.0:
+            if axis == 0:
+                surface, plane = END_FAR, sc[SC_X_MAX]
+            elif axis == 1:
+                surface, plane = LEFT, sc[SC_HALF_WIDTH]
+            else:
+                surface, plane = CEILING, sc[SC_HEIGHT]
+        elif d[axis] < 0.0:
+            if axis == 0:
+                surface, plane = END_NEAR, sc[SC_X_MIN]
+            elif axis == 1:
+                surface, plane = RIGHT, -sc[SC_HALF_WIDTH]
+            else:
+                surface, plane = FLOOR, 0.0
+        else:
+            continue
+        t = (plane - c[axis]) / d[axis]
+        if t < t1:
+            t2, s2 = t1, s1
+            t1, s1 = t, surface
+        elif t < t2:
+            t2, s2 = t, surface
+    d_norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    first = _radiance(s1, t1, c, d, du, dv, d_norm, sc, walls, wall_start, wall_items,
+                      lights, light_start, light_items)
+    if s2 == _NO_SURFACE:
+        return first
+    axis1, _, _ = _surface_plane(s1, sc)
+    axis2, plane2, inward2 = _surface_plane(s2, sc)
+    pu = _point_gradient(t1, axis1, d, du)
+    pv = _point_gradient(t1, axis1, d, dv)
+    h = inward2 * (c[axis2] + t1 * d[axis2] - plane2)
+    share = _coverage(h, inward2 * pu[axis2], inward2 * pv[axis2])
+    if share >= 1.0:
+        return first
+    second = _radiance(s2, t2, c, d, du, dv, d_norm, sc, walls, wall_start, wall_items,
+                       lights, light_start, light_items)
+    return second + (first - second) * share
+
+
+@njit_cached
+def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, walls, wall_start,
+                wall_items, lights, light_start, light_items):
+    """Render into ``out`` (H, W) uint8.
+
+    Parameters
+    ----------
+    out : ndarray, (H, W) uint8
+    rays_x, rays_y : ndarray, (H k + 2, W k + 2) float64
+        Normalised camera-frame ray coordinates (x/z, y/z) of every sub-pixel centre, with a
+        one-sample border so central differences give the ray differentials everywhere.
+    supersample : int
+        k: k x k rays per pixel, averaged.
+    rotation : ndarray, (3, 3)
+        Corridor-from-camera rotation.
+    centre : ndarray, (3,)
+        Optical centre in the corridor frame, metres.
+    scale : float
+        Grey level of radiance 1.0 (255 x exposure gain).
+    """
+    height, width = out.shape
+    k = supersample
+    r = rotation
+    c = (centre[0], centre[1], centre[2])
+    norm = scale / (k * k)
+    for v in range(height):
+        for u in range(width):
+            total = 0.0
+            for j in range(k):
+                row = 1 + v * k + j
+                for i in range(k):
+                    col = 1 + u * k + i
+                    x = rays_x[row, col]
+                    y = rays_y[row, col]
+                    xu = 0.5 * (rays_x[row, col + 1] - rays_x[row, col - 1])
+                    yu = 0.5 * (rays_y[row, col + 1] - rays_y[row, col - 1])
+                    xv = 0.5 * (rays_x[row + 1, col] - rays_x[row - 1, col])
+                    yv = 0.5 * (rays_y[row + 1, col] - rays_y[row - 1, col])
+                    d = (r[0, 0] * x + r[0, 1] * y + r[0, 2],
+                         r[1, 0] * x + r[1, 1] * y + r[1, 2],
+                         r[2, 0] * x + r[2, 1] * y + r[2, 2])
+                    du = (r[0, 0] * xu + r[0, 1] * yu,
+                          r[1, 0] * xu + r[1, 1] * yu,
+                          r[2, 0] * xu + r[2, 1] * yu)
+                    dv = (r[0, 0] * xv + r[0, 1] * yv,
+                          r[1, 0] * xv + r[1, 1] * yv,
+                          r[2, 0] * xv + r[2, 1] * yv)
+                    total += _sample(c, d, du, dv, sc, walls, wall_start, wall_items,
+                                     lights, light_start, light_items)
+            value = total * norm + 0.5
+            if value <= 0.0:
+                out[v, u] = 0
+            elif value >= 255.0:
+                out[v, u] = 255
+            else:
+                out[v, u] = np.uint8(value)
