@@ -1,0 +1,225 @@
+"""robotd-vision: yaw, pitch and lateral position from corridor images, one JSON object per image.
+
+    robotd-vision IMAGE [IMAGE ...] --camera CAMERA_INFO.yaml
+        [--corridor-width-m W --corridor-height-m H --camera-height-m h] [--camera-pitch-deg P]
+        [--prior-yaw-deg Y --prior-lateral-m L] [--config ROBOT.yaml] [--overlay DIR]
+
+Each line of standard output is ``{"image", "ok", "vp", "yaw_deg", "pitch_deg", "lateral_m", "cov",
+"corners", "lines", "error"}`` for one image, in input order (see docs/vision-pose.md). A bad image
+gives ``"ok": false`` with the reason and the next image is processed; bad flags, calibration or
+config give one line on standard error and exit status 2. Exit status 0 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vision.camera_model import CalibrationError, CameraModel
+from vision.geometry import CameraMount, Corridor
+from vision.overlay import draw_overlay
+from vision.pipeline import Prior, VisionMeasurement, VisionPipeline
+
+PROG = "robotd-vision"
+# The prior given on the command line is a rough hint for choosing the VP and the corner lines,
+# not a filter state: these standard deviations keep it from overruling the image.
+PRIOR_YAW_STD_RAD = math.radians(5.0)
+PRIOR_LATERAL_STD_M = 0.3
+
+
+class UsageError(Exception):
+    """A bad flag, calibration or config: reported on one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse's default prints the usage block too
+        raise UsageError(message)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Measure camera yaw, pitch and lateral position in corridor images.")
+    parser.add_argument("images", nargs="+", metavar="IMAGE", help="image files (PNG, JPEG, ...)")
+    parser.add_argument("--camera", metavar="CAMERA_INFO.yaml", help="ROS camera_info calibration")
+    parser.add_argument("--corridor-width-m", type=float, metavar="W", help="corridor width, metres")
+    parser.add_argument("--corridor-height-m", type=float, metavar="H", help="corridor height, metres")
+    parser.add_argument("--camera-height-m", type=float, metavar="h", help="camera height above the floor, metres")
+    parser.add_argument("--camera-pitch-deg", type=float, metavar="P", help="camera pitch, degrees, positive down")
+    parser.add_argument("--prior-yaw-deg", type=float, metavar="Y", help="expected yaw, degrees")
+    parser.add_argument("--prior-lateral-m", type=float, metavar="L", help="expected lateral position, metres")
+    parser.add_argument("--config", metavar="ROBOT.yaml", help="robot config; the flags above override it")
+    parser.add_argument("--overlay", metavar="DIR", help="write an annotated PNG per image into DIR")
+    return parser
+
+
+def _positive(name: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise UsageError(f"{name} must be a positive number of metres, got {value:g}")
+
+
+def _finite(name: str, value: float | None, limit: float | None = None) -> None:
+    if value is not None and not (math.isfinite(value) and (limit is None or abs(value) < limit)):
+        bound = f" within +-{limit:g}" if limit is not None else ""
+        raise UsageError(f"{name} must be a finite number{bound}, got {value:g}")
+
+
+def _load_config(path: str):
+    """The robot config, or a UsageError naming the file and key."""
+    from robotd.config import ConfigError, load_config  # only needed with --config
+
+    try:
+        return load_config(path)
+    except (ConfigError, CalibrationError) as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read config: {exc.strerror or exc}") from None
+
+
+def build_pipeline(args: argparse.Namespace) -> tuple[VisionPipeline, Prior | None]:
+    """The pipeline and prior the flags (and config) describe; UsageError when they do not fit together."""
+    for name in ("corridor_width_m", "corridor_height_m", "camera_height_m"):
+        _positive("--" + name.replace("_", "-"), getattr(args, name))
+    _finite("--camera-pitch-deg", args.camera_pitch_deg, 90.0)
+    _finite("--prior-yaw-deg", args.prior_yaw_deg, 90.0)
+    _finite("--prior-lateral-m", args.prior_lateral_m)
+    if (args.prior_yaw_deg is None) != (args.prior_lateral_m is None):
+        raise UsageError("--prior-yaw-deg and --prior-lateral-m go together")
+
+    camera, mount, corridor, pitch = None, None, None, None
+    if args.config is not None:
+        config = _load_config(args.config)
+        camera, mount, corridor = config.camera.calibration, config.camera.mount, config.corridor
+        pitch = mount.pitch_rad
+    if args.camera is not None:
+        try:
+            camera = CameraModel.from_camera_info(args.camera)
+        except CalibrationError as exc:
+            raise UsageError(str(exc)) from None
+    if camera is None:
+        raise UsageError("--camera CAMERA_INFO.yaml (or --config with a camera calibration) is required")
+
+    if corridor is not None or args.corridor_width_m is not None or args.corridor_height_m is not None:
+        width = args.corridor_width_m if args.corridor_width_m is not None else getattr(corridor, "width_m", None)
+        height = args.corridor_height_m if args.corridor_height_m is not None else getattr(corridor, "height_m", None)
+        if width is None or height is None:
+            raise UsageError("--corridor-width-m and --corridor-height-m go together")
+        corridor = Corridor(width_m=width, height_m=height)
+    if args.camera_height_m is not None:
+        mount = (replace(mount, height_m=args.camera_height_m) if mount is not None
+                 else CameraMount(height_m=args.camera_height_m))
+    if args.camera_pitch_deg is not None:
+        pitch = math.radians(args.camera_pitch_deg)
+        mount = replace(mount, pitch_rad=pitch) if mount is not None else None
+    if (corridor is None) != (mount is None):
+        raise UsageError("the lateral position needs --corridor-width-m, --corridor-height-m and "
+                         "--camera-height-m together")
+    if corridor is not None and not mount.height_m < corridor.height_m:
+        raise UsageError(f"camera height {mount.height_m:g} m is not below the corridor height "
+                         f"{corridor.height_m:g} m")
+
+    pipeline = VisionPipeline(camera, mount, corridor, expected_pitch_rad=pitch)
+    prior = None
+    if args.prior_yaw_deg is not None:
+        prior = Prior(yaw_rad=math.radians(args.prior_yaw_deg), lateral_m=args.prior_lateral_m,
+                      cov=np.diag([PRIOR_YAW_STD_RAD**2, PRIOR_LATERAL_STD_M**2]))
+    return pipeline, prior
+
+
+def read_image(path: str) -> np.ndarray | str:
+    """Decoded image (unchanged depth and channels), or a message saying why it cannot be read."""
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except (OSError, ValueError) as exc:
+        reason = getattr(exc, "strerror", None) or str(exc)
+        return f"cannot read image: {reason}"
+    if data.size == 0:
+        return "cannot read image: the file is empty"
+    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if image is None:
+        return "cannot read image: not an image format OpenCV can decode"
+    return image
+
+
+def _number(value: float | None, digits: int | None = None) -> float | None:
+    if value is None or not math.isfinite(value):
+        return None
+    return round(float(value), digits) if digits is not None else float(value)
+
+
+def to_json(image: str, measurement: VisionMeasurement) -> dict:
+    """The CLI's JSON object for one measurement (degrees for angles; null for what is unknown)."""
+    cov = None
+    if measurement.cov is not None:
+        cov = [[_number(measurement.cov[row, col]) for col in range(2)] for row in range(2)]
+    return {
+        "image": image,
+        "ok": bool(measurement.ok),
+        "vp": None if measurement.vp_px is None else [_number(c, 3) for c in measurement.vp_px],
+        "yaw_deg": _number(math.degrees(measurement.yaw_rad)),
+        "pitch_deg": _number(math.degrees(measurement.pitch_rad)),
+        "lateral_m": _number(measurement.lateral_m),
+        "cov": cov,
+        "corners": list(measurement.corners),
+        "lines": [[round(float(c), 2) for c in line] for line in measurement.lines_px],
+        "error": measurement.error,
+    }
+
+
+def _failure(image: str, reason: str) -> dict:
+    return {"image": image, "ok": False, "vp": None, "yaw_deg": None, "pitch_deg": None, "lateral_m": None,
+            "cov": None, "corners": [], "lines": [], "error": reason}
+
+
+def _overlay_path(directory: Path, image: str, used: set[str]) -> Path:
+    stem = Path(image).stem or "image"
+    name, count = stem, 1
+    while name in used:
+        count += 1
+        name = f"{stem}-{count}"
+    used.add(name)
+    return directory / f"{name}.png"
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = _parser().parse_args(argv)
+        pipeline, prior = build_pipeline(args)
+        overlay_dir = None
+        if args.overlay is not None:
+            overlay_dir = Path(args.overlay)
+            try:
+                overlay_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise UsageError(f"--overlay {args.overlay}: cannot create directory: {exc.strerror or exc}") from None
+    except UsageError as exc:
+        print(f"{PROG}: error: {exc} (see {PROG} --help)", file=sys.stderr)
+        return 2
+
+    used_names: set[str] = set()
+    for image_path in args.images:
+        image = read_image(image_path)
+        if isinstance(image, str):
+            print(json.dumps(_failure(image_path, image)), flush=True)
+            continue
+        try:
+            measurement = pipeline.measure(image, prior)
+        except Exception as exc:  # the promise is one JSON line per image, never a traceback
+            print(json.dumps(_failure(image_path, f"internal error: {type(exc).__name__}: {exc}")), flush=True)
+            continue
+        print(json.dumps(to_json(image_path, measurement)), flush=True)
+        if overlay_dir is not None:
+            target = _overlay_path(overlay_dir, image_path, used_names)
+            picture = draw_overlay(image, measurement, pipeline.camera, pipeline.mount, pipeline.corridor)
+            if not cv2.imwrite(str(target), picture):
+                print(f"{PROG}: warning: could not write overlay {target}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,327 @@
+"""One grey frame in, one :class:`VisionMeasurement` out: segments, vanishing point, yaw, lateral.
+
+Stages (each timed): edges and segments (:mod:`vision.hough`), end points undistorted
+(:meth:`vision.camera_model.CameraModel.undistort_points`), the corridor vanishing point
+(:mod:`vision.vanishing`, gated by the prior when there is one), yaw and pitch from it
+(:func:`vision.geometry.yaw_pitch_from_vanishing_point`), line classes
+(:mod:`vision.line_classes`) and the corner lines with the lateral position (:mod:`vision.corridor`).
+
+A frame is reported ``ok`` only when it passes every internal consistency check (enough segments,
+a VP, a plausible yaw, a pitch that agrees with the mount, agreeing corners, small covariance);
+anything else is ``ok=False`` with the reason in ``error``. :meth:`VisionPipeline.measure` never
+raises for a bad image.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .camera_model import CameraModel
+from .corridor import CORNER_NAMES, MatchParams, NoCornerFit, fit_corners
+from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
+from .hough import HoughParams, detect_segments
+from .line_classes import CORNER_CODES, ClassifyParams, classify_lines
+from .vanishing import NoVanishingPoint, VanishingParams, VanishingPrior, find_vanishing_point
+
+
+@dataclass(frozen=True)
+class Prior:
+    """The filter's prediction for this image, relative to the +x corridor axis.
+
+    Attributes
+    ----------
+    yaw_rad : float
+        Predicted camera yaw relative to the corridor axis.
+    lateral_m : float
+        Predicted robot y, left positive, metres.
+    cov : ndarray, shape (2, 2)
+        Covariance of [yaw_rad, lateral_m], rad^2 / m^2.
+    """
+
+    yaw_rad: float
+    lateral_m: float
+    cov: np.ndarray
+
+
+@dataclass(frozen=True)
+class VisionMeasurement:
+    """What one frame says about the robot's pose.
+
+    Attributes
+    ----------
+    t_capture_s : float
+        Exposure time of the frame, seconds.
+    ok : bool
+        True when the measurement passed every consistency check and may be fused.
+    yaw_rad, pitch_rad : float
+        Camera yaw relative to the corridor axis and its pitch (positive looks down); nan without a VP.
+    lateral_m : float or None
+        Robot (wheel-axle midpoint) y, left positive, metres; None without corridor and mount, or
+        when the corner lines gave no trustworthy estimate.
+    cov : ndarray, shape (2, 2), or None
+        Covariance of [yaw_rad, lateral_m]; the lateral variance is inf when only yaw is measured;
+        None when not ok.
+    vp_px : ndarray, shape (2,), or None
+        Corridor vanishing point, undistorted pixels of K.
+    corners : tuple of str
+        Corner lines used (names from :data:`vision.geometry.CORNERS`).
+    lines_px : ndarray, shape (N, 4)
+        Detected segments x1, y1, x2, y2, input-image pixels.
+    line_classes : ndarray, shape (N,), int8
+        Class code per segment (:mod:`vision.line_classes`).
+    error : str or None
+        Why the frame is not ok.
+    timings_s : dict of str to float
+        Stage times, seconds: "edges", "lines", "vp", "matching", "total".
+    """
+
+    t_capture_s: float
+    ok: bool
+    yaw_rad: float
+    pitch_rad: float
+    lateral_m: float | None
+    cov: np.ndarray | None
+    vp_px: np.ndarray | None
+    corners: tuple[str, ...]
+    lines_px: np.ndarray
+    line_classes: np.ndarray
+    error: str | None
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class AcceptanceLimits:
+    """Internal consistency a frame must show to be reported ``ok``.
+
+    Attributes
+    ----------
+    min_intensity_std : float
+        Below this grey-level standard deviation an image is blank.
+    min_segments : int
+        Fewer segments than this is a featureless image.
+    max_abs_yaw_rad : float
+        A VP implying a larger yaw is not the corridor's (the corridor VP is the scene direction
+        nearest the optical axis).
+    pitch_tolerance_rad : float
+        Largest difference between the VP's pitch and the mount's pitch.
+    max_yaw_std_rad, max_lateral_std_m : float
+        Largest standard deviations of an accepted measurement; with errors beyond 3 deg or 15 cm
+        needing to be rejected, these keep such errors far outside the reported uncertainty.
+    prior_pitch_std_rad : float
+        Pitch uncertainty used to predict the VP from a prior (mount flex, bumps).
+    unknown_pitch_std_rad : float
+        Pitch uncertainty used for that prediction when the mount's pitch is not known.
+    """
+
+    min_intensity_std: float = 2.0
+    min_segments: int = 4
+    max_abs_yaw_rad: float = math.radians(60.0)
+    pitch_tolerance_rad: float = math.radians(3.0)
+    max_yaw_std_rad: float = math.radians(0.5)
+    max_lateral_std_m: float = 0.04
+    prior_pitch_std_rad: float = math.radians(2.0)
+    unknown_pitch_std_rad: float = math.radians(15.0)
+
+
+def to_grey(image: np.ndarray) -> np.ndarray | str:
+    """A 2-D uint8 grey view of ``image`` (colour converted), or a message saying why it cannot be."""
+    if not isinstance(image, np.ndarray):
+        return f"image is a {type(image).__name__}, not a numpy array"
+    if image.dtype != np.uint8:
+        return f"image has dtype {image.dtype}; expected 8-bit (uint8) pixels"
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 2:
+        return np.ascontiguousarray(image)
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        return cv2.cvtColor(np.ascontiguousarray(image), code)
+    return f"image has shape {image.shape}; expected height x width (grey) or height x width x 3/4 (colour)"
+
+
+def _vp_cov_from_yaw_pitch(camera: CameraModel, yaw_rad: float, pitch_rad: float, var_yaw: float,
+                           var_pitch: float) -> np.ndarray:
+    """Covariance of the VP predicted by :func:`vision.geometry.vanishing_point`, pixels^2."""
+    cos_yaw, cos_pitch = math.cos(yaw_rad), math.cos(pitch_rad)
+    jacobian = np.array([
+        [camera.fx / (cos_yaw**2 * cos_pitch), camera.fx * math.tan(yaw_rad) * math.tan(pitch_rad) / cos_pitch],
+        [0.0, -camera.fy / cos_pitch**2],
+    ])
+    return jacobian @ np.diag([var_yaw, var_pitch]) @ jacobian.T
+
+
+def _yaw_var_from_vp(camera: CameraModel, vp_px: np.ndarray, vp_cov_px2: np.ndarray) -> float:
+    """Variance of the yaw computed from a VP with covariance ``vp_cov_px2``, rad^2."""
+    step_px = 0.5
+    gradient = np.empty(2)
+    for axis in range(2):
+        delta = np.zeros(2)
+        delta[axis] = step_px
+        plus = yaw_pitch_from_vanishing_point(camera, *(vp_px + delta))[0]
+        minus = yaw_pitch_from_vanishing_point(camera, *(vp_px - delta))[0]
+        gradient[axis] = (plus - minus) / (2 * step_px)
+    return float(gradient @ vp_cov_px2 @ gradient)
+
+
+def segment_weights(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray,
+                    noise_floor_px: float) -> np.ndarray:
+    """Relative inverse angular variance of each segment, N L^2 / sigma^2, scaled to max 1, shape (N,)."""
+    length = np.hypot(lines_px[:, 2] - lines_px[:, 0], lines_px[:, 3] - lines_px[:, 1])
+    weights = support * length**2 / np.maximum(residual_px, noise_floor_px) ** 2
+    top = float(np.max(weights)) if len(weights) else 0.0
+    return weights / top if top > 0 else weights
+
+
+class VisionPipeline:
+    """Frame -> :class:`VisionMeasurement` for one calibrated camera.
+
+    Parameters
+    ----------
+    camera : CameraModel
+        Calibration; input images must have its size.
+    mount : CameraMount or None
+        Camera placement on the robot; needed (with ``corridor``) for the lateral position.
+    corridor : Corridor or None
+        Corridor cross-section; needed (with ``mount``) for the lateral position.
+    hough, vanishing, classify, match, limits
+        Parameters of each stage.
+    expected_pitch_rad : float or None
+        The camera's calibrated pitch (usually ``mount.pitch_rad``): the VP's pitch must agree with
+        it, and it predicts the VP from a prior. None when unknown: the VP alone gives the pitch.
+    """
+
+    def __init__(self, camera: CameraModel, mount: CameraMount | None, corridor: Corridor | None,
+                 hough: HoughParams = HoughParams(), vanishing: VanishingParams = VanishingParams(),
+                 classify: ClassifyParams = ClassifyParams(), match: MatchParams = MatchParams(),
+                 limits: AcceptanceLimits = AcceptanceLimits(), expected_pitch_rad: float | None = None) -> None:
+        self.camera = camera
+        self.mount = mount
+        self.corridor = corridor
+        self.hough = hough
+        self.vanishing = vanishing
+        self.classify = classify
+        self.match = match
+        self.limits = limits
+        self.expected_pitch_rad = expected_pitch_rad
+
+    def measure(self, gray: np.ndarray, prior: Prior | None = None,
+                t_capture_s: float = float("nan")) -> VisionMeasurement:
+        """Measure yaw, pitch and (with corridor and mount) lateral position in one image.
+
+        Parameters
+        ----------
+        gray : ndarray, shape (height_px, width_px) uint8, or a colour (..., 3/4) uint8 image
+        prior : Prior, optional
+            The filter's prediction; gates the VP search and chooses between corner hypotheses.
+        t_capture_s : float
+            Exposure time, copied into the result.
+
+        Returns
+        -------
+        VisionMeasurement
+            Never raises for a bad image: the problem is in ``error`` with ``ok=False``.
+        """
+        start = time.perf_counter()
+        timings = {"edges": 0.0, "lines": 0.0, "vp": 0.0, "matching": 0.0, "total": 0.0}
+        empty_lines = np.zeros((0, 4))
+        empty_classes = np.zeros(0, dtype=np.int8)
+
+        def failure(reason: str, lines=empty_lines, classes=empty_classes, yaw=math.nan, pitch=math.nan,
+                    vp=None) -> VisionMeasurement:
+            timings["total"] = time.perf_counter() - start
+            return VisionMeasurement(t_capture_s, False, yaw, pitch, None, None, vp, (), lines, classes,
+                                     reason, timings)
+
+        grey = to_grey(gray)
+        if isinstance(grey, str):
+            return failure(grey)
+        height, width = grey.shape
+        if (width, height) != (self.camera.width_px, self.camera.height_px):
+            return failure(f"image is {width}x{height} but the calibration {self.camera.name} is "
+                           f"{self.camera.width_px}x{self.camera.height_px}")
+        intensity_std = float(np.std(grey))
+        if intensity_std < self.limits.min_intensity_std:
+            return failure(f"blank image: grey levels vary by only {intensity_std:.2f} (std)")
+
+        segments = detect_segments(grey, self.hough)
+        timings["edges"], timings["lines"] = segments.edges_s, segments.lines_s
+        lines_px = np.asarray(segments.endpoints_px, dtype=np.float64).reshape(-1, 4)
+        classes = np.zeros(len(lines_px), dtype=np.int8)
+        if len(lines_px) < self.limits.min_segments:
+            return failure(f"featureless image: {len(lines_px)} line segment(s) found, "
+                           f"need {self.limits.min_segments}", lines_px, classes)
+        support = np.asarray(segments.support, dtype=np.float64)
+        residual = np.asarray(segments.residual_px, dtype=np.float64)
+        ideal = self.camera.undistort_points(lines_px.reshape(-1, 2)).reshape(-1, 4)
+
+        stage = time.perf_counter()
+        vp_prior = self._vanishing_prior(prior)
+        weights = segment_weights(ideal, support, residual, self.match.pixel_noise_floor_px)
+        found = find_vanishing_point(ideal, weights, self.camera, vp_prior, self.vanishing)
+        timings["vp"] = time.perf_counter() - stage
+        if isinstance(found, NoVanishingPoint):
+            return failure(f"no vanishing point: {found.reason}", lines_px, classes)
+        vp = np.asarray(found.point_px, dtype=np.float64)
+        vp_cov = np.asarray(found.cov_px2, dtype=np.float64)
+        yaw, pitch = yaw_pitch_from_vanishing_point(self.camera, float(vp[0]), float(vp[1]))
+
+        stage = time.perf_counter()
+        classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
+        result = self._check_orientation(yaw, pitch, vp_cov, vp)
+        lateral, corners, cov = None, (), None
+        if result is None and self.mount is not None and self.corridor is not None:
+            prior_lateral = None if prior is None else (prior.lateral_m, math.sqrt(max(prior.cov[1, 1], 0.0)))
+            fit = fit_corners(ideal, support, residual, classes, vp, vp_cov, self.camera, self.mount,
+                              self.corridor, prior_lateral, self.match)
+            if isinstance(fit, NoCornerFit):
+                result = f"no lateral estimate: {fit.reason}"
+            else:
+                matched = fit.line_corner >= 0
+                classes[matched] = [CORNER_CODES[CORNER_NAMES[k]] for k in fit.line_corner[matched]]
+                lateral, corners, cov = fit.lateral_m, fit.corners, fit.cov
+                result = self._check_covariance(cov)
+        elif result is None:
+            cov = np.diag([_yaw_var_from_vp(self.camera, vp, vp_cov), math.inf])
+            result = self._check_covariance(cov)
+        timings["matching"] = time.perf_counter() - stage
+        if result is not None:
+            return failure(result, lines_px, classes, yaw, pitch, vp)
+        timings["total"] = time.perf_counter() - start
+        return VisionMeasurement(t_capture_s, True, yaw, pitch, lateral, cov, vp, corners, lines_px, classes,
+                                 None, timings)
+
+    def _vanishing_prior(self, prior: Prior | None) -> VanishingPrior | None:
+        if prior is None:
+            return None
+        if self.expected_pitch_rad is not None:
+            pitch, pitch_std = self.expected_pitch_rad, self.limits.prior_pitch_std_rad
+        else:
+            pitch, pitch_std = 0.0, self.limits.unknown_pitch_std_rad
+        point = vanishing_point(self.camera, prior.yaw_rad, pitch)
+        cov = _vp_cov_from_yaw_pitch(self.camera, prior.yaw_rad, pitch, max(prior.cov[0, 0], 0.0), pitch_std**2)
+        return VanishingPrior(point_px=point, cov_px2=cov)
+
+    def _check_orientation(self, yaw: float, pitch: float, vp_cov: np.ndarray, vp: np.ndarray) -> str | None:
+        if not np.all(np.isfinite(vp_cov)):
+            return "vanishing point has no finite covariance"
+        if abs(yaw) > self.limits.max_abs_yaw_rad:
+            return (f"vanishing point ({vp[0]:.1f}, {vp[1]:.1f}) implies a yaw of {math.degrees(yaw):.1f} deg, "
+                    f"beyond +-{math.degrees(self.limits.max_abs_yaw_rad):.0f} deg")
+        expected = self.expected_pitch_rad
+        if expected is not None and abs(pitch - expected) > self.limits.pitch_tolerance_rad:
+            return (f"vanishing point implies a camera pitch of {math.degrees(pitch):.2f} deg, but the "
+                    f"calibrated pitch is {math.degrees(expected):.2f} deg")
+        return None
+
+    def _check_covariance(self, cov: np.ndarray) -> str | None:
+        yaw_std = math.sqrt(max(cov[0, 0], 0.0))
+        if not math.isfinite(yaw_std) or yaw_std > self.limits.max_yaw_std_rad:
+            return f"yaw too uncertain: std {math.degrees(yaw_std):.2f} deg"
+        if math.isfinite(cov[1, 1]) and math.sqrt(max(cov[1, 1], 0.0)) > self.limits.max_lateral_std_m:
+            return f"lateral position too uncertain: std {math.sqrt(cov[1, 1]) * 100:.1f} cm"
+        return None
