@@ -1,0 +1,547 @@
+"""The MCU link: owns the serial port, its threads, the handshake, reconnects and commands.
+
+Two threads, so nothing slow can stall the serial path:
+
+* the reader opens the port with ``serial.serial_for_url`` (a device path, a pty, ``socket://``),
+  shakes hands, decodes frames, maps MCU timestamps to the host clock and delivers
+  :class:`~drivers.samples.EncoderSample` objects; on an unplug (``SerialException``) or a refused
+  handshake it closes the port and retries with capped exponential backoff;
+* the ticker sends the rate-limited velocity command at a steady rate, heartbeats and emergency
+  stops, and marks odometry stale when samples stop.
+
+Everything that happens is reported through ``on_event`` as a :class:`LinkEvent`: state changes
+(connecting / handshaking / up / stale / down with the reason), MCU resets (tick counters and
+timestamps restart: re-baseline odometry), clock jumps, MCU status flags, protocol errors.
+Callbacks run on the link's threads and must return quickly; hand work to a queue
+(:func:`asyncio_sink` bridges to an asyncio loop).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import serial
+
+from drivers.mcu import protocol
+from drivers.mcu.clock import ClockMapper
+from drivers.mcu.protocol import (FLAG_ESTOP, EmergencyStop, EncoderReport, Heartbeat, HostHello, McuHello,
+                                  Status, VelocityCommand)
+from drivers.samples import EncoderSample
+
+log = logging.getLogger(__name__)
+
+
+class LinkState(str, enum.Enum):
+    """Where the link is in its life cycle."""
+
+    CONNECTING = "connecting"     # opening the port
+    HANDSHAKING = "handshaking"   # port open, waiting for McuHello
+    UP = "up"                     # samples flowing
+    STALE = "stale"               # handshake done, but no sample for stale_after_periods
+    DOWN = "down"                 # no usable port; ``reason`` says why; retrying
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    """Something the link wants its owner to know.
+
+    Attributes
+    ----------
+    t_s : float
+        Host monotonic time of the event, seconds.
+    kind : str
+        "state" (``state`` changed), "mcu_reset" (re-baseline odometry: ticks restarted),
+        "clock_jump" (MCU timestamps jumped; ticks continuous), "mcu_status" (fault flags changed),
+        "protocol_error" (unknown message type or wrong body size: version skew).
+    state : LinkState
+        The link state after the event.
+    message : str
+        Human-readable detail; for DOWN, the reason (names the device and the config key).
+    flags : int
+        The latest MCU Status flags (``protocol.FLAG_*``).
+    """
+
+    t_s: float
+    kind: str
+    state: LinkState
+    message: str
+    flags: int = 0
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Link settings; every limit has its unit in its name.
+
+    Attributes
+    ----------
+    baudrate : int
+        Serial speed (ignored by ptys and sockets).
+    cmd_timeout_s : float
+        Sent to the MCU in HostHello: it stops the motors when commands stop for this long.
+    command_period_s : float
+        Velocity commands are sent this often while the link is up (well inside cmd_timeout_s).
+    heartbeat_period_s : float
+        Heartbeats (answered by Status) are sent this often.
+    stale_after_periods : float
+        Odometry is stale after this many MCU sample periods without a sample (target: < 3).
+    max_wheel_speed_mps, max_wheel_accel_mps2 : float
+        Commands are clipped to the speed and ramped at the acceleration limit.
+    handshake_timeout_s : float
+        Give up on a port whose MCU does not answer HostHello within this time.
+    hello_retry_s : float
+        Resend HostHello this often while handshaking (the MCU may still be booting).
+    backoff_initial_s, backoff_max_s : float
+        Reconnect delays double from initial to max; max bounds how long a reappeared device
+        waits (target: link back within 1 s).
+    read_timeout_s : float
+        Longest a blocking read waits, so the reader notices close() and handshake timeouts.
+    config_key : str
+        The config key naming the device, quoted in error messages.
+    """
+
+    baudrate: int = 115200
+    cmd_timeout_s: float = 0.25
+    command_period_s: float = 0.02
+    heartbeat_period_s: float = 0.1
+    stale_after_periods: float = 2.5
+    max_wheel_speed_mps: float = 1.0
+    max_wheel_accel_mps2: float = 2.0
+    handshake_timeout_s: float = 1.0
+    hello_retry_s: float = 0.1
+    backoff_initial_s: float = 0.05
+    backoff_max_s: float = 0.5
+    read_timeout_s: float = 0.05
+    config_key: str = "mcu.url"
+
+    def __post_init__(self) -> None:
+        for name in ("cmd_timeout_s", "command_period_s", "heartbeat_period_s", "stale_after_periods",
+                     "max_wheel_speed_mps", "max_wheel_accel_mps2", "handshake_timeout_s",
+                     "hello_retry_s", "backoff_initial_s", "backoff_max_s", "read_timeout_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"LinkConfig.{name} must be a finite number > 0, got {value!r}")
+        if not 0.01 <= self.cmd_timeout_s <= 10.0:
+            raise ValueError(f"LinkConfig.cmd_timeout_s must be within [0.01, 10] s, got {self.cmd_timeout_s!r}")
+        if self.command_period_s >= self.cmd_timeout_s:
+            raise ValueError(f"LinkConfig.command_period_s ({self.command_period_s}) must be shorter than "
+                             f"cmd_timeout_s ({self.cmd_timeout_s}), or the MCU stops the motors between commands")
+
+
+class _HandshakeRefused(Exception):
+    """The MCU answered, but we cannot talk to it (the message says why)."""
+
+
+def asyncio_sink(loop: asyncio.AbstractEventLoop, queue: asyncio.Queue) -> Callable[[object], None]:
+    """A callback for ``on_sample``/``on_event`` that hands each item to ``queue`` on ``loop``.
+
+    Items are dropped (never blocking the link) when the queue is bounded and full.
+    """
+    def put(item: object) -> None:
+        def deliver() -> None:
+            if not queue.full():
+                queue.put_nowait(item)
+        loop.call_soon_threadsafe(deliver)
+    return put
+
+
+class McuLink:
+    """The host side of the MCU protocol over a serial port; see the module docstring.
+
+    Parameters
+    ----------
+    url : str
+        Anything ``serial.serial_for_url`` opens: ``/dev/ttyACM0``, a pty path, ``socket://h:p``.
+    config : LinkConfig
+        Rates, limits, timeouts.
+    on_sample : callable, optional
+        Called with each :class:`~drivers.samples.EncoderSample` (t_s on the host monotonic clock).
+    on_event : callable, optional
+        Called with each :class:`LinkEvent`.
+    clock : callable
+        Host monotonic clock, seconds.
+    """
+
+    def __init__(self, url: str, config: LinkConfig = LinkConfig(), *,
+                 on_sample: Callable[[EncoderSample], None] | None = None,
+                 on_event: Callable[[LinkEvent], None] | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.url = url
+        self.config = config
+        self._on_sample = on_sample
+        self._on_event = on_event
+        self._clock = clock
+        self._lock = threading.RLock()         # state, targets, counters
+        self._write_lock = threading.Lock()
+        self._closing = threading.Event()
+        self._wake_ticker = threading.Event()
+        self._port: serial.SerialBase | None = None
+        self._state = LinkState.DOWN
+        self._reason = "not started"
+        self._flags = 0
+        self._mcu_hello: McuHello | None = None
+        self._decoder = protocol.Decoder()
+        self._decoder_seen = dict.fromkeys(self._decoder.errors, 0)   # decoder counts already added
+        self._clock_mapper = ClockMapper()
+        self._last_seq: int | None = None
+        self._last_sample_rx_s = 0.0
+        self._sample_period_s = 0.005
+        self._target_mps = (0.0, 0.0)
+        self._output_mps = (0.0, 0.0)
+        self._last_command_s: float | None = None
+        self._command_seq = 0
+        self._heartbeat_seq = 0
+        self._estop = False
+        self._hello_pending = False
+        self._last_protocol_event_s: dict[str, float] = {}
+        self.counters: dict[str, int] = {"samples": 0, "samples_lost": 0, "reconnects": 0, "mcu_resets": 0,
+                                         "clock_jumps": 0, "commands_sent": 0, "heartbeats_sent": 0,
+                                         "crc": 0, "framing": 0, "oversize": 0, "unknown_type": 0, "length": 0}
+        self._threads: list[threading.Thread] = []
+
+    # ---- public API ------------------------------------------------------------------------
+
+    def start(self) -> "McuLink":
+        """Start the reader and ticker threads (connecting happens on the reader)."""
+        if not self._threads:
+            self._threads = [threading.Thread(target=self._reader, name="mcu-link-reader", daemon=True),
+                             threading.Thread(target=self._ticker, name="mcu-link-ticker", daemon=True)]
+            for thread in self._threads:
+                thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the threads and close the port. The MCU stops the motors by its command timeout."""
+        self._closing.set()
+        self._wake_ticker.set()
+        for thread in self._threads:
+            thread.join(timeout=5.0)
+        self._threads = []
+        self._close_port()
+
+    def __enter__(self) -> "McuLink":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def state(self) -> LinkState:
+        """The current link state."""
+        return self._state
+
+    @property
+    def reason(self) -> str:
+        """Why the link is DOWN or STALE (empty otherwise)."""
+        return self._reason
+
+    @property
+    def mcu_flags(self) -> int:
+        """The latest Status flags from the MCU."""
+        return self._flags
+
+    @property
+    def mcu_hello(self) -> McuHello | None:
+        """The MCU's answer to the latest handshake (firmware and protocol version)."""
+        return self._mcu_hello
+
+    def set_velocity(self, left_mps: float, right_mps: float) -> None:
+        """Set the wheel speeds to reach; the ticker ramps toward them at the acceleration limit.
+
+        Raises
+        ------
+        ValueError
+            On a non-finite speed (nothing is changed).
+        """
+        if not (math.isfinite(left_mps) and math.isfinite(right_mps)):
+            raise ValueError(f"wheel speeds must be finite, got left {left_mps!r}, right {right_mps!r} m/s")
+        limit = self.config.max_wheel_speed_mps
+        with self._lock:
+            if not self._estop:
+                self._target_mps = (min(max(left_mps, -limit), limit), min(max(right_mps, -limit), limit))
+
+    def emergency_stop(self, engaged: bool = True) -> None:
+        """Engage (latched on the MCU) or release the emergency stop; release leaves speeds at zero."""
+        with self._lock:
+            self._estop = engaged
+            self._target_mps = self._output_mps = (0.0, 0.0)
+        self._send(EmergencyStop(1 if engaged else 0))
+
+    # ---- reader thread ---------------------------------------------------------------------
+
+    def _reader(self) -> None:
+        backoff_s = self.config.backoff_initial_s
+        reported_reason = None
+        while not self._closing.is_set():
+            self._set_state(LinkState.CONNECTING, "")
+            try:
+                self._open()
+                self._handshake()
+                backoff_s = self.config.backoff_initial_s
+                reported_reason = None
+                self._stream()
+            except _HandshakeRefused as exc:
+                reason = str(exc)
+                backoff_s = self.config.backoff_max_s     # waiting will not change the firmware
+            except (serial.SerialException, OSError) as exc:
+                reason = self._describe_port_error(exc)
+            self._close_port()
+            if self._closing.is_set():
+                break
+            self._set_state(LinkState.DOWN, reason)
+            # Quiet logs: warn once per distinct reason, then debug while it persists.
+            (log.warning if reason != reported_reason else log.debug)("%s; retrying in %.2f s", reason, backoff_s)
+            reported_reason = reason
+            with self._lock:
+                self.counters["reconnects"] += 1
+            self._closing.wait(backoff_s)
+            backoff_s = min(backoff_s * 2.0, self.config.backoff_max_s)
+
+    def _describe_port_error(self, exc: Exception) -> str:
+        if self._port is None:
+            return f"cannot open MCU device {self.url!r} (config key {self.config.config_key}): {exc}"
+        return f"lost MCU device {self.url!r} (config key {self.config.config_key}): {exc}"
+
+    def _open(self) -> None:
+        port = serial.serial_for_url(self.url, baudrate=self.config.baudrate,
+                                     timeout=self.config.read_timeout_s, write_timeout=0.5)
+        with self._lock:
+            self._port = port
+            self._decoder = protocol.Decoder()
+            self._clock_mapper = ClockMapper()
+            self._last_seq = None
+            self._flags = 0
+            self._mcu_hello = None
+            self._decoder_seen = dict.fromkeys(self._decoder.errors, 0)
+
+    def _close_port(self) -> None:
+        with self._lock:
+            port, self._port = self._port, None
+            self._output_mps = (0.0, 0.0)
+            self._last_command_s = None
+        if port is not None:
+            try:
+                port.close()
+            except (serial.SerialException, OSError):
+                pass
+
+    def _read(self) -> tuple[list, float]:
+        port = self._port
+        data = port.read(port.in_waiting or 1)
+        received_s = self._clock()
+        messages = self._decoder.feed(data) if data else []
+        self._count_decoder_errors(received_s)
+        return messages, received_s
+
+    def _handshake(self) -> None:
+        self._set_state(LinkState.HANDSHAKING, "")
+        started_s = self._clock()
+        next_hello_s = started_s
+        while not self._closing.is_set():
+            now_s = self._clock()
+            if now_s - started_s > self.config.handshake_timeout_s:
+                raise _HandshakeRefused(
+                    f"MCU device {self.url!r} (config key {self.config.config_key}) did not answer the "
+                    f"handshake within {self.config.handshake_timeout_s:.1f} s (is it an MCU running this firmware?)")
+            if now_s >= next_hello_s:
+                # The leading delimiter ends any partial frame the MCU may hold from before.
+                self._send(HostHello(protocol.PROTOCOL_MAJOR, protocol.PROTOCOL_MINOR,
+                                     round(self.config.cmd_timeout_s * 1000)), delimiter=True)
+                next_hello_s = now_s + self.config.hello_retry_s
+            messages, received_s = self._read()
+            for message in messages:
+                if isinstance(message, McuHello):
+                    self._accept_hello(message, received_s)
+                    return
+                if isinstance(message, Status):
+                    self._flags = message.flags
+
+    def _accept_hello(self, hello: McuHello, received_s: float) -> None:
+        if hello.protocol_major != protocol.PROTOCOL_MAJOR:
+            raise _HandshakeRefused(
+                f"MCU on {self.url!r} speaks protocol {hello.protocol_major}.{hello.protocol_minor} "
+                f"(firmware {hello.firmware_major}.{hello.firmware_minor}.{hello.firmware_patch}); this host "
+                f"speaks {protocol.PROTOCOL_MAJOR}.{protocol.PROTOCOL_MINOR}: update the firmware or robotd")
+        with self._lock:
+            self._mcu_hello = hello
+            self._hello_pending = False
+            self._sample_period_s = max(hello.sample_period_us, 1) * 1e-6
+            self._last_sample_rx_s = received_s
+        self._set_state(LinkState.UP, "", f"MCU firmware {hello.firmware_major}.{hello.firmware_minor}."
+                        f"{hello.firmware_patch}, protocol {hello.protocol_major}.{hello.protocol_minor}, "
+                        f"sample period {hello.sample_period_us} us, command timeout {hello.cmd_timeout_ms} ms")
+        self._wake_ticker.set()
+
+    def _stream(self) -> None:
+        while not self._closing.is_set():
+            messages, received_s = self._read()
+            for message in messages:
+                if isinstance(message, EncoderReport):
+                    self._on_report(message, received_s)
+                elif isinstance(message, Status):
+                    self._on_status(message, received_s)
+                elif isinstance(message, McuHello):
+                    self._on_hello_while_up(message, received_s)
+
+    def _on_report(self, report: EncoderReport, received_s: float) -> None:
+        mapped = self._clock_mapper.update(report.mcu_time_us, received_s)
+        expected_seq = None if self._last_seq is None else (self._last_seq + 1) & 0xFFFF
+        if mapped.reset:
+            if report.seq != expected_seq:
+                self._mcu_reset(received_s, f"MCU timestamps and sequence restarted (seq {self._last_seq} -> "
+                                            f"{report.seq}): MCU reset, re-baseline odometry")
+                # The boot Hello was lost, so the command timeout must be configured again.
+                self._send(HostHello(protocol.PROTOCOL_MAJOR, protocol.PROTOCOL_MINOR,
+                                     round(self.config.cmd_timeout_s * 1000)), delimiter=True)
+            else:
+                with self._lock:
+                    self.counters["clock_jumps"] += 1
+                self._emit("clock_jump", received_s, f"MCU clock jumped at seq {report.seq}; clock mapping restarted")
+        elif expected_seq is not None and report.seq != expected_seq:
+            with self._lock:
+                self.counters["samples_lost"] += (report.seq - expected_seq) & 0xFFFF
+        self._last_seq = report.seq
+        with self._lock:
+            self.counters["samples"] += 1
+            self._last_sample_rx_s = received_s
+        if self._state is LinkState.STALE:
+            self._set_state(LinkState.UP, "", "encoder samples resumed")
+        if self._on_sample is not None:
+            self._call(self._on_sample, EncoderSample(mapped.host_s, report.left_ticks, report.right_ticks,
+                                                      report.seq, report.mcu_time_us))
+
+    def _on_status(self, status: Status, received_s: float) -> None:
+        if status.flags != self._flags:
+            self._flags = status.flags
+            names = ", ".join(protocol.flag_names(status.flags)) or "none"
+            self._emit("mcu_status", received_s, f"MCU status flags: {names}")
+
+    def _on_hello_while_up(self, hello: McuHello, received_s: float) -> None:
+        with self._lock:
+            answered = self._hello_pending
+            self._hello_pending = False
+            self._mcu_hello = hello
+        if answered:
+            return
+        # An unprompted Hello is the firmware booting.
+        self._mcu_reset(received_s, "MCU announced a reboot: tick counters and timestamps restart, "
+                                    "re-baseline odometry")
+        self._send(HostHello(protocol.PROTOCOL_MAJOR, protocol.PROTOCOL_MINOR,
+                             round(self.config.cmd_timeout_s * 1000)), delimiter=True)
+
+    def _mcu_reset(self, t_s: float, message: str) -> None:
+        with self._lock:
+            self.counters["mcu_resets"] += 1
+            self._clock_mapper = ClockMapper()
+            self._last_seq = None
+            self._hello_pending = True
+            self._output_mps = (0.0, 0.0)       # the rebooted MCU is at rest: ramp from zero
+        self._emit("mcu_reset", t_s, message)
+
+    def _count_decoder_errors(self, t_s: float) -> None:
+        for kind, count in self._decoder.errors.items():
+            new_errors = count - self._decoder_seen[kind]
+            if not new_errors:
+                continue
+            self._decoder_seen[kind] = count
+            with self._lock:
+                self.counters[kind] += new_errors
+            if kind in ("unknown_type", "length"):
+                # Version skew, not line noise: say so, at most once a second per kind.
+                last_s = self._last_protocol_event_s.get(kind, -math.inf)
+                if t_s - last_s >= 1.0:
+                    self._last_protocol_event_s[kind] = t_s
+                    self._emit("protocol_error", t_s, f"MCU sent a frame this host cannot use ({self._decoder.last_errors[kind]}); "
+                                                      f"ignored and counted: is the firmware newer than robotd?")
+
+    # ---- ticker thread ---------------------------------------------------------------------
+
+    def _ticker(self) -> None:
+        next_command_s = self._clock()
+        next_heartbeat_s = next_command_s
+        while not self._closing.is_set():
+            now_s = self._clock()
+            with self._lock:
+                state = self._state
+                stale_at_s = self._last_sample_rx_s + self.config.stale_after_periods * self._sample_period_s
+            if state is LinkState.UP and now_s >= stale_at_s:
+                self._set_state(LinkState.STALE, f"no encoder sample for {now_s - self._last_sample_rx_s:.3f} s")
+            if state in (LinkState.UP, LinkState.STALE):
+                if now_s >= next_command_s:
+                    self._send_command(now_s)
+                    next_command_s = max(next_command_s + self.config.command_period_s, now_s)
+                if now_s >= next_heartbeat_s:
+                    self._heartbeat_seq = (self._heartbeat_seq + 1) & 0xFFFF
+                    if self._send(Heartbeat(self._heartbeat_seq)):
+                        with self._lock:
+                            self.counters["heartbeats_sent"] += 1
+                    next_heartbeat_s = now_s + self.config.heartbeat_period_s
+                wake_s = min(next_command_s, next_heartbeat_s)
+                if state is LinkState.UP:
+                    wake_s = min(wake_s, stale_at_s)
+            else:
+                wake_s = now_s + self.config.command_period_s
+            self._wake_ticker.wait(max(0.0, wake_s - self._clock()))
+            self._wake_ticker.clear()
+
+    def _send_command(self, now_s: float) -> None:
+        messages: list[protocol.Message] = []
+        with self._lock:
+            if self._estop:
+                if not self._flags & FLAG_ESTOP:      # resend until the MCU reports it latched
+                    messages.append(EmergencyStop(1))
+            else:
+                if self._flags & FLAG_ESTOP:          # released here, still latched on the MCU
+                    messages.append(EmergencyStop(0))
+                dt_s = self.config.command_period_s if self._last_command_s is None else now_s - self._last_command_s
+                step_mps = self.config.max_wheel_accel_mps2 * dt_s
+                self._output_mps = tuple(out + min(max(target - out, -step_mps), step_mps)
+                                         for out, target in zip(self._output_mps, self._target_mps))
+                self._command_seq = (self._command_seq + 1) & 0xFFFF
+                messages.append(VelocityCommand(self._command_seq, *self._output_mps))
+            self._last_command_s = now_s
+        for message in messages:
+            if self._send(message) and isinstance(message, VelocityCommand):
+                with self._lock:
+                    self.counters["commands_sent"] += 1
+
+    # ---- shared helpers --------------------------------------------------------------------
+
+    def _send(self, message: protocol.Message, delimiter: bool = False) -> bool:
+        """Write one message; False when there is no port or the write failed (the reader reconnects)."""
+        data = protocol.encode(message)
+        port = self._port
+        if port is None:
+            return False
+        try:
+            with self._write_lock:
+                port.write(b"\x00" + data if delimiter else data)
+        except (serial.SerialException, OSError) as exc:
+            log.debug("write to %s failed: %s", self.url, exc)
+            return False
+        return True
+
+    def _set_state(self, state: LinkState, reason: str, message: str = "") -> None:
+        with self._lock:
+            if state is self._state and reason == self._reason:
+                return
+            self._state, self._reason = state, reason
+        self._emit("state", self._clock(), message or reason or state.value)
+
+    def _emit(self, kind: str, t_s: float, message: str) -> None:
+        if kind != "state":
+            log.info("%s: %s", kind, message)
+        if self._on_event is not None:
+            self._call(self._on_event, LinkEvent(t_s, kind, self._state, message, self._flags))
+
+    def _call(self, callback: Callable, item: object) -> None:
+        try:
+            callback(item)
+        except Exception:       # a consumer's bug must not kill the serial path
+            log.exception("link callback %r failed on %r", callback, item)

@@ -1,0 +1,403 @@
+"""Simulated MCU firmware: the other half of ``docs/mcu-protocol.md``, over a real pseudo-terminal.
+
+The firmware owns a :class:`~drivers.sim.plant.DiffDrivePlant`, keeps its own microsecond clock
+(with a drift in ppm, an offset, and jumps on demand), streams encoder samples from boot, applies
+velocity commands, stops the motors on its own when commands stop for the command timeout, and
+answers the handshake, heartbeats and emergency stops.
+
+Device path: the pty's slave name (``/dev/pts/N``) changes each time the simulated cable is
+replugged, so the simulator publishes a stable symlink (:attr:`SimulatedMcu.path`) and re-points
+it on replug, as udev does for ``/dev/robot-mcu``. The link is configured with the symlink and
+simply reopens it.
+
+It runs either on its own thread in real time (:meth:`start`) or stepped by the caller
+(:meth:`step`) for deterministic tests. Fault injection: :meth:`send_garbage`,
+:meth:`send_bad_crc`, :meth:`send_oversize`, :meth:`send_truncated`, :meth:`send_unknown_type`,
+:meth:`unplug` / :meth:`replug`, :meth:`reset`, :meth:`jump_clock`, and a wrong protocol version
+through :class:`SimMcuConfig`.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import shutil
+import tempfile
+import threading
+import time
+import tty
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drivers.mcu import protocol
+from drivers.mcu.protocol import (FLAG_ESTOP, FLAG_MOTOR_TIMEOUT, FLAG_RESET_BROWNOUT, FLAG_RESET_POWER_ON,
+                                  FLAG_RESET_WATCHDOG, FLAG_RX_ERRORS, EmergencyStop, EncoderReport,
+                                  Heartbeat, HostHello, McuHello, Status, VelocityCommand)
+from drivers.samples import TICK_MODULUS
+from drivers.sim.plant import DiffDrivePlant
+
+RESET_CAUSES = {"power_on": FLAG_RESET_POWER_ON, "brownout": FLAG_RESET_BROWNOUT,
+                "watchdog": FLAG_RESET_WATCHDOG}
+# The firmware's accepted command-timeout range (HostHello.cmd_timeout_ms is clamped into it).
+MIN_CMD_TIMEOUT_MS = 10
+MAX_CMD_TIMEOUT_MS = 10_000
+
+
+@dataclass(frozen=True)
+class SimMcuConfig:
+    """Firmware settings of the simulated MCU.
+
+    Attributes
+    ----------
+    sample_rate_hz : float
+        Encoder sample rate.
+    clock_drift_ppm : float
+        How fast the MCU crystal runs relative to the host clock, parts per million.
+    clock_start_us : int
+        MCU clock reading at power-on, microseconds (u32; start near 2**32 to exercise the wrap).
+    default_cmd_timeout_s : float
+        Command timeout in force until a HostHello sets one, seconds.
+    firmware_version : tuple of int
+        (major, minor, patch) reported in McuHello.
+    protocol_major, protocol_minor : int
+        Protocol version reported in McuHello (set a wrong major to test the host's refusal).
+    """
+
+    sample_rate_hz: float = 200.0
+    clock_drift_ppm: float = 0.0
+    clock_start_us: int = 0
+    default_cmd_timeout_s: float = 0.25
+    firmware_version: tuple[int, int, int] = (1, 0, 0)
+    protocol_major: int = protocol.PROTOCOL_MAJOR
+    protocol_minor: int = protocol.PROTOCOL_MINOR
+
+    def __post_init__(self) -> None:
+        if not self.sample_rate_hz > 0:
+            raise ValueError(f"SimMcuConfig.sample_rate_hz must be > 0, got {self.sample_rate_hz!r}")
+        if not 0 <= self.clock_start_us < 2**32:
+            raise ValueError(f"SimMcuConfig.clock_start_us must be a u32, got {self.clock_start_us!r}")
+
+
+class SimulatedMcu:
+    """Simulated MCU firmware speaking the protocol on a pty; see the module docstring.
+
+    Parameters
+    ----------
+    plant : DiffDrivePlant
+        The robot the firmware drives; stepped only by this object.
+    config : SimMcuConfig
+        Firmware settings.
+    path : str or Path, optional
+        Where to put the stable device symlink; a fresh temporary directory when omitted.
+    seed : int
+        Seed for the bytes of injected garbage.
+    clock : callable
+        Host monotonic clock used in real-time mode and for truth time stamps, seconds.
+    """
+
+    def __init__(self, plant: DiffDrivePlant, config: SimMcuConfig = SimMcuConfig(), *,
+                 path: str | Path | None = None, seed: int = 0, clock=time.monotonic) -> None:
+        self.plant = plant
+        self.config = config
+        self._clock = clock
+        self._rng = np.random.default_rng(seed)
+        self._lock = threading.RLock()
+        self._own_dir = None
+        if path is None:
+            self._own_dir = Path(tempfile.mkdtemp(prefix="robotd-sim-"))
+            path = self._own_dir / "mcu"
+        self.path = Path(path)
+        self._master_fd: int | None = None
+        self._slave_fd: int | None = None
+        self.pty_path: str | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._elapsed_s = 0.0           # true time since power-on (drives the MCU clock)
+        self._clock_jump_us = 0
+        self._truth_t_s = self._clock()
+        self.bytes_dropped = 0           # written while no one drained the pty (a UART has no buffer)
+        self.commands_received = 0
+        self._boot(FLAG_RESET_POWER_ON)
+        self.replug()
+
+    # ---- lifecycle -------------------------------------------------------------------------
+
+    def start(self) -> "SimulatedMcu":
+        """Run the firmware on its own thread in real time (samples at the configured rate)."""
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="sim-mcu", daemon=True)
+            self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the thread, unplug, and remove the symlink (and its directory if we made it)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self.unplug()
+        if self._own_dir is not None:
+            shutil.rmtree(self._own_dir, ignore_errors=True)
+
+    def __enter__(self) -> "SimulatedMcu":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def step(self, dt_s: float) -> None:
+        """Manual mode: advance the firmware and the plant by ``dt_s`` and send one sample."""
+        with self._lock:
+            self._advance(dt_s)
+
+    def _run(self) -> None:
+        period_s = 1.0 / self.config.sample_rate_hz
+        last_s = self._clock()
+        next_s = last_s + period_s
+        while not self._stop.wait(max(0.0, next_s - self._clock())):
+            now_s = self._clock()
+            with self._lock:
+                self._advance(now_s - last_s)
+            last_s = now_s
+            # Keep the schedule, but after a stall resume from now instead of bursting.
+            next_s = max(next_s + period_s, now_s)
+
+    # ---- truth and firmware state ----------------------------------------------------------
+
+    def truth(self) -> tuple[float, tuple[float, float, float]]:
+        """(host monotonic time of the latest plant step, true pose (x_m, y_m, yaw_rad))."""
+        with self._lock:
+            return self._truth_t_s, self.plant.pose
+
+    @property
+    def mcu_time_us(self) -> int:
+        """The MCU clock now, microseconds (u32, wrapping)."""
+        rate = 1.0 + self.config.clock_drift_ppm * 1e-6
+        return (self._boot_clock_us + round(self._elapsed_s * rate * 1e6) + self._clock_jump_us) % 2**32
+
+    @property
+    def flags(self) -> int:
+        """Status flags as the firmware would report them now."""
+        return self._flags
+
+    @property
+    def motor_targets_mps(self) -> tuple[float, float]:
+        """Wheel speeds the firmware currently drives toward (zero when timed out or e-stopped)."""
+        if self._flags & (FLAG_MOTOR_TIMEOUT | FLAG_ESTOP):
+            return 0.0, 0.0
+        return self._target_mps
+
+    @property
+    def cmd_timeout_s(self) -> float:
+        """The command timeout in force, seconds."""
+        return self._cmd_timeout_us * 1e-6
+
+    # ---- fault injection -------------------------------------------------------------------
+
+    def send_garbage(self, n_bytes: int = 64) -> bytes:
+        """Write ``n_bytes`` of random line noise (zeros included) and return them."""
+        noise = self._rng.integers(0, 256, n_bytes, dtype=np.uint8).tobytes()
+        self._write(noise)
+        return noise
+
+    def send_bad_crc(self) -> None:
+        """Send the next encoder sample with a corrupted CRC (the host must drop it)."""
+        with self._lock:
+            report = self._next_report()
+            body = protocol.encode(report)
+            payload = protocol.cobs_decode(body.strip(b"\x00"))
+            corrupted = payload[:-1] + bytes((payload[-1] ^ 0x5A,))
+            self._write(protocol.frame(corrupted))
+
+    def send_oversize(self, n_bytes: int = 600) -> None:
+        """Send a frame of ``n_bytes`` non-zero bytes, far above the protocol's frame limit."""
+        self._write(b"\x00" + bytes(self._rng.integers(1, 256, n_bytes, dtype=np.uint8)) + b"\x00")
+
+    def send_truncated(self) -> None:
+        """Send the first half of an encoder frame, then a delimiter (a torn frame)."""
+        with self._lock:
+            frame = protocol.encode(self._next_report())
+            self._write(frame[: len(frame) // 2] + b"\x00")
+
+    def send_unknown_type(self, type_id: int = 0x7E, body: bytes = b"\x01\x02\x03") -> None:
+        """Send a well-formed frame of a message type this protocol version does not define."""
+        self._write(protocol.encode_payload(type_id, body))
+
+    def jump_clock(self, delta_s: float) -> None:
+        """Make the MCU clock jump by ``delta_s`` (forward or backward) without a reset."""
+        with self._lock:
+            self._clock_jump_us += round(delta_s * 1e6)
+
+    def reset(self, cause: str = "power_on") -> None:
+        """Reboot the firmware: clock, sequence and tick counters restart; motors stop.
+
+        ``cause`` is one of "power_on", "brownout", "watchdog" (the reset flag in the next Status).
+        """
+        if cause not in RESET_CAUSES:
+            raise ValueError(f"reset cause must be one of {sorted(RESET_CAUSES)}, got {cause!r}")
+        with self._lock:
+            self._boot(RESET_CAUSES[cause])
+            self._announce_boot()
+
+    def unplug(self) -> None:
+        """Pull the cable: close the pty (the host's reads fail) and remove the symlink."""
+        with self._lock:
+            for fd in (self._master_fd, self._slave_fd):
+                if fd is not None:
+                    os.close(fd)
+            self._master_fd = self._slave_fd = None
+            self.pty_path = None
+            try:
+                self.path.unlink()
+            except FileNotFoundError:
+                pass
+
+    def replug(self) -> None:
+        """Plug the cable back in: a new pty, and the symlink re-pointed at it."""
+        with self._lock:
+            if self._master_fd is not None:
+                return
+            master_fd, slave_fd = os.openpty()
+            # Raw from the start: a cooked pty would echo the host's bytes back and turn 0x0a
+            # into 0x0d 0x0a before the host has opened (and configured) its end.
+            tty.setraw(slave_fd)
+            os.set_blocking(master_fd, False)
+            self._master_fd, self._slave_fd = master_fd, slave_fd
+            self.pty_path = os.ttyname(slave_fd)
+            # Atomic re-point, so the host never sees a half-made link.
+            temp = self.path.with_name(self.path.name + ".new")
+            temp.unlink(missing_ok=True)
+            temp.symlink_to(self.pty_path)
+            os.replace(temp, self.path)
+            self._announce_boot()
+
+    # ---- firmware --------------------------------------------------------------------------
+
+    def _boot(self, reset_flag: int) -> None:
+        self._boot_clock_us = self.config.clock_start_us if reset_flag == FLAG_RESET_POWER_ON else 0
+        self._elapsed_s = 0.0
+        self._clock_jump_us = 0
+        self._seq = 0
+        self._tick_base = self.plant.ticks          # counters restart at zero
+        self._decoder = protocol.Decoder()
+        self._rx_errors_seen = 0
+        self._session_open = False
+        self._cmd_timeout_us = round(self.config.default_cmd_timeout_s * 1e6)
+        self._last_cmd_us: int | None = None
+        self._last_cmd_seq = 0
+        self._heartbeat_seq = 0
+        self._target_mps = (0.0, 0.0)
+        # No command yet: the motors are held stopped exactly as after a timeout.
+        self._flags = reset_flag | FLAG_MOTOR_TIMEOUT
+
+    def _announce_boot(self) -> None:
+        self._write(b"\x00" + protocol.encode(self._hello()))
+        self._send_status()
+
+    def _hello(self) -> McuHello:
+        major, minor, patch = self.config.firmware_version
+        return McuHello(self.config.protocol_major, self.config.protocol_minor, major, minor, patch,
+                        self._cmd_timeout_us // 1000, round(1e6 / self.config.sample_rate_hz))
+
+    def _advance(self, dt_s: float) -> None:
+        self._elapsed_s += dt_s
+        self._truth_t_s = self._clock()
+        self._receive()
+        self._check_timeout()
+        left_mps, right_mps = self.motor_targets_mps
+        self.plant.step(dt_s, left_mps, right_mps)
+        self._write(protocol.encode(self._next_report()))
+
+    def _next_report(self) -> EncoderReport:
+        left, right = self.plant.ticks
+        report = EncoderReport(self._seq, self.mcu_time_us, (left - self._tick_base[0]) % TICK_MODULUS,
+                               (right - self._tick_base[1]) % TICK_MODULUS)
+        self._seq = (self._seq + 1) & 0xFFFF
+        return report
+
+    def _receive(self) -> None:
+        if self._master_fd is None:
+            return
+        chunks = []
+        while True:
+            try:
+                data = os.read(self._master_fd, 4096)
+            except BlockingIOError:
+                break
+            except OSError as exc:
+                if exc.errno == errno.EIO:      # Linux: no slave open; nothing to read
+                    break
+                raise
+            if not data:
+                break
+            chunks.append(data)
+        for message in self._decoder.feed(b"".join(chunks)):
+            self._handle(message)
+        errors = sum(self._decoder.errors.values())
+        if errors != self._rx_errors_seen:
+            self._rx_errors_seen = errors
+            self._set_flags(self._flags | FLAG_RX_ERRORS)
+
+    def _handle(self, message) -> None:
+        if isinstance(message, HostHello):
+            # Always answer, so a host with another major version can say why it cannot talk.
+            if message.protocol_major == self.config.protocol_major:
+                self._session_open = True
+                if message.cmd_timeout_ms:
+                    timeout_ms = min(max(message.cmd_timeout_ms, MIN_CMD_TIMEOUT_MS), MAX_CMD_TIMEOUT_MS)
+                    self._cmd_timeout_us = timeout_ms * 1000
+            self._write(protocol.encode(self._hello()))
+            self._set_flags(self._flags & ~(FLAG_RESET_POWER_ON | FLAG_RESET_BROWNOUT | FLAG_RESET_WATCHDOG))
+        elif isinstance(message, VelocityCommand) and self._session_open:
+            self.commands_received += 1
+            self._last_cmd_seq = message.seq
+            self._last_cmd_us = self._elapsed_us()
+            self._target_mps = (message.left_mps, message.right_mps)
+            self._set_flags(self._flags & ~FLAG_MOTOR_TIMEOUT)
+        elif isinstance(message, Heartbeat):
+            self._heartbeat_seq = message.seq
+            self._send_status()
+        elif isinstance(message, EmergencyStop):
+            if message.engaged:
+                self._target_mps = (0.0, 0.0)
+                self._set_flags(self._flags | FLAG_ESTOP)
+            else:
+                self._set_flags(self._flags & ~FLAG_ESTOP)
+
+    def _elapsed_us(self) -> int:
+        # Timeouts run on the firmware's own monotonic time (a clock jump must not trip them).
+        return round(self._elapsed_s * 1e6)
+
+    def _check_timeout(self) -> None:
+        if self._last_cmd_us is not None and not self._flags & FLAG_MOTOR_TIMEOUT:
+            if self._elapsed_us() - self._last_cmd_us > self._cmd_timeout_us:
+                self._target_mps = (0.0, 0.0)
+                self._set_flags(self._flags | FLAG_MOTOR_TIMEOUT)
+
+    def _set_flags(self, flags: int) -> None:
+        if flags != self._flags:
+            self._flags = flags
+            self._send_status()
+
+    def _send_status(self) -> None:
+        self._write(protocol.encode(Status(self.mcu_time_us, self._flags, self._last_cmd_seq,
+                                           self._heartbeat_seq)))
+        # RX errors are reported once per Status, then counted afresh.
+        self._flags &= ~FLAG_RX_ERRORS
+
+    def _write(self, data: bytes) -> None:
+        with self._lock:
+            if self._master_fd is None:
+                return
+            try:
+                written = os.write(self._master_fd, data)
+            except BlockingIOError:
+                written = 0
+            except OSError as exc:
+                if exc.errno != errno.EIO:
+                    raise
+                written = 0
+            self.bytes_dropped += len(data) - written
