@@ -26,6 +26,8 @@ from .model import STATE_SIZE, dead_reckon, motion_constants
 TICK_JUMP_SPEED_MARGIN = 1.5
 TICK_JUMP_SLACK_TICKS = 2
 
+_NUMBER_TYPES = (int, float, np.integer, np.floating)
+
 
 @dataclass(frozen=True)
 class FusionConfig:
@@ -156,7 +158,8 @@ class VisionDecision:
         Posterior probability that it is valid (NaN when it was not tested).
     reason : str
         ``"accepted"``, ``"outlier"`` (failed the test), or why it was not tested:
-        ``"older_than_history"``, ``"no_encoder_yet"``, ``"non_finite"``, ``"bad_covariance"``.
+        ``"older_than_history"``, ``"no_encoder_yet"``, ``"non_numeric"``, ``"non_finite"``,
+        ``"bad_covariance"``.
     innovation : ndarray, shape (2,)
         ``[yaw_rad, lateral_m]`` measurement minus prediction (NaN where not computed).
     """
@@ -209,7 +212,7 @@ class Estimator:
         -------
         Estimate or None
             The estimate after the sample, or None when the sample was rejected (counted under
-            ``encoder_rejected_<reason>``: ``non_finite``, ``non_integer_ticks``,
+            ``encoder_rejected_<reason>``: ``non_numeric``, ``non_finite``, ``non_integer_ticks``,
             ``time_backwards``, ``time_repeated``, ``time_jump``, ``tick_jump``).
 
         Notes
@@ -247,11 +250,10 @@ class Estimator:
 
     def _parse_encoder(self, t_s, left_ticks, right_ticks) -> tuple[float, int, int] | str:
         """(t, left, right) as float and ints, or the rejection reason."""
-        try:
-            t = float(t_s)
-            left_f, right_f = float(left_ticks), float(right_ticks)
-        except (TypeError, ValueError):
-            return "non_finite"
+        values = (t_s, left_ticks, right_ticks)
+        if not all(isinstance(v, _NUMBER_TYPES) and not isinstance(v, bool) for v in values):
+            return "non_numeric"
+        t, left_f, right_f = (float(v) for v in values)
         if not (math.isfinite(t) and math.isfinite(left_f) and math.isfinite(right_f)):
             return "non_finite"
         if not (left_f.is_integer() and right_f.is_integer()):
@@ -309,12 +311,15 @@ class Estimator:
             ``vision_revised`` incremented, so the counts match a filter fed in time order.
         """
         nan2 = np.full(2, np.nan)
+        scalars = (t_capture_s, yaw_rad) if lateral_m is None else (t_capture_s, yaw_rad, lateral_m)
+        if not all(isinstance(v, _NUMBER_TYPES) and not isinstance(v, bool) for v in scalars):
+            return self._reject_vision(float("nan"), "non_numeric", nan2)
+        t = float(t_capture_s)
+        z = np.array([yaw_rad, np.nan if lateral_m is None else lateral_m], dtype=np.float64)
         try:
-            t = float(t_capture_s)
-            z = np.array([yaw_rad, np.nan if lateral_m is None else lateral_m], dtype=np.float64)
             R = np.array(cov, dtype=np.float64)
         except (TypeError, ValueError):
-            return self._reject_vision(float("nan"), "non_finite", nan2)
+            return self._reject_vision(t, "non_numeric", nan2)
         yaw_only = lateral_m is None
         if not (math.isfinite(t) and np.isfinite(z[0]) and (yaw_only or np.isfinite(z[1]))):
             return self._reject_vision(t, "non_finite", nan2)
