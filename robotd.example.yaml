@@ -1,0 +1,142 @@
+# robotd configuration: every key, with its unit, default and what goes wrong when it is off.
+# Copy to robotd.yaml and edit. Units are in the key names; angles are in degrees here (radians
+# inside the code). Unknown keys are errors (typos never fall back silently to a default).
+# Sections robot, camera, corridor and initial_pose are required; the others may be left out.
+# Full reference: docs/configuration.md.
+
+robot:
+  # Nominal wheel radius, m. Required. The filter estimates each wheel's scale correction
+  # (k_r, k_l) but starts from this: a value off by more than a few % makes the first metres of
+  # odometry wrong until vision has corrected the scale.
+  wheel_radius_m: 0.05
+  # Nominal distance between the wheels' contact points, m. Required. Off by x % turns every
+  # heading change by x % until the filter's k_b has converged (a few turns).
+  wheel_base_m: 0.30
+  # Encoder ticks per wheel revolution (after any gearing), count. Required. Wrong here means
+  # every distance is scaled wrongly by the same factor (common scale is poorly observable).
+  ticks_per_rev: 2048
+  # Fastest a wheel can turn, m/s. Default 1.0. Encoder increments faster than 1.5x this are
+  # rejected as glitches; too low rejects real motion, too high lets counter glitches through.
+  max_wheel_speed_mps: 1.0
+
+camera:
+  # ROS camera_info YAML of the camera, a path relative to this file. Required. A calibration of
+  # another camera gives wrong yaw (fx) and wrong lateral position (K, distortion).
+  calibration: camera_info.yaml
+  # Optical centre above the floor, m. Required; must be below corridor.height_m. Off by x %
+  # scales every floor-corner lateral estimate by x %.
+  height_m: 0.30
+  # Downward tilt of the camera, deg (positive looks down). Required; |pitch| < 90. Only the
+  # prior for the vanishing point's row: vision measures the actual pitch in every image.
+  pitch_deg: 3.0
+  # Optical centre ahead of the wheel-axle midpoint, m. Default 0.0. Off makes lateral estimates
+  # wrong by (error x sin yaw) while the robot is turned.
+  forward_m: 0.0
+  # Optical centre left of the wheel-axle midpoint, m. Default 0.0. Off shifts every lateral
+  # estimate by the error.
+  left_m: 0.0
+  # Where images come from. Default v4l2:/dev/video0. One of v4l2:DEVICE, files:DIR (an image
+  # sequence; a relative DIR resolves against this file) or sim[:ENDPOINT] (the simulator).
+  source: v4l2:/dev/video0
+  # Capture size, px. Default: the calibration's image size. Another size with the same aspect
+  # ratio scales the calibration; a different aspect ratio is an error.
+  width_px: 640
+  # Capture height, px. Default: the calibration's.
+  height_px: 480
+  # Frames per second requested from the camera, Hz. Default 30. More frames than vision can
+  # process are dropped (the newest is kept); fewer slow the lateral corrections.
+  fps: 30
+  # Pixel format requested from a V4L2 camera: MJPG or YUYV. Default MJPG. YUYV at 640x480
+  # exceeds USB 2 bandwidth at 30 fps on many cameras.
+  pixel_format: MJPG
+  # Exposure: auto, or a fixed exposure time in ms. Default auto. Long exposures blur lines while
+  # turning; auto exposure may flicker under fluorescent lights.
+  exposure: auto
+
+corridor:
+  # Wall-to-wall width, m. Required. Off by x % shifts lateral estimates near the walls and
+  # confuses the corner matching when far off.
+  width_m: 2.0
+  # Floor-to-ceiling height, m. Required. Used by the ceiling corners; off biases them.
+  height_m: 2.6
+
+initial_pose:
+  # Start position along the corridor, m (x_m), and from the centreline, left positive, m (y_m).
+  # Required. A wrong y is corrected by the first accepted images if y_std_m covers the error;
+  # otherwise those images are rejected as outliers.
+  x_m: 0.0
+  # (y: see x_m above.)
+  y_m: 0.0
+  # Start heading from the corridor's +x axis, counter-clockwise, deg. Required. Must be right to
+  # within 90 deg: vision cannot tell facing +x from facing -x.
+  yaw_deg: 0.0
+  # Standard deviation of x_m, m. Default 0.05. Large values mean an unknown start. Too small
+  # (for y and yaw) and the filter rejects the images that would correct it.
+  x_std_m: 0.05
+  # Standard deviation of y_m, m. Default 0.05.
+  y_std_m: 0.05
+  # Standard deviation of yaw_deg, deg. Default 2.0.
+  yaw_std_deg: 2.0
+
+mcu:
+  # Serial port of the microcontroller, or any pyserial URL (e.g. the simulator's pty).
+  # Default /dev/ttyACM0.
+  url: /dev/ttyACM0
+  # Serial speed, baud. Default 115200. Must match the firmware or nothing decodes.
+  baudrate: 115200
+  # How often wheel commands are sent, Hz. Default 20.
+  command_rate_hz: 20
+  # The MCU stops the wheels when no command arrived for this long, s. Default 0.5. Too short
+  # stutters on a loaded host; too long drives on after the host died.
+  command_timeout_s: 0.5
+  # Odometry is marked stale (and the robot stopped) when no encoder sample came for this long,
+  # s. Default 0.05.
+  stale_after_s: 0.05
+
+fusion:
+  # Variance of each wheel's travel per metre it travels (kappa), m^2/m. Default 1e-5 (a 1 m run
+  # has a 3 mm std per wheel). Too small: the filter trusts odometry, rejects good images and
+  # becomes inconsistent; too large: the pose follows image noise.
+  wheel_noise_m2_per_m: 1.0e-5
+  # Random-walk variance added per metre travelled to the wheel scales k_r, k_l, 1/m. Default
+  # 1e-8. Larger tracks changing tyres/loads faster but makes the estimates noisier.
+  wheel_scale_walk_per_m: 1.0e-8
+  # The same for the wheel-base scale k_b, 1/m. Default 1e-8.
+  wheel_base_walk_per_m: 1.0e-8
+  # Initial std of k_r and k_l (0.03 = 3 %). Default 0.03. Smaller than the real error and the
+  # scales never converge; larger and the first heading corrections are noisy.
+  wheel_scale_std: 0.03
+  # Initial std of k_b. Default 0.05.
+  wheel_base_scale_std: 0.05
+  # How late an image's result may arrive behind the newest encoder sample, s. Default 1.0.
+  # Later results are rejected (counted as older_than_history). Memory grows with it.
+  history_s: 1.0
+  # Bound on buffered encoder samples whatever their rate, count. Default 4096 (about 3 MB).
+  # At 1 kHz, 4096 covers history_s up to 4 s.
+  max_history_samples: 4096
+  # Longest plausible interval between encoder samples, s. Default 0.5. A longer forward jump
+  # is rejected as a clock glitch (two agreeing samples re-anchor the filter).
+  max_encoder_gap_s: 0.5
+  # Tick counters wrap at this value, count. Default 4294967296 (uint32). Wrong: every wrap
+  # looks like a huge jump and is rejected.
+  tick_modulus: 4294967296
+  # Prior probability that an image's estimate is valid (the Bayesian test's p0). Default 0.9.
+  vision_valid_probability: 0.9
+  # Posterior probability of validity above which an estimate is applied. Default 0.5. Higher
+  # rejects more outliers but also good images after the filter has drifted.
+  vision_accept_probability: 0.5
+  # Yaw extent of the outlier hypothesis, deg (its lateral extent is corridor.width_m). Default
+  # 180 (vision measures yaw modulo 180 deg).
+  outlier_yaw_range_deg: 180.0
+
+vision:
+  # Side of the segmented Hough transform's tiles, px. Default 32. Smaller follows short edges,
+  # larger collects more votes per line piece.
+  tile_px: 32
+  # Angle bins over 180 deg per tile, count. Default 64 (about 2 x tile_px).
+  n_theta: 64
+  # Canny hysteresis thresholds on the Sobel magnitude. Defaults 40 and 100; low must be < high.
+  # Lower finds fainter corners but also floor texture.
+  canny_low: 40.0
+  # Upper Canny threshold (edges above it seed the hysteresis). Default 100.
+  canny_high: 100.0

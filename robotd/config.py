@@ -1,0 +1,430 @@
+"""The robot configuration: one YAML file, validated at start-up, as frozen dataclasses.
+
+Every key has a unit in its name, a type, a range and (unless required) a default; ``docs/
+configuration.md`` and ``robotd.example.yaml`` document each. Any problem is a
+:class:`ConfigError` whose message names the file and the key, e.g.
+``config.yaml: robot.wheel_base_m must be > 0, got -0.3``; unknown keys are errors too, so a typo
+never silently falls back to a default.
+
+``load_config(path)`` reads a file; ``config_from_dict(data, source)`` validates a mapping (the
+replay tool reads the config embedded in a log header). ``RobotConfig.to_dict()`` gives back a
+mapping ``config_from_dict`` accepts, with the camera calibration inlined so a log header is
+self-contained.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import yaml
+
+from fusion.estimator import FusionConfig
+from vision.camera_model import CalibrationError, CameraModel
+from vision.geometry import CameraMount, Corridor
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message names the file and the key."""
+
+
+# ---------------------------------------------------------------------------- the schema
+_REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class _Key:
+    """One key: its type ("float", "int", "str", "any"), default, and a check returning a complaint."""
+
+    kind: str
+    default: Any = _REQUIRED
+    check: Callable[[Any], str | None] | None = None
+
+
+def _positive(value) -> str | None:
+    return None if value > 0 else "must be > 0"
+
+
+def _non_negative(value) -> str | None:
+    return None if value >= 0 else "must be >= 0"
+
+
+def _probability(value) -> str | None:
+    return None if 0 < value < 1 else "must be between 0 and 1 (exclusive)"
+
+
+def _at_least(limit) -> Callable[[Any], str | None]:
+    return lambda value: None if value >= limit else f"must be >= {limit}"
+
+
+def _angle_below_90(value) -> str | None:
+    return None if abs(value) < 90 else "must be within +-90 deg"
+
+
+def _one_of(*choices: str) -> Callable[[Any], str | None]:
+    return lambda value: None if value in choices else f"must be one of {', '.join(choices)}"
+
+
+def _camera_source(value: str) -> str | None:
+    kind, _, rest = value.partition(":")
+    if kind == "sim" or (kind in ("v4l2", "files") and rest):
+        return None
+    return "must be v4l2:DEVICE, files:DIR or sim[:ENDPOINT]"
+
+
+def _exposure(value) -> str | None:
+    if value == "auto" or (isinstance(value, (int, float)) and not isinstance(value, bool)
+                           and math.isfinite(value) and value > 0):
+        return None
+    return "must be 'auto' or a positive number of milliseconds"
+
+
+def _not_empty(value: str) -> str | None:
+    return None if value.strip() else "must not be empty"
+
+
+_DEFAULTS = FusionConfig()
+
+SCHEMA: dict[str, dict[str, _Key]] = {
+    "robot": {
+        "wheel_radius_m": _Key("float", check=_positive),
+        "wheel_base_m": _Key("float", check=_positive),
+        "ticks_per_rev": _Key("int", check=_positive),
+        "max_wheel_speed_mps": _Key("float", 1.0, _positive),
+    },
+    "camera": {
+        "calibration": _Key("any"),
+        "height_m": _Key("float", check=_positive),
+        "pitch_deg": _Key("float", check=_angle_below_90),
+        "forward_m": _Key("float", 0.0),
+        "left_m": _Key("float", 0.0),
+        "source": _Key("str", "v4l2:/dev/video0", _camera_source),
+        "width_px": _Key("int", None, _positive),
+        "height_px": _Key("int", None, _positive),
+        "fps": _Key("float", 30.0, _positive),
+        "pixel_format": _Key("str", "MJPG", _one_of("MJPG", "YUYV")),
+        "exposure": _Key("any", "auto", _exposure),
+    },
+    "corridor": {
+        "width_m": _Key("float", check=_positive),
+        "height_m": _Key("float", check=_positive),
+    },
+    "initial_pose": {
+        "x_m": _Key("float"),
+        "y_m": _Key("float"),
+        "yaw_deg": _Key("float"),
+        "x_std_m": _Key("float", _DEFAULTS.x_std_m, _positive),
+        "y_std_m": _Key("float", _DEFAULTS.y_std_m, _positive),
+        "yaw_std_deg": _Key("float", math.degrees(_DEFAULTS.yaw_std_rad), _positive),
+    },
+    "mcu": {
+        "url": _Key("str", "/dev/ttyACM0", _not_empty),
+        "baudrate": _Key("int", 115200, _positive),
+        "command_rate_hz": _Key("float", 20.0, _positive),
+        "command_timeout_s": _Key("float", 0.5, _positive),
+        "stale_after_s": _Key("float", 0.05, _positive),
+    },
+    "fusion": {
+        "wheel_noise_m2_per_m": _Key("float", _DEFAULTS.wheel_noise_m2_per_m, _non_negative),
+        "wheel_scale_walk_per_m": _Key("float", _DEFAULTS.wheel_scale_walk_per_m, _non_negative),
+        "wheel_base_walk_per_m": _Key("float", _DEFAULTS.wheel_base_walk_per_m, _non_negative),
+        "wheel_scale_std": _Key("float", _DEFAULTS.wheel_scale_std, _positive),
+        "wheel_base_scale_std": _Key("float", _DEFAULTS.wheel_base_scale_std, _positive),
+        "history_s": _Key("float", _DEFAULTS.history_s, _positive),
+        "max_history_samples": _Key("int", _DEFAULTS.max_history_samples, _at_least(2)),
+        "max_encoder_gap_s": _Key("float", _DEFAULTS.max_encoder_gap_s, _positive),
+        "tick_modulus": _Key("int", _DEFAULTS.tick_modulus, _at_least(2)),
+        "vision_valid_probability": _Key("float", _DEFAULTS.vision_valid_probability, _probability),
+        "vision_accept_probability": _Key("float", _DEFAULTS.vision_accept_probability, _probability),
+        "outlier_yaw_range_deg": _Key("float", math.degrees(_DEFAULTS.outlier_yaw_range_rad), _positive),
+    },
+    "vision": {
+        "tile_px": _Key("int", 32, _at_least(8)),
+        "n_theta": _Key("int", 64, _at_least(8)),
+        "canny_low": _Key("float", 40.0, _positive),
+        "canny_high": _Key("float", 100.0, _positive),
+    },
+}
+REQUIRED_SECTIONS = ("robot", "camera", "corridor", "initial_pose")
+
+
+# ---------------------------------------------------------------------------- the result
+@dataclass(frozen=True)
+class RobotSection:
+    """Nominal odometry of the robot (the filter estimates the corrections)."""
+
+    wheel_radius_m: float
+    wheel_base_m: float
+    ticks_per_rev: int
+    max_wheel_speed_mps: float
+
+
+@dataclass(frozen=True)
+class CameraSection:
+    """The camera: calibration at the capture resolution, its mount, and how to open it.
+
+    ``exposure_ms`` is None for automatic exposure.
+    """
+
+    calibration: CameraModel
+    mount: CameraMount
+    source: str
+    width_px: int
+    height_px: int
+    fps: float
+    pixel_format: str
+    exposure_ms: float | None
+
+
+@dataclass(frozen=True)
+class InitialPose:
+    """Where the robot starts, and how sure that is (large std devs = unknown start)."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    x_std_m: float
+    y_std_m: float
+    yaw_std_rad: float
+
+
+@dataclass(frozen=True)
+class McuSection:
+    """The microcontroller link."""
+
+    url: str
+    baudrate: int
+    command_rate_hz: float
+    command_timeout_s: float
+    stale_after_s: float
+
+
+@dataclass(frozen=True)
+class VisionSection:
+    """A few line-detection settings, passed to ``vision.hough.HoughParams`` as plain values."""
+
+    tile_px: int
+    n_theta: int
+    canny_low: float
+    canny_high: float
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """The whole validated configuration.
+
+    Attributes
+    ----------
+    source : str
+        Where it came from (file path or a label), for messages.
+    """
+
+    robot: RobotSection
+    camera: CameraSection
+    corridor: Corridor
+    initial_pose: InitialPose
+    fusion: FusionConfig
+    mcu: McuSection
+    vision: VisionSection
+    source: str
+    _normalised: dict
+
+    def to_dict(self) -> dict:
+        """Every key with its value (defaults filled in, calibration inlined), for a log header."""
+        return _deep_copy(self._normalised)
+
+
+# ---------------------------------------------------------------------------- loading
+def load_config(path: str | Path) -> RobotConfig:
+    """Read and validate a robot configuration file.
+
+    Relative paths inside it (the calibration, a ``files:`` camera source) resolve against the
+    file's directory.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the key at fault.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read config: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        raise ConfigError(f"{path}: not valid YAML{where}") from None
+    return config_from_dict(data, source=str(path), base_dir=path.parent)
+
+
+def config_from_dict(data: Any, source: str = "config", base_dir: str | Path | None = None) -> RobotConfig:
+    """Validate a configuration mapping (as a YAML file or a log header holds it).
+
+    Parameters
+    ----------
+    data : mapping
+        Sections and keys as in ``robotd.example.yaml``. ``camera.calibration`` is a path to a
+        camera_info YAML file or the camera_info mapping itself.
+    source : str
+        Name used in error messages (the file, or e.g. ``"run.log header"``).
+    base_dir : path, optional
+        Directory relative paths resolve against; without it they resolve against the
+        current directory.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``source`` and the key at fault.
+    """
+    base = Path(base_dir) if base_dir is not None else Path(".")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping of sections, got {type(data).__name__}")
+    _reject_unknown(source, "", data, SCHEMA)
+    values: dict[str, dict[str, Any]] = {}
+    for section, keys in SCHEMA.items():
+        given = data.get(section)
+        if given is None and section not in REQUIRED_SECTIONS:
+            given = {}
+        if not isinstance(given, dict):
+            what = "is missing" if given is None else f"must be a mapping, got {given!r:.60}"
+            raise ConfigError(f"{source}: section {section} {what}")
+        _reject_unknown(source, section + ".", given, keys)
+        values[section] = {name: _value(source, f"{section}.{name}", given, name, key)
+                           for name, key in keys.items()}
+
+    robot = RobotSection(**values["robot"])
+    corridor = Corridor(**values["corridor"])
+    camera, calibration_dict = _camera(source, base, values["camera"], corridor)
+    pose = values["initial_pose"]
+    initial_pose = InitialPose(pose["x_m"], pose["y_m"], math.radians(pose["yaw_deg"]), pose["x_std_m"],
+                               pose["y_std_m"], math.radians(pose["yaw_std_deg"]))
+    if not abs(initial_pose.y_m) < corridor.width_m / 2:
+        raise ConfigError(f"{source}: initial_pose.y_m must be inside the corridor "
+                          f"(|y| < corridor.width_m / 2 = {corridor.width_m / 2:g}), got {initial_pose.y_m:g}")
+    vision = VisionSection(**values["vision"])
+    if not vision.canny_low < vision.canny_high:
+        raise ConfigError(f"{source}: vision.canny_low must be < vision.canny_high, got "
+                          f"{vision.canny_low:g} >= {vision.canny_high:g}")
+    fusion = _fusion(robot, initial_pose, corridor, values["fusion"])
+
+    normalised = _deep_copy(values)
+    normalised["camera"]["calibration"] = calibration_dict
+    normalised["camera"]["width_px"] = camera.width_px
+    normalised["camera"]["height_px"] = camera.height_px
+    normalised["camera"]["source"] = camera.source
+    return RobotConfig(robot, camera, corridor, initial_pose, fusion, McuSection(**values["mcu"]),
+                       vision, source, normalised)
+
+
+def _reject_unknown(source: str, prefix: str, given: dict, known: dict) -> None:
+    for name in given:
+        if name not in known:
+            close = difflib.get_close_matches(str(name), [str(k) for k in known], n=1)
+            hint = f" (did you mean {prefix}{close[0]}?)" if close else f" (known: {', '.join(known)})"
+            raise ConfigError(f"{source}: unknown key {prefix}{name}{hint}")
+
+
+def _value(source: str, where: str, given: dict, name: str, key: _Key) -> Any:
+    if name not in given:
+        if key.default is _REQUIRED:
+            raise ConfigError(f"{source}: {where} is required")
+        return key.default
+    value = given[name]
+    if key.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{source}: {where} must be a finite number, got {value!r}")
+        value = float(value)
+    elif key.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{source}: {where} must be an integer, got {value!r}")
+    elif key.kind == "str" and not isinstance(value, str):
+        raise ConfigError(f"{source}: {where} must be a string, got {value!r}")
+    complaint = key.check(value) if key.check is not None and value is not None else None
+    if complaint is not None:
+        raise ConfigError(f"{source}: {where} {complaint}, got {value!r}")
+    return value
+
+
+def _camera(source: str, base: Path, values: dict, corridor: Corridor) -> tuple[CameraSection, dict]:
+    """The camera section, and the calibration as a camera_info mapping (for ``to_dict``)."""
+    calibration = values["calibration"]
+    try:
+        if isinstance(calibration, str):
+            calibration_path = base / calibration
+            try:
+                calibration_dict = yaml.safe_load(calibration_path.read_text())
+            except OSError as exc:
+                raise CalibrationError(f"{calibration_path}: cannot read camera calibration: "
+                                       f"{exc.strerror or exc}") from None
+            except yaml.YAMLError:
+                raise CalibrationError(f"{calibration_path}: not valid YAML") from None
+            model = CameraModel.from_dict(calibration_dict, source=str(calibration_path))
+        elif isinstance(calibration, dict):
+            calibration_dict = calibration
+            model = CameraModel.from_dict(calibration, source="camera.calibration")
+        else:
+            raise ConfigError(f"{source}: camera.calibration must be a camera_info file path or mapping, "
+                              f"got {calibration!r:.60}")
+    except CalibrationError as exc:
+        raise ConfigError(f"{source}: camera.calibration: {exc}") from None
+
+    width = values["width_px"] if values["width_px"] is not None else model.width_px
+    height = values["height_px"] if values["height_px"] is not None else model.height_px
+    if (width, height) != (model.width_px, model.height_px):
+        # the same lens at another resolution is fine as long as the aspect ratio is kept
+        if width * model.height_px != height * model.width_px:
+            raise ConfigError(f"{source}: camera.width_px x camera.height_px = {width}x{height} does not "
+                              f"have the aspect ratio of the calibration ({model.width_px}x{model.height_px})")
+        model = model.scaled(width, height)
+    if not values["height_m"] < corridor.height_m:
+        raise ConfigError(f"{source}: camera.height_m must be below corridor.height_m "
+                          f"({corridor.height_m:g}), got {values['height_m']:g}")
+    camera_source = values["source"]
+    kind, _, rest = camera_source.partition(":")
+    if kind == "files" and not Path(rest).is_absolute():
+        camera_source = f"files:{base / rest}"
+    exposure = values["exposure"]
+    mount = CameraMount(height_m=values["height_m"], pitch_rad=math.radians(values["pitch_deg"]),
+                        forward_m=values["forward_m"], left_m=values["left_m"])
+    section = CameraSection(model, mount, camera_source, width, height, values["fps"],
+                            values["pixel_format"], None if exposure == "auto" else float(exposure))
+    return section, calibration_dict
+
+
+def _fusion(robot: RobotSection, pose: InitialPose, corridor: Corridor, values: dict) -> FusionConfig:
+    return FusionConfig(
+        wheel_radius_m=robot.wheel_radius_m, wheel_base_m=robot.wheel_base_m,
+        ticks_per_rev=robot.ticks_per_rev, tick_modulus=values["tick_modulus"],
+        max_wheel_speed_mps=robot.max_wheel_speed_mps, max_encoder_gap_s=values["max_encoder_gap_s"],
+        wheel_noise_m2_per_m=values["wheel_noise_m2_per_m"],
+        wheel_scale_walk_per_m=values["wheel_scale_walk_per_m"],
+        wheel_base_walk_per_m=values["wheel_base_walk_per_m"],
+        wheel_scale_std=values["wheel_scale_std"], wheel_base_scale_std=values["wheel_base_scale_std"],
+        x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad,
+        x_std_m=pose.x_std_m, y_std_m=pose.y_std_m, yaw_std_rad=pose.yaw_std_rad,
+        history_s=values["history_s"], max_history_samples=values["max_history_samples"],
+        vision_valid_probability=values["vision_valid_probability"],
+        vision_accept_probability=values["vision_accept_probability"],
+        outlier_yaw_range_rad=math.radians(values["outlier_yaw_range_deg"]),
+        # an outlier's lateral position is anywhere across the corridor
+        outlier_lateral_range_m=corridor.width_m)
+
+
+def _deep_copy(value: Any) -> Any:
+    """Copy of nested dicts/lists of plain values (numpy scalars and arrays become lists/floats)."""
+    if isinstance(value, dict):
+        return {key: _deep_copy(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_deep_copy(item) for item in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
