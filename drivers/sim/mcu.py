@@ -21,13 +21,16 @@ from __future__ import annotations
 
 import errno
 import os
+import select
 import shutil
 import tempfile
 import threading
 import time
 import tty
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -95,13 +98,22 @@ class SimulatedMcu:
         Seed for the bytes of injected garbage.
     clock : callable
         Host monotonic clock used in real-time mode and for truth time stamps, seconds.
+    on_step : callable, optional
+        Called as ``on_step(t_host_s, (x_m, y_m, yaw_rad))`` after every plant step, on the
+        firmware's thread (keep it quick): the truth for recorders and the simulated camera.
     """
 
+    COMMAND_LOG_LENGTH = 1000
+
     def __init__(self, plant: DiffDrivePlant, config: SimMcuConfig = SimMcuConfig(), *,
-                 path: str | Path | None = None, seed: int = 0, clock=time.monotonic) -> None:
+                 path: str | Path | None = None, seed: int = 0, clock: Callable[[], float] = time.monotonic,
+                 on_step: Callable[[float, tuple[float, float, float]], None] | None = None) -> None:
         self.plant = plant
         self.config = config
         self._clock = clock
+        self._on_step = on_step
+        # (firmware seconds since boot, command) of the latest velocity commands applied
+        self.command_log: deque[tuple[float, VelocityCommand]] = deque(maxlen=self.COMMAND_LOG_LENGTH)
         self._rng = np.random.default_rng(seed)
         self._lock = threading.RLock()
         self._own_dir = None
@@ -148,8 +160,20 @@ class SimulatedMcu:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def step(self, dt_s: float) -> None:
-        """Manual mode: advance the firmware and the plant by ``dt_s`` and send one sample."""
+    def step(self, dt_s: float, wait_input_s: float = 0.0) -> None:
+        """Manual mode: advance the firmware and the plant by ``dt_s`` and send one sample.
+
+        Parameters
+        ----------
+        dt_s : float
+            Firmware time to advance, seconds.
+        wait_input_s : float
+            First wait up to this long for bytes from the host (the pty hands them over
+            asynchronously), so a test can write a command and step deterministically.
+        """
+        master_fd = self._master_fd
+        if wait_input_s > 0 and master_fd is not None:
+            select.select([master_fd], [], [], wait_input_s)
         with self._lock:
             self._advance(dt_s)
 
@@ -231,16 +255,23 @@ class SimulatedMcu:
         with self._lock:
             self._clock_jump_us += round(delta_s * 1e6)
 
-    def reset(self, cause: str = "power_on") -> None:
+    def reset(self, cause: str = "power_on", announce: bool = True) -> None:
         """Reboot the firmware: clock, sequence and tick counters restart; motors stop.
 
-        ``cause`` is one of "power_on", "brownout", "watchdog" (the reset flag in the next Status).
+        Parameters
+        ----------
+        cause : str
+            "power_on", "brownout" or "watchdog": the reset flag in the next Status.
+        announce : bool
+            False models the boot McuHello and Status being lost on the line, so the host can
+            only tell from the restarted timestamps and sequence numbers.
         """
         if cause not in RESET_CAUSES:
             raise ValueError(f"reset cause must be one of {sorted(RESET_CAUSES)}, got {cause!r}")
         with self._lock:
             self._boot(RESET_CAUSES[cause])
-            self._announce_boot()
+            if announce:
+                self._announce_boot()
 
     def unplug(self) -> None:
         """Pull the cable: close the pty (the host's reads fail) and remove the symlink."""
@@ -310,6 +341,8 @@ class SimulatedMcu:
         left_mps, right_mps = self.motor_targets_mps
         self.plant.step(dt_s, left_mps, right_mps)
         self._write(protocol.encode(self._next_report()))
+        if self._on_step is not None:
+            self._on_step(self._truth_t_s, self.plant.pose)
 
     def _next_report(self) -> EncoderReport:
         left, right = self.plant.ticks
@@ -355,6 +388,7 @@ class SimulatedMcu:
             self.commands_received += 1
             self._last_cmd_seq = message.seq
             self._last_cmd_us = self._elapsed_us()
+            self.command_log.append((self._elapsed_s, message))
             self._target_mps = (message.left_mps, message.right_mps)
             self._set_flags(self._flags & ~FLAG_MOTOR_TIMEOUT)
         elif isinstance(message, Heartbeat):

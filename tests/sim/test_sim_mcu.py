@@ -1,0 +1,250 @@
+"""The simulated MCU firmware, stepped by hand, spoken to through its real pty with the codec."""
+
+import math
+import os
+import time
+
+import pytest
+import serial
+
+from drivers.mcu.protocol import (FLAG_ESTOP, FLAG_MOTOR_TIMEOUT, FLAG_RESET_BROWNOUT, FLAG_RESET_POWER_ON,
+                                  FLAG_RX_ERRORS, Decoder, EmergencyStop, EncoderReport, Heartbeat, HostHello,
+                                  McuHello, Status, VelocityCommand, encode)
+from drivers.samples import tick_delta
+from drivers.sim.mcu import SimMcuConfig, SimulatedMcu
+from drivers.sim.plant import DiffDrivePlant, PlantParams
+
+DT_S = 0.005
+WAIT_S = 10.0     # generous: the machine is shared
+
+
+class Host:
+    """The host end of the pty, with the real codec and no link logic."""
+
+    def __init__(self, path):
+        self.port = serial.serial_for_url(str(path), timeout=0.05)
+        self.decoder = Decoder()
+        self.received = []
+
+    def send(self, *messages):
+        self.port.write(b"".join(encode(m) for m in messages))
+        self.port.flush()
+
+    def collect(self, predicate, timeout_s=WAIT_S):
+        """Read until a received message satisfies ``predicate``; return the latest that does."""
+        deadline = time.monotonic() + timeout_s
+        while not any(predicate(m) for m in self.received):
+            assert time.monotonic() < deadline, f"timed out; received {self.received[-5:]}"
+            self.received += self.decoder.feed(self.port.read(self.port.in_waiting or 1))
+        return [m for m in self.received if predicate(m)][-1]
+
+    def of(self, cls):
+        return [m for m in self.received if isinstance(m, cls)]
+
+
+@pytest.fixture
+def sim():
+    mcu = SimulatedMcu(DiffDrivePlant(PlantParams(max_wheel_accel_mps2=1e3)),
+                       SimMcuConfig(clock_drift_ppm=100.0, clock_start_us=2**32 - 20_000))
+    yield mcu
+    mcu.close()
+
+
+@pytest.fixture
+def host(sim):
+    h = Host(sim.path)
+    yield h
+    h.port.close()
+
+
+def open_session(sim, host, cmd_timeout_ms=100):
+    host.send(HostHello(1, 0, cmd_timeout_ms))
+    sim.step(DT_S, wait_input_s=WAIT_S)
+    host.collect(lambda m: isinstance(m, McuHello))
+
+
+def step_with(sim, host, n_steps, *messages):
+    """Send ``messages`` before each of ``n_steps`` steps (as a host at the sample rate would)."""
+    for _ in range(n_steps):
+        if messages:
+            host.send(*messages)
+        sim.step(DT_S, wait_input_s=WAIT_S if messages else 0.0)
+
+
+def test_path_is_a_symlink_to_the_current_pty(sim):
+    assert os.path.islink(sim.path)
+    assert os.path.realpath(sim.path) == os.path.realpath(sim.pty_path)
+
+
+def test_handshake_reports_versions_timeout_and_period(sim, host):
+    open_session(sim, host, cmd_timeout_ms=120)
+    hello = host.of(McuHello)[-1]
+    assert hello == McuHello(1, 0, 1, 0, 0, 120, 5000)
+    assert sim.cmd_timeout_s == pytest.approx(0.120)
+    assert not sim.flags & FLAG_RESET_POWER_ON           # acknowledged by the HostHello
+
+
+def test_timeout_from_the_host_is_clamped_to_the_firmware_range(sim, host):
+    open_session(sim, host, cmd_timeout_ms=60_000)
+    assert host.of(McuHello)[-1].cmd_timeout_ms == 10_000
+
+
+def test_encoder_reports_carry_seq_drifting_clock_across_the_wrap_and_plant_ticks(sim, host):
+    for _ in range(10):
+        sim.step(DT_S)
+    host.collect(lambda m: isinstance(m, EncoderReport) and m.seq == 9)
+    reports = host.of(EncoderReport)
+    assert [r.seq for r in reports] == list(range(10))
+    steps_us = [(b.mcu_time_us - a.mcu_time_us) % 2**32 for a, b in zip(reports, reports[1:])]
+    assert all(s in (5000, 5001) for s in steps_us)      # 5 ms at +100 ppm
+    assert reports[-1].mcu_time_us < reports[0].mcu_time_us   # the u32 counter wrapped
+    assert (reports[-1].left_ticks, reports[-1].right_ticks) == sim.plant.ticks
+
+
+def test_velocity_commands_move_the_plant_and_are_ignored_before_the_handshake(sim, host):
+    step_with(sim, host, 20, VelocityCommand(1, 0.5, 0.5))
+    assert sim.commands_received == 0 and sim.plant.pose[0] == 0.0
+    open_session(sim, host)
+    step_with(sim, host, 200, VelocityCommand(2, 0.5, 0.5))
+    assert sim.commands_received == 200
+    assert sim.plant.pose[0] == pytest.approx(0.5 * 200 * DT_S, rel=0.02)
+    assert sim.command_log[-1][1] == VelocityCommand(2, 0.5, 0.5)
+    host.collect(lambda m: isinstance(m, EncoderReport) and m.left_ticks > 0)
+    revs = sim.plant.pose[0] / (2 * math.pi * 0.05)
+    assert sim.plant.ticks[0] == pytest.approx(revs * 2048, abs=2)
+
+
+def test_motor_timeout_stops_the_motors_when_the_host_goes_quiet(sim, host):
+    open_session(sim, host, cmd_timeout_ms=100)
+    step_with(sim, host, 40, VelocityCommand(3, 0.375, 0.375))
+    assert sim.motor_targets_mps == (0.375, 0.375) and not sim.flags & FLAG_MOTOR_TIMEOUT
+    step_with(sim, host, 20)                   # 100 ms of silence: at the limit, not past it
+    assert sim.motor_targets_mps == (0.375, 0.375)
+    step_with(sim, host, 2)
+    assert sim.flags & FLAG_MOTOR_TIMEOUT and sim.motor_targets_mps == (0.0, 0.0)
+    step_with(sim, host, 10)
+    assert sim.plant.wheel_speeds_mps == (0.0, 0.0)
+    host.collect(lambda m: isinstance(m, Status) and m.flags & FLAG_MOTOR_TIMEOUT)
+    stopped_x_m = sim.plant.pose[0]
+    step_with(sim, host, 20)
+    assert sim.plant.pose[0] == stopped_x_m
+    step_with(sim, host, 1, VelocityCommand(4, 0.1, 0.1))   # a new command clears the flag
+    assert not sim.flags & FLAG_MOTOR_TIMEOUT
+
+
+def test_a_clock_jump_does_not_trip_the_motor_timeout(sim, host):
+    open_session(sim, host, cmd_timeout_ms=100)
+    step_with(sim, host, 5, VelocityCommand(3, 0.375, 0.375))
+    sim.jump_clock(5.0)
+    step_with(sim, host, 5, VelocityCommand(3, 0.375, 0.375))
+    assert not sim.flags & FLAG_MOTOR_TIMEOUT
+
+
+def test_heartbeat_is_answered_with_status(sim, host):
+    open_session(sim, host)
+    host.send(Heartbeat(42))
+    sim.step(DT_S, wait_input_s=WAIT_S)
+    status = host.collect(lambda m: isinstance(m, Status) and m.heartbeat_seq == 42)
+    assert status.flags & FLAG_MOTOR_TIMEOUT             # no command yet: motors held stopped
+
+
+def test_emergency_stop_latches_until_released(sim, host):
+    open_session(sim, host, cmd_timeout_ms=1000)
+    step_with(sim, host, 10, VelocityCommand(5, 0.3, 0.3))
+    step_with(sim, host, 1, EmergencyStop(1))
+    step_with(sim, host, 10, VelocityCommand(6, 0.3, 0.3))   # commands do not release it
+    assert sim.flags & FLAG_ESTOP and sim.motor_targets_mps == (0.0, 0.0)
+    host.collect(lambda m: isinstance(m, Status) and m.flags & FLAG_ESTOP)
+    step_with(sim, host, 1, EmergencyStop(0))
+    assert not sim.flags & FLAG_ESTOP
+    step_with(sim, host, 1, VelocityCommand(7, 0.25, 0.25))
+    assert sim.motor_targets_mps == (0.25, 0.25)
+
+
+def test_reset_restarts_clock_seq_and_ticks_and_announces_itself(sim, host):
+    open_session(sim, host)
+    step_with(sim, host, 50, VelocityCommand(1, 0.5, 0.5))
+    plant_ticks = sim.plant.ticks
+    last_seq = host.collect(lambda m: isinstance(m, EncoderReport) and m.seq == 50).seq
+    host.received.clear()                      # the last frame sent before the reset is in
+    sim.reset("brownout")
+    sim.step(DT_S)
+    host.collect(lambda m: isinstance(m, EncoderReport))
+    hello, status, report = host.received[:3]
+    assert last_seq == 50
+    assert isinstance(hello, McuHello) and hello.cmd_timeout_ms == 250     # firmware default again
+    assert isinstance(status, Status) and status.flags & FLAG_RESET_BROWNOUT
+    assert report.seq == 0 and report.mcu_time_us == 5000
+    assert tick_delta(report.left_ticks, 0) == tick_delta(sim.plant.ticks[0], plant_ticks[0])
+    assert sim.motor_targets_mps == (0.0, 0.0)
+
+
+def test_bad_frames_from_the_host_are_flagged_in_status(sim, host):
+    open_session(sim, host)
+    host.port.write(b"\x00\x05garbage\x00")
+    sim.step(DT_S, wait_input_s=WAIT_S)
+    host.collect(lambda m: isinstance(m, Status) and m.flags & FLAG_RX_ERRORS)
+    assert sim._decoder.errors["crc"] + sim._decoder.errors["framing"] == 1
+
+
+def test_injected_faults_reach_the_host_decoder_as_their_error_kinds(sim, host):
+    sim.send_garbage(40)
+    sim.send_bad_crc()
+    sim.send_oversize()
+    sim.send_truncated()
+    sim.send_unknown_type(0x7E)
+    sim.step(DT_S)
+    report = host.collect(lambda m: isinstance(m, EncoderReport))
+    assert report.seq == 2                                  # bad-CRC and torn frames used seq 0 and 1
+    errors = host.decoder.errors
+    assert errors["unknown_type"] == 1 and errors["oversize"] == 1
+    assert errors["crc"] + errors["framing"] >= 2
+
+
+def test_unplug_closes_the_hosts_port_and_replug_points_the_symlink_at_a_new_pty(sim, host):
+    old_pty = sim.pty_path
+    sim.unplug()
+    assert not os.path.lexists(sim.path)
+    with pytest.raises(serial.SerialException):
+        deadline = time.monotonic() + WAIT_S
+        while time.monotonic() < deadline:
+            host.port.read(1)
+    sim.step(DT_S)                                  # the firmware keeps running unplugged
+    sim.replug()
+    assert os.path.realpath(sim.path) == os.path.realpath(sim.pty_path)
+    fresh = Host(sim.path)
+    try:
+        sim.step(DT_S)
+        assert fresh.collect(lambda m: isinstance(m, EncoderReport)).seq == 1
+    finally:
+        fresh.port.close()
+    assert old_pty is not None
+
+
+def test_wrong_protocol_version_is_reported_in_the_hello():
+    with SimulatedMcu(DiffDrivePlant(PlantParams()), SimMcuConfig(protocol_major=2, protocol_minor=3)) as mcu:
+        h = Host(mcu.path)
+        h.send(HostHello(1, 0, 100), VelocityCommand(1, 0.2, 0.2))
+        mcu.step(DT_S, wait_input_s=WAIT_S)
+        assert h.collect(lambda m: isinstance(m, McuHello))[:2] == (2, 3)
+        assert mcu.commands_received == 0          # no session with another major version
+        h.port.close()
+
+
+def test_real_time_mode_streams_at_the_sample_rate_and_reports_truth():
+    truths = []
+    with SimulatedMcu(DiffDrivePlant(PlantParams()), on_step=lambda t, pose: truths.append((t, pose))) as mcu:
+        h = Host(mcu.path)
+        mcu.start()
+        h.collect(lambda m: isinstance(m, EncoderReport) and m.seq >= 20)
+        h.port.close()
+    seqs = [r.seq for r in h.of(EncoderReport)]
+    assert seqs == list(range(seqs[0], seqs[-1] + 1))
+    assert len(truths) >= 20 and all(b[0] >= a[0] for a, b in zip(truths, truths[1:]))
+
+
+def test_bad_config_names_the_field():
+    with pytest.raises(ValueError, match="sample_rate_hz"):
+        SimMcuConfig(sample_rate_hz=0)
+    with SimulatedMcu(DiffDrivePlant(PlantParams())) as mcu, pytest.raises(ValueError, match="reset cause"):
+        mcu.reset("lightning")
