@@ -61,16 +61,7 @@ def detect_edges(gray: np.ndarray, low_threshold: float, high_threshold: float) 
     grad_x = cv2.Sobel(gray, cv2.CV_16S, 1, 0, ksize=3)
     grad_y = cv2.Sobel(gray, cv2.CV_16S, 0, 1, ksize=3)
     edge_map = cv2.Canny(grad_x, grad_y, low_threshold, high_threshold)
-    points = cv2.findNonZero(edge_map)
-    if points is None:
-        empty_i = np.zeros(0, np.int32)
-        empty_f = np.zeros(0, np.float64)
-        return EdgePixels(empty_i, empty_i.copy(), empty_f, empty_f.copy(), empty_f.copy())
-    points = points.reshape(-1, 2)
-    cols = np.ascontiguousarray(points[:, 0])
-    rows = np.ascontiguousarray(points[:, 1])
-    x_px, y_px, direction = _subpixel_edges(grad_x, grad_y, cols, rows)
-    return EdgePixels(cols, rows, x_px, y_px, direction)
+    return EdgePixels(*_subpixel_edges(edge_map, grad_x, grad_y))
 
 
 @njit_cached
@@ -81,38 +72,68 @@ def _magnitude(grad_x, grad_y, row, col):
 
 
 @njit_cached
-def _subpixel_edges(grad_x, grad_y, cols, rows):
-    count = cols.size
-    height, width = grad_x.shape
+def _fast_atan2(y, x):
+    """atan2 to within 1e-5 rad (a minimax polynomial): directions only bin and gate, and the
+    library call costs as much as the rest of the per-pixel work."""
+    ax = abs(x)
+    ay = abs(y)
+    if ax == 0.0 and ay == 0.0:
+        return 0.0
+    swap = ay > ax
+    z = ax / ay if swap else ay / ax
+    z2 = z * z
+    a = z * (0.99997726 + z2 * (-0.33262347 + z2 * (0.19354346 + z2 * (
+        -0.11643287 + z2 * (0.05265332 + z2 * -0.01172120)))))
+    if swap:
+        a = 0.5 * math.pi - a
+    if x < 0.0:
+        a = math.pi - a
+    return -a if y < 0.0 else a
+
+
+@njit_cached
+def _subpixel_edges(edge_map, grad_x, grad_y):
+    height, width = edge_map.shape
+    count = 0
+    for row in range(height):
+        for col in range(width):
+            if edge_map[row, col]:
+                count += 1
+    cols = np.empty(count, np.int32)
+    rows = np.empty(count, np.int32)
     x_px = np.empty(count, np.float64)
     y_px = np.empty(count, np.float64)
     direction = np.empty(count, np.float64)
-    for i in range(count):
-        col = cols[i]
-        row = rows[i]
-        gx = float(grad_x[row, col])
-        gy = float(grad_y[row, col])
-        direction[i] = math.atan2(gy, gx)
-        x_px[i] = col
-        y_px[i] = row
-        centre = math.sqrt(gx * gx + gy * gy)
-        if abs(gx) >= abs(gy):
-            if col == 0 or col == width - 1:
+    i = 0
+    for row in range(height):
+        for col in range(width):
+            if not edge_map[row, col]:
                 continue
-            before = _magnitude(grad_x, grad_y, row, col - 1)
-            after = _magnitude(grad_x, grad_y, row, col + 1)
-        else:
-            if row == 0 or row == height - 1:
-                continue
-            before = _magnitude(grad_x, grad_y, row - 1, col)
-            after = _magnitude(grad_x, grad_y, row + 1, col)
-        curvature = before - 2.0 * centre + after
-        if curvature >= 0.0:
-            continue  # not a maximum along this axis (hysteresis kept a shoulder): no shift
-        offset = 0.5 * (before - after) / curvature
-        offset = min(0.5, max(-0.5, offset))
-        if abs(gx) >= abs(gy):
-            x_px[i] += offset
-        else:
-            y_px[i] += offset
-    return x_px, y_px, direction
+            cols[i] = col
+            rows[i] = row
+            gx = float(grad_x[row, col])
+            gy = float(grad_y[row, col])
+            direction[i] = _fast_atan2(gy, gx)
+            x_px[i] = col
+            y_px[i] = row
+            i += 1
+            centre = math.sqrt(gx * gx + gy * gy)
+            if abs(gx) >= abs(gy):
+                if col == 0 or col == width - 1:
+                    continue
+                before = _magnitude(grad_x, grad_y, row, col - 1)
+                after = _magnitude(grad_x, grad_y, row, col + 1)
+            else:
+                if row == 0 or row == height - 1:
+                    continue
+                before = _magnitude(grad_x, grad_y, row - 1, col)
+                after = _magnitude(grad_x, grad_y, row + 1, col)
+            curvature = before - 2.0 * centre + after
+            if curvature >= 0.0:
+                continue  # not a maximum along this axis (hysteresis kept a shoulder): no shift
+            offset = min(0.5, max(-0.5, 0.5 * (before - after) / curvature))
+            if abs(gx) >= abs(gy):
+                x_px[i - 1] += offset
+            else:
+                y_px[i - 1] += offset
+    return cols, rows, x_px, y_px, direction

@@ -269,9 +269,14 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
     tile_of = np.empty(n_pixels, np.int64)
     tile_start = np.zeros(n_tiles + 1, np.int64)
     for p in range(n_pixels):
-        a = directions[p] % math.pi
+        a = directions[p]
+        if a < 0.0:
+            a += math.pi
+        if a >= math.pi:
+            a -= math.pi
         normal[p] = a
-        theta_bin[p] = int(a / bin_rad + 0.5) % n_theta
+        b = int(a / bin_rad + 0.5)
+        theta_bin[p] = 0 if b >= n_theta else b
         tile_of[p] = (rows[p] // tile_px) * n_tx + cols[p] // tile_px
         tile_start[tile_of[p] + 1] += 1
     for t in range(n_tiles):
@@ -302,6 +307,16 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
     peak_rho = np.empty(max_peaks, np.int64)
     peak_theta_bin = np.empty(max_peaks, np.int64)
     peak_votes_of = np.empty(max_peaks, np.int64)
+    hot_rho = np.empty(max_peaks, np.int64)
+    hot_theta = np.empty(max_peaks, np.int64)
+    bin_start = np.zeros(n_theta + 1, np.int64)
+    bin_fill = np.zeros(n_theta, np.int64)
+    by_bin = np.empty(n_pixels, np.int64)
+    # wrapped_bin[b + window + dt] = (b + dt) mod n_theta: the voting window without a modulo
+    wrapped_bin = np.empty(n_theta + 2 * window, np.int64)
+    for j in range(n_theta + 2 * window):
+        wrapped_bin[j] = (j - window + n_theta) % n_theta
+    tolerance_bins = min(int(orientation_tol / bin_rad) + 1, (n_theta - 1) // 2)
     tile_seg_start = np.zeros(n_tiles + 1, np.int64)
 
     for tile in range(n_tiles):
@@ -312,39 +327,62 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
             continue
         origin_x = (tile % n_tx) * tile_px
         origin_y = (tile // n_tx) * tile_px
+        n_hot = 0
         for k in range(first, last):
             p = order[k]
             lx = cols[p] - origin_x
             ly = rows[p] - origin_y
-            for dt in range(-window, window + 1):
-                t = (theta_bin[p] + dt) % n_theta
-                acc[rho_lut[ly, lx, t], t] += 1
+            for j in range(theta_bin[p], theta_bin[p] + 2 * window + 1):
+                t = wrapped_bin[j]
+                r = rho_lut[ly, lx, t]
+                acc[r, t] += 1
+                if acc[r, t] == peak_votes:  # remember each cell once, when it reaches the threshold
+                    hot_rho[n_hot] = r
+                    hot_theta[n_hot] = t
+                    n_hot += 1
         # Peaks: local maxima of the accumulator above the threshold, strongest first. Votes of
         # pixels taken by an earlier, stronger line are not subtracted; instead each peak's
         # support is recounted over the pixels still free, which costs one pass per peak.
         n_peaks = 0
-        for r in range(n_rho):
-            for t in range(n_theta):
-                votes = acc[r, t]
-                if votes < peak_votes:
-                    continue
-                is_max = True
-                for dr in range(-1, 2):
-                    for dt in range(-1, 2):
-                        rr = r + dr
-                        tt = t + dt
-                        if (dr == 0 and dt == 0) or rr < 0 or rr >= n_rho or tt < 0 or tt >= n_theta:
-                            continue
-                        other = acc[rr, tt]
-                        # ties: only the first cell in scan order is a maximum
-                        if other > votes or (other == votes and (dr < 0 or (dr == 0 and dt < 0))):
-                            is_max = False
-                if is_max:
-                    peak_rho[n_peaks] = r
-                    peak_theta_bin[n_peaks] = t
-                    peak_votes_of[n_peaks] = votes
-                    n_peaks += 1
-        acc[:, :] = 0
+        for h in range(n_hot):
+            r = hot_rho[h]
+            t = hot_theta[h]
+            votes = acc[r, t]
+            is_max = True
+            for dr in range(-1, 2):
+                for dt in range(-1, 2):
+                    rr = r + dr
+                    tt = t + dt
+                    if (dr == 0 and dt == 0) or rr < 0 or rr >= n_rho or tt < 0 or tt >= n_theta:
+                        continue
+                    other = acc[rr, tt]
+                    # ties: only the first cell in scan order is a maximum
+                    if other > votes or (other == votes and (dr < 0 or (dr == 0 and dt < 0))):
+                        is_max = False
+            if is_max:
+                peak_rho[n_peaks] = r
+                peak_theta_bin[n_peaks] = t
+                peak_votes_of[n_peaks] = votes
+                n_peaks += 1
+        for k in range(first, last):
+            p = order[k]
+            lx = cols[p] - origin_x
+            ly = rows[p] - origin_y
+            for j in range(theta_bin[p], theta_bin[p] + 2 * window + 1):
+                t = wrapped_bin[j]
+                acc[rho_lut[ly, lx, t], t] = 0  # leave the accumulator zero for the next tile
+        # The tile's pixels bucketed by angle bin, so that a peak looks only at the pixels whose
+        # gradient can agree with it.
+        bin_start[:] = 0
+        for k in range(first, last):
+            bin_start[theta_bin[order[k]] + 1] += 1
+        for b in range(n_theta):
+            bin_start[b + 1] += bin_start[b]
+        bin_fill[:] = bin_start[:n_theta]
+        for k in range(first, last):
+            p = order[k]
+            by_bin[bin_fill[theta_bin[p]]] = p
+            bin_fill[theta_bin[p]] += 1
         peak_order = np.argsort(-peak_votes_of[:n_peaks])
         for q in peak_order:
             best_r = peak_rho[q]
@@ -353,18 +391,20 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
             # Free pixels in the +-1 bin band whose gradient agrees with the peak, by polarity
             # (the two sides of a thin stripe are two lines, not one).
             n_candidates = 0
-            for k in range(first, last):
-                p = order[k]
-                if removed[p]:
-                    continue
-                lx = cols[p] - origin_x
-                ly = rows[p] - origin_y
-                if abs(int(rho_lut[ly, lx, best_t]) - best_r) > 1:
-                    continue
-                if abs(_folded_angle(normal[p] - peak_theta)) > orientation_tol:
-                    continue
-                candidates[n_candidates] = p
-                n_candidates += 1
+            for db in range(-tolerance_bins, tolerance_bins + 1):
+                b = (best_t + db + n_theta) % n_theta
+                for k in range(bin_start[b], bin_start[b + 1]):
+                    p = by_bin[k]
+                    if removed[p]:
+                        continue
+                    lx = cols[p] - origin_x
+                    ly = rows[p] - origin_y
+                    if abs(int(rho_lut[ly, lx, best_t]) - best_r) > 1:
+                        continue
+                    if abs(_folded_angle(normal[p] - peak_theta)) > orientation_tol:
+                        continue
+                    candidates[n_candidates] = p
+                    n_candidates += 1
             if n_candidates < peak_votes:
                 continue
             for polarity in (1.0, -1.0):
@@ -501,35 +541,115 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
         next_in_group[group_tail[a]] = b
         group_tail[a] = group_tail[b]
 
-    # Final lines: TLS over all supporting pixels, ends from the extreme pixels.
+    # Final lines: extend each end over free pixels that continue it (a line's last piece in a
+    # tile it only clips has too few pixels for a peak there), then the TLS fit over all
+    # supporting pixels, ends from the extreme pixels.
     endpoints = np.empty((n_segments, 4), np.float64)
     support = np.empty(n_segments, np.int32)
     residual = np.empty(n_segments, np.float64)
+    extension_index = np.empty(n_pixels, np.int64)
+    extension_along = np.empty(n_pixels, np.float64)
     n_lines = 0
     for root in range(n_segments):
         if parent[root] != root:
             continue
-        g = group_sums[root]
-        mx, my, angle, mean_sq = _tls_from_sums(g[0], g[1], g[2], g[3], g[4], g[5])
+        g = group_sums[root].copy()
+        mx, my, angle, _ = _tls_from_sums(g[0], g[1], g[2], g[3], g[4], g[5])
         ux = math.cos(angle)
         uy = math.sin(angle)
         lo = 1e300
         hi = -1e300
+        polarity_x = 0.0
+        polarity_y = 0.0
         s = root
         while s >= 0:
+            polarity_x += grad_sum[s, 0]
+            polarity_y += grad_sum[s, 1]
             for k in range(seg_first[s], seg_first[s] + seg_count[s]):
                 p = seg_pixels[k]
                 along = (xs[p] - mx) * ux + (ys[p] - my) * uy
                 lo = min(lo, along)
                 hi = max(hi, along)
             s = next_in_group[s]
+        for side in (-1.0, 1.0):
+            end = _extend_end(mx, my, ux, uy, hi if side > 0 else lo, side, polarity_x, polarity_y,
+                              xs, ys, normal, directions, removed, order, tile_start, n_tx, n_ty,
+                              tile_px, fit_band_px, orientation_tol, extension_index,
+                              extension_along, g)
+            if side > 0:
+                hi = end
+            else:
+                lo = end
         if hi - lo < min_length_px:
             continue
-        endpoints[n_lines, 0] = mx + lo * ux
-        endpoints[n_lines, 1] = my + lo * uy
-        endpoints[n_lines, 2] = mx + hi * ux
-        endpoints[n_lines, 3] = my + hi * uy
+        # the ends found along the first fit, moved onto the final one
+        fx, fy, angle, mean_sq = _tls_from_sums(g[0], g[1], g[2], g[3], g[4], g[5])
+        vx = math.cos(angle)
+        vy = math.sin(angle)
+        for e, along in enumerate((lo, hi)):
+            px = mx + along * ux - fx
+            py = my + along * uy - fy
+            t = px * vx + py * vy
+            endpoints[n_lines, 2 * e] = fx + t * vx
+            endpoints[n_lines, 2 * e + 1] = fy + t * vy
         support[n_lines] = int(g[0])
         residual[n_lines] = math.sqrt(mean_sq)
         n_lines += 1
     return endpoints[:n_lines].copy(), support[:n_lines].copy(), residual[:n_lines].copy()
+
+
+@njit_cached
+def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys, normal,
+                directions, removed, order, tile_start, n_tx, n_ty, tile_px, band_px,
+                orientation_tol, index_buffer, along_buffer, sums):
+    """Continue a line's end over the free edge pixels just beyond it.
+
+    Looks at the free pixels of the 3 x 3 tiles around the end that lie within ``band_px`` of the
+    line, agree with its direction and polarity and are at most one tile beyond the end; walks out
+    from the end while the next such pixel is within 3 px. The pixels taken are marked removed and
+    added to ``sums`` (n, sx, sy, sxx, sxy, syy). Returns the new end, as a position along the line.
+    """
+    max_step_px = 3.0
+    end_x = mx + end_along * ux
+    end_y = my + end_along * uy
+    tile_x = int(end_x) // tile_px
+    tile_y = int(end_y) // tile_px
+    line_normal = math.atan2(ux, -uy) % math.pi
+    n_found = 0
+    for ty in range(tile_y - 1, tile_y + 2):
+        if ty < 0 or ty >= n_ty:
+            continue
+        for tx in range(tile_x - 1, tile_x + 2):
+            if tx < 0 or tx >= n_tx:
+                continue
+            tile = ty * n_tx + tx
+            for k in range(tile_start[tile], tile_start[tile + 1]):
+                p = order[k]
+                if removed[p]:
+                    continue
+                beyond = ((xs[p] - mx) * ux + (ys[p] - my) * uy - end_along) * side
+                if beyond <= 0.0 or beyond > tile_px:
+                    continue
+                if abs(-(xs[p] - mx) * uy + (ys[p] - my) * ux) > band_px:
+                    continue
+                if abs(_folded_angle(normal[p] - line_normal)) > orientation_tol:
+                    continue
+                if math.cos(directions[p]) * polarity_x + math.sin(directions[p]) * polarity_y <= 0.0:
+                    continue
+                index_buffer[n_found] = p
+                along_buffer[n_found] = beyond
+                n_found += 1
+    reached = 0.0
+    for k in np.argsort(along_buffer[:n_found]):
+        if along_buffer[k] - reached > max_step_px:
+            break
+        reached = along_buffer[k]
+        p = index_buffer[k]
+        removed[p] = True
+        sums[0] += 1.0
+        sums[1] += xs[p]
+        sums[2] += ys[p]
+        sums[3] += xs[p] * xs[p]
+        sums[4] += xs[p] * ys[p]
+        sums[5] += ys[p] * ys[p]
+    return end_along + side * reached

@@ -1,0 +1,150 @@
+"""Segmented Hough transform on drawn images whose true lines are known exactly."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from vision.hough import HoughParams, Segments, detect_segments, rho_lookup_table
+
+SUPERSAMPLE = 8
+
+
+def draw_polygons(shape, polygons, background=60, noise_std=0.0, seed=0):
+    """Render filled polygons (vertex lists in image pixels, with grey levels) with exact area
+    anti-aliasing: draw at 8x and average each 8x8 block. Pixel (0, 0) is centred at (0, 0)."""
+    height, width = shape
+    big = np.full((height * SUPERSAMPLE, width * SUPERSAMPLE), background, np.uint8)
+    for vertices, grey in polygons:
+        hi_res = np.asarray(vertices, float) * SUPERSAMPLE + (SUPERSAMPLE - 1) / 2.0
+        cv2.fillPoly(big, [np.rint(hi_res * 16).astype(np.int32)], int(grey), shift=4)
+    image = cv2.resize(big, (width, height), interpolation=cv2.INTER_AREA).astype(float)
+    if noise_std:
+        image += np.random.default_rng(seed).normal(0.0, noise_std, image.shape)
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+def distance_to_line(points, a, b):
+    """Orthogonal distances of points (N, 2) to the infinite line through a and b."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    direction = (b - a) / np.linalg.norm(b - a)
+    rel = np.asarray(points, float) - a
+    return np.abs(rel[:, 0] * direction[1] - rel[:, 1] * direction[0])
+
+
+def segments_near(segments: Segments, a, b, tolerance_px=1.0):
+    """Indices of segments whose both end points lie within tolerance of the line a-b."""
+    e = segments.endpoints_px
+    d1 = distance_to_line(e[:, :2], a, b)
+    d2 = distance_to_line(e[:, 2:], a, b)
+    return np.flatnonzero((d1 < tolerance_px) & (d2 < tolerance_px))
+
+
+def test_lookup_table_is_rho_about_tile_centre():
+    table = rho_lookup_table(32, 64)
+    assert table.shape == (32, 32, 64) and table.dtype == np.uint8
+    centre = 15.5
+    theta = 10 * math.pi / 64
+    rho = (3 - centre) * math.cos(theta) + (29 - centre) * math.sin(theta)
+    offset = math.ceil(centre * math.sqrt(2))
+    assert table[29, 3, 10] == round(rho) + offset
+
+
+def test_long_oblique_edge_is_one_subpixel_segment_across_many_tiles():
+    a, b = (50.3, 400.6), (600.2, 100.1)
+    image = draw_polygons((480, 640), [([a, b, (639, 100.1), (639, 479), (0, 479), (0, 400.6)], 200)])
+    segments = detect_segments(image)
+    hits = segments_near(segments, a, b, tolerance_px=0.5)
+    assert len(hits) == 1, segments.endpoints_px
+    line = segments.endpoints_px[hits[0]]
+    # one segment spanning (nearly) the whole drawn edge, crossing ~20 tiles
+    assert np.linalg.norm(line[2:] - line[:2]) > 0.95 * math.dist(a, b)
+    # sub-pixel: both end points within 0.1 px of the true line, direction within 0.02 deg
+    assert distance_to_line(line.reshape(2, 2), a, b).max() < 0.1
+    true_angle = math.atan2(b[1] - a[1], b[0] - a[0])
+    found_angle = math.atan2(line[3] - line[1], line[2] - line[0])
+    folded = (found_angle - true_angle + math.pi / 2) % math.pi - math.pi / 2
+    assert abs(math.degrees(folded)) < 0.02
+    assert segments.residual_px[hits[0]] < 0.2
+    assert segments.support[hits[0]] > 500
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 7.0, 33.0, 45.0, 61.0, 90.0, 101.0, 147.0, 178.5])
+def test_edges_at_many_angles_are_found_with_their_end_points(angle_deg):
+    centre = np.array([320.4, 240.7])
+    direction = np.array([math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))])
+    normal = np.array([-direction[1], direction[0]])
+    half_length = 150.0
+    a, b = centre - half_length * direction, centre + half_length * direction
+    # a bright band 40 px wide whose one long side is the edge a-b
+    band = [a, b, b + 40 * normal, a + 40 * normal]
+    image = draw_polygons((480, 640), [(band, 190)], noise_std=2.0)
+    segments = detect_segments(image)
+    hits = segments_near(segments, a, b, tolerance_px=0.3)
+    assert len(hits) == 1, segments.endpoints_px
+    line = segments.endpoints_px[hits[0]].reshape(2, 2)
+    # end points from the supporting pixels: within 2 px of the true corners (either order)
+    ends = min(np.abs(line - [a, b]).max(), np.abs(line - [b, a]).max())
+    assert ends < 2.0
+
+
+def test_parallel_close_lines_of_opposite_polarity_are_not_merged():
+    # a thin bright stripe 3 px wide: two edges 3 px apart, gradients pointing opposite ways
+    a, b = (40.0, 100.3), (600.0, 180.8)
+    offset = np.array([-(b[1] - a[1]), b[0] - a[0]]) / math.dist(a, b) * 3.0
+    stripe = [a, b, np.add(b, offset), np.add(a, offset)]
+    image = draw_polygons((480, 640), [(stripe, 220)])
+    segments = detect_segments(image)
+    first = segments_near(segments, a, b, tolerance_px=0.3)
+    second = segments_near(segments, np.add(a, offset), np.add(b, offset), tolerance_px=0.3)
+    assert len(first) == 1 and len(second) == 1
+    assert first[0] != second[0]
+    for index in (first[0], second[0]):
+        assert segments.lengths_px[index] > 500
+
+
+def test_collinear_pieces_with_a_wide_gap_stay_apart():
+    left = [(20.0, 200.0), (250.0, 200.0), (250.0, 300.0), (20.0, 300.0)]
+    right = [(330.0, 200.0), (620.0, 200.0), (620.0, 300.0), (330.0, 300.0)]
+    image = draw_polygons((480, 640), [(left, 200), (right, 200)])
+    segments = detect_segments(image)
+    top = segments_near(segments, (0.0, 200.0), (640.0, 200.0), tolerance_px=0.3)
+    spans = sorted((min(e[0], e[2]), max(e[0], e[2])) for e in segments.endpoints_px[top])
+    assert len(spans) == 2
+    assert spans[0][1] < 260 and spans[1][0] > 320
+
+
+def test_blank_and_tiny_images_give_no_segments():
+    for image in (np.zeros((480, 640), np.uint8), np.full((240, 320), 128, np.uint8),
+                  np.full((5, 7), 9, np.uint8)):
+        segments = detect_segments(image)
+        assert len(segments) == 0
+        assert segments.endpoints_px.shape == (0, 4)
+        assert segments.support.dtype == np.int32
+
+
+def test_pure_noise_gives_few_short_segments():
+    image = np.random.default_rng(1).integers(0, 256, (240, 320)).astype(np.uint8)
+    segments = detect_segments(image)
+    assert len(segments) < 20
+    assert np.all(segments.lengths_px < 60)
+
+
+def test_ungated_voting_finds_the_same_edge():
+    a, b = (30.2, 50.5), (300.7, 210.1)
+    image = draw_polygons((240, 320), [([a, b, (319, 239), (0, 239)], 30)], background=170)
+    gated = detect_segments(image)
+    ungated = detect_segments(image, HoughParams(gradient_window_bins=None))
+    for segments in (gated, ungated):
+        hits = segments_near(segments, a, b, tolerance_px=0.15)
+        assert len(hits) == 1
+
+
+def test_bad_input_is_refused_with_a_clear_error():
+    with pytest.raises(ValueError, match="uint8"):
+        detect_segments(np.zeros((10, 10), np.float32))
+    with pytest.raises(ValueError, match="2-D"):
+        detect_segments(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(ValueError, match="tile_px"):
+        HoughParams(tile_px=2)
