@@ -33,7 +33,6 @@ from fusion.estimator import Estimator, FusionConfig
 NOMINAL_RADIUS_M = 0.05
 NOMINAL_BASE_M = 0.30
 TICKS_PER_REV = 2048
-PHYSICS_DT_S = 0.001            # the plant steps at 1 kHz; encoders are sampled every k steps
 
 CRUISE_MPS = 0.4
 LANES_M = (0.0, 0.45, -0.45, 0.2, -0.3)    # lateral targets, one every LANE_PERIOD_S
@@ -60,7 +59,7 @@ class RunSpec:
     encoder_rate_hz: float = 1000.0
     vision_rate_hz: float = 15.0
     vision_delay_s: float = 0.06      # image processing time: several encoder periods
-    slip_std: float = 0.005           # fractional slip per physics step
+    slip_std: float = 0.005           # fractional slip of each wheel per plant step
 
 
 @dataclass
@@ -130,6 +129,7 @@ def settle_time(times: np.ndarray, relative_error: np.ndarray, threshold: float)
 def simulate(spec: RunSpec) -> RunResult:
     """Drive one run and score the estimator against the truth."""
     rng = np.random.default_rng(spec.seed)
+    dt_s = 1.0 / spec.encoder_rate_hz          # the plant steps once per encoder sample
     scale_r = 1.0 + rng.choice([-0.02, 0.02])
     scale_l = 1.0 + rng.choice([-0.02, 0.02])
     scale_b = 1.0 + rng.choice([-0.03, 0.03])
@@ -140,50 +140,46 @@ def simulate(spec: RunSpec) -> RunResult:
                          slip_std=spec.slip_std)
     # The filter's prior matches how this evaluation draws the truth (scale errors of 2 %, a base
     # error of 3 %, the start pose from the initial std devs), so NEES tests consistency; its
-    # odometry noise matches the plant's slip per metre (slip_std^2 x travel per physics step).
+    # odometry noise matches the plant's slip per metre (slip_std^2 x travel per plant step).
     config = FusionConfig(wheel_radius_m=NOMINAL_RADIUS_M, wheel_base_m=NOMINAL_BASE_M,
                           ticks_per_rev=TICKS_PER_REV, wheel_scale_std=0.02, wheel_base_scale_std=0.03,
-                          wheel_noise_m2_per_m=spec.slip_std**2 * CRUISE_MPS * PHYSICS_DT_S)
+                          wheel_noise_m2_per_m=spec.slip_std**2 * CRUISE_MPS * dt_s)
     start = rng.normal(0.0, [config.x_std_m, config.y_std_m, config.yaw_std_rad])
     plant = DiffDrivePlant(params, *start, rng=np.random.default_rng(spec.seed + 1000))
     estimator = Estimator(config)
     R = np.diag([VISION_YAW_STD_RAD**2, VISION_LATERAL_STD_M**2])
 
-    steps_per_sample = max(1, round(1.0 / (spec.encoder_rate_hz * PHYSICS_DT_S)))
-    steps_per_frame = max(1, round(1.0 / (spec.vision_rate_hz * PHYSICS_DT_S)))
-    delay_steps = round(spec.vision_delay_s / PHYSICS_DT_S)
-    eval_every = max(1, round(0.1 / (steps_per_sample * PHYSICS_DT_S)))    # score at 10 Hz
-    n_steps = round(spec.duration_s / PHYSICS_DT_S)
+    steps_per_frame = max(1, round(spec.encoder_rate_hz / spec.vision_rate_hz))
+    delay_steps = round(spec.vision_delay_s / dt_s)
+    jitter_steps = round(0.02 / dt_s) + 1              # up to 20 ms more processing time
+    eval_every = max(1, round(0.1 / dt_s))             # score at 10 Hz
+    n_steps = round(spec.duration_s / dt_s)
     turn_at_s = 0.5 * spec.duration_s - 3.0
     turned = False
     pending: list[tuple[int, float, float, float]] = []     # (arrival step, t_capture, yaw, lateral)
     times, errors, odom_errors, nees, normalised_sq, params_trace = [], [], [], [], [], []
     truth_params = np.array([scale_r, scale_l, scale_b])
-    sample_count = 0
 
     left, right = plant.ticks
     estimator.add_encoder(0.0, left, right)
     for step in range(1, n_steps + 1):
-        t = step * PHYSICS_DT_S
+        t = step * dt_s
         left_cmd, right_cmd, spinning = wheel_commands(plant.pose, t, turn_at_s, turned)
         if spinning and math.cos(plant.pose[2]) < -0.999:
             turned = True
-        plant.step(PHYSICS_DT_S, left_cmd, right_cmd)
+        plant.step(dt_s, left_cmd, right_cmd)
         # a frame exposed now, with a jittered processing time
         if step % steps_per_frame == 0:
             measured = vision_measurement(plant.pose, rng)
             if measured is not None:
-                jitter = int(rng.integers(0, 20))
-                pending.append((step + delay_steps + jitter, t, measured[0], measured[1]))
-        if step % steps_per_sample:
-            continue
+                arrival = step + delay_steps + int(rng.integers(0, jitter_steps))
+                pending.append((arrival, t, measured[0], measured[1]))
         left, right = plant.ticks
-        estimate = estimator.add_encoder(t, left, right)
+        estimator.add_encoder(t, left, right)
         for item in [p for p in pending if p[0] <= step]:
             estimator.add_vision(item[1], item[2], item[3], R)
             pending.remove(item)
-        sample_count += 1
-        if sample_count % eval_every:
+        if step % eval_every:
             continue
         estimate = estimator.estimate
         x, y, yaw = plant.pose
@@ -301,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.seeds < 1 or not args.duration_s >= 20.0:
         parser.error("--seeds must be >= 1 and --duration-s >= 20 (the run needs room for a turn-around)")
     if args.encoder_rate_hz is not None and not 1.0 <= args.encoder_rate_hz <= 1000.0:
-        parser.error("--encoder-rate-hz must be between 1 and 1000 (the plant steps at 1 kHz)")
+        parser.error("--encoder-rate-hz must be between 1 and 1000")
     results = [simulate(spec) for spec in default_specs(args.seeds, args.duration_s, args.encoder_rate_hz)]
     print_report(results)
     return 0
