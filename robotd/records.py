@@ -169,8 +169,13 @@ def decision_body(decision: "VisionDecision") -> dict:
             "reason": str(decision.reason), "innovation": _list_or_none(decision.innovation)}
 
 
-def vision_body(measurement: "VisionMeasurement", decision: "VisionDecision | None") -> dict:
-    """Body of a ``vision`` record: the measurement and, when it reached the filter, its decision."""
+def vision_body(measurement: "VisionMeasurement", decision: "VisionDecision | None",
+                include_timings: bool = True) -> dict:
+    """Body of a ``vision`` record: the measurement and, when it reached the filter, its decision.
+
+    ``include_timings=False`` leaves ``timings_s`` empty: stage times are wall-clock durations, which
+    a reproducible output (robotd-replay) must not contain.
+    """
     return {
         "ok": bool(measurement.ok),
         "yaw_rad": float(measurement.yaw_rad),
@@ -181,20 +186,25 @@ def vision_body(measurement: "VisionMeasurement", decision: "VisionDecision | No
         "corners": [str(name) for name in measurement.corners],
         "error": None if measurement.error is None else str(measurement.error),
         "n_lines": int(len(measurement.lines_px)),
-        "timings_s": {str(k): float(v) for k, v in measurement.timings_s.items()},
+        "timings_s": ({str(k): float(v) for k, v in measurement.timings_s.items()}
+                      if include_timings else {}),
         "decision": None if decision is None else decision_body(decision),
     }
 
 
-def parse_vision(body: dict) -> tuple[float, float, np.ndarray] | None:
-    """(yaw_rad, lateral_m, cov 2x2) of a usable ``vision`` body, or None when it holds no fix."""
-    if not field(body, "ok", "vision", "bool"):
+def parse_vision(body: dict) -> tuple[float, float | None, np.ndarray] | None:
+    """(yaw_rad, lateral_m, cov 2x2) of a usable ``vision`` body, or None when it holds no fix.
+
+    ``lateral_m`` is None for a yaw-only measurement (no lateral value, or an infinite lateral
+    variance in ``cov``).
+    """
+    if not field(body, "ok", "vision", "bool") or body.get("cov") is None:
         return None
     yaw = field(body, "yaw_rad", "vision")
-    if body.get("lateral_m") is None or body.get("cov") is None:
-        return None
-    lateral = field(body, "lateral_m", "vision")
-    return yaw, lateral, _matrix(body["cov"], (2, 2), "vision", "cov")
+    cov = _matrix(body["cov"], (2, 2), "vision", "cov")
+    if body.get("lateral_m") is None or not math.isfinite(cov[1, 1]):
+        return yaw, None, cov
+    return yaw, field(body, "lateral_m", "vision"), cov
 
 
 # --- pose, odom, truth ---------------------------------------------------------------------------

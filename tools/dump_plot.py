@@ -123,6 +123,11 @@ def read_trajectories(log: LogReader) -> Trajectories:
                         np.asarray(times["odom"]), array("odom", 3))
 
 
+def _legend(ax, **options) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", **options)
+
+
 def plot_log(log: LogReader, output: Path) -> None:
     """Draw a 2x2 figure of the log's run into a PNG file.
 
@@ -158,7 +163,7 @@ def plot_log(log: LogReader, output: Path) -> None:
     if traj.t_odom_s.size:
         ax.plot(traj.odom[:, 0], traj.odom[:, 1], "C3--", lw=1, label="odometry only")
     ax.set(xlabel="x [m]", ylabel="y [m] (left +)", title="trajectory")
-    ax.legend(loc="best")
+    _legend(ax)
     ax.grid(True, alpha=0.3)
 
     for ax, column, scale, unit, name in ((axes[0, 1], 1, 1.0, "m", "lateral"),
@@ -179,7 +184,7 @@ def plot_log(log: LogReader, output: Path) -> None:
             ax.fill_between(traj.t_pose_s, -band, band, color="C0", alpha=0.15, label="fused 2 sigma")
         ax.set(xlabel="t [s]", ylabel=f"{name} {'error ' if have_truth else ''}[{unit}]",
                title=f"{name} {'error vs truth' if have_truth else ''}".strip())
-        ax.legend(loc="best")
+        _legend(ax)
         ax.grid(True, alpha=0.3)
 
     ax = axes[1, 1]
@@ -190,7 +195,7 @@ def plot_log(log: LogReader, output: Path) -> None:
         if name in truth_params:
             ax.axhline(float(truth_params[name]), color=f"C{i}", ls=":", lw=1.5, label=f"{name} true")
     ax.set(xlabel="t [s]", ylabel="scale factor", title="odometry parameters")
-    ax.legend(loc="best", fontsize="small")
+    _legend(ax, fontsize="small")
     ax.grid(True, alpha=0.3)
     fig.suptitle(Path(log.path).name)
     fig.tight_layout()
