@@ -250,6 +250,9 @@ class Estimator:
 
     def _parse_encoder(self, t_s, left_ticks, right_ticks) -> tuple[float, int, int] | str:
         """(t, left, right) as float and ints, or the rejection reason."""
+        if type(t_s) is float and type(left_ticks) is int and type(right_ticks) is int:
+            # the types the drivers produce, checked first because this runs at 1 kHz
+            return (t_s, left_ticks, right_ticks) if math.isfinite(t_s) else "non_finite"
         values = (t_s, left_ticks, right_ticks)
         if not all(isinstance(v, _NUMBER_TYPES) and not isinstance(v, bool) for v in values):
             return "non_numeric"

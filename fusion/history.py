@@ -10,7 +10,7 @@ exactly what a filter fed in time order computes (same operations, same order, b
 The oldest row is the *base*: its snapshot can be restored, but its own step cannot be replayed
 (its predecessor is gone), so a measurement must attach to a later row; anything older is
 rejected by the caller as older than the history. Rows are dropped once they are older than
-``history_s`` behind the newest or beyond ``max_rows``.
+``history_s`` behind the newest or beyond ``max_rows`` (in batches, see ``EVICT_BATCH_ROWS``).
 
 Storage is a pair of preallocated arrays compacted to the front when full, so appending is O(1)
 amortised and the re-propagation runs over contiguous rows in one compiled call.
@@ -25,6 +25,10 @@ import numpy as np
 
 from .ekf import GateParams, UpdateResult, gated_update
 from .model import STATE_SIZE, append_step, propagate
+
+# Rows are dropped in batches once this many are past the time window, so the per-sample cost is
+# one float comparison; the history therefore spans between history_s and a batch more.
+EVICT_BATCH_ROWS = 32
 
 
 @dataclass(eq=False)
@@ -87,6 +91,8 @@ class History:
         self._hi = 0            # one past the newest row
         self._offset = 0        # global row number of array index 0
         self._visions: list[VisionEvent] = []   # sorted by VisionEvent.key()
+        self._newest_time_s = float("nan")
+        self._evict_after_s = float("inf")      # newest time beyond which a batch is due
 
     # ------------------------------------------------------------------ queries
     @property
@@ -95,7 +101,7 @@ class History:
 
     @property
     def newest_time_s(self) -> float:
-        return float(self._times[self._hi - 1])
+        return self._newest_time_s
 
     @property
     def oldest_replayable_time_s(self) -> float:
@@ -130,6 +136,8 @@ class History:
         self._states[0] = state
         self._covs[0] = cov
         self._visions.clear()
+        self._newest_time_s = float(t_s)
+        self._evict_after_s = float("inf")
 
     def append(self, t_s: float, right_ticks: int, left_ticks: int) -> list[VisionEvent]:
         """Predict through one encoder sample (``t_s`` later than every row).
@@ -156,8 +164,11 @@ class History:
             append_step(self._times, self._increments, self._states, self._covs, new, t_s,
                         right_ticks, left_ticks, self._consts)
             revised = []
-        if new - self._lo >= self._max_rows or self._times[self._lo + 1] < t_s - self._history_s:
+        self._newest_time_s = t_s
+        if new - self._lo >= self._max_rows or t_s > self._evict_after_s:
             self._evict()
+        elif new - self._lo == EVICT_BATCH_ROWS + 1:
+            self._schedule_eviction()
         return revised
 
     def insert(self, event: VisionEvent) -> list[VisionEvent]:
@@ -202,8 +213,8 @@ class History:
         return revised
 
     def _evict(self) -> None:
-        """Drop rows older than the time window or beyond the row limit, keeping at least two."""
-        horizon_s = self._times[self._hi - 1] - self._history_s
+        """Drop the rows older than the time window or beyond the row limit, keeping two or more."""
+        horizon_s = self._newest_time_s - self._history_s
         lo = self._lo
         while self._hi - lo > 2 and (self._hi - lo > self._max_rows or self._times[lo + 1] < horizon_s):
             lo += 1
@@ -213,6 +224,13 @@ class History:
             first_kept = bisect.bisect_left(self._visions, (lo + 1 + self._offset, -np.inf, -1),
                                             key=VisionEvent.key)
             del self._visions[:first_kept]
+        self._schedule_eviction()
+
+    def _schedule_eviction(self) -> None:
+        """Due when the row a batch past the base falls out of the window."""
+        batch_row = self._lo + EVICT_BATCH_ROWS
+        self._evict_after_s = (float(self._times[batch_row]) + self._history_s
+                               if batch_row < self._hi else float("inf"))
 
     def _compact(self) -> None:
         """Move the kept rows to the front of the arrays."""
