@@ -1,0 +1,114 @@
+"""Line classes and corner matching on exactly projected corridor lines: known poses, impostors, faults."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vision.camera_model import CameraModel
+from vision.corridor import NoCornerFit, fit_corners
+from vision.geometry import (CORNERS, CameraMount, Corridor, camera_position, rotation_corridor_from_camera,
+                             vanishing_point)
+from vision.line_classes import OTHER, THROUGH_VP, TRANSVERSE, VERTICAL, classify_lines
+
+CAMERA = CameraModel(640, 480, np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]]), np.zeros(5))
+CORRIDOR = Corridor(width_m=2.0, height_m=2.5)
+VP_COV = np.eye(2) * 0.25
+
+# (y, z) of lines that run along the corridor but are not corners: baseboard tops, door tops,
+# ceiling lights, floor tile seams
+IMPOSTORS = [(1.0, 0.12), (-1.0, 0.12), (1.0, 2.05), (-1.0, 2.05), (0.3, 2.5), (-0.3, 2.5), (0.4, 0.0), (-0.4, 0.0)]
+
+
+def project_segment(start, end, yaw, mount, robot_y):
+    position = camera_position(0.0, robot_y, yaw, mount)
+    R = rotation_corridor_from_camera(yaw, mount.pitch_rad)
+    points = (R.T @ (np.array([start, end], dtype=float) - position).T).T
+    return CAMERA.project(points).reshape(-1)
+
+
+def corridor_lines(yaw, mount, robot_y, corners=tuple(CORNERS), impostors=IMPOSTORS):
+    """Segments 3..25 m ahead along the chosen corners and impostors, plus a door frame and a seam across."""
+    lines = [project_segment([3, *CORRIDOR.corner(name)], [25, *CORRIDOR.corner(name)], yaw, mount, robot_y)
+             for name in corners]
+    lines += [project_segment([4, y, z], [20, y, z], yaw, mount, robot_y) for y, z in impostors]
+    lines.append(project_segment([6, 1.0, 0.0], [6, 1.0, 2.0], yaw, mount, robot_y))    # vertical door edge
+    lines.append(project_segment([6, -0.8, 0.0], [6, 0.8, 0.0], yaw, mount, robot_y))   # transverse seam
+    return np.array(lines)
+
+
+def fit(lines, yaw, mount, support=None, prior=None, corridor=CORRIDOR):
+    residual = np.full(len(lines), 0.3)
+    support = np.full(len(lines), 150.0) if support is None else support
+    classes = classify_lines(lines, residual, CAMERA, yaw, mount.pitch_rad, VP_COV)
+    vp = vanishing_point(CAMERA, yaw, mount.pitch_rad)
+    return fit_corners(lines, support, residual, classes, vp, VP_COV, CAMERA, mount, corridor, prior)
+
+
+@pytest.mark.parametrize("robot_y,yaw_deg,height,pitch_deg", [
+    (0.0, 0.0, 0.30, 0.0), (0.45, 12.0, 0.25, 5.0), (-0.55, -20.0, 0.45, -2.0), (0.2, -8.0, 0.40, 8.0)])
+def test_recovers_lateral_position_with_impostors_present(robot_y, yaw_deg, height, pitch_deg):
+    yaw = math.radians(yaw_deg)
+    mount = CameraMount(height_m=height, pitch_rad=math.radians(pitch_deg), forward_m=0.12, left_m=-0.03)
+    result = fit(corridor_lines(yaw, mount, robot_y), yaw, mount)
+    assert not isinstance(result, NoCornerFit), result
+    assert result.lateral_m == pytest.approx(robot_y, abs=1e-6)
+    assert result.corners == tuple(CORNERS)
+    assert result.height_from_corners_m == pytest.approx(height, abs=1e-6)
+    # the matched lines are exactly the four corners, in order; no impostor joined
+    assert result.line_corner[:4].tolist() == [0, 1, 2, 3]
+    assert np.all(result.line_corner[4:] == -1)
+    assert result.cov.shape == (2, 2) and np.all(np.linalg.eigvalsh(result.cov) > 0)
+    assert math.sqrt(result.cov[1, 1]) < 0.03
+
+
+def test_classifies_corridor_vertical_and_transverse_lines():
+    yaw, mount = math.radians(10.0), CameraMount(height_m=0.3, pitch_rad=math.radians(4.0))
+    lines = corridor_lines(yaw, mount, 0.1)
+    crooked = np.array([[100.0, 100.0, 160.0, 130.0]])   # runs to none of the three vanishing points
+    classes = classify_lines(np.vstack([lines, crooked]), np.full(len(lines) + 1, 0.3), CAMERA, yaw,
+                             mount.pitch_rad)
+    assert np.all(classes[:-3] == THROUGH_VP)
+    assert classes[-3:].tolist() == [VERTICAL, TRANSVERSE, OTHER]
+
+
+def test_stronger_baseboards_do_not_displace_the_corners():
+    yaw, mount = math.radians(-6.0), CameraMount(height_m=0.3, pitch_rad=math.radians(3.0))
+    lines = corridor_lines(yaw, mount, 0.25)
+    support = np.full(len(lines), 60.0)
+    support[4:6] = 600.0   # baseboard tops: ten times the corners' support
+    result = fit(lines, yaw, mount, support=support)
+    assert result.lateral_m == pytest.approx(0.25, abs=1e-6)
+    assert np.all(result.line_corner[4:6] == -1)
+
+
+def test_one_corner_with_an_impostor_needs_a_prior():
+    """Floor-left corner and a baseboard top alone: either could be the corner; only a prior decides."""
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12)])
+    assert isinstance(fit(lines, yaw, mount), NoCornerFit)
+    result = fit(lines, yaw, mount, prior=(-0.18, 0.05))
+    assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
+    assert result.corners == ("floor_left",)
+
+
+def test_wrong_camera_height_is_rejected_not_believed():
+    yaw, truth = math.radians(3.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    lines = corridor_lines(yaw, truth, 0.1, impostors=[])
+    wrong = CameraMount(height_m=0.4, pitch_rad=truth.pitch_rad)
+    result = fit(lines, yaw, wrong)
+    assert isinstance(result, NoCornerFit)
+
+
+def test_wrong_corridor_width_is_rejected_not_believed():
+    yaw, mount = math.radians(-4.0), CameraMount(height_m=0.35, pitch_rad=math.radians(1.0))
+    lines = corridor_lines(yaw, mount, 0.0, impostors=[])
+    result = fit(lines, yaw, mount, corridor=Corridor(width_m=2.6, height_m=2.5))
+    assert isinstance(result, NoCornerFit)
+
+
+def test_no_corridor_lines_is_a_reason_not_a_guess():
+    yaw, mount = 0.0, CameraMount(height_m=0.3)
+    lines = corridor_lines(yaw, mount, 0.0, corners=(), impostors=[])   # only the door frame and seam
+    result = fit(lines, yaw, mount)
+    assert isinstance(result, NoCornerFit) and "vanishing point" in result.reason
