@@ -158,8 +158,9 @@ class VisionDecision:
         Posterior probability that it is valid (NaN when it was not tested).
     reason : str
         ``"accepted"``, ``"outlier"`` (failed the test), or why it was not tested:
-        ``"older_than_history"``, ``"no_encoder_yet"``, ``"non_numeric"``, ``"non_finite"``,
-        ``"bad_covariance"``.
+        ``"older_than_history"``, ``"in_the_future"`` (captured more than
+        ``max_encoder_gap_s`` after the newest encoder sample), ``"no_encoder_yet"``,
+        ``"non_numeric"``, ``"non_finite"``, ``"bad_covariance"``.
     innovation : ndarray, shape (2,)
         ``[yaw_rad, lateral_m]`` measurement minus prediction (NaN where not computed).
     """
@@ -332,6 +333,9 @@ class Estimator:
             return self._reject_vision(t, "no_encoder_yet", nan2)
         if t < self._history.oldest_replayable_time_s:
             return self._reject_vision(t, "older_than_history", nan2)
+        if t > self._history.newest_time_s + self._config.max_encoder_gap_s:
+            # an image cannot be exposed after the encoders went quiet: the clocks disagree
+            return self._reject_vision(t, "in_the_future", nan2)
         event = VisionEvent(t, z, R, self._arrivals)
         self._arrivals += 1
         revised = self._history.insert(event)

@@ -139,6 +139,12 @@ def test_bad_vision_measurement_is_rejected_with_its_reason(t, yaw, lateral, cov
     np.testing.assert_array_equal(estimator.estimate.cov, before.cov)
 
 
+def test_vision_captured_in_the_future_is_refused():
+    estimator, _ = driven()
+    assert estimator.add_vision(0.2 + 0.6, 0.0, 0.0, R_VISION).reason == "in_the_future"
+    assert estimator.add_vision(0.2 + 0.01, 0.0, 0.0, R_VISION).accepted
+
+
 def test_vision_before_any_encoder_sample_is_refused():
     estimator = Estimator(FusionConfig())
     assert estimator.add_vision(0.0, 0.0, 0.0, R_VISION).reason == "no_encoder_yet"
