@@ -263,11 +263,13 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
     n_tiles = n_tx * n_ty
     bin_rad = math.pi / n_theta
 
-    # Per pixel: normal angle in [0, pi) and its bin; bucket the pixels by tile (counting sort).
+    # Per pixel: normal angle in [0, pi) and its bin; bucket the pixels by (tile, angle bin) with
+    # a counting sort, so that a tile's pixels are order[tile_start[tile]:tile_start[tile + 1]]
+    # and those of one angle bin b in it order[key_start[tile * n_theta + b]:...+1].
     normal = np.empty(n_pixels, np.float64)
     theta_bin = np.empty(n_pixels, np.int64)
-    tile_of = np.empty(n_pixels, np.int64)
-    tile_start = np.zeros(n_tiles + 1, np.int64)
+    key_of = np.empty(n_pixels, np.int64)
+    key_start = np.zeros(n_tiles * n_theta + 1, np.int64)
     for p in range(n_pixels):
         a = directions[p]
         if a < 0.0:
@@ -277,15 +279,16 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
         normal[p] = a
         b = int(a / bin_rad + 0.5)
         theta_bin[p] = 0 if b >= n_theta else b
-        tile_of[p] = (rows[p] // tile_px) * n_tx + cols[p] // tile_px
-        tile_start[tile_of[p] + 1] += 1
-    for t in range(n_tiles):
-        tile_start[t + 1] += tile_start[t]
+        key_of[p] = ((rows[p] // tile_px) * n_tx + cols[p] // tile_px) * n_theta + theta_bin[p]
+        key_start[key_of[p] + 1] += 1
+    for key in range(n_tiles * n_theta):
+        key_start[key + 1] += key_start[key]
     order = np.empty(n_pixels, np.int64)
-    fill = tile_start[:-1].copy()
+    fill = key_start[:-1].copy()
     for p in range(n_pixels):
-        order[fill[tile_of[p]]] = p
-        fill[tile_of[p]] += 1
+        order[fill[key_of[p]]] = p
+        fill[key_of[p]] += 1
+    tile_start = key_start[::n_theta].copy()
 
     n_rho = int(rho_lut.max()) + 1
     acc = np.zeros((n_rho, n_theta), np.int32)
@@ -309,9 +312,6 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
     peak_votes_of = np.empty(max_peaks, np.int64)
     hot_rho = np.empty(max_peaks, np.int64)
     hot_theta = np.empty(max_peaks, np.int64)
-    bin_start = np.zeros(n_theta + 1, np.int64)
-    bin_fill = np.zeros(n_theta, np.int64)
-    by_bin = np.empty(n_pixels, np.int64)
     # wrapped_bin[b + window + dt] = (b + dt) mod n_theta: the voting window without a modulo
     wrapped_bin = np.empty(n_theta + 2 * window, np.int64)
     for j in range(n_theta + 2 * window):
@@ -371,30 +371,19 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
             for j in range(theta_bin[p], theta_bin[p] + 2 * window + 1):
                 t = wrapped_bin[j]
                 acc[rho_lut[ly, lx, t], t] = 0  # leave the accumulator zero for the next tile
-        # The tile's pixels bucketed by angle bin, so that a peak looks only at the pixels whose
-        # gradient can agree with it.
-        bin_start[:] = 0
-        for k in range(first, last):
-            bin_start[theta_bin[order[k]] + 1] += 1
-        for b in range(n_theta):
-            bin_start[b + 1] += bin_start[b]
-        bin_fill[:] = bin_start[:n_theta]
-        for k in range(first, last):
-            p = order[k]
-            by_bin[bin_fill[theta_bin[p]]] = p
-            bin_fill[theta_bin[p]] += 1
         peak_order = np.argsort(-peak_votes_of[:n_peaks])
         for q in peak_order:
             best_r = peak_rho[q]
             best_t = peak_theta_bin[q]
             peak_theta = best_t * bin_rad
-            # Free pixels in the +-1 bin band whose gradient agrees with the peak, by polarity
-            # (the two sides of a thin stripe are two lines, not one).
+            # Free pixels in the +-1 bin band whose gradient agrees with the peak (only the angle
+            # bins near the peak's are looked at), by polarity (the two sides of a thin stripe
+            # are two lines, not one).
             n_candidates = 0
             for db in range(-tolerance_bins, tolerance_bins + 1):
-                b = (best_t + db + n_theta) % n_theta
-                for k in range(bin_start[b], bin_start[b + 1]):
-                    p = by_bin[k]
+                key = tile * n_theta + (best_t + db + n_theta) % n_theta
+                for k in range(key_start[key], key_start[key + 1]):
+                    p = order[k]
                     if removed[p]:
                         continue
                     lx = cols[p] - origin_x
@@ -573,8 +562,9 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
             s = next_in_group[s]
         for side in (-1.0, 1.0):
             end = _extend_end(mx, my, ux, uy, hi if side > 0 else lo, side, polarity_x, polarity_y,
-                              xs, ys, normal, directions, removed, order, tile_start, n_tx, n_ty,
-                              tile_px, fit_band_px, orientation_tol, extension_index,
+                              xs, ys, normal, directions, removed, order, key_start, n_theta,
+                              tolerance_bins, n_tx, n_ty, tile_px, fit_band_px, orientation_tol,
+                              extension_index,
                               extension_along, g)
             if side > 0:
                 hi = end
@@ -600,11 +590,11 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
 
 @njit_cached
 def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys, normal,
-                directions, removed, order, tile_start, n_tx, n_ty, tile_px, band_px,
-                orientation_tol, index_buffer, along_buffer, sums):
+                directions, removed, order, key_start, n_theta, tolerance_bins, n_tx, n_ty,
+                tile_px, band_px, orientation_tol, index_buffer, along_buffer, sums):
     """Continue a line's end over the free edge pixels just beyond it.
 
-    Looks at the free pixels of the 3 x 3 tiles around the end that lie within ``band_px`` of the
+    Looks at the free pixels of the tiles around the end that lie within ``band_px`` of the
     line, agree with its direction and polarity and are at most one tile beyond the end; walks out
     from the end while the next such pixel is within 3 px. The pixels taken are marked removed and
     added to ``sums`` (n, sx, sy, sxx, sxy, syy). Returns the new end, as a position along the line.
@@ -612,33 +602,38 @@ def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys,
     max_step_px = 3.0
     end_x = mx + end_along * ux
     end_y = my + end_along * uy
-    tile_x = int(end_x) // tile_px
-    tile_y = int(end_y) // tile_px
+    reach_x = end_x + side * ux * tile_px
+    reach_y = end_y + side * uy * tile_px
+    # only the tiles that the stretch from the end to one tile beyond it overlaps
+    tile_x0 = max(0, int(max(0.0, min(end_x, reach_x) - band_px)) // tile_px)
+    tile_x1 = min(n_tx - 1, int(max(0.0, max(end_x, reach_x) + band_px)) // tile_px)
+    tile_y0 = max(0, int(max(0.0, min(end_y, reach_y) - band_px)) // tile_px)
+    tile_y1 = min(n_ty - 1, int(max(0.0, max(end_y, reach_y) + band_px)) // tile_px)
     line_normal = math.atan2(ux, -uy) % math.pi
+    line_bin = int(line_normal / (math.pi / n_theta) + 0.5) % n_theta
     n_found = 0
-    for ty in range(tile_y - 1, tile_y + 2):
-        if ty < 0 or ty >= n_ty:
-            continue
-        for tx in range(tile_x - 1, tile_x + 2):
-            if tx < 0 or tx >= n_tx:
-                continue
+    for ty in range(tile_y0, tile_y1 + 1):
+        for tx in range(tile_x0, tile_x1 + 1):
             tile = ty * n_tx + tx
-            for k in range(tile_start[tile], tile_start[tile + 1]):
-                p = order[k]
-                if removed[p]:
-                    continue
-                beyond = ((xs[p] - mx) * ux + (ys[p] - my) * uy - end_along) * side
-                if beyond <= 0.0 or beyond > tile_px:
-                    continue
-                if abs(-(xs[p] - mx) * uy + (ys[p] - my) * ux) > band_px:
-                    continue
-                if abs(_folded_angle(normal[p] - line_normal)) > orientation_tol:
-                    continue
-                if math.cos(directions[p]) * polarity_x + math.sin(directions[p]) * polarity_y <= 0.0:
-                    continue
-                index_buffer[n_found] = p
-                along_buffer[n_found] = beyond
-                n_found += 1
+            for db in range(-tolerance_bins, tolerance_bins + 1):
+                key = tile * n_theta + (line_bin + db + n_theta) % n_theta
+                for k in range(key_start[key], key_start[key + 1]):
+                    p = order[k]
+                    if removed[p]:
+                        continue
+                    beyond = ((xs[p] - mx) * ux + (ys[p] - my) * uy - end_along) * side
+                    if beyond <= 0.0 or beyond > tile_px:
+                        continue
+                    if abs(-(xs[p] - mx) * uy + (ys[p] - my) * ux) > band_px:
+                        continue
+                    if abs(_folded_angle(normal[p] - line_normal)) > orientation_tol:
+                        continue
+                    if (math.cos(directions[p]) * polarity_x
+                            + math.sin(directions[p]) * polarity_y) <= 0.0:
+                        continue
+                    index_buffer[n_found] = p
+                    along_buffer[n_found] = beyond
+                    n_found += 1
     reached = 0.0
     for k in np.argsort(along_buffer[:n_found]):
         if along_buffer[k] - reached > max_step_px:
