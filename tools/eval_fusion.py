@@ -15,7 +15,7 @@ squared (NEES) of the full state against its 95 % bounds.
 
 Usage::
 
-    python -m tools.eval_fusion [--seeds 6] [--duration-s 60] [--encoder-rate-hz 1000]
+    python -m tools.eval_fusion [--seeds 9] [--duration-s 60] [--encoder-rate-hz 1000]
 """
 
 from __future__ import annotations
@@ -289,7 +289,7 @@ def default_specs(seeds: int, duration_s: float, encoder_rate_hz: float | None) 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", type=int, default=6, help="number of runs (default 6)")
+    parser.add_argument("--seeds", type=int, default=9, help="number of runs (default 9)")
     parser.add_argument("--duration-s", type=float, default=60.0, help="length of each run (default 60)")
     parser.add_argument("--encoder-rate-hz", type=float, default=None,
                         help="encoder rate for every run (default: cycle 1000/500/200 Hz)")
