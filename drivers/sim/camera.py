@@ -1,0 +1,245 @@
+"""The simulated camera: renders the corridor from the true pose at each exposure, in real time.
+
+Timing, as a USB camera has it: exposures start on a fixed grid at ``fps``; frame ``k`` is exposed
+around ``t_k`` (its stamp, the exposure midpoint, host monotonic seconds), rendered from the plant's
+true pose at ``t_k``, blurred by the rotation during the exposure, given sensor noise, and handed
+over ``latency_s`` after ``t_k`` (readout, transfer and driver time; later if rendering takes
+longer). If rendering falls behind, whole frames are skipped (counted as ``overruns``), as a real
+camera drops frames rather than stamping them late.
+
+Faults on demand (:class:`CameraFaults`): dropped frames, a frozen camera that repeats its last
+frame (same image, sequence number and stamp, as a wedged driver re-delivers one buffer) or stops
+delivering altogether, and wrong-sized frames.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from vision.geometry import CameraMount
+
+from .render import CorridorRenderer, degrade
+
+Pose = tuple[float, float, float]   # x_m, y_m, yaw_rad
+
+
+@dataclass(frozen=True)
+class SimCameraParams:
+    """Sensor and timing of the simulated camera.
+
+    Attributes
+    ----------
+    fps : float
+        Frame rate, frames per second.
+    latency_s : float
+        Time from the exposure midpoint to delivery, seconds.
+    exposure_s : float
+        Exposure time, seconds; rotation during it becomes motion blur.
+    noise_std : float
+        Sensor noise, grey levels (standard deviation).
+    exposure_gain : float
+        Brightness factor passed to the renderer.
+    jpeg_quality : int or None
+        Compress like an MJPG camera at this quality; None for none.
+    """
+
+    fps: float = 30.0
+    latency_s: float = 0.030
+    exposure_s: float = 0.010
+    noise_std: float = 2.0
+    exposure_gain: float = 1.0
+    jpeg_quality: int | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"sim camera fps must be > 0, got {self.fps!r}")
+        for name in ("latency_s", "exposure_s", "noise_std"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"sim camera {name} must be finite and >= 0, got {value!r}")
+        if not self.exposure_s < 1.0 / self.fps:
+            raise ValueError(f"sim camera exposure_s {self.exposure_s} must be shorter than the frame "
+                             f"period {1.0 / self.fps:.4f} s")
+
+
+class CameraFaults:
+    """Faults the next frames suffer; thread-safe, set from anywhere, consumed by the camera."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._drop_frames = 0
+        self._wrong_size_frames = 0
+        self._frozen_mode: str | None = None
+        self._frozen_until_s = math.inf
+
+    def drop(self, frames: int) -> None:
+        """Do not deliver the next ``frames`` frames."""
+        with self._lock:
+            self._drop_frames += int(frames)
+
+    def wrong_size(self, frames: int) -> None:
+        """Deliver the next ``frames`` frames at half the calibrated width and height."""
+        with self._lock:
+            self._wrong_size_frames += int(frames)
+
+    def freeze(self, mode: str, duration_s: float = math.inf, now_s: float | None = None) -> None:
+        """Freeze the camera for ``duration_s``: ``"repeat"`` re-delivers the last frame unchanged,
+        ``"stop"`` delivers nothing (a camera that returns no frames)."""
+        if mode not in ("repeat", "stop"):
+            raise ValueError(f"freeze mode must be 'repeat' or 'stop', got {mode!r}")
+        now_s = time.monotonic() if now_s is None else now_s
+        with self._lock:
+            self._frozen_mode = mode
+            self._frozen_until_s = now_s + duration_s
+
+    def clear(self) -> None:
+        """End every fault now."""
+        with self._lock:
+            self._drop_frames = self._wrong_size_frames = 0
+            self._frozen_mode = None
+
+    def take(self, now_s: float) -> str:
+        """The fault for the frame due now: ``ok``, ``drop``, ``repeat``, ``stop`` or ``wrong_size``."""
+        with self._lock:
+            if self._frozen_mode is not None:
+                if now_s < self._frozen_until_s:
+                    return self._frozen_mode
+                self._frozen_mode = None
+            if self._drop_frames > 0:
+                self._drop_frames -= 1
+                return "drop"
+            if self._wrong_size_frames > 0:
+                self._wrong_size_frames -= 1
+                return "wrong_size"
+            return "ok"
+
+
+FrameSink = Callable[[int, float, np.ndarray], None]   # (seq, t_capture_s, image)
+
+
+class SimCamera:
+    """Renders frames from the true pose and delivers them in real time to a sink.
+
+    Parameters
+    ----------
+    renderer : CorridorRenderer
+        World and camera model (size, intrinsics, distortion) to render with.
+    mount : CameraMount
+        Where the camera sits on the robot.
+    pose_at : callable (t_s) -> (x_m, y_m, yaw_rad)
+        The plant's true pose at a host monotonic time (at most one frame period in the past).
+    sink : callable (seq, t_capture_s, image) -> None
+        Receives each delivered frame (e.g. :meth:`FramePublisher.publish_frame`).
+    params : SimCameraParams
+    rng : numpy.random.Generator, optional
+        Sensor noise source (seeded 0 when omitted).
+    """
+
+    def __init__(self, renderer: CorridorRenderer, mount: CameraMount, pose_at: Callable[[float], Pose],
+                 sink: FrameSink, params: SimCameraParams = SimCameraParams(),
+                 rng: np.random.Generator | None = None) -> None:
+        self.renderer = renderer
+        self.mount = mount
+        self.params = params
+        self.faults = CameraFaults()
+        self._pose_at = pose_at
+        self._sink = sink
+        self._rng = rng if rng is not None else np.random.default_rng(0)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._counters = {"rendered": 0, "delivered": 0, "dropped": 0, "repeated": 0,
+                          "withheld": 0, "wrong_size": 0, "overruns": 0}
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Frames ``rendered``, ``delivered``, and by fault: ``dropped``, ``repeated``, ``withheld``
+        (frozen, stopped), ``wrong_size``; ``overruns`` = frames skipped because rendering lagged."""
+        with self._lock:
+            return dict(self._counters)
+
+    def _count(self, key: str) -> None:
+        with self._lock:
+            self._counters[key] += 1
+
+    def image_at(self, t_capture_s: float) -> np.ndarray:
+        """The degraded image exposed around ``t_capture_s``, shape (H, W) uint8."""
+        p = self.params
+        x_m, y_m, yaw_rad = self._pose_at(t_capture_s)
+        image = self.renderer.render(x_m, y_m, yaw_rad, self.mount, p.exposure_gain)
+        blur_px = 0.0
+        if p.exposure_s > 0:
+            # Rotation during the exposure sweeps the image sideways by about fx * dyaw.
+            yaw_start = self._pose_at(t_capture_s - p.exposure_s / 2.0)[2]
+            yaw_end = self._pose_at(t_capture_s + p.exposure_s / 2.0)[2]
+            blur_px = self.renderer.camera.fx * abs(math.remainder(yaw_end - yaw_start, 2.0 * math.pi))
+        # Below half a pixel a streak changes nothing visible; skip the filter.
+        return degrade(image, self._rng, noise_std=p.noise_std,
+                       motion_blur_px=blur_px if blur_px >= 0.5 else 0.0,
+                       jpeg_quality=p.jpeg_quality)
+
+    def start(self) -> "SimCamera":
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="sim camera", daemon=True)
+            self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+
+    def _sleep_until(self, t_s: float) -> bool:
+        """Wait until host time ``t_s``; False if stopped meanwhile."""
+        return not self._stop.wait(max(0.0, t_s - time.monotonic()))
+
+    def _run(self) -> None:
+        p = self.params
+        period_s = 1.0 / p.fps
+        seq = 0
+        last: tuple[int, float, np.ndarray] | None = None
+        t_next_s = time.monotonic() + period_s
+        while self._sleep_until(t_next_s + p.exposure_s / 2.0):
+            t_capture_s = t_next_s
+            t_next_s += period_s
+            behind_s = time.monotonic() - t_capture_s
+            if behind_s > 2.0 * period_s:
+                # Rendering lagged: skip the exposures that are already history.
+                skipped = int(behind_s / period_s)
+                with self._lock:
+                    self._counters["overruns"] += skipped
+                t_next_s += skipped * period_s
+                continue
+            seq += 1
+            fault = self.faults.take(t_capture_s)
+            if fault == "stop":
+                self._count("withheld")
+                continue
+            if fault == "repeat":
+                if last is not None and self._sleep_until(t_capture_s + p.latency_s):
+                    self._sink(*last)
+                    self._count("repeated")
+                continue
+            image = self.image_at(t_capture_s)
+            self._count("rendered")
+            if fault == "drop":
+                self._count("dropped")
+                continue
+            if fault == "wrong_size":
+                height, width = image.shape
+                image = cv2.resize(image, (width // 2, height // 2), interpolation=cv2.INTER_AREA)
+                self._count("wrong_size")
+            if not self._sleep_until(t_capture_s + p.latency_s):
+                break
+            self._sink(seq, t_capture_s, image)
+            self._count("delivered")
+            last = (seq, t_capture_s, image)

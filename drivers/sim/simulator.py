@@ -1,0 +1,315 @@
+"""The simulated robot: plant + MCU firmware on a pty + rendered camera on a ZeroMQ socket.
+
+A daemon talks to it exactly as to hardware: the serial link opens :attr:`Simulator.mcu_path` (a
+stable symlink to the current pty, re-pointed on replug), and the camera source
+``sim:<Simulator.camera_endpoint>`` subscribes to its frames. Ground truth (the plant's pose) and
+the faults it injects are published on the same socket (topics ``truth`` and ``event``, see
+:mod:`drivers.camera.stream`) for evaluation.
+
+Threads: the MCU firmware steps the plant in real time on its own thread; the camera renders on
+another (the renderer releases the GIL); a third publishes truth and runs scheduled faults.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.camera.source import DEFAULT_SIM_ENDPOINT
+from drivers.camera.stream import FramePublisher, TruthSample
+from vision.camera_model import CameraModel
+from vision.geometry import CameraMount, Corridor
+
+from .camera import SimCamera, SimCameraParams
+from .faults import Fault
+from .mcu import SimMcuConfig, SimulatedMcu
+from .plant import DiffDrivePlant, PlantParams
+from .render import CorridorRenderer
+from .world import CorridorWorld
+
+
+def default_camera_model(width_px: int = 640, height_px: int = 480, hfov_deg: float = 70.0) -> CameraModel:
+    """An ideal pinhole camera of the given size and horizontal field of view (no distortion)."""
+    fx = (width_px / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    K = np.array([[fx, 0.0, (width_px - 1) / 2.0], [0.0, fx, (height_px - 1) / 2.0], [0.0, 0.0, 1.0]])
+    return CameraModel(width_px, height_px, K, np.zeros(5), name=f"sim pinhole {width_px}x{height_px}")
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """Everything the simulated robot is made of.
+
+    Attributes
+    ----------
+    plant : PlantParams
+        True robot (default: wheel radii +2 % / -2 % and wheel base +3 % off the nominal 0.05 m /
+        0.30 m, a little slip), the error the estimator has to learn.
+    mcu : SimMcuConfig
+        Firmware: sample rate, clock drift, command timeout.
+    camera_model : CameraModel
+        Rendered image size, intrinsics and distortion.
+    mount : CameraMount
+        Camera position on the robot.
+    corridor : Corridor
+        Cross-section; the world adds doors, lights, baseboards along ``world_length_m``.
+    camera : SimCameraParams
+        Frame rate, latency, exposure, noise.
+    supersample : int
+        Renderer anti-aliasing (1 keeps 30 fps at 640x480 on one core).
+    initial_pose : (x_m, y_m, yaw_rad)
+        Where the robot starts.
+    camera_endpoint : str
+        ZeroMQ endpoint the frames, truth and events are published on (``tcp://127.0.0.1:*``
+        picks a free port).
+    mcu_path : str or None
+        Where to put the stable device symlink (None: a fresh temporary directory).
+    seed : int
+        Seeds the world, slip, sensor noise and garbage bytes.
+    truth_rate_hz : float
+        How often the true pose is published.
+    camera_enabled : bool
+        False runs the MCU side only.
+    """
+
+    plant: PlantParams = PlantParams(left_wheel_radius_m=0.051, right_wheel_radius_m=0.049,
+                                     wheel_base_m=0.309, slip_std=0.002)
+    mcu: SimMcuConfig = SimMcuConfig(sample_rate_hz=200.0, clock_drift_ppm=50.0)
+    camera_model: CameraModel = field(default_factory=default_camera_model)
+    mount: CameraMount = CameraMount(height_m=0.30, pitch_rad=math.radians(3.0))
+    corridor: Corridor = Corridor(width_m=2.0, height_m=2.6)
+    world_length_m: float = 60.0
+    camera: SimCameraParams = SimCameraParams()
+    supersample: int = 1
+    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    camera_endpoint: str = DEFAULT_SIM_ENDPOINT
+    mcu_path: str | None = None
+    seed: int = 0
+    truth_rate_hz: float = 50.0
+    camera_enabled: bool = True
+
+
+class PoseHistory:
+    """Recent true poses with their host times; interpolates the pose at any recent time.
+
+    Parameters
+    ----------
+    span_s : float
+        How much history to keep, seconds.
+    rate_hz : float
+        Expected append rate, sizes the buffer.
+    """
+
+    def __init__(self, span_s: float = 2.0, rate_hz: float = 1000.0) -> None:
+        size = max(16, int(span_s * rate_hz))
+        self._times: deque[float] = deque(maxlen=size)
+        self._poses: deque[tuple[float, float, float]] = deque(maxlen=size)
+        self._lock = threading.Lock()
+
+    def append(self, t_s: float, pose: tuple[float, float, float]) -> None:
+        with self._lock:
+            if self._times and t_s <= self._times[-1]:
+                return
+            self._times.append(t_s)
+            self._poses.append(pose)
+
+    def at(self, t_s: float) -> tuple[float, float, float]:
+        """Pose at ``t_s``, linear between samples (yaw along the short way), clamped at the ends.
+
+        Raises
+        ------
+        LookupError
+            If no pose was recorded yet.
+        """
+        with self._lock:
+            if not self._times:
+                raise LookupError("no true pose recorded yet")
+            i = bisect.bisect_left(self._times, t_s)
+            if i == 0:
+                return self._poses[0]
+            if i == len(self._times):
+                return self._poses[-1]
+            t0, t1 = self._times[i - 1], self._times[i]
+            (x0, y0, a0), (x1, y1, a1) = self._poses[i - 1], self._poses[i]
+        w = (t_s - t0) / (t1 - t0)
+        return (x0 + w * (x1 - x0), y0 + w * (y1 - y0),
+                math.remainder(a0 + w * math.remainder(a1 - a0, 2.0 * math.pi), 2.0 * math.pi))
+
+
+class _RecordingPlant(DiffDrivePlant):
+    """The plant, recording its pose with the host time after every step the firmware makes."""
+
+    def __init__(self, params: PlantParams, history: PoseHistory, pose: tuple[float, float, float],
+                 rng: np.random.Generator) -> None:
+        super().__init__(params, *pose, rng=rng)
+        self._history = history
+        history.append(time.monotonic(), self.pose)
+
+    def step(self, dt_s: float, left_cmd_mps: float, right_cmd_mps: float) -> None:
+        super().step(dt_s, left_cmd_mps, right_cmd_mps)
+        self._history.append(time.monotonic(), self.pose)
+
+
+class Simulator:
+    """Plant, MCU firmware and camera, composed and run in real time.
+
+    Use as a context manager or call :meth:`start` / :meth:`stop`. Faults: :meth:`apply` (now)
+    and :meth:`schedule` (at times after start).
+    """
+
+    def __init__(self, config: SimulatorConfig = SimulatorConfig()) -> None:
+        self.config = config
+        self._history = PoseHistory(rate_hz=config.mcu.sample_rate_hz * 2.0)
+        seeds = np.random.SeedSequence(config.seed).spawn(2)
+        self.plant = _RecordingPlant(config.plant, self._history, config.initial_pose,
+                                     np.random.default_rng(seeds[0]))
+        self.mcu = SimulatedMcu(self.plant, config.mcu, path=config.mcu_path, seed=config.seed)
+        self._publisher: FramePublisher | None = None
+        self._publish_lock = threading.Lock()     # one ZeroMQ socket, used from two threads
+        self.camera: SimCamera | None = None
+        try:
+            self._publisher = FramePublisher(config.camera_endpoint)
+            if config.camera_enabled:
+                world = CorridorWorld.generate(config.corridor, config.world_length_m, seed=config.seed)
+                renderer = CorridorRenderer(world, config.camera_model, config.supersample)
+                self.camera = SimCamera(renderer, config.mount, self._history.at, self._publish_frame,
+                                        config.camera, np.random.default_rng(seeds[1]))
+        except BaseException:
+            self.close()
+            raise
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._pending: list[Fault] = []
+        self._pending_lock = threading.Lock()
+        self._t_start_s = math.nan
+        self.faults_applied: list[str] = []
+
+    # --- what a daemon connects to ---------------------------------------------------------------
+    @property
+    def mcu_path(self) -> str:
+        """Stable path of the MCU's serial device (a symlink to the current pty)."""
+        return str(self.mcu.path)
+
+    @property
+    def pty_path(self) -> str | None:
+        """The pty behind :attr:`mcu_path` right now (None while unplugged)."""
+        return self.mcu.pty_path
+
+    @property
+    def camera_endpoint(self) -> str:
+        """The ZeroMQ endpoint of frames, truth and events (with the port actually bound)."""
+        return self._publisher.endpoint
+
+    def truth(self) -> TruthSample:
+        """The latest true pose of the plant."""
+        t_s, (x_m, y_m, yaw_rad) = self.mcu.truth()
+        return TruthSample(t_s, x_m, y_m, yaw_rad)
+
+    # --- lifecycle -----------------------------------------------------------------------------
+    def start(self) -> "Simulator":
+        """Start the firmware, camera and truth threads (the first start compiles the renderer)."""
+        if self._thread is not None:
+            return self
+        if self.camera is not None:
+            self.camera.image_at(time.monotonic())   # compile / load the kernel before real time starts
+        self._t_start_s = time.monotonic()
+        self.mcu.start()
+        if self.camera is not None:
+            self.camera.start()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="sim truth+faults", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop every thread and release the pty and the socket; safe to call twice."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5.0)
+            self._thread = None
+        if self.camera is not None:
+            self.camera.stop()
+        self.close()
+
+    def close(self) -> None:
+        self.mcu.close()
+        if self._publisher is not None:
+            with self._publish_lock:
+                self._publisher.close()
+
+    def __enter__(self) -> "Simulator":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # --- faults --------------------------------------------------------------------------------
+    def schedule(self, faults: list[Fault]) -> None:
+        """Queue faults; each runs at its ``at_s`` after start (or at once if it has none)."""
+        with self._pending_lock:
+            self._pending.extend(faults)
+            self._pending.sort(key=lambda f: -1.0 if f.at_s is None else f.at_s)
+
+    def apply(self, fault: Fault) -> None:
+        """Inject one fault now (``fault.at_s`` is ignored)."""
+        kind, arg = fault.kind, fault.arg
+        if kind == "garbage":
+            self.mcu.send_garbage(int(arg))
+        elif kind == "bad-crc":
+            self.mcu.send_bad_crc()
+        elif kind == "unplug":
+            self.mcu.unplug()
+            timer = threading.Timer(float(arg), self._replug)
+            timer.daemon = True
+            timer.start()
+        elif kind == "mcu-reset":
+            self.mcu.reset(str(arg))
+        elif kind == "clock-jump":
+            self.mcu.jump_clock(float(arg))
+        elif self.camera is None:
+            raise ValueError(f"fault {fault}: the simulator runs without a camera")
+        elif kind == "drop":
+            self.camera.faults.drop(int(arg))
+        elif kind == "freeze":
+            self.camera.faults.freeze("repeat", float(arg))
+        elif kind == "no-frames":
+            self.camera.faults.freeze("stop", float(arg))
+        elif kind == "wrong-size":
+            self.camera.faults.wrong_size(int(arg))
+        else:
+            raise ValueError(f"fault {fault}: unknown kind")
+        self.faults_applied.append(str(fault))
+        self._publish_event(kind, str(fault))
+
+    def _replug(self) -> None:
+        if not self._stop.is_set():
+            self.mcu.replug()
+            self._publish_event("replug", self.mcu.pty_path or "")
+
+    # --- publishing ----------------------------------------------------------------------------
+    def _publish_frame(self, seq: int, t_capture_s: float, image: np.ndarray) -> None:
+        with self._publish_lock:
+            self._publisher.publish_frame(seq, t_capture_s, image)
+
+    def _publish_event(self, kind: str, detail: str) -> None:
+        with self._publish_lock:
+            self._publisher.publish_event(time.monotonic(), kind, detail)
+
+    def _run(self) -> None:
+        period_s = 1.0 / self.config.truth_rate_hz
+        while not self._stop.wait(period_s):
+            truth = self.truth()
+            with self._publish_lock:
+                self._publisher.publish_truth(truth)
+            elapsed_s = time.monotonic() - self._t_start_s
+            due: list[Fault] = []
+            with self._pending_lock:
+                while self._pending and (self._pending[0].at_s or 0.0) <= elapsed_s:
+                    due.append(self._pending.pop(0))
+            for fault in due:
+                self.apply(fault)
