@@ -8,11 +8,13 @@ robot faced +x. With the state ``x`` of :mod:`fusion.model`, the measurement mod
     facing -x  (cos yaw <  0):  h(x) = [wrap(yaw - pi), -y], H = [e_yaw, -e_y]
 
 and the branch is chosen from the prior. The innovation ``nu = z - h(x)`` has its yaw wrapped to
-[-pi, pi), and ``S = H P H^T + R``.
+[-pi, pi), and ``S = H P H^T + R``. A measurement without a lateral position (NaN) uses the yaw
+row alone.
 
 Bayesian test (method notes section 5): H0, the measurement is valid, ``nu ~ N(0, S)`` with prior
 probability ``p0``; H1, an outlier, uniform over a validation volume ``V`` (yaw range x lateral
-range). ``P(H0 | z) = p0 N(nu; 0, S) / (p0 N(nu; 0, S) + (1 - p0) / V)``; the update is applied
+range; the yaw range alone for a yaw-only measurement).
+``P(H0 | z) = p0 N(nu; 0, S) / (p0 N(nu; 0, S) + (1 - p0) / V)``; the update is applied
 when it exceeds the acceptance threshold. That is a Mahalanobis gate whose threshold adapts to |S|.
 
 The update uses the Joseph form, ``P = (I - K H) P (I - K H)^T + K R K^T``, which keeps P

@@ -29,6 +29,7 @@ import numpy as np
 
 from drivers.sim.plant import DiffDrivePlant, PlantParams
 from fusion.estimator import Estimator, FusionConfig
+from fusion.model import wrap_angle as wrap
 
 NOMINAL_RADIUS_M = 0.05
 NOMINAL_BASE_M = 0.30
@@ -78,10 +79,6 @@ class RunResult:
     nees: np.ndarray                               # (T,) full-state NEES at the evaluation times
     normalised_sq: np.ndarray                      # (6,) mean of error_i^2 / P_ii over time
     counters: dict[str, int] = field(default_factory=dict)
-
-
-def wrap(angle_rad: float) -> float:
-    return math.remainder(angle_rad, 2.0 * math.pi)
 
 
 def wheel_commands(pose: tuple[float, float, float], t_s: float, turn_at_s: float,
