@@ -47,6 +47,7 @@ MAX_PAYLOAD_BYTES = 1 << 26
 it is treated as corruption without reading that far."""
 
 _LENGTH = struct.Struct("<I")
+_HEAD = struct.Struct("<4sI")   # sync marker, payload length
 _FRAME_OVERHEAD_BYTES = len(SYNC) + 2 * _LENGTH.size
 
 
@@ -278,26 +279,25 @@ class LogReader:
         found = self._data.find(SYNC, after + 1)
         return self.size_bytes if found < 0 else found
 
-    def _frame_at(self, pos: int) -> tuple[bytes | None, int, str]:
+    def _frame_at(self, pos: int) -> tuple[memoryview | None, int, str]:
         """Check the frame starting at ``pos``: (payload, end offset, "") or (None, 0, reason)."""
         data, size = self._data, self.size_bytes
-        marker = data[pos:pos + len(SYNC)]
-        if marker != SYNC:
-            torn = pos + len(marker) == size and SYNC.startswith(marker)
-            return None, 0, "truncated record" if torn else "no sync marker"
         if pos + _FRAME_OVERHEAD_BYTES > size:
-            return None, 0, "truncated record"
-        (length,) = _LENGTH.unpack_from(data, pos + 4)
+            marker = data[pos:pos + len(SYNC)]
+            torn = SYNC.startswith(marker) if len(marker) < len(SYNC) else marker == SYNC
+            return None, 0, "truncated record" if torn else "no sync marker"
+        marker, length = _HEAD.unpack_from(data, pos)
+        if marker != SYNC:
+            return None, 0, "no sync marker"
         if length > MAX_PAYLOAD_BYTES:
             return None, 0, "implausible record length"
         end = pos + _FRAME_OVERHEAD_BYTES + length
         if end > size:
             return None, 0, "truncated record"
-        checked = data[pos + 4:pos + 8 + length]
-        (crc,) = _LENGTH.unpack_from(data, end - 4)
-        if zlib.crc32(checked) != crc:
+        block = memoryview(data[pos + 4:end])   # length, payload, CRC: one copy out of the map
+        if zlib.crc32(block[:-4]) != int.from_bytes(block[-4:], "little"):
             return None, 0, "CRC mismatch"
-        return checked[4:], end, ""
+        return block[4:-4], end, ""
 
     @staticmethod
     def _unpack(payload: bytes) -> Any:
@@ -308,12 +308,11 @@ class LogReader:
 
     @staticmethod
     def _as_record(item: Any, offset: int) -> Record | None:
-        if not (isinstance(item, list) and len(item) == 5):
+        if type(item) is not list or len(item) != 5:
             return None
         topic, seq, t_host, t_sensor, body = item
-        if not (isinstance(topic, str) and isinstance(seq, int) and isinstance(body, dict)
-                and isinstance(t_host, (float, int)) and not isinstance(t_host, bool)
-                and (t_sensor is None or isinstance(t_sensor, (float, int)))):
+        if not (type(topic) is str and type(seq) is int and type(body) is dict
+                and type(t_host) in (float, int) and (t_sensor is None or type(t_sensor) in (float, int))):
             return None
         return Record(topic, float(t_host), None if t_sensor is None else float(t_sensor), seq, body,
                       offset)

@@ -58,16 +58,22 @@ def field(body: dict, key: str, topic: str, kind: str = "number") -> Any:
     RecordError
         If the key is missing or holds something else.
     """
-    if key not in body:
-        raise RecordError(f"{topic} record lacks key '{key}'")
-    value = body[key]
-    ok = {
-        "number": isinstance(value, (int, float)) and not isinstance(value, bool),
-        "integer": isinstance(value, int) and not isinstance(value, bool),
-        "string": isinstance(value, str),
-        "bytes": isinstance(value, (bytes, bytearray)),
-        "bool": isinstance(value, bool),
-    }[kind]
+    try:
+        value = body[key]
+    except KeyError:
+        raise RecordError(f"{topic} record lacks key '{key}'") from None
+    # exact type checks: bool is an int subclass but never a valid number here
+    kind_type = type(value)
+    if kind == "number":
+        ok = kind_type is float or kind_type is int
+    elif kind == "integer":
+        ok = kind_type is int
+    elif kind == "string":
+        ok = kind_type is str
+    elif kind == "bytes":
+        ok = kind_type is bytes or kind_type is bytearray
+    else:
+        ok = kind_type is bool
     if not ok:
         raise RecordError(f"{topic} record key '{key}' must be a {kind}, got {value!r:.60}")
     return float(value) if kind == "number" else value

@@ -1,0 +1,99 @@
+"""Benchmark robotd-replay: speed relative to real time, with vision and with vision results.
+
+    python -m tools.bench_replay [--duration-s 600] [--encoder-hz 1000] [--fps 30] [--render-hz 1]
+
+1. Simulates a run (``tools.make_sim_log``) with 1 kHz encoders and 30 fps 640x480 raw frames.
+   Rendering costs far more than vision, so by default a new image is rendered once per second of
+   simulated time and repeated for the frames in between (``--render-hz``); vision still measures
+   every frame, which is what the benchmark times.
+2. Replays it with vision (``robotd-replay LOG -o OUT``): real-time factor = duration / wall time.
+3. Keeps only the encoder, vision and truth records of that output (vision results instead of
+   frames) and replays that: the estimator alone, with the recorded vision results.
+Prints the sizes of both logs and both factors (targets: >= 10x and >= 200x).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from robotd.logfile import LogReader, LogWriter
+from tools import make_sim_log, replay_cli
+
+
+def timed_replay(argv: list[str]) -> float:
+    """Wall time of one in-process replay, seconds."""
+    start = time.perf_counter()
+    status = replay_cli.main(argv)
+    elapsed = time.perf_counter() - start
+    if status != 0:
+        raise SystemExit(f"bench_replay: robotd-replay {' '.join(argv)} failed with status {status}")
+    return elapsed
+
+
+def keep_topics(source: Path, target: Path, topics: set[str]) -> None:
+    """Copy a log keeping only some topics."""
+    with LogReader(source) as log:
+        header = log.header
+        metadata = {k: v for k, v in header.items()
+                    if k not in ("format", "schema_version", "software_version", "config")}
+        with LogWriter(target, header["config"], header["software_version"], metadata=metadata,
+                       flush_each_record=False) as out:
+            for record in log.records(topics):
+                out.write(record.topic, record.t_host_s, record.body, record.t_sensor_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bench_replay", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration-s", type=float, default=600.0)
+    parser.add_argument("--encoder-hz", type=float, default=1000.0)
+    parser.add_argument("--fps", type=float, default=30.0)
+    parser.add_argument("--render-hz", type=float, default=1.0)
+    parser.add_argument("--width-px", type=int, default=640)
+    parser.add_argument("--height-px", type=int, default=480)
+    parser.add_argument("--workdir", type=Path, help="keep the logs here (default: a temporary directory)")
+    args = parser.parse_args(argv)
+    workdir = args.workdir or Path(tempfile.mkdtemp(prefix="robotd-bench-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        frames_log, results_log = workdir / "frames.log", workdir / "vision_results.log"
+        replayed = workdir / "replayed.log"
+        settings = make_sim_log.SimSettings(duration_s=args.duration_s, encoder_hz=args.encoder_hz,
+                                            fps=args.fps, render_hz=args.render_hz,
+                                            width_px=args.width_px, height_px=args.height_px)
+        start = time.perf_counter()
+        config = make_sim_log.default_config(args.width_px, args.height_px)
+        sink = make_sim_log.NativeSink(frames_log, config, {"truth_params": make_sim_log.truth_params(settings)},
+                                       "mono8")
+        try:
+            counts = make_sim_log.simulate(settings, sink, config)
+        finally:
+            sink.close()
+        print(f"generated {frames_log.name} in {time.perf_counter() - start:.1f} s: "
+              f"{counts['encoder']} encoder samples, {counts['frame']} frames "
+              f"({counts['rendered']} rendered), {frames_log.stat().st_size / 1e6:.1f} MB", flush=True)
+
+        with_vision_s = timed_replay([str(frames_log), "-o", str(replayed)])
+        keep_topics(replayed, results_log, {"encoder", "vision", "truth"})
+        results_s = min(timed_replay([str(results_log)]) for _ in range(3))
+        print(f"\n{'input':<32}{'size_MB':>10}{'replay_s':>10}{'x_realtime':>12}{'target':>8}")
+        for name, path, elapsed, target in (("frames (vision included)", frames_log, with_vision_s, 10),
+                                            ("vision results instead", results_log, results_s, 200)):
+            print(f"{name:<32}{path.stat().st_size / 1e6:>10.1f}{elapsed:>10.2f}"
+                  f"{args.duration_s / elapsed:>12.1f}{target:>7}x")
+        frames = max(1, counts["frame"])
+        print(f"\nper frame (vision + its share of the estimator): {1e3 * with_vision_s / frames:.2f} ms; "
+              f"per encoder sample without frames: "
+              f"{1e6 * results_s / max(1, counts['encoder']):.1f} us")
+    finally:
+        if args.workdir is None:
+            shutil.rmtree(workdir, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

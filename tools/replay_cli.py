@@ -1,0 +1,441 @@
+"""robotd-replay: run vision and the estimator over a recorded run, as fast as the CPU allows.
+
+    robotd-replay INPUT [--config ROBOT.yaml] [--csv POSES.csv] [-o OUT.log] [--logged-vision]
+
+INPUT is a robotd log or a JSON Lines file (``.jsonl``) with one record per line:
+
+    {"topic": "header", "config": {...}}                     optional, first line only
+    {"topic": "encoder", "t": s, "left": ticks, "right": ticks}
+    {"topic": "frame", "t": s_received, "t_capture": s, "path": "relative/to/the/jsonl.png"}
+    {"topic": "truth", "t": s, "x": m, "y": m, "yaw": rad}
+
+Records are processed in file order, which is the order the daemon received them: a frame is
+measured (``VisionPipeline.measure`` with the filter's prior at its exposure time) when its record
+is reached, and the result goes to the estimator then, to be applied at the exposure time (the
+delayed path of the daemon). A log's recorded ``vision`` records are used for images it has no
+frame for (or for all, with ``--logged-vision``). The output is a deterministic function of the
+input and the config: no wall-clock time is written anywhere.
+
+Outputs: ``--csv`` one row per estimate (after each accepted encoder sample); ``-o`` a robotd log
+with the input records plus fresh ``vision``, ``pose`` and ``odom`` records; a summary on stderr
+(counts, vision decisions and, with truth records, RMS and max errors of the fused and of the
+odometry-only pose). Bad records are reported with file and line (or log offset), skipped and
+counted; exit status 0 then, 2 when the run cannot start (missing file, bad config).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import IO, Callable, Iterator
+
+import numpy as np
+
+import robotd
+from fusion.estimator import Estimator
+from robotd import records
+from robotd.config import ConfigError, RobotConfig, config_from_dict, load_config
+from robotd.logfile import LogFormatError, LogReader, LogWriter, Record
+from tools.dump_cli import Progress
+from tools.dump_plot import pose_errors
+
+CSV_COLUMNS = ("t", "x", "y", "yaw", "cov_xx", "cov_yy", "cov_yawyaw", "k_r", "k_l", "k_b",
+               "odom_x", "odom_y", "odom_yaw")
+MAX_ERRORS_SHOWN = 20
+"""Bad-input messages printed before the rest are only counted (a broken file can have millions)."""
+
+# Input topics that replay recomputes instead of copying to the output log.
+_RECOMPUTED = frozenset({"pose", "odom", "vision"})
+
+
+class InputError(Exception):
+    """One bad input record; the message names where it is (file:line or log offset)."""
+
+
+class FatalError(Exception):
+    """The replay cannot start; the message names the file at fault."""
+
+
+# --- inputs --------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Source:
+    """An opened input: its header (config and metadata, if any) and its records."""
+
+    name: str
+    header: dict | None
+    base_dir: Path
+    size_bytes: int
+    records: Iterator[Record | InputError]
+    where: Callable[[Record], str]
+    damage_count: Callable[[], int] = lambda: 0
+
+
+def open_native(path: Path) -> Source:
+    try:
+        log = LogReader(path)
+    except LogFormatError as exc:
+        raise FatalError(str(exc)) from None
+
+    def stream() -> Iterator[Record]:
+        with log:
+            yield from log.records()
+
+    return Source(str(path), log.header, path.parent, log.size_bytes, stream(),
+                  lambda record: f"{path}: record seq {record.seq} at offset {record.offset}",
+                  lambda: len(log.damage))
+
+
+def open_jsonl(path: Path) -> Source:
+    try:
+        handle = open(path, "rb")
+    except OSError as exc:
+        raise FatalError(f"{path}: cannot open: {exc.strerror or exc}") from None
+    size = path.stat().st_size
+    first = handle.readline()
+    header = None
+    try:
+        item = json.loads(first) if first.strip() else None
+    except ValueError:
+        item = None
+    if isinstance(item, dict) and item.get("topic") == "header":
+        header = {key: value for key, value in item.items() if key != "topic"}
+        if not isinstance(header.get("config"), dict):
+            raise FatalError(f"{path}:1: header line lacks a 'config' mapping")
+        start_line, pending = 2, []
+    else:
+        start_line, pending = 1, [first]
+
+    def lines() -> Iterator[bytes]:
+        yield from pending
+        yield from handle
+
+    def stream() -> Iterator[Record | InputError]:
+        with handle:
+            offset = 0 if pending else len(first)
+            for number, line in enumerate(lines(), start=start_line):
+                where = f"{path}:{number}"
+                record_offset, offset = offset, offset + len(line)
+                if not line.strip():
+                    continue
+                try:
+                    yield jsonl_record(line, where, number - 1, record_offset, path.parent)
+                except InputError as exc:
+                    yield exc
+
+    # a JSON Lines record's seq is its line number - 1
+    return Source(str(path), header, path.parent, size, stream(), lambda record: f"{path}:{record.seq + 1}")
+
+
+def _number(item: dict, key: str, where: str, topic: str, integer: bool = False) -> float | int:
+    if key not in item:
+        raise InputError(f"{where}: {topic} record lacks key '{key}'")
+    value = item[key]
+    ok = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if isinstance(value, bool) or not ok:
+        kind = "an integer" if integer else "a number"
+        raise InputError(f"{where}: {topic} key '{key}' must be {kind}, got {value!r:.40}")
+    return value if integer else float(value)
+
+
+def jsonl_record(line: bytes, where: str, seq: int, offset: int, base_dir: Path) -> Record:
+    """One JSON Lines record as a :class:`Record` with a native body (frames keep their path)."""
+    try:
+        item = json.loads(line)
+    except ValueError as exc:
+        raise InputError(f"{where}: not valid JSON ({exc})") from None
+    if not isinstance(item, dict):
+        raise InputError(f"{where}: expected a JSON object, got {type(item).__name__}")
+    topic = item.get("topic")
+    if topic == "encoder":
+        t = _number(item, "t", where, topic)
+        body = records.encoder_body(_number(item, "left", where, topic, True),
+                                    _number(item, "right", where, topic, True))
+        return Record(topic, t, t, seq, body, offset)
+    if topic == "frame":
+        t = _number(item, "t", where, topic)
+        t_capture = _number(item, "t_capture", where, topic)
+        path = item.get("path")
+        if not isinstance(path, str) or not path:
+            raise InputError(f"{where}: frame record lacks key 'path' (an image file relative to the jsonl)")
+        return Record(topic, t, t_capture, seq, {"path": str(base_dir / path)}, offset)
+    if topic == "truth":
+        t = _number(item, "t", where, topic)
+        body = records.planar_pose_body(*(_number(item, k, where, topic) for k in ("x", "y", "yaw")))
+        return Record(topic, t, t, seq, body, offset)
+    if topic == "header":
+        raise InputError(f"{where}: a header line is only allowed as the first line")
+    raise InputError(f"{where}: unknown topic {topic!r} (expected encoder, frame or truth)")
+
+
+def load_frame(record: Record) -> tuple[np.ndarray, dict]:
+    """The grey image of a frame record and the frame body to store in an output log."""
+    if "path" in record.body:  # from JSON Lines
+        import cv2
+
+        path = record.body["path"]
+        image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise InputError(f"cannot read frame image '{path}'")
+        return image, records.frame_body(image, "png")
+    return records.decode_frame(record.body), record.body
+
+
+# --- the replay ----------------------------------------------------------------------------------
+
+class Replay:
+    """Feeds records to vision and the estimator; writes the CSV rows and output log records.
+
+    Parameters
+    ----------
+    config : RobotConfig
+    csv_out : text stream or None
+    log_out : LogWriter or None
+    logged_vision : bool
+        Use recorded vision results and skip frames.
+    """
+
+    def __init__(self, config: RobotConfig, csv_out: IO[str] | None, log_out: LogWriter | None,
+                 logged_vision: bool) -> None:
+        self.config = config
+        self.estimator = Estimator(config.fusion)
+        self.log_out = log_out
+        self.logged_vision = logged_vision
+        self.csv = csv.writer(csv_out, lineterminator="\n") if csv_out is not None else None
+        if self.csv is not None:
+            self.csv.writerow(CSV_COLUMNS)
+        self._pipeline = None
+        self._measured_captures: set[float] = set()
+        self.counts: Counter[str] = Counter()
+        self.decisions: Counter[str] = Counter()
+        self.vision_errors: Counter[str] = Counter()
+        self._est_t: list[float] = []
+        self._est_fused: list[tuple[float, float, float]] = []
+        self._est_odom: list[tuple[float, float, float]] = []
+        self.truth_t: list[float] = []
+        self.truth: list[tuple[float, float, float]] = []
+
+    @property
+    def pipeline(self):
+        """The vision pipeline, built on the first frame (vision-free replays never load it)."""
+        if self._pipeline is None:
+            from vision.hough import HoughParams
+            from vision.pipeline import VisionPipeline
+
+            camera = self.config.camera
+            self._pipeline = VisionPipeline(camera.calibration, camera.mount, self.config.corridor,
+                                            hough=HoughParams(**dataclasses.asdict(self.config.vision)))
+        return self._pipeline
+
+    def feed(self, record: Record) -> None:
+        """Process one input record (raises :class:`InputError` for a bad one, without location)."""
+        self.counts[record.topic] += 1
+        try:
+            if record.topic == "encoder":
+                self._encoder(record)
+            elif record.topic == "frame":
+                self._frame(record)
+            elif record.topic == "vision":
+                self._logged_vision(record)
+            elif record.topic == "truth":
+                x, y, yaw = records.parse_planar_pose(record.body, "truth")
+                self.truth_t.append(record.t_host_s if record.t_sensor_s is None else record.t_sensor_s)
+                self.truth.append((x, y, yaw))
+                self._copy(record)
+            elif record.topic not in _RECOMPUTED:
+                self._copy(record)
+        except records.RecordError as exc:
+            raise InputError(str(exc)) from None
+
+    def _copy(self, record: Record, body: dict | None = None) -> None:
+        if self.log_out is not None:
+            self.log_out.write(record.topic, record.t_host_s, record.body if body is None else body,
+                               record.t_sensor_s)
+
+    def _encoder(self, record: Record) -> None:
+        left, right = records.parse_encoder(record.body)
+        self._copy(record)
+        t_s = record.t_host_s if record.t_sensor_s is None else record.t_sensor_s
+        estimate = self.estimator.add_encoder(t_s, left, right)
+        if estimate is None:
+            self.counts["encoder_rejected"] += 1
+            return
+        state, cov, odom = estimate.state, estimate.cov, estimate.odom_pose
+        self._est_t.append(estimate.t_s)
+        self._est_fused.append((state[0], state[1], state[2]))
+        self._est_odom.append((odom[0], odom[1], odom[2]))
+        if self.csv is not None:
+            values = (estimate.t_s, state[0], state[1], state[2], cov[0, 0], cov[1, 1], cov[2, 2],
+                      state[3], state[4], state[5], odom[0], odom[1], odom[2])
+            self.csv.writerow([repr(float(v)) for v in values])
+        if self.log_out is not None:
+            self.log_out.write("pose", record.t_host_s, records.pose_body(estimate), estimate.t_s)
+            self.log_out.write("odom", record.t_host_s, records.odom_body(estimate), estimate.t_s)
+
+    def _frame(self, record: Record) -> None:
+        if self.logged_vision:
+            self._copy(record)
+            return
+        from vision.pipeline import Prior
+
+        image, body = load_frame(record)
+        self._copy(record, body)
+        t_capture = record.t_host_s if record.t_sensor_s is None else record.t_sensor_s
+        self._measured_captures.add(t_capture)
+        yaw, lateral, cov = self.estimator.prior_at(t_capture)
+        measurement = self.pipeline.measure(image, Prior(yaw, lateral, cov), t_capture_s=t_capture)
+        decision = None
+        if measurement.ok:
+            fix = (measurement.yaw_rad, measurement.lateral_m, measurement.cov)
+            decision = self._apply(t_capture, fix)
+        else:
+            self.vision_errors[(measurement.error or "unknown").split(":")[0]] += 1
+        if self.log_out is not None:
+            self.log_out.write("vision", record.t_host_s,
+                               records.vision_body(measurement, decision, include_timings=False), t_capture)
+
+    def _logged_vision(self, record: Record) -> None:
+        t_capture = record.t_host_s if record.t_sensor_s is None else record.t_sensor_s
+        if not self.logged_vision and t_capture in self._measured_captures:
+            return  # measured again from its frame above
+        fix = records.parse_vision(record.body)
+        decision = None
+        if fix is None:
+            self.vision_errors[str(record.body.get("error") or "not ok").split(":")[0]] += 1
+        else:
+            decision = self._apply(t_capture, fix)
+        self._copy(record, {**record.body, "decision": None if decision is None else records.decision_body(decision)})
+
+    def _apply(self, t_capture: float, fix: tuple) -> object:
+        yaw, lateral, cov = fix
+        cov = np.asarray(cov, dtype=np.float64)
+        if lateral is not None and not math.isfinite(cov[1, 1]):
+            lateral = None  # a yaw-only measurement (no trustworthy corner lines)
+        decision = self.estimator.add_vision(t_capture, yaw, lateral, cov)
+        self.decisions[decision.reason] += 1
+        return decision
+
+    def summary(self, source: Source, input_errors: int) -> str:
+        """The multi-line report printed on stderr."""
+        c = self.counts
+        lines = [f"robotd-replay: {source.name}: {c['encoder']} encoder samples "
+                 f"({c['encoder_rejected']} rejected), {c['frame']} frames, {c['vision']} logged vision, "
+                 f"{c['truth']} truth; {input_errors} bad input records skipped"
+                 + (f"; {source.damage_count()} damaged log ranges" if source.damage_count() else "")]
+        measured = sum(self.decisions.values())
+        failed = sum(self.vision_errors.values())
+        lines.append(f"vision: {measured} measurements to the filter, {failed} without a fix"
+                     + (f" ({', '.join(f'{k}: {v}' for k, v in sorted(self.vision_errors.items()))})" if failed else ""))
+        accepted = self.decisions.get("accepted", 0)
+        rejected = {k: v for k, v in self.decisions.items() if k != "accepted"}
+        lines.append(f"filter: {accepted} vision updates accepted, {sum(rejected.values())} rejected"
+                     + (f" ({', '.join(f'{k}: {v}' for k, v in sorted(rejected.items()))})" if rejected else ""))
+        counters = self.estimator.counters
+        if counters:
+            lines.append("estimator counters: " + ", ".join(f"{k}={v}" for k, v in sorted(counters.items())))
+        state = self.estimator.estimate.state
+        truth_params = (source.header or {}).get("truth_params") or {}
+        lines.append("final parameters: " + ", ".join(
+            f"{name}={state[3 + i]:.4f}" + (f" (true {float(truth_params[name]):.4f})" if name in truth_params else "")
+            for i, name in enumerate(("k_r", "k_l", "k_b"))))
+        if self.truth_t and self._est_t:
+            lines.append(f"errors vs truth ({len(self.truth_t)} truth samples):"
+                         f"{'rms':>10}{'max':>10}")
+            for label, poses in (("fused", self._est_fused), ("odometry only", self._est_odom)):
+                stats = pose_errors(np.asarray(self._est_t), np.asarray(poses), np.asarray(self.truth_t),
+                                    np.asarray(self.truth)).summary()
+                for i, (name, unit) in enumerate((("lateral", "m"), ("yaw", "deg"), ("x", "m"), ("xy", "m"))):
+                    key = f"{name}_{unit}"
+                    head = f"  {label:<14}" if i == 0 else " " * 16
+                    lines.append(f"{head}{name + ' [' + unit + ']':<14}{stats['rms_' + key]:>10.4f}"
+                                 f"{stats['max_' + key]:>10.4f}")
+        return "\n".join(lines)
+
+
+# --- command line --------------------------------------------------------------------------------
+
+def resolve_config(args: argparse.Namespace, source: Source) -> RobotConfig:
+    try:
+        if args.config is not None:
+            return load_config(args.config)
+        if source.header is not None and isinstance(source.header.get("config"), dict):
+            return config_from_dict(source.header["config"], source=f"{source.name} header",
+                                    base_dir=source.base_dir)
+    except ConfigError as exc:
+        raise FatalError(str(exc)) from None
+    raise FatalError(f"{source.name}: no config in its header (missing or damaged); pass --config ROBOT.yaml")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="robotd-replay", description=__doc__.split("\n\n")[0])
+    parser.add_argument("input", type=Path, help="robotd log, or JSON Lines file (.jsonl)")
+    parser.add_argument("--config", type=Path, help="robot config YAML (default: the input's header)")
+    parser.add_argument("--csv", type=Path, help="write one row per estimate here")
+    parser.add_argument("-o", "--output", type=Path, help="write a robotd log of inputs + results here")
+    parser.add_argument("--logged-vision", action="store_true",
+                        help="use the log's recorded vision results instead of measuring its frames")
+    return parser.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> None:
+    if not args.input.is_file():
+        raise FatalError(f"{args.input}: no such file")
+    source = open_jsonl(args.input) if args.input.suffix == ".jsonl" else open_native(args.input)
+    config = resolve_config(args, source)
+    csv_out = log_out = None
+    try:
+        try:
+            csv_out = open(args.csv, "w", newline="") if args.csv else None
+            metadata = {"source": "robotd-replay", "input": args.input.name}
+            if source.header and "truth_params" in source.header:
+                metadata["truth_params"] = source.header["truth_params"]
+            log_out = (LogWriter(args.output, config.to_dict(), robotd.__version__, metadata=metadata,
+                                 flush_each_record=False) if args.output else None)
+        except OSError as exc:
+            raise FatalError(f"{exc.filename}: cannot write: {exc.strerror}") from None
+        replay = Replay(config, csv_out, log_out, args.logged_vision)
+        errors = 0
+        progress = Progress(source.size_bytes, "replaying")
+        try:
+            for item in source.records:
+                if not isinstance(item, InputError):
+                    progress.update(item.offset)
+                    try:
+                        replay.feed(item)
+                        continue
+                    except InputError as exc:
+                        item = InputError(f"{source.where(item)}: {exc}")
+                errors += 1
+                if errors <= MAX_ERRORS_SHOWN:
+                    progress.close()
+                    print(f"robotd-replay: {item} (skipped)", file=sys.stderr)
+                elif errors == MAX_ERRORS_SHOWN + 1:
+                    print("robotd-replay: further bad records are counted, not shown", file=sys.stderr)
+        finally:
+            progress.close()
+        print(replay.summary(source, errors), file=sys.stderr)
+    finally:
+        for out in (csv_out, log_out):
+            if out is not None:
+                out.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``robotd-replay``; returns the exit status."""
+    args = parse_args(argv)
+    try:
+        run(args)
+    except FatalError as exc:
+        print(f"robotd-replay: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
