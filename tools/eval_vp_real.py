@@ -1,0 +1,262 @@
+"""Vanishing-point accuracy on real photographs (York Urban training half), no prior given.
+
+For each image the corridor VP reported by robotd (``VisionPipeline(camera, None, None)``, i.e.
+what ``robotd-vision`` prints) is scored against the ground-truth scene directions as the data's
+README says: d = K^-1 [u, v, 1] normalised, error = degrees(arccos |d . g|). Side by side, in the
+same run, a reference detector built from stock OpenCV: LSD segments and a simple RANSAC vanishing
+point (sequential, three directions, the most forward kept).
+
+Figures printed:
+  * all images: median error to the nearest ground-truth direction and share within 3 deg;
+  * forward images (a ground-truth direction within 25 deg of the optical axis): share whose VP is
+    that direction within 2 deg;
+  * corridor-like images: share (and list) within 2 deg of the corridor direction.
+
+Usage::
+
+    python -m tools.eval_vp_real [--data DIR] [--direct] [--verbose]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vision.camera_model import CalibrationError, CameraModel
+from vision.hough import detect_segments
+from vision.vanishing import VanishingPoint, find_vanishing_point
+
+DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "yud-train"
+FORWARD_LIMIT_DEG = 25.0
+NEAREST_TARGET_DEG = 3.0
+FORWARD_TARGET_DEG = 2.0
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    image: np.ndarray            # (480, 640) uint8 grey
+    directions: np.ndarray       # (3, 3) unit ground-truth directions, rows, z >= 0
+    corridor_like: bool
+
+
+@dataclass(frozen=True)
+class Score:
+    nearest_deg: float           # to the nearest ground-truth direction (inf: no VP)
+    forward_deg: float           # to the ground-truth direction nearest the optical axis
+    seconds: float
+
+
+def load_scenes(data_dir: Path) -> tuple[CameraModel, list[Scene]]:
+    """The camera and the annotated images of a yud-train folder."""
+    camera = CameraModel.from_camera_info(data_dir / "camera_info.yaml")
+    truth = json.loads((data_dir / "ground_truth.json").read_text())
+    names = json.loads((data_dir / "images.json").read_text())
+    scenes = []
+    for name in names:
+        stem = Path(name).stem
+        path = data_dir / "images" / f"{stem}.jpg"
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise FileNotFoundError(f"{path}: cannot read image")
+        entry = truth[stem]
+        scenes.append(Scene(stem, image, np.asarray(entry["vp_dirs"], dtype=np.float64),
+                            bool(entry["corridor_like"])))
+    return camera, scenes
+
+
+def angular_errors_deg(camera: CameraModel, point_px: np.ndarray | None,
+                       directions: np.ndarray) -> np.ndarray:
+    """Sign-free angle between a VP's direction and each ground-truth direction, shape (3,)."""
+    if point_px is None or not np.all(np.isfinite(point_px)):
+        return np.full(len(directions), math.inf)
+    ray = np.linalg.solve(camera.K, np.array([point_px[0], point_px[1], 1.0]))
+    ray /= np.linalg.norm(ray)
+    return np.degrees(np.arccos(np.clip(np.abs(directions @ ray), 0.0, 1.0)))
+
+
+def forward_index(directions: np.ndarray) -> int:
+    """Index of the ground-truth direction nearest the optical axis."""
+    return int(np.argmax(np.abs(directions[:, 2])))
+
+
+def score(camera: CameraModel, scene: Scene, point_px: np.ndarray | None, seconds: float) -> Score:
+    errors = angular_errors_deg(camera, point_px, scene.directions)
+    return Score(float(errors.min()), float(errors[forward_index(scene.directions)]), seconds)
+
+
+# --- robotd ------------------------------------------------------------------------------------
+
+def robotd_vp(camera: CameraModel, direct: bool):
+    """A function image -> VP (undistorted pixels) or None, as robotd reports it."""
+    if direct:
+        def detect(image: np.ndarray) -> np.ndarray | None:
+            segments = detect_segments(image)
+            ideal = camera.undistort_points(segments.endpoints_px.reshape(-1, 2)).reshape(-1, 4)
+            lengths = np.hypot(ideal[:, 2] - ideal[:, 0], ideal[:, 3] - ideal[:, 1])
+            weights = segments.support * lengths**2 / np.maximum(segments.residual_px, 0.3) ** 2
+            found = find_vanishing_point(ideal, weights / max(weights.max(initial=0.0), 1e-300), camera)
+            return found.point_px if isinstance(found, VanishingPoint) else None
+        return detect
+    from vision.pipeline import VisionPipeline
+
+    pipeline = VisionPipeline(camera, None, None)
+
+    def measure(image: np.ndarray) -> np.ndarray | None:
+        return pipeline.measure(image).vp_px
+    return measure
+
+
+# --- OpenCV reference: LSD + RANSAC ------------------------------------------------------------
+
+class LsdRansacReference:
+    """Stock OpenCV LSD segments and a simple RANSAC vanishing point (the comparison baseline).
+
+    Sequential RANSAC on homogeneous image lines: two random segments (length-weighted) give a
+    candidate point; a segment is an inlier when the angle between it and the ray from its midpoint
+    to the point is below ``inlier_deg``; the best candidate is refined by least squares on its
+    inliers, which are then removed, three times over. The direction nearest the optical axis with
+    at least ``min_inliers`` segments is reported.
+    """
+
+    def __init__(self, camera: CameraModel, iterations: int = 500, inlier_deg: float = 2.0,
+                 min_length_px: float = 20.0, min_inliers: int = 5, seed: int = 0) -> None:
+        self.camera = camera
+        self.detector = cv2.createLineSegmentDetector()
+        self.iterations = iterations
+        self.inlier_rad = math.radians(inlier_deg)
+        self.min_length_px = min_length_px
+        self.min_inliers = min_inliers
+        self.seed = seed
+
+    def __call__(self, image: np.ndarray) -> np.ndarray | None:
+        found = self.detector.detect(image)[0]
+        if found is None:
+            return None
+        ends = found.reshape(-1, 4).astype(np.float64)
+        lengths = np.hypot(ends[:, 2] - ends[:, 0], ends[:, 3] - ends[:, 1])
+        keep = lengths >= self.min_length_px
+        ends, lengths = ends[keep], lengths[keep]
+        rng = np.random.default_rng(self.seed)
+        p1 = np.column_stack([ends[:, :2], np.ones(len(ends))])
+        p2 = np.column_stack([ends[:, 2:], np.ones(len(ends))])
+        lines = np.cross(p1, p2)
+        mid = 0.5 * (p1 + p2)
+        direction = (ends[:, 2:] - ends[:, :2]) / lengths[:, None]
+        remaining = np.arange(len(ends))
+        points = []
+        for _ in range(3):
+            if len(remaining) < self.min_inliers:
+                break
+            best, best_inliers = None, np.zeros(0, dtype=int)
+            probability = lengths[remaining] / lengths[remaining].sum()
+            for _ in range(self.iterations):
+                i, j = rng.choice(remaining, 2, replace=False, p=probability)
+                point = np.cross(lines[i], lines[j])
+                inliers = remaining[self._agree(point, mid[remaining], direction[remaining])]
+                if lengths[inliers].sum() > lengths[best_inliers].sum():
+                    best, best_inliers = point, inliers
+            if best is None or len(best_inliers) < self.min_inliers:
+                break
+            # least squares: smallest singular vector of the normalised inlier lines
+            normalised = lines[best_inliers] / np.linalg.norm(lines[best_inliers][:, :2], axis=1)[:, None]
+            point = np.linalg.svd(normalised * lengths[best_inliers][:, None])[2][-1]
+            points.append(point)
+            remaining = np.setdiff1d(remaining, best_inliers)
+        finite = [p[:2] / p[2] for p in points if abs(p[2]) > 1e-12]
+        if not finite:
+            return None
+        K_inv = np.linalg.inv(self.camera.K)
+
+        def forwardness(point_px: np.ndarray) -> float:
+            ray = K_inv @ np.array([point_px[0], point_px[1], 1.0])
+            return abs(ray[2]) / np.linalg.norm(ray)
+        return max(finite, key=forwardness)
+
+    def _agree(self, point: np.ndarray, mid: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        # ray from each midpoint towards the (homogeneous, possibly infinite) point
+        ray = point[None, :2] - mid[:, :2] * point[2]
+        norm = np.linalg.norm(ray, axis=1)
+        sine = np.abs(ray[:, 0] * direction[:, 1] - ray[:, 1] * direction[:, 0]) / np.maximum(norm, 1e-300)
+        return (norm > 0) & (sine < math.sin(self.inlier_rad))
+
+
+# --- report ------------------------------------------------------------------------------------
+
+def summarise(scenes: list[Scene], scores: list[Score]) -> dict[str, float]:
+    nearest = np.array([s.nearest_deg for s in scores])
+    forward_mask = np.array([np.abs(sc.directions[:, 2]).max() >= math.cos(math.radians(FORWARD_LIMIT_DEG))
+                             for sc in scenes])
+    corridor_mask = np.array([sc.corridor_like for sc in scenes])
+    forward = np.array([s.forward_deg for s in scores])
+    return {
+        "images": len(scores),
+        "median_deg": float(np.median(nearest)),
+        "within_3deg": float(np.mean(nearest <= NEAREST_TARGET_DEG)),
+        "forward_images": int(forward_mask.sum()),
+        "forward_within_2deg": float(np.mean(forward[forward_mask] <= FORWARD_TARGET_DEG)) if forward_mask.any() else math.nan,
+        "corridor_images": int(corridor_mask.sum()),
+        "corridor_within_2deg": float(np.mean(forward[corridor_mask] <= FORWARD_TARGET_DEG)) if corridor_mask.any() else math.nan,
+        "ms_per_image": 1e3 * float(np.mean([s.seconds for s in scores])),
+    }
+
+
+def evaluate(camera: CameraModel, scenes: list[Scene], detector) -> list[Score]:
+    scores = []
+    for scene in scenes:
+        start = time.perf_counter()
+        point = detector(scene.image)
+        scores.append(score(camera, scene, point, time.perf_counter() - start))
+    return scores
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", type=Path, default=DEFAULT_DATA,
+                        help="yud-train folder (default: ../shared/data/yud-train beside the repository)")
+    parser.add_argument("--direct", action="store_true",
+                        help="call vision.hough + vision.vanishing directly instead of the full pipeline")
+    parser.add_argument("--verbose", action="store_true", help="print every image's errors")
+    args = parser.parse_args(argv)
+    cv2.setNumThreads(1)
+    try:
+        camera, scenes = load_scenes(args.data)
+    except (OSError, CalibrationError, KeyError, ValueError) as exc:
+        print(f"eval_vp_real: cannot load {args.data}: {exc}", file=sys.stderr)
+        return 2
+    ours_detector = robotd_vp(camera, args.direct)
+    ours_detector(scenes[0].image)  # compile / load the numba kernels outside the timing
+    ours = evaluate(camera, scenes, ours_detector)
+    reference = evaluate(camera, scenes, LsdRansacReference(camera))
+    if args.verbose:
+        print(f"{'image':10s} {'corridor':8s} {'robotd near/fwd deg':>20s} {'LSD+RANSAC near/fwd deg':>26s}")
+        for scene, a, b in zip(scenes, ours, reference):
+            print(f"{scene.name:10s} {str(scene.corridor_like):8s} {a.nearest_deg:9.2f} {a.forward_deg:9.2f}"
+                  f" {b.nearest_deg:12.2f} {b.forward_deg:12.2f}")
+    summary_ours, summary_ref = summarise(scenes, ours), summarise(scenes, reference)
+    label = "robotd (hough+vanishing)" if args.direct else "robotd (VisionPipeline)"
+    print(f"{'metric':28s} {label:>26s} {'OpenCV LSD + RANSAC':>22s}")
+    rows = [("images", "images", "{:.0f}"), ("median error to nearest, deg", "median_deg", "{:.2f}"),
+            (f"within {NEAREST_TARGET_DEG:g} deg (all)", "within_3deg", "{:.0%}"),
+            (f"forward images (<= {FORWARD_LIMIT_DEG:g} deg)", "forward_images", "{:.0f}"),
+            (f"forward within {FORWARD_TARGET_DEG:g} deg", "forward_within_2deg", "{:.0%}"),
+            ("corridor-like images", "corridor_images", "{:.0f}"),
+            (f"corridor within {FORWARD_TARGET_DEG:g} deg", "corridor_within_2deg", "{:.0%}"),
+            ("time per image, ms", "ms_per_image", "{:.1f}")]
+    for title, key, fmt in rows:
+        print(f"{title:28s} {fmt.format(summary_ours[key]):>26s} {fmt.format(summary_ref[key]):>22s}")
+    missed = [sc.name for sc, s in zip(scenes, ours) if sc.corridor_like and s.forward_deg > FORWARD_TARGET_DEG]
+    print("corridor-like images off by more than 2 deg:", ", ".join(missed) if missed else "none")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

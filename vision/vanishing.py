@@ -1,0 +1,418 @@
+"""Vanishing point of the corridor direction from undistorted line segments.
+
+Everything is done on the Gaussian sphere, so a vanishing point far outside the image (or at
+infinity) is as well conditioned as one inside it. A segment with undistorted end points p1, p2
+back-projects to the plane through the camera centre with unit normal n = (K^-1 p1) x (K^-1 p2);
+a scene direction d (unit) is its vanishing direction when n . d = 0.
+
+With a prior (the filter's predicted VP and its covariance): lines are gated by how closely their
+extension passes the predicted point (the angle between the segment and the ray from its midpoint to
+the VP, widened by the prior's uncertainty as seen from that midpoint); then a weighted least-squares
+intersection, minimising sum w_i (n_i . d)^2 / sin^2(D_i) (D_i: angle between the segment's
+midpoint ray and d, which turns n . d into the segment's angular error), drops the worst line and
+refits until every line passes the VP within ``max_residual_px`` at its end points. Fewer than
+``min_lines`` lines left gives :class:`NoVanishingPoint`, never a guess.
+
+Without a prior: a RANSAC-like search over Manhattan frames (two segments give a direction, a third
+gives a second direction orthogonal to it, their cross product the third), scored by the segment
+length consistent with one of the three (a compiled kernel); each direction of the best frame is
+then refined as above, and the one nearest the optical axis (largest |z|) is returned: the corridor's
+direction for a camera looking along a corridor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera_model import CameraModel
+from .jit import njit_cached
+
+
+@dataclass(frozen=True)
+class VanishingParams:
+    """Settings of :func:`find_vanishing_point`.
+
+    Attributes
+    ----------
+    gate_rad : float
+        A line is a candidate when the angle between it and the ray from its midpoint to the
+        predicted VP is within this, plus the prior's uncertainty (``prior_gate_sigmas`` standard
+        deviations) as seen from the midpoint.
+    prior_gate_sigmas : float
+        Width of the prior's contribution to the gate, in standard deviations.
+    max_residual_px : float
+        After the fit every line must pass the VP within this at its end points (the distance of
+        its end points from the line through its midpoint and the VP); the worst is dropped and
+        the fit repeated until this holds.
+    min_lines : int
+        Fewest lines that make a vanishing point.
+    angle_noise_floor_rad : float
+        The best line's angle is never trusted beyond this (a floor for the covariance when the
+        residuals happen to be tiny).
+    search_hypotheses : int
+        Manhattan-frame hypotheses tried by the search without a prior.
+    search_inlier_rad, search_inlier_px : float
+        During the search a line supports a direction when its angle to it is within
+        ``search_inlier_rad`` and its end points pass within ``search_inlier_px``.
+    search_min_length_px : float
+        Only segments at least this long form hypotheses (all of them vote).
+    seed : int
+        Seed of the search's random sampling (the result is deterministic for a given input).
+    """
+
+    gate_rad: float = math.radians(2.0)
+    prior_gate_sigmas: float = 3.0
+    max_residual_px: float = 1.5
+    min_lines: int = 3
+    angle_noise_floor_rad: float = math.radians(0.03)
+    search_hypotheses: int = 1500
+    search_inlier_rad: float = math.radians(2.0)
+    search_inlier_px: float = 2.0
+    search_min_length_px: float = 25.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.min_lines < 2:
+            raise ValueError(f"VanishingParams.min_lines must be >= 2, got {self.min_lines}")
+        if not self.max_residual_px > 0:
+            raise ValueError(f"VanishingParams.max_residual_px must be > 0, got {self.max_residual_px}")
+
+
+@dataclass(frozen=True)
+class VanishingPrior:
+    """The predicted vanishing point.
+
+    Attributes
+    ----------
+    point_px : ndarray, shape (2,)
+        Predicted VP, undistorted pixels of K.
+    cov_px2 : ndarray, shape (2, 2)
+        Its covariance, pixels^2.
+    """
+
+    point_px: np.ndarray
+    cov_px2: np.ndarray
+
+
+@dataclass(frozen=True)
+class VanishingPoint:
+    """A vanishing point found.
+
+    Attributes
+    ----------
+    point_px : ndarray, shape (2,)
+        Undistorted pixels of K (K^-1 [u, v, 1] is the scene direction).
+    cov_px2 : ndarray, shape (2, 2)
+        Covariance, pixels^2, from the scatter of the inlier lines about it.
+    inliers : ndarray, shape (M,), int
+        Indices into the lines given of those that define it.
+    """
+
+    point_px: np.ndarray
+    cov_px2: np.ndarray
+    inliers: np.ndarray
+
+
+@dataclass(frozen=True)
+class NoVanishingPoint:
+    """No vanishing point could be established; ``reason`` says why."""
+
+    reason: str
+
+
+@dataclass(frozen=True)
+class _Lines:
+    """Per-line geometry shared by every step, all shapes (N, ...)."""
+
+    endpoints_px: np.ndarray   # (N, 4) undistorted
+    midpoints_px: np.ndarray   # (N, 2)
+    lengths_px: np.ndarray     # (N,)
+    normals: np.ndarray        # (N, 3) unit normals of the back-projected planes
+    mid_rays: np.ndarray       # (N, 3) unit rays through the midpoints
+
+
+def _lines_geometry(lines_px: np.ndarray, camera: CameraModel) -> _Lines:
+    ends = np.asarray(lines_px, dtype=np.float64).reshape(-1, 4)
+    K_inv = np.linalg.inv(camera.K)
+    first = np.column_stack([ends[:, :2], np.ones(len(ends))]) @ K_inv.T
+    second = np.column_stack([ends[:, 2:], np.ones(len(ends))]) @ K_inv.T
+    normals = np.cross(first, second)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    midpoints = 0.5 * (ends[:, :2] + ends[:, 2:])
+    mid_rays = np.column_stack([midpoints, np.ones(len(ends))]) @ K_inv.T
+    mid_rays /= np.linalg.norm(mid_rays, axis=1, keepdims=True)
+    lengths = np.hypot(ends[:, 2] - ends[:, 0], ends[:, 3] - ends[:, 1])
+    return _Lines(ends, midpoints, lengths, normals, mid_rays)
+
+
+def _end_residuals_px(lines: _Lines, index: np.ndarray, direction: np.ndarray,
+                      camera: CameraModel) -> np.ndarray:
+    """Distance of each line's end points from the image line through its midpoint and the VP.
+
+    The VP is K d in homogeneous pixels, so a VP at infinity is handled exactly.
+    """
+    vp_h = camera.K @ direction
+    mid_h = np.column_stack([lines.midpoints_px[index], np.ones(len(index))])
+    through = np.cross(mid_h, vp_h)
+    scale = np.hypot(through[:, 0], through[:, 1])
+    ends = lines.endpoints_px[index]
+    distance = np.abs(through[:, 0] * ends[:, 0] + through[:, 1] * ends[:, 1] + through[:, 2])
+    # a VP on top of the midpoint: every line "passes" it; judge it by its own plane instead
+    degenerate = scale < 1e-9
+    scale = np.where(degenerate, 1.0, scale)
+    return np.where(degenerate, 0.0, distance / scale)
+
+
+def _fit_direction(lines: _Lines, index: np.ndarray, weights: np.ndarray,
+                   guess: np.ndarray) -> np.ndarray:
+    """Weighted LSQ direction: smallest eigenvector of sum w_i / sin^2(D_i) n_i n_i^T."""
+    direction = guess
+    normals = lines.normals[index]
+    for _ in range(2):  # the sin^2(D) weights depend on the answer; one re-weighting suffices
+        sin2 = 1.0 - (lines.mid_rays[index] @ direction) ** 2
+        w = weights[index] / np.maximum(sin2, 1e-6)
+        scatter = (normals * w[:, None]).T @ normals
+        _, vectors = np.linalg.eigh(scatter)
+        direction = vectors[:, 0]
+        if direction @ guess < 0:
+            direction = -direction
+    return direction
+
+
+def _covariance_px2(lines: _Lines, index: np.ndarray, weights: np.ndarray, direction: np.ndarray,
+                    camera: CameraModel, params: VanishingParams) -> np.ndarray:
+    """VP covariance in pixels^2 from the lines' scatter (a-posteriori variance factor)."""
+    sin2 = np.maximum(1.0 - (lines.mid_rays[index] @ direction) ** 2, 1e-6)
+    w = weights[index] / sin2
+    residual = lines.normals[index] @ direction
+    dof = max(len(index) - 2, 1)
+    # weights are relative inverse angle variances: factor * / weights[i] is line i's variance
+    factor = float(np.sum(w * residual**2) / dof)
+    factor = max(factor, params.angle_noise_floor_rad**2 * float(np.max(weights[index])))
+    ray = direction / direction[2]  # K^-1 [u, v, 1] of the VP
+    norm = np.linalg.norm(ray)
+    unit = ray / norm
+    d_ray = np.array([[1.0 / camera.fx, 0.0], [0.0, 1.0 / camera.fy], [0.0, 0.0]])
+    d_direction = (np.eye(3) - np.outer(unit, unit)) @ d_ray / norm   # (3, 2)
+    jac = lines.normals[index] @ d_direction                          # (M, 2)
+    information = (jac * (w / factor)[:, None]).T @ jac
+    return np.linalg.inv(information)
+
+
+def _refine(lines: _Lines, candidates: np.ndarray, weights: np.ndarray, guess: np.ndarray,
+            camera: CameraModel, params: VanishingParams) -> VanishingPoint | NoVanishingPoint:
+    """LSQ intersection of the candidate lines with iterative elimination of the worst."""
+    index = np.asarray(candidates, dtype=np.int64)
+    index = index[weights[index] > 0]
+    direction = guess / np.linalg.norm(guess)
+    while True:
+        if len(index) < params.min_lines:
+            return NoVanishingPoint(f"only {len(index)} lines agree on a vanishing point "
+                                    f"(need {params.min_lines})")
+        direction = _fit_direction(lines, index, weights, direction)
+        residual = _end_residuals_px(lines, index, direction, camera)
+        worst = int(np.argmax(residual))
+        if residual[worst] <= params.max_residual_px:
+            break
+        index = np.delete(index, worst)
+    if direction[2] < 0:
+        direction = -direction
+    if direction[2] < 1e-9:
+        return NoVanishingPoint("the lines are parallel in the image: vanishing point at infinity")
+    point = (camera.K @ direction)[:2] / direction[2]
+    if not np.all(np.isfinite(point)):
+        return NoVanishingPoint("vanishing point at infinity")
+    cov = _covariance_px2(lines, index, weights, direction, camera, params)
+    return VanishingPoint(point_px=point, cov_px2=cov, inliers=np.sort(index))
+
+
+def _gate_by_prior(lines: _Lines, prior: VanishingPrior, params: VanishingParams) -> np.ndarray:
+    """Lines whose extension passes the predicted VP within the gate, widened by its covariance."""
+    point = np.asarray(prior.point_px, dtype=np.float64).reshape(2)
+    cov = np.asarray(prior.cov_px2, dtype=np.float64).reshape(2, 2)
+    ends = lines.endpoints_px
+    direction = ends[:, 2:] - ends[:, :2]
+    direction /= np.maximum(lines.lengths_px, 1e-12)[:, None]
+    to_vp = point - lines.midpoints_px
+    distance_to_vp = np.maximum(np.linalg.norm(to_vp, axis=1), 0.5 * lines.lengths_px)
+    # perpendicular distance of the predicted VP from each (infinite) line
+    miss_px = np.abs(direction[:, 0] * to_vp[:, 1] - direction[:, 1] * to_vp[:, 0])
+    normal = np.column_stack([-direction[:, 1], direction[:, 0]])
+    sigma_across_px = np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", normal, cov, normal), 0.0))
+    allowed = distance_to_vp * math.sin(params.gate_rad) + params.prior_gate_sigmas * sigma_across_px
+    return np.flatnonzero(miss_px <= allowed)
+
+
+def _gate_by_direction(lines: _Lines, direction: np.ndarray, camera: CameraModel,
+                       angle_rad: float, end_px: float) -> np.ndarray:
+    """Lines consistent with a scene direction: small angle and small end-point miss."""
+    everyone = np.arange(len(lines.lengths_px))
+    miss_px = _end_residuals_px(lines, everyone, direction, camera)
+    angle = np.arcsin(np.clip(2.0 * miss_px / np.maximum(lines.lengths_px, 1e-12), 0.0, 1.0))
+    return np.flatnonzero((angle <= angle_rad) & (miss_px <= end_px))
+
+
+def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: CameraModel,
+                         prior: VanishingPrior | None = None,
+                         params: VanishingParams = VanishingParams()
+                         ) -> VanishingPoint | NoVanishingPoint:
+    """The corridor vanishing point of a set of segments.
+
+    Parameters
+    ----------
+    lines_px : ndarray, shape (N, 4)
+        Segment end points x1, y1, x2, y2, UNDISTORTED pixels of K.
+    weights : ndarray, shape (N,)
+        Relative inverse angle variances of the segments (e.g. support * length^2 / residual^2);
+        zero excludes a line.
+    camera : CameraModel
+        Gives K.
+    prior : VanishingPrior, optional
+        Predicted VP and covariance; without one the whole image is searched and the scene
+        direction nearest the optical axis is returned.
+    params : VanishingParams
+
+    Returns
+    -------
+    VanishingPoint or NoVanishingPoint
+    """
+    lines_arr = np.asarray(lines_px, dtype=np.float64).reshape(-1, 4)
+    weights = np.asarray(weights, dtype=np.float64).reshape(-1)
+    if len(weights) != len(lines_arr):
+        raise ValueError(f"find_vanishing_point: {len(lines_arr)} lines but {len(weights)} weights")
+    usable = np.all(np.isfinite(lines_arr), axis=1) & np.isfinite(weights) & (weights > 0)
+    usable &= np.hypot(lines_arr[:, 2] - lines_arr[:, 0], lines_arr[:, 3] - lines_arr[:, 1]) > 1e-6
+    if np.count_nonzero(usable) < params.min_lines:
+        return NoVanishingPoint(f"only {np.count_nonzero(usable)} usable lines "
+                                f"(need {params.min_lines})")
+    weights = np.where(usable, weights, 0.0)
+    lines = _lines_geometry(np.where(usable[:, None], lines_arr, [0.0, 0.0, 1.0, 0.0]), camera)
+    if prior is not None:
+        point = np.asarray(prior.point_px, dtype=np.float64).reshape(2)
+        if not (np.all(np.isfinite(point)) and np.all(np.isfinite(prior.cov_px2))):
+            raise ValueError("find_vanishing_point: the prior's point and covariance must be finite")
+        candidates = _gate_by_prior(lines, prior, params)
+        guess = np.linalg.solve(camera.K, np.array([point[0], point[1], 1.0]))
+        return _refine(lines, candidates[usable[candidates]], weights, guess, camera, params)
+    return _search(lines, usable, weights, camera, params)
+
+
+def _search(lines: _Lines, usable: np.ndarray, weights: np.ndarray, camera: CameraModel,
+            params: VanishingParams) -> VanishingPoint | NoVanishingPoint:
+    """Whole-image search: best Manhattan frame, each direction refined, the most forward kept."""
+    seeds = np.flatnonzero(usable & (lines.lengths_px >= params.search_min_length_px))
+    if len(seeds) < 2:
+        return NoVanishingPoint(f"only {len(seeds)} segments of at least "
+                                f"{params.search_min_length_px:g} px to search with")
+    votes = np.flatnonzero(usable)
+    frame = _best_manhattan_frame(
+        lines.normals, lines.mid_rays, lines.lengths_px, seeds, votes, params.search_hypotheses,
+        math.sin(params.search_inlier_rad), params.search_inlier_px, params.seed)
+    found: list[VanishingPoint] = []
+    reasons: list[str] = []
+    for direction in frame:
+        if not np.all(np.isfinite(direction)):
+            continue
+        candidates = _gate_by_direction(lines, direction, camera, params.search_inlier_rad,
+                                        params.search_inlier_px)
+        result = _refine(lines, candidates[usable[candidates]], weights, direction, camera, params)
+        if isinstance(result, VanishingPoint):
+            found.append(result)
+        else:
+            reasons.append(result.reason)
+    if not found:
+        return NoVanishingPoint("no direction is supported by enough lines"
+                                + (f": {reasons[0]}" if reasons else ""))
+    K_inv = np.linalg.inv(camera.K)
+
+    def forwardness(vp: VanishingPoint) -> float:
+        ray = K_inv @ np.array([vp.point_px[0], vp.point_px[1], 1.0])
+        return abs(ray[2]) / np.linalg.norm(ray)
+
+    return max(found, key=forwardness)
+
+
+@njit_cached
+def _best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses, sin_inlier,
+                          inlier_px, seed):
+    """Best of random Manhattan frames, as a (3, 3) array of unit directions (rows).
+
+    Each hypothesis: two seed segments give d1 = n_i x n_j, a third gives d2 = n_k x d1 (on its
+    plane and orthogonal to d1), d3 = d1 x d2. The score is the summed length of the voting
+    segments consistent with one of the three (angle and end-point miss within the limits), each
+    counted once, with a soft weight falling to zero at the limits.
+    """
+    np.random.seed(seed)
+    n_seeds = seeds.size
+    cumulative = np.empty(n_seeds, np.float64)
+    total = 0.0
+    for k in range(n_seeds):
+        total += lengths[seeds[k]]
+        cumulative[k] = total
+    best_score = -1.0
+    best = np.full((3, 3), np.nan)
+    frame = np.empty((3, 3), np.float64)
+    for _ in range(n_hypotheses):
+        i = seeds[np.searchsorted(cumulative, np.random.random() * total)]
+        j = seeds[np.searchsorted(cumulative, np.random.random() * total)]
+        k = seeds[np.searchsorted(cumulative, np.random.random() * total)]
+        if i == j or i == k or j == k:
+            continue
+        if not _cross_unit(normals[i], normals[j], frame[0]):
+            continue
+        if not _cross_unit(normals[k], frame[0], frame[1]):
+            continue
+        _cross_unit(frame[0], frame[1], frame[2])
+        score = 0.0
+        for q in range(votes.size):
+            line = votes[q]
+            best_fit = 0.0
+            for a in range(3):
+                fit = _consistency(normals[line], mid_rays[line], lengths[line], frame[a],
+                                   sin_inlier, inlier_px)
+                best_fit = max(best_fit, fit)
+            score += best_fit * lengths[line]
+        if score > best_score:
+            best_score = score
+            best[:, :] = frame
+    return best
+
+
+@njit_cached
+def _cross_unit(a, b, out):
+    """out = a x b normalised; False when a and b are (nearly) parallel."""
+    x = a[1] * b[2] - a[2] * b[1]
+    y = a[2] * b[0] - a[0] * b[2]
+    z = a[0] * b[1] - a[1] * b[0]
+    norm = math.sqrt(x * x + y * y + z * z)
+    if norm < 1e-9:
+        return False
+    out[0] = x / norm
+    out[1] = y / norm
+    out[2] = z / norm
+    return True
+
+
+@njit_cached
+def _consistency(normal, mid_ray, length_px, direction, sin_inlier, inlier_px):
+    """Soft agreement in [0, 1] of a segment with a direction (1: passes exactly through it).
+
+    The angle at the segment's midpoint between its great circle and the great circle through the
+    midpoint and the direction; its sine times half the length approximates the end-point miss.
+    """
+    cx = mid_ray[1] * direction[2] - mid_ray[2] * direction[1]
+    cy = mid_ray[2] * direction[0] - mid_ray[0] * direction[2]
+    cz = mid_ray[0] * direction[1] - mid_ray[1] * direction[0]
+    norm = math.sqrt(cx * cx + cy * cy + cz * cz)
+    if norm < 1e-9:
+        return 0.0
+    dot = abs(normal[0] * cx + normal[1] * cy + normal[2] * cz) / norm
+    sine = math.sqrt(max(0.0, 1.0 - dot * dot))
+    limit = min(sin_inlier, 2.0 * inlier_px / length_px)
+    if sine >= limit:
+        return 0.0
+    ratio = sine / limit
+    return 1.0 - ratio * ratio
