@@ -110,7 +110,7 @@ class LinkConfig:
     cmd_timeout_s: float = 0.25
     command_period_s: float = 0.02
     heartbeat_period_s: float = 0.1
-    stale_after_periods: float = 2.5
+    stale_after_periods: float = 2.0
     max_wheel_speed_mps: float = 1.0
     max_wheel_accel_mps2: float = 2.0
     handshake_timeout_s: float = 1.0

@@ -20,6 +20,7 @@ through :class:`SimMcuConfig`.
 from __future__ import annotations
 
 import errno
+import math
 import os
 import select
 import shutil
@@ -385,6 +386,9 @@ class SimulatedMcu:
             self._write(protocol.encode(self._hello()))
             self._set_flags(self._flags & ~(FLAG_RESET_POWER_ON | FLAG_RESET_BROWNOUT | FLAG_RESET_WATCHDOG))
         elif isinstance(message, VelocityCommand) and self._session_open:
+            if not (math.isfinite(message.left_mps) and math.isfinite(message.right_mps)):
+                self._set_flags(self._flags | FLAG_RX_ERRORS)     # invalid: dropped like a bad frame
+                return
             self.commands_received += 1
             self._last_cmd_seq = message.seq
             self._last_cmd_us = self._elapsed_us()

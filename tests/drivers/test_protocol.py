@@ -11,6 +11,7 @@ from drivers.mcu.protocol import (MAX_ENCODED_BYTES, Decoder, EmergencyStop, Enc
                                   HostHello, McuHello, Status, VelocityCommand, cobs_decode, cobs_encode,
                                   crc16, encode, encode_payload)
 
+# Every property test runs with deadline=None: the machine is shared and speed is not what they test.
 U8, U16, U32 = (st.integers(0, 2**b - 1) for b in (8, 16, 32))
 F32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 MESSAGES = st.one_of(
@@ -38,6 +39,7 @@ def test_crc_is_ccitt_false_with_its_check_value():
     assert crc16(b"123456789") == _crc16_bitwise(b"123456789") == 0x29B1
 
 
+@settings(deadline=None)
 @given(st.binary(max_size=100))
 def test_crc_matches_the_bitwise_definition(data):
     assert crc16(data) == _crc16_bitwise(data)
@@ -73,6 +75,7 @@ def test_cobs_round_trip_on_edge_cases(data):
     assert cobs_decode(encoded) == data
 
 
+@settings(deadline=None)
 @given(st.binary(max_size=600))
 def test_cobs_round_trip(data):
     encoded = cobs_encode(data)
@@ -80,6 +83,7 @@ def test_cobs_round_trip(data):
     assert cobs_decode(encoded) == data
 
 
+@settings(deadline=None)
 @given(MESSAGES)
 def test_every_message_round_trips(message):
     decoder = Decoder()
@@ -94,7 +98,7 @@ def test_encode_names_the_message_when_a_field_is_out_of_range():
         encode((1, 2))
 
 
-@settings(max_examples=300)
+@settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=2000), st.lists(st.integers(1, 97), max_size=30))
 def test_any_byte_stream_never_crashes_and_the_buffer_stays_bounded(data, chunk_sizes):
     decoder = Decoder()
@@ -105,7 +109,7 @@ def test_any_byte_stream_never_crashes_and_the_buffer_stays_bounded(data, chunk_
         assert len(decoder._pending) <= MAX_ENCODED_BYTES
 
 
-@settings(max_examples=50)
+@settings(max_examples=50, deadline=None)
 @given(st.lists(MESSAGES, min_size=1, max_size=8))
 def test_a_valid_stream_split_at_every_offset_decodes_identically(messages):
     stream = b"".join(encode(m) for m in messages)
@@ -115,6 +119,7 @@ def test_a_valid_stream_split_at_every_offset_decodes_identically(messages):
         assert not any(decoder.errors.values())
 
 
+@settings(deadline=None)
 @given(st.lists(st.tuples(st.binary(max_size=80), MESSAGES), min_size=1, max_size=6), st.binary(max_size=80))
 def test_valid_frames_surrounded_by_garbage_all_come_out(pieces, tail):
     stream = b"".join(garbage + encode(message) for garbage, message in pieces) + tail

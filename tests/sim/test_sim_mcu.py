@@ -179,6 +179,14 @@ def test_reset_restarts_clock_seq_and_ticks_and_announces_itself(sim, host):
     assert sim.motor_targets_mps == (0.0, 0.0)
 
 
+def test_non_finite_command_is_dropped_and_flagged(sim, host):
+    open_session(sim, host, cmd_timeout_ms=1000)
+    step_with(sim, host, 1, VelocityCommand(1, 0.25, 0.25))
+    step_with(sim, host, 1, VelocityCommand(2, float("nan"), 0.25))
+    assert sim.motor_targets_mps == (0.25, 0.25) and sim.commands_received == 1
+    host.collect(lambda m: isinstance(m, Status) and m.flags & FLAG_RX_ERRORS)
+
+
 def test_bad_frames_from_the_host_are_flagged_in_status(sim, host):
     open_session(sim, host)
     host.port.write(b"\x00\x05garbage\x00")
