@@ -7,9 +7,10 @@ row, measurements are ordered by capture time, then by arrival. Inserting one re
 after it from the buffered increments, re-testing every later measurement, so the result is
 exactly what a filter fed in time order computes (same operations, same order, bit for bit).
 
-The oldest row is the *base*: its snapshot can be restored, but its own step cannot be replayed
-(its predecessor is gone), so a measurement must attach to a later row; anything older is
-rejected by the caller as older than the history. Rows are dropped once they are older than
+The oldest row is the *base*. Its predecessor is gone, so the state after its encoder step but
+before its measurements is kept separately; a measurement may then attach to any row from the
+base on, and anything older is rejected by the caller as older than the history. Rows are
+dropped once they are older than
 ``history_s`` behind the newest or beyond ``max_rows`` (in batches, see ``EVICT_BATCH_ROWS``).
 
 Storage is a pair of preallocated arrays compacted to the front when full, so appending is O(1)
@@ -91,6 +92,12 @@ class History:
         self._hi = 0            # one past the newest row
         self._offset = 0        # global row number of array index 0
         self._visions: list[VisionEvent] = []   # sorted by VisionEvent.key()
+        # the base row's state before its own measurements (its predecessor row is gone)
+        self._base_state = np.zeros(STATE_SIZE)
+        self._base_cov = np.zeros((STATE_SIZE, STATE_SIZE))
+        self._scratch_states = np.zeros((2, STATE_SIZE))
+        self._scratch_covs = np.zeros((2, STATE_SIZE, STATE_SIZE))
+        self._scratch_increments = np.zeros((2, 2))
         self._newest_time_s = float("nan")
         self._evict_after_s = float("inf")      # newest time beyond which a batch is due
 
@@ -105,8 +112,8 @@ class History:
 
     @property
     def oldest_replayable_time_s(self) -> float:
-        """Earliest capture time a measurement may have (the row after the base); inf if none."""
-        return float(self._times[self._lo + 1]) if self._hi - self._lo >= 2 else float("inf")
+        """Earliest capture time a measurement may have (the base row's time); inf if empty."""
+        return float(self._times[self._lo]) if self._hi > self._lo else float("inf")
 
     @property
     def state(self) -> np.ndarray:
@@ -135,6 +142,8 @@ class History:
         self._increments[0] = 0.0
         self._states[0] = state
         self._covs[0] = cov
+        self._base_state[:] = state
+        self._base_cov[:] = cov
         self._visions.clear()
         self._newest_time_s = float(t_s)
         self._evict_after_s = float("inf")
@@ -195,11 +204,18 @@ class History:
         return self._lo + int(np.searchsorted(self._times[self._lo:self._hi], t_s, side="right")) - 1
 
     def _replay(self, first: int) -> list[VisionEvent]:
-        """Recompute rows ``first .. hi-1`` from row ``first - 1``, re-applying their measurements."""
+        """Recompute rows ``first .. hi-1`` from row ``first - 1``, re-applying their measurements.
+
+        For the base row (``first == lo``) the step itself comes from the kept pre-measurement state.
+        """
         revised: list[VisionEvent] = []
         first_row = first + self._offset
         start = bisect.bisect_left(self._visions, (first_row, -np.inf, -1), key=VisionEvent.key)
         index = first
+        if first == self._lo:
+            self._states[first] = self._base_state
+            self._covs[first] = self._base_cov
+            index = first + 1
         for event in self._visions[start:]:
             row_index = event.row - self._offset
             propagate(self._states, self._covs, self._increments, index, row_index + 1, self._consts)
@@ -219,9 +235,15 @@ class History:
         while self._hi - lo > 2 and (self._hi - lo > self._max_rows or self._times[lo + 1] < horizon_s):
             lo += 1
         if lo != self._lo:
+            # the new base's state before its measurements: its step from the row before it
+            self._scratch_states[0] = self._states[lo - 1]
+            self._scratch_covs[0] = self._covs[lo - 1]
+            self._scratch_increments[1] = self._increments[lo]
+            propagate(self._scratch_states, self._scratch_covs, self._scratch_increments, 1, 2, self._consts)
+            self._base_state[:] = self._scratch_states[1]
+            self._base_cov[:] = self._scratch_covs[1]
             self._lo = lo
-            # measurements attached to the base row are folded into its snapshot for good
-            first_kept = bisect.bisect_left(self._visions, (lo + 1 + self._offset, -np.inf, -1),
+            first_kept = bisect.bisect_left(self._visions, (lo + self._offset, -np.inf, -1),
                                             key=VisionEvent.key)
             del self._visions[:first_kept]
         self._schedule_eviction()

@@ -50,8 +50,13 @@ def runs(draw):
     return samples, visions
 
 
-def feed_in_time_order(samples, visions) -> Estimator:
-    estimator = Estimator(CONFIG)
+# a history so short that rows are dropped during the run (by time and by count)
+SHORT_CONFIG = FusionConfig(history_s=0.08, max_history_samples=40, wheel_noise_m2_per_m=1e-4,
+                            y_std_m=0.3, yaw_std_rad=0.2)
+
+
+def feed_in_time_order(samples, visions, config=CONFIG) -> Estimator:
+    estimator = Estimator(config)
     pending = sorted(visions, key=lambda v: v[0])
     for t, left, right in samples:
         while pending and pending[0][0] < t:
@@ -63,14 +68,18 @@ def feed_in_time_order(samples, visions) -> Estimator:
     return estimator
 
 
-def feed_delayed(samples, visions) -> Estimator:
+def arrival_index(times, vision) -> int:
+    """Index of the sample after which a measurement arrives (may be past the end)."""
+    return int(np.searchsorted(times, vision[0], side="right")) + vision[3] - 1
+
+
+def feed_delayed(samples, visions, config=CONFIG) -> Estimator:
     """Each measurement arrives ``delay`` samples after its capture; ties in a random order."""
-    estimator = Estimator(CONFIG)
+    estimator = Estimator(config)
     times = [s[0] for s in samples]
     arrivals: dict[int, list] = {}
     for v in visions:
-        first_after = int(np.searchsorted(times, v[0], side="right"))
-        arrivals.setdefault(first_after + v[3], []).append(v)
+        arrivals.setdefault(arrival_index(times, v) + 1, []).append(v)
     for index in range(len(samples) + 41):
         if index < len(samples):
             estimator.add_encoder(*samples[index])
@@ -95,6 +104,29 @@ def test_delayed_and_reordered_measurements_equal_time_ordered_filter(run):
     assert without_revisions(delayed.counters) == without_revisions(in_order.counters)
     event(f"accepted={in_order.counters.get('vision_accepted', 0) > 0}")
     event(f"revised={delayed.counters.get('vision_revised', 0) > 0}")
+
+
+@settings(max_examples=60, deadline=None)
+@given(runs())
+def test_delayed_updates_stay_exact_while_the_history_drops_rows(run):
+    samples, visions = run
+    times = [s[0] for s in samples]
+    config = SHORT_CONFIG
+
+    def within_history(v) -> bool:
+        """Late by less than the window the history guarantees (history_s, max rows)."""
+        arrival = min(arrival_index(times, v), len(times) - 1)
+        row = int(np.searchsorted(times, v[0], side="right")) - 1
+        return (times[arrival] - v[0] < config.history_s
+                and arrival - row < config.max_history_samples - 1)
+
+    visions = [v for v in visions if within_history(v)]
+    in_order = feed_in_time_order(samples, visions, config)
+    delayed = feed_delayed(samples, visions, config)
+    np.testing.assert_allclose(delayed.estimate.state, in_order.estimate.state, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(delayed.estimate.cov, in_order.estimate.cov, rtol=0, atol=1e-9)
+    assert without_revisions(delayed.counters) == without_revisions(in_order.counters)
+    assert "vision_rejected_older_than_history" not in delayed.counters
 
 
 def test_late_measurement_moves_the_estimate_by_the_update_and_repropagation():
