@@ -246,3 +246,17 @@ def test_numpy_values_are_stored_as_plain_numbers(tmp_path):
         (record,) = list(log)
         assert log.header["config"] == {"gain": 2.5}
     assert record.body == {"x_m": 0.5, "v": [0, 1, 2]} and math.isclose(record.t_host_s, 1.0)
+
+
+def test_worked_example_of_the_documentation(tmp_path):
+    """docs/log-format.md shows these exact bytes; a writer change that alters them breaks readers."""
+    documented = bytes.fromhex(
+        "89524254444c4f47c152424c5f00000084a6666f726d6174aa726f626f74642d6c6f67ae736368656d615f7665"
+        "7273696f6e01b0736f6674776172655f76657273696f6ea5302e312e30a6636f6e66696781a5726f626f7481ac"
+        "776865656c5f626173655f6dcb3fd33333333333335cc3eb87c152424c5600000095a7656e636f64657200cb40"
+        "2800c49ba5e354cb402800000000000084aa6c6566745f7469636b73cd03e8ab72696768745f7469636b73ceff"
+        "fffffaa76d63755f73657107ab6d63755f74696d655f7573ce00b71b0038d5e34f")
+    path = tmp_path / "example.log"
+    with LogWriter(path, {"robot": {"wheel_base_m": 0.3}}, "0.1.0") as log:
+        log.write("encoder", 12.0015, records.encoder_body(1000, 4294967290, 7, 12_000_000), t_sensor_s=12.0)
+    assert path.read_bytes() == documented
