@@ -14,6 +14,7 @@ delivering altogether, and wrong-sized frames.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -26,6 +27,8 @@ import numpy as np
 from vision.geometry import CameraMount
 
 from .render import CorridorRenderer, degrade
+
+log = logging.getLogger(__name__)
 
 Pose = tuple[float, float, float]   # x_m, y_m, yaw_rad
 
@@ -156,12 +159,13 @@ class SimCamera:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._counters = {"rendered": 0, "delivered": 0, "dropped": 0, "repeated": 0,
-                          "withheld": 0, "wrong_size": 0, "overruns": 0}
+                          "withheld": 0, "wrong_size": 0, "overruns": 0, "render_errors": 0}
 
     @property
     def counters(self) -> dict[str, int]:
         """Frames ``rendered``, ``delivered``, and by fault: ``dropped``, ``repeated``, ``withheld``
-        (frozen, stopped), ``wrong_size``; ``overruns`` = frames skipped because rendering lagged."""
+        (frozen, stopped), ``wrong_size``; ``overruns`` = frames skipped because rendering lagged;
+        ``render_errors`` = poses the renderer refused (camera outside the corridor)."""
         with self._lock:
             return dict(self._counters)
 
@@ -229,7 +233,15 @@ class SimCamera:
                     self._sink(*last)
                     self._count("repeated")
                 continue
-            image = self.image_at(t_capture_s)
+            try:
+                image = self.image_at(t_capture_s)
+            except ValueError as exc:
+                # The plant has no walls: a robot driven through one leaves the corridor, and the
+                # renderer refuses a camera outside it. A camera against a wall delivers nothing.
+                if self.counters["render_errors"] == 0:
+                    log.warning("sim camera: no frame: %s", exc)
+                self._count("render_errors")
+                continue
             self._count("rendered")
             if fault == "drop":
                 self._count("dropped")

@@ -1,0 +1,225 @@
+"""The simulated camera and the composed simulator, in-process, on real sockets and a real pty."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from drivers.camera.capture import CameraState, CaptureSettings
+from drivers.camera.source import open_camera
+from drivers.camera.stream import TruthSubscriber
+from drivers.mcu.link import LinkConfig, LinkState, McuLink
+from drivers.sim.camera import SimCamera, SimCameraParams
+from drivers.sim.faults import Fault, FaultSpecError, parse_fault
+from drivers.sim.render import CorridorRenderer
+from drivers.sim.simulator import PoseHistory, Simulator, SimulatorConfig, default_camera_model
+from drivers.sim.world import CorridorWorld
+from vision.geometry import CameraMount, Corridor
+
+WAIT_S = 15.0   # generous: two cores shared by seven engineers' tests
+SMALL = default_camera_model(160, 120)
+MOUNT = CameraMount(height_m=0.3, pitch_rad=math.radians(3.0))
+
+
+def wait_until(predicate, timeout_s: float = WAIT_S) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return bool(predicate())
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    return CorridorRenderer(CorridorWorld.generate(Corridor(2.0, 2.6), 30.0, seed=3), SMALL)
+
+
+# --- fault specs ------------------------------------------------------------------------------------
+def test_fault_specs_parse_with_defaults_and_times():
+    assert parse_fault("drop:10@5") == Fault("drop", 10, 5.0)
+    assert parse_fault("unplug") == Fault("unplug", 1.0, None)
+    assert parse_fault("clock-jump:-0.5") == Fault("clock-jump", -0.5, None)
+    assert parse_fault("mcu-reset:brownout@2.5") == Fault("mcu-reset", "brownout", 2.5)
+    assert str(parse_fault("no-frames:2@3")) == "no-frames:2.0@3"
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("explode", "unknown kind 'explode'"),
+    ("drop:many", "'many' is not an integer"),
+    ("drop:0", "must be > 0"),
+    ("bad-crc:3", "takes no argument"),
+    ("mcu-reset:meteor", "reset cause must be one of"),
+    ("freeze:1@soon", "'soon' is not a number"),
+    ("unplug:1@-2", "must be >= 0"),
+])
+def test_bad_fault_specs_say_why(spec, message):
+    with pytest.raises(FaultSpecError, match=message) as info:
+        parse_fault(spec)
+    assert repr(spec) in str(info.value)
+
+
+# --- pose history -----------------------------------------------------------------------------------
+def test_pose_history_interpolates_and_takes_the_short_way_round():
+    history = PoseHistory()
+    with pytest.raises(LookupError):
+        history.at(0.0)
+    history.append(1.0, (0.0, 0.0, math.pi - 0.1))
+    history.append(2.0, (1.0, -2.0, -math.pi + 0.1))
+    x, y, yaw = history.at(1.25)
+    assert (x, y) == pytest.approx((0.25, -0.5))
+    assert yaw == pytest.approx(math.pi - 0.05)
+    assert history.at(0.5) == (0.0, 0.0, math.pi - 0.1)      # clamped before the first
+    assert history.at(9.0) == (1.0, -2.0, -math.pi + 0.1)    # and after the last
+
+
+# --- the simulated camera ---------------------------------------------------------------------------
+class Collector:
+    def __init__(self):
+        self.frames = []
+        self.received_s = []
+        self.lock = threading.Lock()
+
+    def __call__(self, seq, t_capture_s, image):
+        with self.lock:
+            self.frames.append((seq, t_capture_s, image))
+            self.received_s.append(time.monotonic())
+
+    def count(self):
+        with self.lock:
+            return len(self.frames)
+
+
+def driving(t0_s: float):
+    """A robot driving forward at 0.5 m/s while turning slowly; a pure function of time."""
+    return lambda t_s: (0.5 * (t_s - t0_s), 0.1, 0.05 * (t_s - t0_s))
+
+
+def test_sim_camera_renders_the_true_pose_at_the_exposure_time(renderer):
+    collector = Collector()
+    pose_at = driving(time.monotonic())
+    params = SimCameraParams(fps=20.0, latency_s=0.02, exposure_s=0.0, noise_std=0.0)
+    camera = SimCamera(renderer, MOUNT, pose_at, collector, params)
+    with_start = camera.start()
+    assert wait_until(lambda: collector.count() >= 4)
+    with_start.stop()
+    seqs = [f[0] for f in collector.frames]
+    stamps = np.array([f[1] for f in collector.frames])
+    assert seqs[:4] == [1, 2, 3, 4] or camera.counters["overruns"] > 0
+    # exposures on the 20 Hz grid (whole periods apart even when frames were skipped)
+    periods = np.diff(stamps) * params.fps
+    np.testing.assert_allclose(periods, np.round(periods), atol=1e-6)
+    # each delivered at least the latency after its exposure
+    assert all(rx - t >= params.latency_s for rx, t in zip(collector.received_s, stamps))
+    # and the image is exactly what the renderer shows at the true pose of that instant
+    for _, t_capture_s, image in collector.frames[:3]:
+        np.testing.assert_array_equal(image, renderer.render(*pose_at(t_capture_s), MOUNT))
+
+
+def test_sim_camera_faults_drop_freeze_stop_wrong_size(renderer):
+    collector = Collector()
+    params = SimCameraParams(fps=25.0, latency_s=0.0, exposure_s=0.0, noise_std=0.0)
+    camera = SimCamera(renderer, MOUNT, lambda t: (0.0, 0.0, 0.0), collector, params)
+    camera.start()
+    try:
+        assert wait_until(lambda: collector.count() >= 2)
+        camera.faults.wrong_size(2)
+        assert wait_until(lambda: camera.counters["wrong_size"] == 2)
+        camera.faults.freeze("repeat", 0.3)
+        assert wait_until(lambda: camera.counters["repeated"] >= 2)
+        camera.faults.freeze("stop", 0.3)
+        assert wait_until(lambda: camera.counters["withheld"] >= 2)
+        camera.faults.drop(3)
+        assert wait_until(lambda: camera.counters["dropped"] == 3)
+        n = collector.count()
+        assert wait_until(lambda: collector.count() >= n + 2)
+    finally:
+        camera.stop()
+    shapes = [image.shape for image in {seq: image for seq, _, image in collector.frames}.values()]
+    assert shapes.count((60, 80)) == 2 and shapes.count((120, 160)) == len(shapes) - 2
+    # a frozen camera re-delivers the same frame: same sequence number, stamp and image
+    keys = [(f[0], f[1]) for f in collector.frames]
+    repeats = [i for i in range(1, len(keys)) if keys[i] == keys[i - 1]]
+    assert len(repeats) >= 2
+    # dropped frames leave gaps in the sequence numbers
+    seqs = sorted(set(f[0] for f in collector.frames))
+    gaps = sum(b - a - 1 for a, b in zip(seqs, seqs[1:]))
+    counters = camera.counters
+    assert gaps >= counters["dropped"] + counters["withheld"]
+
+
+def test_sim_camera_motion_blur_follows_the_rotation(renderer):
+    still = SimCamera(renderer, MOUNT, lambda t: (0.0, 0.0, 0.0), lambda *a: None,
+                      SimCameraParams(exposure_s=0.02, noise_std=0.0))
+    turning = SimCamera(renderer, MOUNT, lambda t: (0.0, 0.0, 1.0 * t), lambda *a: None,
+                        SimCameraParams(exposure_s=0.02, noise_std=0.0))
+    sharp = renderer.render(0.0, 0.0, 0.0, MOUNT)
+    np.testing.assert_array_equal(still.image_at(0.0), sharp)
+    blurred = turning.image_at(0.0)     # 1 rad/s for 20 ms: fx * 0.02 ~ 2.3 px streak
+    horizontal_detail = lambda im: np.abs(np.diff(im.astype(int), axis=1)).sum()
+    assert horizontal_detail(blurred) < 0.9 * horizontal_detail(sharp)
+
+
+# --- the composed simulator, in-process ---------------------------------------------------------------
+@pytest.fixture(scope="module")
+def simulator():
+    config = SimulatorConfig(camera_model=SMALL, camera=SimCameraParams(fps=15.0, latency_s=0.02),
+                             mcu=replace(SimulatorConfig().mcu, sample_rate_hz=100.0),
+                             camera_endpoint="tcp://127.0.0.1:*", seed=5)
+    with Simulator(config) as sim:
+        yield sim
+
+
+def test_simulator_drives_streams_and_recovers_from_faults(simulator):
+    events = []
+    samples = []
+    link = McuLink(simulator.mcu_path, LinkConfig(backoff_max_s=0.2), on_sample=samples.append,
+                   on_event=events.append)
+    camera = open_camera(f"sim:{simulator.camera_endpoint}", width_px=160, height_px=120, fps=15.0,
+                         settings=CaptureSettings(stall_periods=8, backoff_max_s=0.2))
+    truth = TruthSubscriber(simulator.camera_endpoint)
+    with link, camera:
+        assert wait_until(lambda: link.state is LinkState.UP), link.reason
+        assert camera.get(WAIT_S) is not None, camera.status
+        start_x_m = simulator.truth().x_m
+        link.set_velocity(0.3, 0.3)
+        assert wait_until(lambda: simulator.truth().x_m > start_x_m + 0.05)
+        link.set_velocity(0.0, 0.0)   # the plant has no walls: do not drive into one
+        received = truth.receive(WAIT_S)
+        assert received is not None and abs(received.t_s - time.monotonic()) < 1.0
+
+        # unplug: the link goes down and comes back on the replugged pty
+        simulator.apply(Fault("unplug", 0.3))
+        assert wait_until(lambda: link.state is not LinkState.UP)
+        assert wait_until(lambda: link.state is LinkState.UP), link.reason
+        # MCU reset: reported so odometry can re-baseline
+        simulator.apply(Fault("mcu-reset", "watchdog"))
+        assert wait_until(lambda: any(e.kind == "mcu_reset" for e in events))
+        assert wait_until(lambda: link.state is LinkState.UP), link.reason
+        # garbage on the line: counted by the decoder, link stays up
+        simulator.apply(Fault("garbage", 200))
+        line_errors = ("crc", "framing", "oversize", "length", "unknown_type")
+        assert wait_until(lambda: sum(link.counters[k] for k in line_errors) > 0), link.counters
+        assert wait_until(lambda: link.state is LinkState.UP), link.reason
+        # a camera that delivers nothing: stall detected, reopened, frames again afterwards
+        simulator.apply(Fault("no-frames", 1.5))
+        assert wait_until(lambda: camera.status.state is CameraState.STALLED)
+        assert wait_until(lambda: camera.status.state is CameraState.UP)
+        frame = camera.get(WAIT_S)
+    truth.close()
+    assert frame is not None and frame.image.shape == (120, 160)
+    assert camera.counters["stalls"] >= 1 and camera.counters["opens"] >= 2
+    assert samples and all(b.t_s >= a.t_s for a, b in zip(samples, samples[1:]))
+    assert simulator.faults_applied == ["unplug:0.3", "mcu-reset:watchdog", "garbage:200", "no-frames:1.5"]
+
+
+def test_scheduled_faults_run_at_their_time(simulator):
+    applied = len(simulator.faults_applied)
+    simulator.schedule([Fault("drop", 2, 0.0), Fault("clock-jump", 0.25, 0.0)])
+    assert wait_until(lambda: len(simulator.faults_applied) == applied + 2)
+    assert simulator.faults_applied[-2:] == ["drop:2@0", "clock-jump:0.25@0"]
