@@ -19,7 +19,7 @@ import numpy as np
 
 from .ekf import GateParams, fold
 from .history import History, VisionEvent
-from .model import STATE_SIZE, dead_reckon, motion_constants
+from .model import C_METRES_PER_TICK, STATE_SIZE, dead_reckon, motion_constants
 
 # Tick jumps: a wheel may exceed max_wheel_speed_mps briefly (wheel spin, a bump), and each count
 # is quantised, so allow this factor over the limit plus this many ticks before calling it a glitch.
@@ -185,7 +185,7 @@ class Estimator:
         self._consts = motion_constants(config.wheel_radius_m, config.ticks_per_rev, config.wheel_base_m,
                                         config.wheel_noise_m2_per_m, config.wheel_scale_walk_per_m,
                                         config.wheel_base_walk_per_m)
-        self._metres_per_tick = float(self._consts[0])
+        self._metres_per_tick = float(self._consts[C_METRES_PER_TICK])
         self._max_ticks_per_s = (config.max_wheel_speed_mps * TICK_JUMP_SPEED_MARGIN
                                  / self._metres_per_tick)
         gate = GateParams(config.vision_valid_probability, config.vision_accept_probability,

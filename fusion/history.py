@@ -130,9 +130,6 @@ class History:
         index = max(self._index_at(t_s), self._lo)
         return self._states[index], self._covs[index]
 
-    def __len__(self) -> int:
-        return self._hi - self._lo
-
     # ------------------------------------------------------------------ updates
     def reset(self, t_s: float, state: np.ndarray, cov: np.ndarray) -> None:
         """Forget everything; the given state at ``t_s`` becomes the base row."""

@@ -29,7 +29,6 @@ import numpy as np
 
 STATE_SIZE = 6
 X, Y, YAW, K_R, K_L, K_B = range(STATE_SIZE)
-STATE_NAMES = ("x_m", "y_m", "yaw_rad", "k_r", "k_l", "k_b")
 
 # Layout of the constants vector the kernels take (see :func:`motion_constants`).
 C_METRES_PER_TICK, C_WHEEL_BASE_M, C_WHEEL_NOISE, C_SCALE_WALK, C_BASE_WALK = range(5)
