@@ -65,8 +65,13 @@ class MatchParams:
     height_tolerance_m : float
         Allowed difference, beyond three standard deviations, between the camera height solved
         from the corners and the mount's height, metres.
-    min_corners_without_prior : int
-        Corners that must agree when no prior confirms the hypothesis.
+    baseboard_height_range_m : (float, float)
+        Heights a baseboard top (a line along both walls at one unknown height, below the camera)
+        may have, metres.
+    baseboard_side_score : float
+        Share of ``corner_score`` a wall's baseboard top earns (its height is fitted, so it says less).
+    max_baseboard_seeds_per_side : int
+        Best-fitting lower lines per side paired into baseboard hypotheses.
     """
 
     pixel_noise_floor_px: float = 0.5
@@ -78,7 +83,9 @@ class MatchParams:
     ambiguity_score: float = 6.0
     ambiguity_distance_m: float = 0.10
     height_tolerance_m: float = 0.05
-    min_corners_without_prior: int = 2
+    baseboard_height_range_m: tuple[float, float] = (0.03, 0.30)
+    baseboard_side_score: float = 0.7
+    max_baseboard_seeds_per_side: int = 8
 
 
 @dataclass(frozen=True)
@@ -94,9 +101,14 @@ class CornerFit:
     cov : ndarray, shape (2, 2)
         Covariance of [yaw_rad, lateral_m], from the VP covariance and each line's uncertainty.
     corners : tuple of str
-        Corners used, in :data:`vision.geometry.CORNERS` order.
+        Corners used, in :data:`vision.geometry.CORNERS` order (baseboard tops are not corners;
+        see ``baseboard_lines``).
     line_corner : ndarray, shape (N,), int8
         Index into :data:`CORNER_NAMES` of the corner each input line was matched to, -1 if none.
+    baseboard_lines : ndarray, shape (K,), int
+        Indices of the input lines used as baseboard tops.
+    baseboard_height_m : float or None
+        Fitted baseboard height when baseboard tops were used.
     chi2 : float
         Chi-square of the lines about the fitted lateral position.
     height_from_corners_m : float or None
@@ -108,6 +120,8 @@ class CornerFit:
     cov: np.ndarray
     corners: tuple[str, ...]
     line_corner: np.ndarray
+    baseboard_lines: np.ndarray
+    baseboard_height_m: float | None
     chi2: float
     height_from_corners_m: float | None
 
@@ -121,15 +135,36 @@ class NoCornerFit:
 
 @dataclass(frozen=True)
 class _Candidates:
-    """Through-VP segments that could be corners, with their own lateral estimates."""
+    """Through-VP segments that could be corners (or baseboard tops), with their geometry."""
 
     index: np.ndarray          # (M,) index into the input lines
-    corner: np.ndarray         # (M,) corner index into CORNER_NAMES
+    corner: np.ndarray         # (M,) corner index into CORNER_NAMES (from the quadrant)
+    wall_y_m: np.ndarray       # (M,) y of that corner's wall
+    corner_z_m: np.ndarray     # (M,) z of that corner
     midpoint_px: np.ndarray    # (M, 2)
     normal_px: np.ndarray      # (M, 2) unit normal of the line through the VP and the midpoint
     offset_std_px: np.ndarray  # (M,) std of the midpoint across the line, pixels
-    camera_y_m: np.ndarray     # (M,) camera y if this segment were its corner
-    gate_std_m: np.ndarray     # (M,) std of camera_y_m, model floor included
+    cot: np.ndarray            # (M,) r_y / r_z of the cross-section ray
+    cot_std: np.ndarray        # (M,) its standard deviation
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Segments below the horizon: floor corners, or the tops of baseboards."""
+        return self.corner_z_m == 0.0
+
+    def corner_camera_y(self, height_m: float) -> np.ndarray:
+        """Camera y if each segment were its quadrant's corner, metres."""
+        return self.wall_y_m - (self.corner_z_m - height_m) * self.cot
+
+    def corner_std(self, height_m: float, floor_m: float) -> np.ndarray:
+        return np.hypot(np.abs(self.corner_z_m - height_m) * self.cot_std, floor_m)
+
+    def baseboard_camera_y(self, height_m: float, baseboard_m: float) -> np.ndarray:
+        """Camera y if each segment were the top of a baseboard ``baseboard_m`` high, metres."""
+        return self.wall_y_m + (height_m - baseboard_m) * self.cot
+
+    def baseboard_std(self, height_m: float, baseboard_m: float, floor_m: float) -> np.ndarray:
+        return np.hypot(abs(height_m - baseboard_m) * self.cot_std, floor_m)
 
 
 def _cross_section_rays(camera: CameraModel, vp_px: np.ndarray, points_px: np.ndarray) -> tuple[float, np.ndarray]:
@@ -141,15 +176,8 @@ def _cross_section_rays(camera: CameraModel, vp_px: np.ndarray, points_px: np.nd
     return yaw, rays[:, 1:3]
 
 
-def _camera_y_from_rays(rays: np.ndarray, corner: np.ndarray, corridor: Corridor, height_m: float) -> np.ndarray:
-    """Camera y that puts each corner on its ray, given the camera height, metres, shape (M,)."""
-    corner_yz = np.array([corridor.corner(CORNER_NAMES[k]) for k in corner]).reshape(-1, 2)
-    return corner_yz[:, 0] - (corner_yz[:, 1] - height_m) * rays[:, 0] / rays[:, 1]
-
-
 def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, classes: np.ndarray,
-                vp_px: np.ndarray, camera: CameraModel, corridor: Corridor, height_m: float,
-                params: MatchParams) -> _Candidates:
+                vp_px: np.ndarray, camera: CameraModel, corridor: Corridor, params: MatchParams) -> _Candidates:
     index = np.flatnonzero(classes == THROUGH_VP)
     lines = lines_px[index]
     mid = (lines[:, :2] + lines[:, 2:]) / 2
@@ -166,16 +194,14 @@ def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     offset_std = angle_std * distance
     _, rays = _cross_section_rays(camera, vp_px, mid)
     elevation = np.arctan2(np.abs(rays[:, 1]), np.abs(rays[:, 0]))
-    corner = np.array([CORNER_NAMES.index(name) for name in
-                       (_corner_of_quadrant(ry, rz) for ry, rz in rays)], dtype=np.int64).reshape(-1)
     keep = elevation >= params.min_elevation_rad
-    index, corner, mid, normal, offset_std, rays = (index[keep], corner[keep], mid[keep], normal[keep],
-                                                     offset_std[keep], rays[keep])
-    camera_y = _camera_y_from_rays(rays, corner, corridor, height_m)
+    index, mid, normal, offset_std, rays = index[keep], mid[keep], normal[keep], offset_std[keep], rays[keep]
+    corner = np.array([CORNER_NAMES.index(_corner_of_quadrant(ry, rz)) for ry, rz in rays], dtype=np.int64)
+    corner_yz = np.array([corridor.corner(CORNER_NAMES[k]) for k in corner]).reshape(-1, 2)
+    cot = rays[:, 0] / rays[:, 1]
     _, shifted = _cross_section_rays(camera, vp_px, mid + normal * offset_std[:, None])
-    line_std = np.abs(_camera_y_from_rays(shifted, corner, corridor, height_m) - camera_y)
-    gate_std = np.hypot(line_std, params.lateral_floor_m)
-    return _Candidates(index, corner, mid, normal, offset_std, camera_y, gate_std)
+    cot_std = np.abs(shifted[:, 0] / shifted[:, 1] - cot)
+    return _Candidates(index, corner, corner_yz[:, 0], corner_yz[:, 1], mid, normal, offset_std, cot, cot_std)
 
 
 def _corner_of_quadrant(ray_y: float, ray_z: float) -> str:
@@ -186,54 +212,119 @@ def _corner_of_quadrant(ray_y: float, ray_z: float) -> str:
 
 @dataclass(frozen=True)
 class _Hypothesis:
-    members: np.ndarray   # (M,) bool over the candidates
+    corners: np.ndarray     # (M,) bool: candidate is its quadrant's corner
+    baseboards: np.ndarray  # (M,) bool: candidate is a baseboard top
     camera_y_m: float
+    baseboard_m: float | None
     chi2: float
     n_corners: int
+    n_baseboard_sides: int
     score: float
 
+    @property
+    def key(self) -> bytes:
+        return self.corners.tobytes() + self.baseboards.tobytes()
 
-def _grow(candidates: _Candidates, seed: int, prior_camera_y: tuple[float, float] | None,
-          params: MatchParams) -> _Hypothesis | None:
-    """Consensus of the candidates that agree with the one at ``seed`` (None if the seed drops out)."""
-    weights = 1.0 / candidates.gate_std_m**2
-    camera_y = candidates.camera_y_m[seed]
-    members = np.zeros(len(weights), dtype=bool)
+
+def _solve(candidates: _Candidates, corners: np.ndarray, baseboards: np.ndarray, cot: np.ndarray,
+           weights: np.ndarray, height_m: float) -> tuple[float, float | None]:
+    """Weighted least squares for (camera y, baseboard height) from the member rows.
+
+    A corner row reads y_c = y_w - (z_w - h) cot; a baseboard row y_c + cot b = y_w + h cot.
+    """
+    rows_corner = np.column_stack([np.ones(int(corners.sum())), np.zeros(int(corners.sum()))])
+    rhs_corner = candidates.wall_y_m[corners] - (candidates.corner_z_m[corners] - height_m) * cot[corners]
+    if not baseboards.any():
+        w = weights[corners]
+        return float(np.sum(w * rhs_corner) / np.sum(w)), None
+    rows_board = np.column_stack([np.ones(int(baseboards.sum())), cot[baseboards]])
+    rhs_board = candidates.wall_y_m[baseboards] + height_m * cot[baseboards]
+    A = np.vstack([rows_corner, rows_board])
+    b = np.concatenate([rhs_corner, rhs_board])
+    w = np.sqrt(np.concatenate([weights[corners], weights[baseboards]]))
+    solution = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)[0]
+    return float(solution[0]), float(solution[1])
+
+
+def _grow(candidates: _Candidates, camera_y: float, baseboard: float | None, height_m: float,
+          prior_camera_y: tuple[float, float] | None, params: MatchParams) -> _Hypothesis | None:
+    """Consensus of the candidates around a starting (camera y, baseboard height)."""
+    low, high = params.baseboard_height_range_m
+    corner_y = candidates.corner_camera_y(height_m)
+    corner_std = candidates.corner_std(height_m, params.lateral_floor_m)
+    members = None
     for _ in range(10):
-        new_members = np.abs(candidates.camera_y_m - camera_y) <= params.gate_sigmas * candidates.gate_std_m
-        if not new_members[seed]:
+        corner_ratio = np.abs(corner_y - camera_y) / corner_std
+        corners = corner_ratio <= params.gate_sigmas
+        baseboards = np.zeros_like(corners)
+        if baseboard is not None:
+            board_std = candidates.baseboard_std(height_m, baseboard, params.lateral_floor_m)
+            board_ratio = np.abs(candidates.baseboard_camera_y(height_m, baseboard) - camera_y) / board_std
+            baseboards = candidates.lower & (board_ratio <= params.gate_sigmas) & (board_ratio < corner_ratio)
+            corners &= ~baseboards
+        sides = set(np.sign(candidates.wall_y_m[baseboards]).tolist())
+        if baseboards.any() and not corners.any() and len(sides) < 2:
+            baseboards[:] = False   # one baseboard alone cannot fix both its height and y_c
+        if not corners.any() and not baseboards.any():
             return None
-        camera_y = float(np.sum(weights[new_members] * candidates.camera_y_m[new_members])
-                         / np.sum(weights[new_members]))
-        if np.array_equal(new_members, members):
+        weights = 1.0 / np.where(baseboards, candidates.baseboard_std(height_m, baseboard or 0.0,
+                                                                      params.lateral_floor_m), corner_std) ** 2
+        camera_y, baseboard = _solve(candidates, corners, baseboards, candidates.cot, weights, height_m)
+        if baseboard is not None and not low <= baseboard <= min(high, height_m - low):
+            return None
+        state = np.concatenate([corners, baseboards])
+        if members is not None and np.array_equal(state, members):
             break
-        members = new_members
-    chi2 = float(np.sum(weights[members] * (candidates.camera_y_m[members] - camera_y) ** 2))
-    n_corners = len(np.unique(candidates.corner[members]))
-    score = params.corner_score * n_corners - chi2
+        members = state
+    residual = np.where(baseboards, candidates.baseboard_camera_y(height_m, baseboard or 0.0), corner_y) - camera_y
+    chi2 = float(np.sum(weights[corners | baseboards] * residual[corners | baseboards] ** 2))
+    n_corners = len(np.unique(candidates.corner[corners]))
+    n_sides = len(set(np.sign(candidates.wall_y_m[baseboards]).tolist()))
+    score = params.corner_score * (n_corners + params.baseboard_side_score * n_sides) - chi2
     if prior_camera_y is not None:
         prior_mean, prior_std = prior_camera_y
-        spread = 1.0 / math.sqrt(np.sum(weights[members]))
+        spread = 1.0 / math.sqrt(np.sum(weights[corners | baseboards]))
         score -= (camera_y - prior_mean) ** 2 / (prior_std**2 + spread**2)
-    return _Hypothesis(members, camera_y, chi2, n_corners, score)
+    return _Hypothesis(corners, baseboards, camera_y, baseboard, chi2, n_corners, n_sides, score)
 
 
-def _best_hypothesis(candidates: _Candidates, prior_camera_y: tuple[float, float] | None,
+def _seeds(candidates: _Candidates, height_m: float, params: MatchParams) -> list[tuple[float, float | None]]:
+    """Starting points: each candidate as its corner, each left/right pair of lower lines as baseboard tops."""
+    seeds: list[tuple[float, float | None]] = [(float(y), None) for y in candidates.corner_camera_y(height_m)]
+    order = np.argsort(candidates.cot_std)
+    lower = order[candidates.lower[order]]
+    left = lower[candidates.wall_y_m[lower] > 0][: params.max_baseboard_seeds_per_side]
+    right = lower[candidates.wall_y_m[lower] < 0][: params.max_baseboard_seeds_per_side]
+    low, high = params.baseboard_height_range_m
+    for i in left:
+        for j in right:
+            A = np.array([[1.0, candidates.cot[i]], [1.0, candidates.cot[j]]])
+            if abs(np.linalg.det(A)) < 1e-9:
+                continue
+            rhs = np.array([candidates.wall_y_m[i] + height_m * candidates.cot[i],
+                            candidates.wall_y_m[j] + height_m * candidates.cot[j]])
+            camera_y, baseboard = np.linalg.solve(A, rhs)
+            if low <= baseboard <= min(high, height_m - low):
+                seeds.append((float(camera_y), float(baseboard)))
+    return seeds
+
+
+def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: tuple[float, float] | None,
                      params: MatchParams) -> _Hypothesis | NoCornerFit:
     hypotheses: dict[bytes, _Hypothesis] = {}
-    for seed in np.argsort(candidates.gate_std_m):
-        if any(h.members[seed] for h in hypotheses.values()):
-            continue  # already explained: growing from it again would give the same consensus
-        grown = _grow(candidates, int(seed), prior_camera_y, params)
+    for camera_y, baseboard in _seeds(candidates, height_m, params):
+        grown = _grow(candidates, camera_y, baseboard, height_m, prior_camera_y, params)
         if grown is not None:
-            hypotheses.setdefault(grown.members.tobytes(), grown)
+            hypotheses.setdefault(grown.key, grown)
     if not hypotheses:
-        return NoCornerFit("no corner line candidates")
+        return NoCornerFit("no consistent corner lines")
     ranked = sorted(hypotheses.values(), key=lambda h: h.score, reverse=True)
     best = ranked[0]
-    needed = 1 if prior_camera_y is not None else params.min_corners_without_prior
-    if best.n_corners < needed:
-        return NoCornerFit(f"only {best.n_corners} corner line(s) agree and no prior confirms them")
+    elements = best.n_corners + best.n_baseboard_sides
+    verified = best.n_corners >= 2 or elements >= 3
+    if not verified and prior_camera_y is None:
+        return NoCornerFit(f"{best.n_corners} corner line(s) and {best.n_baseboard_sides} baseboard(s) agree: "
+                           "too few to check each other, and no prior confirms them")
     for rival in ranked[1:]:
         if (rival.score >= best.score - params.ambiguity_score
                 and abs(rival.camera_y_m - best.camera_y_m) > params.ambiguity_distance_m):
@@ -242,24 +333,22 @@ def _best_hypothesis(candidates: _Candidates, prior_camera_y: tuple[float, float
     return best
 
 
-def _height_from_rays(rays: np.ndarray, corner: np.ndarray, weights: np.ndarray, corridor: Corridor
+def _height_from_rays(candidates: _Candidates, corners: np.ndarray, weights: np.ndarray
                       ) -> tuple[float, float] | None:
-    """Camera (y, z) solved freely from the corner rays; returns (z_m, z_std_m) or None if degenerate.
+    """Camera height solved freely (with y) from the corner rows; (z_m, z_std_m), None if degenerate.
 
-    ``weights`` are inverse variances of each line's lateral estimate; across the ray the same error
-    is that lateral error times |sin(elevation)|.
+    A corner row y_c - cot z_c = y_w - cot z_w is linear in (y_c, z_c).
     """
-    normal = np.column_stack([-rays[:, 1], rays[:, 0]]) / np.linalg.norm(rays, axis=1, keepdims=True)
-    corner_yz = np.array([corridor.corner(CORNER_NAMES[k]) for k in corner]).reshape(-1, 2)
-    w = weights / np.maximum(normal[:, 0] ** 2, 1e-12)
-    A = normal * np.sqrt(w)[:, None]
-    b = np.sum(normal * corner_yz, axis=1) * np.sqrt(w)
+    if len(np.unique(candidates.corner[corners])) < 2:
+        return None
+    cot = candidates.cot[corners]
+    A = np.column_stack([np.ones(len(cot)), -cot]) * np.sqrt(weights)[:, None]
+    b = (candidates.wall_y_m[corners] - cot * candidates.corner_z_m[corners]) * np.sqrt(weights)
     normal_matrix = A.T @ A
-    if len(np.unique(corner)) < 2 or np.linalg.cond(normal_matrix) > 1e8:
+    if np.linalg.cond(normal_matrix) > 1e8:
         return None
     solution = np.linalg.solve(normal_matrix, A.T @ b)
-    cov = np.linalg.inv(normal_matrix)
-    return float(solution[1]), float(math.sqrt(cov[1, 1]))
+    return float(solution[1]), float(math.sqrt(np.linalg.inv(normal_matrix)[1, 1]))
 
 
 def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, classes: np.ndarray,
@@ -298,7 +387,7 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     height = mount.height_m
     if not 0.0 < height < corridor.height_m:
         return NoCornerFit(f"camera height {height:.3f} m is not inside the corridor (0..{corridor.height_m} m)")
-    candidates = _candidates(lines_px, support, residual_px, classes, vp_px, camera, corridor, height, params)
+    candidates = _candidates(lines_px, support, residual_px, classes, vp_px, camera, corridor, params)
     if len(candidates.index) == 0:
         return NoCornerFit("no segments run to the vanishing point away from the horizon")
 
@@ -307,26 +396,28 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     if prior_lateral is not None:
         offset = mount.forward_m * math.sin(yaw_guess) + mount.left_m * math.cos(yaw_guess)
         prior_camera_y = (prior_lateral[0] + offset, prior_lateral[1])
-    best = _best_hypothesis(candidates, prior_camera_y, params)
+    best = _best_hypothesis(candidates, height, prior_camera_y, params)
     if isinstance(best, NoCornerFit):
         return best
 
-    members = best.members
-    corner = candidates.corner[members]
-    weights = 1.0 / candidates.gate_std_m[members] ** 2
-    mid = candidates.midpoint_px[members]
-    normal = candidates.normal_px[members]
+    used = best.corners | best.baseboards
+    corner_std = candidates.corner_std(height, params.lateral_floor_m)
+    board_std = candidates.baseboard_std(height, best.baseboard_m or 0.0, params.lateral_floor_m)
+    weights = 1.0 / np.where(best.baseboards, board_std, corner_std) ** 2
+    mid = candidates.midpoint_px[used]
+    normal = candidates.normal_px[used]
 
     def measure(vp: np.ndarray, shift_px: np.ndarray) -> np.ndarray:
         yaw, rays = _cross_section_rays(camera, vp, mid + normal * shift_px[:, None])
-        camera_y = float(np.sum(weights * _camera_y_from_rays(rays, corner, corridor, height)) / np.sum(weights))
+        cot = candidates.cot.copy()
+        cot[used] = rays[:, 0] / rays[:, 1]
+        camera_y, _ = _solve(candidates, best.corners, best.baseboards, cot, weights, height)
         robot_y = camera_y - mount.forward_m * math.sin(yaw) - mount.left_m * math.cos(yaw)
         return np.array([yaw, robot_y])
 
-    zero = np.zeros(len(mid))
-    nominal = measure(vp_px, zero)
+    nominal = measure(vp_px, np.zeros(len(mid)))
     # numerical Jacobian of [yaw, y] with respect to the VP and each line's offset across itself
-    sigmas = np.concatenate([[1.0, 1.0], candidates.offset_std_px[members]])
+    sigmas = np.concatenate([[1.0, 1.0], candidates.offset_std_px[used]])
     jacobian = np.empty((2, len(sigmas)))
     for column in range(len(sigmas)):
         step = np.zeros(len(sigmas))
@@ -336,16 +427,15 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
         jacobian[:, column] = (plus - minus) / (2 * step[column])
     input_cov = np.zeros((len(sigmas), len(sigmas)))
     input_cov[:2, :2] = vp_cov_px2
-    input_cov[2:, 2:] = np.diag(candidates.offset_std_px[members] ** 2)
+    input_cov[2:, 2:] = np.diag(candidates.offset_std_px[used] ** 2)
     cov = jacobian @ input_cov @ jacobian.T
     # the per-line model floor averages down like independent noise
-    cov[1, 1] += float(np.sum(weights**2 * params.lateral_floor_m**2) / np.sum(weights) ** 2)
-    dof = len(weights) - 1
+    cov[1, 1] += float(np.sum(weights[used] ** 2 * params.lateral_floor_m**2) / np.sum(weights[used]) ** 2)
+    dof = int(used.sum()) - (2 if best.baseboard_m is not None else 1)
     if dof > 0 and best.chi2 > dof:
         cov = cov * (best.chi2 / dof)  # scatter larger than modelled: trust the scatter
 
-    _, rays = _cross_section_rays(camera, vp_px, mid)
-    height_fit = _height_from_rays(rays, corner, weights, corridor)
+    height_fit = _height_from_rays(candidates, best.corners, weights[best.corners])
     height_from_corners = None
     if height_fit is not None:
         height_from_corners, height_std = height_fit
@@ -354,7 +444,10 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
                                f"but it is mounted at {height:.3f} m")
 
     line_corner = np.full(len(lines_px), -1, dtype=np.int8)
-    line_corner[candidates.index[members]] = corner
-    used = tuple(name for k, name in enumerate(CORNER_NAMES) if k in set(corner.tolist()))
-    return CornerFit(lateral_m=float(nominal[1]), camera_lateral_m=best.camera_y_m, cov=cov, corners=used,
-                     line_corner=line_corner, chi2=best.chi2, height_from_corners_m=height_from_corners)
+    line_corner[candidates.index[best.corners]] = candidates.corner[best.corners]
+    used_corners = set(candidates.corner[best.corners].tolist())
+    names = tuple(name for k, name in enumerate(CORNER_NAMES) if k in used_corners)
+    return CornerFit(lateral_m=float(nominal[1]), camera_lateral_m=best.camera_y_m, cov=cov, corners=names,
+                     line_corner=line_corner, baseboard_lines=candidates.index[best.baseboards],
+                     baseboard_height_m=best.baseboard_m, chi2=best.chi2,
+                     height_from_corners_m=height_from_corners)

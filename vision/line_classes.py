@@ -8,7 +8,8 @@ line through its midpoint and that vanishing point passes through its end points
 
 Class codes (``int8``, as in :attr:`vision.pipeline.VisionMeasurement.line_classes`):
 ``OTHER`` 0, ``THROUGH_VP`` 1, ``VERTICAL`` 2, ``TRANSVERSE`` 3, and, once matched to a corner,
-``CORNER_CODES[name]`` (4 + the corner's index in :data:`vision.geometry.CORNERS`).
+``CORNER_CODES[name]`` (4 + the corner's index in :data:`vision.geometry.CORNERS`), and
+``BASEBOARD`` 8 for a line used as the top of a baseboard.
 """
 
 from __future__ import annotations
@@ -25,8 +26,10 @@ THROUGH_VP = 1
 VERTICAL = 2
 TRANSVERSE = 3
 CORNER_CODES: dict[str, int] = {name: 4 + index for index, name in enumerate(CORNERS)}
+BASEBOARD = 8
 CLASS_NAMES: dict[int, str] = {OTHER: "other", THROUGH_VP: "through_vp", VERTICAL: "vertical",
-                               TRANSVERSE: "transverse", **{code: name for name, code in CORNER_CODES.items()}}
+                               TRANSVERSE: "transverse", **{code: name for name, code in CORNER_CODES.items()},
+                               BASEBOARD: "baseboard"}
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ import numpy as np
 
 from .camera_model import CameraModel
 from .geometry import CORNERS, CameraMount, Corridor, camera_position, rotation_corridor_from_camera
-from .line_classes import CORNER_CODES, OTHER, THROUGH_VP, TRANSVERSE, VERTICAL
+from .line_classes import BASEBOARD, CORNER_CODES, OTHER, THROUGH_VP, TRANSVERSE, VERTICAL
 from .pipeline import VisionMeasurement, to_grey
 
 # BGR colours per line class; the corner lines get bright, distinct ones
@@ -27,6 +27,7 @@ CLASS_COLOURS: dict[int, tuple[int, int, int]] = {
     CORNER_CODES["floor_right"]: (0, 0, 255),
     CORNER_CODES["ceiling_left"]: (255, 255, 0),
     CORNER_CODES["ceiling_right"]: (255, 0, 255),
+    BASEBOARD: (0, 128, 255),
 }
 _ESTIMATE_COLOUR = (255, 255, 255)
 _FAILURE_COLOUR = (0, 0, 255)
@@ -110,7 +111,7 @@ def draw_overlay(image: np.ndarray, measurement: VisionMeasurement, camera: Came
                               CLASS_COLOURS[CORNER_CODES[name]], thin, cv2.LINE_AA)
     for (x1, y1, x2, y2), code in zip(measurement.lines_px, measurement.line_classes):
         colour = CLASS_COLOURS.get(int(code), CLASS_COLOURS[OTHER])
-        width = 3 if int(code) in CORNER_CODES.values() else 1
+        width = 3 if int(code) in CORNER_CODES.values() else 2 if int(code) == BASEBOARD else 1
         cv2.line(canvas, (round(x1), round(y1)), (round(x2), round(y2)), colour, width, cv2.LINE_AA)
     if measurement.vp_px is not None:
         u, v = _distorted(camera, np.asarray(measurement.vp_px, dtype=float)[None])[0]

@@ -25,7 +25,7 @@ from .camera_model import CameraModel
 from .corridor import CORNER_NAMES, MatchParams, NoCornerFit, fit_corners
 from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
 from .hough import HoughParams, detect_segments
-from .line_classes import CORNER_CODES, ClassifyParams, classify_lines
+from .line_classes import BASEBOARD, CORNER_CODES, ClassifyParams, classify_lines
 from .vanishing import NoVanishingPoint, VanishingParams, VanishingPrior, find_vanishing_point
 
 
@@ -262,7 +262,7 @@ class VisionPipeline:
         stage = time.perf_counter()
         vp_prior = self._vanishing_prior(prior)
         weights = segment_weights(ideal, support, residual, self.match.pixel_noise_floor_px)
-        found = find_vanishing_point(ideal, weights, self.camera, vp_prior, self.vanishing)
+        found = find_vanishing_point(ideal, weights, self.camera, None, self.vanishing)
         timings["vp"] = time.perf_counter() - stage
         if isinstance(found, NoVanishingPoint):
             return failure(f"no vanishing point: {found.reason}", lines_px, classes)
@@ -283,6 +283,7 @@ class VisionPipeline:
             else:
                 matched = fit.line_corner >= 0
                 classes[matched] = [CORNER_CODES[CORNER_NAMES[k]] for k in fit.line_corner[matched]]
+                classes[fit.baseboard_lines] = BASEBOARD
                 lateral, corners, cov = fit.lateral_m, fit.corners, fit.cov
                 result = self._check_covariance(cov)
         elif result is None:

@@ -58,6 +58,9 @@ def test_recovers_lateral_position_with_impostors_present(robot_y, yaw_deg, heig
     # the matched lines are exactly the four corners, in order; no impostor joined
     assert result.line_corner[:4].tolist() == [0, 1, 2, 3]
     assert np.all(result.line_corner[4:] == -1)
+    # the baseboard tops (lines 4 and 5) are recognised as such, with their height
+    assert result.baseboard_lines.tolist() == [4, 5]
+    assert result.baseboard_height_m == pytest.approx(0.12, abs=1e-6)
     assert result.cov.shape == (2, 2) and np.all(np.linalg.eigvalsh(result.cov) > 0)
     assert math.sqrt(result.cov[1, 1]) < 0.03
 
@@ -80,6 +83,19 @@ def test_stronger_baseboards_do_not_displace_the_corners():
     result = fit(lines, yaw, mount, support=support)
     assert result.lateral_m == pytest.approx(0.25, abs=1e-6)
     assert np.all(result.line_corner[4:6] == -1)
+    assert result.corners == tuple(CORNERS)
+
+
+def test_baseboard_tops_stand_in_for_hidden_floor_corners():
+    """Dark baseboard on a dark floor: no floor corner edge, only the baseboard tops and a ceiling corner."""
+    yaw, mount = math.radians(8.0), CameraMount(height_m=0.35, pitch_rad=math.radians(5.0), forward_m=0.1)
+    lines = corridor_lines(yaw, mount, -0.3, corners=("ceiling_left",),
+                           impostors=[(1.0, 0.1), (-1.0, 0.1), (0.4, 0.0), (-0.2, 0.0), (0.3, 2.5)])
+    result = fit(lines, yaw, mount)
+    assert result.lateral_m == pytest.approx(-0.3, abs=1e-6)
+    assert result.corners == ("ceiling_left",)
+    assert result.baseboard_lines.tolist() == [1, 2]
+    assert result.baseboard_height_m == pytest.approx(0.1, abs=1e-6)
 
 
 def test_one_corner_with_an_impostor_needs_a_prior():

@@ -1,0 +1,213 @@
+"""Accuracy of the vision pipeline on corridors the project renders itself, against the known poses.
+
+    python -m tools.eval_vision_synthetic [--quick] [--poses N] [--seed S]
+
+Sweeps corridor cross-sections, focal lengths, 640x480 and 320x240, ideal and distorted lenses (the
+distortion given to the pipeline through a camera_info mapping), and for each rendered pose a
+clean and a degraded image (exposure change, optical and motion blur, sensor noise, JPEG). Each
+image is measured with no prior and with a noisy prior. Poses: lateral -0.6..0.6 m, yaw -25..25 deg,
+camera height 0.2..0.5 m, pitch -3..8 deg, anywhere along the first 35 m of a 60 m corridor.
+
+Prints, per group: frames, acceptance rate, median |yaw error|, median |lateral error|, the share of
+all frames that are accepted and within 1 deg and 5 cm, the number of accepted frames off by more
+than 3 deg or 15 cm (must be 0), and the mean normalised squared error of the accepted frames
+(NEES; 2 for an honest 2x2 covariance). Seeded: the same arguments print the same figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import statistics
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.sim.render import CorridorRenderer, degrade
+from drivers.sim.world import CorridorWorld
+from vision.camera_model import CameraModel
+from vision.geometry import CameraMount, Corridor
+from vision.pipeline import Prior, VisionMeasurement, VisionPipeline
+
+CORRIDORS = (Corridor(2.0, 2.5), Corridor(1.6, 2.4), Corridor(2.6, 3.0))
+HFOV_DEG = (55.0, 75.0)
+RESOLUTIONS = ((640, 480), (320, 240))
+# plumb_bob coefficients of a typical cheap USB camera's barrel distortion
+BARREL = (-0.28, 0.09, 0.0008, -0.0005, 0.0)
+LENSES = {"ideal": (0.0, 0.0, 0.0, 0.0, 0.0), "barrel": BARREL}
+# the camera sits ahead of the wheel axle; the offsets matter for the robot's lateral position
+MOUNT_FORWARD_M, MOUNT_LEFT_M = 0.12, -0.02
+# noisy prior: what a filter would predict (standard deviations)
+PRIOR_YAW_STD_RAD, PRIOR_LATERAL_STD_M = math.radians(2.0), 0.10
+# accepted frames off by more than this are errors the pipeline should have rejected
+GROSS_YAW_DEG, GROSS_LATERAL_M = 3.0, 0.15
+GOOD_YAW_DEG, GOOD_LATERAL_M = 1.0, 0.05
+
+
+def camera_info(width_px: int, height_px: int, hfov_deg: float, distortion: tuple[float, ...]) -> dict:
+    """A ROS camera_info mapping for a camera with the given horizontal field of view."""
+    focal = (width_px / 2) / math.tan(math.radians(hfov_deg) / 2)
+    cx, cy = (width_px - 1) / 2 + 0.3, (height_px - 1) / 2 - 0.4   # real centres are never exact
+    return {"image_width": width_px, "image_height": height_px, "distortion_model": "plumb_bob",
+            "camera_matrix": {"rows": 3, "cols": 3, "data": [focal, 0.0, cx, 0.0, focal * 1.003, cy, 0.0, 0.0, 1.0]},
+            "distortion_coefficients": {"rows": 1, "cols": 5, "data": list(distortion)}}
+
+
+@dataclass(frozen=True)
+class Pose:
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    mount: CameraMount
+
+
+def random_pose(rng: np.random.Generator, corridor: Corridor) -> Pose:
+    """A pose from the evaluation's ranges, kept 15 cm from the walls."""
+    limit = min(0.6, corridor.width_m / 2 - 0.15)
+    mount = CameraMount(height_m=float(rng.uniform(0.2, 0.5)), pitch_rad=math.radians(float(rng.uniform(-3, 8))),
+                        forward_m=MOUNT_FORWARD_M, left_m=MOUNT_LEFT_M)
+    return Pose(float(rng.uniform(0.0, 35.0)), float(rng.uniform(-limit, limit)),
+                math.radians(float(rng.uniform(-25, 25))), mount)
+
+
+def degraded(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One random draw of a real sensor's imperfections."""
+    return degrade(image, rng, noise_std=float(rng.uniform(2.0, 6.0)),
+                   motion_blur_px=float(rng.uniform(0.0, 4.0)), motion_blur_angle_rad=float(rng.uniform(0, math.pi)),
+                   blur_sigma_px=float(rng.uniform(0.3, 1.0)), jpeg_quality=int(rng.integers(60, 95)))
+
+
+@dataclass
+class Result:
+    group: dict[str, str]
+    measurement: VisionMeasurement
+    yaw_error_deg: float
+    lateral_error_m: float
+
+
+def errors(measurement: VisionMeasurement, pose: Pose) -> tuple[float, float]:
+    """(yaw error deg, lateral error m); nan where the measurement has none."""
+    yaw = math.degrees(measurement.yaw_rad - pose.yaw_rad)
+    lateral = measurement.lateral_m - pose.y_m if measurement.lateral_m is not None else math.nan
+    return yaw, lateral
+
+
+def nees(result: Result) -> float:
+    error = np.array([math.radians(result.yaw_error_deg), result.lateral_error_m])
+    return float(error @ np.linalg.solve(result.measurement.cov, error))
+
+
+def run(poses_per_setting: int, seed: int, log=print) -> list[Result]:
+    """Render and measure every setting; returns one Result per (image, prior mode)."""
+    rng = np.random.default_rng(seed)
+    results: list[Result] = []
+    settings = list(itertools.product(range(len(CORRIDORS)), HFOV_DEG, RESOLUTIONS, LENSES))
+    for index, (corridor_index, hfov, (width, height), lens) in enumerate(settings):
+        corridor = CORRIDORS[corridor_index]
+        camera = CameraModel.from_dict(camera_info(width, height, hfov, LENSES[lens]), source=f"{lens} {hfov:g}deg")
+        world = CorridorWorld.generate(corridor, length_m=60.0, seed=seed * 1000 + index)
+        renderer = CorridorRenderer(world, camera)
+        for _ in range(poses_per_setting):
+            pose = random_pose(rng, corridor)
+            pipeline = VisionPipeline(camera, pose.mount, corridor, expected_pitch_rad=pose.mount.pitch_rad)
+            exposure = float(rng.uniform(0.6, 1.4))
+            clean = renderer.render(pose.x_m, pose.y_m, pose.yaw_rad, pose.mount)
+            dirty = degraded(renderer.render(pose.x_m, pose.y_m, pose.yaw_rad, pose.mount, exposure), rng)
+            noisy_prior = Prior(yaw_rad=pose.yaw_rad + PRIOR_YAW_STD_RAD * float(rng.standard_normal()),
+                                lateral_m=pose.y_m + PRIOR_LATERAL_STD_M * float(rng.standard_normal()),
+                                cov=np.diag([PRIOR_YAW_STD_RAD**2, PRIOR_LATERAL_STD_M**2]))
+            for condition, image in (("clean", clean), ("degraded", dirty)):
+                for prior_name, prior in (("no prior", None), ("noisy prior", noisy_prior)):
+                    measurement = pipeline.measure(image, prior)
+                    yaw_error, lateral_error = errors(measurement, pose)
+                    group = {"condition": condition, "prior": prior_name, "size": f"{width}x{height}",
+                             "lens": lens}
+                    results.append(Result(group, measurement, yaw_error, lateral_error))
+        log(f"  setting {index + 1}/{len(settings)}: corridor {corridor.width_m:g}x{corridor.height_m:g} m, "
+            f"hfov {hfov:g} deg, {width}x{height}, {lens} lens", file=sys.stderr)
+    return results
+
+
+@dataclass(frozen=True)
+class Summary:
+    frames: int
+    accepted: int
+    median_yaw_deg: float
+    median_lateral_m: float
+    good_share: float          # accepted and within 1 deg and 5 cm, share of all frames
+    gross_accepted: int        # accepted but off by > 3 deg or > 15 cm
+    mean_nees: float
+    median_total_s: float
+
+    @property
+    def acceptance(self) -> float:
+        return self.accepted / self.frames if self.frames else math.nan
+
+
+def summarise(results: list[Result]) -> Summary:
+    accepted = [r for r in results if r.measurement.ok and r.measurement.lateral_m is not None]
+    yaw = [abs(r.yaw_error_deg) for r in accepted]
+    lateral = [abs(r.lateral_error_m) for r in accepted]
+    good = sum(1 for y, l in zip(yaw, lateral) if y <= GOOD_YAW_DEG and l <= GOOD_LATERAL_M)
+    gross = sum(1 for y, l in zip(yaw, lateral) if y > GROSS_YAW_DEG or l > GROSS_LATERAL_M)
+    return Summary(
+        frames=len(results), accepted=len(accepted),
+        median_yaw_deg=statistics.median(yaw) if yaw else math.nan,
+        median_lateral_m=statistics.median(lateral) if lateral else math.nan,
+        good_share=good / len(results) if results else math.nan, gross_accepted=gross,
+        mean_nees=statistics.fmean(nees(r) for r in accepted) if accepted else math.nan,
+        median_total_s=statistics.median(r.measurement.timings_s["total"] for r in results) if results else math.nan)
+
+
+def format_row(name: str, summary: Summary) -> str:
+    return (f"{name:<28} {summary.frames:>6} {100 * summary.acceptance:>7.1f}% {summary.median_yaw_deg:>9.3f} "
+            f"{100 * summary.median_lateral_m:>9.2f} {100 * summary.good_share:>8.1f}% {summary.gross_accepted:>6} "
+            f"{summary.mean_nees:>6.2f} {1000 * summary.median_total_s:>7.1f}")
+
+
+def report(results: list[Result]) -> Summary:
+    print(f"{'group':<28} {'frames':>6} {'accepted':>8} {'|yaw| deg':>9} {'|lat| cm':>9} {'1deg+5cm':>9} "
+          f"{'gross':>6} {'NEES':>6} {'ms':>7}")
+    print(format_row("all", summarise(results)))
+    for key in ("condition", "prior", "size", "lens"):
+        for value in sorted({r.group[key] for r in results}):
+            print(format_row(f"  {key}={value}", summarise([r for r in results if r.group[key] == value])))
+    failures: dict[str, int] = {}
+    for r in results:
+        if not r.measurement.ok:
+            reason = (r.measurement.error or "").split(":")[0]
+            failures[reason] = failures.get(reason, 0) + 1
+    if failures:
+        print("rejections: " + "; ".join(f"{reason}: {count}" for reason, count in sorted(failures.items())))
+    overall = summarise(results)
+    targets = [("median |yaw error| <= 0.1 deg", overall.median_yaw_deg <= 0.1),
+               ("median |lateral error| <= 2 cm", overall.median_lateral_m <= 0.02),
+               (">= 95% of frames within 1 deg and 5 cm", overall.good_share >= 0.95),
+               ("no accepted frame off by > 3 deg or 15 cm", overall.gross_accepted == 0)]
+    for name, met in targets:
+        print(f"target {'met   ' if met else 'MISSED'} {name}")
+    return overall
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="one pose per setting (a smoke run)")
+    parser.add_argument("--poses", type=int, default=6, help="poses per setting (default 6)")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args(argv)
+    poses = 1 if args.quick else args.poses
+    if poses < 1:
+        parser.error("--poses must be >= 1")
+    start = time.perf_counter()
+    results = run(poses, args.seed)
+    report(results)
+    print(f"{len(results)} measurements in {time.perf_counter() - start:.1f} s (seed {args.seed}, "
+          f"{poses} pose(s) per setting)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
