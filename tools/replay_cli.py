@@ -235,7 +235,6 @@ class Replay:
 
     def feed(self, record: Record) -> None:
         """Process one input record (raises :class:`InputError` for a bad one, without location)."""
-        self.counts[record.topic] += 1
         try:
             if record.topic == "encoder":
                 self._encoder(record)
@@ -252,6 +251,7 @@ class Replay:
                 self._copy(record)
         except records.RecordError as exc:
             raise InputError(str(exc)) from None
+        self.counts[record.topic] += 1
 
     def _copy(self, record: Record, body: dict | None = None) -> None:
         if self.log_out is not None:
