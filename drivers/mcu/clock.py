@@ -28,7 +28,8 @@ class MappedTime(NamedTuple):
     Attributes
     ----------
     host_s : float
-        The sample's time on the host monotonic clock, seconds (never after its receive time).
+        The sample's time on the host monotonic clock, seconds: never after its receive time,
+        never before the previous sample's.
     reset : bool
         True when this sample restarted the mapping (MCU reset or clock jump).
     """
@@ -58,6 +59,7 @@ class ClockMapper:
         self.bucket_s = bucket_s
         self.max_lead_s = max_lead_s
         self.resets = 0
+        self._last_host_s = -math.inf  # mapped time of the latest sample, kept across restarts
         self._start()
 
     def _start(self) -> None:
@@ -107,7 +109,13 @@ class ClockMapper:
             self._origin_us = self._last_ext_us = 0
         self._last_raw_us = mcu_time_us
         self._add_pair(self._mcu_s(self._last_ext_us), host_receive_s)
-        return MappedTime(min(self._map_ext(self._last_ext_us), host_receive_s), reset)
+        host_s = min(self._map_ext(self._last_ext_us), host_receive_s)
+        # A refit may lower the line (early on, as the least-delayed sample is found): hold the
+        # previous time rather than step back, so sample times never decrease.
+        if host_s < self._last_host_s:
+            host_s = self._last_host_s
+        self._last_host_s = host_s
+        return MappedTime(host_s, reset)
 
     def to_host_s(self, mcu_time_us: int) -> float:
         """Host time of an MCU timestamp near the latest one (within +-35 minutes), seconds."""

@@ -31,6 +31,15 @@ def test_mapped_time_never_follows_its_receive_time():
         assert mapper.update(i * 5000, receive_s).host_s <= receive_s
 
 
+def test_mapped_times_never_decrease_even_when_the_first_samples_arrive_late():
+    mapper = ClockMapper()
+    late_s = [0.030, 0.025, 0.020, 0.0, 0.0, 0.0, 0.0, 0.0]   # a backlog drains, then on time
+    mapped = [mapper.update(i * 5000, 1.0 + i * 0.005 + d).host_s for i, d in enumerate(late_s)]
+    assert mapped == sorted(mapped)
+    assert mapped[:6] == pytest.approx([1.030] * 6)     # held until the corrected line passes it
+    assert mapped[6:] == pytest.approx([1.030, 1.035])  # then exact
+
+
 def test_u32_wrap_is_unwrapped():
     mapper = ClockMapper()
     start_us = MCU_CLOCK_MODULUS - 10_000
