@@ -257,7 +257,10 @@ class Estimator:
         values = (t_s, left_ticks, right_ticks)
         if not all(isinstance(v, _NUMBER_TYPES) and not isinstance(v, bool) for v in values):
             return "non_numeric"
-        t, left_f, right_f = (float(v) for v in values)
+        try:
+            t, left_f, right_f = (float(v) for v in values)
+        except OverflowError:           # an integer beyond any float
+            return "non_finite"
         if not (math.isfinite(t) and math.isfinite(left_f) and math.isfinite(right_f)):
             return "non_finite"
         if not (left_f.is_integer() and right_f.is_integer()):

@@ -34,6 +34,8 @@ def driven(n: int = 200, dt_s: float = 0.001) -> tuple[Estimator, int]:
     (0.201, 2010, float("-inf"), "non_finite"),
     (0.201, 2010.5, 2010, "non_integer_ticks"),
     (0.201, "10", 2010, "non_numeric"),
+    (0.201, 10**400, 2010, "non_finite"),
+    (np.float64(0.201), np.int64(2010 + 5000), 2010, "tick_jump"),
     (None, 2010, 2010, "non_numeric"),
     (0.150, 2010, 2010, "time_backwards"),
     (0.200, 2010, 2010, "time_repeated"),
