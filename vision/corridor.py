@@ -72,6 +72,8 @@ class MatchParams:
         Share of ``corner_score`` a wall's baseboard top earns (its height is fitted, so it says less).
     max_baseboard_seeds_per_side : int
         Best-fitting lower lines per side paired into baseboard hypotheses.
+    accept_baseboard_pair : bool
+        Accept the two baseboard tops alone (no corner to check them against).
     """
 
     pixel_noise_floor_px: float = 0.5
@@ -86,6 +88,7 @@ class MatchParams:
     baseboard_height_range_m: tuple[float, float] = (0.03, 0.30)
     baseboard_side_score: float = 0.7
     max_baseboard_seeds_per_side: int = 8
+    accept_baseboard_pair: bool = True
 
 
 @dataclass(frozen=True)
@@ -321,7 +324,10 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     ranked = sorted(hypotheses.values(), key=lambda h: h.score, reverse=True)
     best = ranked[0]
     elements = best.n_corners + best.n_baseboard_sides
-    verified = best.n_corners >= 2 or elements >= 3
+    # a baseboard pair alone fits y_c and its own height exactly (no check) but only heights in
+    # the baseboard range are accepted, which tile seams (below the floor line) never reach
+    pair_alone = params.accept_baseboard_pair and best.n_baseboard_sides == 2
+    verified = best.n_corners >= 2 or elements >= 3 or pair_alone
     if not verified and prior_camera_y is None:
         return NoCornerFit(f"{best.n_corners} corner line(s) and {best.n_baseboard_sides} baseboard(s) agree: "
                            "too few to check each other, and no prior confirms them")

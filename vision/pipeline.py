@@ -116,6 +116,8 @@ class AcceptanceLimits:
         Pitch uncertainty used to predict the VP from a prior (mount flex, bumps).
     unknown_pitch_std_rad : float
         Pitch uncertainty used for that prediction when the mount's pitch is not known.
+    unknown_yaw_std_rad : float
+        Yaw uncertainty of that prediction without a prior (only the pitch is then known).
     """
 
     min_intensity_std: float = 2.0
@@ -126,6 +128,7 @@ class AcceptanceLimits:
     max_lateral_std_m: float = 0.04
     prior_pitch_std_rad: float = math.radians(2.0)
     unknown_pitch_std_rad: float = math.radians(15.0)
+    unknown_yaw_std_rad: float = math.radians(30.0)
 
 
 def to_grey(image: np.ndarray) -> np.ndarray | str:
@@ -260,9 +263,18 @@ class VisionPipeline:
         ideal = self.camera.undistort_points(lines_px.reshape(-1, 2)).reshape(-1, 4)
 
         stage = time.perf_counter()
-        vp_prior = self._vanishing_prior(prior)
         weights = segment_weights(ideal, support, residual, self.match.pixel_noise_floor_px)
+        # The whole-image search first: gating by a prior that is a few degrees off has been seen
+        # to lock onto a wrong cluster of lines. The prior (or the calibrated pitch) is only used
+        # to retry when the search's answer fails the orientation checks.
         found = find_vanishing_point(ideal, weights, self.camera, None, self.vanishing)
+        orientation_error = self._orientation_error(found)
+        if orientation_error is not None:
+            vp_prior = self._vanishing_prior(prior)
+            if vp_prior is not None:
+                retry = find_vanishing_point(ideal, weights, self.camera, vp_prior, self.vanishing)
+                if self._orientation_error(retry) is None:
+                    found, orientation_error = retry, None
         timings["vp"] = time.perf_counter() - stage
         if isinstance(found, NoVanishingPoint):
             return failure(f"no vanishing point: {found.reason}", lines_px, classes)
@@ -272,7 +284,7 @@ class VisionPipeline:
 
         stage = time.perf_counter()
         classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
-        result = self._check_orientation(yaw, pitch, vp_cov, vp)
+        result = orientation_error
         lateral, corners, cov = None, (), None
         if result is None and self.mount is not None and self.corridor is not None:
             prior_lateral = None if prior is None else (prior.lateral_m, math.sqrt(max(prior.cov[1, 1], 0.0)))
@@ -297,17 +309,24 @@ class VisionPipeline:
                                  None, timings)
 
     def _vanishing_prior(self, prior: Prior | None) -> VanishingPrior | None:
-        if prior is None:
+        """Where the VP should be: from the prior's yaw and the calibrated pitch (None if neither is known)."""
+        if prior is None and self.expected_pitch_rad is None:
             return None
         if self.expected_pitch_rad is not None:
             pitch, pitch_std = self.expected_pitch_rad, self.limits.prior_pitch_std_rad
         else:
             pitch, pitch_std = 0.0, self.limits.unknown_pitch_std_rad
-        point = vanishing_point(self.camera, prior.yaw_rad, pitch)
-        cov = _vp_cov_from_yaw_pitch(self.camera, prior.yaw_rad, pitch, max(prior.cov[0, 0], 0.0), pitch_std**2)
+        yaw, yaw_var = (0.0, self.limits.unknown_yaw_std_rad**2) if prior is None else (prior.yaw_rad, prior.cov[0, 0])
+        point = vanishing_point(self.camera, yaw, pitch)
+        cov = _vp_cov_from_yaw_pitch(self.camera, yaw, pitch, max(yaw_var, 0.0), pitch_std**2)
         return VanishingPrior(point_px=point, cov_px2=cov)
 
-    def _check_orientation(self, yaw: float, pitch: float, vp_cov: np.ndarray, vp: np.ndarray) -> str | None:
+    def _orientation_error(self, found) -> str | None:
+        """Why a VP search result cannot be the corridor's, or None when it passes."""
+        if isinstance(found, NoVanishingPoint):
+            return f"no vanishing point: {found.reason}"
+        vp, vp_cov = np.asarray(found.point_px, dtype=np.float64), np.asarray(found.cov_px2, dtype=np.float64)
+        yaw, pitch = yaw_pitch_from_vanishing_point(self.camera, float(vp[0]), float(vp[1]))
         if not np.all(np.isfinite(vp_cov)):
             return "vanishing point has no finite covariance"
         if abs(yaw) > self.limits.max_abs_yaw_rad:
