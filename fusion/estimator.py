@@ -214,6 +214,7 @@ class Estimator:
         Estimate or None
             The estimate after the sample, or None when the sample was rejected (counted under
             ``encoder_rejected_<reason>``: ``non_numeric``, ``non_finite``, ``non_integer_ticks``,
+            ``ticks_out_of_range`` (outside ``[0, tick_modulus)``),
             ``time_backwards``, ``time_repeated``, ``time_jump``, ``tick_jump``).
 
         Notes
@@ -227,6 +228,9 @@ class Estimator:
         if isinstance(sample, str):
             return self._reject_encoder(sample, None)
         t_s, left, right = sample
+        modulus = self._config.tick_modulus
+        if not (0 <= left < modulus and 0 <= right < modulus):
+            return self._reject_encoder("ticks_out_of_range", None)
         if self._reference is None:
             self._reference = sample
             self._history.reset(t_s, self._initial_state, self._initial_cov)
