@@ -223,3 +223,15 @@ def test_scheduled_faults_run_at_their_time(simulator):
     simulator.schedule([Fault("drop", 2, 0.0), Fault("clock-jump", 0.25, 0.0)])
     assert wait_until(lambda: len(simulator.faults_applied) == applied + 2)
     assert simulator.faults_applied[-2:] == ["drop:2@0", "clock-jump:0.25@0"]
+
+
+def test_sim_camera_noise_has_the_configured_std_and_repeats_per_seed(renderer):
+    params = SimCameraParams(exposure_s=0.0, noise_std=3.0)
+    clean = renderer.render(0.0, 0.0, 0.0, MOUNT).astype(float)
+    make = lambda seed: SimCamera(renderer, MOUNT, lambda t: (0.0, 0.0, 0.0), lambda *a: None, params,
+                                  np.random.default_rng(seed))
+    first, again, other = make(1).image_at(0.0), make(1).image_at(0.0), make(2).image_at(0.0)
+    np.testing.assert_array_equal(first, again)
+    assert not np.array_equal(first, other)
+    unclipped = (clean > 15) & (clean < 240)
+    assert (first.astype(float) - clean)[unclipped].std() == pytest.approx(3.0, rel=0.1)
