@@ -44,7 +44,7 @@ def driven(n: int = 200, dt_s: float = 0.001) -> tuple[Estimator, int]:
     (0.200, 2010, 2010, "time_repeated"),
     (5.0, 2010, 2010, "time_jump"),
     (0.201, 2010 + 5000, 2010, "tick_jump"),
-    (0.201, 2010, 2010 - 5000, "tick_jump"),
+    (0.201, 2010, (2010 - 5000) % 2**32, "tick_jump"),
 ])
 def test_bad_encoder_sample_is_rejected_with_its_reason(t_s, left, right, reason):
     estimator, _ = driven()
