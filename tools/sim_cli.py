@@ -20,7 +20,7 @@ import math
 import signal
 import sys
 import threading
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from drivers.camera.source import DEFAULT_SIM_ENDPOINT
@@ -29,6 +29,7 @@ from drivers.sim.faults import FAULT_KINDS, FaultSpecError, parse_fault
 from drivers.sim.mcu import SimMcuConfig
 from drivers.sim.plant import PlantParams
 from drivers.sim.simulator import Simulator, SimulatorConfig, default_camera_model
+from vision.camera_model import CameraModel
 from vision.geometry import CameraMount, Corridor
 
 
@@ -50,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "temporary directory)")
     parser.add_argument("--rate", type=float, default=200.0, metavar="HZ",
                         help="encoder sample rate (default %(default)s)")
-    parser.add_argument("--fps", type=float, default=30.0, help="camera frame rate (default %(default)s)")
+    parser.add_argument("--fps", type=float, help="camera frame rate (default: camera.fps of --config, "
+                        "else 30)")
     parser.add_argument("--width-px", type=int, help="image width without --config (default 640)")
     parser.add_argument("--height-px", type=int, help="image height without --config (default 480)")
     parser.add_argument("--latency-ms", type=float, default=30.0,
@@ -73,13 +75,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _robot_section(args: argparse.Namespace):
-    """(nominal radius m, nominal base m, ticks/rev, max speed, camera model, mount, corridor, pose)."""
-    camera = default_camera_model(args.width_px or 640, args.height_px or 480)
-    defaults = (0.05, 0.30, 2048, 1.0, camera, CameraMount(height_m=0.30, pitch_rad=math.radians(3.0)),
-                Corridor(2.0, 2.6), (0.0, 0.0, 0.0))
+@dataclass(frozen=True)
+class _Robot:
+    """What the simulator takes from a robot config (or its defaults)."""
+
+    wheel_radius_m: float = 0.05
+    wheel_base_m: float = 0.30
+    ticks_per_rev: int = 2048
+    max_wheel_speed_mps: float = 1.0
+    camera_model: CameraModel | None = None
+    mount: CameraMount = CameraMount(height_m=0.30, pitch_rad=math.radians(3.0))
+    corridor: Corridor = Corridor(2.0, 2.6)
+    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    fps: float = 30.0
+
+
+def _robot(args: argparse.Namespace) -> _Robot:
+    """Nominal robot, camera and corridor from ``--config``, or the defaults without one."""
     if args.config is None:
-        return defaults
+        return _Robot(camera_model=default_camera_model(args.width_px or 640, args.height_px or 480))
     try:
         from robotd.config import ConfigError, load_config
     except ImportError as exc:
@@ -89,34 +103,38 @@ def _robot_section(args: argparse.Namespace):
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     model = config.camera.calibration
-    width_px = args.width_px or getattr(config.camera, "width_px", model.width_px)
-    height_px = args.height_px or getattr(config.camera, "height_px", model.height_px)
+    width_px = args.width_px or config.camera.width_px or model.width_px
+    height_px = args.height_px or config.camera.height_px or model.height_px
     if (width_px, height_px) != (model.width_px, model.height_px):
         model = model.scaled(width_px, height_px)
     pose = config.initial_pose
-    return (config.robot.wheel_radius_m, config.robot.wheel_base_m, config.robot.ticks_per_rev,
-            getattr(config.robot, "max_wheel_speed_mps", 1.0), model, config.camera.mount,
-            config.corridor, (pose.x_m, pose.y_m, pose.yaw_rad))
+    return _Robot(config.robot.wheel_radius_m, config.robot.wheel_base_m, config.robot.ticks_per_rev,
+                  config.robot.max_wheel_speed_mps, model, config.camera.mount, config.corridor,
+                  (pose.x_m, pose.y_m, pose.yaw_rad), config.camera.fps)
 
 
 def build_config(args: argparse.Namespace) -> SimulatorConfig:
     """Simulator configuration from the flags (and the robot config, if given)."""
-    radius_m, base_m, ticks_per_rev, max_speed_mps, model, mount, corridor, pose = _robot_section(args)
+    robot = _robot(args)
+    radius_m = robot.wheel_radius_m
+    fps = args.fps or robot.fps
     try:
         plant = PlantParams(nominal_wheel_radius_m=radius_m,
                             left_wheel_radius_m=radius_m * args.left_radius_scale,
                             right_wheel_radius_m=radius_m * args.right_radius_scale,
-                            wheel_base_m=base_m * args.wheel_base_scale, ticks_per_rev=ticks_per_rev,
-                            slip_std=args.slip_std, max_wheel_speed_mps=max_speed_mps)
+                            wheel_base_m=robot.wheel_base_m * args.wheel_base_scale,
+                            ticks_per_rev=robot.ticks_per_rev, slip_std=args.slip_std,
+                            max_wheel_speed_mps=robot.max_wheel_speed_mps)
         mcu = SimMcuConfig(sample_rate_hz=args.rate, clock_drift_ppm=args.drift_ppm)
-        camera = SimCameraParams(fps=args.fps, latency_s=args.latency_ms / 1000.0,
-                                 noise_std=args.noise_std, exposure_s=min(0.010, 0.5 / args.fps))
+        camera = SimCameraParams(fps=fps, latency_s=args.latency_ms / 1000.0,
+                                 noise_std=args.noise_std, exposure_s=min(0.010, 0.5 / fps))
         if args.supersample < 1:
             raise ValueError(f"--supersample must be >= 1, got {args.supersample}")
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    return SimulatorConfig(plant=plant, mcu=mcu, camera_model=model, mount=mount, corridor=corridor,
-                           camera=camera, supersample=args.supersample, initial_pose=pose,
+    return SimulatorConfig(plant=plant, mcu=mcu, camera_model=robot.camera_model, mount=robot.mount,
+                           corridor=robot.corridor, camera=camera, supersample=args.supersample,
+                           initial_pose=robot.initial_pose,
                            camera_endpoint=args.camera_endpoint, mcu_path=args.mcu_link,
                            seed=args.seed, camera_enabled=not args.no_camera)
 

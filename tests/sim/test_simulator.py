@@ -235,3 +235,48 @@ def test_sim_camera_noise_has_the_configured_std_and_repeats_per_seed(renderer):
     assert not np.array_equal(first, other)
     unclipped = (clean > 15) & (clean < 240)
     assert (first.astype(float) - clean)[unclipped].std() == pytest.approx(3.0, rel=0.1)
+
+
+# --- robotd-sim configuration ---------------------------------------------------------------------
+CAMERA_INFO = """image_width: 640
+image_height: 480
+camera_matrix: {rows: 3, cols: 3, data: [500.0, 0.0, 319.5, 0.0, 500.0, 239.5, 0.0, 0.0, 1.0]}
+distortion_model: plumb_bob
+distortion_coefficients: {rows: 1, cols: 5, data: [-0.1, 0.01, 0.0, 0.0, 0.0]}
+"""
+ROBOT_YAML = """robot: {wheel_radius_m: 0.04, wheel_base_m: 0.25, ticks_per_rev: 1024}
+camera: {calibration: cam.yaml, height_m: 0.4, pitch_deg: 5.0, width_px: 320, height_px: 240, fps: 12}
+corridor: {width_m: 1.8, height_m: 2.4}
+initial_pose: {x_m: 1.0, y_m: 0.2, yaw_deg: 10.0}
+"""
+
+
+def test_sim_cli_builds_the_simulator_from_a_robot_config(tmp_path):
+    from tools.sim_cli import build_config, build_parser
+
+    (tmp_path / "cam.yaml").write_text(CAMERA_INFO)
+    (tmp_path / "robot.yaml").write_text(ROBOT_YAML)
+    args = build_parser().parse_args(["--config", str(tmp_path / "robot.yaml"), "--wheel-base-scale", "1.1"])
+    config = build_config(args)
+    assert config.plant.nominal_wheel_radius_m == 0.04
+    assert config.plant.left_wheel_radius_m == pytest.approx(0.04 * 1.02)
+    assert config.plant.right_wheel_radius_m == pytest.approx(0.04 * 0.98)
+    assert config.plant.wheel_base_m == pytest.approx(0.25 * 1.1)
+    assert config.plant.ticks_per_rev == 1024
+    assert (config.camera_model.width_px, config.camera_model.height_px) == (320, 240)
+    assert config.camera_model.fx == pytest.approx(250.0)
+    assert config.camera_model.dist[0] == -0.1      # the lens distortion is rendered too
+    assert config.camera.fps == 12.0
+    assert config.mount.height_m == 0.4 and config.mount.pitch_rad == pytest.approx(math.radians(5.0))
+    assert config.corridor == Corridor(1.8, 2.4)
+    assert config.initial_pose == pytest.approx((1.0, 0.2, math.radians(10.0)))
+
+
+def test_sim_cli_reports_a_bad_config_key_without_traceback(tmp_path, capsys):
+    from tools.sim_cli import main
+
+    (tmp_path / "cam.yaml").write_text(CAMERA_INFO)
+    (tmp_path / "robot.yaml").write_text(ROBOT_YAML.replace("wheel_base_m: 0.25", "wheel_base_m: -0.25"))
+    assert main(["--config", str(tmp_path / "robot.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "robot.wheel_base_m" in err and "robot.yaml" in err and "Traceback" not in err
