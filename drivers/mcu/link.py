@@ -200,7 +200,7 @@ class McuLink:
         self._estop = False
         self._hello_pending = False
         self._last_protocol_event_s: dict[str, float] = {}
-        self.counters: dict[str, int] = {"samples": 0, "samples_lost": 0, "reconnects": 0, "mcu_resets": 0,
+        self._counters: dict[str, int] = {"samples": 0, "samples_lost": 0, "reconnects": 0, "mcu_resets": 0,
                                          "clock_jumps": 0, "commands_sent": 0, "heartbeats_sent": 0,
                                          "crc": 0, "framing": 0, "oversize": 0, "unknown_type": 0, "length": 0}
         self._threads: list[threading.Thread] = []
@@ -242,6 +242,14 @@ class McuLink:
         return self._reason
 
     @property
+    def counters(self) -> dict[str, int]:
+        """A snapshot of the counts: samples, samples_lost (sequence gaps), reconnects, mcu_resets,
+        clock_jumps, commands_sent, heartbeats_sent, and decoder errors by kind (crc, framing,
+        oversize, unknown_type, length)."""
+        with self._lock:
+            return dict(self._counters)
+
+    @property
     def mcu_flags(self) -> int:
         """The latest Status flags from the MCU."""
         return self._flags
@@ -279,7 +287,10 @@ class McuLink:
         backoff_s = self.config.backoff_initial_s
         reported_reason = None
         while not self._closing.is_set():
-            self._set_state(LinkState.CONNECTING, "")
+            if reported_reason is None:
+                # While a failure persists the state stays DOWN (with its reason) between
+                # attempts, so owners see one event per change rather than one per retry.
+                self._set_state(LinkState.CONNECTING, "")
             try:
                 self._open()
                 self._handshake()
@@ -299,7 +310,7 @@ class McuLink:
             (log.warning if reason != reported_reason else log.debug)("%s; retrying in %.2f s", reason, backoff_s)
             reported_reason = reason
             with self._lock:
-                self.counters["reconnects"] += 1
+                self._counters["reconnects"] += 1
             self._closing.wait(backoff_s)
             backoff_s = min(backoff_s * 2.0, self.config.backoff_max_s)
 
@@ -401,14 +412,14 @@ class McuLink:
                                      round(self.config.cmd_timeout_s * 1000)), delimiter=True)
             else:
                 with self._lock:
-                    self.counters["clock_jumps"] += 1
+                    self._counters["clock_jumps"] += 1
                 self._emit("clock_jump", received_s, f"MCU clock jumped at seq {report.seq}; clock mapping restarted")
         elif expected_seq is not None and report.seq != expected_seq:
             with self._lock:
-                self.counters["samples_lost"] += (report.seq - expected_seq) & 0xFFFF
+                self._counters["samples_lost"] += (report.seq - expected_seq) & 0xFFFF
         self._last_seq = report.seq
         with self._lock:
-            self.counters["samples"] += 1
+            self._counters["samples"] += 1
             self._last_sample_rx_s = received_s
         if self._state is LinkState.STALE:
             self._set_state(LinkState.UP, "", "encoder samples resumed")
@@ -437,7 +448,7 @@ class McuLink:
 
     def _mcu_reset(self, t_s: float, message: str) -> None:
         with self._lock:
-            self.counters["mcu_resets"] += 1
+            self._counters["mcu_resets"] += 1
             self._clock_mapper = ClockMapper()
             self._last_seq = None
             self._hello_pending = True
@@ -451,7 +462,7 @@ class McuLink:
                 continue
             self._decoder_seen[kind] = count
             with self._lock:
-                self.counters[kind] += new_errors
+                self._counters[kind] += new_errors
             if kind in ("unknown_type", "length"):
                 # Version skew, not line noise: say so, at most once a second per kind.
                 last_s = self._last_protocol_event_s.get(kind, -math.inf)
@@ -480,7 +491,7 @@ class McuLink:
                     self._heartbeat_seq = (self._heartbeat_seq + 1) & 0xFFFF
                     if self._send(Heartbeat(self._heartbeat_seq)):
                         with self._lock:
-                            self.counters["heartbeats_sent"] += 1
+                            self._counters["heartbeats_sent"] += 1
                     next_heartbeat_s = now_s + self.config.heartbeat_period_s
                 wake_s = min(next_command_s, next_heartbeat_s)
                 if state is LinkState.UP:
@@ -509,7 +520,7 @@ class McuLink:
         for message in messages:
             if self._send(message) and isinstance(message, VelocityCommand):
                 with self._lock:
-                    self.counters["commands_sent"] += 1
+                    self._counters["commands_sent"] += 1
 
     # ---- shared helpers --------------------------------------------------------------------
 

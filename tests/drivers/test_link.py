@@ -226,16 +226,18 @@ def test_missing_device_at_start_names_device_and_key_then_connects_when_it_appe
 def test_stale_odometry_when_samples_stop_and_recovery_when_they_resume(rec):
     with make_sim() as mcu, McuLink(str(mcu.path), on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
         # stepped firmware: samples flow only while the test steps it
-        rec.wait_for(lambda: (mcu.step(0.005, wait_input_s=0.005), mcu_link.state is LinkState.UP)[1],
-                     "handshake")
-        rec.wait_for(lambda: (mcu.step(0.005, wait_input_s=0.005), len(rec.samples) > 3)[1], "samples")
-        stale = rec.wait_state(LinkState.STALE)
+        def step_until(condition):
+            return lambda: (mcu.step(0.005, wait_input_s=0.005), condition())[1]
+
+        rec.wait_for(step_until(lambda: mcu_link.state is LinkState.UP), "handshake")
+        rec.wait_for(step_until(lambda: len(rec.samples) > 3 and mcu_link.state is LinkState.UP), "samples")
+        since = len(rec.events)
+        stale = rec.wait_state(LinkState.STALE, since)
         assert "no encoder sample" in stale.message
         assert stale.t_s > rec.samples[-1].t_s
         since = len(rec.events)
-        rec.wait_for(lambda: (mcu.step(0.005, wait_input_s=0.005), mcu_link.state is LinkState.UP)[1],
-                     "samples resumed")
-        assert rec.events[since].message == "encoder samples resumed"
+        rec.wait_for(step_until(lambda: mcu_link.state is LinkState.UP), "samples resumed")
+        assert rec.wait_state(LinkState.UP, since).message == "encoder samples resumed"
 
 
 def test_firmware_stops_the_motors_when_the_host_dies(sim, rec):
