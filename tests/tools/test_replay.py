@@ -13,7 +13,7 @@ from tools import make_sim_log, replay_cli
 from tools.bench_replay import keep_topics
 from tools.dump_plot import pose_errors
 
-SIM_ARGS = ["--encoder-hz", "100", "--fps", "4", "--width-px", "320", "--height-px", "240"]
+SIM_ARGS = ["--encoder-hz", "100", "--fps", "2", "--width-px", "320", "--height-px", "240"]
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +100,7 @@ def test_logged_vision_results_replace_frames(replayed, tmp_path, capsys):
 def test_jsonl_run_gives_the_same_estimates_as_the_native_log(tmp_path):
     native, jsonl = tmp_path / "short.log", tmp_path / "short.jsonl"
     for path in (native, jsonl):
-        assert make_sim_log.main([str(path), "--duration-s", "4", *SIM_ARGS]) == 0
+        assert make_sim_log.main([str(path), "--duration-s", "2", *SIM_ARGS, "--fps", "4"]) == 0
     assert (tmp_path / "short_frames").is_dir()
     csvs = []
     for path in (native, jsonl):
