@@ -256,11 +256,12 @@ def _grow(candidates: _Candidates, camera_y: float, baseboard: float | None, hei
     corner_y = candidates.corner_camera_y(height_m)
     corner_std = candidates.corner_std(height_m, params.lateral_floor_m)
     members = None
+    without_baseboard = False
     for _ in range(10):
         corner_ratio = np.abs(corner_y - camera_y) / corner_std
         corners = corner_ratio <= params.gate_sigmas
         baseboards = np.zeros_like(corners)
-        if baseboard is not None:
+        if baseboard is not None and not without_baseboard:
             board_std = candidates.baseboard_std(height_m, baseboard, params.lateral_floor_m)
             board_ratio = np.abs(candidates.baseboard_camera_y(height_m, baseboard) - camera_y) / board_std
             baseboards = candidates.lower & (board_ratio <= params.gate_sigmas) & (board_ratio < corner_ratio)
@@ -274,11 +275,19 @@ def _grow(candidates: _Candidates, camera_y: float, baseboard: float | None, hei
                                                                       params.lateral_floor_m), corner_std) ** 2
         camera_y, baseboard = _solve(candidates, corners, baseboards, candidates.cot, weights, height_m)
         if baseboard is not None and not low <= baseboard <= min(high, height_m - low):
-            return None
-        state = np.concatenate([corners, baseboards])
+            if not corners.any():
+                return None
+            baseboards[:] = False   # the corners stand; the lines taken for baseboards do not fit one
+            camera_y, baseboard = _solve(candidates, corners, baseboards, candidates.cot, weights, height_m)
+            without_baseboard = True
+        if baseboard is None and not without_baseboard:
+            baseboard = _likeliest_baseboard(candidates, corners, camera_y, height_m, params)
+        state = np.concatenate([corners, baseboards, [baseboard is None]])
         if members is not None and np.array_equal(state, members):
             break
         members = state
+    if not baseboards.any():
+        baseboard = None
     residual = np.where(baseboards, candidates.baseboard_camera_y(height_m, baseboard or 0.0), corner_y) - camera_y
     chi2 = float(np.sum(weights[corners | baseboards] * residual[corners | baseboards] ** 2))
     n_corners = len(np.unique(candidates.corner[corners]))
@@ -289,6 +298,32 @@ def _grow(candidates: _Candidates, camera_y: float, baseboard: float | None, hei
         spread = 1.0 / math.sqrt(np.sum(weights[corners | baseboards]))
         score -= (camera_y - prior_mean) ** 2 / (prior_std**2 + spread**2)
     return _Hypothesis(corners, baseboards, camera_y, baseboard, chi2, n_corners, n_sides, score)
+
+
+def _likeliest_baseboard(candidates: _Candidates, corners: np.ndarray, camera_y: float, height_m: float,
+                         params: MatchParams) -> float | None:
+    """The baseboard height most lower non-corner lines agree on, given the camera's y (None if none do).
+
+    A lower line at cross-section slope cot meets its wall at z = h - (y_c - y_w) / cot; a height
+    found on both walls beats one found on a single wall, then more agreeing lines win.
+    """
+    low, high = params.baseboard_height_range_m
+    lower = np.flatnonzero(candidates.lower & ~corners)
+    if len(lower) == 0:
+        return None
+    heights = height_m - (camera_y - candidates.wall_y_m[lower]) / candidates.cot[lower]
+    plausible = (heights >= low) & (heights <= min(high, height_m - low))
+    lower, heights = lower[plausible], heights[plausible]
+    best, best_rank = None, (0, 0)
+    for height in heights:
+        # a lateral gate of g metres at the wall is g / |cot| metres of height
+        lateral_std = candidates.baseboard_std(height_m, height, params.lateral_floor_m)[lower]
+        tolerance = params.gate_sigmas * lateral_std / np.abs(candidates.cot[lower])
+        agree = np.abs(heights - height) <= tolerance
+        rank = (len(set(np.sign(candidates.wall_y_m[lower[agree]]).tolist())), int(agree.sum()))
+        if rank > best_rank:
+            best, best_rank = float(np.mean(heights[agree])), rank
+    return best
 
 
 def _seeds(candidates: _Candidates, height_m: float, params: MatchParams) -> list[tuple[float, float | None]]:

@@ -58,6 +58,12 @@ def corner_polyline_px(camera: CameraModel, mount: CameraMount, corridor: Corrid
     R = rotation_corridor_from_camera(yaw_rad, pitch_rad)
     in_camera = (R.T @ (world - camera_at).T).T
     in_camera = in_camera[in_camera[:, 2] > 0.05]
+    # only the part that lands near the image: a lens model far outside its calibrated field folds back
+    ideal = (camera.K @ (in_camera / in_camera[:, 2:3]).T).T[:, :2]
+    margin_x, margin_y = 0.25 * camera.width_px, 0.25 * camera.height_px
+    near = ((ideal[:, 0] > -margin_x) & (ideal[:, 0] < camera.width_px + margin_x)
+            & (ideal[:, 1] > -margin_y) & (ideal[:, 1] < camera.height_px + margin_y))
+    in_camera = in_camera[near]
     return camera.project(in_camera) if len(in_camera) else np.zeros((0, 2))
 
 

@@ -1,0 +1,124 @@
+"""VisionPipeline on rendered corridors with known poses: accuracy, sign conventions, bad input."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from drivers.sim.render import CorridorRenderer, degrade
+from drivers.sim.world import CorridorWorld
+from tools.eval_vision_synthetic import camera_info
+from vision.camera_model import CameraModel
+from vision.geometry import CameraMount, Corridor
+from vision.pipeline import Prior, VisionPipeline
+
+CORRIDOR = Corridor(width_m=2.0, height_m=2.5)
+WORLD = CorridorWorld.generate(CORRIDOR, length_m=60.0, seed=3)
+IDEAL = CameraModel.from_dict(camera_info(640, 480, 65.0, (0.0,) * 5), source="ideal")
+BARREL = CameraModel.from_dict(camera_info(640, 480, 70.0, (-0.28, 0.09, 0.0008, -0.0005, 0.0)), source="barrel")
+SMALL = CameraModel.from_dict(camera_info(320, 240, 65.0, (0.0,) * 5), source="small")
+MOUNT = CameraMount(height_m=0.32, pitch_rad=math.radians(4.0), forward_m=0.12, left_m=-0.02)
+
+_renderers: dict[str, CorridorRenderer] = {}
+
+
+def render(camera, x_m, y_m, yaw_deg, mount=MOUNT, exposure=1.0):
+    renderer = _renderers.setdefault(camera.name, CorridorRenderer(WORLD, camera))
+    return renderer.render(x_m, y_m, math.radians(yaw_deg), mount, exposure)
+
+
+def pipeline(camera, mount=MOUNT, corridor=CORRIDOR):
+    return VisionPipeline(camera, mount, corridor, expected_pitch_rad=None if mount is None else mount.pitch_rad)
+
+
+def assert_pose(measurement, y_m, yaw_deg, pitch_deg=4.0, yaw_tol_deg=0.2, lateral_tol_m=0.03):
+    assert measurement.ok, measurement.error
+    assert math.degrees(measurement.yaw_rad) == pytest.approx(yaw_deg, abs=yaw_tol_deg)
+    assert math.degrees(measurement.pitch_rad) == pytest.approx(pitch_deg, abs=0.3)
+    assert measurement.lateral_m == pytest.approx(y_m, abs=lateral_tol_m)
+
+
+@pytest.mark.parametrize("x_m,y_m,yaw_deg", [(3.0, 0.0, 0.0), (12.0, 0.35, 12.0), (20.0, -0.45, -18.0)])
+def test_known_poses_on_rendered_corridor(x_m, y_m, yaw_deg):
+    measurement = pipeline(IDEAL).measure(render(IDEAL, x_m, y_m, yaw_deg), t_capture_s=12.5)
+    assert_pose(measurement, y_m, yaw_deg)
+    assert measurement.t_capture_s == 12.5
+    assert len(measurement.corners) >= 1
+    assert measurement.cov.shape == (2, 2) and np.all(np.linalg.eigvalsh(measurement.cov) > 0)
+    assert set(measurement.timings_s) == {"edges", "lines", "vp", "matching", "total"}
+    assert measurement.lines_px.shape[1] == 4 and len(measurement.line_classes) == len(measurement.lines_px)
+
+
+def test_signs_left_of_centre_is_positive_lateral_and_turning_left_is_positive_yaw():
+    measure = pipeline(IDEAL).measure
+    left = measure(render(IDEAL, 8.0, 0.4, 0.0))
+    right = measure(render(IDEAL, 8.0, -0.4, 0.0))
+    turned_left = measure(render(IDEAL, 8.0, 0.0, 10.0))
+    turned_right = measure(render(IDEAL, 8.0, 0.0, -10.0))
+    assert left.ok and right.ok and turned_left.ok and turned_right.ok
+    assert left.lateral_m > 0.3 and right.lateral_m < -0.3
+    assert turned_left.yaw_rad > math.radians(9) and turned_right.yaw_rad < math.radians(-9)
+    assert turned_left.vp_px[0] > IDEAL.cx > turned_right.vp_px[0]   # turning left moves the VP right
+
+
+def test_lens_distortion_from_camera_info_is_undone():
+    measurement = pipeline(BARREL).measure(render(BARREL, 10.0, 0.2, 8.0))
+    assert_pose(measurement, 0.2, 8.0, yaw_tol_deg=0.3)
+    # reported lines stay in the distorted input image: a long line's ends lie on its curve
+    assert np.all(measurement.lines_px >= -1) and np.all(measurement.lines_px[:, [0, 2]] <= 640)
+
+
+def test_small_degraded_image():
+    image = degrade(render(SMALL, 15.0, -0.25, -6.0, exposure=0.7), np.random.default_rng(1),
+                    noise_std=3.0, motion_blur_px=2.0, blur_sigma_px=0.5, jpeg_quality=80)
+    assert_pose(pipeline(SMALL).measure(image), -0.25, -6.0, yaw_tol_deg=0.3, lateral_tol_m=0.04)
+
+
+def test_prior_gives_the_same_answer():
+    image = render(IDEAL, 12.0, 0.35, 12.0)
+    prior = Prior(yaw_rad=math.radians(10.0), lateral_m=0.25, cov=np.diag([math.radians(3.0) ** 2, 0.15**2]))
+    without, with_prior = pipeline(IDEAL).measure(image), pipeline(IDEAL).measure(image, prior)
+    assert with_prior.ok and with_prior.lateral_m == pytest.approx(without.lateral_m, abs=1e-3)
+
+
+def test_colour_image_is_converted_to_grey():
+    grey = render(IDEAL, 12.0, 0.35, 12.0)
+    colour = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    a, b = pipeline(IDEAL).measure(grey), pipeline(IDEAL).measure(colour)
+    assert b.ok and b.lateral_m == a.lateral_m and b.yaw_rad == a.yaw_rad
+
+
+def test_without_corridor_gives_yaw_and_pitch_only():
+    measurement = pipeline(IDEAL, mount=None, corridor=None).measure(render(IDEAL, 12.0, 0.35, 12.0))
+    assert measurement.ok and measurement.lateral_m is None
+    assert math.degrees(measurement.yaw_rad) == pytest.approx(12.0, abs=0.2)
+    assert math.isinf(measurement.cov[1, 1]) and 0 < measurement.cov[0, 0] < math.radians(0.5) ** 2
+
+
+def test_wrong_camera_height_is_not_reported_as_a_good_lateral():
+    told = CameraMount(height_m=0.45, pitch_rad=MOUNT.pitch_rad, forward_m=MOUNT.forward_m, left_m=MOUNT.left_m)
+    for y_m, yaw_deg in [(0.35, 12.0), (-0.45, -18.0), (0.0, 0.0)]:
+        measurement = pipeline(IDEAL, mount=told).measure(render(IDEAL, 12.0, y_m, yaw_deg))
+        assert not measurement.ok or abs(measurement.lateral_m - y_m) <= 0.15
+
+
+def test_wrong_pitch_calibration_is_rejected():
+    measurement = VisionPipeline(IDEAL, MOUNT, CORRIDOR, expected_pitch_rad=math.radians(12.0)).measure(
+        render(IDEAL, 12.0, 0.0, 0.0))
+    assert not measurement.ok and "pitch" in measurement.error
+    assert math.degrees(measurement.pitch_rad) == pytest.approx(4.0, abs=0.3)   # what it saw is still reported
+
+
+@pytest.mark.parametrize("image,words", [
+    (np.zeros((240, 320), np.uint8), "240"),                       # size differs from the calibration
+    (np.full((480, 640), 128, np.uint8), "blank"),
+    (np.zeros((480, 640), np.float32), "dtype"),
+    (np.zeros((480, 640, 2), np.uint8), "shape"),
+    ([[0, 1], [2, 3]], "numpy"),
+    (np.tile(np.linspace(0, 255, 640).astype(np.uint8), (480, 1)), "featureless"),
+])
+def test_bad_images_give_a_reason_not_an_exception(image, words):
+    measurement = pipeline(IDEAL).measure(image)
+    assert not measurement.ok and measurement.cov is None and measurement.lateral_m is None
+    assert words in measurement.error
