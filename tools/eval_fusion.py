@@ -75,6 +75,7 @@ class RunResult:
     odom_yaw_rms_rad: float
     odom_final_lateral_m: float
     base_error: float                              # final relative error of the wheel base
+    common_scale_error: float                      # final relative error of (k_r + k_l) / 2
     settle_s: dict[str, float]                     # time each parameter settles (nan: never)
     nees: np.ndarray                               # (T,) full-state NEES at the evaluation times
     normalised_sq: np.ndarray                      # (6,) mean of error_i^2 / P_ii over time
@@ -205,7 +206,7 @@ def simulate(spec: RunSpec) -> RunResult:
         odom_lateral_rms_m=float(np.sqrt(np.mean(odom_errors[:, 0] ** 2))),
         odom_yaw_rms_rad=float(np.sqrt(np.mean(odom_errors[:, 1] ** 2))),
         odom_final_lateral_m=float(abs(odom_errors[-1, 0])),
-        base_error=float(base_rel[-1]),
+        base_error=float(base_rel[-1]), common_scale_error=float(common_rel[-1]),
         settle_s={"k_b": settle_time(times, base_rel, SETTLE_BASE),
                   "k_r/k_l": settle_time(times, ratio_rel, SETTLE_RATIO),
                   "(k_r+k_l)/2": settle_time(times, common_rel, SETTLE_COMMON)},
@@ -249,7 +250,7 @@ def nees_summary(results: list[RunResult]) -> tuple[float, float, float, float]:
 
 def print_report(results: list[RunResult], out=sys.stdout) -> None:
     header = (f"{'seed':>4} {'enc_Hz':>6} {'vis_Hz':>6} {'lat_rms_cm':>10} {'odom_lat_rms_cm':>15} "
-              f"{'yaw_rms_deg':>11} {'odom_yaw_rms_deg':>16} {'base_err_%':>10} "
+              f"{'yaw_rms_deg':>11} {'odom_yaw_rms_deg':>16} {'base_err_%':>10} {'scale_err_%':>11} "
               f"{'k_b_s':>6} {'ratio_s':>7} {'common_s':>8} {'rejected':>8}")
     print(header, file=out)
     for r in results:
@@ -258,7 +259,8 @@ def print_report(results: list[RunResult], out=sys.stdout) -> None:
         print(f"{r.spec.seed:>4} {r.spec.encoder_rate_hz:>6.0f} {r.spec.vision_rate_hz:>6.0f} "
               f"{100 * r.lateral_rms_m:>10.2f} {100 * r.odom_lateral_rms_m:>15.1f} "
               f"{math.degrees(r.yaw_rms_rad):>11.3f} {math.degrees(r.odom_yaw_rms_rad):>16.2f} "
-              f"{100 * r.base_error:>10.3f} {s['k_b']:>6.1f} {s['k_r/k_l']:>7.1f} "
+              f"{100 * r.base_error:>10.3f} {100 * r.common_scale_error:>11.3f} "
+              f"{s['k_b']:>6.1f} {s['k_r/k_l']:>7.1f} "
               f"{s['(k_r+k_l)/2']:>8.1f} {rejected:>8}", file=out)
     mean_nees, low, high, inside = nees_summary(results)
     lat = max(r.lateral_rms_m for r in results)
