@@ -134,8 +134,8 @@ class LinkConfig:
                              f"cmd_timeout_s ({self.cmd_timeout_s}), or the MCU stops the motors between commands")
 
 
-class _HandshakeRefused(Exception):
-    """The MCU answered, but we cannot talk to it (the message says why)."""
+class _Refused(Exception):
+    """A port we cannot use and that retrying soon will not fix (the message says why)."""
 
 
 def asyncio_sink(loop: asyncio.AbstractEventLoop, queue: asyncio.Queue) -> Callable[[object], None]:
@@ -297,9 +297,9 @@ class McuLink:
                 backoff_s = self.config.backoff_initial_s
                 reported_reason = None
                 self._stream()
-            except _HandshakeRefused as exc:
+            except _Refused as exc:
                 reason = str(exc)
-                backoff_s = self.config.backoff_max_s     # waiting will not change the firmware
+                backoff_s = self.config.backoff_max_s     # waiting will not change firmware or config
             except (serial.SerialException, OSError) as exc:
                 reason = self._describe_port_error(exc)
             self._close_port()
@@ -320,8 +320,11 @@ class McuLink:
         return f"lost MCU device {self.url!r} (config key {self.config.config_key}): {exc}"
 
     def _open(self) -> None:
-        port = serial.serial_for_url(self.url, baudrate=self.config.baudrate,
-                                     timeout=self.config.read_timeout_s, write_timeout=0.5)
+        try:
+            port = serial.serial_for_url(self.url, baudrate=self.config.baudrate,
+                                         timeout=self.config.read_timeout_s, write_timeout=0.5)
+        except ValueError as exc:        # pyserial's answer to a malformed URL or setting
+            raise _Refused(f"invalid MCU device {self.url!r} (config key {self.config.config_key}): {exc}") from None
         with self._lock:
             self._port = port
             self._decoder = protocol.Decoder()
@@ -357,7 +360,7 @@ class McuLink:
         while not self._closing.is_set():
             now_s = self._clock()
             if now_s - started_s > self.config.handshake_timeout_s:
-                raise _HandshakeRefused(
+                raise _Refused(
                     f"MCU device {self.url!r} (config key {self.config.config_key}) did not answer the "
                     f"handshake within {self.config.handshake_timeout_s:.1f} s (is it an MCU running this firmware?)")
             if now_s >= next_hello_s:
@@ -375,7 +378,7 @@ class McuLink:
 
     def _accept_hello(self, hello: McuHello, received_s: float) -> None:
         if hello.protocol_major != protocol.PROTOCOL_MAJOR:
-            raise _HandshakeRefused(
+            raise _Refused(
                 f"MCU on {self.url!r} speaks protocol {hello.protocol_major}.{hello.protocol_minor} "
                 f"(firmware {hello.firmware_major}.{hello.firmware_minor}.{hello.firmware_patch}); this host "
                 f"speaks {protocol.PROTOCOL_MAJOR}.{protocol.PROTOCOL_MINOR}: update the firmware or robotd")

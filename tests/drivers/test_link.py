@@ -2,10 +2,13 @@
 
 import asyncio
 import logging
+import select
+import socket
 import threading
 import time
 
 import pytest
+import serial
 
 from drivers.mcu.link import LinkConfig, LinkState, McuLink, asyncio_sink
 from drivers.mcu.protocol import FLAG_ESTOP, FLAG_MOTOR_TIMEOUT
@@ -223,6 +226,14 @@ def test_missing_device_at_start_names_device_and_key_then_connects_when_it_appe
             rec.wait_samples(5)
 
 
+def test_malformed_url_is_a_clear_reason_not_a_traceback(rec):
+    with McuLink("nonsense://robot", on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
+        down = rec.wait_state(LinkState.DOWN)
+        assert "'nonsense://robot'" in down.message and "mcu.url" in down.message
+        rec.wait_for(lambda: mcu_link.counters["reconnects"] >= 2, "a retry")
+        assert all(thread.is_alive() for thread in mcu_link._threads)
+
+
 def test_stale_odometry_when_samples_stop_and_recovery_when_they_resume(rec):
     with make_sim() as mcu, McuLink(str(mcu.path), on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
         # stepped firmware: samples flow only while the test steps it
@@ -271,6 +282,41 @@ def test_samples_can_be_delivered_to_an_asyncio_queue(sim):
 
     samples = asyncio.run(main())
     assert [s.seq for s in samples] == list(range(samples[0].seq, samples[0].seq + 5))
+
+
+def test_a_socket_url_works_like_a_device_path(sim, rec):
+    # A TCP bridge to the simulator's pty stands in for a networked serial server (ser2net).
+    server = socket.create_server(("127.0.0.1", 0))
+    device = serial.serial_for_url(str(sim.path), timeout=0)
+    done = threading.Event()
+
+    def bridge():
+        conn, _ = server.accept()
+        while not done.is_set():
+            readable, _, _ = select.select([conn, device.fileno()], [], [], 0.05)
+            if device.fileno() in readable:
+                conn.sendall(device.read(device.in_waiting or 1))
+            if conn in readable:
+                data = conn.recv(4096)
+                if not data:
+                    break
+                device.write(data)
+        conn.close()
+
+    thread = threading.Thread(target=bridge, daemon=True)
+    thread.start()
+    try:
+        url = f"socket://127.0.0.1:{server.getsockname()[1]}"
+        with McuLink(url, on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
+            rec.wait_state(LinkState.UP)
+            rec.wait_samples(20)
+            mcu_link.set_velocity(0.2, 0.2)
+            rec.wait_for(lambda: sim.plant.pose[0] > 0.02, "commands over the socket to move the plant")
+    finally:
+        done.set()
+        thread.join(5.0)
+        server.close()
+        device.close()
 
 
 def test_bad_link_config_names_the_field():
