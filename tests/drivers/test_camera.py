@@ -344,3 +344,32 @@ def test_paced_file_reader_keeps_recorded_spacing_on_host_clock(tmp_path):
     reader.close()
     assert np.diff(stamps) == pytest.approx([0.05, 0.05, 0.10], abs=1e-9)
     assert reader.read(0.01) is None  # after the end: nothing (the camera will see a stall)
+
+
+def test_path_that_is_not_a_capture_device_is_reported_and_retried(tmp_path):
+    not_a_camera = tmp_path / "video0"
+    not_a_camera.write_bytes(b"\x00" * 16)
+    camera = open_camera(f"v4l2:{not_a_camera}", settings=CaptureSettings(backoff_initial_s=0.01,
+                                                                          backoff_max_s=0.02))
+    with camera:
+        assert wait_until(lambda: camera.counters.get("open_failures", 0) >= 2)
+        status = camera.status
+    assert status.state is CameraState.DOWN
+    assert f"camera {not_a_camera}: OpenCV's V4L2 backend cannot open it" in status.reason
+    assert "camera.source" in status.reason
+
+
+def test_files_source_string_plays_a_directory_live_on_the_host_clock(tmp_path):
+    make_image_dir(tmp_path / "run", [0, 0, 0])
+    # 0.2 s apart: a loaded machine still takes every frame before the next replaces it
+    (tmp_path / "run" / "times.csv").write_text("t_capture_s\n5.0\n5.2\n5.4\n")
+    camera = open_camera(f"files:{tmp_path / 'run'}", width_px=16, height_px=12, fps=5.0)
+    frames = []
+    with camera:
+        while len(frames) < 3:
+            frame = camera.get(WAIT_S)
+            assert frame is not None, camera.status
+            frames.append(frame)
+    assert [int(f.image[0, 0]) for f in frames] == [0, 10, 20]
+    assert abs(frames[0].t_capture_s - time.monotonic()) < WAIT_S
+    assert np.diff([f.t_capture_s for f in frames]) == pytest.approx([0.2, 0.2], abs=1e-9)
