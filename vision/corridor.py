@@ -17,8 +17,7 @@ Impostors (baseboard and door tops, poster edges, ceiling lights, floor tile sea
 too and fall in the same quadrants, but each puts the camera somewhere else. Hypotheses are grown
 from every candidate: the consensus y_c of all candidates (at most the four corners' worth) within
 a gate, scored by the number of corners that agree, their chi-square and the prior. A winner needs
-two corners that agree (one is enough when a prior confirms it), no rival hypothesis of nearly the
-same score elsewhere, and, with corners on two rays, a camera height solved freely from them that
+two corners (or baseboard tops) that agree, no rival hypothesis of nearly the same score elsewhere, and, with corners on two rays, a camera height solved freely from them that
 agrees with the mount.
 """
 
@@ -363,9 +362,11 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     # the baseboard range are accepted, which tile seams (below the floor line) never reach
     pair_alone = params.accept_baseboard_pair and best.n_baseboard_sides == 2
     verified = best.n_corners >= 2 or elements >= 3 or pair_alone
-    if not verified and prior_camera_y is None:
+    if not verified:
+        # even a good prior does not make one line trustworthy: with one line, a VP that is a few
+        # degrees off (the line's own direction cannot tell) goes unnoticed
         return NoCornerFit(f"{best.n_corners} corner line(s) and {best.n_baseboard_sides} baseboard(s) agree: "
-                           "too few to check each other, and no prior confirms them")
+                           "too few to check each other")
     for rival in ranked[1:]:
         if (rival.score >= best.score - params.ambiguity_score
                 and abs(rival.camera_y_m - best.camera_y_m) > params.ambiguity_distance_m):

@@ -98,14 +98,22 @@ def test_baseboard_tops_stand_in_for_hidden_floor_corners():
     assert result.baseboard_height_m == pytest.approx(0.1, abs=1e-6)
 
 
-def test_one_corner_with_an_impostor_needs_a_prior():
-    """Floor-left corner and a baseboard top alone: either could be the corner; only a prior decides."""
+def test_one_corner_is_never_enough_even_with_a_prior():
+    """Floor-left corner and a baseboard top alone: either could be the corner; nothing checks it."""
     yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
     lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12)])
     assert isinstance(fit(lines, yaw, mount), NoCornerFit)
-    result = fit(lines, yaw, mount, prior=(-0.18, 0.05))
-    assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
-    assert result.corners == ("floor_left",)
+    assert isinstance(fit(lines, yaw, mount, prior=(-0.18, 0.05)), NoCornerFit)
+
+
+def test_two_corners_on_one_wall_outvote_a_baseboard_top():
+    """Floor and ceiling corner of the left wall check each other; the baseboard top fits neither."""
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left", "ceiling_left"), impostors=[(1.0, 0.12)])
+    for prior in (None, (-0.18, 0.05)):
+        result = fit(lines, yaw, mount, prior=prior)
+        assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
+        assert result.corners == ("floor_left", "ceiling_left")
 
 
 def test_wrong_camera_height_is_rejected_not_believed():
