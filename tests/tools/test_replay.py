@@ -179,3 +179,25 @@ def test_damaged_native_log_still_replays(sim_log, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "2 damaged log ranges" in err
     assert len(read_csv(out_csv)["t"]) > 1000
+
+
+def test_simulated_frames_follow_the_encoder_samples_of_their_latency(sim_log):
+    with LogReader(sim_log) as log:
+        stream = [(r.topic, r.t_host_s, r.t_sensor_s) for r in log.records({"encoder", "frame"})]
+    frames = [i for i, (topic, _, _) in enumerate(stream) if topic == "frame"]
+    assert len(frames) == 40   # 2 fps for 20 s: 0.0 .. 19.5 s (the one exposed at 20.0 s is in processing)
+    for i in frames:
+        _, t_received, t_capture = stream[i]
+        assert t_received - t_capture == pytest.approx(0.06)
+        assert stream[i - 1][1] <= t_received < stream[i + 1][1]
+
+
+def test_simulation_is_deterministic_per_seed(tmp_path):
+    outputs = []
+    for name, seed in (("a.log", 3), ("b.log", 3), ("c.log", 4)):
+        path = tmp_path / name
+        assert make_sim_log.main([str(path), "--duration-s", "1", "--encoder-hz", "100", "--fps", "2",
+                                  "--width-px", "96", "--height-px", "72", "--slip-std", "0.01",
+                                  "--seed", str(seed)]) == 0
+        outputs.append(path.read_bytes())
+    assert outputs[0] == outputs[1] and outputs[0] != outputs[2]
