@@ -128,8 +128,9 @@ def validity_probability(innovation: np.ndarray, S: np.ndarray, valid_probabilit
     """
     n = innovation.shape[0]
     d2 = float(innovation @ np.linalg.solve(S, innovation))
+    log_det = np.linalg.slogdet(S)[1]        # no under/overflow for tiny or huge S
     log_valid = (math.log(valid_probability) - 0.5 * d2 - 0.5 * n * math.log(2.0 * math.pi)
-                 - 0.5 * math.log(np.linalg.det(S)))
+                 - 0.5 * log_det)
     log_outlier = math.log(1.0 - valid_probability) - math.log(outlier_volume)
     # p = 1 / (1 + exp(log_outlier - log_valid)), written so neither branch overflows
     diff = log_outlier - log_valid

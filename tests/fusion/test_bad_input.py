@@ -144,6 +144,14 @@ def test_bad_vision_measurement_is_rejected_with_its_reason(t, yaw, lateral, cov
     np.testing.assert_array_equal(estimator.estimate.cov, before.cov)
 
 
+@pytest.mark.parametrize("scale", [1e-150, 1e150])
+def test_extreme_but_valid_covariances_keep_the_state_healthy(scale):
+    estimator, _ = driven()
+    decision = estimator.add_vision(0.15, 0.0, 0.0, R_VISION * scale)
+    assert decision.reason in ("accepted", "outlier") and 0.0 <= decision.probability <= 1.0
+    assert_healthy(estimator)
+
+
 def test_vision_captured_in_the_future_is_refused():
     estimator, _ = driven()
     assert estimator.add_vision(0.2 + 0.6, 0.0, 0.0, R_VISION).reason == "in_the_future"
