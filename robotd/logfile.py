@@ -251,10 +251,10 @@ class LogReader:
                 if size:
                     self._header_damage.append(Damage(0, size, "truncated file header"))
                 return size
-            if data.find(SYNC) < 0:
+            first = data.find(SYNC)
+            if first < 0:
                 self.close()
                 raise LogFormatError(f"{self.path}: not a robotd log (no '{FORMAT_NAME}' magic)")
-            first = data.find(SYNC)
             self._header_damage.append(Damage(0, first, "bad magic"))
             return first
         start = len(MAGIC)
