@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import difflib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 import yaml
 
+from drivers.camera.source import SourceError, parse_source
 from fusion.estimator import FusionConfig
 from vision.camera_model import CalibrationError, CameraModel
 from vision.geometry import CameraMount, Corridor
@@ -70,10 +71,11 @@ def _one_of(*choices: str) -> Callable[[Any], str | None]:
 
 
 def _camera_source(value: str) -> str | None:
-    kind, _, rest = value.partition(":")
-    if kind == "sim" or (kind in ("v4l2", "files") and rest):
-        return None
-    return "must be v4l2:DEVICE, files:DIR or sim[:ENDPOINT]"
+    try:
+        parse_source(value)
+    except SourceError:
+        return "must be v4l2:DEVICE, files:DIR or sim[:ENDPOINT]"
+    return None
 
 
 def _exposure(value) -> str | None:
@@ -231,7 +233,7 @@ class RobotConfig:
     mcu: McuSection
     vision: VisionSection
     source: str
-    _normalised: dict
+    _normalised: dict = field(repr=False)
 
     def to_dict(self) -> dict:
         """Every key with its value (defaults filled in, calibration inlined), for a log header."""
@@ -387,9 +389,9 @@ def _camera(source: str, base: Path, values: dict, corridor: Corridor) -> tuple[
         raise ConfigError(f"{source}: camera.height_m must be below corridor.height_m "
                           f"({corridor.height_m:g}), got {values['height_m']:g}")
     camera_source = values["source"]
-    kind, _, rest = camera_source.partition(":")
-    if kind == "files" and not Path(rest).is_absolute():
-        camera_source = f"files:{base / rest}"
+    kind, target = parse_source(camera_source)
+    if kind == "files" and not Path(target).is_absolute():
+        camera_source = f"files:{base / target}"
     exposure = values["exposure"]
     mount = CameraMount(height_m=values["height_m"], pitch_rad=math.radians(values["pitch_deg"]),
                         forward_m=values["forward_m"], left_m=values["left_m"])
