@@ -37,6 +37,7 @@ ENCODINGS = ("gray8", "jpeg", "png")
 # a subscriber that falls behind sees fresh frames, not a backlog.
 _HWM_MESSAGES = 4
 _MAX_SIDE_PX = 8192
+TRUTH_BUFFER_MESSAGES = 10_000   # 200 s of truth at 50 Hz
 
 
 @dataclass(frozen=True, slots=True)
@@ -172,10 +173,11 @@ class FramePublisher:
         self._socket.close(linger=0)
 
 
-def subscribe(endpoint: str, topics: tuple[bytes, ...], context: zmq.Context | None = None) -> zmq.Socket:
-    """A SUB socket connected to ``endpoint`` for ``topics`` (small receive buffer)."""
+def subscribe(endpoint: str, topics: tuple[bytes, ...], context: zmq.Context | None = None,
+              hwm_messages: int = _HWM_MESSAGES) -> zmq.Socket:
+    """A SUB socket connected to ``endpoint`` for ``topics``, buffering at most ``hwm_messages``."""
     socket = (context or zmq.Context.instance()).socket(zmq.SUB)
-    socket.setsockopt(zmq.RCVHWM, _HWM_MESSAGES)
+    socket.setsockopt(zmq.RCVHWM, hwm_messages)
     socket.setsockopt(zmq.LINGER, 0)
     for topic in topics:
         socket.setsockopt(zmq.SUBSCRIBE, topic)
@@ -218,10 +220,14 @@ class StreamReader:
 
 
 class TruthSubscriber:
-    """Receives the simulator's ``truth`` samples (for evaluation tools and tests)."""
+    """Receives the simulator's ``truth`` samples (for evaluation tools and tests), in order.
+
+    Unlike frames, every truth sample matters to an evaluation, so the receive buffer holds
+    minutes of them (:data:`TRUTH_BUFFER_MESSAGES`).
+    """
 
     def __init__(self, endpoint: str, context: zmq.Context | None = None) -> None:
-        self._socket = subscribe(endpoint, (TRUTH_TOPIC,), context)
+        self._socket = subscribe(endpoint, (TRUTH_TOPIC,), context, hwm_messages=TRUTH_BUFFER_MESSAGES)
 
     def receive(self, timeout_s: float) -> TruthSample | None:
         """The next truth sample, or None if none arrives within ``timeout_s``."""

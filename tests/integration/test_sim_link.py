@@ -158,3 +158,22 @@ def test_robotd_sim_rejects_bad_flags_without_traceback():
     assert result.returncode == 2
     assert "unknown kind 'explode'" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_robotd_sim_exits_cleanly_on_sigint_with_scheduled_faults():
+    sim = SimProcess("--no-camera", "--camera-endpoint", "tcp://127.0.0.1:*",
+                     "--fault", "garbage:32@0", "--fault", "mcu-reset:brownout@0.1")
+    try:
+        info = sim.wait_ready()
+        assert "camera.source" not in info and info["truth"].startswith("tcp://127.0.0.1:")
+        samples = []
+        with McuLink(info["mcu.url"], LinkConfig(backoff_max_s=0.2), on_sample=samples.append) as link:
+            assert wait_until(lambda: link.state is LinkState.UP), link.reason
+            assert wait_until(lambda: len(samples) >= 5)
+        sim.proc.send_signal(signal.SIGINT)
+        assert sim.proc.wait(timeout=30.0) == 0
+        assert "Traceback" not in sim.proc.stderr.read()
+    finally:
+        if sim.proc.poll() is None:
+            sim.proc.kill()
+            sim.proc.wait()
