@@ -90,7 +90,10 @@ class LinkConfig:
     heartbeat_period_s : float
         Heartbeats (answered by Status) are sent this often.
     stale_after_periods : float
-        Odometry is stale after this many MCU sample periods without a sample (target: < 3).
+        Odometry is stale after this many MCU sample periods without a sample (target: < 3);
+        the period is the one the MCU reports in its McuHello.
+    stale_after_s : float or None
+        A fixed staleness threshold in seconds instead (when not None).
     max_wheel_speed_mps, max_wheel_accel_mps2 : float
         Commands are clipped to the speed and ramped at the acceleration limit.
     handshake_timeout_s : float
@@ -111,6 +114,7 @@ class LinkConfig:
     command_period_s: float = 0.02
     heartbeat_period_s: float = 0.1
     stale_after_periods: float = 2.0
+    stale_after_s: float | None = None
     max_wheel_speed_mps: float = 1.0
     max_wheel_accel_mps2: float = 2.0
     handshake_timeout_s: float = 1.0
@@ -127,6 +131,8 @@ class LinkConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"LinkConfig.{name} must be a finite number > 0, got {value!r}")
+        if self.stale_after_s is not None and not (math.isfinite(self.stale_after_s) and self.stale_after_s > 0):
+            raise ValueError(f"LinkConfig.stale_after_s must be None or a finite number > 0, got {self.stale_after_s!r}")
         if not 0.01 <= self.cmd_timeout_s <= 10.0:
             raise ValueError(f"LinkConfig.cmd_timeout_s must be within [0.01, 10] s, got {self.cmd_timeout_s!r}")
         if self.command_period_s >= self.cmd_timeout_s:
@@ -136,6 +142,13 @@ class LinkConfig:
 
 class _Refused(Exception):
     """A port we cannot use and that retrying soon will not fix (the message says why)."""
+
+
+def ramp_toward(current_mps: tuple[float, float], target_mps: tuple[float, float],
+                max_change_mps: float) -> tuple[float, float]:
+    """Left and right speeds moved toward their targets by at most ``max_change_mps`` each."""
+    return tuple(now + min(max(goal - now, -max_change_mps), max_change_mps)
+                 for now, goal in zip(current_mps, target_mps))
 
 
 def asyncio_sink(loop: asyncio.AbstractEventLoop, queue: asyncio.Queue) -> Callable[[object], None]:
@@ -191,7 +204,7 @@ class McuLink:
         self._clock_mapper = ClockMapper()
         self._last_seq: int | None = None
         self._last_sample_rx_s = 0.0
-        self._sample_period_s = 0.005
+        self._stale_after_s = 0.0          # set from the MCU's sample period at each handshake
         self._target_mps = (0.0, 0.0)
         self._output_mps = (0.0, 0.0)
         self._last_command_s: float | None = None
@@ -385,7 +398,9 @@ class McuLink:
         with self._lock:
             self._mcu_hello = hello
             self._hello_pending = False
-            self._sample_period_s = max(hello.sample_period_us, 1) * 1e-6
+            sample_period_s = max(hello.sample_period_us, 1) * 1e-6
+            self._stale_after_s = (self.config.stale_after_s if self.config.stale_after_s is not None
+                                   else self.config.stale_after_periods * sample_period_s)
             self._last_sample_rx_s = received_s
         self._set_state(LinkState.UP, "", f"MCU firmware {hello.firmware_major}.{hello.firmware_minor}."
                         f"{hello.firmware_patch}, protocol {hello.protocol_major}.{hello.protocol_minor}, "
@@ -483,7 +498,7 @@ class McuLink:
             now_s = self._clock()
             with self._lock:
                 state = self._state
-                stale_at_s = self._last_sample_rx_s + self.config.stale_after_periods * self._sample_period_s
+                stale_at_s = self._last_sample_rx_s + self._stale_after_s
             if state is LinkState.UP and now_s >= stale_at_s:
                 self._set_state(LinkState.STALE, f"no encoder sample for {now_s - self._last_sample_rx_s:.3f} s")
             if state in (LinkState.UP, LinkState.STALE):
@@ -514,9 +529,8 @@ class McuLink:
                 if self._flags & FLAG_ESTOP:          # released here, still latched on the MCU
                     messages.append(EmergencyStop(0))
                 dt_s = self.config.command_period_s if self._last_command_s is None else now_s - self._last_command_s
-                step_mps = self.config.max_wheel_accel_mps2 * dt_s
-                self._output_mps = tuple(out + min(max(target - out, -step_mps), step_mps)
-                                         for out, target in zip(self._output_mps, self._target_mps))
+                self._output_mps = ramp_toward(self._output_mps, self._target_mps,
+                                               self.config.max_wheel_accel_mps2 * dt_s)
                 self._command_seq = (self._command_seq + 1) & 0xFFFF
                 messages.append(VelocityCommand(self._command_seq, *self._output_mps))
             self._last_command_s = now_s

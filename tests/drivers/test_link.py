@@ -10,7 +10,7 @@ import time
 import pytest
 import serial
 
-from drivers.mcu.link import LinkConfig, LinkState, McuLink, asyncio_sink
+from drivers.mcu.link import LinkConfig, LinkState, McuLink, asyncio_sink, ramp_toward
 from drivers.mcu.protocol import FLAG_ESTOP, FLAG_MOTOR_TIMEOUT
 from drivers.samples import EncoderSample, tick_delta
 from drivers.sim.mcu import SimMcuConfig, SimulatedMcu
@@ -106,19 +106,22 @@ def test_samples_flow_with_host_times_consecutive_seq_and_the_plants_ticks(sim, 
     assert link.counters["samples_lost"] == 0 and link.counters["crc"] == 0
 
 
-def test_velocity_commands_ramp_at_the_accel_limit_and_move_the_plant(sim, link, rec):
+def test_ramp_moves_each_wheel_at_most_the_allowed_change():
+    assert ramp_toward((0.0, 0.0), (0.5, -0.5), 0.04) == (0.04, -0.04)
+    assert ramp_toward((0.48, -0.1), (0.5, -0.5), 0.04) == (0.5, pytest.approx(-0.14))
+    assert ramp_toward((0.3, 0.3), (0.3, 0.3), 0.04) == (0.3, 0.3)
+
+
+def test_velocity_commands_ramp_up_and_move_the_plant(sim, link, rec):
     link.set_velocity(0.5, 0.5)
+    rec.wait_for(lambda: sim.command_log and sim.command_log[-1][1].left_mps == 0.5, "the target speed")
+    speeds = [c.left_mps for _, c in sim.command_log]
+    assert speeds[0] < 0.5 and speeds == sorted(speeds)   # ramped up, never down, never past
+    seqs = [c.seq for _, c in sim.command_log]
+    assert seqs == sorted(seqs)
     rec.wait_for(lambda: sim.plant.pose[0] > 0.1, "the plant to move 0.1 m")
-    commands = [c for _, c in sim.command_log]
-    speeds = [c.left_mps for c in commands]
-    assert speeds[0] < 0.5 and speeds == sorted(speeds)   # ramped up, never down
-    # each step is at most accel * (time since the previous command)
-    times = [t for t, _ in sim.command_log]
-    for (t0, a), (t1, b) in zip(zip(times, speeds), zip(times[1:], speeds[1:])):
-        assert b - a <= 2.0 * (t1 - t0) + 0.03    # the link's own send times differ by scheduling
     rec.wait_samples(10)
-    moved_ticks = tick_delta(rec.samples[-1].left_ticks, rec.samples[0].left_ticks)
-    assert moved_ticks > 0
+    assert tick_delta(rec.samples[-1].left_ticks, rec.samples[0].left_ticks) > 0
 
 
 def test_non_finite_velocity_is_refused_and_changes_nothing(link):
@@ -234,8 +237,11 @@ def test_malformed_url_is_a_clear_reason_not_a_traceback(rec):
         assert all(thread.is_alive() for thread in mcu_link._threads)
 
 
-def test_stale_odometry_when_samples_stop_and_recovery_when_they_resume(rec):
-    with make_sim() as mcu, McuLink(str(mcu.path), on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
+@pytest.mark.parametrize("config, threshold_s", [(LinkConfig(), 2.0 * 0.005),
+                                                 (LinkConfig(stale_after_s=0.05), 0.05)])
+def test_stale_odometry_when_samples_stop_and_recovery_when_they_resume(rec, config, threshold_s):
+    with make_sim() as mcu, McuLink(str(mcu.path), config, on_sample=rec.on_sample,
+                                    on_event=rec.on_event) as mcu_link:
         # stepped firmware: samples flow only while the test steps it
         def step_until(condition):
             return lambda: (mcu.step(0.005, wait_input_s=0.005), condition())[1]
@@ -245,7 +251,7 @@ def test_stale_odometry_when_samples_stop_and_recovery_when_they_resume(rec):
         since = len(rec.events)
         stale = rec.wait_state(LinkState.STALE, since)
         assert "no encoder sample" in stale.message
-        assert stale.t_s > rec.samples[-1].t_s
+        assert stale.t_s - rec.samples[-1].t_s >= threshold_s      # never early
         since = len(rec.events)
         rec.wait_for(step_until(lambda: mcu_link.state is LinkState.UP), "samples resumed")
         assert rec.wait_state(LinkState.UP, since).message == "encoder samples resumed"
@@ -324,3 +330,5 @@ def test_bad_link_config_names_the_field():
         LinkConfig(cmd_timeout_s=0.02, command_period_s=0.05)
     with pytest.raises(ValueError, match="stale_after_periods"):
         LinkConfig(stale_after_periods=0)
+    with pytest.raises(ValueError, match="stale_after_s"):
+        LinkConfig(stale_after_s=float("inf"))
