@@ -24,6 +24,7 @@ manual exposure (``V4L2_CID_EXPOSURE_ABSOLUTE`` counts 100 µs units).
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 from dataclasses import dataclass
@@ -189,8 +190,7 @@ def open_v4l2(settings: V4L2Settings) -> V4L2Reader:
     actual_format = _fourcc_text(capture.get(cv2.CAP_PROP_FOURCC))
     decode: Callable[[np.ndarray], np.ndarray] | None = None
     if actual_format == "YUYV" and capture.set(cv2.CAP_PROP_CONVERT_RGB, 0):
-        def decode(raw: np.ndarray) -> np.ndarray:
-            return decode_yuyv_luma(raw, width, height)
+        decode = functools.partial(decode_yuyv_luma, width_px=width, height_px=height)
     elif actual_format == "MJPG" and capture.set(cv2.CAP_PROP_CONVERT_RGB, 0):
         decode = decode_mjpeg_gray
     return V4L2Reader(capture, f"v4l2:{device} ({width}x{height} {actual_format})", decode)
