@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 import threading
 import time
 from collections import Counter
@@ -181,7 +182,7 @@ class Camera:
         self._status = CameraStatus(CameraState.STOPPED)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._last_stamp_s = -float("inf")
+        self._last_stamp_s = -math.inf
         self._last_rejection = ""
         self._failures_in_row = 0
 
@@ -233,15 +234,15 @@ class Camera:
 
     @property
     def status(self) -> CameraStatus:
+        """The current state and, unless up, the reason."""
         with self._cond:
             return self._status
 
     @property
     def counters(self) -> dict[str, int]:
-        """Counts: ``frames``, ``rejected_size``, ``rejected_format``, ``rejected_stamp``,
-        ``rejected_corrupt``,
-        ``stamp_fallback``, ``stalls``, ``read_errors``, ``open_failures``, ``opens``,
-        ``superseded``."""
+        """Counts: ``frames`` accepted; rejected by reason (``rejected_size``, ``rejected_format``,
+        ``rejected_stamp``, ``rejected_corrupt``); ``stamp_fallback``; ``stalls``,
+        ``read_errors``, ``open_failures``, ``opens``; ``superseded`` (replaced before taken)."""
         with self._cond:
             return dict(self._counters)
 
@@ -322,7 +323,7 @@ class Camera:
                         self._cond.notify_all()
             if now_s - last_good_s > settings.stall_timeout_s:
                 self._count("stalls")
-                reason = (f"{self.name}: no good frame for {now_s - last_good_s:.2f} s "
+                reason = (f"{self.name}: no good frame within {settings.stall_timeout_s:.2f} s "
                           f"({settings.stall_periods:g} frame periods); reopening")
                 self._warn(reason)
                 self._set_status(CameraState.STALLED, reason)
