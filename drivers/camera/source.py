@@ -53,7 +53,7 @@ def parse_source(source: str) -> tuple[str, str]:
 
 
 def open_camera(source: str, *, width_px: int = 640, height_px: int = 480, fps: float = 30.0,
-                pixel_format: str = "MJPG", exposure: str | float = "auto",
+                pixel_format: str = "MJPG", exposure: str | float | None = "auto",
                 settings: CaptureSettings | None = None,
                 on_status: Callable[[CameraStatus], None] | None = None) -> Camera:
     """A (not yet started) :class:`Camera` for ``source``.
@@ -67,7 +67,8 @@ def open_camera(source: str, *, width_px: int = 640, height_px: int = 480, fps: 
     fps : float
         Nominal frame rate, frames per second; sets the stall timeout.
     pixel_format, exposure
-        V4L2 only: FOURCC and ``"auto"`` or milliseconds (see :class:`V4L2Settings`).
+        V4L2 only: FOURCC, and ``"auto"`` (or None, as ``camera.exposure_ms`` of the config has it)
+        or milliseconds (see :class:`V4L2Settings`).
     settings : CaptureSettings, optional
         Capture timing; its ``frame_period_s`` and ``expected_size_px`` are set from fps and size.
     on_status : callable, optional
@@ -86,7 +87,8 @@ def open_camera(source: str, *, width_px: int = 640, height_px: int = 480, fps: 
     open_reader: Callable[[], FrameReader]
     if kind == "v4l2":
         try:
-            v4l2 = V4L2Settings(target, width_px, height_px, fps, pixel_format, exposure)
+            v4l2 = V4L2Settings(target, width_px, height_px, fps, pixel_format,
+                                "auto" if exposure is None else exposure)
         except ValueError as exc:
             raise SourceError(str(exc)) from None
 
