@@ -173,9 +173,12 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signum, lambda *_: stop.set())
     try:
         simulator = Simulator(config)
-    except OSError as exc:
+    except OSError as exc:          # the endpoint is taken or cannot be bound
         print(f"robotd-sim: {exc}", file=sys.stderr)
         return 1
+    except ValueError as exc:       # a world or camera the renderer refuses
+        print(f"robotd-sim: {exc}", file=sys.stderr)
+        return 2
     with simulator:
         simulator.schedule(faults)
         print(f"mcu.url: {simulator.mcu_path}", flush=True)

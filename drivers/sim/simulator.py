@@ -24,7 +24,7 @@ import numpy as np
 from drivers.camera.source import DEFAULT_SIM_ENDPOINT
 from drivers.camera.stream import FramePublisher, TruthSample
 from vision.camera_model import CameraModel
-from vision.geometry import CameraMount, Corridor
+from vision.geometry import CameraMount, Corridor, camera_position
 
 from .camera import SimCamera, SimCameraParams
 from .faults import Fault
@@ -176,6 +176,9 @@ class Simulator:
             self._publisher = FramePublisher(config.camera_endpoint)
             if config.camera_enabled:
                 world = CorridorWorld.generate(config.corridor, config.world_length_m, seed=config.seed)
+                if not world.contains(camera_position(*config.initial_pose, config.mount)):
+                    raise ValueError(f"initial pose {config.initial_pose} puts the camera outside the "
+                                     f"{config.corridor.width_m} x {config.corridor.height_m} m corridor")
                 renderer = CorridorRenderer(world, config.camera_model, config.supersample)
                 self.camera = SimCamera(renderer, config.mount, self._history.at, self._publish_frame,
                                         config.camera, np.random.default_rng(seeds[1]))

@@ -280,3 +280,10 @@ def test_sim_cli_reports_a_bad_config_key_without_traceback(tmp_path, capsys):
     assert main(["--config", str(tmp_path / "robot.yaml")]) == 2
     err = capsys.readouterr().err
     assert "robot.wheel_base_m" in err and "robot.yaml" in err and "Traceback" not in err
+
+
+def test_simulator_refuses_a_start_outside_the_corridor():
+    config = SimulatorConfig(camera_model=SMALL, initial_pose=(0.0, 1.5, 0.0),
+                             camera_endpoint="tcp://127.0.0.1:*")
+    with pytest.raises(ValueError, match=r"puts the camera outside the 2.0 x 2.6 m corridor"):
+        Simulator(config)
