@@ -298,16 +298,19 @@ def test_a_socket_url_works_like_a_device_path(sim, rec):
 
     def bridge():
         conn, _ = server.accept()
-        while not done.is_set():
-            readable, _, _ = select.select([conn, device.fileno()], [], [], 0.05)
-            if device.fileno() in readable:
-                conn.sendall(device.read(device.in_waiting or 1))
-            if conn in readable:
-                data = conn.recv(4096)
-                if not data:
-                    break
-                device.write(data)
-        conn.close()
+        with conn:
+            while not done.is_set():
+                readable, _, _ = select.select([conn, device.fileno()], [], [], 0.05)
+                try:
+                    if device.fileno() in readable:
+                        conn.sendall(device.read(device.in_waiting or 1))
+                    if conn in readable:
+                        data = conn.recv(4096)
+                        if not data:
+                            return
+                        device.write(data)
+                except OSError:         # the link closed its end first
+                    return
 
     thread = threading.Thread(target=bridge, daemon=True)
     thread.start()
