@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import event, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from fusion.estimator import Estimator, FusionConfig
@@ -92,7 +92,11 @@ def without_revisions(counters: dict[str, int]) -> dict[str, int]:
     return {k: v for k, v in counters.items() if k != "vision_revised"}
 
 
-@settings(max_examples=80, deadline=None)
+# generation draws hundreds of values per run: on a loaded machine that is slow, not wrong
+ROBUST = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+@settings(max_examples=80, **ROBUST)
 @given(runs())
 def test_delayed_and_reordered_measurements_equal_time_ordered_filter(run):
     samples, visions = run
@@ -106,7 +110,7 @@ def test_delayed_and_reordered_measurements_equal_time_ordered_filter(run):
     event(f"revised={delayed.counters.get('vision_revised', 0) > 0}")
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, **ROBUST)
 @given(runs())
 def test_delayed_updates_stay_exact_while_the_history_drops_rows(run):
     samples, visions = run
