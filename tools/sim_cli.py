@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--latency-ms", type=float, default=30.0,
                         help="exposure-to-delivery latency of frames (default %(default)s)")
     parser.add_argument("--noise-std", type=float, default=2.0, help="sensor noise, grey levels")
+    parser.add_argument("--jpeg-quality", type=int, help="compress frames like an MJPG camera "
+                        "(1-100; default: no compression artefacts)")
     parser.add_argument("--supersample", type=int, default=1, help="renderer anti-aliasing factor")
     parser.add_argument("--drift-ppm", type=float, default=50.0, help="MCU crystal drift")
     parser.add_argument("--left-radius-scale", type=float, default=1.02,
@@ -127,7 +129,8 @@ def build_config(args: argparse.Namespace) -> SimulatorConfig:
                             max_wheel_speed_mps=robot.max_wheel_speed_mps)
         mcu = SimMcuConfig(sample_rate_hz=args.rate, clock_drift_ppm=args.drift_ppm)
         camera = SimCameraParams(fps=fps, latency_s=args.latency_ms / 1000.0,
-                                 noise_std=args.noise_std, exposure_s=min(0.010, 0.5 / fps))
+                                 noise_std=args.noise_std, exposure_s=min(0.010, 0.5 / fps),
+                                 jpeg_quality=args.jpeg_quality)
         if args.supersample < 1:
             raise ValueError(f"--supersample must be >= 1, got {args.supersample}")
     except ValueError as exc:

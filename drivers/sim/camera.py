@@ -67,6 +67,8 @@ class SimCameraParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"sim camera {name} must be finite and >= 0, got {value!r}")
+        if self.jpeg_quality is not None and not 1 <= self.jpeg_quality <= 100:
+            raise ValueError(f"sim camera jpeg_quality must be 1..100, got {self.jpeg_quality!r}")
         if not self.exposure_s < 1.0 / self.fps:
             raise ValueError(f"sim camera exposure_s {self.exposure_s} must be shorter than the frame "
                              f"period {1.0 / self.fps:.4f} s")

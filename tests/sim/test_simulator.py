@@ -287,3 +287,25 @@ def test_simulator_refuses_a_start_outside_the_corridor():
                              camera_endpoint="tcp://127.0.0.1:*")
     with pytest.raises(ValueError, match=r"puts the camera outside the 2.0 x 2.6 m corridor"):
         Simulator(config)
+
+
+def test_injected_faults_are_announced_on_the_event_topic(simulator):
+    import msgpack
+
+    from drivers.camera.stream import EVENT_TOPIC, subscribe
+
+    socket = subscribe(simulator.camera_endpoint, (EVENT_TOPIC,), hwm_messages=100)
+    try:
+        received = []
+        deadline = time.monotonic() + WAIT_S
+        # a SUB socket misses what is published before its subscription reaches the publisher
+        while not received and time.monotonic() < deadline:
+            simulator.apply(Fault("wrong-size", 1))
+            if socket.poll(200):
+                topic, body = socket.recv_multipart()
+                received.append((topic, msgpack.unpackb(body)))
+    finally:
+        socket.close(linger=0)
+    topic, event = received[0]
+    assert topic == b"event" and event["kind"] == "wrong-size" and event["detail"] == "wrong-size:1"
+    assert abs(event["t_s"] - time.monotonic()) < WAIT_S
