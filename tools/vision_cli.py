@@ -19,13 +19,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
-import numpy as np
-
-from vision.camera_model import CalibrationError, CameraModel
-from vision.geometry import CameraMount, Corridor
-from vision.overlay import draw_overlay
-from vision.pipeline import Prior, VisionMeasurement, VisionPipeline
+# The vision modules (OpenCV, numba kernels) take seconds to load on a small board; they are
+# imported once the flags are known to be good, so a usage error answers at once.
 
 PROG = "robotd-vision"
 # The prior given on the command line is a rough hint for choosing the VP and the corner lines,
@@ -71,7 +66,8 @@ def _finite(name: str, value: float | None, limit: float | None = None) -> None:
 
 def _load_config(path: str):
     """The robot config, or a UsageError naming the file and key."""
-    from robotd.config import ConfigError, load_config  # only needed with --config
+    from robotd.config import ConfigError, load_config
+    from vision.camera_model import CalibrationError
 
     try:
         return load_config(path)
@@ -81,8 +77,8 @@ def _load_config(path: str):
         raise UsageError(f"{path}: cannot read config: {exc.strerror or exc}") from None
 
 
-def build_pipeline(args: argparse.Namespace) -> tuple[VisionPipeline, Prior | None]:
-    """The pipeline and prior the flags (and config) describe; UsageError when they do not fit together."""
+def build_pipeline(args: argparse.Namespace):
+    """The (VisionPipeline, Prior or None) the flags and config describe; UsageError when they do not fit."""
     for name in ("corridor_width_m", "corridor_height_m", "camera_height_m"):
         _positive("--" + name.replace("_", "-"), getattr(args, name))
     _finite("--camera-pitch-deg", args.camera_pitch_deg, 90.0)
@@ -90,12 +86,20 @@ def build_pipeline(args: argparse.Namespace) -> tuple[VisionPipeline, Prior | No
     _finite("--prior-lateral-m", args.prior_lateral_m)
     if (args.prior_yaw_deg is None) != (args.prior_lateral_m is None):
         raise UsageError("--prior-yaw-deg and --prior-lateral-m go together")
+    import numpy as np
 
-    camera, mount, corridor, pitch = None, None, None, None
+    from vision.camera_model import CalibrationError, CameraModel
+    from vision.geometry import CameraMount, Corridor
+    from vision.hough import HoughParams
+    from vision.pipeline import Prior, VisionPipeline
+
+    camera, mount, corridor, pitch, hough = None, None, None, None, HoughParams()
     if args.config is not None:
         config = _load_config(args.config)
         camera, mount, corridor = config.camera.calibration, config.camera.mount, config.corridor
         pitch = mount.pitch_rad
+        hough = HoughParams(tile_px=config.vision.tile_px, n_theta=config.vision.n_theta,
+                            canny_low=config.vision.canny_low, canny_high=config.vision.canny_high)
     if args.camera is not None:
         try:
             camera = CameraModel.from_camera_info(args.camera)
@@ -123,7 +127,7 @@ def build_pipeline(args: argparse.Namespace) -> tuple[VisionPipeline, Prior | No
         raise UsageError(f"camera height {mount.height_m:g} m is not below the corridor height "
                          f"{corridor.height_m:g} m")
 
-    pipeline = VisionPipeline(camera, mount, corridor, expected_pitch_rad=pitch)
+    pipeline = VisionPipeline(camera, mount, corridor, hough=hough, expected_pitch_rad=pitch)
     prior = None
     if args.prior_yaw_deg is not None:
         prior = Prior(yaw_rad=math.radians(args.prior_yaw_deg), lateral_m=args.prior_lateral_m,
@@ -131,8 +135,11 @@ def build_pipeline(args: argparse.Namespace) -> tuple[VisionPipeline, Prior | No
     return pipeline, prior
 
 
-def read_image(path: str) -> np.ndarray | str:
-    """Decoded image (unchanged depth and channels), or a message saying why it cannot be read."""
+def read_image(path: str):
+    """Decoded image array (unchanged depth and channels), or a message saying why it cannot be read."""
+    import cv2
+    import numpy as np
+
     try:
         data = np.fromfile(path, dtype=np.uint8)
     except (OSError, ValueError) as exc:
@@ -152,8 +159,8 @@ def _number(value: float | None, digits: int | None = None) -> float | None:
     return round(float(value), digits) if digits is not None else float(value)
 
 
-def to_json(image: str, measurement: VisionMeasurement) -> dict:
-    """The CLI's JSON object for one measurement (degrees for angles; null for what is unknown)."""
+def to_json(image: str, measurement) -> dict:
+    """The CLI's JSON object for one VisionMeasurement (degrees for angles; null for what is unknown)."""
     cov = None
     if measurement.cov is not None:
         cov = [[_number(measurement.cov[row, col]) for col in range(2)] for row in range(2)]
@@ -200,6 +207,10 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as exc:
         print(f"{PROG}: error: {exc} (see {PROG} --help)", file=sys.stderr)
         return 2
+
+    import cv2
+
+    from vision.overlay import draw_overlay
 
     used_names: set[str] = set()
     for image_path in args.images:

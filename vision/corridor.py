@@ -72,7 +72,8 @@ class MatchParams:
     max_baseboard_seeds_per_side : int
         Best-fitting lower lines per side paired into baseboard hypotheses.
     accept_baseboard_pair : bool
-        Accept the two baseboard tops alone (no corner to check them against).
+        Accept two lines of which one or both are baseboard tops: the fit is exact (the baseboard
+        height absorbs any error) and only the height's plausible range checks it.
     """
 
     pixel_noise_floor_px: float = 0.5
@@ -360,7 +361,7 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     elements = best.n_corners + best.n_baseboard_sides
     # a baseboard pair alone fits y_c and its own height exactly (no check) but only heights in
     # the baseboard range are accepted, which tile seams (below the floor line) never reach
-    pair_alone = params.accept_baseboard_pair and best.n_baseboard_sides == 2
+    pair_alone = params.accept_baseboard_pair and elements == 2 and best.n_baseboard_sides >= 1
     verified = best.n_corners >= 2 or elements >= 3 or pair_alone
     if not verified:
         # even a good prior does not make one line trustworthy: with one line, a VP that is a few
