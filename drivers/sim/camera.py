@@ -243,11 +243,15 @@ class SimCamera:
                 with self._lock:
                     self._counters["overruns"] += skipped
                 t_next_s += skipped * period_s
+                seq += skipped      # as a camera's frame counter, which counts exposures
                 continue
             seq += 1
             fault = self.faults.take(t_capture_s)
             if fault == "stop":
                 self._count("withheld")
+                continue
+            if fault == "drop":     # exposed but lost on the way: nothing to render
+                self._count("dropped")
                 continue
             if fault == "repeat":
                 if last is not None and self._sleep_until(t_capture_s + p.latency_s):
@@ -264,9 +268,6 @@ class SimCamera:
                 self._count("render_errors")
                 continue
             self._count("rendered")
-            if fault == "drop":
-                self._count("dropped")
-                continue
             if fault == "wrong_size":
                 height, width = image.shape
                 image = cv2.resize(image, (width // 2, height // 2), interpolation=cv2.INTER_AREA)
