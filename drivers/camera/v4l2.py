@@ -5,10 +5,14 @@ Exposure stamps
 OpenCV's V4L2 backend (``modules/videoio/src/cap_v4l.cpp``) keeps the ``timestamp`` field of the
 last ``VIDIOC_DQBUF`` buffer and returns it from ``get(cv2.CAP_PROP_POS_MSEC)`` as
 ``1000 * tv_sec + tv_usec / 1000`` milliseconds (0 before the first grab). V4L2 drivers stamp buffers
-with CLOCK_MONOTONIC (``V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC``; uvcvideo takes it at the start of the
-frame, corrected with the camera's own clock), which is the clock behind Python's
-``time.monotonic()`` on Linux. So ``POS_MSEC / 1000`` read right after ``grab()`` is the frame's
-time on the host monotonic clock, independent of how long the frame then took to reach Python.
+with CLOCK_MONOTONIC (``V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC``), which is the clock behind Python's
+``time.monotonic()`` on Linux; uvcvideo declares ``V4L2_BUF_FLAG_TSTAMP_SRC_SOE``: the stamp is the
+start of exposure, derived from the camera's own clock. So ``POS_MSEC / 1000`` read right after
+``grab()`` is the frame's time on the host monotonic clock, independent of how long the frame then
+took to reach Python. With a manual exposure, half of it is added so the stamp is the exposure
+midpoint (the instant the image best represents, as the simulator stamps); with auto exposure the
+exposure time is unknown and the start-of-exposure stamp is used (a bias of at most half the
+exposure, a few ms).
 A driver that stamps with another clock is caught by :class:`~drivers.camera.capture.Camera`
 (stamp more than ``max_stamp_error_s`` from the receive time: receive time used, counted).
 
@@ -121,13 +125,17 @@ class V4L2Reader:
     decode : callable (ndarray) -> ndarray, optional
         Turns what ``retrieve()`` returns into a grey or BGR image; raises
         :class:`~drivers.camera.capture.BadFrame` for a corrupt one. Default: the image as retrieved.
+    stamp_offset_s : float
+        Added to each buffer stamp (half the exposure time: start of exposure -> midpoint).
     """
 
     def __init__(self, capture: cv2.VideoCapture, name: str,
-                 decode: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+                 decode: Callable[[np.ndarray], np.ndarray] | None = None,
+                 stamp_offset_s: float = 0.0) -> None:
         self._capture = capture
         self.name = name
         self._decode = decode
+        self._stamp_offset_s = stamp_offset_s
         self._seq = 0
 
     def read(self, timeout_s: float) -> RawFrame | None:
@@ -136,7 +144,7 @@ class V4L2Reader:
         if not self._capture.grab():
             raise CameraError(f"{self.name}: no frame from the device (unplugged, or no buffer within "
                               f"{os.environ['OPENCV_VIDEOIO_V4L_SELECT_TIMEOUT']} s)")
-        t_capture_s = self._capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+        t_capture_s = self._capture.get(cv2.CAP_PROP_POS_MSEC) / 1000.0 + self._stamp_offset_s
         ok, image = self._capture.retrieve()
         if not ok or image is None:
             raise CameraError(f"{self.name}: retrieve() failed after a successful grab")
@@ -193,4 +201,5 @@ def open_v4l2(settings: V4L2Settings) -> V4L2Reader:
         decode = functools.partial(decode_yuyv_luma, width_px=width, height_px=height)
     elif actual_format == "MJPG" and capture.set(cv2.CAP_PROP_CONVERT_RGB, 0):
         decode = decode_mjpeg_gray
-    return V4L2Reader(capture, f"v4l2:{device} ({width}x{height} {actual_format})", decode)
+    stamp_offset_s = 0.0 if settings.exposure == "auto" else float(settings.exposure) / 2000.0
+    return V4L2Reader(capture, f"v4l2:{device} ({width}x{height} {actual_format})", decode, stamp_offset_s)

@@ -17,7 +17,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from drivers.camera.capture import BadFrame, Camera, CameraError, CameraState, CaptureSettings
+from drivers.camera.capture import BadFrame, Camera, CameraError, CameraState, CaptureSettings, to_gray
 from drivers.camera.files import FileSource, FileSourceError, PacedFileReader
 from drivers.camera.source import SourceError, open_camera, parse_source
 from drivers.camera.stream import FramePublisher, decode_frame, encode_frame
@@ -373,3 +373,18 @@ def test_files_source_string_plays_a_directory_live_on_the_host_clock(tmp_path):
     assert [int(f.image[0, 0]) for f in frames] == [0, 10, 20]
     assert abs(frames[0].t_capture_s - time.monotonic()) < WAIT_S
     assert np.diff([f.t_capture_s for f in frames]) == pytest.approx([0.2, 0.2], abs=1e-9)
+
+
+def test_v4l2_reader_stamps_from_the_capture_position_plus_half_the_exposure(tmp_path):
+    """The reader takes ``CAP_PROP_POS_MSEC`` right after ``grab()`` (the V4L2 buffer stamp on a
+    camera; the presentation time on this 25 fps file) and shifts it to the exposure midpoint."""
+    video = tmp_path / "clip.avi"
+    write_video(video, 4, (32, 24), fps=25.0)
+    reader = V4L2Reader(cv2.VideoCapture(str(video)), "clip", stamp_offset_s=0.005)
+    frames = [reader.read(1.0) for _ in range(4)]
+    with pytest.raises(CameraError, match="clip: no frame from the device"):
+        reader.read(1.0)
+    reader.close()
+    assert [f.t_capture_s for f in frames] == pytest.approx([0.005, 0.045, 0.085, 0.125], abs=1e-9)
+    assert [f.seq for f in frames] == [1, 2, 3, 4]
+    assert [int(to_gray(f.image)[0, 0]) for f in frames] == pytest.approx([0, 23, 46, 69], abs=2)
