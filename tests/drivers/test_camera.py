@@ -17,7 +17,8 @@ import msgpack
 import numpy as np
 import pytest
 
-from drivers.camera.capture import BadFrame, Camera, CameraError, CameraState, CaptureSettings, to_gray
+from drivers.camera.capture import (BadFrame, Camera, CameraError, CameraState, CaptureSettings,
+                                    to_gray)
 from drivers.camera.files import FileSource, FileSourceError, PacedFileReader
 from drivers.camera.source import SourceError, open_camera, parse_source
 from drivers.camera.stream import FramePublisher, decode_frame, encode_frame
