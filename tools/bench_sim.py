@@ -89,10 +89,10 @@ def real_time(config: SimulatorConfig, seconds: float) -> dict[str, float]:
                     latencies_s.append(frame.t_received_s - frame.t_capture_s)
             elapsed_s = time.monotonic() - start_s
         counters = sim.camera.counters
-    latencies_s.sort()
+    latencies_ms = sorted(1e3 * t for t in latencies_s) or [math.nan]
     return {"fps": len(latencies_s) / elapsed_s, "overruns": counters["overruns"],
-            "latency_median_ms": 1e3 * statistics.median(latencies_s) if latencies_s else math.nan,
-            "latency_p95_ms": 1e3 * latencies_s[int(0.95 * (len(latencies_s) - 1))] if latencies_s else math.nan}
+            "latency_median_ms": statistics.median(latencies_ms),
+            "latency_p95_ms": latencies_ms[int(0.95 * (len(latencies_ms) - 1))]}
 
 
 def main() -> None:

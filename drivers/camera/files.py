@@ -85,7 +85,8 @@ def _read_times_json(path: Path) -> tuple[list[str] | None, list[float]]:
         if isinstance(data, list):
             return None, [float(t) for t in data]
     except (KeyError, TypeError, ValueError) as exc:
-        raise FileSourceError(f"{path}: every entry needs 'file' and a numeric 't_capture_s' ({exc!r})") from None
+        raise FileSourceError(f"{path}: every entry needs 'file' and a numeric 't_capture_s' "
+                              f"({exc!r})") from None
     raise FileSourceError(f"{path}: expected a list of times or of {{file, t_capture_s}} objects")
 
 

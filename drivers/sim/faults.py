@@ -79,7 +79,8 @@ def parse_fault(spec: str) -> Fault:
         try:
             arg = arg_type(arg_text)
         except ValueError:
-            raise FaultSpecError(f"fault {spec!r}: argument {arg_text!r} is not a{'n integer' if arg_type is int else ' number'}") from None
+            expected = "an integer" if arg_type is int else "a number"
+            raise FaultSpecError(f"fault {spec!r}: argument {arg_text!r} is not {expected}") from None
     if kind == "mcu-reset" and arg not in _RESET_CAUSES:
         raise FaultSpecError(f"fault {spec!r}: reset cause must be one of {', '.join(_RESET_CAUSES)}")
     if isinstance(arg, (int, float)) and kind != "clock-jump" and not (math.isfinite(arg) and arg > 0):

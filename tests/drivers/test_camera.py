@@ -205,7 +205,8 @@ def test_sim_source_with_no_frames_stalls_reopens_and_recovers():
             frame = camera.get(WAIT_S)
         assert frame is not None and frame.image.shape == (48, 64)
         assert stalls >= 1
-        assert stalled.reason.startswith(f"sim:{publisher.pub.endpoint}: no good frame within 0.10 s (10 frame periods)")
+        assert stalled.reason.startswith(f"sim:{publisher.pub.endpoint}: no good frame within 0.10 s "
+                                         f"(10 frame periods)")
 
 
 def test_sim_source_rejects_frozen_frames_by_stamp():
