@@ -249,7 +249,9 @@ class Estimator:
         self._candidate = None
         self._reference = sample
         self._counters["encoder_accepted"] += 1
-        self._count_revisions(self._history.append(t_s, d_right, d_left))
+        revised = self._history.append(t_s, d_right, d_left)
+        if revised:
+            self._count_revisions(revised)
         dead_reckon(self._odom, d_right, d_left, self._metres_per_tick, self._config.wheel_base_m)
         return self.estimate
 
@@ -348,7 +350,8 @@ class Estimator:
         revised = self._history.insert(event)
         result = event.result
         self._counters["vision_accepted" if result.accepted else "vision_rejected_outlier"] += 1
-        self._count_revisions(revised)
+        if revised:
+            self._count_revisions(revised)
         return VisionDecision(t, result.accepted, result.probability,
                               "accepted" if result.accepted else "outlier", result.innovation.copy())
 
