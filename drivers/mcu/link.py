@@ -348,15 +348,18 @@ class McuLink:
             self._decoder_seen = dict.fromkeys(self._decoder.errors, 0)
 
     def _close_port(self) -> None:
-        with self._lock:
-            port, self._port = self._port, None
-            self._output_mps = (0.0, 0.0)
-            self._last_command_s = None
-        if port is not None:
-            try:
-                port.close()
-            except (serial.SerialException, OSError):
-                pass
+        # Under the write lock, so the ticker never writes to a port being closed (pyserial's
+        # socket backend fails with AttributeError then).
+        with self._write_lock:
+            with self._lock:
+                port, self._port = self._port, None
+                self._output_mps = (0.0, 0.0)
+                self._last_command_s = None
+            if port is not None:
+                try:
+                    port.close()
+                except (serial.SerialException, OSError):
+                    pass
 
     def _read(self) -> tuple[list, float]:
         port = self._port
@@ -377,9 +380,7 @@ class McuLink:
                     f"MCU device {self.url!r} (config key {self.config.config_key}) did not answer the "
                     f"handshake within {self.config.handshake_timeout_s:.1f} s (is it an MCU running this firmware?)")
             if now_s >= next_hello_s:
-                # The leading delimiter ends any partial frame the MCU may hold from before.
-                self._send(HostHello(protocol.PROTOCOL_MAJOR, protocol.PROTOCOL_MINOR,
-                                     round(self.config.cmd_timeout_s * 1000)), delimiter=True)
+                self._send_hello()
                 next_hello_s = now_s + self.config.hello_retry_s
             messages, received_s = self._read()
             for message in messages:
@@ -426,8 +427,7 @@ class McuLink:
                 self._mcu_reset(received_s, f"MCU timestamps and sequence restarted (seq {self._last_seq} -> "
                                             f"{report.seq}): MCU reset, re-baseline odometry")
                 # The boot Hello was lost, so the command timeout must be configured again.
-                self._send(HostHello(protocol.PROTOCOL_MAJOR, protocol.PROTOCOL_MINOR,
-                                     round(self.config.cmd_timeout_s * 1000)), delimiter=True)
+                self._send_hello()
             else:
                 with self._lock:
                     self._counters["clock_jumps"] += 1
@@ -461,8 +461,7 @@ class McuLink:
         # An unprompted Hello is the firmware booting.
         self._mcu_reset(received_s, "MCU announced a reboot: tick counters and timestamps restart, "
                                     "re-baseline odometry")
-        self._send(HostHello(protocol.PROTOCOL_MAJOR, protocol.PROTOCOL_MINOR,
-                             round(self.config.cmd_timeout_s * 1000)), delimiter=True)
+        self._send_hello()
 
     def _mcu_reset(self, t_s: float, message: str) -> None:
         with self._lock:
@@ -541,15 +540,19 @@ class McuLink:
 
     # ---- shared helpers --------------------------------------------------------------------
 
+    def _send_hello(self) -> None:
+        # The leading delimiter ends any partial frame the MCU may hold from before.
+        self._send(HostHello(protocol.PROTOCOL_MAJOR, protocol.PROTOCOL_MINOR,
+                             round(self.config.cmd_timeout_s * 1000)), delimiter=True)
+
     def _send(self, message: protocol.Message, delimiter: bool = False) -> bool:
         """Write one message; False when there is no port or the write failed (the reader reconnects)."""
-        data = protocol.encode(message)
-        port = self._port
-        if port is None:
-            return False
+        data = b"\x00" + protocol.encode(message) if delimiter else protocol.encode(message)
         try:
             with self._write_lock:
-                port.write(b"\x00" + data if delimiter else data)
+                if self._port is None:
+                    return False
+                self._port.write(data)
         except (serial.SerialException, OSError) as exc:
             log.debug("write to %s failed: %s", self.url, exc)
             return False
