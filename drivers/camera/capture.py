@@ -152,6 +152,13 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return image
 
 
+def _describe(exc: Exception, name: str) -> str:
+    """A reader's failure as one line: its own message for a CameraError, else type and text."""
+    if isinstance(exc, CameraError):
+        return str(exc)
+    return f"{name}: unexpected {type(exc).__name__}: {exc}"
+
+
 class Camera:
     """A frame source on its own thread that keeps only the newest good frame.
 
@@ -254,7 +261,10 @@ class Camera:
                 return
             self._status = status
         if self._on_status is not None:
-            self._on_status(status)
+            try:
+                self._on_status(status)
+            except Exception:   # the owner's bug must not stop the capture thread
+                log.exception("%s: on_status callback failed", self.name)
 
     def _count(self, key: str) -> int:
         with self._cond:
@@ -274,10 +284,11 @@ class Camera:
         while not self._stop.is_set():
             try:
                 reader = self._open_reader()
-            except CameraError as exc:
+            except Exception as exc:   # any failure to open is retried, never fatal to the daemon
+                reason = f"{_describe(exc, self.name)} (config key {SOURCE_KEY})"
                 self._count("open_failures")
-                self._warn(f"{exc} (config key {SOURCE_KEY}); retrying")
-                self._set_status(CameraState.DOWN, f"{exc} (config key {SOURCE_KEY})")
+                self._warn(f"{reason}; retrying")
+                self._set_status(CameraState.DOWN, reason)
             else:
                 self._count("opens")
                 try:
@@ -299,14 +310,15 @@ class Camera:
         while not self._stop.is_set():
             try:
                 raw = reader.read(poll_s)
-            except CameraError as exc:
-                self._count("read_errors")
-                self._warn(f"{self.name}: {exc}; reopening")
-                self._set_status(CameraState.DOWN, str(exc))
-                return accepted_any
             except BadFrame as exc:
                 self._reject("rejected_corrupt", f"{self.name}: {exc}")
                 raw = None
+            except Exception as exc:   # CameraError, or anything else the device throws: reopen
+                reason = _describe(exc, self.name)
+                self._count("read_errors")
+                self._warn(f"{reason}; reopening")
+                self._set_status(CameraState.DOWN, reason)
+                return accepted_any
             now_s = time.monotonic()
             if raw is not None:
                 frame = self._check(raw, now_s)

@@ -390,3 +390,28 @@ def test_v4l2_reader_stamps_from_the_capture_position_plus_half_the_exposure(tmp
     assert [f.t_capture_s for f in frames] == pytest.approx([0.005, 0.045, 0.085, 0.125], abs=1e-9)
     assert [f.seq for f in frames] == [1, 2, 3, 4]
     assert [int(to_gray(f.image)[0, 0]) for f in frames] == pytest.approx([0, 23, 46, 69], abs=2)
+
+
+def test_unexpected_device_errors_reopen_instead_of_killing_the_thread(tmp_path):
+    """An OpenCV error out of a decoder (here: YUYV decoding of a BGR frame) is a read error."""
+    video = tmp_path / "clip.avi"
+    write_video(video, 5, (32, 24))
+
+    def open_reader():
+        return V4L2Reader(cv2.VideoCapture(str(video)), "clip",
+                          decode=lambda raw: cv2.cvtColor(raw, cv2.COLOR_YUV2GRAY_YUYV))
+
+    statuses = []
+
+    def flaky_owner(status):
+        statuses.append(status)
+        raise RuntimeError("the owner's callback is broken")
+
+    camera = Camera(open_reader, "v4l2:clip", CaptureSettings(backoff_initial_s=0.01, backoff_max_s=0.02),
+                    on_status=flaky_owner)
+    with camera:
+        assert wait_until(lambda: camera.counters.get("read_errors", 0) >= 3)
+        status = camera.status
+    assert status.state is CameraState.DOWN
+    assert status.reason.startswith("v4l2:clip: unexpected error: OpenCV")
+    assert statuses[-1].state is CameraState.STOPPED, "the thread ran to a clean stop"
