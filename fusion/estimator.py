@@ -115,8 +115,8 @@ class FusionConfig:
                 raise ValueError(f"FusionConfig.{name} must be an integer, got {getattr(self, name)!r}")
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
-        """Initial state (6,) and covariance (6, 6)."""
-        state = np.array([self.x_m, self.y_m, self.yaw_rad, 1.0, 1.0, 1.0])
+        """Initial state (6,), yaw folded into [-pi, pi] (exactly), and covariance (6, 6)."""
+        state = np.array([self.x_m, self.y_m, math.remainder(self.yaw_rad, 2.0 * math.pi), 1.0, 1.0, 1.0])
         std = np.array([self.x_std_m, self.y_std_m, self.yaw_std_rad,
                         self.wheel_scale_std, self.wheel_scale_std, self.wheel_base_scale_std])
         return state, np.diag(std**2)
@@ -192,7 +192,7 @@ class Estimator:
                           config.outlier_yaw_range_rad, config.outlier_lateral_range_m)
         self._history = History(self._consts, gate, config.history_s, config.max_history_samples)
         self._initial_state, self._initial_cov = config.initial_state()
-        self._odom = np.array([config.x_m, config.y_m, config.yaw_rad])
+        self._odom = self._initial_state[:3].copy()
         self._reference: tuple[float, int, int] | None = None   # last accepted (t_s, left, right)
         self._candidate: tuple[float, int, int] | None = None   # last rejected, for re-anchoring
         self._arrivals = 0

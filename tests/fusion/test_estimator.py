@@ -37,6 +37,12 @@ def test_before_any_encoder_sample_the_estimate_is_the_initial_pose():
     assert (yaw, lateral) == (0.1, -0.2) and cov.shape == (2, 2)
 
 
+def test_initial_yaw_is_wrapped():
+    estimator = Estimator(FusionConfig(yaw_rad=math.radians(370.0)))
+    assert estimator.estimate.state[2] == pytest.approx(math.radians(10.0))
+    assert estimator.estimate.odom_pose[2] == pytest.approx(math.radians(10.0))
+
+
 def test_unknown_start_is_found_by_the_first_images():
     rng = np.random.default_rng(0)
     # the robot is really 0.6 m left of where the config says, turned by 10 deg
