@@ -71,9 +71,15 @@ class MatchParams:
         Share of ``corner_score`` a wall's baseboard top earns (its height is fitted, so it says less).
     max_baseboard_seeds_per_side : int
         Best-fitting lower lines per side paired into baseboard hypotheses.
+    segment_score : float
+        Score of each segment a hypothesis explains (at most ``max_segments_per_line`` per corner or
+        baseboard), so the hypothesis that explains more of the image wins a tie.
+    max_segments_per_line : int
+        Pieces of one broken line that count separately.
     accept_baseboard_pair : bool
-        Accept two lines of which one or both are baseboard tops: the fit is exact (the baseboard
-        height absorbs any error) and only the height's plausible range checks it.
+        Accept the two baseboard tops alone: the fit is exact (the baseboard height absorbs any
+        error) and only the height's plausible range checks it. (A corner with one baseboard top
+        is not accepted: the pair is nearly parallel in the image and hides a VP error.)
     """
 
     pixel_noise_floor_px: float = 0.5
@@ -88,6 +94,8 @@ class MatchParams:
     baseboard_height_range_m: tuple[float, float] = (0.03, 0.30)
     baseboard_side_score: float = 0.7
     max_baseboard_seeds_per_side: int = 8
+    segment_score: float = 1.0
+    max_segments_per_line: int = 3
     accept_baseboard_pair: bool = True
 
 
@@ -292,7 +300,13 @@ def _grow(candidates: _Candidates, camera_y: float, baseboard: float | None, hei
     chi2 = float(np.sum(weights[corners | baseboards] * residual[corners | baseboards] ** 2))
     n_corners = len(np.unique(candidates.corner[corners]))
     n_sides = len(set(np.sign(candidates.wall_y_m[baseboards]).tolist()))
-    score = params.corner_score * (n_corners + params.baseboard_side_score * n_sides) - chi2
+    # each explained segment adds a little evidence, but a corner broken into many pieces is one line
+    explained = 0
+    for group in [candidates.corner[corners], 4 + (candidates.wall_y_m[baseboards] > 0)]:
+        _, counts = np.unique(group, return_counts=True)
+        explained += int(np.sum(np.minimum(counts, params.max_segments_per_line)))
+    score = (params.corner_score * (n_corners + params.baseboard_side_score * n_sides)
+             + params.segment_score * explained - chi2)
     if prior_camera_y is not None:
         prior_mean, prior_std = prior_camera_y
         spread = 1.0 / math.sqrt(np.sum(weights[corners | baseboards]))
@@ -361,7 +375,7 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     elements = best.n_corners + best.n_baseboard_sides
     # a baseboard pair alone fits y_c and its own height exactly (no check) but only heights in
     # the baseboard range are accepted, which tile seams (below the floor line) never reach
-    pair_alone = params.accept_baseboard_pair and elements == 2 and best.n_baseboard_sides >= 1
+    pair_alone = params.accept_baseboard_pair and best.n_baseboard_sides == 2 and best.n_corners == 0
     verified = best.n_corners >= 2 or elements >= 3 or pair_alone
     if not verified:
         # even a good prior does not make one line trustworthy: with one line, a VP that is a few
