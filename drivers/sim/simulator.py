@@ -170,10 +170,12 @@ class Simulator:
                                      np.random.default_rng(seeds[0]))
         self.mcu = SimulatedMcu(self.plant, config.mcu, path=config.mcu_path, seed=config.seed)
         self._publisher: FramePublisher | None = None
-        self._publish_lock = threading.Lock()     # one ZeroMQ socket, used from two threads
+        self._publish_lock = threading.Lock()     # one ZeroMQ socket, used from three threads
+        self._endpoint = ""
         self.camera: SimCamera | None = None
         try:
             self._publisher = FramePublisher(config.camera_endpoint)
+            self._endpoint = self._publisher.endpoint
             if config.camera_enabled:
                 world = CorridorWorld.generate(config.corridor, config.world_length_m, seed=config.seed)
                 if not world.contains(camera_position(*config.initial_pose, config.mount)):
@@ -206,7 +208,7 @@ class Simulator:
     @property
     def camera_endpoint(self) -> str:
         """The ZeroMQ endpoint of frames, truth and events (with the port actually bound)."""
-        return self._publisher.endpoint
+        return self._endpoint
 
     def truth(self) -> TruthSample:
         """The latest true pose of the plant."""
@@ -240,10 +242,12 @@ class Simulator:
         self.close()
 
     def close(self) -> None:
+        """Release the pty and the socket (after :meth:`stop`; threads still running publish nothing)."""
         self.mcu.close()
-        if self._publisher is not None:
-            with self._publish_lock:
+        with self._publish_lock:
+            if self._publisher is not None:
                 self._publisher.close()
+                self._publisher = None
 
     def __enter__(self) -> "Simulator":
         return self.start()
@@ -297,18 +301,21 @@ class Simulator:
     # --- publishing ----------------------------------------------------------------------------
     def _publish_frame(self, seq: int, t_capture_s: float, image: np.ndarray) -> None:
         with self._publish_lock:
-            self._publisher.publish_frame(seq, t_capture_s, image)
+            if self._publisher is not None:
+                self._publisher.publish_frame(seq, t_capture_s, image)
 
     def _publish_event(self, kind: str, detail: str) -> None:
         with self._publish_lock:
-            self._publisher.publish_event(time.monotonic(), kind, detail)
+            if self._publisher is not None:
+                self._publisher.publish_event(time.monotonic(), kind, detail)
 
     def _run(self) -> None:
         period_s = 1.0 / self.config.truth_rate_hz
         while not self._stop.wait(period_s):
             truth = self.truth()
             with self._publish_lock:
-                self._publisher.publish_truth(truth)
+                if self._publisher is not None:
+                    self._publisher.publish_truth(truth)
             elapsed_s = time.monotonic() - self._t_start_s
             due: list[Fault] = []
             with self._pending_lock:
