@@ -25,14 +25,15 @@ from robotd.logfile import LogReader, LogWriter
 from tools import make_sim_log, replay_cli
 
 
-def timed_replay(argv: list[str]) -> float:
-    """Wall time of one in-process replay, seconds."""
-    start = time.perf_counter()
+def timed_replay(argv: list[str]) -> tuple[float, float]:
+    """(wall time, CPU time) of one in-process replay, seconds. On a shared machine the CPU time
+    is the fairer figure: it is what one free core would take."""
+    wall, cpu = time.perf_counter(), time.process_time()
     status = replay_cli.main(argv)
-    elapsed = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     if status != 0:
         raise SystemExit(f"bench_replay: robotd-replay {' '.join(argv)} failed with status {status}")
-    return elapsed
+    return wall, cpu
 
 
 def keep_topics(source: Path, target: Path, topics: set[str]) -> None:
@@ -77,18 +78,18 @@ def main(argv: list[str] | None = None) -> int:
               f"{counts['encoder']} encoder samples, {counts['frame']} frames "
               f"({counts['rendered']} rendered), {frames_log.stat().st_size / 1e6:.1f} MB", flush=True)
 
-        with_vision_s = timed_replay([str(frames_log), "-o", str(replayed)])
+        with_vision = timed_replay([str(frames_log), "-o", str(replayed)])
         keep_topics(replayed, results_log, {"encoder", "vision", "truth"})
-        results_s = min(timed_replay([str(results_log)]) for _ in range(3))
-        print(f"\n{'input':<32}{'size_MB':>10}{'replay_s':>10}{'x_realtime':>12}{'target':>8}")
-        for name, path, elapsed, target in (("frames (vision included)", frames_log, with_vision_s, 10),
-                                            ("vision results instead", results_log, results_s, 200)):
-            print(f"{name:<32}{path.stat().st_size / 1e6:>10.1f}{elapsed:>10.2f}"
-                  f"{args.duration_s / elapsed:>12.1f}{target:>7}x")
-        frames = max(1, counts["frame"])
-        print(f"\nper frame (vision + its share of the estimator): {1e3 * with_vision_s / frames:.2f} ms; "
-              f"per encoder sample without frames: "
-              f"{1e6 * results_s / max(1, counts['encoder']):.1f} us")
+        results = min(timed_replay([str(results_log)]) for _ in range(3))
+        print(f"\n{'input':<28}{'size_MB':>9}{'wall_s':>9}{'cpu_s':>9}{'x_realtime_wall':>17}"
+              f"{'x_realtime_cpu':>16}{'target':>8}")
+        for name, path, (wall, cpu), target in (("frames (vision included)", frames_log, with_vision, 10),
+                                                ("vision results instead", results_log, results, 200)):
+            print(f"{name:<28}{path.stat().st_size / 1e6:>9.1f}{wall:>9.2f}{cpu:>9.2f}"
+                  f"{args.duration_s / wall:>17.1f}{args.duration_s / cpu:>16.1f}{target:>7}x")
+        print(f"\nper frame (vision + its share of the estimator), CPU: "
+              f"{1e3 * with_vision[1] / max(1, counts['frame']):.2f} ms; per encoder sample without "
+              f"frames, CPU: {1e6 * results[1] / max(1, counts['encoder']):.1f} us")
     finally:
         if args.workdir is None:
             shutil.rmtree(workdir, ignore_errors=True)

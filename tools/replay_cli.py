@@ -266,13 +266,14 @@ class Replay:
         if estimate is None:
             self.counts["encoder_rejected"] += 1
             return
-        state, cov, odom = estimate.state, estimate.cov, estimate.odom_pose
+        # plain floats: indexing numpy arrays element by element costs more than the estimator step
+        state, odom = estimate.state.tolist(), estimate.odom_pose.tolist()
         self._est_t.append(estimate.t_s)
-        self._est_fused.append((state[0], state[1], state[2]))
-        self._est_odom.append((odom[0], odom[1], odom[2]))
+        self._est_fused.append(state[:3])
+        self._est_odom.append(odom)
         if self.csv is not None:
-            values = (estimate.t_s, state[0], state[1], state[2], cov[0, 0], cov[1, 1], cov[2, 2],
-                      state[3], state[4], state[5], odom[0], odom[1], odom[2])
+            cov = estimate.cov.diagonal().tolist()
+            values = (estimate.t_s, *state[:3], *cov[:3], *state[3:], *odom)
             self.csv.writerow([repr(float(v)) for v in values])
         if self.log_out is not None:
             self.log_out.write("pose", record.t_host_s, records.pose_body(estimate), estimate.t_s)
