@@ -3,6 +3,7 @@
 Prints where to connect (one ``key: value`` line each, the keys as in the robot config):
 
     mcu.url: /tmp/robotd-sim-XXXX/mcu
+    mcu.pty: /dev/pts/3
     camera.source: sim:tcp://127.0.0.1:5560
     truth: tcp://127.0.0.1:5560
     ready
@@ -185,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     with simulator:
         simulator.schedule(faults)
         print(f"mcu.url: {simulator.mcu_path}", flush=True)
+        print(f"mcu.pty: {simulator.pty_path}", flush=True)
         if config.camera_enabled:
             print(f"camera.source: sim:{simulator.camera_endpoint}", flush=True)
         print(f"truth: {simulator.camera_endpoint}", flush=True)

@@ -99,6 +99,7 @@ def sim_process():
 def test_daemon_reads_encoders_and_frames_from_robotd_sim(sim_process):
     info = sim_process.wait_ready()
     assert os.path.islink(info["mcu.url"])
+    assert os.path.realpath(info["mcu.url"]) == info["mcu.pty"] and info["mcu.pty"].startswith("/dev/pts/")
     assert info["camera.source"].startswith("sim:tcp://127.0.0.1:")
     samples = []
     link = McuLink(info["mcu.url"], LinkConfig(backoff_max_s=0.2), on_sample=samples.append)
