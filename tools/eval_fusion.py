@@ -61,6 +61,7 @@ class RunSpec:
     vision_rate_hz: float = 15.0
     vision_delay_s: float = 0.06      # image processing time: several encoder periods
     slip_std: float = 0.005           # fractional slip of each wheel per plant step
+    shipped_tuning: bool = False      # FusionConfig's default noise and priors instead of matched ones
 
 
 @dataclass
@@ -136,12 +137,16 @@ def simulate(spec: RunSpec) -> RunResult:
                          right_wheel_radius_m=NOMINAL_RADIUS_M * scale_r,
                          wheel_base_m=NOMINAL_BASE_M * scale_b, ticks_per_rev=TICKS_PER_REV,
                          slip_std=spec.slip_std)
-    # The filter's prior matches how this evaluation draws the truth (scale errors of 2 %, a base
-    # error of 3 %, the start pose from the initial std devs), so NEES tests consistency; its
-    # odometry noise matches the plant's slip per metre (slip_std^2 x travel per plant step).
-    config = FusionConfig(wheel_radius_m=NOMINAL_RADIUS_M, wheel_base_m=NOMINAL_BASE_M,
-                          ticks_per_rev=TICKS_PER_REV, wheel_scale_std=0.02, wheel_base_scale_std=0.03,
-                          wheel_noise_m2_per_m=spec.slip_std**2 * CRUISE_MPS * dt_s)
+    # Unless the shipped defaults are asked for, the filter's prior matches how this evaluation
+    # draws the truth (scale errors of 2 %, a base error of 3 %, the start pose from the initial
+    # std devs), so NEES tests consistency; its odometry noise matches the plant's slip per metre
+    # (slip_std^2 x travel per plant step).
+    nominal = dict(wheel_radius_m=NOMINAL_RADIUS_M, wheel_base_m=NOMINAL_BASE_M, ticks_per_rev=TICKS_PER_REV)
+    if spec.shipped_tuning:
+        config = FusionConfig(**nominal)
+    else:
+        config = FusionConfig(**nominal, wheel_scale_std=0.02, wheel_base_scale_std=0.03,
+                              wheel_noise_m2_per_m=spec.slip_std**2 * CRUISE_MPS * dt_s)
     start = rng.normal(0.0, [config.x_std_m, config.y_std_m, config.yaw_std_rad])
     plant = DiffDrivePlant(params, *start, rng=np.random.default_rng(spec.seed + 1000))
     estimator = Estimator(config)
@@ -277,13 +282,15 @@ def print_report(results: list[RunResult], out=sys.stdout) -> None:
           file=out)
 
 
-def default_specs(seeds: int, duration_s: float, encoder_rate_hz: float | None) -> list[RunSpec]:
+def default_specs(seeds: int, duration_s: float, encoder_rate_hz: float | None,
+                  shipped_tuning: bool = False) -> list[RunSpec]:
     """Seeds cycling through encoder rates 1000/500/200 Hz and vision rates 10/15/30 Hz."""
     rates = (1000.0, 500.0, 200.0)
     vision = (15.0, 10.0, 30.0)
     return [RunSpec(seed=seed, duration_s=duration_s,
                     encoder_rate_hz=encoder_rate_hz or rates[seed % 3],
-                    vision_rate_hz=vision[(seed // 3) % 3]) for seed in range(seeds)]
+                    vision_rate_hz=vision[(seed // 3) % 3], shipped_tuning=shipped_tuning)
+            for seed in range(seeds)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -292,12 +299,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration-s", type=float, default=60.0, help="length of each run (default 60)")
     parser.add_argument("--encoder-rate-hz", type=float, default=None,
                         help="encoder rate for every run (default: cycle 1000/500/200 Hz)")
+    parser.add_argument("--shipped-tuning", action="store_true",
+                        help="run the filter with FusionConfig's default noise and priors (as a user "
+                             "would) instead of ones matched to the simulation")
     args = parser.parse_args(argv)
     if args.seeds < 1 or not args.duration_s >= 20.0:
         parser.error("--seeds must be >= 1 and --duration-s >= 20 (the run needs room for a turn-around)")
     if args.encoder_rate_hz is not None and not 1.0 <= args.encoder_rate_hz <= 1000.0:
         parser.error("--encoder-rate-hz must be between 1 and 1000")
-    results = [simulate(spec) for spec in default_specs(args.seeds, args.duration_s, args.encoder_rate_hz)]
+    specs = default_specs(args.seeds, args.duration_s, args.encoder_rate_hz, args.shipped_tuning)
+    results = [simulate(spec) for spec in specs]
     print_report(results)
     return 0
 
