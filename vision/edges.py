@@ -97,8 +97,7 @@ def _subpixel_edges(edge_map, grad_x, grad_y):
     count = 0
     for row in range(height):
         for col in range(width):
-            if edge_map[row, col]:
-                count += 1
+            count += edge_map[row, col] != 0  # branch-free: vectorises
     cols = np.empty(count, np.int32)
     rows = np.empty(count, np.int32)
     x_px = np.empty(count, np.float64)
@@ -106,6 +105,8 @@ def _subpixel_edges(edge_map, grad_x, grad_y):
     direction = np.empty(count, np.float64)
     i = 0
     for row in range(height):
+        if i == count:
+            break
         for col in range(width):
             if not edge_map[row, col]:
                 continue

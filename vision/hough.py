@@ -211,6 +211,31 @@ def _folded_angle(a):
 
 
 @njit_cached
+def _sort_peaks_by_votes(votes, rho, theta, count):
+    """Sort the first ``count`` peaks by votes, strongest first, in place (few per tile: an
+    insertion sort beats allocating for argsort)."""
+    for i in range(1, count):
+        v, r, t = votes[i], rho[i], theta[i]
+        j = i - 1
+        while j >= 0 and votes[j] < v:
+            votes[j + 1], rho[j + 1], theta[j + 1] = votes[j], rho[j], theta[j]
+            j -= 1
+        votes[j + 1], rho[j + 1], theta[j + 1] = v, r, t
+
+
+@njit_cached
+def _insertion_sort(keys, values, count):
+    """Sort the first ``count`` keys ascending, carrying values along, in place."""
+    for i in range(1, count):
+        key, value = keys[i], values[i]
+        j = i - 1
+        while j >= 0 and keys[j] > key:
+            keys[j + 1], values[j + 1] = keys[j], values[j]
+            j -= 1
+        keys[j + 1], values[j + 1] = key, value
+
+
+@njit_cached
 def _fit_tile_segment(chosen, n_chosen, xs, ys, directions, fit_band_px, seg_pixels, store_at,
                       sums_out, grad_out):
     """TLS fit to the chosen pixels, then keep those within the band; returns how many.
@@ -371,8 +396,8 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
             for j in range(theta_bin[p], theta_bin[p] + 2 * window + 1):
                 t = wrapped_bin[j]
                 acc[rho_lut[ly, lx, t], t] = 0  # leave the accumulator zero for the next tile
-        peak_order = np.argsort(-peak_votes_of[:n_peaks])
-        for q in peak_order:
+        _sort_peaks_by_votes(peak_votes_of, peak_rho, peak_theta_bin, n_peaks)
+        for q in range(n_peaks):
             best_r = peak_rho[q]
             best_t = peak_theta_bin[q]
             peak_theta = best_t * bin_rad
@@ -634,8 +659,9 @@ def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys,
                     index_buffer[n_found] = p
                     along_buffer[n_found] = beyond
                     n_found += 1
+    _insertion_sort(along_buffer, index_buffer, n_found)
     reached = 0.0
-    for k in np.argsort(along_buffer[:n_found]):
+    for k in range(n_found):
         if along_buffer[k] - reached > max_step_px:
             break
         reached = along_buffer[k]
