@@ -131,6 +131,10 @@ TYPE_IDS: dict[type, int] = {cls: type_id for type_id, (cls, _) in _LAYOUTS.item
 _DECODE = {type_id: (cls, layout, 1 + layout.size + 2) for type_id, (cls, layout) in _LAYOUTS.items()}
 
 
+_crc_hqx = binascii.crc_hqx
+_new_tuple = tuple.__new__       # builds a message NamedTuple without _make's Python-level checks
+
+
 def crc16(data: bytes, crc: int = CRC_INIT) -> int:
     """CRC-16/CCITT-FALSE of ``data`` (``binascii.crc_hqx`` is this CRC with the init given)."""
     return binascii.crc_hqx(data, crc)
@@ -156,6 +160,24 @@ def cobs_decode(data: bytes) -> bytes | None:
     size = len(data)
     if size and data[0] == size:          # common case: the payload holds no zero byte
         return data[1:]
+    # Without full (0xFF) blocks every code byte after the first stands for a zero in the
+    # output, so decoding is: zero those positions and drop the first byte.
+    out = bytearray(data)
+    index = 0
+    while index < size:
+        code = out[index]
+        if code == 0xFF:
+            return _cobs_decode_blocks(data)
+        if code == 0:
+            return None
+        out[index] = 0
+        index += code
+    return bytes(out[1:]) if index == size else None
+
+
+def _cobs_decode_blocks(data: bytes) -> bytes | None:
+    """General COBS decoding, block by block (needed when full 254-byte blocks occur)."""
+    size = len(data)
     out = bytearray()
     index = 0
     while index < size:
@@ -239,29 +261,26 @@ class Decoder:
             self._error("oversize", f"frame longer than {self.max_encoded_bytes} bytes")
         messages = []
         for part in parts:
-            if part:
-                message = self._decode_frame(part)
-                if message is not None:
-                    messages.append(message)
+            if not part:
+                continue                   # empty frame between back-to-back delimiters
+            # The per-frame path is inlined: at 100k+ frames/s each call costs noticeably.
+            if len(part) > self.max_encoded_bytes:
+                self._error("oversize", f"frame of {len(part)} bytes, limit {self.max_encoded_bytes}")
+                continue
+            payload = cobs_decode(part)
+            if payload is None or len(payload) < 3:
+                self._error("framing", f"invalid frame of {len(part)} bytes")
+            elif _crc_hqx(payload, CRC_INIT):
+                self._error("crc", f"CRC mismatch in a {len(payload)}-byte payload (type 0x{payload[0]:02x}?)")
+            elif (decoder := _DECODE.get(payload[0])) is None:
+                self._error("unknown_type", f"unknown message type 0x{payload[0]:02x}")
+            elif len(payload) != decoder[2]:
+                self._error("length", f"{decoder[0].__name__} (type 0x{payload[0]:02x}) with "
+                                      f"{len(payload) - 3}-byte body, expected {decoder[2] - 3}")
+            else:
+                messages.append(_new_tuple(decoder[0], decoder[1].unpack_from(payload, 1)))
+        self.frames += len(messages)
         return messages
-
-    def _decode_frame(self, encoded: bytes) -> Message | None:
-        if len(encoded) > self.max_encoded_bytes:
-            return self._error("oversize", f"frame of {len(encoded)} bytes, limit {self.max_encoded_bytes}")
-        payload = cobs_decode(encoded)
-        if payload is None or len(payload) < 3:
-            return self._error("framing", f"invalid frame of {len(encoded)} bytes")
-        if binascii.crc_hqx(payload, CRC_INIT):
-            return self._error("crc", f"CRC mismatch in a {len(payload)}-byte payload (type 0x{payload[0]:02x}?)")
-        decoder = _DECODE.get(payload[0])
-        if decoder is None:
-            return self._error("unknown_type", f"unknown message type 0x{payload[0]:02x}")
-        cls, layout, size = decoder
-        if len(payload) != size:
-            return self._error("length", f"{cls.__name__} (type 0x{payload[0]:02x}) with "
-                                         f"{len(payload) - 3}-byte body, expected {layout.size}")
-        self.frames += 1
-        return cls._make(layout.unpack_from(payload, 1))
 
     def _error(self, kind: str, description: str) -> None:
         self.errors[kind] += 1

@@ -75,6 +75,11 @@ def test_cobs_round_trip_on_edge_cases(data):
     assert cobs_decode(encoded) == data
 
 
+@pytest.mark.parametrize("encoded", [b"\x00", b"\x03\x01", b"\xff\x01", b"\x02\x01\x05\x01"])
+def test_cobs_rejects_zeros_and_codes_past_the_end(encoded):
+    assert cobs_decode(encoded) is None
+
+
 @settings(deadline=None)
 @given(st.binary(max_size=600))
 def test_cobs_round_trip(data):
