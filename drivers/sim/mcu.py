@@ -14,7 +14,7 @@ It runs either on its own thread in real time (:meth:`start`) or stepped by the 
 (:meth:`step`) for deterministic tests. Fault injection: :meth:`send_garbage`,
 :meth:`send_bad_crc`, :meth:`send_oversize`, :meth:`send_truncated`, :meth:`send_unknown_type`,
 :meth:`unplug` / :meth:`replug`, :meth:`reset`, :meth:`jump_clock`, and a wrong protocol version
-through :class:`SimMcuConfig`.
+(:meth:`set_protocol_version`, or from the start through :class:`SimMcuConfig`).
 """
 
 from __future__ import annotations
@@ -132,6 +132,7 @@ class SimulatedMcu:
         self._truth_t_s = self._clock()
         self.bytes_dropped = 0           # written while no one drained the pty (a UART has no buffer)
         self.commands_received = 0
+        self._protocol_version = (config.protocol_major, config.protocol_minor)
         self._boot(FLAG_RESET_POWER_ON)
         self.replug()
 
@@ -251,6 +252,11 @@ class SimulatedMcu:
         """Send a well-formed frame of a message type this protocol version does not define."""
         self._write(protocol.encode_payload(type_id, body))
 
+    def set_protocol_version(self, major: int, minor: int) -> None:
+        """Reflash the firmware with another protocol version: it answers the next HostHello with it."""
+        with self._lock:
+            self._protocol_version = (major, minor)
+
     def jump_clock(self, delta_s: float) -> None:
         """Make the MCU clock jump by ``delta_s`` (forward or backward) without a reset."""
         with self._lock:
@@ -331,7 +337,7 @@ class SimulatedMcu:
 
     def _hello(self) -> McuHello:
         major, minor, patch = self.config.firmware_version
-        return McuHello(self.config.protocol_major, self.config.protocol_minor, major, minor, patch,
+        return McuHello(*self._protocol_version, major, minor, patch,
                         self._cmd_timeout_us // 1000, round(1e6 / self.config.sample_rate_hz))
 
     def _advance(self, dt_s: float) -> None:
@@ -378,7 +384,7 @@ class SimulatedMcu:
     def _handle(self, message) -> None:
         if isinstance(message, HostHello):
             # Always answer, so a host with another major version can say why it cannot talk.
-            if message.protocol_major == self.config.protocol_major:
+            if message.protocol_major == self._protocol_version[0]:
                 self._session_open = True
                 if message.cmd_timeout_ms:
                     timeout_ms = min(max(message.cmd_timeout_ms, MIN_CMD_TIMEOUT_MS), MAX_CMD_TIMEOUT_MS)

@@ -239,6 +239,14 @@ def test_wrong_protocol_version_is_reported_in_the_hello():
         h.port.close()
 
 
+def test_reflashed_protocol_version_answers_the_next_hello(sim, host):
+    open_session(sim, host)
+    sim.set_protocol_version(3, 0)
+    host.received.clear()
+    open_session(sim, host)
+    assert host.of(McuHello)[-1][:2] == (3, 0)
+
+
 def test_real_time_mode_streams_at_the_sample_rate_and_reports_truth():
     truths = []
     with SimulatedMcu(DiffDrivePlant(PlantParams()), on_step=lambda t, pose: truths.append((t, pose))) as mcu:
