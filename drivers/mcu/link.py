@@ -211,7 +211,7 @@ class McuLink:
         self._command_seq = 0
         self._heartbeat_seq = 0
         self._estop = False
-        self._hello_pending = False
+        self._last_hello_sent_s = -math.inf
         self._last_protocol_event_s: dict[str, float] = {}
         self._counters: dict[str, int] = {"samples": 0, "samples_lost": 0, "reconnects": 0, "mcu_resets": 0,
                                          "clock_jumps": 0, "commands_sent": 0, "heartbeats_sent": 0,
@@ -398,7 +398,6 @@ class McuLink:
                 f"speaks {protocol.PROTOCOL_MAJOR}.{protocol.PROTOCOL_MINOR}: update the firmware or robotd")
         with self._lock:
             self._mcu_hello = hello
-            self._hello_pending = False
             sample_period_s = max(hello.sample_period_us, 1) * 1e-6
             self._stale_after_s = (self.config.stale_after_s if self.config.stale_after_s is not None
                                    else self.config.stale_after_periods * sample_period_s)
@@ -424,10 +423,9 @@ class McuLink:
         expected_seq = None if self._last_seq is None else (self._last_seq + 1) & 0xFFFF
         if mapped.reset:
             if report.seq != expected_seq:
+                # The boot Hello was lost (or taken for an answer): the timestamps tell.
                 self._mcu_reset(received_s, f"MCU timestamps and sequence restarted (seq {self._last_seq} -> "
                                             f"{report.seq}): MCU reset, re-baseline odometry")
-                # The boot Hello was lost, so the command timeout must be configured again.
-                self._send_hello()
             else:
                 with self._lock:
                     self._counters["clock_jumps"] += 1
@@ -453,24 +451,21 @@ class McuLink:
 
     def _on_hello_while_up(self, hello: McuHello, received_s: float) -> None:
         with self._lock:
-            answered = self._hello_pending
-            self._hello_pending = False
             self._mcu_hello = hello
-        if answered:
-            return
-        # An unprompted Hello is the firmware booting.
-        self._mcu_reset(received_s, "MCU announced a reboot: tick counters and timestamps restart, "
-                                    "re-baseline odometry")
-        self._send_hello()
+        # The MCU answers every HostHello, and the handshake may have sent several; a Hello long
+        # after our last one is the firmware booting.
+        if received_s - self._last_hello_sent_s > self.config.handshake_timeout_s:
+            self._mcu_reset(received_s, "MCU announced a reboot: tick counters and timestamps restart, "
+                                        "re-baseline odometry")
 
     def _mcu_reset(self, t_s: float, message: str) -> None:
         with self._lock:
             self._counters["mcu_resets"] += 1
             self._clock_mapper = ClockMapper()
             self._last_seq = None
-            self._hello_pending = True
             self._output_mps = (0.0, 0.0)       # the rebooted MCU is at rest: ramp from zero
         self._emit("mcu_reset", t_s, message)
+        self._send_hello()                      # the rebooted firmware needs its command timeout again
 
     def _count_decoder_errors(self, t_s: float) -> None:
         for kind, count in self._decoder.errors.items():
@@ -541,6 +536,7 @@ class McuLink:
     # ---- shared helpers --------------------------------------------------------------------
 
     def _send_hello(self) -> None:
+        self._last_hello_sent_s = self._clock()
         # The leading delimiter ends any partial frame the MCU may hold from before.
         self._send(HostHello(protocol.PROTOCOL_MAJOR, protocol.PROTOCOL_MINOR,
                              round(self.config.cmd_timeout_s * 1000)), delimiter=True)

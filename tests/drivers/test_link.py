@@ -204,6 +204,13 @@ def test_mcu_reset_without_its_boot_message_is_caught_from_the_timestamps(sim, l
     rec.wait_for(lambda: sim.cmd_timeout_s == pytest.approx(0.3), "the command timeout sent again")
 
 
+def test_answers_to_repeated_hellos_from_a_slow_mcu_are_not_taken_for_a_reboot(rec):
+    with make_sim() as mcu, McuLink(str(mcu.path), on_sample=rec.on_sample, on_event=rec.on_event):
+        time.sleep(0.35)          # the stepped firmware is silent: the link resends its HostHello
+        rec.wait_for(lambda: (mcu.step(0.005, wait_input_s=0.005), len(rec.samples) >= 40)[1], "samples")
+        assert not [e for e in rec.events if e.kind == "mcu_reset"]
+
+
 def test_clock_jump_restarts_the_mapping_without_a_reset(sim, link, rec):
     rec.wait_samples(50)
     since = len(rec.events)
