@@ -71,6 +71,9 @@ class MatchParams:
         Share of ``corner_score`` a wall's baseboard top earns (its height is fitted, so it says less).
     max_baseboard_seeds_per_side : int
         Best-fitting lower lines per side paired into baseboard hypotheses.
+    accept_two_with_prior : bool
+        Accept a corner and one baseboard top (an exact, unchecked fit) when a prior is given.
+        Off: on a degraded 320x240 frame this let through a VP 2.8 deg off.
     segment_score : float
         Score of each segment a hypothesis explains (at most ``max_segments_per_line`` per corner or
         baseboard), so the hypothesis that explains more of the image wins a tie.
@@ -94,6 +97,7 @@ class MatchParams:
     baseboard_height_range_m: tuple[float, float] = (0.03, 0.30)
     baseboard_side_score: float = 0.7
     max_baseboard_seeds_per_side: int = 8
+    accept_two_with_prior: bool = False
     segment_score: float = 1.0
     max_segments_per_line: int = 3
     accept_baseboard_pair: bool = True
@@ -242,19 +246,23 @@ def _solve(candidates: _Candidates, corners: np.ndarray, baseboards: np.ndarray,
     """Weighted least squares for (camera y, baseboard height) from the member rows.
 
     A corner row reads y_c = y_w - (z_w - h) cot; a baseboard row y_c + cot b = y_w + h cot.
+    Solved by its 2x2 normal equations (this runs for every hypothesis of every frame).
     """
-    rows_corner = np.column_stack([np.ones(int(corners.sum())), np.zeros(int(corners.sum()))])
-    rhs_corner = candidates.wall_y_m[corners] - (candidates.corner_z_m[corners] - height_m) * cot[corners]
+    w_c = weights[corners]
+    rhs_c = candidates.wall_y_m[corners] - (candidates.corner_z_m[corners] - height_m) * cot[corners]
     if not baseboards.any():
-        w = weights[corners]
-        return float(np.sum(w * rhs_corner) / np.sum(w)), None
-    rows_board = np.column_stack([np.ones(int(baseboards.sum())), cot[baseboards]])
-    rhs_board = candidates.wall_y_m[baseboards] + height_m * cot[baseboards]
-    A = np.vstack([rows_corner, rows_board])
-    b = np.concatenate([rhs_corner, rhs_board])
-    w = np.sqrt(np.concatenate([weights[corners], weights[baseboards]]))
-    solution = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)[0]
-    return float(solution[0]), float(solution[1])
+        return float(np.sum(w_c * rhs_c) / np.sum(w_c)), None
+    w_b, cot_b = weights[baseboards], cot[baseboards]
+    rhs_b = candidates.wall_y_m[baseboards] + height_m * cot_b
+    a11 = np.sum(w_c) + np.sum(w_b)
+    a12 = np.sum(w_b * cot_b)
+    a22 = np.sum(w_b * cot_b**2)
+    r1 = np.sum(w_c * rhs_c) + np.sum(w_b * rhs_b)
+    r2 = np.sum(w_b * cot_b * rhs_b)
+    det = a11 * a22 - a12 * a12
+    if abs(det) <= 1e-12 * max(a11 * a22, 1e-300):
+        return float(r1 / a11), None   # baseboard rows all alike: their height is not determined
+    return float((a22 * r1 - a12 * r2) / det), float((a11 * r2 - a12 * r1) / det)
 
 
 def _grow(candidates: _Candidates, camera_y: float, baseboard: float | None, height_m: float,
@@ -340,31 +348,39 @@ def _likeliest_baseboard(candidates: _Candidates, corners: np.ndarray, camera_y:
     return best
 
 
-def _seeds(candidates: _Candidates, height_m: float, params: MatchParams) -> list[tuple[float, float | None]]:
-    """Starting points: each candidate as its corner, each left/right pair of lower lines as baseboard tops."""
-    seeds: list[tuple[float, float | None]] = [(float(y), None) for y in candidates.corner_camera_y(height_m)]
+def _seeds(candidates: _Candidates, height_m: float, params: MatchParams
+           ) -> list[tuple[list[int], float, float | None]]:
+    """Starting points (seed lines, camera y, baseboard height or None), best-measured first.
+
+    Each candidate taken as its corner; each left/right pair of lower lines taken as baseboard tops.
+    """
     order = np.argsort(candidates.cot_std)
+    corner_y = candidates.corner_camera_y(height_m)
+    seeds: list[tuple[list[int], float, float | None]] = [([int(i)], float(corner_y[i]), None) for i in order]
     lower = order[candidates.lower[order]]
     left = lower[candidates.wall_y_m[lower] > 0][: params.max_baseboard_seeds_per_side]
     right = lower[candidates.wall_y_m[lower] < 0][: params.max_baseboard_seeds_per_side]
     low, high = params.baseboard_height_range_m
     for i in left:
         for j in right:
-            A = np.array([[1.0, candidates.cot[i]], [1.0, candidates.cot[j]]])
-            if abs(np.linalg.det(A)) < 1e-9:
+            det = candidates.cot[j] - candidates.cot[i]
+            if abs(det) < 1e-9:
                 continue
-            rhs = np.array([candidates.wall_y_m[i] + height_m * candidates.cot[i],
-                            candidates.wall_y_m[j] + height_m * candidates.cot[j]])
-            camera_y, baseboard = np.linalg.solve(A, rhs)
+            rhs_i = candidates.wall_y_m[i] + height_m * candidates.cot[i]
+            rhs_j = candidates.wall_y_m[j] + height_m * candidates.cot[j]
+            baseboard = (rhs_j - rhs_i) / det
             if low <= baseboard <= min(high, height_m - low):
-                seeds.append((float(camera_y), float(baseboard)))
+                seeds.append(([int(i), int(j)], float(rhs_i - candidates.cot[i] * baseboard), float(baseboard)))
     return seeds
 
 
 def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: tuple[float, float] | None,
                      params: MatchParams) -> _Hypothesis | NoCornerFit:
     hypotheses: dict[bytes, _Hypothesis] = {}
-    for camera_y, baseboard in _seeds(candidates, height_m, params):
+    for members, camera_y, baseboard in _seeds(candidates, height_m, params):
+        if any(np.all((h.baseboards if baseboard is not None else h.corners)[members])
+               for h in hypotheses.values()):
+            continue  # an earlier hypothesis already explains the seed's lines the same way
         grown = _grow(candidates, camera_y, baseboard, height_m, prior_camera_y, params)
         if grown is not None:
             hypotheses.setdefault(grown.key, grown)
@@ -377,6 +393,8 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     # the baseboard range are accepted, which tile seams (below the floor line) never reach
     pair_alone = params.accept_baseboard_pair and best.n_baseboard_sides == 2 and best.n_corners == 0
     verified = best.n_corners >= 2 or elements >= 3 or pair_alone
+    if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
+        verified = True
     if not verified:
         # even a good prior does not make one line trustworthy: with one line, a VP that is a few
         # degrees off (the line's own direction cannot tell) goes unnoticed

@@ -25,7 +25,7 @@ from .camera_model import CameraModel
 from .corridor import CORNER_NAMES, MatchParams, NoCornerFit, fit_corners
 from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
 from .hough import HoughParams, detect_segments
-from .line_classes import BASEBOARD, CORNER_CODES, ClassifyParams, classify_lines
+from .line_classes import BASEBOARD, CORNER_CODES, THROUGH_VP, ClassifyParams, classify_lines
 from .vanishing import NoVanishingPoint, VanishingParams, VanishingPrior, find_vanishing_point
 
 
@@ -180,6 +180,37 @@ def segment_weights(lines_px: np.ndarray, support: np.ndarray, residual_px: np.n
     return weights / top if top > 0 else weights
 
 
+def vp_covariance_px2(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
+                      noise_floor_px: float, support_correlation: float) -> np.ndarray:
+    """Covariance of a VP from the segments that run through it, pixels^2, shape (2, 2).
+
+    Each segment's own line passes the VP at a distance with variance
+    sigma^2 / n + D^2 * 12 sigma^2 / (n L^2) (offset and angle of its fit; n effective samples,
+    D distance from its midpoint to the VP, L its length); the information matrix sums
+    n_i n_i^T over those variances, and the result is scaled by chi^2 / dof when the lines scatter
+    more than that. Lines all from one direction leave it large along that direction, which a
+    search's own covariance has been seen to miss. Returns inf entries when fewer than 3 lines or a
+    singular geometry.
+    """
+    if len(lines_px) < 3:
+        return np.full((2, 2), np.inf)
+    direction = lines_px[:, 2:] - lines_px[:, :2]
+    length = np.maximum(np.linalg.norm(direction, axis=1), 1e-9)
+    normal = np.column_stack([-direction[:, 1], direction[:, 0]]) / length[:, None]
+    mid = (lines_px[:, :2] + lines_px[:, 2:]) / 2
+    distance = np.linalg.norm(mid - vp_px, axis=1)
+    noise = np.maximum(residual_px, noise_floor_px)
+    samples = np.maximum(support / support_correlation, 2.0)
+    variance = noise**2 / samples * (1.0 + 12.0 * distance**2 / length**2)
+    information = (normal / variance[:, None]).T @ normal
+    if np.linalg.cond(information) > 1e12:
+        return np.full((2, 2), np.inf)
+    miss = np.sum(normal * (vp_px - mid), axis=1)
+    chi2 = float(np.sum(miss**2 / variance))
+    dof = len(lines_px) - 2
+    return np.linalg.inv(information) * max(1.0, chi2 / dof)
+
+
 class VisionPipeline:
     """Frame -> :class:`VisionMeasurement` for one calibrated camera.
 
@@ -284,7 +315,14 @@ class VisionPipeline:
 
         stage = time.perf_counter()
         classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
+        through = classes == THROUGH_VP
+        own_cov = vp_covariance_px2(ideal[through], support[through], residual[through], vp,
+                                    self.match.pixel_noise_floor_px, self.match.support_correlation)
+        if not np.all(np.isfinite(own_cov)) or np.trace(own_cov) > np.trace(vp_cov):
+            vp_cov = own_cov
         result = orientation_error
+        if result is None and not np.all(np.isfinite(vp_cov)):
+            result = "vanishing point not pinned down: fewer than 3 corridor lines, or all along one direction"
         lateral, corners, cov = None, (), None
         if result is None and self.mount is not None and self.corridor is not None:
             prior_lateral = None if prior is None else (prior.lateral_m, math.sqrt(max(prior.cov[1, 1], 0.0)))

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from vision.camera_model import CameraModel
-from vision.corridor import NoCornerFit, fit_corners
+from vision.corridor import MatchParams, NoCornerFit, fit_corners
 from vision.geometry import (CORNERS, CameraMount, Corridor, camera_position, rotation_corridor_from_camera,
                              vanishing_point)
 from vision.line_classes import OTHER, THROUGH_VP, TRANSVERSE, VERTICAL, classify_lines
@@ -99,11 +99,25 @@ def test_baseboard_tops_stand_in_for_hidden_floor_corners():
 
 
 def test_one_corner_is_never_enough_even_with_a_prior():
-    """Floor-left corner and a baseboard top alone: either could be the corner; nothing checks it."""
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(-0.3, 0.0)])
+    assert isinstance(fit(lines, yaw, mount), NoCornerFit)
+    assert isinstance(fit(lines, yaw, mount, prior=(-0.18, 0.05)), NoCornerFit)
+
+
+def test_corner_and_baseboard_top_of_one_wall_are_unchecked():
+    """Floor-left corner and the baseboard top above it fit exactly for any camera y: no check."""
     yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
     lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12)])
     assert isinstance(fit(lines, yaw, mount), NoCornerFit)
     assert isinstance(fit(lines, yaw, mount, prior=(-0.18, 0.05)), NoCornerFit)
+    relaxed = MatchParams(accept_two_with_prior=True)
+    residual, support = np.full(len(lines), 0.3), np.full(len(lines), 150.0)
+    classes = classify_lines(lines, residual, CAMERA, yaw, mount.pitch_rad, VP_COV)
+    result = fit_corners(lines, support, residual, classes, vanishing_point(CAMERA, yaw, mount.pitch_rad), VP_COV,
+                         CAMERA, mount, CORRIDOR, (-0.18, 0.05), relaxed)
+    assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
+    assert result.corners == ("floor_left",) and result.baseboard_lines.tolist() == [1]
 
 
 def test_two_corners_on_one_wall_outvote_a_baseboard_top():
