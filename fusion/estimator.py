@@ -122,7 +122,7 @@ class FusionConfig:
         return state, np.diag(std**2)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)     # slots: built at 1 kHz, and twice as fast to build
 class Estimate:
     """The fused estimate after an event.
 
@@ -144,7 +144,7 @@ class Estimate:
     odom_pose: np.ndarray
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class VisionDecision:
     """What happened to one visual measurement.
 
@@ -395,8 +395,8 @@ class Estimator:
         if self._history.empty:
             return Estimate(float("nan"), self._initial_state.copy(), self._initial_cov.copy(),
                             self._odom.copy())
-        return Estimate(self._history.newest_time_s, self._history.state.copy(),
-                        self._history.cov.copy(), self._odom.copy())
+        t_s, state, cov = self._history.newest_copy()
+        return Estimate(t_s, state, cov, self._odom.copy())
 
     @property
     def counters(self) -> dict[str, int]:

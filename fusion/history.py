@@ -125,6 +125,11 @@ class History:
         """Covariance after the newest row, shape (6, 6) (a view)."""
         return self._covs[self._hi - 1]
 
+    def newest_copy(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """Time, state (6,) and covariance (6, 6) after the newest row, as copies."""
+        newest = self._hi - 1
+        return self._newest_time_s, self._states[newest].copy(), self._covs[newest].copy()
+
     def snapshot_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """State and covariance after the last row at or before ``t_s`` (the base if older), views."""
         index = max(self._index_at(t_s), self._lo)
