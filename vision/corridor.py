@@ -14,11 +14,14 @@ VP. The quadrant of (r_y, r_z) names the only corner a segment can be (left/righ
 With the camera height z_c = h known, each candidate gives its own y_c = y_i - (z_i - h) r_y / r_z.
 
 Impostors (baseboard and door tops, poster edges, ceiling lights, floor tile seams) run to the VP
-too and fall in the same quadrants, but each puts the camera somewhere else. Hypotheses are grown
-from every candidate: the consensus y_c of all candidates (at most the four corners' worth) within
-a gate, scored by the number of corners that agree, their chi-square and the prior. A winner needs
-two corners (or baseboard tops) that agree, no rival hypothesis of nearly the same score elsewhere, and, with corners on two rays, a camera height solved freely from them that
-agrees with the mount.
+too and fall in the same quadrants, but each puts the camera somewhere else. Baseboard tops are
+modelled: a line along both walls at one unknown height b, so a baseboard-top row
+y_c + b r_y / r_z = y_i + h r_y / r_z is linear in (y_c, b) too. Hypotheses are grown from every
+candidate and every left/right pair of lower lines: the consensus (y_c, b) of all candidates within
+a gate, scored by the corners and baseboard sides that agree, the segments explained, their
+chi-square and the prior. A winner needs lines that check each other (two corners, three
+elements, or a baseboard pair of plausible height), no rival of nearly the same score elsewhere,
+and, with corners on two rays, a camera height solved freely from them that agrees with the mount.
 """
 
 from __future__ import annotations
@@ -408,7 +411,7 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     return best
 
 
-def _height_from_rays(candidates: _Candidates, corners: np.ndarray, weights: np.ndarray
+def _height_from_corners(candidates: _Candidates, corners: np.ndarray, weights: np.ndarray
                       ) -> tuple[float, float] | None:
     """Camera height solved freely (with y) from the corner rows; (z_m, z_std_m), None if degenerate.
 
@@ -510,7 +513,7 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     if dof > 0 and best.chi2 > dof:
         cov = cov * (best.chi2 / dof)  # scatter larger than modelled: trust the scatter
 
-    height_fit = _height_from_rays(candidates, best.corners, weights[best.corners])
+    height_fit = _height_from_corners(candidates, best.corners, weights[best.corners])
     height_from_corners = None
     if height_fit is not None:
         height_from_corners, height_std = height_fit
