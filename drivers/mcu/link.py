@@ -341,8 +341,8 @@ class McuLink:
         with self._lock:
             self._port = port
             self._decoder = protocol.Decoder()
-            self._clock_mapper = ClockMapper()
-            self._last_seq = None
+            # The clock mapping and the last sequence number carry over: after a replug they
+            # tell whether the MCU rebooted while it was away (timestamps gone backwards).
             self._flags = 0
             self._mcu_hello = None
             self._decoder_seen = dict.fromkeys(self._decoder.errors, 0)

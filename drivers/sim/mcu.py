@@ -135,6 +135,7 @@ class SimulatedMcu:
         self._protocol_version = (config.protocol_major, config.protocol_minor)
         self._boot(FLAG_RESET_POWER_ON)
         self.replug()
+        self._announce_boot()
 
     # ---- lifecycle -------------------------------------------------------------------------
 
@@ -294,7 +295,11 @@ class SimulatedMcu:
                 pass
 
     def replug(self) -> None:
-        """Plug the cable back in: a new pty, and the symlink re-pointed at it."""
+        """Plug the cable back in: a new pty, and the symlink re-pointed at it.
+
+        The firmware kept running while unplugged (a USB-serial adapter was pulled, not the MCU's
+        power): no reboot, counters and clock continue.
+        """
         with self._lock:
             if self._master_fd is not None:
                 return
@@ -310,7 +315,6 @@ class SimulatedMcu:
             temp.unlink(missing_ok=True)
             temp.symlink_to(self.pty_path)
             os.replace(temp, self.path)
-            self._announce_boot()
 
     # ---- firmware --------------------------------------------------------------------------
 

@@ -182,6 +182,18 @@ def test_unplug_and_replug_mid_stream(sim, link, rec):
     assert rec.samples[-1].seq != rec.samples[count].seq
 
 
+def test_mcu_reset_while_unplugged_is_reported_after_the_replug(sim, link, rec):
+    rec.wait_samples(50)
+    since = len(rec.events)
+    sim.unplug()
+    rec.wait_state(LinkState.DOWN, since)
+    sim.reset("power_on")              # its boot messages go nowhere
+    sim.replug()
+    event = rec.wait_event("mcu_reset", since)
+    assert "restarted" in event.message
+    assert link.counters["mcu_resets"] == 1
+
+
 def test_mcu_reset_is_reported_and_the_link_reconfigures_the_firmware(sim, link, rec):
     link.set_velocity(0.3, 0.3)
     rec.wait_for(lambda: sim.plant.pose[0] > 0.05, "the plant to move")
