@@ -30,6 +30,7 @@ import csv
 import dataclasses
 import json
 import math
+import re
 import sys
 from collections import Counter
 from pathlib import Path
@@ -189,6 +190,13 @@ def load_frame(record: Record) -> tuple[np.ndarray, dict]:
 
 # --- the replay ----------------------------------------------------------------------------------
 
+def error_kind(error: str | None) -> str:
+    """A vision error message without its numbers and details, for counting by kind
+    ("no vanishing point: only 2 lines agree ..." -> "no vanishing point")."""
+    head = str(error or "not ok").split(":")[0]
+    return re.sub(r"\s+", " ", re.sub(r"\([^)]*\)|[-+]?\d+(\.\d+)?", "#", head)).strip()
+
+
 class Replay:
     """Feeds records to vision and the estimator; writes the CSV rows and output log records.
 
@@ -296,7 +304,7 @@ class Replay:
             fix = (measurement.yaw_rad, measurement.lateral_m, measurement.cov)
             decision = self._apply(t_capture, fix)
         else:
-            self.vision_errors[(measurement.error or "unknown").split(":")[0]] += 1
+            self.vision_errors[error_kind(measurement.error)] += 1
         if self.log_out is not None:
             self.log_out.write("vision", record.t_host_s,
                                records.vision_body(measurement, decision, include_timings=False), t_capture)
@@ -308,7 +316,7 @@ class Replay:
         fix = records.parse_vision(record.body)
         decision = None
         if fix is None:
-            self.vision_errors[str(record.body.get("error") or "not ok").split(":")[0]] += 1
+            self.vision_errors[error_kind(record.body.get("error"))] += 1
         else:
             decision = self._apply(t_capture, fix)
         self._copy(record, {**record.body, "decision": None if decision is None else records.decision_body(decision)})
