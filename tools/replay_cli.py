@@ -79,6 +79,7 @@ class Source:
 
 
 def open_native(path: Path) -> Source:
+    """Open a robotd log (its records are read lazily, damaged ranges skipped and counted)."""
     try:
         log = LogReader(path)
     except LogFormatError as exc:
@@ -94,6 +95,7 @@ def open_native(path: Path) -> Source:
 
 
 def open_jsonl(path: Path) -> Source:
+    """Open a JSON Lines run; an optional first line ``{"topic": "header", "config": ...}`` is its header."""
     try:
         handle = open(path, "rb")
     except OSError as exc:
@@ -370,6 +372,7 @@ class Replay:
 # --- command line --------------------------------------------------------------------------------
 
 def resolve_config(args: argparse.Namespace, source: Source) -> RobotConfig:
+    """The config from ``--config``, else from the input's header; FatalError naming the key if bad."""
     try:
         if args.config is not None:
             return load_config(args.config)
@@ -393,6 +396,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def run(args: argparse.Namespace) -> None:
+    """Replay one input as the command line asks; FatalError when it cannot start."""
     if not args.input.is_file():
         raise FatalError(f"{args.input}: no such file")
     source = open_jsonl(args.input) if args.input.suffix == ".jsonl" else open_native(args.input)
