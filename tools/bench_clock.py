@@ -45,17 +45,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jitter-ms", type=float, default=2.0)
     parser.add_argument("--seeds", type=int, default=20)
     args = parser.parse_args(argv)
+    edges_s = [0.0, 1.0, 2.0, 5.0, args.seconds]
     for exponential in (False, True):
-        final, worst_last_s = [], []
+        final, worst_by_window = [], []
         for seed in range(args.seeds):
-            errors = simulate(args.seconds, args.rate_hz, args.drift_ppm, args.jitter_ms * 1e-3, seed, exponential)
-            final.append(abs(errors[-1]))
-            worst_last_s.append(np.max(np.abs(errors[-int(args.rate_hz):])))
+            errors = np.abs(simulate(args.seconds, args.rate_hz, args.drift_ppm, args.jitter_ms * 1e-3, seed,
+                                     exponential))
+            final.append(errors[-1])
+            worst_by_window.append([errors[int(a * args.rate_hz):int(b * args.rate_hz)].max()
+                                    for a, b in zip(edges_s, edges_s[1:])])
+        worst = np.max(worst_by_window, axis=0)
         kind = "exponential (mean)" if exponential else "uniform [0, jitter]"
-        print(f"jitter {args.jitter_ms} ms {kind}, drift {args.drift_ppm} ppm, {args.rate_hz} Hz, "
-              f"{args.seconds} s, {args.seeds} seeds: final |error| max {max(final) * 1e3:.3f} ms, "
-              f"mean {np.mean(final) * 1e3:.3f} ms; worst |error| over the last second "
-              f"{max(worst_last_s) * 1e3:.3f} ms")
+        windows = ", ".join(f"{a:g}-{b:g} s: {w * 1e3:.3f}" for a, b, w in zip(edges_s, edges_s[1:], worst))
+        print(f"jitter {args.jitter_ms} ms {kind}, drift {args.drift_ppm} ppm, {args.rate_hz} Hz, {args.seeds} seeds: "
+              f"final |error| max {max(final) * 1e3:.3f} ms after {args.seconds:g} s; worst |error| in ms by time "
+              f"since start ({windows})")
     return 0
 
 

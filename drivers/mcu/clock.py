@@ -20,6 +20,8 @@ from collections import deque
 from typing import NamedTuple
 
 MCU_CLOCK_MODULUS = 2**32
+# The drift is fitted once the bucket minima span this much MCU time, seconds.
+MIN_FIT_SPAN_S = 1.0
 
 
 class MappedTime(NamedTuple):
@@ -150,14 +152,15 @@ class ClockMapper:
             self._fit()
         elif lag_s < self._bucket_min[1]:
             self._bucket_min = (mcu_s, lag_s)
-        if len(self._buckets) < 2:
-            # Too short to see drift: rate 1 through the lowest lag so far.
+        if not self._buckets or self._buckets[-1][0] - self._buckets[0][0] < MIN_FIT_SPAN_S:
+            # Too short to see drift (a slope from a fraction of a second of minima is mostly
+            # their noise): rate 1 through the lowest lag so far.
             lowest = min([self._bucket_min, *self._buckets], key=lambda pair: pair[1])
             self._intercept_s, self._slope, self._ref_s = lowest[1], 0.0, lowest[0]
 
     def _fit(self) -> None:
         points = list(self._buckets)
-        if len(points) < 2:
+        if points[-1][0] - points[0][0] < MIN_FIT_SPAN_S:
             return
         intercept, slope, ref = _line_fit(points)
         residuals = [lag - (intercept + slope * (x - ref)) for x, lag in points]
