@@ -13,9 +13,14 @@ Printed per run and over all runs: fused lateral and yaw RMS against odometry al
 wheel-base estimate's error, when each parameter settles, and the normalised estimation error
 squared (NEES) of the full state against its 95 % bounds.
 
+The runs cycle through encoder rates of 1000, 500 and 200 Hz (the plant steps once per encoder
+sample) and vision rates of 15, 10 and 30 Hz. By default the filter's noise and priors match the
+simulation, so NEES tests consistency; ``--shipped-tuning`` runs it with ``FusionConfig``'s
+defaults instead, as a user would start.
+
 Usage::
 
-    python -m tools.eval_fusion [--seeds 9] [--duration-s 60] [--encoder-rate-hz 1000]
+    python -m tools.eval_fusion [--seeds 9] [--duration-s 60] [--encoder-rate-hz 1000] [--shipped-tuning]
 """
 
 from __future__ import annotations
