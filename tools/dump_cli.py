@@ -303,6 +303,8 @@ def run(args: argparse.Namespace) -> None:
                 count = write_mcap(log, output, iterate_with_progress(log, "converting"))
             except MissingExtra as exc:
                 raise CliError(str(exc), status=3) from None
+            except (TypeError, ValueError) as exc:  # a body with a mistyped pose or image field
+                raise CliError(f"{args.log}: cannot convert a record to MCAP: {exc}") from None
             print(f"robotd-dump: wrote {count} messages to {output}", file=sys.stderr)
         if log.damage and args.command != "info":
             print(f"robotd-dump: {args.log}: {len(log.damage)} damaged ranges skipped "
@@ -319,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
         return exc.status
     except BrokenPipeError:  # e.g. `robotd-dump LOG export | head`
         return 0
+    except KeyboardInterrupt:
+        return 130
     except OSError as exc:
         print(f"robotd-dump: {exc.filename or args.log}: {exc.strerror or exc}", file=sys.stderr)
         return 2

@@ -447,6 +447,8 @@ def main(argv: list[str] | None = None) -> int:
     except FatalError as exc:
         print(f"robotd-replay: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return 130
     return 0
 
 
