@@ -8,7 +8,7 @@ a scene direction d (unit) is its vanishing direction when n . d = 0.
 With a prior (the filter's predicted VP and its covariance): lines are gated by how closely their
 extension passes the predicted point (the angle between the segment and the ray from its midpoint to
 the VP, widened by the prior's uncertainty as seen from that midpoint); then a weighted least-squares
-intersection, minimising sum w_i (n_i . d)^2 / sin^2(D_i) (D_i: angle between the segment's
+intersection, minimising sum w_i (n_i . d)^2 / s_i (s_i ~ sin^2 of the angle between the segment's
 midpoint ray and d, which turns n . d into the segment's angular error), drops the worst line and
 refits until every line passes the VP within ``max_residual_px`` at its end points. Fewer than
 ``min_lines`` lines left gives :class:`NoVanishingPoint`, never a guess.
@@ -166,14 +166,30 @@ def _end_residuals_px(lines: _Lines, index: np.ndarray, direction: np.ndarray,
     return np.where(degenerate, 0.0, distance / scale)
 
 
-def _fit_direction(lines: _Lines, index: np.ndarray, weights: np.ndarray,
-                   guess: np.ndarray) -> np.ndarray:
-    """Weighted LSQ direction: smallest eigenvector of sum w_i / sin^2(D_i) n_i n_i^T."""
+def _residual_scale(lines: _Lines, index: np.ndarray, direction: np.ndarray,
+                    camera: CameraModel) -> np.ndarray:
+    """Variance of n_i . d relative to line i's angle variance, shape (M,).
+
+    Turning a segment by a small angle about its midpoint changes n . d by the angle times
+    sin(D), D the angle between the midpoint's ray and d; moving it sideways by its position
+    uncertainty (for a TLS fit, the angle's standard deviation times L / sqrt(12)) changes it by
+    that shift over the focal length times cos(D). The second term keeps a segment whose midpoint
+    lies near the VP from getting an unbounded weight.
+    """
+    sin2 = np.clip(1.0 - (lines.mid_rays[index] @ direction) ** 2, 0.0, 1.0)
+    focal_px2 = camera.fx * camera.fy
+    shift2 = lines.lengths_px[index] ** 2 / (12.0 * focal_px2)
+    return sin2 + shift2 * (1.0 - sin2)
+
+
+def _fit_direction(lines: _Lines, index: np.ndarray, weights: np.ndarray, guess: np.ndarray,
+                   camera: CameraModel) -> np.ndarray:
+    """Weighted LSQ direction: smallest eigenvector of sum w_i / s_i n_i n_i^T, s_i from
+    :func:`_residual_scale`."""
     direction = guess
     normals = lines.normals[index]
-    for _ in range(2):  # the sin^2(D) weights depend on the answer; one re-weighting suffices
-        sin2 = 1.0 - (lines.mid_rays[index] @ direction) ** 2
-        w = weights[index] / np.maximum(sin2, 1e-6)
+    for _ in range(2):  # the scales depend on the answer; one re-weighting suffices
+        w = weights[index] / _residual_scale(lines, index, direction, camera)
         scatter = (normals * w[:, None]).T @ normals
         _, vectors = np.linalg.eigh(scatter)
         direction = vectors[:, 0]
@@ -185,8 +201,7 @@ def _fit_direction(lines: _Lines, index: np.ndarray, weights: np.ndarray,
 def _covariance_px2(lines: _Lines, index: np.ndarray, weights: np.ndarray, direction: np.ndarray,
                     camera: CameraModel, params: VanishingParams) -> np.ndarray:
     """VP covariance in pixels^2 from the lines' scatter (a-posteriori variance factor)."""
-    sin2 = np.maximum(1.0 - (lines.mid_rays[index] @ direction) ** 2, 1e-6)
-    w = weights[index] / sin2
+    w = weights[index] / _residual_scale(lines, index, direction, camera)
     residual = lines.normals[index] @ direction
     dof = max(len(index) - 2, 1)
     # weights are relative inverse angle variances: factor * / weights[i] is line i's variance
@@ -205,19 +220,28 @@ def _covariance_px2(lines: _Lines, index: np.ndarray, weights: np.ndarray, direc
 def _refine(lines: _Lines, candidates: np.ndarray, weights: np.ndarray, guess: np.ndarray,
             camera: CameraModel, params: VanishingParams) -> VanishingPoint | NoVanishingPoint:
     """LSQ intersection of the candidate lines with iterative elimination of the worst."""
-    index = np.asarray(candidates, dtype=np.int64)
-    index = index[weights[index] > 0]
+    candidates = np.asarray(candidates, dtype=np.int64)
+    candidates = candidates[weights[candidates] > 0]
+    index = candidates
     direction = guess / np.linalg.norm(guess)
-    while True:
-        if len(index) < params.min_lines:
-            return NoVanishingPoint(f"only {len(index)} lines agree on a vanishing point "
-                                    f"(need {params.min_lines})")
-        direction = _fit_direction(lines, index, weights, direction)
-        residual = _end_residuals_px(lines, index, direction, camera)
-        worst = int(np.argmax(residual))
-        if residual[worst] <= params.max_residual_px:
+    # Two rounds: an outlier with a large weight can pull the first fit so far that a good line
+    # is dropped before it; the second round starts from every candidate that fits the result.
+    for _ in range(2):
+        while True:
+            if len(index) < params.min_lines:
+                return NoVanishingPoint(f"only {len(index)} lines agree on a vanishing point "
+                                        f"(need {params.min_lines})")
+            direction = _fit_direction(lines, index, weights, direction, camera)
+            residual = _end_residuals_px(lines, index, direction, camera)
+            worst = int(np.argmax(residual))
+            if residual[worst] <= params.max_residual_px:
+                break
+            index = np.delete(index, worst)
+        fitting = candidates[_end_residuals_px(lines, candidates, direction, camera)
+                             <= params.max_residual_px]
+        if len(fitting) == len(index):
             break
-        index = np.delete(index, worst)
+        index = fitting
     if direction[2] < 0:
         direction = -direction
     if direction[2] < 1e-9:

@@ -1,0 +1,166 @@
+"""Vanishing point from drawn line sets whose true vanishing point is known exactly."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vision.camera_model import CameraModel
+from vision.vanishing import (NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior,
+                              find_vanishing_point)
+
+CAMERA = CameraModel(640, 480, np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]]),
+                     np.zeros(5), "test")
+
+
+def lines_through(vp_px, count, rng, noise_px=0.0, length_px=(40.0, 200.0)):
+    """Segments inside the image whose extensions pass through vp_px (plus end-point noise)."""
+    lines = []
+    while len(lines) < count:
+        start = rng.uniform([20, 20], [620, 460])
+        towards = np.asarray(vp_px, float) - start
+        direction = towards / np.linalg.norm(towards)
+        end = start + rng.uniform(*length_px) * direction
+        if np.all((end >= 0) & (end <= [639, 479])):
+            lines.append(np.concatenate([start, end]))
+    lines = np.array(lines)
+    return lines + rng.normal(0.0, noise_px, lines.shape) if noise_px else lines
+
+
+def random_lines(count, rng):
+    start = rng.uniform([20, 20], [620, 460], (count, 2))
+    angle = rng.uniform(0, math.pi, count)
+    end = start + rng.uniform(40, 150, (count, 1)) * np.column_stack([np.cos(angle), np.sin(angle)])
+    return np.column_stack([start, end])
+
+
+def weights_for(lines):
+    length = np.hypot(lines[:, 2] - lines[:, 0], lines[:, 3] - lines[:, 1])
+    return length**2 / np.max(length**2)  # end-point noise: angle variance ~ 1 / L^2
+
+
+def manhattan_scene(yaw_rad, pitch_rad, rng, per_direction=25):
+    """Segments of a box-like scene with three orthogonal directions; returns lines and the forward
+    direction's VP (pixels)."""
+    cy, sy, cp, sp = math.cos(yaw_rad), math.sin(yaw_rad), math.cos(pitch_rad), math.sin(pitch_rad)
+    # camera axes (right, down, forward) in a world with x forward, y left, z up
+    forward = np.array([cy * cp, sy * cp, -sp])
+    right = np.array([sy, -cy, 0.0])
+    down = np.cross(forward, right)
+    world_to_camera = np.vstack([right, down, forward])
+    lines = []
+    for axis in np.eye(3):
+        found = 0
+        while found < per_direction:
+            start_world = rng.uniform([2.0, -3.0, -1.5], [12.0, 3.0, 1.5])
+            ends_cam = [world_to_camera @ start_world, world_to_camera @ (start_world + 0.8 * axis)]
+            if min(e[2] for e in ends_cam) < 0.5:
+                continue
+            pixels = [CAMERA.K @ e / e[2] for e in ends_cam]
+            segment = np.array([pixels[0][0], pixels[0][1], pixels[1][0], pixels[1][1]])
+            inside = np.all((segment[[0, 2]] >= 0) & (segment[[0, 2]] <= 639)
+                            & (segment[[1, 3]] >= 0) & (segment[[1, 3]] <= 479))
+            if inside and math.hypot(*(segment[2:] - segment[:2])) > 30:
+                lines.append(segment)
+                found += 1
+    vp = CAMERA.K @ (world_to_camera @ np.array([1.0, 0.0, 0.0]))
+    return np.array(lines), vp[:2] / vp[2]
+
+
+def test_prior_gates_out_outliers_and_finds_the_point_exactly():
+    rng = np.random.default_rng(3)
+    vp = np.array([410.0, 205.0])
+    true_lines = lines_through(vp, 30, rng)
+    lines = np.vstack([true_lines, random_lines(30, rng)])
+    prior = VanishingPrior(point_px=vp + [6.0, -4.0], cov_px2=np.diag([30.0, 30.0]))
+    found = find_vanishing_point(lines, weights_for(lines), CAMERA, prior)
+    assert isinstance(found, VanishingPoint)
+    np.testing.assert_allclose(found.point_px, vp, atol=1e-6)
+    assert set(range(30)) <= set(found.inliers.tolist())
+    # a random line may pass the VP by chance, but not many
+    assert len(found.inliers) < 34
+    assert np.all(np.linalg.eigvalsh(found.cov_px2) > 0)
+
+
+def test_noisy_lines_give_an_accurate_point_and_an_honest_covariance():
+    vp = np.array([250.0, 215.0])
+    errors, covariances = [], []
+    for trial in range(60):
+        rng = np.random.default_rng(100 + trial)
+        lines = lines_through(vp, 20, rng, noise_px=0.3)
+        prior = VanishingPrior(point_px=vp + [3.0, 2.0], cov_px2=np.diag([100.0, 100.0]))
+        found = find_vanishing_point(lines, weights_for(lines), CAMERA, prior)
+        assert isinstance(found, VanishingPoint)
+        errors.append(found.point_px - vp)
+        covariances.append(found.cov_px2)
+    errors = np.array(errors)
+    assert np.median(np.linalg.norm(errors, axis=1)) < 1.0
+    # the reported covariance matches the scatter: mean Mahalanobis^2 near 2 (its dimension)
+    mahalanobis2 = [e @ np.linalg.solve(c, e) for e, c in zip(errors, covariances)]
+    assert 1.0 < np.mean(mahalanobis2) < 4.0
+
+
+def test_far_vanishing_point_is_handled_on_the_sphere():
+    rng = np.random.default_rng(5)
+    vp = np.array([20000.0, 260.0])  # almost parallel lines in the image, 88.6 deg off axis
+    lines = lines_through(vp, 15, rng)
+    prior = VanishingPrior(point_px=vp + [500.0, 0.0], cov_px2=np.diag([1e6, 100.0]))
+    found = find_vanishing_point(lines, weights_for(lines), CAMERA, prior)
+    assert isinstance(found, VanishingPoint)
+    ray_true = np.linalg.solve(CAMERA.K, [*vp, 1.0])
+    ray_found = np.linalg.solve(CAMERA.K, [*found.point_px, 1.0])
+    cosine = ray_true @ ray_found / np.linalg.norm(ray_true) / np.linalg.norm(ray_found)
+    assert math.degrees(math.acos(min(1.0, cosine))) < 1e-4
+
+
+@pytest.mark.parametrize("yaw_deg, pitch_deg", [(0.0, 0.0), (12.0, 4.0), (-20.0, -3.0), (24.0, 8.0)])
+def test_search_without_prior_returns_the_forward_direction_of_a_manhattan_scene(yaw_deg, pitch_deg):
+    rng = np.random.default_rng(abs(int(yaw_deg * 10 + pitch_deg)))
+    lines, forward_vp = manhattan_scene(math.radians(yaw_deg), math.radians(pitch_deg), rng)
+    noisy = lines + rng.normal(0.0, 0.2, lines.shape)
+    clutter = random_lines(25, rng)
+    all_lines = np.vstack([noisy, clutter])
+    found = find_vanishing_point(all_lines, weights_for(all_lines), CAMERA)
+    assert isinstance(found, VanishingPoint)
+    assert np.linalg.norm(found.point_px - forward_vp) < 2.0
+    # the inliers are the forward lines (the first 25); a few others may happen to point at it
+    assert set(range(25)) <= set(found.inliers.tolist())
+    assert len(found.inliers) <= 25 + 6
+
+
+def test_too_few_lines_is_no_vanishing_point():
+    rng = np.random.default_rng(0)
+    two = lines_through([300.0, 200.0], 2, rng)
+    result = find_vanishing_point(two, np.ones(2), CAMERA)
+    assert isinstance(result, NoVanishingPoint) and "need 3" in result.reason
+    prior = VanishingPrior(np.array([300.0, 200.0]), np.eye(2))
+    assert isinstance(find_vanishing_point(two, np.ones(2), CAMERA, prior), NoVanishingPoint)
+    empty = find_vanishing_point(np.zeros((0, 4)), np.zeros(0), CAMERA)
+    assert isinstance(empty, NoVanishingPoint)
+
+
+def test_prior_far_from_every_line_is_no_vanishing_point():
+    rng = np.random.default_rng(1)
+    lines = lines_through([320.0, 240.0], 20, rng)
+    prior = VanishingPrior(np.array([600.0, 30.0]), np.diag([4.0, 4.0]))
+    result = find_vanishing_point(lines, weights_for(lines), CAMERA, prior)
+    assert isinstance(result, NoVanishingPoint)
+
+
+def test_zero_weight_and_degenerate_lines_are_ignored():
+    rng = np.random.default_rng(2)
+    vp = np.array([330.0, 250.0])
+    lines = np.vstack([lines_through(vp, 10, rng), [[5.0, 5.0, 5.0, 5.0]], random_lines(1, rng)])
+    weights = np.ones(len(lines))
+    weights[-1] = 0.0
+    found = find_vanishing_point(lines, weights, CAMERA, VanishingPrior(vp, np.diag([50.0, 50.0])))
+    assert isinstance(found, VanishingPoint)
+    assert 10 not in found.inliers and 11 not in found.inliers
+    np.testing.assert_allclose(found.point_px, vp, atol=1e-6)
+
+
+def test_mismatched_weights_and_bad_params_are_refused():
+    with pytest.raises(ValueError, match="weights"):
+        find_vanishing_point(np.zeros((3, 4)), np.ones(2), CAMERA)
+    with pytest.raises(ValueError, match="min_lines"):
+        VanishingParams(min_lines=1)
