@@ -22,6 +22,9 @@ from typing import NamedTuple
 MCU_CLOCK_MODULUS = 2**32
 # The drift is fitted once the bucket minima span this much MCU time, seconds.
 MIN_FIT_SPAN_S = 1.0
+# Consecutive mapped times are at least this fraction of their MCU spacing apart (see update()):
+# close enough to the truth that speed-plausibility checks downstream still pass.
+MIN_ADVANCE = 0.75
 
 
 class MappedTime(NamedTuple):
@@ -30,8 +33,9 @@ class MappedTime(NamedTuple):
     Attributes
     ----------
     host_s : float
-        The sample's time on the host monotonic clock, seconds: never after its receive time,
-        never before the previous sample's.
+        The sample's time on the host monotonic clock, seconds. It increases with the MCU time,
+        by at least ``MIN_ADVANCE`` of the MCU step, and it is not after the receive time unless
+        keeping that spacing requires it (a batch read while the mapping settles).
     reset : bool
         True when this sample restarted the mapping (MCU reset or clock jump).
     """
@@ -97,6 +101,7 @@ class ClockMapper:
             When the sample reached the host, host monotonic seconds.
         """
         reset = False
+        step_us = 0
         if self._last_raw_us is not None:
             step_us = self._signed_step_us(mcu_time_us)
             jumped = step_us < 0 or (self._map_ext(self._last_ext_us + step_us)
@@ -105,6 +110,7 @@ class ClockMapper:
                 self.resets += 1
                 self._start()
                 reset = True
+                step_us = 0
             else:
                 self._last_ext_us += step_us
         if self._last_raw_us is None:
@@ -112,10 +118,11 @@ class ClockMapper:
         self._last_raw_us = mcu_time_us
         self._add_pair(self._mcu_s(self._last_ext_us), host_receive_s)
         host_s = min(self._map_ext(self._last_ext_us), host_receive_s)
-        # A refit may lower the line (early on, as the least-delayed sample is found): hold the
-        # previous time rather than step back, so sample times never decrease.
-        if host_s < self._last_host_s:
-            host_s = self._last_host_s
+        # A refit may lower the line (early on, as the least-delayed sample is found), and a
+        # batch of samples read at once may all be clamped to one receive time. Consumers need
+        # increasing, evenly spaced times, so slew instead: advance at least MIN_ADVANCE of the
+        # MCU's own step, and let the line catch up.
+        host_s = max(host_s, self._last_host_s + MIN_ADVANCE * step_us * 1e-6)
         self._last_host_s = host_s
         return MappedTime(host_s, reset)
 

@@ -23,21 +23,28 @@ def test_drift_is_learned_as_the_rate():
     assert mapper.rate == pytest.approx(1 / (1 + 100e-6), abs=10e-6)
 
 
-def test_mapped_time_never_follows_its_receive_time():
+def test_once_settled_mapped_time_never_follows_its_receive_time():
     mapper = ClockMapper()
     rng = np.random.default_rng(5)
     for i in range(1000):
         receive_s = 5.0 + i / 200 + rng.exponential(1e-3)
-        assert mapper.update(i * 5000, receive_s).host_s <= receive_s
+        mapped_s = mapper.update(i * 5000, receive_s).host_s
+        if i >= 200:
+            assert mapped_s <= receive_s
 
 
-def test_mapped_times_never_decrease_even_when_the_first_samples_arrive_late():
+def test_mapped_times_slew_rather_than_step_back_when_the_first_samples_arrive_late():
     mapper = ClockMapper()
-    late_s = [0.030, 0.025, 0.020, 0.0, 0.0, 0.0, 0.0, 0.0]   # a backlog drains, then on time
+    late_s = [0.030, 0.025, 0.020] + [0.0] * 40            # a backlog drains, then on time
     mapped = [mapper.update(i * 5000, 1.0 + i * 0.005 + d).host_s for i, d in enumerate(late_s)]
-    assert mapped == sorted(mapped)
-    assert mapped[:6] == pytest.approx([1.030] * 6)     # held until the corrected line passes it
-    assert mapped[6:] == pytest.approx([1.030, 1.035])  # then exact
+    assert np.all(np.diff(mapped) >= 0.75 * 0.005 - 1e-12)  # increasing, never bunched
+    assert mapped[-1] == pytest.approx(1.0 + 42 * 0.005, abs=1e-9)   # the line caught up
+
+
+def test_a_batch_clamped_to_one_receive_time_keeps_its_spacing():
+    mapper = ClockMapper()
+    mapped = [mapper.update(i * 5000, 3.0).host_s for i in range(4)]   # all read at once
+    assert np.diff(mapped) == pytest.approx([0.00375] * 3)
 
 
 def test_u32_wrap_is_unwrapped():

@@ -100,7 +100,7 @@ def test_samples_flow_with_host_times_consecutive_seq_and_the_plants_ticks(sim, 
     rec.wait_samples(40)
     samples = list(rec.samples)
     assert [s.seq for s in samples] == list(range(samples[0].seq, samples[0].seq + len(samples)))
-    assert all(b.t_s >= a.t_s for a, b in zip(samples, samples[1:]))
+    assert all(b.t_s > a.t_s for a, b in zip(samples, samples[1:]))
     assert link.mcu_hello.sample_period_us == 5000
     assert sim.cmd_timeout_s == pytest.approx(0.3)           # the link configured the firmware
     assert link.counters["samples_lost"] == 0 and link.counters["crc"] == 0
