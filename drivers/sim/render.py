@@ -28,6 +28,9 @@ from .world import CorridorWorld, LEFT_WALL
 # cell still sees it unless the footprint is wider than this (only far down the corridor).
 _CELL_M = 1.0
 _CELL_MARGIN_M = 0.5
+# Sampling step of the light-pool profile along x; the profile is smooth over ~1 m, so linear
+# interpolation at 2 cm is exact to a fraction of a grey level.
+_POOL_STEP_M = 0.02
 # z below the floor, for rectangles that stand on the floor: their lower edge is the floor corner,
 # which the ray caster anti-aliases between the two planes already.
 _BELOW_FLOOR_M = -1.0e6
@@ -63,9 +66,11 @@ class CorridorRenderer:
         self.camera = camera
         self.supersample = supersample
         self._rays_x, self._rays_y = _subpixel_rays(camera, supersample)
-        self._scene = _scene_vector(world)
+        # a tuple, not an array: compiled helpers take it by value, without reference counting
+        self._scene = tuple(float(value) for value in _scene_vector(world))
         self._walls, self._wall_start, self._wall_items = _wall_table(world)
         self._lights, self._light_start, self._light_items = _light_table(world)
+        self._pool = _pool_table(world)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -112,7 +117,8 @@ class CorridorRenderer:
         out = np.empty(self.shape, dtype=np.uint8)
         rk.render_into(out, self._rays_x, self._rays_y, self.supersample, rotation, centre,
                        255.0 * exposure_gain, self._scene, self._walls, self._wall_start,
-                       self._wall_items, self._lights, self._light_start, self._light_items)
+                       self._wall_items, self._lights, self._light_start, self._light_items,
+                       self._pool)
         return out
 
 
@@ -168,6 +174,7 @@ def _scene_vector(world: CorridorWorld) -> np.ndarray:
     sc[rk.SC_CELL] = _CELL_M
     sc[rk.SC_N_CELLS] = _n_cells(world)
     sc[rk.SC_SALT] = world.seed & 0xFFFF
+    sc[rk.SC_POOL_STEP] = _POOL_STEP_M
     return sc
 
 
@@ -224,11 +231,23 @@ def _wall_table(world: CorridorWorld) -> tuple[np.ndarray, np.ndarray, np.ndarra
 def _light_table(world: CorridorWorld) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     table = np.array([[lt.x_min_m, lt.x_max_m, lt.y_min_m, lt.y_max_m, lt.radiance]
                       for lt in world.lights], dtype=np.float64).reshape(-1, rk.LT_SIZE)
-    reach = world.lighting.light_reach_m
-    # listed as far as their pool of light reaches, which covers their own rectangle too
-    extents = [(0, lt.x_min_m - reach, lt.x_max_m + reach) for lt in world.lights]
+    extents = [(0, lt.x_min_m, lt.x_max_m) for lt in world.lights]
     start, items = _cell_index(extents, world, _n_cells(world))
     return table, start, items
+
+
+def _pool_table(world: CorridorWorld) -> np.ndarray:
+    """Light pools of all fittings along x, in [0, 1]: 1 under a fitting, falling smoothly
+    (as (1 - r^2)^2 in r = distance beyond its end / reach) to 0 at ``light_reach_m`` beyond it."""
+    x = world.x_min_m + _POOL_STEP_M * np.arange(math.ceil(world.length_m / _POOL_STEP_M) + 1)
+    pool = np.zeros_like(x)
+    reach = world.lighting.light_reach_m
+    for light in world.lights:
+        beyond = np.maximum(0.0, np.abs(x - 0.5 * (light.x_min_m + light.x_max_m))
+                            - 0.5 * (light.x_max_m - light.x_min_m))
+        r = np.minimum(beyond / reach, 1.0)
+        pool += (1.0 - r * r) ** 2
+    return np.minimum(pool, 1.0)
 
 
 def degrade(image: np.ndarray, rng: np.random.Generator, *, noise_std: float = 0.0,

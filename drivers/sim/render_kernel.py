@@ -21,6 +21,10 @@ import numpy as np
 
 from vision.jit import njit_cached
 
+# Helpers take only scalars and tuples (the scene parameters are a tuple too): an array passed to a
+# compiled function is reference-counted on every call, which made a helper-per-step kernel spend
+# three quarters of its time in atomic counter updates. The tables are read in the kernel body.
+
 # --- scene parameter vector -------------------------------------------------------------------------
 SC_HALF_WIDTH = 0
 SC_HEIGHT = 1
@@ -43,7 +47,7 @@ SC_PANEL_SEAM_ALBEDO = 17
 SC_TEXTURE_AMPLITUDE = 18
 SC_TEXTURE_SCALE = 19
 SC_AMBIENT = 20
-SC_LIGHT_REACH = 21
+SC_LIGHT_REACH = 21          # used by the pool table only
 SC_FLOOR_GAIN = 22
 SC_WALL_GAIN = 23
 SC_CEILING_GAIN = 24
@@ -53,7 +57,8 @@ SC_FALLOFF_DISTANCE = 27
 SC_CELL = 28
 SC_N_CELLS = 29
 SC_SALT = 30
-SC_SIZE = 31
+SC_POOL_STEP = 31
+SC_SIZE = 32
 
 # --- wall rectangle table columns (one row per rectangle, in drawing order) --------------------------
 WR_SIDE = 0          # +1 left wall, -1 right wall
@@ -127,10 +132,12 @@ def _seams(p, offset, period, half_width, gu, gv):
         return 2.0 * half_width / period
     k = math.floor((p - offset) / period + 0.5)
     r = p - offset - k * period
+    if reach < 0.5 * period - half_width:
+        # only the nearest seam can reach into the footprint
+        return _interval(r, -half_width, half_width, gu, gv)
     total = 0.0
     for j in range(-1, 2):
-        c = r - j * period
-        total += _interval(c, -half_width, half_width, gu, gv)
+        total += _interval(r - j * period, -half_width, half_width, gu, gv)
     return min(total, 1.0)
 
 
@@ -167,47 +174,6 @@ def _texture(p, q, reach, sc, salt):
 
 
 @njit_cached
-def _cell(x, sc):
-    n = int(sc[SC_N_CELLS])
-    c = int((x - sc[SC_X_MIN]) / sc[SC_CELL])
-    if c < 0:
-        return 0
-    if c >= n:
-        return n - 1
-    return c
-
-
-@njit_cached
-def _light_pool(x, sc, lights, light_start, light_items):
-    """Relative irradiance from the light fittings at corridor position x, in [0, 1]."""
-    reach = sc[SC_LIGHT_REACH]
-    cell = _cell(x, sc)
-    total = 0.0
-    for j in range(light_start[cell], light_start[cell + 1]):
-        i = light_items[j]
-        half = 0.5 * (lights[i, LT_X1] - lights[i, LT_X0])
-        off = abs(x - 0.5 * (lights[i, LT_X0] + lights[i, LT_X1])) - half
-        if off < 0.0:
-            off = 0.0
-        r = off / reach
-        if r < 1.0:
-            w = 1.0 - r * r
-            total += w * w
-    return min(total, 1.0)
-
-
-@njit_cached
-def _illumination(x, gain, range_m, sc, lights, light_start, light_items):
-    ambient = sc[SC_AMBIENT]
-    light = ambient
-    if ambient < 1.0:
-        light += (1.0 - ambient) * _light_pool(x, sc, lights, light_start, light_items)
-    r2 = range_m * range_m
-    d2 = sc[SC_FALLOFF_DISTANCE] * sc[SC_FALLOFF_DISTANCE]
-    return gain * light * (1.0 - sc[SC_FALLOFF_DEPTH] * r2 / (r2 + d2))
-
-
-@njit_cached
 def _point_gradient(t, axis, d, du):
     """d(hit point)/d(pixel) for a ray differential du, the hit lying on a plane normal to ``axis``."""
     k = du[axis] / d[axis]
@@ -230,8 +196,10 @@ def _floor_albedo(x, y, xu, xv, yu, yv, sc):
     return albedo
 
 
+
+
 @njit_cached
-def _ceiling_radiance(x, y, xu, xv, yu, yv, range_m, sc, lights, light_start, light_items):
+def _ceiling_albedo(x, y, xu, xv, yu, yv, sc):
     albedo = sc[SC_CEILING_ALBEDO]
     reach = 0.5 * max(abs(xu) + abs(xv), abs(yu) + abs(yv))
     albedo *= 1.0 + _texture(x, y, reach, sc, int(sc[SC_SALT]) + 1)
@@ -241,30 +209,28 @@ def _ceiling_radiance(x, y, xu, xv, yu, yv, range_m, sc, lights, light_start, li
         hw = sc[SC_SEAM_HALF_WIDTH]
         albedo += (seam - albedo) * _seams(y, 0.0, panel, hw, yu, yv)
         albedo += (seam - albedo) * _seams(x, sc[SC_TILE_OFFSET_X], panel, hw, xu, xv)
-    radiance = albedo * _illumination(x, sc[SC_CEILING_GAIN], range_m, sc, lights, light_start,
-                                      light_items)
-    cell = _cell(x, sc)
-    for j in range(light_start[cell], light_start[cell + 1]):
-        i = light_items[j]
-        c = _interval(x, lights[i, LT_X0], lights[i, LT_X1], xu, xv)
-        if c > 0.0:
-            c *= _interval(y, lights[i, LT_Y0], lights[i, LT_Y1], yu, yv)
-            radiance += (lights[i, LT_RADIANCE] - radiance) * c
-    return radiance
+    return albedo
 
 
 @njit_cached
-def _recess_albedo(p, t_wall, side, rect, d, du, dv, sc, walls):
+def _wall_albedo(q, z, qu, qv, zu, zv, base, salt, sc):
+    """Paint, texture and baseboard of a wall at (q along the wall, z up), metres."""
+    reach = 0.5 * max(abs(qu) + abs(qv), abs(zu) + abs(zv))
+    albedo = base * (1.0 + _texture(q, z, reach, sc, salt))
+    if sc[SC_BASEBOARD_HEIGHT] > 0.0:
+        c = _coverage(sc[SC_BASEBOARD_HEIGHT] - z, -zu, -zv)
+        albedo += (sc[SC_BASEBOARD_ALBEDO] - albedo) * c
+    return albedo
+
+
+@njit_cached
+def _recess_albedo(p, t_wall, side, x0, x1, top, depth, leaf, jamb, d, du, dv, sc):
     """Albedo seen through a recessed opening: leaf, jamb, head or the floor of the recess.
 
     The ray enters the box behind the opening at p (on the wall plane, distance t_wall along d)
     and leaves it through the nearest face; a pixel straddling two faces blends them.
     """
-    x0 = walls[rect, WR_X0]
-    x1 = walls[rect, WR_X1]
-    top = walls[rect, WR_Z1]
-    leaf_y = side * (sc[SC_HALF_WIDTH] + walls[rect, WR_RECESS])
-    # exits along each axis: (distance beyond p, axis, plane coordinate)
+    leaf_y = side * (sc[SC_HALF_WIDTH] + depth)
     s_y = (leaf_y - p[1]) / d[1] if d[1] * side > 0.0 else _BIG
     if d[0] > 0.0:
         s_x, plane_x = (x1 - p[0]) / d[0], x1
@@ -291,8 +257,6 @@ def _recess_albedo(p, t_wall, side, rect, d, du, dv, sc, walls):
     else:
         a1, s1 = 2, s_z
         a2, s2 = (1, s_y) if s_y <= s_x else (0, s_x)
-    leaf = walls[rect, WR_ALBEDO]
-    jamb = walls[rect, WR_JAMB_ALBEDO]
     floor = sc[SC_FLOOR_ALBEDO]
     first = leaf if a1 == 1 else (jamb if a1 == 0 or plane_z > 0.0 else floor)
     if s2 >= _BIG:
@@ -312,48 +276,32 @@ def _recess_albedo(p, t_wall, side, rect, d, du, dv, sc, walls):
 
 
 @njit_cached
-def _wall_radiance(side, p, t, d, du, dv, range_m, sc, walls, wall_start, wall_items,
-                   lights, light_start, light_items):
-    pu = _point_gradient(t, 1, d, du)
-    pv = _point_gradient(t, 1, d, dv)
-    x = p[0]
-    z = p[2]
-    xu, xv, zu, zv = pu[0], pv[0], pu[2], pv[2]
-    albedo = sc[SC_WALL_ALBEDO]
-    reach = 0.5 * max(abs(xu) + abs(xv), abs(zu) + abs(zv))
-    albedo *= 1.0 + _texture(x, z, reach, sc, int(sc[SC_SALT]) + 2 + side)
-    if sc[SC_BASEBOARD_HEIGHT] > 0.0:
-        c = _coverage(sc[SC_BASEBOARD_HEIGHT] - z, -zu, -zv)
-        albedo += (sc[SC_BASEBOARD_ALBEDO] - albedo) * c
-    key = (0 if side > 0 else int(sc[SC_N_CELLS])) + _cell(x, sc)
-    for j in range(wall_start[key], wall_start[key + 1]):
-        i = wall_items[j]
-        c = _interval(x, walls[i, WR_X0], walls[i, WR_X1], xu, xv)
-        if c <= 0.0:
-            continue
-        c *= _interval(z, walls[i, WR_Z0], walls[i, WR_Z1], zu, zv)
-        if c <= 0.0:
-            continue
-        if walls[i, WR_RECESS] > 0.0:
-            value = _recess_albedo(p, t, side, i, d, du, dv, sc, walls) * sc[SC_RECESS_GAIN]
-        else:
-            value = walls[i, WR_ALBEDO]
-        albedo += (value - albedo) * c
-    return albedo * _illumination(x, sc[SC_WALL_GAIN], range_m, sc, lights, light_start, light_items)
+def _irradiance(pool, gain, range_m, sc):
+    """Light falling on a plane: ambient plus the fittings' pools, dimmed with distance."""
+    ambient = sc[SC_AMBIENT]
+    r2 = range_m * range_m
+    d2 = sc[SC_FALLOFF_DISTANCE] * sc[SC_FALLOFF_DISTANCE]
+    return gain * (ambient + (1.0 - ambient) * pool) * (1.0 - sc[SC_FALLOFF_DEPTH] * r2 / (r2 + d2))
 
 
 @njit_cached
-def _end_wall_radiance(p, t, d, du, dv, range_m, sc, lights, light_start, light_items):
-    pu = _point_gradient(t, 0, d, du)
-    pv = _point_gradient(t, 0, d, dv)
-    albedo = sc[SC_END_ALBEDO]
-    reach = 0.5 * max(abs(pu[1]) + abs(pv[1]), abs(pu[2]) + abs(pv[2]))
-    albedo *= 1.0 + _texture(p[1], p[2], reach, sc, int(sc[SC_SALT]) + 5)
-    if sc[SC_BASEBOARD_HEIGHT] > 0.0:
-        c = _coverage(sc[SC_BASEBOARD_HEIGHT] - p[2], -pu[2], -pv[2])
-        albedo += (sc[SC_BASEBOARD_ALBEDO] - albedo) * c
-    return albedo * _illumination(p[0], sc[SC_WALL_GAIN], range_m, sc, lights, light_start,
-                                  light_items)
+def _pool(x, pool_table, sc):
+    """Light pools of the fittings at corridor position x, interpolated from the table."""
+    f = (x - sc[SC_X_MIN]) / sc[SC_POOL_STEP]
+    last = pool_table.shape[0] - 1
+    if f <= 0.0:
+        return pool_table[0]
+    if f >= last:
+        return pool_table[last]
+    i = int(f)
+    return pool_table[i] + (pool_table[i + 1] - pool_table[i]) * (f - i)
+
+
+@njit_cached
+def _cell(x, sc):
+    n = int(sc[SC_N_CELLS])
+    c = int((x - sc[SC_X_MIN]) / sc[SC_CELL])
+    return min(max(c, 0), n - 1)
 
 
 @njit_cached
@@ -373,76 +321,45 @@ def _surface_plane(surface, sc):
 
 
 @njit_cached
-def _radiance(surface, t, c, d, du, dv, d_norm, sc, walls, wall_start, wall_items,
-              lights, light_start, light_items):
-    p = (c[0] + t * d[0], c[1] + t * d[1], c[2] + t * d[2])
-    range_m = t * d_norm
-    if surface == LEFT or surface == RIGHT:
-        return _wall_radiance(1 if surface == LEFT else -1, p, t, d, du, dv, range_m, sc, walls,
-                              wall_start, wall_items, lights, light_start, light_items)
-    if surface == FLOOR or surface == CEILING:
-        pu = _point_gradient(t, 2, d, du)
-        pv = _point_gradient(t, 2, d, dv)
-        if surface == FLOOR:
-            albedo = _floor_albedo(p[0], p[1], pu[0], pv[0], pu[1], pv[1], sc)
-            return albedo * _illumination(p[0], sc[SC_FLOOR_GAIN], range_m, sc, lights,
-                                          light_start, light_items)
-        return _ceiling_radiance(p[0], p[1], pu[0], pv[0], pu[1], pv[1], range_m, sc, lights,
-                                 light_start, light_items)
-    return _end_wall_radiance(p, t, d, du, dv, range_m, sc, lights, light_start, light_items)
-
-
-@njit_cached
-def _sample(c, d, du, dv, sc, walls, wall_start, wall_items, lights, light_start, light_items):
-    """Radiance along one ray, blending the two nearest planes near the corner between them."""
+def _two_nearest_planes(c, d, sc):
+    """The nearest and second-nearest planes along the ray: (t1, surface1, t2, surface2)."""
     t1 = _BIG
     t2 = _BIG
     s1 = _NO_SURFACE
     s2 = _NO_SURFACE
     for axis in range(3):
         if d[axis] > 0.0:
-            if axis == 0:
-                surface, plane = END_FAR, sc[SC_X_MAX]
-            elif axis == 1:
-                surface, plane = LEFT, sc[SC_HALF_WIDTH]
-            else:
-                surface, plane = CEILING, sc[SC_HEIGHT]
+            surface = END_FAR if axis == 0 else (LEFT if axis == 1 else CEILING)
         elif d[axis] < 0.0:
-            if axis == 0:
-                surface, plane = END_NEAR, sc[SC_X_MIN]
-            elif axis == 1:
-                surface, plane = RIGHT, -sc[SC_HALF_WIDTH]
-            else:
-                surface, plane = FLOOR, 0.0
+            surface = END_NEAR if axis == 0 else (RIGHT if axis == 1 else FLOOR)
         else:
             continue
+        _, plane, _ = _surface_plane(surface, sc)
         t = (plane - c[axis]) / d[axis]
         if t < t1:
             t2, s2 = t1, s1
             t1, s1 = t, surface
         elif t < t2:
             t2, s2 = t, surface
-    d_norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-    first = _radiance(s1, t1, c, d, du, dv, d_norm, sc, walls, wall_start, wall_items,
-                      lights, light_start, light_items)
+    return t1, s1, t2, s2
+
+
+@njit_cached
+def _first_share(c, d, du, dv, t1, s1, s2, sc):
+    """Share of the (sub-)pixel footprint on the nearest plane, the rest being on the second."""
     if s2 == _NO_SURFACE:
-        return first
+        return 1.0
     axis1, _, _ = _surface_plane(s1, sc)
     axis2, plane2, inward2 = _surface_plane(s2, sc)
     pu = _point_gradient(t1, axis1, d, du)
     pv = _point_gradient(t1, axis1, d, dv)
     h = inward2 * (c[axis2] + t1 * d[axis2] - plane2)
-    share = _coverage(h, inward2 * pu[axis2], inward2 * pv[axis2])
-    if share >= 1.0:
-        return first
-    second = _radiance(s2, t2, c, d, du, dv, d_norm, sc, walls, wall_start, wall_items,
-                       lights, light_start, light_items)
-    return second + (first - second) * share
+    return _coverage(h, inward2 * pu[axis2], inward2 * pv[axis2])
 
 
 @njit_cached
 def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, walls, wall_start,
-                wall_items, lights, light_start, light_items):
+                wall_items, lights, light_start, light_items, pool_table):
     """Render into ``out`` (H, W) uint8.
 
     Parameters
@@ -459,12 +376,23 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
         Optical centre in the corridor frame, metres.
     scale : float
         Grey level of radiance 1.0 (255 x exposure gain).
+    sc : tuple of float
+        Scene parameters, indices ``SC_*``.
+    walls, wall_start, wall_items : ndarray
+        Wall rectangles (columns ``WR_*``) and their cell index (left wall keys first).
+    lights, light_start, light_items : ndarray
+        Ceiling lights (columns ``LT_*``) and their cell index.
+    pool_table : ndarray, (n,) float64
+        Light pools of the fittings in [0, 1] every ``sc[SC_POOL_STEP]`` metres from ``SC_X_MIN``.
     """
     height, width = out.shape
     k = supersample
     r = rotation
     c = (centre[0], centre[1], centre[2])
     norm = scale / (k * k)
+    n_cells = int(sc[SC_N_CELLS])
+    lit = sc[SC_AMBIENT] < 1.0
+    salt = int(sc[SC_SALT])
     for v in range(height):
         for u in range(width):
             total = 0.0
@@ -487,8 +415,64 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
                     dv = (r[0, 0] * xv + r[0, 1] * yv,
                           r[1, 0] * xv + r[1, 1] * yv,
                           r[2, 0] * xv + r[2, 1] * yv)
-                    total += _sample(c, d, du, dv, sc, walls, wall_start, wall_items,
-                                     lights, light_start, light_items)
+                    d_norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+                    t1, s1, t2, s2 = _two_nearest_planes(c, d, sc)
+                    share = _first_share(c, d, du, dv, t1, s1, s2, sc)
+                    # the nearest plane, then the second one where the footprint reaches a corner
+                    for layer in range(2):
+                        if layer == 0:
+                            surface, t, weight = s1, t1, share
+                        elif share < 1.0:
+                            surface, t, weight = s2, t2, 1.0 - share
+                        else:
+                            break
+                        axis, _, _ = _surface_plane(surface, sc)
+                        p = (c[0] + t * d[0], c[1] + t * d[1], c[2] + t * d[2])
+                        pu = _point_gradient(t, axis, d, du)
+                        pv = _point_gradient(t, axis, d, dv)
+                        cell = _cell(p[0], sc)
+                        pool = _pool(p[0], pool_table, sc) if lit else 0.0
+                        range_m = t * d_norm
+                        if surface == FLOOR:
+                            value = (_floor_albedo(p[0], p[1], pu[0], pv[0], pu[1], pv[1], sc)
+                                     * _irradiance(pool, sc[SC_FLOOR_GAIN], range_m, sc))
+                        elif surface == CEILING:
+                            value = (_ceiling_albedo(p[0], p[1], pu[0], pv[0], pu[1], pv[1], sc)
+                                     * _irradiance(pool, sc[SC_CEILING_GAIN], range_m, sc))
+                            for m in range(light_start[cell], light_start[cell + 1]):
+                                n = light_items[m]
+                                cover = _interval(p[0], lights[n, LT_X0], lights[n, LT_X1], pu[0], pv[0])
+                                if cover > 0.0:
+                                    cover *= _interval(p[1], lights[n, LT_Y0], lights[n, LT_Y1],
+                                                       pu[1], pv[1])
+                                    value += (lights[n, LT_RADIANCE] - value) * cover
+                        elif surface == LEFT or surface == RIGHT:
+                            side = 1 if surface == LEFT else -1
+                            albedo = _wall_albedo(p[0], p[2], pu[0], pv[0], pu[2], pv[2],
+                                                  sc[SC_WALL_ALBEDO], salt + 3 + side, sc)
+                            key = (0 if side > 0 else n_cells) + cell
+                            for m in range(wall_start[key], wall_start[key + 1]):
+                                n = wall_items[m]
+                                cover = _interval(p[0], walls[n, WR_X0], walls[n, WR_X1], pu[0], pv[0])
+                                if cover <= 0.0:
+                                    continue
+                                cover *= _interval(p[2], walls[n, WR_Z0], walls[n, WR_Z1], pu[2], pv[2])
+                                if cover <= 0.0:
+                                    continue
+                                if walls[n, WR_RECESS] > 0.0:
+                                    paint = sc[SC_RECESS_GAIN] * _recess_albedo(
+                                        p, t, side, walls[n, WR_X0], walls[n, WR_X1], walls[n, WR_Z1],
+                                        walls[n, WR_RECESS], walls[n, WR_ALBEDO],
+                                        walls[n, WR_JAMB_ALBEDO], d, du, dv, sc)
+                                else:
+                                    paint = walls[n, WR_ALBEDO]
+                                albedo += (paint - albedo) * cover
+                            value = albedo * _irradiance(pool, sc[SC_WALL_GAIN], range_m, sc)
+                        else:
+                            albedo = _wall_albedo(p[1], p[2], pu[1], pv[1], pu[2], pv[2],
+                                                  sc[SC_END_ALBEDO], salt + 5, sc)
+                            value = albedo * _irradiance(pool, sc[SC_WALL_GAIN], range_m, sc)
+                        total += weight * value
             value = total * norm + 0.5
             if value <= 0.0:
                 out[v, u] = 0
