@@ -59,8 +59,9 @@ class ClockMapper:
     """
 
     def __init__(self, window_s: float = 20.0, bucket_s: float = 0.25, max_lead_s: float = 0.05) -> None:
-        if not (window_s > 2 * bucket_s > 0):
-            raise ValueError(f"need window_s > 2 * bucket_s > 0, got {window_s!r}, {bucket_s!r}")
+        if not (0 < bucket_s and window_s > MIN_FIT_SPAN_S + bucket_s):
+            raise ValueError(f"need bucket_s > 0 and window_s > {MIN_FIT_SPAN_S} s + bucket_s (to fit the drift), "
+                             f"got window_s={window_s!r}, bucket_s={bucket_s!r}")
         self.window_s = window_s
         self.bucket_s = bucket_s
         self.max_lead_s = max_lead_s
