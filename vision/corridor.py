@@ -27,13 +27,13 @@ and, with corners on two rays, a camera height solved freely from them that agre
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .camera_model import CameraModel
 from .geometry import CORNERS, CameraMount, Corridor, rotation_corridor_from_camera, yaw_pitch_from_vanishing_point
-from .line_classes import THROUGH_VP
+from .line_classes import THROUGH_VP, TRANSVERSE
 
 CORNER_NAMES: tuple[str, ...] = tuple(CORNERS)
 
@@ -77,6 +77,15 @@ class MatchParams:
     accept_two_with_prior : bool
         Accept a corner and one baseboard top (an exact, unchecked fit) when a prior is given.
         Off: on a degraded 320x240 frame this let through a VP 2.8 deg off.
+    seam_outside_score : float
+        Penalty for each transverse floor segment a hypothesis puts partly beyond a wall.
+    seam_end_error_px : float
+        Pixel error of a transverse segment's end, for the tolerance of that test.
+    seam_tolerance_m : float
+        Least tolerance of that test, metres.
+    pinned_vp_quadrants : int
+        Quadrants around the VP with corridor lines that make two lines (a corner and a baseboard
+        top) enough.
     segment_score : float
         Score of each segment a hypothesis explains (at most ``max_segments_per_line`` per corner or
         baseboard), so the hypothesis that explains more of the image wins a tie.
@@ -101,6 +110,10 @@ class MatchParams:
     baseboard_side_score: float = 0.7
     max_baseboard_seeds_per_side: int = 8
     accept_two_with_prior: bool = False
+    seam_outside_score: float = 5.0
+    seam_end_error_px: float = 3.0
+    seam_tolerance_m: float = 0.05
+    pinned_vp_quadrants: int = 3
     segment_score: float = 1.0
     max_segments_per_line: int = 3
     accept_baseboard_pair: bool = True
@@ -377,8 +390,55 @@ def _seeds(candidates: _Candidates, height_m: float, params: MatchParams
     return seeds
 
 
+@dataclass(frozen=True)
+class _FloorSeams:
+    """Ends of transverse segments below the horizon (floor seams, the end wall's foot).
+
+    Such a segment lies on the floor and runs across it, so it cannot reach beyond a wall: a
+    hypothesis that puts one of its ends outside the corridor is contradicted by the image.
+    """
+
+    offset_m: np.ndarray     # (K, 2) floor y of each end relative to the camera's y
+    tolerance_m: np.ndarray  # (K, 2) how far beyond the wall an end may seem to be (pixel error)
+    half_width_m: float
+
+    @classmethod
+    def from_lines(cls, lines_px: np.ndarray, camera: CameraModel, vp_px: np.ndarray, height_m: float,
+                   corridor: Corridor, params: MatchParams) -> "_FloorSeams | None":
+        if len(lines_px) == 0:
+            return None
+        ends = lines_px.reshape(-1, 2, 2)
+        # each end pulled a few pixels towards the other end: how much a pixel error moves it
+        step = ends[:, ::-1] - ends
+        step *= params.seam_end_error_px / np.maximum(np.linalg.norm(step, axis=2, keepdims=True), 1e-9)
+        _, rays = _cross_section_rays(camera, vp_px, ends.reshape(-1, 2))
+        _, moved = _cross_section_rays(camera, vp_px, (ends + step).reshape(-1, 2))
+        below = np.all((rays[:, 1] < 0).reshape(-1, 2) & (moved[:, 1] < 0).reshape(-1, 2), axis=1)
+        if not below.any():
+            return None
+        offset = (-height_m * rays[:, 0] / rays[:, 1]).reshape(-1, 2)[below]
+        offset_moved = (-height_m * moved[:, 0] / moved[:, 1]).reshape(-1, 2)[below]
+        tolerance = params.seam_tolerance_m + np.abs(offset - offset_moved)
+        return cls(offset, tolerance, corridor.width_m / 2)
+
+    def touch_both_walls(self, camera_y_m: float) -> bool:
+        """Whether some segment ends at the left wall and some at the right, camera at ``camera_y_m``.
+
+        Seams running wall to wall confirm the camera's y independently of the corner lines.
+        """
+        floor_y = camera_y_m + self.offset_m
+        left = np.abs(floor_y - self.half_width_m) <= self.tolerance_m
+        right = np.abs(floor_y + self.half_width_m) <= self.tolerance_m
+        return bool(left.any() and right.any())
+
+    def outside(self, camera_y_m: float) -> int:
+        """Number of segments with an end beyond a wall if the camera were at ``camera_y_m``."""
+        beyond = np.abs(camera_y_m + self.offset_m) > self.half_width_m + self.tolerance_m
+        return int(np.count_nonzero(np.any(beyond, axis=1)))
+
+
 def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: tuple[float, float] | None,
-                     params: MatchParams) -> _Hypothesis | NoCornerFit:
+                     params: MatchParams, floor_seams: "_FloorSeams | None" = None) -> _Hypothesis | NoCornerFit:
     hypotheses: dict[bytes, _Hypothesis] = {}
     for members, camera_y, baseboard in _seeds(candidates, height_m, params):
         if any(np.all((h.baseboards if baseboard is not None else h.corners)[members])
@@ -389,6 +449,9 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
             hypotheses.setdefault(grown.key, grown)
     if not hypotheses:
         return NoCornerFit("no consistent corner lines")
+    if floor_seams is not None:
+        hypotheses = {key: replace(h, score=h.score - params.seam_outside_score * floor_seams.outside(h.camera_y_m))
+                      for key, h in hypotheses.items()}
     ranked = sorted(hypotheses.values(), key=lambda h: h.score, reverse=True)
     best = ranked[0]
     elements = best.n_corners + best.n_baseboard_sides
@@ -397,6 +460,12 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     pair_alone = params.accept_baseboard_pair and best.n_baseboard_sides == 2 and best.n_corners == 0
     verified = best.n_corners >= 2 or elements >= 3 or pair_alone
     if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
+        verified = True
+    if not verified and elements == 2 and floor_seams is not None and floor_seams.outside(best.camera_y_m) == 0:
+        verified = floor_seams.touch_both_walls(best.camera_y_m)
+    if not verified and elements == 2 and len(np.unique(candidates.corner)) >= params.pinned_vp_quadrants:
+        # lines into the VP from three quadrants pin it: a VP a few degrees off would have lost
+        # them to the classification, so an exact two-line fit is only at risk from the match
         verified = True
     if not verified:
         # even a good prior does not make one line trustworthy: with one line, a VP that is a few
@@ -474,7 +543,8 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     if prior_lateral is not None:
         offset = mount.forward_m * math.sin(yaw_guess) + mount.left_m * math.cos(yaw_guess)
         prior_camera_y = (prior_lateral[0] + offset, prior_lateral[1])
-    best = _best_hypothesis(candidates, height, prior_camera_y, params)
+    floor_seams = _FloorSeams.from_lines(lines_px[classes == TRANSVERSE], camera, vp_px, height, corridor, params)
+    best = _best_hypothesis(candidates, height, prior_camera_y, params, floor_seams)
     if isinstance(best, NoCornerFit):
         return best
 

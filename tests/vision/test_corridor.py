@@ -150,3 +150,15 @@ def test_no_corridor_lines_is_a_reason_not_a_guess():
     lines = corridor_lines(yaw, mount, 0.0, corners=(), impostors=[])   # only the door frame and seam
     result = fit(lines, yaw, mount)
     assert isinstance(result, NoCornerFit) and "vanishing point" in result.reason
+
+
+def test_floor_seams_running_wall_to_wall_confirm_a_two_line_fit():
+    """A corner and a baseboard top alone are unchecked, unless floor seams end at both walls there."""
+    yaw, mount, robot_y = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0)), -0.2
+    lines = corridor_lines(yaw, mount, robot_y, corners=("floor_left",), impostors=[(1.0, 0.12)])
+    seams = [project_segment([x, -1.0, 0.0], [x, 1.0, 0.0], yaw, mount, robot_y) for x in (4.0, 5.0)]
+    result = fit(np.vstack([lines, seams]), yaw, mount)
+    assert result.lateral_m == pytest.approx(robot_y, abs=1e-6)
+    # seams that stop short of the walls confirm nothing
+    short = [project_segment([x, -0.6, 0.0], [x, 0.6, 0.0], yaw, mount, robot_y) for x in (4.0, 5.0)]
+    assert isinstance(fit(np.vstack([lines, short]), yaw, mount), NoCornerFit)
