@@ -494,7 +494,7 @@ class McuLink:
                 state = self._state
                 stale_at_s = self._last_sample_rx_s + self._stale_after_s
             if state is LinkState.UP and now_s >= stale_at_s:
-                self._set_state(LinkState.STALE, f"no encoder sample for {now_s - self._last_sample_rx_s:.3f} s")
+                self._mark_stale_if_quiet(now_s)
             if state in (LinkState.UP, LinkState.STALE):
                 if now_s >= next_command_s:
                     self._send_command(now_s)
@@ -560,6 +560,15 @@ class McuLink:
                 return
             self._state, self._reason = state, reason
         self._emit("state", self._clock(), message or reason or state.value)
+
+    def _mark_stale_if_quiet(self, now_s: float) -> None:
+        # Checked and changed under the lock, so a sample arriving meanwhile is never overruled.
+        with self._lock:
+            quiet_s = now_s - self._last_sample_rx_s
+            if self._state is not LinkState.UP or quiet_s < self._stale_after_s:
+                return
+            self._state, self._reason = LinkState.STALE, f"no encoder sample for {quiet_s:.3f} s"
+        self._emit("state", now_s, self._reason)
 
     def _emit(self, kind: str, t_s: float, message: str) -> None:
         if kind != "state":
