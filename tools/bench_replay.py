@@ -21,6 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from fusion.estimator import Estimator
+from robotd import records
+from robotd.config import config_from_dict
 from robotd.logfile import LogReader, LogWriter
 from tools import make_sim_log, replay_cli
 
@@ -46,6 +49,32 @@ def keep_topics(source: Path, target: Path, topics: set[str]) -> None:
                        flush_each_record=False) as out:
             for record in log.records(topics):
                 out.write(record.topic, record.t_host_s, record.body, record.t_sensor_s)
+
+
+def breakdown(results_log: Path) -> tuple[float, float, int]:
+    """CPU seconds to only read a log, and to only run the estimator over its encoder and vision
+    records (what robotd-replay adds on top is parsing, bookkeeping and outputs); and the number
+    of encoder samples."""
+    cpu = time.process_time()
+    with LogReader(results_log) as log:
+        stream = list(log)
+        config = config_from_dict(log.header["config"])
+    read_s = time.process_time() - cpu
+
+    def run_estimator(records_in: list) -> int:
+        estimator, encoders = Estimator(config.fusion), 0
+        for record in records_in:
+            if record.topic == "encoder":
+                estimator.add_encoder(record.t_sensor_s, record.body["left_ticks"], record.body["right_ticks"])
+                encoders += 1
+            elif record.topic == "vision" and (fix := records.parse_vision(record.body)) is not None:
+                estimator.add_vision(record.t_sensor_s, *fix)
+        return encoders
+
+    run_estimator(stream[:1000])   # load the compiled kernels before timing
+    cpu = time.process_time()
+    encoders = run_estimator(stream)
+    return read_s, time.process_time() - cpu, encoders
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
                                                 ("vision results instead", results_log, results, 200)):
             print(f"{name:<28}{path.stat().st_size / 1e6:>9.1f}{wall:>9.2f}{cpu:>9.2f}"
                   f"{args.duration_s / wall:>17.1f}{args.duration_s / cpu:>16.1f}{target:>7}x")
+        read_s, estimator_s, encoders = breakdown(results_log)
+        print(f"vision results log, CPU per encoder sample: reading {1e6 * read_s / encoders:.1f} us, "
+              f"estimator alone {1e6 * estimator_s / encoders:.1f} us")
         print(f"\nper frame (vision + its share of the estimator), CPU: "
               f"{1e3 * with_vision[1] / max(1, counts['frame']):.2f} ms; per encoder sample without "
               f"frames, CPU: {1e6 * results[1] / max(1, counts['encoder']):.1f} us")
