@@ -27,8 +27,10 @@ from drivers.mcu.link import LinkConfig, LinkState, McuLink
 from drivers.samples import tick_delta
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-# A cold numba cache compiles the renderer at start-up: allow for it on a loaded machine.
-START_TIMEOUT_S = 180.0
+# On a cold numba cache robotd-sim compiles the renderer before it prints 'ready' (measured here:
+# over 10 min of wall time on the loaded 2-core machine; seconds once cached), so the wait is long.
+# It only bounds a broken start; a working one returns as soon as 'ready' arrives.
+START_TIMEOUT_S = 1200.0
 WAIT_S = 15.0
 WIDTH_PX, HEIGHT_PX, FPS = 160, 120, 15.0
 
