@@ -1,0 +1,246 @@
+"""The simulated corridor renderer: geometry, lens distortion, signs, determinism and degradation.
+
+Edges are checked against the camera model itself: a 3-D corner line projected with
+``CameraModel.project`` must be where the rendered intensity step is, to a fraction of a pixel.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from drivers.sim.render import CorridorRenderer, degrade, motion_blur_kernel
+from drivers.sim.world import LEFT_WALL, CorridorWorld, Door, Surfaces
+from vision.camera_model import CameraModel
+from vision.geometry import CameraMount, Corridor, camera_position, rotation_corridor_from_camera
+
+WIDTH_PX, HEIGHT_PX = 320, 240
+CORRIDOR = Corridor(width_m=2.0, height_m=2.5)
+
+
+def make_camera(dist=(0.0, 0.0, 0.0, 0.0, 0.0), focal_px=260.0) -> CameraModel:
+    K = np.array([[focal_px, 0.0, (WIDTH_PX - 1) / 2.0],
+                  [0.0, focal_px, (HEIGHT_PX - 1) / 2.0],
+                  [0.0, 0.0, 1.0]])
+    return CameraModel(WIDTH_PX, HEIGHT_PX, K, np.array(dist, dtype=float), name="test")
+
+
+PINHOLE = make_camera()
+# barrel distortion of a cheap wide-angle USB camera
+DISTORTED = make_camera(dist=(-0.28, 0.09, 0.001, -0.0005, 0.0))
+
+
+def plain_world(**surfaces) -> CorridorWorld:
+    return CorridorWorld(CORRIDOR, length_m=40.0, surfaces=Surfaces(**surfaces))
+
+
+def project_corner_row(camera, pose, mount, y_m, z_m, row_px):
+    """Column where the 3-D line {(x, y_m, z_m)} crosses image row ``row_px`` (distorted pixels)."""
+    x_m, y_robot_m, yaw_rad = pose
+    centre = camera_position(x_m, y_robot_m, yaw_rad, mount)
+    rotation = rotation_corridor_from_camera(yaw_rad, mount.pitch_rad)
+    xs = np.linspace(centre[0] + 0.3, centre[0] + 30.0, 20000)
+    points = np.column_stack([xs, np.full_like(xs, y_m), np.full_like(xs, z_m)])
+    cam = (points - centre) @ rotation          # rows: R^T (P - C)
+    cam = cam[cam[:, 2] > 0.05]
+    pixels = camera.project(cam)
+    order = np.argsort(pixels[:, 1])
+    return float(np.interp(row_px, pixels[order, 1], pixels[order, 0]))
+
+
+def step_column(row, guess_px, half_window_px=6):
+    """Sub-pixel column where a row's intensity crosses halfway between its two sides near guess_px."""
+    lo = int(round(guess_px)) - half_window_px
+    hi = int(round(guess_px)) + half_window_px
+    profile = row[lo:hi + 1].astype(float)
+    mid = 0.5 * (profile[0] + profile[-1])
+    above = profile > mid
+    crossings = np.nonzero(above[:-1] != above[1:])[0]
+    assert len(crossings) == 1, f"expected one step near column {guess_px:.1f}, got {profile}"
+    i = crossings[0]
+    return lo + i + (mid - profile[i]) / (profile[i + 1] - profile[i])
+
+
+POSE = (0.0, 0.17, 0.12)                           # x_m, y_m, yaw_rad: left of centre, turned left
+MOUNT = CameraMount(height_m=0.42, pitch_rad=0.06, forward_m=0.1, left_m=-0.02)
+
+
+@pytest.mark.parametrize("camera", [PINHOLE, DISTORTED], ids=["pinhole", "distorted"])
+@pytest.mark.parametrize("supersample", [1, 2])
+def test_floor_corners_are_where_the_camera_model_projects_them(camera, supersample):
+    image = CorridorRenderer(plain_world(), camera, supersample).render(*POSE, MOUNT)
+    errors = []
+    for name, y_m in (("floor_left", CORRIDOR.width_m / 2), ("floor_right", -CORRIDOR.width_m / 2)):
+        for row in range(126, 236, 6):
+            expected = project_corner_row(camera, POSE, MOUNT, y_m, 0.0, row)
+            if not 8 < expected < WIDTH_PX - 9:
+                continue
+            errors.append(step_column(image[row], expected) - expected)
+    assert len(errors) >= 6
+    assert np.max(np.abs(errors)) < 0.2, errors
+
+
+def test_distortion_moves_the_corner_as_the_camera_model_says():
+    """The same pose through a distorted lens puts the corner pixels away from the pinhole line."""
+    pose = (0.0, 0.0, 0.0)
+    image = CorridorRenderer(plain_world(), DISTORTED, 2).render(*pose, MOUNT)
+    shifts = []
+    for row in (140, 150, 160):
+        pinhole_px = project_corner_row(PINHOLE, pose, MOUNT, CORRIDOR.width_m / 2, 0.0, row)
+        distorted_px = project_corner_row(DISTORTED, pose, MOUNT, CORRIDOR.width_m / 2, 0.0, row)
+        shifts.append(abs(distorted_px - pinhole_px))
+        assert step_column(image[row], distorted_px) == pytest.approx(distorted_px, abs=0.2)
+    assert max(shifts) > 2.0                     # ten times the tolerance: the lens matters
+
+
+def test_baseboard_top_runs_just_inside_the_floor_corner():
+    world = plain_world(baseboard_height_m=0.1, baseboard_albedo=0.1)
+    image = CorridorRenderer(world, PINHOLE, 2).render(*POSE, MOUNT)
+    for row in (140, 150, 160):
+        expected = project_corner_row(PINHOLE, POSE, MOUNT, CORRIDOR.width_m / 2, 0.1, row)
+        corner = project_corner_row(PINHOLE, POSE, MOUNT, CORRIDOR.width_m / 2, 0.0, row)
+        assert abs(expected - corner) > 10.0     # a separate line, not the corner itself
+        assert step_column(image[row], expected) == pytest.approx(expected, abs=0.2)
+
+
+def test_centred_level_camera_sees_a_left_right_symmetric_corridor():
+    mount = CameraMount(height_m=0.4, pitch_rad=0.0)
+    image = CorridorRenderer(plain_world(), PINHOLE, 1).render(0.0, 0.0, 0.0, mount).astype(int)
+    assert np.abs(image - image[:, ::-1]).max() <= 1
+    moved = CorridorRenderer(plain_world(), PINHOLE, 1).render(0.0, 0.3, 0.0, mount).astype(int)
+    assert np.abs(moved - moved[:, ::-1]).max() > 50
+
+
+def end_wall_centroid(camera, yaw_rad, pitch_rad):
+    world = CorridorWorld(CORRIDOR, length_m=8.0, x_min_m=-1.0,
+                          surfaces=Surfaces(wall_albedo=0.7, floor_albedo=0.3, ceiling_albedo=0.9,
+                                            end_wall_albedo=0.5))
+    image = CorridorRenderer(world, camera, 1).render(0.0, 0.0, yaw_rad, CameraMount(1.25, pitch_rad))
+    rows, cols = np.nonzero(np.abs(image.astype(int) - round(0.5 * 255)) <= 1)
+    assert rows.size > 100
+    return cols.mean(), rows.mean()
+
+
+def test_turning_left_moves_the_vanishing_point_right_and_looking_down_moves_it_up():
+    """Camera at mid-height on the centreline: the end wall is centred on the vanishing point."""
+    u0, v0 = end_wall_centroid(PINHOLE, 0.0, 0.0)
+    assert u0 == pytest.approx(PINHOLE.cx, abs=0.5) and v0 == pytest.approx(PINHOLE.cy, abs=0.5)
+    u_left, _ = end_wall_centroid(PINHOLE, 0.1, 0.0)
+    # the VP is at cx + fx tan(yaw); the end wall's centre, 7 m ahead, projects close to it
+    assert u_left - PINHOLE.cx == pytest.approx(PINHOLE.fx * math.tan(0.1), rel=0.1)
+    _, v_down = end_wall_centroid(PINHOLE, 0.0, 0.1)
+    assert PINHOLE.cy - v_down == pytest.approx(PINHOLE.fy * math.tan(0.1), rel=0.05)
+
+
+def test_rendering_is_deterministic():
+    world = CorridorWorld.generate(CORRIDOR, length_m=30.0, seed=7)
+    first = CorridorRenderer(world, DISTORTED, 1).render(1.0, -0.2, -0.15, MOUNT)
+    again = CorridorRenderer(CorridorWorld.generate(CORRIDOR, length_m=30.0, seed=7), DISTORTED, 1)
+    assert np.array_equal(first, again.render(1.0, -0.2, -0.15, MOUNT))
+    other = CorridorRenderer(CorridorWorld.generate(CORRIDOR, length_m=30.0, seed=8), DISTORTED, 1)
+    assert not np.array_equal(first, other.render(1.0, -0.2, -0.15, MOUNT))
+
+
+def test_generated_world_has_the_details_in_place():
+    world = CorridorWorld.generate(CORRIDOR, length_m=60.0, seed=3)
+    assert world == CorridorWorld.generate(CORRIDOR, length_m=60.0, seed=3)
+    assert len(world.doors) >= 6 and len(world.lights) >= 10
+    assert 0.08 <= world.surfaces.baseboard_height_m <= 0.12
+    for side in (1, -1):
+        doors = sorted((d for d in world.doors if d.side == side), key=lambda d: d.x_min_m)
+        for a, b in zip(doors, doors[1:]):
+            assert a.x_max_m + a.frame_width_m < b.x_min_m - b.frame_width_m
+        for door in doors:
+            assert door.height_m + door.frame_width_m < CORRIDOR.height_m
+            for poster in world.posters:
+                if poster.side == side:
+                    assert (poster.x_max_m < door.x_min_m - door.frame_width_m
+                            or poster.x_min_m > door.x_max_m + door.frame_width_m)
+    for light in world.lights:
+        assert -CORRIDOR.width_m / 2 < light.y_min_m < light.y_max_m < CORRIDOR.width_m / 2
+
+
+def test_recessed_door_shows_its_jamb_and_a_flush_door_does_not():
+    """Looking obliquely at a recessed opening, the near jamb is visible between frame and leaf."""
+    door = dict(side=LEFT_WALL, x_min_m=4.0, x_max_m=4.9, height_m=2.0, frame_width_m=0.0,
+                leaf_albedo=0.3, frame_albedo=0.9)
+    mount = CameraMount(height_m=1.0)
+    jamb_level = round(0.9 * 0.75 * 255)           # frame albedo in the recess's shade
+
+    def jamb_pixels(recess_m):
+        world = dataclasses.replace(plain_world(wall_albedo=0.6),
+                                    doors=(Door(recess_m=recess_m, **door),))
+        image = CorridorRenderer(world, PINHOLE, 1).render(0.0, -0.5, 0.0, mount)
+        return int(np.count_nonzero(np.abs(image.astype(int) - jamb_level) <= 1))
+
+    assert jamb_pixels(0.2) > 200
+    assert jamb_pixels(0.0) == 0
+
+
+def test_exposure_gain_scales_the_image():
+    renderer = CorridorRenderer(plain_world(), PINHOLE, 1)
+    full = renderer.render(*POSE, MOUNT).astype(float)
+    half = renderer.render(*POSE, MOUNT, exposure_gain=0.5).astype(float)
+    assert np.abs(half - full / 2).max() <= 1.0
+
+
+def test_bad_poses_and_arguments_are_refused_with_the_reason():
+    renderer = CorridorRenderer(plain_world(), PINHOLE, 1)
+    with pytest.raises(ValueError, match="outside the corridor"):
+        renderer.render(0.0, 1.2, 0.0, MOUNT)
+    with pytest.raises(ValueError, match="outside the corridor"):
+        renderer.render(0.0, 0.0, 0.0, CameraMount(height_m=3.0))
+    with pytest.raises(ValueError, match="yaw_rad must be finite"):
+        renderer.render(0.0, 0.0, float("nan"), MOUNT)
+    with pytest.raises(ValueError, match="supersample"):
+        CorridorRenderer(plain_world(), PINHOLE, 0)
+    with pytest.raises(ValueError, match="length_m"):
+        CorridorWorld(CORRIDOR, length_m=-1.0)
+
+
+def test_degrade_keeps_shape_and_type_and_adds_the_requested_noise():
+    flat = np.full((HEIGHT_PX, WIDTH_PX), 120, dtype=np.uint8)
+    noisy = degrade(flat, np.random.default_rng(1), noise_std=4.0)
+    assert noisy.shape == flat.shape and noisy.dtype == np.uint8
+    assert np.std(noisy.astype(float)) == pytest.approx(4.0, rel=0.05)
+    assert np.array_equal(noisy, degrade(flat, np.random.default_rng(1), noise_std=4.0))
+    assert np.array_equal(degrade(flat, np.random.default_rng(1)), flat)
+
+
+def test_motion_blur_spreads_an_edge_along_its_direction_only():
+    image = np.zeros((60, 60), dtype=np.uint8)
+    image[:, 30:] = 200
+    horizontal = degrade(image, np.random.default_rng(0), motion_blur_px=8.0)
+    ramp = np.nonzero((horizontal[30] > 5) & (horizontal[30] < 195))[0]
+    assert 6 <= ramp.size <= 9
+    vertical = degrade(image, np.random.default_rng(0), motion_blur_px=8.0,
+                       motion_blur_angle_rad=math.pi / 2)
+    assert np.array_equal(vertical, image)
+    kernel = motion_blur_kernel(5.5, 0.3)
+    assert kernel.sum() == pytest.approx(1.0) and kernel.shape[0] % 2 == 1
+
+
+def test_blur_and_jpeg_change_pixels_but_keep_the_picture():
+    image = CorridorRenderer(CorridorWorld.generate(CORRIDOR, 30.0, seed=2), PINHOLE, 1).render(
+        *POSE, MOUNT)
+    rng = np.random.default_rng(0)
+    for kwargs in ({"blur_sigma_px": 1.0}, {"jpeg_quality": 40}):
+        out = degrade(image, rng, **kwargs)
+        assert out.shape == image.shape and out.dtype == np.uint8
+        difference = np.abs(out.astype(int) - image.astype(int))
+        assert difference.max() > 10 and difference.mean() < 4
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"noise_std": -1.0}, "noise_std"),
+    ({"motion_blur_px": float("inf")}, "motion_blur_px"),
+    ({"jpeg_quality": 0}, "jpeg_quality"),
+])
+def test_degrade_refuses_bad_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        degrade(np.zeros((4, 4), np.uint8), np.random.default_rng(0), **kwargs)
+    with pytest.raises(ValueError, match="2-D uint8"):
+        degrade(np.zeros((4, 4), np.float32), np.random.default_rng(0))
