@@ -15,17 +15,19 @@ with ``F = d f / d x`` and ``G = d f / d (ds_R, ds_L)``; the parameter random wa
 ``q_s = scale_walk |ds|``, ``q_b = base_walk |ds|`` also grows with distance, so a robot standing
 still gains no uncertainty at all.
 
-The kernels are compiled with numba (``cache=True, nogil=True``; fusion sits below ``vision`` in
-the layering, so it does not use ``vision.jit``): a Python version of the same 6x6 propagation
-costs about ten times as much and the estimator's budget is 10 us per encoder sample.
+The kernels are compiled with numba through ``vision.jit`` (the project's one numba set-up, which
+puts the on-disk cache in a writable place; fusion uses no other part of vision): a Python version
+of the same 6x6 propagation costs about ten times as much and the estimator's budget is 10 us per
+encoder sample.
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
+
+from vision.jit import njit_cached
 
 STATE_SIZE = 6
 X, Y, YAW, K_R, K_L, K_B = range(STATE_SIZE)
@@ -33,7 +35,7 @@ X, Y, YAW, K_R, K_L, K_B = range(STATE_SIZE)
 # Layout of the constants vector the kernels take (see :func:`motion_constants`).
 C_METRES_PER_TICK, C_WHEEL_BASE_M, C_WHEEL_NOISE, C_SCALE_WALK, C_BASE_WALK = range(5)
 
-_njit = numba.njit(cache=True, nogil=True)
+_njit = njit_cached()
 
 
 def motion_constants(wheel_radius_m: float, ticks_per_rev: int, wheel_base_m: float,
