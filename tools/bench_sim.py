@@ -3,9 +3,10 @@
 1. Throughput: frames/s of the sim camera's render + degrade (noise, motion blur) at the given size,
    back to back, while the MCU firmware thread streams 200 Hz encoder samples over its pty to a
    real link that decodes them (so a daemon's serial load is on the same core too).
-2. Real time: the whole simulator at ``--fps`` for ``--seconds``, frames received through the
-   ``sim:`` camera source in the same process: delivered frames/s, frames skipped because rendering
-   lagged, and exposure-to-arrival latency.
+2. Real time: the whole simulator at ``--fps`` for ``--seconds``: frames/s it delivers and skips
+   (rendering lagging), and what a ``sim:`` camera source in the same process, on the same core,
+   receives, with the exposure-to-arrival latency. A daemon runs in its own process, so on a
+   2-core robot the received rate is the pessimistic one.
 
 The process is pinned to one CPU (``os.sched_setaffinity``) and OpenCV to one thread.
 
@@ -73,7 +74,7 @@ def throughput(config: SimulatorConfig, seconds: float) -> tuple[float, float]:
 
 
 def real_time(config: SimulatorConfig, seconds: float) -> dict[str, float]:
-    """Delivered frames/s, overruns and latency of the running simulator."""
+    """Frames/s the running simulator delivers, skips, and what a subscriber on the same core gets."""
     with Simulator(config) as sim:
         model = config.camera_model
         camera = open_camera(f"sim:{sim.camera_endpoint}", width_px=model.width_px,
@@ -82,15 +83,18 @@ def real_time(config: SimulatorConfig, seconds: float) -> dict[str, float]:
         latencies_s = []
         with camera:
             camera.get(10.0)
+            before = sim.camera.counters
             start_s = time.monotonic()
             while time.monotonic() - start_s < seconds:
                 frame = camera.get(1.0)
                 if frame is not None:
                     latencies_s.append(frame.t_received_s - frame.t_capture_s)
             elapsed_s = time.monotonic() - start_s
-        counters = sim.camera.counters
+            after = sim.camera.counters
     latencies_ms = sorted(1e3 * t for t in latencies_s) or [math.nan]
-    return {"fps": len(latencies_s) / elapsed_s, "overruns": counters["overruns"],
+    return {"delivered_fps": (after["delivered"] - before["delivered"]) / elapsed_s,
+            "received_fps": len(latencies_s) / elapsed_s,
+            "overruns": after["overruns"] - before["overruns"],
             "latency_median_ms": statistics.median(latencies_ms),
             "latency_p95_ms": latencies_ms[int(0.95 * (len(latencies_ms) - 1))]}
 
@@ -113,8 +117,9 @@ def main() -> None:
     print(f"render+degrade {size}: {fps:.1f} frames/s ({1e3 / fps:.1f} ms/frame) "
           f"with the sim MCU streaming {rate_hz:.0f} samples/s")
     result = real_time(config, args.seconds)
-    print(f"simulator at {args.fps:g} fps, {size}: delivered {result['fps']:.1f} frames/s, "
-          f"{result['overruns']} frames skipped (render lagging), latency median "
+    print(f"simulator at {args.fps:g} fps, {size}: delivered {result['delivered_fps']:.1f} frames/s, "
+          f"{result['overruns']} frames skipped (render lagging); a sim: camera on the same core "
+          f"received {result['received_fps']:.1f} frames/s, exposure-to-arrival latency median "
           f"{result['latency_median_ms']:.1f} ms, p95 {result['latency_p95_ms']:.1f} ms")
 
 
