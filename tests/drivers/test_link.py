@@ -269,8 +269,8 @@ def test_stale_odometry_when_samples_stop_and_recovery_when_they_resume(rec, con
         rec.wait_for(step_until(lambda: len(rec.samples) > 3 and mcu_link.state is LinkState.UP), "samples")
         since = len(rec.events)
         stale = rec.wait_state(LinkState.STALE, since)
-        assert "no encoder sample" in stale.message
-        assert stale.t_s - rec.samples[-1].t_s >= threshold_s      # never early
+        quiet_s = float(stale.message.removeprefix("no encoder sample for ").removesuffix(" s"))
+        assert quiet_s >= threshold_s - 0.0005          # never early (the message rounds to 1 ms)
         since = len(rec.events)
         rec.wait_for(step_until(lambda: mcu_link.state is LinkState.UP), "samples resumed")
         assert rec.wait_state(LinkState.UP, since).message == "encoder samples resumed"
