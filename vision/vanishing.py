@@ -58,7 +58,9 @@ class VanishingParams:
         During the search a line supports a direction when its angle to it is within
         ``search_inlier_rad`` and its end points pass within ``search_inlier_px``.
     search_min_length_px : float
-        Only segments at least this long form hypotheses (all of them vote).
+        Only segments at least this long form hypotheses.
+    search_max_votes : int
+        Only the longest this many segments score the hypotheses (all are used in the refinement).
     seed : int
         Seed of the search's random sampling (the result is deterministic for a given input).
     """
@@ -72,6 +74,7 @@ class VanishingParams:
     search_inlier_rad: float = math.radians(2.0)
     search_inlier_px: float = 2.0
     search_min_length_px: float = 25.0
+    search_max_votes: int = 150
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -148,24 +151,6 @@ def _lines_geometry(lines_px: np.ndarray, camera: CameraModel) -> _Lines:
     return _Lines(ends, midpoints, lengths, normals, mid_rays)
 
 
-def _end_residuals_px(lines: _Lines, index: np.ndarray, direction: np.ndarray,
-                      camera: CameraModel) -> np.ndarray:
-    """Distance of each line's end points from the image line through its midpoint and the VP.
-
-    The VP is K d in homogeneous pixels, so a VP at infinity is handled exactly.
-    """
-    vp_h = camera.K @ direction
-    mid_h = np.column_stack([lines.midpoints_px[index], np.ones(len(index))])
-    through = np.cross(mid_h, vp_h)
-    scale = np.hypot(through[:, 0], through[:, 1])
-    ends = lines.endpoints_px[index]
-    distance = np.abs(through[:, 0] * ends[:, 0] + through[:, 1] * ends[:, 1] + through[:, 2])
-    # a VP on top of the midpoint: every line "passes" it; judge it by its own plane instead
-    degenerate = scale < 1e-9
-    scale = np.where(degenerate, 1.0, scale)
-    return np.where(degenerate, 0.0, distance / scale)
-
-
 def _residual_scale(lines: _Lines, index: np.ndarray, direction: np.ndarray,
                     camera: CameraModel) -> np.ndarray:
     """Variance of n_i . d relative to line i's angle variance, shape (M,).
@@ -180,22 +165,6 @@ def _residual_scale(lines: _Lines, index: np.ndarray, direction: np.ndarray,
     focal_px2 = camera.fx * camera.fy
     shift2 = lines.lengths_px[index] ** 2 / (12.0 * focal_px2)
     return sin2 + shift2 * (1.0 - sin2)
-
-
-def _fit_direction(lines: _Lines, index: np.ndarray, weights: np.ndarray, guess: np.ndarray,
-                   camera: CameraModel) -> np.ndarray:
-    """Weighted LSQ direction: smallest eigenvector of sum w_i / s_i n_i n_i^T, s_i from
-    :func:`_residual_scale`."""
-    direction = guess
-    normals = lines.normals[index]
-    for _ in range(2):  # the scales depend on the answer; one re-weighting suffices
-        w = weights[index] / _residual_scale(lines, index, direction, camera)
-        scatter = (normals * w[:, None]).T @ normals
-        _, vectors = np.linalg.eigh(scatter)
-        direction = vectors[:, 0]
-        if direction @ guess < 0:
-            direction = -direction
-    return direction
 
 
 def _covariance_px2(lines: _Lines, index: np.ndarray, weights: np.ndarray, direction: np.ndarray,
@@ -222,26 +191,15 @@ def _refine(lines: _Lines, candidates: np.ndarray, weights: np.ndarray, guess: n
     """LSQ intersection of the candidate lines with iterative elimination of the worst."""
     candidates = np.asarray(candidates, dtype=np.int64)
     candidates = candidates[weights[candidates] > 0]
-    index = candidates
-    direction = guess / np.linalg.norm(guess)
-    # Two rounds: an outlier with a large weight can pull the first fit so far that a good line
-    # is dropped before it; the second round starts from every candidate that fits the result.
-    for _ in range(2):
-        while True:
-            if len(index) < params.min_lines:
-                return NoVanishingPoint(f"only {len(index)} lines agree on a vanishing point "
-                                        f"(need {params.min_lines})")
-            direction = _fit_direction(lines, index, weights, direction, camera)
-            residual = _end_residuals_px(lines, index, direction, camera)
-            worst = int(np.argmax(residual))
-            if residual[worst] <= params.max_residual_px:
-                break
-            index = np.delete(index, worst)
-        fitting = candidates[_end_residuals_px(lines, candidates, direction, camera)
-                             <= params.max_residual_px]
-        if len(fitting) == len(index):
-            break
-        index = fitting
+    direction, keep = _eliminate(
+        lines.normals, lines.mid_rays, lines.midpoints_px, lines.endpoints_px, lines.lengths_px,
+        weights, np.ascontiguousarray(camera.K, dtype=np.float64), candidates,
+        np.asarray(guess, dtype=np.float64) / np.linalg.norm(guess), params.max_residual_px,
+        params.min_lines, 1.0 / (12.0 * camera.fx * camera.fy))
+    index = candidates[keep]
+    if len(index) < params.min_lines:
+        return NoVanishingPoint(f"only {len(index)} lines agree on a vanishing point "
+                                f"(need {params.min_lines})")
     if direction[2] < 0:
         direction = -direction
     if direction[2] < 1e-9:
@@ -251,6 +209,140 @@ def _refine(lines: _Lines, candidates: np.ndarray, weights: np.ndarray, guess: n
         return NoVanishingPoint("vanishing point at infinity")
     cov = _covariance_px2(lines, index, weights, direction, camera, params)
     return VanishingPoint(point_px=point, cov_px2=cov, inliers=np.sort(index))
+
+
+@njit_cached
+def _end_residual_px(K, direction, midpoint, endpoint):
+    """Distance of a segment's end point from the image line through its midpoint and the VP
+    (K d in homogeneous pixels, so a VP at infinity is exact); 0 when the VP is the midpoint."""
+    vx = K[0, 0] * direction[0] + K[0, 1] * direction[1] + K[0, 2] * direction[2]
+    vy = K[1, 1] * direction[1] + K[1, 2] * direction[2]
+    vz = direction[2]
+    a = midpoint[1] * vz - vy
+    b = vx - midpoint[0] * vz
+    c = midpoint[0] * vy - midpoint[1] * vx
+    scale = math.sqrt(a * a + b * b)
+    if scale < 1e-9:
+        return 0.0
+    return abs(a * endpoint[0] + b * endpoint[1] + c) / scale
+
+
+@njit_cached
+def _end_residuals_all(K, direction, midpoints, endpoints):
+    """:func:`_end_residual_px` of every segment, shape (N,)."""
+    out = np.empty(midpoints.shape[0])
+    for i in range(midpoints.shape[0]):
+        out[i] = _end_residual_px(K, direction, midpoints[i], endpoints[i, :2])
+    return out
+
+
+@njit_cached
+def _smallest_eigenvector(matrix):
+    """Unit eigenvector of the smallest eigenvalue of a symmetric 3 x 3 matrix.
+
+    The eigenvalue in closed form (the trigonometric solution of the characteristic cubic), the
+    vector as the best-conditioned cross product of two rows of (A - lambda I); numba's own
+    eigh would need SciPy's LAPACK.
+    """
+    a = matrix
+    off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+    mean = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
+    spread = math.sqrt(((a[0, 0] - mean) ** 2 + (a[1, 1] - mean) ** 2 + (a[2, 2] - mean) ** 2
+                        + 2.0 * off) / 6.0)
+    out = np.zeros(3)
+    if spread == 0.0:
+        out[2] = 1.0  # a multiple of the identity: every direction is an eigenvector
+        return out
+    b = (a - mean * np.eye(3)) / spread
+    half_det = 0.5 * (b[0, 0] * (b[1, 1] * b[2, 2] - b[1, 2] * b[2, 1])
+                      - b[0, 1] * (b[1, 0] * b[2, 2] - b[1, 2] * b[2, 0])
+                      + b[0, 2] * (b[1, 0] * b[2, 1] - b[1, 1] * b[2, 0]))
+    angle = math.acos(min(1.0, max(-1.0, half_det))) / 3.0
+    smallest = mean + 2.0 * spread * math.cos(angle + 2.0 * math.pi / 3.0)
+    m = a - smallest * np.eye(3)
+    best = -1.0
+    for r1, r2 in ((0, 1), (0, 2), (1, 2)):
+        x = m[r1, 1] * m[r2, 2] - m[r1, 2] * m[r2, 1]
+        y = m[r1, 2] * m[r2, 0] - m[r1, 0] * m[r2, 2]
+        z = m[r1, 0] * m[r2, 1] - m[r1, 1] * m[r2, 0]
+        norm = x * x + y * y + z * z
+        if norm > best:
+            best = norm
+            out[0] = x
+            out[1] = y
+            out[2] = z
+    return out / math.sqrt(best)
+
+
+@njit_cached
+def _weighted_direction(normals, mid_rays, lengths, weights, index, active, guess, shift_coef):
+    """Smallest eigenvector of sum w_i / s_i n_i n_i^T over the active lines (see
+    :func:`_residual_scale` for s_i), re-weighted once with the first answer."""
+    direction = guess.copy()
+    for _ in range(2):
+        scatter = np.zeros((3, 3))
+        for k in range(index.size):
+            if not active[k]:
+                continue
+            i = index[k]
+            along = mid_rays[i, 0] * direction[0] + mid_rays[i, 1] * direction[1] + mid_rays[i, 2] * direction[2]
+            sin2 = min(1.0, max(0.0, 1.0 - along * along))
+            scale = sin2 + lengths[i] * lengths[i] * shift_coef * (1.0 - sin2)
+            w = weights[i] / scale
+            for r in range(3):
+                for c in range(3):
+                    scatter[r, c] += w * normals[i, r] * normals[i, c]
+        new = _smallest_eigenvector(scatter)
+        if new[0] * guess[0] + new[1] * guess[1] + new[2] * guess[2] < 0.0:
+            new = -new
+        direction = new
+    return direction
+
+
+@njit_cached
+def _eliminate(normals, mid_rays, midpoints, endpoints, lengths, weights, K, index, guess,
+               max_residual_px, min_lines, shift_coef):
+    """Fit, drop the line with the largest end-point residual, refit, until all are within
+    ``max_residual_px``. Then re-admit every candidate that fits the result and repeat (at most
+    twice): an outlier with a large weight can pull the first fit so far that a good line is
+    dropped before it. Returns the direction and which of ``index`` are inliers."""
+    active = np.ones(index.size, np.bool_)
+    n_active = index.size
+    direction = guess.copy()
+    for round_index in range(3):
+        while True:
+            if n_active < min_lines:
+                return direction, active
+            direction = _weighted_direction(normals, mid_rays, lengths, weights, index, active,
+                                            direction, shift_coef)
+            worst = -1
+            worst_px = 0.0
+            for k in range(index.size):
+                if active[k]:
+                    i = index[k]
+                    r = _end_residual_px(K, direction, midpoints[i], endpoints[i, :2])
+                    if r > worst_px:
+                        worst_px = r
+                        worst = k
+            if worst_px <= max_residual_px:
+                break
+            active[worst] = False
+            n_active -= 1
+        if round_index == 2:
+            break
+        changed = False
+        for k in range(index.size):
+            i = index[k]
+            fits = _end_residual_px(K, direction, midpoints[i], endpoints[i, :2]) <= max_residual_px
+            if fits != active[k]:
+                changed = True
+                active[k] = fits
+        n_active = 0
+        for k in range(index.size):
+            n_active += active[k]
+        if not changed:
+            break
+    return direction, active
 
 
 def _gate_by_prior(lines: _Lines, prior: VanishingPrior, params: VanishingParams) -> np.ndarray:
@@ -273,8 +365,8 @@ def _gate_by_prior(lines: _Lines, prior: VanishingPrior, params: VanishingParams
 def _gate_by_direction(lines: _Lines, direction: np.ndarray, camera: CameraModel,
                        angle_rad: float, end_px: float) -> np.ndarray:
     """Lines consistent with a scene direction: small angle and small end-point miss."""
-    everyone = np.arange(len(lines.lengths_px))
-    miss_px = _end_residuals_px(lines, everyone, direction, camera)
+    miss_px = _end_residuals_all(np.ascontiguousarray(camera.K, dtype=np.float64), direction,
+                                 lines.midpoints_px, lines.endpoints_px)
     angle = np.arcsin(np.clip(2.0 * miss_px / np.maximum(lines.lengths_px, 1e-12), 0.0, 1.0))
     return np.flatnonzero((angle <= angle_rad) & (miss_px <= end_px))
 
@@ -332,6 +424,8 @@ def _search(lines: _Lines, usable: np.ndarray, weights: np.ndarray, camera: Came
         return NoVanishingPoint(f"only {len(seeds)} segments of at least "
                                 f"{params.search_min_length_px:g} px to search with")
     votes = np.flatnonzero(usable)
+    # the longest segments vote, longest first (the score bound then tightens fastest)
+    votes = votes[np.argsort(-lines.lengths_px[votes], kind="stable")][:params.search_max_votes]
     frame = _best_manhattan_frame(
         lines.normals, lines.mid_rays, lines.lengths_px, seeds, votes, params.search_hypotheses,
         math.sin(params.search_inlier_rad), params.search_inlier_px, params.seed)
@@ -376,6 +470,10 @@ def _best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses
     for k in range(n_seeds):
         total += lengths[seeds[k]]
         cumulative[k] = total
+    # remaining_after[q]: summed length of votes[q:], the most the rest of a score can add
+    remaining_after = np.zeros(votes.size + 1)
+    for q in range(votes.size - 1, -1, -1):
+        remaining_after[q] = remaining_after[q + 1] + lengths[votes[q]]
     best_score = -1.0
     best = np.full((3, 3), np.nan)
     frame = np.empty((3, 3), np.float64)
@@ -392,6 +490,8 @@ def _best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses
         _cross_unit(frame[0], frame[1], frame[2])
         score = 0.0
         for q in range(votes.size):
+            if score + remaining_after[q] <= best_score:
+                break  # even if every remaining segment agreed, this frame could not win
             line = votes[q]
             best_fit = 0.0
             for a in range(3):
