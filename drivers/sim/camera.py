@@ -145,16 +145,21 @@ class SimCamera:
     params : SimCameraParams
     rng : numpy.random.Generator, optional
         Sensor noise source (seeded 0 when omitted).
+    wait_for_pose : callable (t_s, timeout_s) -> bool, optional
+        Blocks until ``pose_at`` knows the pose at ``t_s`` (the plant has stepped past it), so a
+        frame never shows the pose of the step before its exposure. None: ``pose_at`` always knows.
     """
 
     def __init__(self, renderer: CorridorRenderer, mount: CameraMount, pose_at: Callable[[float], Pose],
                  sink: FrameSink, params: SimCameraParams = SimCameraParams(),
-                 rng: np.random.Generator | None = None) -> None:
+                 rng: np.random.Generator | None = None,
+                 wait_for_pose: Callable[[float, float], bool] | None = None) -> None:
         self.renderer = renderer
         self.mount = mount
         self.params = params
         self.faults = CameraFaults()
         self._pose_at = pose_at
+        self._wait_for_pose = wait_for_pose
         self._sink = sink
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._noise_seed = int(self._rng.integers(2**30))
@@ -246,6 +251,9 @@ class SimCamera:
                 seq += skipped      # as a camera's frame counter, which counts exposures
                 continue
             seq += 1
+            if self._wait_for_pose is not None:
+                # At most a frame period: a stalled plant must not stop the camera.
+                self._wait_for_pose(t_capture_s + p.exposure_s / 2.0, period_s)
             fault = self.faults.take(t_capture_s)
             if fault == "stop":
                 self._count("withheld")

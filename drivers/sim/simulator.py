@@ -109,7 +109,7 @@ class PoseHistory:
         size = max(16, int(span_s * rate_hz))
         self._times: deque[float] = deque(maxlen=size)
         self._poses: deque[tuple[float, float, float]] = deque(maxlen=size)
-        self._lock = threading.Lock()
+        self._lock = threading.Condition()
 
     def append(self, t_s: float, pose: tuple[float, float, float]) -> None:
         with self._lock:
@@ -117,6 +117,13 @@ class PoseHistory:
                 return
             self._times.append(t_s)
             self._poses.append(pose)
+            self._lock.notify_all()
+
+    def wait_for(self, t_s: float, timeout_s: float) -> bool:
+        """Wait until a pose at or after ``t_s`` is recorded (so :meth:`at` interpolates rather than
+        holding the last one); False if none came within ``timeout_s``."""
+        with self._lock:
+            return self._lock.wait_for(lambda: bool(self._times) and self._times[-1] >= t_s, timeout_s)
 
     def at(self, t_s: float) -> tuple[float, float, float]:
         """Pose at ``t_s``, linear between samples (yaw along the short way), clamped at the ends.
@@ -183,7 +190,8 @@ class Simulator:
                                      f"{config.corridor.width_m} x {config.corridor.height_m} m corridor")
                 renderer = CorridorRenderer(world, config.camera_model, config.supersample)
                 self.camera = SimCamera(renderer, config.mount, self._history.at, self._publish_frame,
-                                        config.camera, np.random.default_rng(seeds[1]))
+                                        config.camera, np.random.default_rng(seeds[1]),
+                                        wait_for_pose=self._history.wait_for)
         except BaseException:
             self.close()
             raise
@@ -209,6 +217,10 @@ class Simulator:
     def camera_endpoint(self) -> str:
         """The ZeroMQ endpoint of frames, truth and events (with the port actually bound)."""
         return self._endpoint
+
+    def pose_at(self, t_s: float) -> tuple[float, float, float]:
+        """True pose (x_m, y_m, yaw_rad) at host time ``t_s`` within the last two seconds."""
+        return self._history.at(t_s)
 
     def truth(self) -> TruthSample:
         """The latest true pose of the plant."""

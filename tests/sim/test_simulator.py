@@ -78,6 +78,17 @@ def test_pose_history_interpolates_and_takes_the_short_way_round():
     assert history.at(9.0) == (1.0, -2.0, -math.pi + 0.1)    # and after the last
 
 
+def test_pose_history_wait_for_returns_when_the_plant_steps_past():
+    history = PoseHistory()
+    history.append(1.0, (0.0, 0.0, 0.0))
+    assert history.wait_for(1.0, 0.0) and not history.wait_for(1.5, 0.01)
+    timer = threading.Timer(0.05, history.append, args=(2.0, (1.0, 0.0, 0.0)))
+    timer.start()
+    assert history.wait_for(1.5, WAIT_S)
+    timer.join()
+    assert history.at(1.5) == pytest.approx((0.5, 0.0, 0.0))
+
+
 # --- the simulated camera ---------------------------------------------------------------------------
 class Collector:
     def __init__(self):
@@ -309,3 +320,26 @@ def test_injected_faults_are_announced_on_the_event_topic(simulator):
     topic, event = received[0]
     assert topic == b"event" and event["kind"] == "wrong-size" and event["detail"] == "wrong-size:1"
     assert abs(event["t_s"] - time.monotonic()) < WAIT_S
+
+
+def test_frames_through_the_socket_show_the_true_pose_at_their_stamp():
+    """End to end: plant steps -> pose history -> render at the exposure stamp -> ZeroMQ -> sim:
+    source. While the robot turns on the spot, each received image must equal a fresh render of
+    the true pose at that frame's ``t_capture_s``; a stamp off by a few ms would change it."""
+    config = SimulatorConfig(camera_model=SMALL, camera_endpoint="tcp://127.0.0.1:*", seed=9,
+                             camera=SimCameraParams(fps=10.0, latency_s=0.01, exposure_s=0.0, noise_std=0.0))
+    with Simulator(config) as sim, \
+            McuLink(sim.mcu_path, LinkConfig(backoff_max_s=0.2)) as link, \
+            open_camera(f"sim:{sim.camera_endpoint}", width_px=160, height_px=120, fps=10.0) as camera:
+        assert wait_until(lambda: link.state is LinkState.UP), link.reason
+        link.set_velocity(-0.15, 0.15)
+        assert wait_until(lambda: abs(sim.truth().yaw_rad) > 0.05)
+        frames = [camera.get(WAIT_S) for _ in range(3)]
+        link.set_velocity(0.0, 0.0)
+        poses = [sim.pose_at(f.t_capture_s) for f in frames]
+        renders = [sim.camera.renderer.render(*pose, config.mount) for pose in poses]
+        shifted = sim.camera.renderer.render(*sim.pose_at(frames[0].t_capture_s - 0.02), config.mount)
+    for frame, render in zip(frames, renders):
+        np.testing.assert_array_equal(frame.image, render)
+    assert len({round(p[2], 4) for p in poses}) == 3, "the robot was turning between frames"
+    assert not np.array_equal(frames[0].image, shifted), "20 ms earlier looks different"
