@@ -4,7 +4,8 @@ Single thread (``cv2.setNumThreads(1)``, ``NUMBA_NUM_THREADS=1``), at 640x480 an
 synthetic corridor frames rendered by :mod:`drivers.sim.render` (poses over lateral -0.6..0.6 m,
 yaw -25..25 deg, camera height 0.2-0.5 m, pitch -3..8 deg, sensor noise) and on the York Urban
 photographs when ``../shared/data/yud-train`` is present. Every method runs on every frame
-``--repeats`` times, interleaved, and the fastest run per frame counts (the machine may be busy);
+``--repeats`` times, interleaved, and the fastest run per frame (per stage for robotd) counts (the
+machine may be busy);
 the table shows the mean over frames in milliseconds and each time as a ratio to Canny +
 HoughLinesP on the same frames.
 
@@ -110,12 +111,13 @@ def time_frames(frames: list[Frame], pipelines: list, repeats: int) -> tuple[dic
     ours = {stage: [] for stage in STAGES}
     theirs = {name: [] for name in methods}
     for frame, pipeline in zip(frames, pipelines):
-        best_ours = None
+        best_ours = {stage: math.inf for stage in STAGES}
         best_theirs = {name: math.inf for name in methods}
         for _ in range(repeats):
             result = pipeline.measure(frame.image, frame.prior)
-            if best_ours is None or result.timings_s["total"] < best_ours["total"]:
-                best_ours = dict(result.timings_s)
+            # per stage, the fastest run: a run the scheduler interrupted inflates only its stage
+            for stage in STAGES:
+                best_ours[stage] = min(best_ours[stage], result.timings_s[stage])
             for name, method in methods.items():
                 start = time.perf_counter()
                 method(frame.image)
