@@ -83,6 +83,10 @@ class MatchParams:
         Pixel error of a transverse segment's end, for the tolerance of that test.
     seam_tolerance_m : float
         Least tolerance of that test, metres.
+    seed_resolution_m : float
+        Seeds closer than this (camera y and baseboard height) start one hypothesis.
+    min_wall_clearance_m : float
+        Hypotheses that put the camera closer than this to a wall are impossible (the robot's body).
     pinned_vp_quadrants : int
         Quadrants around the VP with corridor lines that make two lines (a corner and a baseboard
         top) enough.
@@ -113,6 +117,8 @@ class MatchParams:
     seam_outside_score: float = 5.0
     seam_end_error_px: float = 3.0
     seam_tolerance_m: float = 0.05
+    seed_resolution_m: float = 0.005
+    min_wall_clearance_m: float = 0.08
     pinned_vp_quadrants: int = 3
     segment_score: float = 1.0
     max_segments_per_line: int = 3
@@ -177,6 +183,7 @@ class _Candidates:
     offset_std_px: np.ndarray  # (M,) std of the midpoint across the line, pixels
     cot: np.ndarray            # (M,) r_y / r_z of the cross-section ray
     cot_std: np.ndarray        # (M,) its standard deviation
+    half_width_m: float        # half the corridor's width
 
     @property
     def lower(self) -> np.ndarray:
@@ -232,7 +239,8 @@ def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     cot = rays[:, 0] / rays[:, 1]
     _, shifted = _cross_section_rays(camera, vp_px, mid + normal * offset_std[:, None])
     cot_std = np.abs(shifted[:, 0] / shifted[:, 1] - cot)
-    return _Candidates(index, corner, corner_yz[:, 0], corner_yz[:, 1], mid, normal, offset_std, cot, cot_std)
+    return _Candidates(index, corner, corner_yz[:, 0], corner_yz[:, 1], mid, normal, offset_std, cot, cot_std,
+                       corridor.width_m / 2)
 
 
 def _corner_of_quadrant(ray_y: float, ray_z: float) -> str:
@@ -364,15 +372,14 @@ def _likeliest_baseboard(candidates: _Candidates, corners: np.ndarray, camera_y:
     return best
 
 
-def _seeds(candidates: _Candidates, height_m: float, params: MatchParams
-           ) -> list[tuple[list[int], float, float | None]]:
-    """Starting points (seed lines, camera y, baseboard height or None), best-measured first.
+def _seeds(candidates: _Candidates, height_m: float, params: MatchParams) -> list[tuple[float, float | None]]:
+    """Starting points (camera y, baseboard height or None), best-measured first.
 
     Each candidate taken as its corner; each left/right pair of lower lines taken as baseboard tops.
     """
     order = np.argsort(candidates.cot_std)
     corner_y = candidates.corner_camera_y(height_m)
-    seeds: list[tuple[list[int], float, float | None]] = [([int(i)], float(corner_y[i]), None) for i in order]
+    seeds: list[tuple[float, float | None]] = [(float(corner_y[i]), None) for i in order]
     lower = order[candidates.lower[order]]
     left = lower[candidates.wall_y_m[lower] > 0][: params.max_baseboard_seeds_per_side]
     right = lower[candidates.wall_y_m[lower] < 0][: params.max_baseboard_seeds_per_side]
@@ -386,7 +393,7 @@ def _seeds(candidates: _Candidates, height_m: float, params: MatchParams
             rhs_j = candidates.wall_y_m[j] + height_m * candidates.cot[j]
             baseboard = (rhs_j - rhs_i) / det
             if low <= baseboard <= min(high, height_m - low):
-                seeds.append(([int(i), int(j)], float(rhs_i - candidates.cot[i] * baseboard), float(baseboard)))
+                seeds.append((float(rhs_i - candidates.cot[i] * baseboard), float(baseboard)))
     return seeds
 
 
@@ -440,13 +447,22 @@ class _FloorSeams:
 def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: tuple[float, float] | None,
                      params: MatchParams, floor_seams: "_FloorSeams | None" = None) -> _Hypothesis | NoCornerFit:
     hypotheses: dict[bytes, _Hypothesis] = {}
-    for members, camera_y, baseboard in _seeds(candidates, height_m, params):
-        if any(np.all((h.baseboards if baseboard is not None else h.corners)[members])
-               for h in hypotheses.values()):
-            continue  # an earlier hypothesis already explains the seed's lines the same way
+    tried: set[tuple[int, int]] = set()
+    for camera_y, baseboard in _seeds(candidates, height_m, params):
+        # pieces of one broken line start the same hypothesis: grow it once. (Skipping seeds that
+        # an earlier hypothesis explains is not safe: growth depends on the start, and a missed
+        # rival hides an ambiguity.)
+        start = (round(camera_y / params.seed_resolution_m),
+                 -1 if baseboard is None else round(baseboard / params.seed_resolution_m))
+        if start in tried:
+            continue
+        tried.add(start)
         grown = _grow(candidates, camera_y, baseboard, height_m, prior_camera_y, params)
         if grown is not None:
             hypotheses.setdefault(grown.key, grown)
+    # the camera is on a robot: it cannot be in (or within a body's width of) a wall
+    limit = candidates.half_width_m - params.min_wall_clearance_m
+    hypotheses = {key: h for key, h in hypotheses.items() if abs(h.camera_y_m) < limit}
     if not hypotheses:
         return NoCornerFit("no consistent corner lines")
     if floor_seams is not None:
