@@ -31,6 +31,9 @@ from .render import CorridorRenderer, degrade
 log = logging.getLogger(__name__)
 
 Pose = tuple[float, float, float]   # x_m, y_m, yaw_rad
+# Longest a frame waits for the plant to step past its exposure; the firmware steps every few ms,
+# so only a starved process waits this long.
+_POSE_WAIT_MAX_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -252,8 +255,9 @@ class SimCamera:
                 continue
             seq += 1
             if self._wait_for_pose is not None:
-                # At most a frame period: a stalled plant must not stop the camera.
-                self._wait_for_pose(t_capture_s + p.exposure_s / 2.0, period_s)
+                # Bounded: a stalled plant must not stop the camera (the frame then shows the last
+                # known pose, and the lag makes the next exposures be skipped).
+                self._wait_for_pose(t_capture_s + p.exposure_s / 2.0, _POSE_WAIT_MAX_S)
             fault = self.faults.take(t_capture_s)
             if fault == "stop":
                 self._count("withheld")
