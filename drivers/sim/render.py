@@ -13,6 +13,7 @@ compression (exposure is the ``exposure_gain`` of :meth:`CorridorRenderer.render
 from __future__ import annotations
 
 import math
+from statistics import NormalDist
 
 import cv2
 import numpy as np
@@ -31,6 +32,10 @@ _CELL_MARGIN_M = 0.5
 # Sampling step of the light-pool profile along x; the profile is smooth over ~1 m, so linear
 # interpolation at 2 cm is exact to a fraction of a grey level.
 _POOL_STEP_M = 0.02
+# The texture lattice repeats every _TEXTURE_TEXELS texels (~16 m at 0.25 m: not noticeable);
+# _TEXTURE_STREAM keeps its random stream apart from the one that generated the world.
+_TEXTURE_TEXELS = 64
+_TEXTURE_STREAM = 0x7E57
 # z below the floor, for rectangles that stand on the floor: their lower edge is the floor corner,
 # which the ray caster anti-aliases between the two planes already.
 _BELOW_FLOOR_M = -1.0e6
@@ -71,6 +76,7 @@ class CorridorRenderer:
         self._walls, self._wall_start, self._wall_items = _wall_table(world)
         self._lights, self._light_start, self._light_items = _light_table(world)
         self._pool = _pool_table(world)
+        self._texture = _texture_table(world)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -118,7 +124,7 @@ class CorridorRenderer:
         rk.render_into(out, self._rays_x, self._rays_y, self.supersample, rotation, centre,
                        255.0 * exposure_gain, self._scene, self._walls, self._wall_start,
                        self._wall_items, self._lights, self._light_start, self._light_items,
-                       self._pool)
+                       self._pool, self._texture)
         return out
 
 
@@ -164,7 +170,6 @@ def _scene_vector(world: CorridorWorld) -> np.ndarray:
     sc[rk.SC_TEXTURE_AMPLITUDE] = s.texture_amplitude
     sc[rk.SC_TEXTURE_SCALE] = s.texture_scale_m
     sc[rk.SC_AMBIENT] = light.ambient
-    sc[rk.SC_LIGHT_REACH] = light.light_reach_m
     sc[rk.SC_FLOOR_GAIN] = light.floor_gain
     sc[rk.SC_WALL_GAIN] = light.wall_gain
     sc[rk.SC_CEILING_GAIN] = light.ceiling_gain
@@ -173,7 +178,6 @@ def _scene_vector(world: CorridorWorld) -> np.ndarray:
     sc[rk.SC_FALLOFF_DISTANCE] = light.falloff_distance_m
     sc[rk.SC_CELL] = _CELL_M
     sc[rk.SC_N_CELLS] = _n_cells(world)
-    sc[rk.SC_SALT] = world.seed & 0xFFFF
     sc[rk.SC_POOL_STEP] = _POOL_STEP_M
     return sc
 
@@ -250,6 +254,19 @@ def _pool_table(world: CorridorWorld) -> np.ndarray:
     return np.minimum(pool, 1.0)
 
 
+def _texture_table(world: CorridorWorld) -> np.ndarray:
+    """Lattice of the value-noise texture, seeded by the world so that it belongs to the world."""
+    rng = np.random.default_rng([_TEXTURE_STREAM, world.seed & 0xFFFFFFFF])
+    return rng.uniform(-1.0, 1.0, size=(_TEXTURE_TEXELS, _TEXTURE_TEXELS))
+
+
+# Standard normal deviates by inverse-CDF lookup of 16-bit uniform integers: the mid-point quantiles
+# of 65536 equal-probability bins. Half the cost of Generator.standard_normal at 640x480 (the
+# simulated camera adds noise to every frame), the tails truncated at 4.3 sigma.
+_NORMAL_QUANTILES = np.array([NormalDist().inv_cdf((i + 0.5) / 65536) for i in range(65536)],
+                             dtype=np.float32)
+
+
 def degrade(image: np.ndarray, rng: np.random.Generator, *, noise_std: float = 0.0,
             motion_blur_px: float = 0.0, motion_blur_angle_rad: float = 0.0,
             blur_sigma_px: float = 0.0, jpeg_quality: int | None = None) -> np.ndarray:
@@ -293,9 +310,12 @@ def degrade(image: np.ndarray, rng: np.random.Generator, *, noise_std: float = 0
         kernel = motion_blur_kernel(motion_blur_px, motion_blur_angle_rad)
         out = cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REFLECT)
     if noise_std > 0:
-        noisy = out.astype(np.float32)
-        noisy += rng.standard_normal(out.shape, dtype=np.float32) * np.float32(noise_std)
-        out = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+        noisy = _NORMAL_QUANTILES[rng.integers(0, _NORMAL_QUANTILES.size, out.shape, dtype=np.uint16)]
+        noisy *= np.float32(noise_std)
+        noisy += out
+        np.rint(noisy, out=noisy)
+        np.clip(noisy, 0, 255, out=noisy)
+        out = noisy.astype(np.uint8)
     if jpeg_quality is not None:
         ok, encoded = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
         if not ok:

@@ -21,6 +21,10 @@ import numpy as np
 
 from vision.jit import njit_cached
 
+# Divisions by zero cannot happen on the paths taken (each divisor is checked first), so the
+# numpy error model spares the per-division check of Python's.
+_kernel = njit_cached(error_model="numpy")
+
 # Helpers take only scalars and tuples (the scene parameters are a tuple too): an array passed to a
 # compiled function is reference-counted on every call, which made a helper-per-step kernel spend
 # three quarters of its time in atomic counter updates. The tables are read in the kernel body.
@@ -47,18 +51,16 @@ SC_PANEL_SEAM_ALBEDO = 17
 SC_TEXTURE_AMPLITUDE = 18
 SC_TEXTURE_SCALE = 19
 SC_AMBIENT = 20
-SC_LIGHT_REACH = 21          # used by the pool table only
-SC_FLOOR_GAIN = 22
-SC_WALL_GAIN = 23
-SC_CEILING_GAIN = 24
-SC_RECESS_GAIN = 25
-SC_FALLOFF_DEPTH = 26
-SC_FALLOFF_DISTANCE = 27
-SC_CELL = 28
-SC_N_CELLS = 29
-SC_SALT = 30
-SC_POOL_STEP = 31
-SC_SIZE = 32
+SC_FLOOR_GAIN = 21
+SC_WALL_GAIN = 22
+SC_CEILING_GAIN = 23
+SC_RECESS_GAIN = 24
+SC_FALLOFF_DEPTH = 25
+SC_FALLOFF_DISTANCE = 26
+SC_CELL = 27
+SC_N_CELLS = 28
+SC_POOL_STEP = 29
+SC_SIZE = 30
 
 # --- wall rectangle table columns (one row per rectangle, in drawing order) --------------------------
 WR_SIDE = 0          # +1 left wall, -1 right wall
@@ -85,7 +87,7 @@ _NO_SURFACE = -1
 _BIG = 1e30
 
 
-@njit_cached
+@_kernel
 def _coverage(h, gu, gv):
     """Share of a unit pixel square where h + gu * s + gv * t > 0, s, t uniform in [-1/2, 1/2].
 
@@ -112,7 +114,7 @@ def _coverage(h, gu, gv):
     return 0.5 + h / a
 
 
-@njit_cached
+@_kernel
 def _interval(p, p0, p1, gu, gv):
     """Share of the pixel footprint whose coordinate lies in [p0, p1]."""
     reach = 0.5 * (abs(gu) + abs(gv))
@@ -123,7 +125,7 @@ def _interval(p, p0, p1, gu, gv):
     return _coverage(p - p0, gu, gv) - _coverage(p - p1, gu, gv)
 
 
-@njit_cached
+@_kernel
 def _seams(p, offset, period, half_width, gu, gv):
     """Share of the footprint covered by seams of ``2 half_width`` repeating every ``period``."""
     reach = 0.5 * (abs(gu) + abs(gv))
@@ -141,50 +143,17 @@ def _seams(p, offset, period, half_width, gu, gv):
     return min(total, 1.0)
 
 
-@njit_cached
-def _hash01(ix, iy, salt):
-    """Deterministic pseudo-random number in [0, 1) for an integer lattice point."""
-    h = (ix * 374761393 + iy * 668265263 + salt * 2246822519) & 0xFFFFFFFF
-    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
-    h = h ^ (h >> 16)
-    return (h & 0xFFFFFF) / 16777216.0
-
-
-@njit_cached
-def _texture(p, q, reach, sc, salt):
-    """Smooth value noise in [-amplitude, amplitude], faded out where a pixel spans a feature."""
-    amplitude = sc[SC_TEXTURE_AMPLITUDE]
-    scale = sc[SC_TEXTURE_SCALE]
-    if amplitude <= 0.0 or reach >= scale:
-        return 0.0
-    fp = p / scale
-    fq = q / scale
-    ip = math.floor(fp)
-    iq = math.floor(fq)
-    sp = fp - ip
-    sq = fq - iq
-    sp = sp * sp * (3.0 - 2.0 * sp)
-    sq = sq * sq * (3.0 - 2.0 * sq)
-    a = _hash01(ip, iq, salt)
-    b = _hash01(ip + 1, iq, salt)
-    c = _hash01(ip, iq + 1, salt)
-    d = _hash01(ip + 1, iq + 1, salt)
-    value = (a + (b - a) * sp) + ((c + (d - c) * sp) - (a + (b - a) * sp)) * sq
-    return amplitude * (1.0 - reach / scale) * (2.0 * value - 1.0)
-
-
-@njit_cached
+@_kernel
 def _point_gradient(t, axis, d, du):
     """d(hit point)/d(pixel) for a ray differential du, the hit lying on a plane normal to ``axis``."""
     k = du[axis] / d[axis]
     return (t * (du[0] - k * d[0]), t * (du[1] - k * d[1]), t * (du[2] - k * d[2]))
 
 
-@njit_cached
-def _floor_albedo(x, y, xu, xv, yu, yv, sc):
-    albedo = sc[SC_FLOOR_ALBEDO]
-    reach = 0.5 * max(abs(xu) + abs(xv), abs(yu) + abs(yv))
-    albedo *= 1.0 + _texture(x, y, reach, sc, int(sc[SC_SALT]))
+@_kernel
+def _floor_albedo(x, y, xu, xv, yu, yv, texture, sc):
+    """Floor tiles and seams at (x, y); ``texture`` is the relative albedo variation there."""
+    albedo = sc[SC_FLOOR_ALBEDO] * (1.0 + texture)
     seam = sc[SC_SEAM_ALBEDO]
     hw = sc[SC_SEAM_HALF_WIDTH]
     if sc[SC_TILE_WIDTH] > 0.0:
@@ -198,11 +167,10 @@ def _floor_albedo(x, y, xu, xv, yu, yv, sc):
 
 
 
-@njit_cached
-def _ceiling_albedo(x, y, xu, xv, yu, yv, sc):
-    albedo = sc[SC_CEILING_ALBEDO]
-    reach = 0.5 * max(abs(xu) + abs(xv), abs(yu) + abs(yv))
-    albedo *= 1.0 + _texture(x, y, reach, sc, int(sc[SC_SALT]) + 1)
+@_kernel
+def _ceiling_albedo(x, y, xu, xv, yu, yv, texture, sc):
+    """Ceiling paint and panel seams at (x, y), lights excluded."""
+    albedo = sc[SC_CEILING_ALBEDO] * (1.0 + texture)
     panel = sc[SC_PANEL]
     if panel > 0.0:
         seam = sc[SC_PANEL_SEAM_ALBEDO]
@@ -212,18 +180,17 @@ def _ceiling_albedo(x, y, xu, xv, yu, yv, sc):
     return albedo
 
 
-@njit_cached
-def _wall_albedo(q, z, qu, qv, zu, zv, base, salt, sc):
-    """Paint, texture and baseboard of a wall at (q along the wall, z up), metres."""
-    reach = 0.5 * max(abs(qu) + abs(qv), abs(zu) + abs(zv))
-    albedo = base * (1.0 + _texture(q, z, reach, sc, salt))
+@_kernel
+def _wall_albedo(z, zu, zv, base, texture, sc):
+    """Paint and baseboard of a wall at height z, metres."""
+    albedo = base * (1.0 + texture)
     if sc[SC_BASEBOARD_HEIGHT] > 0.0:
         c = _coverage(sc[SC_BASEBOARD_HEIGHT] - z, -zu, -zv)
         albedo += (sc[SC_BASEBOARD_ALBEDO] - albedo) * c
     return albedo
 
 
-@njit_cached
+@_kernel
 def _recess_albedo(p, t_wall, side, x0, x1, top, depth, leaf, jamb, d, du, dv, sc):
     """Albedo seen through a recessed opening: leaf, jamb, head or the floor of the recess.
 
@@ -275,7 +242,7 @@ def _recess_albedo(p, t_wall, side, x0, x1, top, depth, leaf, jamb, d, du, dv, s
     return second + (first - second) * c
 
 
-@njit_cached
+@_kernel
 def _irradiance(pool, gain, range_m, sc):
     """Light falling on a plane: ambient plus the fittings' pools, dimmed with distance."""
     ambient = sc[SC_AMBIENT]
@@ -284,7 +251,7 @@ def _irradiance(pool, gain, range_m, sc):
     return gain * (ambient + (1.0 - ambient) * pool) * (1.0 - sc[SC_FALLOFF_DEPTH] * r2 / (r2 + d2))
 
 
-@njit_cached
+@_kernel
 def _pool(x, pool_table, sc):
     """Light pools of the fittings at corridor position x, interpolated from the table."""
     f = (x - sc[SC_X_MIN]) / sc[SC_POOL_STEP]
@@ -297,14 +264,14 @@ def _pool(x, pool_table, sc):
     return pool_table[i] + (pool_table[i + 1] - pool_table[i]) * (f - i)
 
 
-@njit_cached
+@_kernel
 def _cell(x, sc):
     n = int(sc[SC_N_CELLS])
     c = int((x - sc[SC_X_MIN]) / sc[SC_CELL])
     return min(max(c, 0), n - 1)
 
 
-@njit_cached
+@_kernel
 def _surface_plane(surface, sc):
     """(axis, plane coordinate, +1 if the corridor interior lies at larger coordinates)."""
     if surface == FLOOR:
@@ -320,7 +287,7 @@ def _surface_plane(surface, sc):
     return 0, sc[SC_X_MAX], -1.0
 
 
-@njit_cached
+@_kernel
 def _two_nearest_planes(c, d, sc):
     """The nearest and second-nearest planes along the ray: (t1, surface1, t2, surface2)."""
     t1 = _BIG
@@ -344,7 +311,7 @@ def _two_nearest_planes(c, d, sc):
     return t1, s1, t2, s2
 
 
-@njit_cached
+@_kernel
 def _first_share(c, d, du, dv, t1, s1, s2, sc):
     """Share of the (sub-)pixel footprint on the nearest plane, the rest being on the second."""
     if s2 == _NO_SURFACE:
@@ -357,9 +324,9 @@ def _first_share(c, d, du, dv, t1, s1, s2, sc):
     return _coverage(h, inward2 * pu[axis2], inward2 * pv[axis2])
 
 
-@njit_cached
+@_kernel
 def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, walls, wall_start,
-                wall_items, lights, light_start, light_items, pool_table):
+                wall_items, lights, light_start, light_items, pool_table, texture_table):
     """Render into ``out`` (H, W) uint8.
 
     Parameters
@@ -384,6 +351,9 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
         Ceiling lights (columns ``LT_*``) and their cell index.
     pool_table : ndarray, (n,) float64
         Light pools of the fittings in [0, 1] every ``sc[SC_POOL_STEP]`` metres from ``SC_X_MIN``.
+    texture_table : ndarray, (n, n) float64
+        Lattice values in [-1, 1] of the value-noise texture, one every ``sc[SC_TEXTURE_SCALE]``
+        metres, repeating every n (a power of two).
     """
     height, width = out.shape
     k = supersample
@@ -392,7 +362,9 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
     norm = scale / (k * k)
     n_cells = int(sc[SC_N_CELLS])
     lit = sc[SC_AMBIENT] < 1.0
-    salt = int(sc[SC_SALT])
+    amplitude = sc[SC_TEXTURE_AMPLITUDE]
+    texel_m = sc[SC_TEXTURE_SCALE]
+    texel_mask = texture_table.shape[0] - 1      # the table's size is a power of two
     for v in range(height):
         for u in range(width):
             total = 0.0
@@ -431,13 +403,37 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
                         pu = _point_gradient(t, axis, d, du)
                         pv = _point_gradient(t, axis, d, dv)
                         cell = _cell(p[0], sc)
+                        # value noise: the table's lattice values, smoothly interpolated, in the
+                        # plane's own coordinates (each plane reads its own part of the table)
+                        texture = 0.0
+                        if amplitude > 0.0:
+                            a = 0 if axis == 0 else 1
+                            b = 1 if axis == 2 else 2
+                            reach = 0.5 * max(abs(pu[a]) + abs(pv[a]), abs(pu[b]) + abs(pv[b]))
+                            if reach < texel_m:
+                                fa = p[a] / texel_m + 17.0 * surface
+                                fb = p[b] / texel_m + 29.0 * surface
+                                ia = math.floor(fa)
+                                ib = math.floor(fb)
+                                wa = fa - ia
+                                wb = fb - ib
+                                wa = wa * wa * (3.0 - 2.0 * wa)
+                                wb = wb * wb * (3.0 - 2.0 * wb)
+                                i0 = ia & texel_mask
+                                i1 = (ia + 1) & texel_mask
+                                j0 = ib & texel_mask
+                                j1 = (ib + 1) & texel_mask
+                                near = texture_table[j0, i0] + (texture_table[j0, i1] - texture_table[j0, i0]) * wa
+                                far = texture_table[j1, i0] + (texture_table[j1, i1] - texture_table[j1, i0]) * wa
+                                # fade out where one pixel spans a texel: no aliasing shimmer
+                                texture = amplitude * (1.0 - reach / texel_m) * (near + (far - near) * wb)
                         pool = _pool(p[0], pool_table, sc) if lit else 0.0
                         range_m = t * d_norm
                         if surface == FLOOR:
-                            value = (_floor_albedo(p[0], p[1], pu[0], pv[0], pu[1], pv[1], sc)
+                            value = (_floor_albedo(p[0], p[1], pu[0], pv[0], pu[1], pv[1], texture, sc)
                                      * _irradiance(pool, sc[SC_FLOOR_GAIN], range_m, sc))
                         elif surface == CEILING:
-                            value = (_ceiling_albedo(p[0], p[1], pu[0], pv[0], pu[1], pv[1], sc)
+                            value = (_ceiling_albedo(p[0], p[1], pu[0], pv[0], pu[1], pv[1], texture, sc)
                                      * _irradiance(pool, sc[SC_CEILING_GAIN], range_m, sc))
                             for m in range(light_start[cell], light_start[cell + 1]):
                                 n = light_items[m]
@@ -448,8 +444,7 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
                                     value += (lights[n, LT_RADIANCE] - value) * cover
                         elif surface == LEFT or surface == RIGHT:
                             side = 1 if surface == LEFT else -1
-                            albedo = _wall_albedo(p[0], p[2], pu[0], pv[0], pu[2], pv[2],
-                                                  sc[SC_WALL_ALBEDO], salt + 3 + side, sc)
+                            albedo = _wall_albedo(p[2], pu[2], pv[2], sc[SC_WALL_ALBEDO], texture, sc)
                             key = (0 if side > 0 else n_cells) + cell
                             for m in range(wall_start[key], wall_start[key + 1]):
                                 n = wall_items[m]
@@ -469,8 +464,7 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
                                 albedo += (paint - albedo) * cover
                             value = albedo * _irradiance(pool, sc[SC_WALL_GAIN], range_m, sc)
                         else:
-                            albedo = _wall_albedo(p[1], p[2], pu[1], pv[1], pu[2], pv[2],
-                                                  sc[SC_END_ALBEDO], salt + 5, sc)
+                            albedo = _wall_albedo(p[2], pu[2], pv[2], sc[SC_END_ALBEDO], texture, sc)
                             value = albedo * _irradiance(pool, sc[SC_WALL_GAIN], range_m, sc)
                         total += weight * value
             value = total * norm + 0.5

@@ -80,7 +80,7 @@ def test_floor_corners_are_where_the_camera_model_projects_them(camera, supersam
                 continue
             errors.append(step_column(image[row], expected) - expected)
     assert len(errors) >= 6
-    assert np.max(np.abs(errors)) < 0.2, errors
+    assert np.max(np.abs(errors)) < 0.05, errors
 
 
 def test_distortion_moves_the_corner_as_the_camera_model_says():
@@ -92,8 +92,8 @@ def test_distortion_moves_the_corner_as_the_camera_model_says():
         pinhole_px = project_corner_row(PINHOLE, pose, MOUNT, CORRIDOR.width_m / 2, 0.0, row)
         distorted_px = project_corner_row(DISTORTED, pose, MOUNT, CORRIDOR.width_m / 2, 0.0, row)
         shifts.append(abs(distorted_px - pinhole_px))
-        assert step_column(image[row], distorted_px) == pytest.approx(distorted_px, abs=0.2)
-    assert max(shifts) > 2.0                     # ten times the tolerance: the lens matters
+        assert step_column(image[row], distorted_px) == pytest.approx(distorted_px, abs=0.05)
+    assert max(shifts) > 2.0                     # forty times the tolerance: the lens matters
 
 
 def test_baseboard_top_runs_just_inside_the_floor_corner():
@@ -103,7 +103,7 @@ def test_baseboard_top_runs_just_inside_the_floor_corner():
         expected = project_corner_row(PINHOLE, POSE, MOUNT, CORRIDOR.width_m / 2, 0.1, row)
         corner = project_corner_row(PINHOLE, POSE, MOUNT, CORRIDOR.width_m / 2, 0.0, row)
         assert abs(expected - corner) > 10.0     # a separate line, not the corner itself
-        assert step_column(image[row], expected) == pytest.approx(expected, abs=0.2)
+        assert step_column(image[row], expected) == pytest.approx(expected, abs=0.05)
 
 
 def test_centred_level_camera_sees_a_left_right_symmetric_corridor():
