@@ -12,6 +12,7 @@ compression (exposure is the ``exposure_gain`` of :meth:`CorridorRenderer.render
 
 from __future__ import annotations
 
+import functools
 import math
 from statistics import NormalDist
 
@@ -260,11 +261,16 @@ def _texture_table(world: CorridorWorld) -> np.ndarray:
     return rng.uniform(-1.0, 1.0, size=(_TEXTURE_TEXELS, _TEXTURE_TEXELS))
 
 
-# Standard normal deviates by inverse-CDF lookup of 16-bit uniform integers: the mid-point quantiles
-# of 65536 equal-probability bins. Half the cost of Generator.standard_normal at 640x480 (the
-# simulated camera adds noise to every frame), the tails truncated at 4.3 sigma.
-_NORMAL_QUANTILES = np.array([NormalDist().inv_cdf((i + 0.5) / 65536) for i in range(65536)],
-                             dtype=np.float32)
+@functools.cache
+def _normal_quantiles() -> np.ndarray:
+    """Mid-point quantiles of 65536 equal-probability bins of the standard normal, float32.
+
+    Indexed by 16-bit uniform integers they give normal deviates (tails cut at 4.3 sigma) at half
+    the cost of Generator.standard_normal, which matters at 640x480 and 30 frames/s. Built on first
+    use (0.1-0.3 s) rather than at import.
+    """
+    distribution = NormalDist()
+    return np.array([distribution.inv_cdf((i + 0.5) / 65536) for i in range(65536)], dtype=np.float32)
 
 
 def degrade(image: np.ndarray, rng: np.random.Generator, *, noise_std: float = 0.0,
@@ -310,7 +316,8 @@ def degrade(image: np.ndarray, rng: np.random.Generator, *, noise_std: float = 0
         kernel = motion_blur_kernel(motion_blur_px, motion_blur_angle_rad)
         out = cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REFLECT)
     if noise_std > 0:
-        noisy = _NORMAL_QUANTILES[rng.integers(0, _NORMAL_QUANTILES.size, out.shape, dtype=np.uint16)]
+        quantiles = _normal_quantiles()
+        noisy = quantiles[rng.integers(0, quantiles.size, out.shape, dtype=np.uint16)]
         noisy *= np.float32(noise_std)
         noisy += out
         np.rint(noisy, out=noisy)
