@@ -89,9 +89,11 @@ mcu:
   # The MCU stops the wheels when no command arrived for this long, s. Default 0.5. Too short
   # stutters on a loaded host; too long drives on after the host died.
   command_timeout_s: 0.5
-  # Odometry is marked stale (and the robot stopped) when no encoder sample came for this long,
-  # s. Default 0.05.
-  stale_after_s: 0.05
+  # Odometry is marked stale (and the robot stopped) when no encoder sample came for this many
+  # of the MCU's sample periods (it announces its period in the handshake). Default 2.
+  stale_after_periods: 2
+  # Or a fixed time instead, s; overrides stale_after_periods. Default null (unset).
+  stale_after_s: null
 
 fusion:
   # Variance of each wheel's travel per metre it travels (kappa), m^2/m. Default 1e-5 (a 1 m run

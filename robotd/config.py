@@ -128,7 +128,8 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "baudrate": _Key("int", 115200, _positive),
         "command_rate_hz": _Key("float", 20.0, _positive),
         "command_timeout_s": _Key("float", 0.5, _positive),
-        "stale_after_s": _Key("float", 0.05, _positive),
+        "stale_after_periods": _Key("float", 2.0, _positive),
+        "stale_after_s": _Key("float", None, _positive),
     },
     "fusion": {
         "wheel_noise_m2_per_m": _Key("float", _DEFAULTS.wheel_noise_m2_per_m, _non_negative),
@@ -202,7 +203,8 @@ class McuSection:
     baudrate: int
     command_rate_hz: float
     command_timeout_s: float
-    stale_after_s: float
+    stale_after_periods: float
+    stale_after_s: float | None
 
 
 @dataclass(frozen=True)
@@ -339,6 +341,8 @@ def _value(source: str, where: str, given: dict, name: str, key: _Key) -> Any:
             raise ConfigError(f"{source}: {where} is required")
         return key.default
     value = given[name]
+    if value is None and key.default is None:
+        return None  # an optional key written out as null, as the example file does
     if key.kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"{source}: {where} must be a finite number, got {value!r}")
