@@ -9,15 +9,17 @@ How it works (see docs/vision-lines.md for the parameters and their effect):
    serves every tile: no trigonometry at run time, and the small accumulator stays in cache. With
    gradient-restricted voting an edge pixel votes only for the angles within a few bins of its own
    gradient direction.
-3. Per tile, repeatedly: take the strongest cell, collect the remaining pixels within +-1 rho bin
-   whose gradient agrees with the cell's angle (and whose polarity, dark-to-bright side, is the
-   majority's), fit a total-least-squares line to their sub-pixel positions, keep the pixels within
-   ``fit_band_px`` of it, remove them from the accumulator, and look for the next peak.
+3. Per tile: the local maxima of the accumulator with at least ``peak_votes`` votes, strongest
+   first. For each, the pixels not yet taken within +-1 rho bin whose gradient agrees with the
+   peak's angle are collected (recounting rather than subtracting votes: only the angle bins near
+   the peak are looked at), split by polarity (dark-to-bright side), fitted by total least squares on
+   their sub-pixel positions; those within ``fit_band_px`` of the fit become a segment and are taken.
 4. Segments in the same or neighbouring tiles are merged, best-aligned pairs first, when their angles
    and polarities agree, their ends are close, and the union of their supporting pixels fits one line
    (RMS orthogonal residual <= ``merge_rms_px`` and max <= ``merge_max_px``).
-5. Each merged line is the TLS fit to all its supporting pixels; its end points are the extreme
-   supporting pixels projected onto it.
+5. Each end of a merged line is continued over free pixels on the line (its last piece in a tile
+   it only clips is too small for a peak there); the line is the TLS fit to all its supporting
+   pixels and its end points are the extreme supporting pixels projected onto it.
 """
 
 from __future__ import annotations

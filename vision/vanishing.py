@@ -7,7 +7,9 @@ a scene direction d (unit) is its vanishing direction when n . d = 0.
 
 With a prior (the filter's predicted VP and its covariance): lines are gated by how closely their
 extension passes the predicted point (the angle between the segment and the ray from its midpoint to
-the VP, widened by the prior's uncertainty as seen from that midpoint); then a weighted least-squares
+the VP, widened by the prior's uncertainty as seen from that midpoint); the best-supported
+intersection of two gated lines inside the prior's gate picks the cluster to start from; then a
+weighted least-squares
 intersection, minimising sum w_i (n_i . d)^2 / s_i (s_i ~ sin^2 of the angle between the segment's
 midpoint ray and d, which turns n . d into the segment's angular error), drops the worst line and
 refits until every line passes the VP within ``max_residual_px`` at its end points. Fewer than
@@ -411,9 +413,64 @@ def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: Came
         if not (np.all(np.isfinite(point)) and np.all(np.isfinite(prior.cov_px2))):
             raise ValueError("find_vanishing_point: the prior's point and covariance must be finite")
         candidates = _gate_by_prior(lines, prior, params)
+        candidates = candidates[usable[candidates]]
         guess = np.linalg.solve(camera.K, np.array([point[0], point[1], 1.0]))
-        return _refine(lines, candidates[usable[candidates]], weights, guess, camera, params)
+        # Start from the best-supported intersection of two gated lines that the prior allows,
+        # not from a fit to every gated line: with a wide prior the gate also admits lines of
+        # other directions, and a least-squares start among them can settle on a wrong cluster.
+        slack = np.asarray(prior.cov_px2, dtype=np.float64) + np.eye(2) * _PRIOR_SLACK_PX**2
+        start = _best_pair_direction(
+            lines.normals, lines.mid_rays, lines.lengths_px,
+            candidates[np.argsort(-lines.lengths_px[candidates], kind="stable")][:_PAIR_LINES],
+            candidates, np.ascontiguousarray(camera.K, dtype=np.float64), point,
+            np.linalg.inv(slack), params.prior_gate_sigmas**2, math.sin(params.search_inlier_rad),
+            params.search_inlier_px)
+        if np.all(np.isfinite(start)):
+            guess = start
+            agreeing = _gate_by_direction(lines, start, camera, params.search_inlier_rad,
+                                          params.search_inlier_px)
+            candidates = np.intersect1d(candidates, agreeing)
+        return _refine(lines, candidates, weights, guess, camera, params)
     return _search(lines, usable, weights, camera, params)
+
+
+# Pair hypotheses with a prior: from this many of the longest gated lines (C(40, 2) = 780 pairs).
+_PAIR_LINES = 40
+# A hypothesis may lie this much beyond the prior's gate (pixels), for priors with tiny covariance.
+_PRIOR_SLACK_PX = 2.0
+
+
+@njit_cached
+def _best_pair_direction(normals, mid_rays, lengths, seeds, votes, K, prior_px, prior_info,
+                         max_mahalanobis2, sin_inlier, inlier_px):
+    """Direction through two seed segments, within the prior's gate, that the most voting
+    segment length agrees with (soft score of :func:`_consistency`); NaNs when none qualifies."""
+    best = np.full(3, np.nan)
+    best_score = 0.0
+    direction = np.empty(3)
+    for a in range(seeds.size):
+        for b in range(a + 1, seeds.size):
+            if not _cross_unit(normals[seeds[a]], normals[seeds[b]], direction):
+                continue
+            if direction[2] < 0.0:
+                direction[:] = -direction
+            if direction[2] < 1e-9:
+                continue
+            du = K[0, 0] * direction[0] / direction[2] + K[0, 2] - prior_px[0]
+            dv = K[1, 1] * direction[1] / direction[2] + K[1, 2] - prior_px[1]
+            mahalanobis2 = (du * (prior_info[0, 0] * du + prior_info[0, 1] * dv)
+                            + dv * (prior_info[1, 0] * du + prior_info[1, 1] * dv))
+            if mahalanobis2 > max_mahalanobis2:
+                continue
+            score = 0.0
+            for q in range(votes.size):
+                line = votes[q]
+                score += lengths[line] * _consistency(normals[line], mid_rays[line], lengths[line],
+                                                      direction, sin_inlier, inlier_px)
+            if score > best_score:
+                best_score = score
+                best[:] = direction
+    return best
 
 
 def _search(lines: _Lines, usable: np.ndarray, weights: np.ndarray, camera: CameraModel,

@@ -164,3 +164,14 @@ def test_mismatched_weights_and_bad_params_are_refused():
         find_vanishing_point(np.zeros((3, 4)), np.ones(2), CAMERA)
     with pytest.raises(ValueError, match="min_lines"):
         VanishingParams(min_lines=1)
+
+
+def test_wide_prior_admitting_other_directions_still_finds_the_right_point():
+    rng = np.random.default_rng(11)
+    lines, forward_vp = manhattan_scene(math.radians(8.0), math.radians(3.0), rng, per_direction=40)
+    lines = lines + rng.normal(0.0, 0.2, lines.shape)
+    prior = VanishingPrior(point_px=forward_vp + [25.0, -15.0], cov_px2=np.diag([40.0**2, 40.0**2]))
+    found = find_vanishing_point(lines, weights_for(lines), CAMERA, prior)
+    assert isinstance(found, VanishingPoint)
+    assert np.linalg.norm(found.point_px - forward_vp) < 1.5
+    assert np.mean(found.inliers < 40) > 0.8
