@@ -8,9 +8,10 @@ pixel's footprint on either side of an edge is the exact area of a pixel square 
 locally linear edge (:func:`_coverage`). The same holds for the corner lines between two planes:
 a pixel near a corner blends the two surfaces by that share.
 
-The world arrives packed by :mod:`drivers.sim.render` into a float64 parameter vector (indices
+The world arrives packed by :mod:`drivers.sim.render`: a tuple of scene parameters (indices
 ``SC_*`` below), a table of wall rectangles and a table of ceiling lights, each with a per-metre
-cell index along x (compressed rows: ``start[cell]..start[cell + 1]`` index ``items``).
+cell index along x (compressed rows: ``start[cell]..start[cell + 1]`` index ``items``), the light
+falling along the corridor sampled every few centimetres, and the lattice of a value-noise texture.
 """
 
 from __future__ import annotations
@@ -252,19 +253,6 @@ def _irradiance(pool, gain, range_m, sc):
 
 
 @_kernel
-def _pool(x, pool_table, sc):
-    """Light pools of the fittings at corridor position x, interpolated from the table."""
-    f = (x - sc[SC_X_MIN]) / sc[SC_POOL_STEP]
-    last = pool_table.shape[0] - 1
-    if f <= 0.0:
-        return pool_table[0]
-    if f >= last:
-        return pool_table[last]
-    i = int(f)
-    return pool_table[i] + (pool_table[i + 1] - pool_table[i]) * (f - i)
-
-
-@_kernel
 def _cell(x, sc):
     n = int(sc[SC_N_CELLS])
     c = int((x - sc[SC_X_MIN]) / sc[SC_CELL])
@@ -362,6 +350,9 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
     norm = scale / (k * k)
     n_cells = int(sc[SC_N_CELLS])
     lit = sc[SC_AMBIENT] < 1.0
+    x_min = sc[SC_X_MIN]
+    pool_step = sc[SC_POOL_STEP]
+    pool_last = pool_table.shape[0] - 1
     amplitude = sc[SC_TEXTURE_AMPLITUDE]
     texel_m = sc[SC_TEXTURE_SCALE]
     texel_mask = texture_table.shape[0] - 1      # the table's size is a power of two
@@ -427,7 +418,13 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
                                 far = texture_table[j1, i0] + (texture_table[j1, i1] - texture_table[j1, i0]) * wa
                                 # fade out where one pixel spans a texel: no aliasing shimmer
                                 texture = amplitude * (1.0 - reach / texel_m) * (near + (far - near) * wb)
-                        pool = _pool(p[0], pool_table, sc) if lit else 0.0
+                        pool = 0.0
+                        if lit:
+                            # the fittings' light at this x, interpolated in the table
+                            f = min(max((p[0] - x_min) / pool_step, 0.0), pool_last)
+                            below = min(int(f), pool_last - 1)
+                            pool = (pool_table[below]
+                                    + (pool_table[below + 1] - pool_table[below]) * (f - below))
                         range_m = t * d_norm
                         if surface == FLOOR:
                             value = (_floor_albedo(p[0], p[1], pu[0], pv[0], pu[1], pv[1], texture, sc)

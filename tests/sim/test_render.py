@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from drivers.sim.render import CorridorRenderer, degrade, motion_blur_kernel
-from drivers.sim.world import LEFT_WALL, CorridorWorld, Door, Surfaces
+from drivers.sim.world import LEFT_WALL, CeilingLight, CorridorWorld, Door, Lighting, Surfaces
 from vision.camera_model import CameraModel
 from vision.geometry import CameraMount, Corridor, camera_position, rotation_corridor_from_camera
 
@@ -178,6 +178,28 @@ def test_recessed_door_shows_its_jamb_and_a_flush_door_does_not():
 
     assert jamb_pixels(0.2) > 200
     assert jamb_pixels(0.0) == 0
+
+
+def test_floor_is_brightest_under_a_light_and_dims_with_distance():
+    """Looking straight down the centreline: fittings 4 m and 10 m ahead, falloff with distance."""
+    lighting = Lighting(ambient=0.5, light_reach_m=1.0, falloff_depth=0.4, falloff_distance_m=10.0)
+    light = CeilingLight(x_min_m=3.7, x_max_m=4.3, y_min_m=-0.15, y_max_m=0.15, radiance=1.5)
+    far_light = dataclasses.replace(light, x_min_m=9.7, x_max_m=10.3)
+    world = dataclasses.replace(plain_world(), lights=(light, far_light), lighting=lighting)
+    mount = CameraMount(height_m=0.4)
+    image = CorridorRenderer(world, PINHOLE, 1).render(0.0, 0.0, 0.0, mount).astype(float)
+    camera_z_m = mount.height_m
+
+    def floor_row(distance_m):                  # image row of the floor point straight ahead
+        return int(round(PINHOLE.cy + PINHOLE.fy * camera_z_m / distance_m))
+
+    column = int(round(PINHOLE.cx))
+    under, beyond = image[floor_row(4.0), column], image[floor_row(2.0), column]
+    # the pool under the fitting has twice the ambient light (ambient 0.5 + 0.5)
+    falloff = [1.0 - 0.4 * r * r / (r * r + 100.0) for r in (4.0, 2.0)]
+    assert under / beyond == pytest.approx(2.0 * falloff[0] / falloff[1], rel=0.03)
+    ceiling_row = int(round(PINHOLE.cy - PINHOLE.fy * (CORRIDOR.height_m - camera_z_m) / 10.0))
+    assert image[ceiling_row, column] == 255      # the fitting itself saturates
 
 
 def test_exposure_gain_scales_the_image():
