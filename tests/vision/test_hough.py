@@ -148,3 +148,22 @@ def test_bad_input_is_refused_with_a_clear_error():
         detect_segments(np.zeros((10, 10, 3), np.uint8))
     with pytest.raises(ValueError, match="tile_px"):
         HoughParams(tile_px=2)
+
+
+def test_numba_cache_goes_to_a_writable_user_directory(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    probe = "import os, vision.jit, numba; print(os.environ['NUMBA_CACHE_DIR']); print(numba.config.CACHE_DIR)"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=root, capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert out == [str(tmp_path / "robotd" / "numba")] * 2
+    env["NUMBA_CACHE_DIR"] = str(tmp_path / "chosen")
+    out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=root, capture_output=True,
+                         text=True, check=True).stdout.split()
+    assert out == [str(tmp_path / "chosen")] * 2
