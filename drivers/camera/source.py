@@ -1,11 +1,11 @@
 """Open a live frame source from a ``camera.source`` string.
 
-==========================  ===========================================================
-``v4l2:/dev/video0``        a V4L2 camera by path (``v4l2:0`` means ``/dev/video0``)
-``files:DIR``               an image directory with ``times.csv`` / ``times.json``
-``files:video.mp4``         a video file (times from ``video.mp4.times.csv`` or the container)
+============================  =========================================================
+``v4l2:/dev/video0``          a V4L2 camera by path (``v4l2:0`` means ``/dev/video0``)
+``files:DIR``                 an image directory with ``times.csv`` / ``times.json``
+``files:video.mp4``           a video file (times from ``video.mp4.times.csv`` or the container)
 ``sim:tcp://127.0.0.1:5560``  frames published by ``robotd-sim`` (``sim`` alone: that default)
-==========================  ===========================================================
+============================  =========================================================
 
 Every kind becomes the same :class:`~drivers.camera.capture.Camera`: capture thread, newest frame
 only, size and stamp checks, stall detection and reopen with capped backoff.
