@@ -83,13 +83,13 @@ class MatchParams:
         Pixel error of a transverse segment's end, for the tolerance of that test.
     seam_tolerance_m : float
         Least tolerance of that test, metres.
+    check_std_m : float
+        A corner or baseboard side checks a hypothesis only if one of its lines gives the camera's
+        y to within this standard deviation, metres.
     seed_resolution_m : float
         Seeds closer than this (camera y and baseboard height) start one hypothesis.
     min_wall_clearance_m : float
         Hypotheses that put the camera closer than this to a wall are impossible (the robot's body).
-    pinned_vp_quadrants : int
-        Quadrants around the VP with corridor lines that make two lines (a corner and a baseboard
-        top) enough.
     segment_score : float
         Score of each segment a hypothesis explains (at most ``max_segments_per_line`` per corner or
         baseboard), so the hypothesis that explains more of the image wins a tie.
@@ -110,16 +110,16 @@ class MatchParams:
     ambiguity_score: float = 6.0
     ambiguity_distance_m: float = 0.10
     height_tolerance_m: float = 0.05
-    baseboard_height_range_m: tuple[float, float] = (0.03, 0.30)
+    baseboard_height_range_m: tuple[float, float] = (0.04, 0.20)
     baseboard_side_score: float = 0.7
     max_baseboard_seeds_per_side: int = 8
     accept_two_with_prior: bool = False
     seam_outside_score: float = 5.0
     seam_end_error_px: float = 3.0
     seam_tolerance_m: float = 0.05
+    check_std_m: float = 0.04
     seed_resolution_m: float = 0.005
     min_wall_clearance_m: float = 0.08
-    pinned_vp_quadrants: int = 3
     segment_score: float = 1.0
     max_segments_per_line: int = 3
     accept_baseboard_pair: bool = True
@@ -470,24 +470,30 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
                       for key, h in hypotheses.items()}
     ranked = sorted(hypotheses.values(), key=lambda h: h.score, reverse=True)
     best = ranked[0]
-    elements = best.n_corners + best.n_baseboard_sides
-    # a baseboard pair alone fits y_c and its own height exactly (no check) but only heights in
-    # the baseboard range are accepted, which tile seams (below the floor line) never reach
-    pair_alone = params.accept_baseboard_pair and best.n_baseboard_sides == 2 and best.n_corners == 0
-    verified = best.n_corners >= 2 or elements >= 3 or pair_alone
+    # only well-measured lines check anything: a short, far segment fits any hypothesis
+    corner_std = candidates.corner_std(height_m, params.lateral_floor_m)
+    board_std = candidates.baseboard_std(height_m, best.baseboard_m or 0.0, params.lateral_floor_m)
+    strong = (best.corners & (corner_std <= params.check_std_m)) | (best.baseboards & (board_std <= params.check_std_m))
+    strong_corners = len(np.unique(candidates.corner[strong & best.corners]))
+    strong_sides = len(np.unique(candidates.wall_y_m[strong & best.baseboards]))
+    elements = strong_corners + strong_sides
+    # a baseboard top on one wall only just fixes the baseboard's height: it says nothing about y
+    walls = set(candidates.wall_y_m[strong & (best.corners if strong_sides < 2 else strong)].tolist())
+    dof = elements - (2 if best.baseboard_m is not None else 1)
+    # Lines on one wall check little: a baseboard top and a poster edge can stand in for its floor
+    # and ceiling corners (the camera then seems ~30% nearer or farther). A baseboard pair alone
+    # fits exactly, but only heights in the baseboard range pass, which seams never reach.
+    pair_alone = params.accept_baseboard_pair and strong_sides == 2 and best.n_corners == 0
+    verified = (len(walls) == 2 and dof >= 1) or pair_alone
     if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
         verified = True
-    if not verified and elements == 2 and floor_seams is not None and floor_seams.outside(best.camera_y_m) == 0:
+    if not verified and floor_seams is not None and floor_seams.outside(best.camera_y_m) == 0:
         verified = floor_seams.touch_both_walls(best.camera_y_m)
-    if not verified and elements == 2 and len(np.unique(candidates.corner)) >= params.pinned_vp_quadrants:
-        # lines into the VP from three quadrants pin it: a VP a few degrees off would have lost
-        # them to the classification, so an exact two-line fit is only at risk from the match
-        verified = True
     if not verified:
         # even a good prior does not make one line trustworthy: with one line, a VP that is a few
         # degrees off (the line's own direction cannot tell) goes unnoticed
-        return NoCornerFit(f"{best.n_corners} corner line(s) and {best.n_baseboard_sides} baseboard(s) agree: "
-                           "too few to check each other")
+        return NoCornerFit(f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
+                           "wall(s) agree well enough: too few to check each other")
     for rival in ranked[1:]:
         if (rival.score >= best.score - params.ambiguity_score
                 and abs(rival.camera_y_m - best.camera_y_m) > params.ambiguity_distance_m):

@@ -120,14 +120,17 @@ def test_corner_and_baseboard_top_of_one_wall_are_unchecked():
     assert result.corners == ("floor_left",) and result.baseboard_lines.tolist() == [1]
 
 
-def test_two_corners_on_one_wall_outvote_a_baseboard_top():
-    """Floor and ceiling corner of the left wall check each other; the baseboard top fits neither."""
+def test_corners_of_one_wall_alone_are_not_enough():
+    """A baseboard top and a poster edge can stand in for one wall's corners: the other wall must agree."""
     yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
-    lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left", "ceiling_left"), impostors=[(1.0, 0.12)])
+    one_wall = corridor_lines(yaw, mount, -0.2, corners=("floor_left", "ceiling_left"), impostors=[(1.0, 0.12)])
     for prior in (None, (-0.18, 0.05)):
-        result = fit(lines, yaw, mount, prior=prior)
-        assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
-        assert result.corners == ("floor_left", "ceiling_left")
+        assert isinstance(fit(one_wall, yaw, mount, prior=prior), NoCornerFit)
+    both = corridor_lines(yaw, mount, -0.2, corners=("floor_left", "ceiling_left", "floor_right"),
+                          impostors=[(1.0, 0.12)])
+    result = fit(both, yaw, mount)
+    assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
+    assert result.corners == ("floor_left", "floor_right", "ceiling_left")
 
 
 def test_wrong_camera_height_is_rejected_not_believed():
