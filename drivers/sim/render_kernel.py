@@ -145,10 +145,13 @@ def _seams(p, offset, period, half_width, gu, gv):
 
 
 @_kernel
-def _point_gradient(t, axis, d, du):
-    """d(hit point)/d(pixel) for a ray differential du, the hit lying on a plane normal to ``axis``."""
-    k = du[axis] / d[axis]
-    return (t * (du[0] - k * d[0]), t * (du[1] - k * d[1]), t * (du[2] - k * d[2]))
+def _hit_gradients(t, axis, d, du, dv):
+    """Both pixel gradients of a hit point on a plane normal to ``axis`` (one division)."""
+    inverse = 1.0 / d[axis]
+    ku = du[axis] * inverse
+    kv = dv[axis] * inverse
+    return ((t * (du[0] - ku * d[0]), t * (du[1] - ku * d[1]), t * (du[2] - ku * d[2])),
+            (t * (dv[0] - kv * d[0]), t * (dv[1] - kv * d[1]), t * (dv[2] - kv * d[2])))
 
 
 @_kernel
@@ -233,8 +236,7 @@ def _recess_albedo(p, t_wall, side, x0, x1, top, depth, leaf, jamb, d, du, dv, s
     if second == first:
         return first
     t1 = t_wall + s1
-    qu = _point_gradient(t1, a1, d, du)
-    qv = _point_gradient(t1, a1, d, dv)
+    qu, qv = _hit_gradients(t1, a1, d, du, dv)
     q2 = p[a2] + s1 * d[a2]
     plane2 = leaf_y if a2 == 1 else (plane_x if a2 == 0 else plane_z)
     # signed distance of the first exit point from the second face's plane, inside the box positive
@@ -300,14 +302,12 @@ def _two_nearest_planes(c, d, sc):
 
 
 @_kernel
-def _first_share(c, d, du, dv, t1, s1, s2, sc):
-    """Share of the (sub-)pixel footprint on the nearest plane, the rest being on the second."""
+def _first_share(c, d, t1, pu, pv, s2, sc):
+    """Share of the (sub-)pixel footprint on the nearest plane (hit at t1 with pixel gradients
+    pu, pv), the rest being on the second plane ``s2``."""
     if s2 == _NO_SURFACE:
         return 1.0
-    axis1, _, _ = _surface_plane(s1, sc)
     axis2, plane2, inward2 = _surface_plane(s2, sc)
-    pu = _point_gradient(t1, axis1, d, du)
-    pv = _point_gradient(t1, axis1, d, dv)
     h = inward2 * (c[axis2] + t1 * d[axis2] - plane2)
     return _coverage(h, inward2 * pu[axis2], inward2 * pv[axis2])
 
@@ -380,19 +380,20 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
                           r[2, 0] * xv + r[2, 1] * yv)
                     d_norm = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
                     t1, s1, t2, s2 = _two_nearest_planes(c, d, sc)
-                    share = _first_share(c, d, du, dv, t1, s1, s2, sc)
+                    axis1, _, _ = _surface_plane(s1, sc)
+                    pu1, pv1 = _hit_gradients(t1, axis1, d, du, dv)
+                    share = _first_share(c, d, t1, pu1, pv1, s2, sc)
                     # the nearest plane, then the second one where the footprint reaches a corner
                     for layer in range(2):
                         if layer == 0:
-                            surface, t, weight = s1, t1, share
+                            surface, t, weight, axis, pu, pv = s1, t1, share, axis1, pu1, pv1
                         elif share < 1.0:
                             surface, t, weight = s2, t2, 1.0 - share
+                            axis, _, _ = _surface_plane(surface, sc)
+                            pu, pv = _hit_gradients(t, axis, d, du, dv)
                         else:
                             break
-                        axis, _, _ = _surface_plane(surface, sc)
                         p = (c[0] + t * d[0], c[1] + t * d[1], c[2] + t * d[2])
-                        pu = _point_gradient(t, axis, d, du)
-                        pv = _point_gradient(t, axis, d, dv)
                         cell = _cell(p[0], sc)
                         # value noise: the table's lattice values, smoothly interpolated, in the
                         # plane's own coordinates (each plane reads its own part of the table)
