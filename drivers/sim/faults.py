@@ -8,6 +8,10 @@ kind              ARG (default)                          effect
 ================  =====================================  ==================================
 ``garbage``       bytes (64)                             random bytes on the serial line
 ``bad-crc``       —                                      one encoder frame with a wrong CRC
+``oversize``      bytes (600)                            a frame far above the size limit
+``truncated``     —                                      half an encoder frame
+``unknown-type``  —                                      a frame of an undefined type
+``protocol-version``  MAJOR.MINOR (2.0)                  firmware reflashed: re-enumerates with it
 ``unplug``        seconds until replug (1.0)             close the pty, replug after ARG s
 ``mcu-reset``     cause: power_on/brownout/watchdog      reboot: ticks, clock, seq restart
 ``clock-jump``    seconds, may be negative (1.0)         MCU clock jumps without a reset
@@ -28,6 +32,10 @@ from dataclasses import dataclass
 FAULT_KINDS: dict[str, tuple[type, object]] = {
     "garbage": (int, 64),
     "bad-crc": (type(None), None),
+    "oversize": (int, 600),
+    "truncated": (type(None), None),
+    "unknown-type": (type(None), None),
+    "protocol-version": (str, "2.0"),
     "unplug": (float, 1.0),
     "mcu-reset": (str, "power_on"),
     "clock-jump": (float, 1.0),
@@ -81,6 +89,8 @@ def parse_fault(spec: str) -> Fault:
         except ValueError:
             expected = "an integer" if arg_type is int else "a number"
             raise FaultSpecError(f"fault {spec!r}: argument {arg_text!r} is not {expected}") from None
+    if kind == "protocol-version" and not re.fullmatch(r"\d{1,3}\.\d{1,3}", str(arg)):
+        raise FaultSpecError(f"fault {spec!r}: version must be MAJOR.MINOR, e.g. 2.0")
     if kind == "mcu-reset" and arg not in _RESET_CAUSES:
         raise FaultSpecError(f"fault {spec!r}: reset cause must be one of {', '.join(_RESET_CAUSES)}")
     if isinstance(arg, (int, float)) and kind != "clock-jump" and not (math.isfinite(arg) and arg > 0):

@@ -94,6 +94,10 @@ class SimulatorConfig:
     camera_enabled: bool = True
 
 
+# How long a reflashed MCU is gone from the USB bus before it re-enumerates, seconds.
+_REFLASH_REPLUG_S = 0.2
+
+
 class PoseHistory:
     """Recent true poses with their host times; interpolates the pose at any recent time.
 
@@ -281,11 +285,21 @@ class Simulator:
             self.mcu.send_garbage(int(arg))
         elif kind == "bad-crc":
             self.mcu.send_bad_crc()
+        elif kind == "oversize":
+            self.mcu.send_oversize(int(arg))
+        elif kind == "truncated":
+            self.mcu.send_truncated()
+        elif kind == "unknown-type":
+            self.mcu.send_unknown_type()
+        elif kind == "protocol-version":
+            major, minor = (int(part) for part in str(arg).split("."))
+            self.mcu.set_protocol_version(major, minor)
+            # Flashing re-enumerates the USB device: the host sees an unplug, then the new firmware.
+            self.mcu.unplug()
+            self._replug_after(_REFLASH_REPLUG_S)
         elif kind == "unplug":
             self.mcu.unplug()
-            timer = threading.Timer(float(arg), self._replug)
-            timer.daemon = True
-            timer.start()
+            self._replug_after(float(arg))
         elif kind == "mcu-reset":
             self.mcu.reset(str(arg))
         elif kind == "clock-jump":
@@ -304,6 +318,11 @@ class Simulator:
             raise ValueError(f"fault {fault}: unknown kind")
         self.faults_applied.append(str(fault))
         self._publish_event(kind, str(fault))
+
+    def _replug_after(self, delay_s: float) -> None:
+        timer = threading.Timer(delay_s, self._replug)
+        timer.daemon = True
+        timer.start()
 
     def _replug(self) -> None:
         if not self._stop.is_set():

@@ -46,6 +46,7 @@ def test_fault_specs_parse_with_defaults_and_times():
     assert parse_fault("unplug") == Fault("unplug", 1.0, None)
     assert parse_fault("clock-jump:-0.5") == Fault("clock-jump", -0.5, None)
     assert parse_fault("mcu-reset:brownout@2.5") == Fault("mcu-reset", "brownout", 2.5)
+    assert parse_fault("protocol-version:2.1") == Fault("protocol-version", "2.1", None)
     assert str(parse_fault("no-frames:2@3")) == "no-frames:2.0@3"
 
 
@@ -57,6 +58,7 @@ def test_fault_specs_parse_with_defaults_and_times():
     ("mcu-reset:meteor", "reset cause must be one of"),
     ("freeze:1@soon", "'soon' is not a number"),
     ("unplug:1@-2", "must be >= 0"),
+    ("protocol-version:two", "must be MAJOR.MINOR"),
 ])
 def test_bad_fault_specs_say_why(spec, message):
     with pytest.raises(FaultSpecError, match=message) as info:
@@ -343,3 +345,29 @@ def test_frames_through_the_socket_show_the_true_pose_at_their_stamp():
         np.testing.assert_array_equal(frame.image, render)
     assert len({round(p[2], 4) for p in poses}) == 3, "the robot was turning between frames"
     assert not np.array_equal(frames[0].image, shifted), "20 ms earlier looks different"
+
+
+@pytest.mark.parametrize("spec", ["oversize", "truncated", "unknown-type"])
+def test_malformed_frame_faults_are_counted_by_the_link(spec):
+    config = SimulatorConfig(camera_enabled=False, camera_endpoint="tcp://127.0.0.1:*",
+                             mcu=replace(SimulatorConfig().mcu, sample_rate_hz=100.0))
+    counter = {"oversize": "oversize", "truncated": None, "unknown-type": "unknown_type"}[spec]
+    with Simulator(config) as sim, McuLink(sim.mcu_path, LinkConfig(backoff_max_s=0.2)) as link:
+        assert wait_until(lambda: link.state is LinkState.UP), link.reason
+        errors = lambda: sum(link.counters[k] for k in ("crc", "framing", "oversize", "length",
+                                                        "unknown_type"))
+        sim.apply(parse_fault(spec))
+        assert wait_until(lambda: errors() > 0), link.counters
+        if counter is not None:
+            assert link.counters[counter] >= 1
+        assert link.state is LinkState.UP
+
+
+def test_reflashed_firmware_with_another_major_version_is_refused():
+    config = SimulatorConfig(camera_enabled=False, camera_endpoint="tcp://127.0.0.1:*")
+    with Simulator(config) as sim, McuLink(sim.mcu_path, LinkConfig(backoff_max_s=0.2)) as link:
+        assert wait_until(lambda: link.state is LinkState.UP), link.reason
+        sim.apply(parse_fault("protocol-version:9.0"))
+        # first the unplug of the re-enumerating device, then the refusal of the new firmware
+        assert wait_until(lambda: "speaks protocol 9.0" in link.reason), link.reason
+        assert link.state is LinkState.DOWN
