@@ -3,23 +3,23 @@
 A fault is ``KIND[:ARG][@AT_S]``: what goes wrong, an optional amount, and optionally when
 (seconds after the simulator started; without ``@`` it happens at once).
 
-================  =====================================  ==================================
-kind              ARG (default)                          effect
-================  =====================================  ==================================
-``garbage``       bytes (64)                             random bytes on the serial line
-``bad-crc``       —                                      one encoder frame with a wrong CRC
-``oversize``      bytes (600)                            a frame far above the size limit
-``truncated``     —                                      half an encoder frame
-``unknown-type``  —                                      a frame of an undefined type
+====================  =================================  =========================================
+kind                  ARG (default)                      effect
+====================  =================================  =========================================
+``garbage``           bytes (64)                         random bytes on the serial line
+``bad-crc``           —                                  one encoder frame with a wrong CRC
+``oversize``          bytes (600)                        a frame far above the size limit
+``truncated``         —                                  half an encoder frame
+``unknown-type``      —                                  a frame of an undefined type
 ``protocol-version``  MAJOR.MINOR (2.0)                  firmware reflashed: re-enumerates with it
-``unplug``        seconds until replug (1.0)             close the pty, replug after ARG s
-``mcu-reset``     cause: power_on/brownout/watchdog      reboot: ticks, clock, seq restart
-``clock-jump``    seconds, may be negative (1.0)         MCU clock jumps without a reset
-``drop``          frames (5)                             the next ARG frames are not sent
-``freeze``        seconds (1.0)                          camera repeats its last frame
-``no-frames``     seconds (1.0)                          camera delivers nothing
-``wrong-size``    frames (5)                             frames at half width and height
-================  =====================================  ==================================
+``unplug``            seconds until replug (1.0)         close the pty, replug after ARG s
+``mcu-reset``         cause: power_on/brownout/watchdog  reboot: ticks, clock, seq restart
+``clock-jump``        seconds, may be negative (1.0)     MCU clock jumps without a reset
+``drop``              frames (5)                         the next ARG frames are not sent
+``freeze``            seconds (1.0)                      camera repeats its last frame
+``no-frames``         seconds (1.0)                      camera delivers nothing
+``wrong-size``        frames (5)                         frames at half width and height
+====================  =================================  =========================================
 """
 
 from __future__ import annotations
