@@ -133,6 +133,9 @@ def draw_overlay(image: np.ndarray, measurement: VisionMeasurement, camera: Came
     for row, text in enumerate(text_lines):
         colour = _FAILURE_COLOUR if (measurement.error is not None and text == measurement.error) else _ESTIMATE_COLOUR
         origin = (4, row_px * (row + 1))
-        cv2.putText(canvas, text, origin, cv2.FONT_HERSHEY_SIMPLEX, font_scale, (0, 0, 0), 3, cv2.LINE_AA)
+        # a dark box behind the text (an outline drawn thicker would be wider than the text)
+        (width_px, height_px), baseline = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font_scale, 1)
+        cv2.rectangle(canvas, (origin[0] - 2, origin[1] - height_px - 2),
+                      (origin[0] + width_px + 2, origin[1] + baseline), (0, 0, 0), cv2.FILLED)
         cv2.putText(canvas, text, origin, cv2.FONT_HERSHEY_SIMPLEX, font_scale, colour, 1, cv2.LINE_AA)
     return canvas
