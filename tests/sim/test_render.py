@@ -52,16 +52,20 @@ def project_corner_row(camera, pose, mount, y_m, z_m, row_px):
 
 
 def step_column(row, guess_px, half_window_px=6):
-    """Sub-pixel column where a row's intensity crosses halfway between its two sides near guess_px."""
+    """Sub-pixel position of the one intensity step in a profile within half_window_px of guess_px.
+
+    A pixel's value is the share of its square on either side of the edge, so summed over a window
+    whose ends lie fully on each side the shares give the edge's distance from the window's start,
+    at any edge slope: exact for a straight, anti-aliased edge.
+    """
     lo = int(round(guess_px)) - half_window_px
     hi = int(round(guess_px)) + half_window_px
     profile = row[lo:hi + 1].astype(float)
-    mid = 0.5 * (profile[0] + profile[-1])
-    above = profile > mid
-    crossings = np.nonzero(above[:-1] != above[1:])[0]
-    assert len(crossings) == 1, f"expected one step near column {guess_px:.1f}, got {profile}"
-    i = crossings[0]
-    return lo + i + (mid - profile[i]) / (profile[i + 1] - profile[i])
+    first, last = profile[0], profile[-1]
+    assert abs(first - last) > 20, f"no step near {guess_px:.1f}: {profile}"
+    share_first = (profile - last) / (first - last)
+    assert np.all((share_first > -0.05) & (share_first < 1.05)), f"not one clean step: {profile}"
+    return lo - 0.5 + float(share_first.sum())
 
 
 POSE = (0.0, 0.17, 0.12)                           # x_m, y_m, yaw_rad: left of centre, turned left
@@ -104,6 +108,26 @@ def test_baseboard_top_runs_just_inside_the_floor_corner():
         corner = project_corner_row(PINHOLE, POSE, MOUNT, CORRIDOR.width_m / 2, 0.0, row)
         assert abs(expected - corner) > 10.0     # a separate line, not the corner itself
         assert step_column(image[row], expected) == pytest.approx(expected, abs=0.05)
+
+
+def test_door_top_runs_to_the_vanishing_point_where_projected():
+    """The top of a flush door is a horizontal line along the wall: an impostor for the ceiling corner."""
+    door = Door(side=LEFT_WALL, x_min_m=3.0, x_max_m=4.0, height_m=2.0, frame_width_m=0.0,
+                leaf_albedo=0.3)
+    world = dataclasses.replace(plain_world(wall_albedo=0.7), doors=(door,))
+    pose, mount = (0.0, -0.4, 0.35), CameraMount(height_m=1.0)
+    image = CorridorRenderer(world, DISTORTED, 1).render(*pose, mount)
+    centre = camera_position(*pose, mount)
+    rotation = rotation_corridor_from_camera(pose[2], mount.pitch_rad)
+    xs = np.linspace(3.05, 3.95, 2000)
+    top = np.column_stack([xs, np.full_like(xs, CORRIDOR.width_m / 2), np.full_like(xs, 2.0)])
+    pixels = DISTORTED.project((top - centre) @ rotation)
+    checked = 0
+    for column in range(int(pixels[:, 0].min()) + 2, int(pixels[:, 0].max()) - 1, 3):
+        expected = float(np.interp(column, pixels[:, 0], pixels[:, 1]))
+        assert step_column(image[:, column], expected, 4) == pytest.approx(expected, abs=0.05)
+        checked += 1
+    assert checked >= 5
 
 
 def test_centred_level_camera_sees_a_left_right_symmetric_corridor():
