@@ -3,6 +3,7 @@
 import csv
 import io
 import json
+import sys
 
 import cv2
 import numpy as np
@@ -146,3 +147,12 @@ def test_progress_bar_only_on_a_terminal():
         bar.close()
     assert "100%" in shown.getvalue() and "\r" in shown.getvalue()
     assert hidden.getvalue() == ""
+
+
+@pytest.mark.parametrize("command,module,hint", [("plot", "matplotlib", "robotd[plot]"),
+                                                 ("mcap", "mcap.writer", "robotd[mcap]")])
+def test_missing_optional_extra_is_a_clear_message(run_log, tmp_path, monkeypatch, capsys, command, module, hint):
+    monkeypatch.setitem(sys.modules, module, None)   # makes `import module` raise ImportError
+    assert dump_cli.main([str(run_log), command, "-o", str(tmp_path / "out")]) == 3
+    err = capsys.readouterr().err
+    assert hint in err and "Traceback" not in err
