@@ -284,12 +284,35 @@ def _fit_tile_segment(chosen, n_chosen, xs, ys, directions, fit_band_px, seg_pix
 def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_lut, n_theta,
                     window, peak_votes, orientation_tol, fit_band_px, merge_angle, merge_gap_px,
                     merge_rms_px, merge_max_px, min_length_px):
-    n_pixels = cols.size
+    """Steps 2-5 of the module docstring on one image's edge pixels.
+
+    Returns end points (N, 4), support (N,) and RMS residual (N,) of the final lines.
+    """
     n_tx = (width + tile_px - 1) // tile_px
     n_ty = (height + tile_px - 1) // tile_px
     n_tiles = n_tx * n_ty
-    bin_rad = math.pi / n_theta
+    tolerance_bins = min(int(orientation_tol / (math.pi / n_theta)) + 1, (n_theta - 1) // 2)
+    normal, theta_bin, order, key_start = _bucket_pixels(cols, rows, directions, tile_px, n_tx,
+                                                         n_tiles, n_theta)
+    removed = np.zeros(cols.size, np.bool_)
+    seg_pixels, seg_first, seg_count, seg_tile, sums, grad_sum, tile_seg_start = _tile_segments(
+        cols, rows, xs, ys, directions, normal, theta_bin, order, key_start, removed, n_tx,
+        n_tiles, tile_px, rho_lut, n_theta, window, tolerance_bins, peak_votes, orientation_tol,
+        fit_band_px)
+    parent, group_sums, next_in_group = _merge_segments(
+        xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, grad_sum, tile_seg_start, n_tx,
+        n_ty, merge_angle, merge_gap_px, merge_rms_px, merge_max_px)
+    return _final_lines(xs, ys, normal, directions, removed, order, key_start, seg_pixels,
+                        seg_first, seg_count, grad_sum, parent, group_sums, next_in_group, n_tx,
+                        n_ty, tile_px, n_theta, tolerance_bins, fit_band_px, orientation_tol,
+                        min_length_px)
 
+
+@njit_cached
+def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
+    """Normal angle and angle bin of each pixel, and the pixels sorted by (tile, angle bin)."""
+    n_pixels = cols.size
+    bin_rad = math.pi / n_theta
     # Per pixel: normal angle in [0, pi) and its bin; bucket the pixels by (tile, angle bin) with
     # a counting sort, so that a tile's pixels are order[tile_start[tile]:tile_start[tile + 1]]
     # and those of one angle bin b in it order[key_start[tile * n_theta + b]:...+1].
@@ -315,11 +338,24 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
     for p in range(n_pixels):
         order[fill[key_of[p]]] = p
         fill[key_of[p]] += 1
-    tile_start = key_start[::n_theta].copy()
+    return normal, theta_bin, order, key_start
 
+
+@njit_cached
+def _tile_segments(cols, rows, xs, ys, directions, normal, theta_bin, order, key_start, removed,
+                   n_tx, n_tiles, tile_px, rho_lut, n_theta, window, tolerance_bins, peak_votes,
+                   orientation_tol, fit_band_px):
+    """Segments of each tile (step 3); the pixels they take are marked in ``removed``.
+
+    Returns the supporting pixel lists (``seg_pixels[seg_first[s]:][:seg_count[s]]``), each
+    segment's tile, coordinate sums (n, sx, sy, sxx, sxy, syy) and summed unit gradient (its
+    polarity), and ``tile_seg_start`` (segments of tile t: tile_seg_start[t]:tile_seg_start[t + 1]).
+    """
+    n_pixels = cols.size
+    bin_rad = math.pi / n_theta
+    tile_start = key_start[::n_theta]
     n_rho = int(rho_lut.max()) + 1
     acc = np.zeros((n_rho, n_theta), np.int32)
-    removed = np.zeros(n_pixels, np.bool_)
     candidates = np.empty(n_pixels, np.int64)
     chosen = np.empty(n_pixels, np.int64)
 
@@ -343,7 +379,6 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
     wrapped_bin = np.empty(n_theta + 2 * window, np.int64)
     for j in range(n_theta + 2 * window):
         wrapped_bin[j] = (j - window + n_theta) % n_theta
-    tolerance_bins = min(int(orientation_tol / bin_rad) + 1, (n_theta - 1) // 2)
     tile_seg_start = np.zeros(n_tiles + 1, np.int64)
 
     for tile in range(n_tiles):
@@ -445,7 +480,20 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
                 n_stored += count
                 n_segments += 1
     tile_seg_start[n_tiles] = n_segments
+    return (seg_pixels, seg_first[:n_segments], seg_count[:n_segments], seg_tile[:n_segments],
+            sums[:n_segments], grad_sum[:n_segments], tile_seg_start)
 
+
+@njit_cached
+def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, grad_sum,
+                    tile_seg_start, n_tx, n_ty, merge_angle, merge_gap_px, merge_rms_px,
+                    merge_max_px):
+    """Union of tile segments that fit one line (step 4).
+
+    Returns ``parent`` (a segment is a group's root when parent[s] == s), each root's summed
+    coordinates, and ``next_in_group``, the linked list of each group's segments from its root.
+    """
+    n_segments = seg_first.size
     # Per tile segment: centroid, direction and extent along it, for the merge candidates.
     centre = np.empty((n_segments, 2), np.float64)
     seg_angle = np.empty(n_segments, np.float64)
@@ -556,8 +604,17 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
         group_sums[a] = merged
         next_in_group[group_tail[a]] = b
         group_tail[a] = group_tail[b]
+    return parent, group_sums, next_in_group
 
-    # Final lines: extend each end over free pixels that continue it (a line's last piece in a
+
+@njit_cached
+def _final_lines(xs, ys, normal, directions, removed, order, key_start, seg_pixels, seg_first,
+                 seg_count, grad_sum, parent, group_sums, next_in_group, n_tx, n_ty, tile_px,
+                 n_theta, tolerance_bins, fit_band_px, orientation_tol, min_length_px):
+    """End extension, final TLS fit and end points of every group (step 5)."""
+    n_pixels = xs.size
+    n_segments = seg_first.size
+    # Extend each end over free pixels that continue it (a line's last piece in a
     # tile it only clips has too few pixels for a peak there), then the TLS fit over all
     # supporting pixels, ends from the extreme pixels.
     endpoints = np.empty((n_segments, 4), np.float64)
