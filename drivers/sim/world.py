@@ -233,7 +233,7 @@ class CorridorWorld:
         for side in (LEFT_WALL, RIGHT_WALL):
             side_doors = _random_doors(rng, side, corridor, x_min_m, x_max_m, surfaces)
             doors.extend(side_doors)
-            posters.extend(_random_posters(rng, side, x_min_m, x_max_m, side_doors))
+            posters.extend(_random_posters(rng, side, corridor, x_min_m, x_max_m, side_doors))
         lights = _random_lights(rng, corridor, x_min_m, x_max_m)
         lighting = Lighting(ambient=float(rng.uniform(0.45, 0.7)),
                             light_reach_m=float(rng.uniform(1.2, 2.0)),
@@ -250,6 +250,8 @@ class CorridorWorld:
 # Contrast the vision pipeline needs at the four corners: walls differ from floor and ceiling by at
 # least this much albedo, as in real corridors (dark floors, pale walls, white ceilings).
 _MIN_CORNER_CONTRAST = 0.15
+# Below this opening height a generated corridor gets no doors.
+_MIN_DOOR_HEIGHT_M = 1.5
 
 
 def _random_surfaces(rng: np.random.Generator) -> Surfaces:
@@ -295,9 +297,11 @@ def _distinct_albedo(rng: np.random.Generator, avoid: float, low: float, high: f
 
 def _random_doors(rng: np.random.Generator, side: int, corridor: Corridor, x_min_m: float,
                   x_max_m: float, surfaces: Surfaces) -> list[Door]:
-    doors = []
+    doors: list[Door] = []
     x = x_min_m + float(rng.uniform(0.5, 4.0))
     top_m = min(2.1, corridor.height_m - 0.25)
+    if top_m < _MIN_DOOR_HEIGHT_M:
+        return doors                             # a duct, not a corridor with doors
     while True:
         width = float(rng.uniform(0.8, 1.0))
         frame = float(rng.uniform(0.04, 0.08))
@@ -319,9 +323,9 @@ def _random_doors(rng: np.random.Generator, side: int, corridor: Corridor, x_min
     return doors
 
 
-def _random_posters(rng: np.random.Generator, side: int, x_min_m: float, x_max_m: float,
-                    doors: list[Door]) -> list[Poster]:
-    """Posters in the free stretches of wall between doors, clear of their frames."""
+def _random_posters(rng: np.random.Generator, side: int, corridor: Corridor, x_min_m: float,
+                    x_max_m: float, doors: list[Door]) -> list[Poster]:
+    """Posters in the free stretches of wall between doors, clear of their frames and the ceiling."""
     clear_m = 0.3
     edges = [x_min_m] + [e for d in doors for e in (d.x_min_m - d.frame_width_m,
                                                     d.x_max_m + d.frame_width_m)] + [x_max_m]
@@ -332,9 +336,11 @@ def _random_posters(rng: np.random.Generator, side: int, x_min_m: float, x_max_m
             continue
         x0 = float(rng.uniform(start + clear_m, end - clear_m - width))
         z0 = float(rng.uniform(0.9, 1.4))
+        z1 = min(z0 + float(rng.uniform(0.4, 0.9)), corridor.height_m - clear_m)
         notice_board = rng.random() < 0.4
-        posters.append(Poster(side=side, x_min_m=x0, x_max_m=x0 + width, z_min_m=z0,
-                              z_max_m=z0 + float(rng.uniform(0.4, 0.9)),
+        if z1 - z0 < 0.2:
+            continue
+        posters.append(Poster(side=side, x_min_m=x0, x_max_m=x0 + width, z_min_m=z0, z_max_m=z1,
                               albedo=float(rng.uniform(0.3, 0.95)),
                               border_m=float(rng.uniform(0.02, 0.05)) if notice_board else 0.0,
                               border_albedo=float(rng.uniform(0.1, 0.5))))
