@@ -175,3 +175,32 @@ def test_wide_prior_admitting_other_directions_still_finds_the_right_point():
     assert isinstance(found, VanishingPoint)
     assert np.linalg.norm(found.point_px - forward_vp) < 1.5
     assert np.mean(found.inliers < 40) > 0.8
+
+
+@pytest.mark.parametrize("yaw_deg, pitch_deg, lateral_m", [(9.0, 4.0, 0.3), (-17.0, -2.0, -0.45)])
+def test_rendered_corridor_gives_the_true_yaw_and_pitch(yaw_deg, pitch_deg, lateral_m):
+    """Segments of a rendered corridor (lens distortion, noise) through the VP stage: the VP is the
+    corridor's +x direction to within 0.15 deg, with and without a prior."""
+    from drivers.sim.render import CorridorRenderer, degrade
+    from drivers.sim.world import CorridorWorld
+    from vision.geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
+    from vision.hough import detect_segments
+
+    camera = CameraModel(640, 480, CAMERA.K, np.array([-0.15, 0.03, 0.0, 0.0, 0.0]), "distorted")
+    world = CorridorWorld.generate(Corridor(width_m=2.2, height_m=2.7), 60.0, seed=4)
+    yaw, pitch = math.radians(yaw_deg), math.radians(pitch_deg)
+    image = CorridorRenderer(world, camera).render(6.0, lateral_m, yaw,
+                                                   CameraMount(height_m=0.35, pitch_rad=pitch))
+    image = degrade(image, np.random.default_rng(0), noise_std=2.0)
+    segments = detect_segments(image)
+    ideal = camera.undistort_points(segments.endpoints_px.reshape(-1, 2)).reshape(-1, 4)
+    lengths = np.hypot(ideal[:, 2] - ideal[:, 0], ideal[:, 3] - ideal[:, 1])
+    weights = segments.support * lengths**2 / np.maximum(segments.residual_px, 0.3) ** 2
+    prior = VanishingPrior(vanishing_point(camera, yaw + math.radians(1.5), pitch),
+                           np.diag([20.0**2, 10.0**2]))
+    for given in (None, prior):
+        found = find_vanishing_point(ideal, weights / weights.max(), camera, given)
+        assert isinstance(found, VanishingPoint)
+        found_yaw, found_pitch = yaw_pitch_from_vanishing_point(camera, *found.point_px)
+        assert abs(math.degrees(found_yaw) - yaw_deg) < 0.15  # measured: 0.05 and 0.08
+        assert abs(math.degrees(found_pitch) - pitch_deg) < 0.15
