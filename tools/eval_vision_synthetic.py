@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
+import re
 import statistics
 import sys
 import time
@@ -178,10 +179,14 @@ def report(results: list[Result]) -> Summary:
     failures: dict[str, int] = {}
     for r in results:
         if not r.measurement.ok:
-            reason = (r.measurement.error or "").split(":")[0]
+            # the kind of failure, without the figures that make every message unique
+            reason = re.sub(r"[-+]?\d+(\.\d+)?", "#", r.measurement.error or "")
+            reason = re.sub(r"\(#, #\)", "(u, v)", reason)
             failures[reason] = failures.get(reason, 0) + 1
     if failures:
-        print("rejections: " + "; ".join(f"{reason}: {count}" for reason, count in sorted(failures.items())))
+        print("rejections:")
+        for reason, count in sorted(failures.items(), key=lambda item: -item[1]):
+            print(f"  {count:>5}  {reason}")
     overall = summarise(results)
     targets = [("median |yaw error| <= 0.1 deg", overall.median_yaw_deg <= 0.1),
                ("median |lateral error| <= 2 cm", overall.median_lateral_m <= 0.02),
