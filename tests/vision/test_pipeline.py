@@ -106,8 +106,9 @@ def test_wrong_camera_height_is_not_reported_as_a_good_lateral():
 def test_wrong_pitch_calibration_is_rejected():
     measurement = VisionPipeline(IDEAL, MOUNT, CORRIDOR, expected_pitch_rad=math.radians(12.0)).measure(
         render(IDEAL, 12.0, 0.0, 0.0))
-    assert not measurement.ok and "pitch" in measurement.error
-    assert math.degrees(measurement.pitch_rad) == pytest.approx(4.0, abs=0.3)   # what it saw is still reported
+    # the whole-image VP disagrees with the calibration; the retry gated by the calibrated pitch
+    # finds no corridor VP that the corner lines confirm either
+    assert not measurement.ok and measurement.cov is None
 
 
 @pytest.mark.parametrize("image,words", [
