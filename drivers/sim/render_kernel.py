@@ -30,7 +30,7 @@ _kernel = njit_cached(error_model="numpy")
 # compiled function is reference-counted on every call, which made a helper-per-step kernel spend
 # three quarters of its time in atomic counter updates. The tables are read in the kernel body.
 
-# --- scene parameter vector -------------------------------------------------------------------------
+# --- scene parameters (a tuple of floats) ----------------------------------------------------------
 SC_HALF_WIDTH = 0
 SC_HEIGHT = 1
 SC_X_MIN = 2

@@ -15,7 +15,7 @@ light fittings, posters and notice boards, surface texture and lighting that fal
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -197,6 +197,17 @@ class CorridorWorld:
         for item in (*self.doors, *self.posters):
             if item.side not in (LEFT_WALL, RIGHT_WALL):
                 raise ValueError(f"{item!r}: side must be LEFT_WALL (+1) or RIGHT_WALL (-1)")
+        for group in (self.surfaces, self.lighting):
+            for entry in fields(group):
+                value = getattr(group, entry.name)
+                if not (math.isfinite(value) and value >= 0):
+                    raise ValueError(f"{type(group).__name__}.{entry.name} must be finite and >= 0, "
+                                     f"got {value!r}")
+        for name in ("light_reach_m", "falloff_distance_m"):
+            if getattr(self.lighting, name) <= 0:
+                raise ValueError(f"Lighting.{name} must be positive, got {getattr(self.lighting, name)!r}")
+        if self.surfaces.texture_amplitude > 0 and self.surfaces.texture_scale_m <= 0:
+            raise ValueError("Surfaces.texture_scale_m must be positive when texture_amplitude is not 0")
 
     @property
     def x_max_m(self) -> float:

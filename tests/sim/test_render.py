@@ -245,6 +245,10 @@ def test_bad_poses_and_arguments_are_refused_with_the_reason():
         CorridorRenderer(plain_world(), PINHOLE, 0)
     with pytest.raises(ValueError, match="length_m"):
         CorridorWorld(CORRIDOR, length_m=-1.0)
+    with pytest.raises(ValueError, match="Surfaces.tile_width_m"):
+        CorridorWorld(CORRIDOR, length_m=10.0, surfaces=Surfaces(tile_width_m=-0.3))
+    with pytest.raises(ValueError, match="Lighting.falloff_distance_m"):
+        CorridorWorld(CORRIDOR, length_m=10.0, lighting=Lighting(falloff_distance_m=0.0))
 
 
 def test_degrade_keeps_shape_and_type_and_adds_the_requested_noise():
