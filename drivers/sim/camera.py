@@ -165,9 +165,6 @@ class SimCamera:
         self._wait_for_pose = wait_for_pose
         self._sink = sink
         self._rng = rng if rng is not None else np.random.default_rng(0)
-        self._noise_seed = int(self._rng.integers(2**30))
-        self._noise_buffer: np.ndarray | None = None
-        self._images_made = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -198,25 +195,8 @@ class SimCamera:
             yaw_end = self._pose_at(t_capture_s + p.exposure_s / 2.0)[2]
             blur_px = self.renderer.camera.fx * abs(math.remainder(yaw_end - yaw_start, 2.0 * math.pi))
         # Below half a pixel a streak changes nothing visible; skip the filter.
-        if blur_px >= 0.5:
-            image = degrade(image, self._rng, motion_blur_px=blur_px)
-        if p.noise_std > 0:
-            image = self._add_noise(image)
-        if p.jpeg_quality is not None:
-            image = degrade(image, self._rng, jpeg_quality=p.jpeg_quality)
-        return image
-
-    def _add_noise(self, image: np.ndarray) -> np.ndarray:
-        # Same Gaussian sensor noise as degrade(noise_std=...), but drawn by OpenCV into int16:
-        # ~4 ms instead of ~17 ms at 640x480, which matters in a 33 ms frame budget. OpenCV's
-        # generator is per thread, so it is re-seeded per image: frame n of a seed is reproducible.
-        noise = self._noise_buffer
-        if noise is None or noise.shape != image.shape:
-            noise = self._noise_buffer = np.empty(image.shape, np.int16)
-        cv2.setRNGSeed(self._noise_seed + self._images_made)
-        self._images_made += 1
-        cv2.randn(noise, 0.0, self.params.noise_std)
-        return cv2.add(image, noise, dtype=cv2.CV_8U)
+        return degrade(image, self._rng, motion_blur_px=blur_px if blur_px >= 0.5 else 0.0,
+                       noise_std=p.noise_std, jpeg_quality=p.jpeg_quality)
 
     def start(self) -> "SimCamera":
         if self._thread is None:
