@@ -390,12 +390,15 @@ class McuLink:
                 if isinstance(message, Status):
                     self._flags = message.flags
 
-    def _accept_hello(self, hello: McuHello, received_s: float) -> None:
+    def _check_protocol(self, hello: McuHello) -> None:
         if hello.protocol_major != protocol.PROTOCOL_MAJOR:
             raise _Refused(
                 f"MCU on {self.url!r} speaks protocol {hello.protocol_major}.{hello.protocol_minor} "
                 f"(firmware {hello.firmware_major}.{hello.firmware_minor}.{hello.firmware_patch}); this host "
                 f"speaks {protocol.PROTOCOL_MAJOR}.{protocol.PROTOCOL_MINOR}: update the firmware or robotd")
+
+    def _accept_hello(self, hello: McuHello, received_s: float) -> None:
+        self._check_protocol(hello)
         with self._lock:
             self._mcu_hello = hello
             sample_period_s = max(hello.sample_period_us, 1) * 1e-6
@@ -450,6 +453,8 @@ class McuLink:
             self._emit("mcu_status", received_s, f"MCU status flags: {names}")
 
     def _on_hello_while_up(self, hello: McuHello, received_s: float) -> None:
+        # Firmware reflashed with another protocol major and rebooted without re-enumerating.
+        self._check_protocol(hello)
         with self._lock:
             self._mcu_hello = hello
         # The MCU answers every HostHello, and the handshake may have sent several; a Hello long

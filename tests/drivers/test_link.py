@@ -166,6 +166,14 @@ def test_wrong_protocol_version_gives_a_clear_reason_and_retries(rec):
         assert rec.samples == [] and mcu.commands_received == 0
 
 
+def test_firmware_rebooting_with_another_protocol_major_while_up_is_refused(sim, link, rec):
+    since = len(rec.events)
+    sim.set_protocol_version(2, 0)
+    sim.reset("power_on")              # the boot Hello announces the new version on the open port
+    down = rec.wait_state(LinkState.DOWN, since)
+    assert "protocol 2.0" in down.message and "update the firmware" in down.message
+
+
 def test_unplug_and_replug_mid_stream(sim, link, rec):
     link.set_velocity(0.2, 0.2)
     since = len(rec.events)
