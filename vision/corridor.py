@@ -289,6 +289,20 @@ def _solve(candidates: _Candidates, corners: np.ndarray, baseboards: np.ndarray,
     return float((a22 * r1 - a12 * r2) / det), float((a11 * r2 - a12 * r1) / det)
 
 
+def _lateral_gains(candidates: _Candidates, corners: np.ndarray, baseboards: np.ndarray, weights: np.ndarray,
+                   baseboard_m: float | None) -> np.ndarray:
+    """d(camera y) / d(row's lateral estimate) of the fit of :func:`_solve`, one per member row, shape (M,).
+
+    Member rows are ordered as the candidates; corner-only fits reduce to w_i / sum(w).
+    """
+    used = corners | baseboards
+    w = weights[used]
+    if baseboard_m is None or not baseboards.any():
+        return w / np.sum(w)
+    A = np.column_stack([np.ones(int(used.sum())), np.where(baseboards[used], candidates.cot[used], 0.0)])
+    return (np.linalg.inv(A.T @ (A * w[:, None])) @ (A * w[:, None]).T)[0]
+
+
 def _grow(candidates: _Candidates, camera_y: float, baseboard: float | None, height_m: float,
           prior_camera_y: tuple[float, float] | None, params: MatchParams) -> _Hypothesis | None:
     """Consensus of the candidates around a starting (camera y, baseboard height)."""
@@ -575,32 +589,29 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     board_std = candidates.baseboard_std(height, best.baseboard_m or 0.0, params.lateral_floor_m)
     weights = 1.0 / np.where(best.baseboards, board_std, corner_std) ** 2
     mid = candidates.midpoint_px[used]
-    normal = candidates.normal_px[used]
 
-    def measure(vp: np.ndarray, shift_px: np.ndarray) -> np.ndarray:
-        yaw, rays = _cross_section_rays(camera, vp, mid + normal * shift_px[:, None])
+    def measure(vp: np.ndarray) -> np.ndarray:
+        yaw, rays = _cross_section_rays(camera, vp, mid)
         cot = candidates.cot.copy()
         cot[used] = rays[:, 0] / rays[:, 1]
         camera_y, _ = _solve(candidates, best.corners, best.baseboards, cot, weights, height)
         robot_y = camera_y - mount.forward_m * math.sin(yaw) - mount.left_m * math.cos(yaw)
         return np.array([yaw, robot_y])
 
-    nominal = measure(vp_px, np.zeros(len(mid)))
-    # numerical Jacobian of [yaw, y] with respect to the VP and each line's offset across itself
-    sigmas = np.concatenate([[1.0, 1.0], candidates.offset_std_px[used]])
-    jacobian = np.empty((2, len(sigmas)))
-    for column in range(len(sigmas)):
-        step = np.zeros(len(sigmas))
-        step[column] = 0.5 * sigmas[column]
-        plus = measure(vp_px + step[:2], step[2:])
-        minus = measure(vp_px - step[:2], -step[2:])
-        jacobian[:, column] = (plus - minus) / (2 * step[column])
-    input_cov = np.zeros((len(sigmas), len(sigmas)))
-    input_cov[:2, :2] = vp_cov_px2
-    input_cov[2:, 2:] = np.diag(candidates.offset_std_px[used] ** 2)
-    cov = jacobian @ input_cov @ jacobian.T
+    nominal = measure(vp_px)
+    # The VP moves yaw and every line at once: numerical Jacobian. Each line's own error moves
+    # only its row: first order through the least-squares gains.
+    jacobian = np.empty((2, 2))
+    for axis in range(2):
+        step = np.zeros(2)
+        step[axis] = 0.5
+        jacobian[:, axis] = (measure(vp_px + step) - measure(vp_px - step)) / (2 * step[axis])
+    cov = jacobian @ vp_cov_px2 @ jacobian.T
+    gains = _lateral_gains(candidates, best.corners, best.baseboards, weights, best.baseboard_m)
+    row_height = np.where(best.baseboards, best.baseboard_m or 0.0, candidates.corner_z_m)[used]
+    line_std = np.abs(height - row_height) * candidates.cot_std[used]
     # the per-line model floor averages down like independent noise
-    cov[1, 1] += float(np.sum(weights[used] ** 2 * params.lateral_floor_m**2) / np.sum(weights[used]) ** 2)
+    cov[1, 1] += float(np.sum(gains**2 * (line_std**2 + params.lateral_floor_m**2)))
     dof = int(used.sum()) - (2 if best.baseboard_m is not None else 1)
     if dof > 0 and best.chi2 > dof:
         cov = cov * (best.chi2 / dof)  # scatter larger than modelled: trust the scatter
