@@ -238,7 +238,7 @@ def _insertion_sort(keys, values, count):
 
 
 @njit_cached
-def _fit_tile_segment(chosen, n_chosen, xs, ys, directions, fit_band_px, seg_pixels, store_at,
+def _fit_tile_segment(chosen, n_chosen, xs, ys, unit_gradient, fit_band_px, seg_pixels, store_at,
                       sums_out, grad_out):
     """TLS fit to the chosen pixels, then keep those within the band; returns how many.
 
@@ -274,8 +274,8 @@ def _fit_tile_segment(chosen, n_chosen, xs, ys, directions, fit_band_px, seg_pix
         sums_out[3] += xs[p] * xs[p]
         sums_out[4] += xs[p] * ys[p]
         sums_out[5] += ys[p] * ys[p]
-        grad_out[0] += math.cos(directions[p])
-        grad_out[1] += math.sin(directions[p])
+        grad_out[0] += unit_gradient[p, 0]
+        grad_out[1] += unit_gradient[p, 1]
     sums_out[0] = count
     return count
 
@@ -292,41 +292,44 @@ def _segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_
     n_ty = (height + tile_px - 1) // tile_px
     n_tiles = n_tx * n_ty
     tolerance_bins = min(int(orientation_tol / (math.pi / n_theta)) + 1, (n_theta - 1) // 2)
-    normal, theta_bin, order, key_start = _bucket_pixels(cols, rows, directions, tile_px, n_tx,
-                                                         n_tiles, n_theta)
+    # orientation agreement as |sin(angle difference)|: no angle folding in the inner loops
+    sin_tol = math.sin(min(orientation_tol, 0.5 * math.pi))
+    unit_gradient, theta_bin, order, key_start = _bucket_pixels(cols, rows, directions, tile_px,
+                                                                n_tx, n_tiles, n_theta)
     removed = np.zeros(cols.size, np.bool_)
     seg_pixels, seg_first, seg_count, seg_tile, sums, grad_sum, tile_seg_start = _tile_segments(
-        cols, rows, xs, ys, directions, normal, theta_bin, order, key_start, removed, n_tx,
-        n_tiles, tile_px, rho_lut, n_theta, window, tolerance_bins, peak_votes, orientation_tol,
-        fit_band_px)
+        cols, rows, xs, ys, unit_gradient, theta_bin, order, key_start, removed, n_tx, n_tiles,
+        tile_px, rho_lut, n_theta, window, tolerance_bins, peak_votes, sin_tol, fit_band_px)
     parent, group_sums, next_in_group = _merge_segments(
         xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, grad_sum, tile_seg_start, n_tx,
         n_ty, merge_angle, merge_gap_px, merge_rms_px, merge_max_px)
-    return _final_lines(xs, ys, normal, directions, removed, order, key_start, seg_pixels,
+    return _final_lines(xs, ys, unit_gradient, removed, order, key_start, seg_pixels,
                         seg_first, seg_count, grad_sum, parent, group_sums, next_in_group, n_tx,
-                        n_ty, tile_px, n_theta, tolerance_bins, fit_band_px, orientation_tol,
+                        n_ty, tile_px, n_theta, tolerance_bins, fit_band_px, sin_tol,
                         min_length_px)
 
 
 @njit_cached
 def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
-    """Normal angle and angle bin of each pixel, and the pixels sorted by (tile, angle bin)."""
+    """Unit gradient vector (N, 2) and normal-angle bin of each pixel, and the pixels sorted by
+    (tile, angle bin)."""
     n_pixels = cols.size
     bin_rad = math.pi / n_theta
     # Per pixel: normal angle in [0, pi) and its bin; bucket the pixels by (tile, angle bin) with
     # a counting sort, so that a tile's pixels are order[tile_start[tile]:tile_start[tile + 1]]
     # and those of one angle bin b in it order[key_start[tile * n_theta + b]:...+1].
-    normal = np.empty(n_pixels, np.float64)
+    unit_gradient = np.empty((n_pixels, 2), np.float64)
     theta_bin = np.empty(n_pixels, np.int64)
     key_of = np.empty(n_pixels, np.int64)
     key_start = np.zeros(n_tiles * n_theta + 1, np.int64)
     for p in range(n_pixels):
         a = directions[p]
+        unit_gradient[p, 0] = math.cos(a)
+        unit_gradient[p, 1] = math.sin(a)
         if a < 0.0:
             a += math.pi
         if a >= math.pi:
             a -= math.pi
-        normal[p] = a
         b = int(a / bin_rad + 0.5)
         theta_bin[p] = 0 if b >= n_theta else b
         key_of[p] = ((rows[p] // tile_px) * n_tx + cols[p] // tile_px) * n_theta + theta_bin[p]
@@ -338,13 +341,13 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
     for p in range(n_pixels):
         order[fill[key_of[p]]] = p
         fill[key_of[p]] += 1
-    return normal, theta_bin, order, key_start
+    return unit_gradient, theta_bin, order, key_start
 
 
 @njit_cached
-def _tile_segments(cols, rows, xs, ys, directions, normal, theta_bin, order, key_start, removed,
+def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_start, removed,
                    n_tx, n_tiles, tile_px, rho_lut, n_theta, window, tolerance_bins, peak_votes,
-                   orientation_tol, fit_band_px):
+                   sin_tol, fit_band_px):
     """Segments of each tile (step 3); the pixels they take are marked in ``removed``.
 
     Returns the supporting pixel lists (``seg_pixels[seg_first[s]:][:seg_count[s]]``), each
@@ -437,7 +440,8 @@ def _tile_segments(cols, rows, xs, ys, directions, normal, theta_bin, order, key
         for q in range(n_peaks):
             best_r = peak_rho[q]
             best_t = peak_theta_bin[q]
-            peak_theta = best_t * bin_rad
+            peak_cos = math.cos(best_t * bin_rad)
+            peak_sin = math.sin(best_t * bin_rad)
             # Free pixels in the +-1 bin band whose gradient agrees with the peak (only the angle
             # bins near the peak's are looked at), by polarity (the two sides of a thin stripe
             # are two lines, not one).
@@ -452,7 +456,7 @@ def _tile_segments(cols, rows, xs, ys, directions, normal, theta_bin, order, key
                     ly = rows[p] - origin_y
                     if abs(int(rho_lut[ly, lx, best_t]) - best_r) > 1:
                         continue
-                    if abs(_folded_angle(normal[p] - peak_theta)) > orientation_tol:
+                    if abs(unit_gradient[p, 0] * peak_sin - unit_gradient[p, 1] * peak_cos) > sin_tol:
                         continue
                     candidates[n_candidates] = p
                     n_candidates += 1
@@ -462,12 +466,12 @@ def _tile_segments(cols, rows, xs, ys, directions, normal, theta_bin, order, key
                 n_chosen = 0
                 for k in range(n_candidates):
                     p = candidates[k]
-                    if math.cos(directions[p] - peak_theta) * polarity > 0.0:
+                    if (unit_gradient[p, 0] * peak_cos + unit_gradient[p, 1] * peak_sin) * polarity > 0.0:
                         chosen[n_chosen] = p
                         n_chosen += 1
                 if n_chosen < peak_votes:
                     continue
-                count = _fit_tile_segment(chosen, n_chosen, xs, ys, directions, fit_band_px,
+                count = _fit_tile_segment(chosen, n_chosen, xs, ys, unit_gradient, fit_band_px,
                                           seg_pixels, n_stored, sums[n_segments],
                                           grad_sum[n_segments])
                 if count < peak_votes:
@@ -608,9 +612,9 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
 
 
 @njit_cached
-def _final_lines(xs, ys, normal, directions, removed, order, key_start, seg_pixels, seg_first,
+def _final_lines(xs, ys, unit_gradient, removed, order, key_start, seg_pixels, seg_first,
                  seg_count, grad_sum, parent, group_sums, next_in_group, n_tx, n_ty, tile_px,
-                 n_theta, tolerance_bins, fit_band_px, orientation_tol, min_length_px):
+                 n_theta, tolerance_bins, fit_band_px, sin_tol, min_length_px):
     """End extension, final TLS fit and end points of every group (step 5)."""
     n_pixels = xs.size
     n_segments = seg_first.size
@@ -646,8 +650,8 @@ def _final_lines(xs, ys, normal, directions, removed, order, key_start, seg_pixe
             s = next_in_group[s]
         for side in (-1.0, 1.0):
             end = _extend_end(mx, my, ux, uy, hi if side > 0 else lo, side, polarity_x, polarity_y,
-                              xs, ys, normal, directions, removed, order, key_start, n_theta,
-                              tolerance_bins, n_tx, n_ty, tile_px, fit_band_px, orientation_tol,
+                              xs, ys, unit_gradient, removed, order, key_start, n_theta,
+                              tolerance_bins, n_tx, n_ty, tile_px, fit_band_px, sin_tol,
                               extension_index,
                               extension_along, g)
             if side > 0:
@@ -673,9 +677,9 @@ def _final_lines(xs, ys, normal, directions, removed, order, key_start, seg_pixe
 
 
 @njit_cached
-def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys, normal,
-                directions, removed, order, key_start, n_theta, tolerance_bins, n_tx, n_ty,
-                tile_px, band_px, orientation_tol, index_buffer, along_buffer, sums):
+def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys, unit_gradient,
+                removed, order, key_start, n_theta, tolerance_bins, n_tx, n_ty,
+                tile_px, band_px, sin_tol, index_buffer, along_buffer, sums):
     """Continue a line's end over the free edge pixels just beyond it.
 
     Looks at the free pixels of the tiles around the end that lie within ``band_px`` of the
@@ -710,10 +714,10 @@ def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys,
                         continue
                     if abs(-(xs[p] - mx) * uy + (ys[p] - my) * ux) > band_px:
                         continue
-                    if abs(_folded_angle(normal[p] - line_normal)) > orientation_tol:
+                    # the gradient must be across the line (sin of its angle to the normal small)
+                    if abs(unit_gradient[p, 0] * ux + unit_gradient[p, 1] * uy) > sin_tol:
                         continue
-                    if (math.cos(directions[p]) * polarity_x
-                            + math.sin(directions[p]) * polarity_y) <= 0.0:
+                    if unit_gradient[p, 0] * polarity_x + unit_gradient[p, 1] * polarity_y <= 0.0:
                         continue
                     index_buffer[n_found] = p
                     along_buffer[n_found] = beyond
