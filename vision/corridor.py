@@ -103,7 +103,7 @@ class MatchParams:
 
     pixel_noise_floor_px: float = 0.5
     support_correlation: float = 4.0
-    lateral_floor_m: float = 0.01
+    lateral_floor_m: float = 0.015
     gate_sigmas: float = 3.0
     min_elevation_rad: float = math.radians(2.0)
     corner_score: float = 10.0
