@@ -23,17 +23,9 @@ from drivers.camera.files import FileSource, FileSourceError, PacedFileReader
 from drivers.camera.source import SourceError, open_camera, parse_source
 from drivers.camera.stream import FramePublisher, decode_frame, encode_frame
 from drivers.camera.v4l2 import V4L2Reader, decode_mjpeg_gray, decode_yuyv_luma
+from polling import wait_until
 
 WAIT_S = 10.0  # generous: the machine is shared and loaded
-
-
-def wait_until(predicate, timeout_s: float = WAIT_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return bool(predicate())
 
 
 def write_video(path: Path, frames: int, size_px: tuple[int, int], fps: float = 25.0) -> None:

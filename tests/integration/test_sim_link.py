@@ -25,6 +25,7 @@ from drivers.camera.source import open_camera
 from drivers.camera.stream import TruthSubscriber
 from drivers.mcu.link import LinkConfig, LinkState, McuLink
 from drivers.samples import tick_delta
+from polling import wait_until
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # On a cold numba cache robotd-sim compiles the renderer before it prints 'ready' (measured here:
@@ -33,15 +34,6 @@ REPO_ROOT = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 1200.0
 WAIT_S = 15.0
 WIDTH_PX, HEIGHT_PX, FPS = 160, 120, 15.0
-
-
-def wait_until(predicate, timeout_s: float = WAIT_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return bool(predicate())
 
 
 class SimProcess:

@@ -20,19 +20,11 @@ from drivers.sim.render import CorridorRenderer
 from drivers.sim.simulator import PoseHistory, Simulator, SimulatorConfig, default_camera_model
 from drivers.sim.world import CorridorWorld
 from vision.geometry import CameraMount, Corridor
+from polling import wait_until
 
 WAIT_S = 15.0   # generous: two cores shared by seven engineers' tests
 SMALL = default_camera_model(160, 120)
 MOUNT = CameraMount(height_m=0.3, pitch_rad=math.radians(3.0))
-
-
-def wait_until(predicate, timeout_s: float = WAIT_S) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return bool(predicate())
 
 
 @pytest.fixture(scope="module")
