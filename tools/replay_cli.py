@@ -239,8 +239,10 @@ class Replay:
             from vision.pipeline import VisionPipeline
 
             camera = self.config.camera
+            # The calibrated pitch lets vision reject a VP that implies an impossible camera tilt.
             self._pipeline = VisionPipeline(camera.calibration, camera.mount, self.config.corridor,
-                                            hough=HoughParams(**dataclasses.asdict(self.config.vision)))
+                                            hough=HoughParams(**dataclasses.asdict(self.config.vision)),
+                                            expected_pitch_rad=camera.mount.pitch_rad)
         return self._pipeline
 
     def feed(self, record: Record) -> None:
