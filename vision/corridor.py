@@ -83,6 +83,10 @@ class MatchParams:
         Pixel error of a transverse segment's end, for the tolerance of that test.
     seam_tolerance_m : float
         Least tolerance of that test, metres.
+    max_recess_m : float
+        How far a floor line may reach beyond a wall plane into a recessed doorway, metres; only a
+        transverse segment reaching farther contradicts a hypothesis (a door's foot line lies wholly
+        inside its recess and must not count against the true camera position).
     check_std_m : float
         A corner or baseboard side checks a hypothesis only if one of its lines gives the camera's
         y to within this standard deviation, metres.
@@ -117,6 +121,7 @@ class MatchParams:
     seam_outside_score: float = 5.0
     seam_end_error_px: float = 3.0
     seam_tolerance_m: float = 0.05
+    max_recess_m: float = 0.30
     check_std_m: float = 0.04
     seed_resolution_m: float = 0.005
     min_wall_clearance_m: float = 0.08
@@ -422,6 +427,7 @@ class _FloorSeams:
     offset_m: np.ndarray     # (K, 2) floor y of each end relative to the camera's y
     tolerance_m: np.ndarray  # (K, 2) how far beyond the wall an end may seem to be (pixel error)
     half_width_m: float
+    max_recess_m: float      # how far a floor line may reach into a doorway recess
 
     @classmethod
     def from_lines(cls, lines_px: np.ndarray, camera: CameraModel, vp_px: np.ndarray, height_m: float,
@@ -440,7 +446,7 @@ class _FloorSeams:
         offset = (-height_m * rays[:, 0] / rays[:, 1]).reshape(-1, 2)[below]
         offset_moved = (-height_m * moved[:, 0] / moved[:, 1]).reshape(-1, 2)[below]
         tolerance = params.seam_tolerance_m + np.abs(offset - offset_moved)
-        return cls(offset, tolerance, corridor.width_m / 2)
+        return cls(offset, tolerance, corridor.width_m / 2, params.max_recess_m)
 
     def touch_both_walls(self, camera_y_m: float) -> bool:
         """Whether some segment ends at the left wall and some at the right, camera at ``camera_y_m``.
@@ -453,8 +459,9 @@ class _FloorSeams:
         return bool(left.any() and right.any())
 
     def outside(self, camera_y_m: float) -> int:
-        """Number of segments with an end beyond a wall if the camera were at ``camera_y_m``."""
-        beyond = np.abs(camera_y_m + self.offset_m) > self.half_width_m + self.tolerance_m
+        """Number of segments with an end beyond a wall, farther than a doorway recess, if the camera
+        were at ``camera_y_m``."""
+        beyond = np.abs(camera_y_m + self.offset_m) > self.half_width_m + self.max_recess_m + self.tolerance_m
         return int(np.count_nonzero(np.any(beyond, axis=1)))
 
 
