@@ -6,8 +6,8 @@ It chains the project's own tools, exactly as a user would run them one by one:
 
 1. ``tools.make_sim_log``: the simulated plant (wheel radii and wheel base off their nominal values)
    drives lane changes and turn-arounds while the simulated camera renders the corridor; encoder
-   samples, frames (stamped with their exposure time, arriving after a processing latency) and the
-   ground truth go into a robotd log.
+   samples, frames (JPEG, as a USB camera's MJPG stream delivers them, stamped with their exposure
+   time and arriving after a processing latency) and the ground truth go into a robotd log.
 2. ``robotd-replay``: vision on every frame and the EKF over the whole stream, as the daemon runs
    them; prints fused vs odometry-only errors against the truth.
 3. ``robotd-dump plot``: the trajectory, lateral and yaw errors and the parameter estimates.
@@ -76,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
 
     step(1, f"simulating a {args.duration_s:g} s corridor mission and rendering its camera -> {mission}")
     run_tool("make_sim_log", make_sim_log.main,
-             [str(mission), "--duration-s", str(args.duration_s), "--config-out", str(config)])
+             [str(mission), "--duration-s", str(args.duration_s), "--frame-encoding", "jpeg",
+              "--config-out", str(config)])
 
     step(2, f"replaying it through vision and the EKF (robotd-replay) -> {out / 'poses.csv'}")
     run_tool("robotd-replay", replay_cli.main,
