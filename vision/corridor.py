@@ -33,6 +33,7 @@ import numpy as np
 
 from .camera_model import CameraModel
 from .geometry import CORNERS, CameraMount, Corridor, rotation_corridor_from_camera, yaw_pitch_from_vanishing_point
+from .corridor_kernels import grow_hypotheses, solve_rows
 from .line_classes import THROUGH_VP, TRANSVERSE
 
 CORNER_NAMES: tuple[str, ...] = tuple(CORNERS)
@@ -270,33 +271,9 @@ class _Hypothesis:
         return self.corners.tobytes() + self.baseboards.tobytes()
 
 
-def _solve(candidates: _Candidates, corners: np.ndarray, baseboards: np.ndarray, cot: np.ndarray,
-           weights: np.ndarray, height_m: float) -> tuple[float, float | None]:
-    """Weighted least squares for (camera y, baseboard height) from the member rows.
-
-    A corner row reads y_c = y_w - (z_w - h) cot; a baseboard row y_c + cot b = y_w + h cot.
-    Solved by its 2x2 normal equations (this runs for every hypothesis of every frame).
-    """
-    w_c = weights[corners]
-    rhs_c = candidates.wall_y_m[corners] - (candidates.corner_z_m[corners] - height_m) * cot[corners]
-    if not baseboards.any():
-        return float(np.sum(w_c * rhs_c) / np.sum(w_c)), None
-    w_b, cot_b = weights[baseboards], cot[baseboards]
-    rhs_b = candidates.wall_y_m[baseboards] + height_m * cot_b
-    a11 = np.sum(w_c) + np.sum(w_b)
-    a12 = np.sum(w_b * cot_b)
-    a22 = np.sum(w_b * cot_b**2)
-    r1 = np.sum(w_c * rhs_c) + np.sum(w_b * rhs_b)
-    r2 = np.sum(w_b * cot_b * rhs_b)
-    det = a11 * a22 - a12 * a12
-    if abs(det) <= 1e-12 * max(a11 * a22, 1e-300):
-        return float(r1 / a11), None   # baseboard rows all alike: their height is not determined
-    return float((a22 * r1 - a12 * r2) / det), float((a11 * r2 - a12 * r1) / det)
-
-
 def _lateral_gains(candidates: _Candidates, corners: np.ndarray, baseboards: np.ndarray, weights: np.ndarray,
                    baseboard_m: float | None) -> np.ndarray:
-    """d(camera y) / d(row's lateral estimate) of the fit of :func:`_solve`, one per member row, shape (M,).
+    """d(camera y) / d(row's lateral estimate) of the fit of :func:`vision.corridor_kernels.solve_rows`, one per member row, shape (M,).
 
     Member rows are ordered as the candidates; corner-only fits reduce to w_i / sum(w).
     """
@@ -306,89 +283,6 @@ def _lateral_gains(candidates: _Candidates, corners: np.ndarray, baseboards: np.
         return w / np.sum(w)
     A = np.column_stack([np.ones(int(used.sum())), np.where(baseboards[used], candidates.cot[used], 0.0)])
     return (np.linalg.inv(A.T @ (A * w[:, None])) @ (A * w[:, None]).T)[0]
-
-
-def _grow(candidates: _Candidates, camera_y: float, baseboard: float | None, height_m: float,
-          prior_camera_y: tuple[float, float] | None, params: MatchParams) -> _Hypothesis | None:
-    """Consensus of the candidates around a starting (camera y, baseboard height)."""
-    low, high = params.baseboard_height_range_m
-    corner_y = candidates.corner_camera_y(height_m)
-    corner_std = candidates.corner_std(height_m, params.lateral_floor_m)
-    members = None
-    without_baseboard = False
-    for _ in range(10):
-        corner_ratio = np.abs(corner_y - camera_y) / corner_std
-        corners = corner_ratio <= params.gate_sigmas
-        baseboards = np.zeros_like(corners)
-        if baseboard is not None and not without_baseboard:
-            board_std = candidates.baseboard_std(height_m, baseboard, params.lateral_floor_m)
-            board_ratio = np.abs(candidates.baseboard_camera_y(height_m, baseboard) - camera_y) / board_std
-            baseboards = candidates.lower & (board_ratio <= params.gate_sigmas) & (board_ratio < corner_ratio)
-            corners &= ~baseboards
-        sides = set(np.sign(candidates.wall_y_m[baseboards]).tolist())
-        if baseboards.any() and not corners.any() and len(sides) < 2:
-            baseboards[:] = False   # one baseboard alone cannot fix both its height and y_c
-        if not corners.any() and not baseboards.any():
-            return None
-        weights = 1.0 / np.where(baseboards, candidates.baseboard_std(height_m, baseboard or 0.0,
-                                                                      params.lateral_floor_m), corner_std) ** 2
-        camera_y, baseboard = _solve(candidates, corners, baseboards, candidates.cot, weights, height_m)
-        if baseboard is not None and not low <= baseboard <= min(high, height_m - low):
-            if not corners.any():
-                return None
-            baseboards[:] = False   # the corners stand; the lines taken for baseboards do not fit one
-            camera_y, baseboard = _solve(candidates, corners, baseboards, candidates.cot, weights, height_m)
-            without_baseboard = True
-        if baseboard is None and not without_baseboard:
-            baseboard = _likeliest_baseboard(candidates, corners, camera_y, height_m, params)
-        state = np.concatenate([corners, baseboards, [baseboard is None]])
-        if members is not None and np.array_equal(state, members):
-            break
-        members = state
-    if not baseboards.any():
-        baseboard = None
-    residual = np.where(baseboards, candidates.baseboard_camera_y(height_m, baseboard or 0.0), corner_y) - camera_y
-    chi2 = float(np.sum(weights[corners | baseboards] * residual[corners | baseboards] ** 2))
-    n_corners = len(np.unique(candidates.corner[corners]))
-    n_sides = len(set(np.sign(candidates.wall_y_m[baseboards]).tolist()))
-    # each explained segment adds a little evidence, but a corner broken into many pieces is one line
-    explained = 0
-    for group in [candidates.corner[corners], 4 + (candidates.wall_y_m[baseboards] > 0)]:
-        _, counts = np.unique(group, return_counts=True)
-        explained += int(np.sum(np.minimum(counts, params.max_segments_per_line)))
-    score = (params.corner_score * (n_corners + params.baseboard_side_score * n_sides)
-             + params.segment_score * explained - chi2)
-    if prior_camera_y is not None:
-        prior_mean, prior_std = prior_camera_y
-        spread = 1.0 / math.sqrt(np.sum(weights[corners | baseboards]))
-        score -= (camera_y - prior_mean) ** 2 / (prior_std**2 + spread**2)
-    return _Hypothesis(corners, baseboards, camera_y, baseboard, chi2, n_corners, n_sides, score)
-
-
-def _likeliest_baseboard(candidates: _Candidates, corners: np.ndarray, camera_y: float, height_m: float,
-                         params: MatchParams) -> float | None:
-    """The baseboard height most lower non-corner lines agree on, given the camera's y (None if none do).
-
-    A lower line at cross-section slope cot meets its wall at z = h - (y_c - y_w) / cot; a height
-    found on both walls beats one found on a single wall, then more agreeing lines win.
-    """
-    low, high = params.baseboard_height_range_m
-    lower = np.flatnonzero(candidates.lower & ~corners)
-    if len(lower) == 0:
-        return None
-    heights = height_m - (camera_y - candidates.wall_y_m[lower]) / candidates.cot[lower]
-    plausible = (heights >= low) & (heights <= min(high, height_m - low))
-    lower, heights = lower[plausible], heights[plausible]
-    best, best_rank = None, (0, 0)
-    for height in heights:
-        # a lateral gate of g metres at the wall is g / |cot| metres of height
-        lateral_std = candidates.baseboard_std(height_m, height, params.lateral_floor_m)[lower]
-        tolerance = params.gate_sigmas * lateral_std / np.abs(candidates.cot[lower])
-        agree = np.abs(heights - height) <= tolerance
-        rank = (len(set(np.sign(candidates.wall_y_m[lower[agree]]).tolist())), int(agree.sum()))
-        if rank > best_rank:
-            best, best_rank = float(np.mean(heights[agree])), rank
-    return best
 
 
 def _seeds(candidates: _Candidates, height_m: float, params: MatchParams) -> list[tuple[float, float | None]]:
@@ -467,20 +361,28 @@ class _FloorSeams:
 
 def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: tuple[float, float] | None,
                      params: MatchParams, floor_seams: "_FloorSeams | None" = None) -> _Hypothesis | NoCornerFit:
-    hypotheses: dict[bytes, _Hypothesis] = {}
-    tried: set[tuple[int, int]] = set()
+    seeds: dict[tuple[int, int], tuple[float, float]] = {}
     for camera_y, baseboard in _seeds(candidates, height_m, params):
         # pieces of one broken line start the same hypothesis: grow it once. (Skipping seeds that
         # an earlier hypothesis explains is not safe: growth depends on the start, and a missed
         # rival hides an ambiguity.)
         start = (round(camera_y / params.seed_resolution_m),
                  -1 if baseboard is None else round(baseboard / params.seed_resolution_m))
-        if start in tried:
-            continue
-        tried.add(start)
-        grown = _grow(candidates, camera_y, baseboard, height_m, prior_camera_y, params)
-        if grown is not None:
-            hypotheses.setdefault(grown.key, grown)
+        seeds.setdefault(start, (camera_y, math.nan if baseboard is None else baseboard))
+    seed_y, seed_b = np.array(list(seeds.values()), dtype=np.float64).reshape(-1, 2).T
+    prior_mean, prior_std = prior_camera_y if prior_camera_y is not None else (math.nan, math.nan)
+    low, high = params.baseboard_height_range_m
+    valid, corners, boards, camera_y, baseboard, chi2, n_corners, n_sides, score = grow_hypotheses(
+        np.ascontiguousarray(seed_y), np.ascontiguousarray(seed_b), candidates.wall_y_m, candidates.corner_z_m,
+        candidates.corner, candidates.cot, candidates.cot_std, height_m, params.lateral_floor_m, params.gate_sigmas,
+        low, high, params.corner_score, params.baseboard_side_score, params.segment_score,
+        params.max_segments_per_line, prior_mean, prior_std)
+    hypotheses: dict[bytes, _Hypothesis] = {}
+    for k in np.flatnonzero(valid):
+        grown = _Hypothesis(corners[k], boards[k], float(camera_y[k]),
+                            None if math.isnan(baseboard[k]) else float(baseboard[k]), float(chi2[k]),
+                            int(n_corners[k]), int(n_sides[k]), float(score[k]))
+        hypotheses.setdefault(grown.key, grown)
     # the camera is on a robot: it cannot be in (or within a body's width of) a wall
     limit = candidates.half_width_m - params.min_wall_clearance_m
     hypotheses = {key: h for key, h in hypotheses.items() if abs(h.camera_y_m) < limit}
@@ -601,7 +503,8 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
         yaw, rays = _cross_section_rays(camera, vp, mid)
         cot = candidates.cot.copy()
         cot[used] = rays[:, 0] / rays[:, 1]
-        camera_y, _ = _solve(candidates, best.corners, best.baseboards, cot, weights, height)
+        camera_y, _ = solve_rows(candidates.wall_y_m, candidates.corner_z_m, cot, best.corners, best.baseboards,
+                                 weights, height)
         robot_y = camera_y - mount.forward_m * math.sin(yaw) - mount.left_m * math.cos(yaw)
         return np.array([yaw, robot_y])
 
