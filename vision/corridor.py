@@ -214,10 +214,10 @@ class _Candidates:
 def _cross_section_rays(camera: CameraModel, vp_px: np.ndarray, points_px: np.ndarray) -> tuple[float, np.ndarray]:
     """Camera yaw and the (r_y, r_z) cross-section directions of rays through ``points_px``, shape (M, 2)."""
     yaw, pitch = yaw_pitch_from_vanishing_point(camera, float(vp_px[0]), float(vp_px[1]))
-    R = rotation_corridor_from_camera(yaw, pitch)
-    homogeneous = np.column_stack([points_px, np.ones(len(points_px))])
-    rays = (R @ np.linalg.solve(camera.K, homogeneous.T)).T
-    return yaw, rays[:, 1:3]
+    # only the y and z rows of R K^-1 [u, v, 1]
+    to_corridor = (rotation_corridor_from_camera(yaw, pitch) @ np.linalg.inv(camera.K))[1:3]
+    rays = points_px @ to_corridor[:, :2].T + to_corridor[:, 2]
+    return yaw, rays
 
 
 def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, classes: np.ndarray,

@@ -76,13 +76,14 @@ def endpoint_deviation_px(lines_px: np.ndarray, point_h: np.ndarray) -> np.ndarr
     ndarray, shape (N,)
         Pixels; both end points are equally far by symmetry.
     """
-    mid = np.column_stack([(lines_px[:, 0] + lines_px[:, 2]) / 2, (lines_px[:, 1] + lines_px[:, 3]) / 2,
-                           np.ones(len(lines_px))])
-    joining = np.cross(mid, point_h)
-    norm = np.hypot(joining[:, 0], joining[:, 1])
-    end = np.column_stack([lines_px[:, 0], lines_px[:, 1], np.ones(len(lines_px))])
+    mid_x, mid_y = (lines_px[:, 0] + lines_px[:, 2]) / 2, (lines_px[:, 1] + lines_px[:, 3]) / 2
+    px, py, pw = point_h
+    # the joining line (midpoint x point_h) written out: np.cross costs more than the rest together
+    a, b = mid_y * pw - py, px - mid_x * pw
+    c = mid_x * py - mid_y * px
+    norm = np.hypot(a, b)
     with np.errstate(invalid="ignore", divide="ignore"):
-        distance = np.abs(np.sum(joining * end, axis=1)) / norm
+        distance = np.abs(a * lines_px[:, 0] + b * lines_px[:, 1] + c) / norm
     # a midpoint on the vanishing point itself runs along any line: deviation 0 is right
     return np.where(norm > 1e-12, distance, 0.0)
 
