@@ -324,9 +324,10 @@ class VisionPipeline:
         if result is None and not np.all(np.isfinite(vp_cov)):
             result = "vanishing point not pinned down: fewer than 3 corridor lines, or all along one direction"
         lateral, corners, cov = None, (), None
+        pose_vp_cov = vp_cov + np.eye(2) * self.match.calibration_std_px**2
         if result is None and self.mount is not None and self.corridor is not None:
             prior_lateral = None if prior is None else (prior.lateral_m, math.sqrt(max(prior.cov[1, 1], 0.0)))
-            fit = fit_corners(ideal, support, residual, classes, vp, vp_cov, self.camera, self.mount,
+            fit = fit_corners(ideal, support, residual, classes, vp, pose_vp_cov, self.camera, self.mount,
                               self.corridor, prior_lateral, self.match)
             if isinstance(fit, NoCornerFit):
                 result = f"no lateral estimate: {fit.reason}"
@@ -337,7 +338,7 @@ class VisionPipeline:
                 lateral, corners, cov = fit.lateral_m, fit.corners, fit.cov
                 result = self._check_covariance(cov)
         elif result is None:
-            cov = np.diag([_yaw_var_from_vp(self.camera, vp, vp_cov), math.inf])
+            cov = np.diag([_yaw_var_from_vp(self.camera, vp, pose_vp_cov), math.inf])
             result = self._check_covariance(cov)
         timings["matching"] = time.perf_counter() - stage
         if result is not None:
