@@ -522,6 +522,7 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
         step[axis] = 0.5
         jacobian[:, axis] = (measure(vp_px + step) - measure(vp_px - step)) / (2 * step[axis])
     cov = jacobian @ vp_cov_px2 @ jacobian.T
+    cov = (cov + cov.T) / 2   # exactly symmetric (rounding leaves the off-diagonal entries a bit apart)
     gains = _lateral_gains(candidates, best.corners, best.baseboards, weights, best.baseboard_m)
     row_height = np.where(best.baseboards, best.baseboard_m or 0.0, candidates.corner_z_m)[used]
     line_std = np.abs(height - row_height) * candidates.cot_std[used]
