@@ -172,6 +172,34 @@ class VisionDecision:
     innovation: np.ndarray
 
 
+@dataclass(frozen=True, slots=True)
+class EncoderRun:
+    """What :meth:`Estimator.add_encoders` made of a run of encoder samples.
+
+    Attributes
+    ----------
+    accepted : ndarray, shape (n,), bool
+        Per input sample, whether it was accepted (rejections are counted as by ``add_encoder``).
+    t_s : ndarray, shape (k,)
+        Times of the accepted samples (k = ``accepted.sum()``), seconds.
+    state : ndarray, shape (k, 6)
+        State after each accepted sample, as :attr:`Estimate.state`.
+    cov : ndarray, shape (k, 6, 6)
+        Covariance after each accepted sample.
+    odom_pose : ndarray, shape (k, 3)
+        Odometry-only pose after each accepted sample.
+    """
+
+    accepted: np.ndarray
+    t_s: np.ndarray
+    state: np.ndarray
+    cov: np.ndarray
+    odom_pose: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+
 class Estimator:
     """EKF over pose and odometry parameters with delayed visual updates.
 
@@ -197,6 +225,10 @@ class Estimator:
         self._candidate: tuple[float, int, int] | None = None   # last rejected, for re-anchoring
         self._arrivals = 0
         self._counters: Counter[str] = Counter()
+        # add_encoders' arguments to the compiled run (reference sample, check limits)
+        self._run_reference = np.zeros(3)
+        self._run_limits = np.array([np.inf, config.tick_modulus, config.max_encoder_gap_s,
+                                     self._max_ticks_per_s, TICK_JUMP_SLACK_TICKS, config.wheel_base_m])
 
     # ------------------------------------------------------------------ encoder
     def add_encoder(self, t_s: float, left_ticks: int, right_ticks: int) -> Estimate | None:
@@ -254,6 +286,70 @@ class Estimator:
             self._count_revisions(revised)
         dead_reckon(self._odom, d_right, d_left, self._metres_per_tick, self._config.wheel_base_m)
         return self.estimate
+
+    def add_encoders(self, t_s, left_ticks, right_ticks) -> EncoderRun:
+        """Predict through a run of encoder samples: the same as calling :meth:`add_encoder` on each.
+
+        The batch path for replaying a log: runs of ordinary samples go through one compiled
+        call, and any sample needing more (a rejection, a re-anchoring, a measurement to move, a
+        history eviction) through ``add_encoder``, so states, covariances, counters and
+        decisions are identical to the per-sample path, bit for bit.
+
+        Parameters
+        ----------
+        t_s : array_like, shape (n,)
+            Sample times, seconds.
+        left_ticks, right_ticks : array_like of int, shape (n,)
+            Cumulative tick counts, wrapping at ``config.tick_modulus``.
+
+        Returns
+        -------
+        EncoderRun
+            Which samples were accepted, and the estimate after each accepted one.
+        """
+        times = np.asarray(t_s)
+        lefts, rights = np.asarray(left_ticks), np.asarray(right_ticks)
+        if not (times.ndim == lefts.ndim == rights.ndim == 1 and times.shape == lefts.shape == rights.shape):
+            raise ValueError(f"add_encoders needs three equally long 1-D sequences, got shapes "
+                             f"{times.shape}, {lefts.shape}, {rights.shape}")
+        n = times.shape[0]
+        accepted = np.zeros(n, dtype=bool)
+        odom_out = np.empty((n, 3))
+        chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        # the compiled run takes float times and int64 ticks below 2**53; anything else goes per sample
+        batchable = (times.dtype.kind in "fiu" and lefts.dtype.kind in "iu" and rights.dtype.kind in "iu"
+                     and self._config.tick_modulus < 2**53)
+        if batchable:
+            times_f = times.astype(np.float64)
+            lefts_i = lefts.astype(np.int64)    # a uint64 beyond int64 turns negative: per sample
+            rights_i = rights.astype(np.int64)
+        i = 0
+        while i < n:
+            count = 0
+            if batchable and self._reference is not None:
+                self._run_reference[:] = self._reference
+                count = self._history.append_run(times_f, lefts_i, rights_i, i, self._run_reference,
+                                                 self._run_limits, self._odom, odom_out)
+            if count:
+                last = i + count - 1
+                self._reference = (float(times_f[last]), int(lefts_i[last]), int(rights_i[last]))
+                self._candidate = None
+                self._counters["encoder_accepted"] += count
+                chunks.append(self._history.newest_rows(count))
+                accepted[i:i + count] = True
+                i += count
+                continue
+            estimate = self.add_encoder(times[i].item(), lefts[i].item(), rights[i].item())
+            if estimate is not None:
+                accepted[i] = True
+                odom_out[i] = estimate.odom_pose
+                chunks.append((np.array([estimate.t_s]), estimate.state[None], estimate.cov[None]))
+            i += 1
+        if chunks:
+            t_out, state_out, cov_out = (np.concatenate(parts) for parts in zip(*chunks))
+        else:
+            t_out, state_out, cov_out = np.empty(0), np.empty((0, STATE_SIZE)), np.empty((0, STATE_SIZE, STATE_SIZE))
+        return EncoderRun(accepted, t_out, state_out, cov_out, odom_out[accepted])
 
     def _parse_encoder(self, t_s, left_ticks, right_ticks) -> tuple[float, int, int] | str:
         """(t, left, right) as float and ints, or the rejection reason."""
@@ -422,4 +518,4 @@ def _usable_covariance(R: np.ndarray) -> bool:
     return True
 
 
-__all__ = ["Estimate", "Estimator", "FusionConfig", "STATE_SIZE", "VisionDecision"]
+__all__ = ["EncoderRun", "Estimate", "Estimator", "FusionConfig", "STATE_SIZE", "VisionDecision"]

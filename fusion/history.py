@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .ekf import GateParams, UpdateResult, gated_update
-from .model import STATE_SIZE, append_step, propagate
+from .model import STATE_SIZE, append_run, append_step, propagate
 
 # Rows are dropped in batches once this many are past the time window, so the per-sample cost is
 # one float comparison; the history therefore spans between history_s and a batch more.
@@ -181,6 +181,41 @@ class History:
         elif new - self._lo == EVICT_BATCH_ROWS + 1:
             self._schedule_eviction()
         return revised
+
+    def append_run(self, t_in: np.ndarray, left_in: np.ndarray, right_in: np.ndarray, start: int,
+                   reference: np.ndarray, limits: np.ndarray, odom: np.ndarray,
+                   odom_out: np.ndarray) -> int:
+        """Append consecutive plain samples in one compiled call (see :func:`fusion.model.append_run`).
+
+        Stops before any sample whose :meth:`append` would do more than predict: one that moves a
+        measurement behind it, compacts the arrays, evicts rows or schedules an eviction; the
+        caller feeds that one through the per-sample path. ``limits[0]`` is set here. Returns the
+        number of samples appended (0 when the first of them needs the per-sample path); the
+        appended rows are the newest ones.
+        """
+        capacity = self._times.shape[0]
+        if self.empty or self._hi == capacity:
+            return 0
+        visions = self._visions
+        if visions and visions[-1].row == self._hi - 1 + self._offset and visions[-1].t_capture_s >= t_in[start]:
+            return 0
+        lo = self._lo
+        row_stop = min(capacity, lo + self._max_rows)
+        if self._hi <= lo + EVICT_BATCH_ROWS + 1:
+            row_stop = min(row_stop, lo + EVICT_BATCH_ROWS + 1)     # that row schedules an eviction
+        limits[0] = self._evict_after_s
+        count = append_run(self._times, self._increments, self._states, self._covs, self._hi, row_stop,
+                           t_in, left_in, right_in, start, t_in.shape[0], reference, limits,
+                           self._consts, odom, odom_out)
+        if count:
+            self._hi += count
+            self._newest_time_s = float(t_in[start + count - 1])
+        return count
+
+    def newest_rows(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Times (count,), states (count, 6) and covariances (count, 6, 6) of the newest rows, copies."""
+        rows = slice(self._hi - count, self._hi)
+        return self._times[rows].copy(), self._states[rows].copy(), self._covs[rows].copy()
 
     def insert(self, event: VisionEvent) -> list[VisionEvent]:
         """Attach a measurement at its capture time and re-apply everything after it.

@@ -185,3 +185,86 @@ def append_step(times, increments, states, covs, index, t_s, right_ticks, left_t
 def dead_reckon(pose, right_ticks, left_ticks, metres_per_tick, wheel_base_m):
     """Odometry-only pose update with nominal parameters, in place; ``pose`` is (x_m, y_m, yaw_rad)."""
     _move(pose, metres_per_tick * right_ticks, metres_per_tick * left_ticks, wheel_base_m)
+
+
+
+@_njit
+def append_run(times, increments, states, covs, row, row_stop, t_in, left_in, right_in, start, stop,
+               reference, limits, consts, odom, odom_out):
+    """Store and predict through consecutive encoder samples while each is a plain accepted one.
+
+    The batch form of :func:`append_step` with the estimator's step checks and
+    :func:`dead_reckon`, for replaying a log: it stops, without consuming it, at the first sample
+    that needs the estimator's full per-sample path (one that would be rejected, or one past
+    ``evict_after_s``), or when rows ``row_stop`` is reached, so every row it writes comes from
+    exactly the operations of the per-sample path, bit for bit.
+
+    Parameters
+    ----------
+    times, increments, states, covs : ndarray
+        The history's row arrays; rows ``row .. row_stop - 1`` may be written, each predicted from
+        the one before it.
+    t_in : ndarray, shape (n,), float64
+        Sample times, seconds.
+    left_in, right_in : ndarray, shape (n,), int64
+        Cumulative tick counts.
+    start, stop : int
+        Samples ``start .. stop - 1`` are offered.
+    reference : ndarray, shape (3,), float64
+        The last accepted sample (t_s, left, right) on entry (tick counts below 2**53 are exact
+        in float64); updated to the last one consumed.
+    limits : ndarray, shape (6,), float64
+        ``evict_after_s``, ``tick_modulus`` (below 2**53), ``max_encoder_gap_s``,
+        ``max_ticks_per_s``, slack ticks, nominal wheel base (m).
+    consts : ndarray, shape (5,)
+        From :func:`motion_constants`.
+    odom : ndarray, shape (3,)
+        Odometry-only pose, updated in place.
+    odom_out : ndarray, shape (n, 3)
+        Row ``i`` receives the odometry-only pose after sample ``i``.
+
+    Returns
+    -------
+    int
+        Number of samples consumed (rows written from ``row`` on).
+    """
+    evict_after_s = limits[0]
+    modulus = np.int64(limits[1])
+    half = modulus // 2
+    max_gap_s = limits[2]
+    max_ticks_per_s = limits[3]
+    slack = limits[4]
+    wheel_base_m = limits[5]
+    metres_per_tick = consts[C_METRES_PER_TICK]
+    ref_t = reference[0]
+    ref_left = np.int64(reference[1])
+    ref_right = np.int64(reference[2])
+    i = start
+    while i < stop and row < row_stop:
+        t_s = t_in[i]
+        left = left_in[i]
+        right = right_in[i]
+        if not math.isfinite(t_s) or t_s > evict_after_s:
+            break
+        if left < 0 or left >= modulus or right < 0 or right >= modulus:
+            break
+        dt = t_s - ref_t
+        if not dt > 0.0 or dt > max_gap_s:
+            break
+        # the estimator's modular difference (Python's sign convention: numba's % follows it)
+        d_left = (left - ref_left + half) % modulus - half
+        d_right = (right - ref_right + half) % modulus - half
+        limit = max_ticks_per_s * dt + slack
+        if abs(d_left) > limit or abs(d_right) > limit:
+            break
+        append_step(times, increments, states, covs, row, t_s, d_right, d_left, consts)
+        dead_reckon(odom, d_right, d_left, metres_per_tick, wheel_base_m)
+        for k in range(3):
+            odom_out[i, k] = odom[k]
+        ref_t, ref_left, ref_right = t_s, left, right
+        row += 1
+        i += 1
+    reference[0] = ref_t
+    reference[1] = ref_left
+    reference[2] = ref_right
+    return i - start

@@ -217,9 +217,15 @@ def parse_vision(body: dict) -> tuple[float, float | None, np.ndarray] | None:
 
 def pose_body(estimate: "Estimate") -> dict:
     """Body of a ``pose`` record: fused state [x, y, yaw, k_r, k_l, k_b] and its 6x6 covariance."""
-    x, y, yaw, k_r, k_l, k_b = (float(v) for v in estimate.state)
-    return {"x_m": x, "y_m": y, "yaw_rad": yaw, "k_r": k_r, "k_l": k_l, "k_b": k_b,
-            "cov": np.asarray(estimate.cov, dtype=np.float64).tolist()}
+    return state_pose_body(np.asarray(estimate.state, dtype=np.float64).tolist(),
+                           np.asarray(estimate.cov, dtype=np.float64).tolist())
+
+
+def state_pose_body(state: list[float], cov: list[list[float]]) -> dict:
+    """Body of a ``pose`` record from plain floats: ``state`` [x, y, yaw, k_r, k_l, k_b], ``cov`` 6x6
+    nested lists (the replay's batch path builds them for a whole run with one ``tolist``)."""
+    x, y, yaw, k_r, k_l, k_b = state
+    return {"x_m": x, "y_m": y, "yaw_rad": yaw, "k_r": k_r, "k_l": k_l, "k_b": k_b, "cov": cov}
 
 
 def odom_body(estimate: "Estimate") -> dict:

@@ -26,7 +26,6 @@ counted; exit status 0 then, 2 when the run cannot start (missing file, bad conf
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import math
@@ -39,7 +38,7 @@ from typing import IO, Callable, Iterator
 import numpy as np
 
 import robotd
-from fusion.estimator import Estimator
+from fusion.estimator import EncoderRun, Estimator
 from robotd import records
 from robotd.config import ConfigError, RobotConfig, config_from_dict, load_config
 from robotd.logfile import LogFormatError, LogReader, LogWriter, Record
@@ -199,6 +198,18 @@ def error_kind(error: str | None) -> str:
     return re.sub(r"\s+", " ", re.sub(r"\([^)]*\)|[-+]?\d+(\.\d+)?", "#", head)).strip()
 
 
+_CSV_ROW = ",".join(["%r"] * len(CSV_COLUMNS)) + "\n"
+"""One CSV row: every value as Python's shortest round-trip repr (so the CSV reads back exactly)."""
+
+
+def csv_rows(run: EncoderRun) -> str:
+    """The CSV rows of a run of estimates, in :data:`CSV_COLUMNS` order, as one string."""
+    covs = run.cov.diagonal(axis1=1, axis2=2)
+    table = np.concatenate((run.t_s[:, None], run.state[:, :3], covs[:, :3], run.state[:, 3:],
+                            run.odom_pose), axis=1)
+    return "".join([_CSV_ROW % tuple(row) for row in table.tolist()])
+
+
 class Replay:
     """Feeds records to vision and the estimator; writes the CSV rows and output log records.
 
@@ -217,17 +228,21 @@ class Replay:
         self.estimator = Estimator(config.fusion)
         self.log_out = log_out
         self.logged_vision = logged_vision
-        self.csv = csv.writer(csv_out, lineterminator="\n") if csv_out is not None else None
-        if self.csv is not None:
-            self.csv.writerow(CSV_COLUMNS)
+        self.csv_out = csv_out
+        if csv_out is not None:
+            csv_out.write(",".join(CSV_COLUMNS) + "\n")
         self._pipeline = None
         self._measured_captures: set[float] = set()
         self.counts: Counter[str] = Counter()
         self.decisions: Counter[str] = Counter()
         self.vision_errors: Counter[str] = Counter()
-        self._est_t: list[float] = []
-        self._est_fused: list[tuple[float, float, float]] = []
-        self._est_odom: list[tuple[float, float, float]] = []
+        # Encoder records (record, left, right) waiting for the next frame or vision record, fed to
+        # the estimator as one run; with an output log, the copied records between them too
+        # (record, None, None), so the output keeps the input's order.
+        self._pending: list[tuple[Record, int | None, int | None]] = []
+        self._est_t: list[np.ndarray] = []          # per run: (k,) times, (k, 3) fused and odometry poses
+        self._est_fused: list[np.ndarray] = []
+        self._est_odom: list[np.ndarray] = []
         self.truth_t: list[float] = []
         self.truth: list[tuple[float, float, float]] = []
 
@@ -246,21 +261,30 @@ class Replay:
         return self._pipeline
 
     def feed(self, record: Record) -> None:
-        """Process one input record (raises :class:`InputError` for a bad one, without location)."""
+        """Process one input record (raises :class:`InputError` for a bad one, without location).
+
+        Encoder records are checked at once but reach the estimator (and the outputs) in runs,
+        when the next other record comes or at :meth:`finish`: the order of everything written
+        is the order of the input.
+        """
+        topic = record.topic
         try:
-            if record.topic == "encoder":
-                self._encoder(record)
-            elif record.topic == "frame":
-                self._frame(record)
-            elif record.topic == "vision":
-                self._logged_vision(record)
-            elif record.topic == "truth":
+            if topic == "encoder":
+                left, right = records.parse_encoder(record.body)
+                self._pending.append((record, left, right))
+            elif topic == "frame" or topic == "vision":
+                self.flush()    # vision needs the estimator up to date
+                if topic == "frame":
+                    self._frame(record)
+                else:
+                    self._logged_vision(record)
+            elif topic == "truth":
                 x, y, yaw = records.parse_planar_pose(record.body, "truth")
                 self.truth_t.append(record.t_host_s if record.t_sensor_s is None else record.t_sensor_s)
                 self.truth.append((x, y, yaw))
-                self._copy(record)
-            elif record.topic not in _RECOMPUTED:
-                self._copy(record)
+                self._hold(record)
+            elif topic not in _RECOMPUTED:
+                self._hold(record)
         except records.RecordError as exc:
             raise InputError(str(exc)) from None
         self.counts[record.topic] += 1
@@ -270,26 +294,49 @@ class Replay:
             self.log_out.write(record.topic, record.t_host_s, record.body if body is None else body,
                                record.t_sensor_s)
 
-    def _encoder(self, record: Record) -> None:
-        left, right = records.parse_encoder(record.body)
-        self._copy(record)
-        t_s = record.t_host_s if record.t_sensor_s is None else record.t_sensor_s
-        estimate = self.estimator.add_encoder(t_s, left, right)
-        if estimate is None:
-            self.counts["encoder_rejected"] += 1
-            return
-        # plain floats: indexing numpy arrays element by element costs more than the estimator step
-        state, odom = estimate.state.tolist(), estimate.odom_pose.tolist()
-        self._est_t.append(estimate.t_s)
-        self._est_fused.append(state[:3])
-        self._est_odom.append(odom)
-        if self.csv is not None:
-            cov = estimate.cov.diagonal().tolist()
-            values = (estimate.t_s, *state[:3], *cov[:3], *state[3:], *odom)
-            self.csv.writerow([repr(float(v)) for v in values])
+    def _hold(self, record: Record) -> None:
+        """Queue a record that is only copied to the output log, behind the waiting encoder records."""
         if self.log_out is not None:
-            self.log_out.write("pose", record.t_host_s, records.pose_body(estimate), estimate.t_s)
-            self.log_out.write("odom", record.t_host_s, records.odom_body(estimate), estimate.t_s)
+            self._pending.append((record, None, None))
+
+    def finish(self) -> None:
+        """Process the encoder records still waiting (call once after the last record)."""
+        self.flush()
+
+    def flush(self) -> None:
+        """Feed the waiting encoder records to the estimator as one run and write their outputs."""
+        if not self._pending:
+            return
+        pending, self._pending = self._pending, []
+        encoders = [entry for entry in pending if entry[1] is not None]
+        times = [record.t_host_s if record.t_sensor_s is None else record.t_sensor_s for record, _, _ in encoders]
+        run = self.estimator.add_encoders(times, [left for _, left, _ in encoders],
+                                          [right for _, _, right in encoders])
+        self.counts["encoder_rejected"] += len(encoders) - len(run)
+        if len(run):
+            self._est_t.append(run.t_s)
+            self._est_fused.append(run.state[:, :3])
+            self._est_odom.append(run.odom_pose)
+        if self.csv_out is not None and len(run):
+            self.csv_out.write(csv_rows(run))
+        if self.log_out is not None:
+            self._write_encoder_outputs(pending, run)
+
+    def _write_encoder_outputs(self, pending: list[tuple[Record, int | None, int | None]],
+                               run: EncoderRun) -> None:
+        """The waiting records in input order, each accepted encoder record followed by the pose
+        and odom records of its estimate."""
+        states, odoms, covs = run.state.tolist(), run.odom_pose.tolist(), run.cov.tolist()
+        times = run.t_s.tolist()
+        accepted = iter(run.accepted.tolist())
+        write = self.log_out.write
+        k = 0
+        for record, left, _ in pending:
+            write(record.topic, record.t_host_s, record.body, record.t_sensor_s)
+            if left is not None and next(accepted):
+                write("pose", record.t_host_s, records.state_pose_body(states[k], covs[k]), times[k])
+                write("odom", record.t_host_s, records.planar_pose_body(*odoms[k]), times[k])
+                k += 1
 
     def _frame(self, record: Record) -> None:
         if self.logged_vision:
@@ -361,7 +408,7 @@ class Replay:
             lines.append(f"errors vs truth ({len(self.truth_t)} truth samples):"
                          f"{'rms':>10}{'max':>10}")
             for label, poses in (("fused", self._est_fused), ("odometry only", self._est_odom)):
-                stats = pose_errors(np.asarray(self._est_t), np.asarray(poses), np.asarray(self.truth_t),
+                stats = pose_errors(np.concatenate(self._est_t), np.concatenate(poses), np.asarray(self.truth_t),
                                     np.asarray(self.truth)).summary()
                 for i, (name, unit) in enumerate((("lateral", "m"), ("yaw", "deg"), ("x", "m"), ("xy", "m"))):
                     key = f"{name}_{unit}"
@@ -432,6 +479,7 @@ def run(args: argparse.Namespace) -> None:
                     print(f"robotd-replay: {item} (skipped)", file=sys.stderr)
                 elif errors == MAX_ERRORS_SHOWN + 1:
                     print("robotd-replay: further bad records are counted, not shown", file=sys.stderr)
+            replay.finish()
         finally:
             progress.close()
         print(replay.summary(source, errors), file=sys.stderr)
