@@ -5,7 +5,8 @@
 Sweeps corridor cross-sections, focal lengths, 640x480 and 320x240, ideal and distorted lenses (the
 distortion given to the pipeline through a camera_info mapping), and for each rendered pose a
 clean and a degraded image (exposure change, optical and motion blur, sensor noise, JPEG). Each
-image is measured with no prior and with a noisy prior. Poses: lateral -0.6..0.6 m, yaw -25..25 deg,
+image is measured with no prior, with a noisy prior (2 deg / 10 cm: a filter after a start or a gap)
+and with a tracking prior (0.5 deg / 3 cm: a converged filter between frames). Poses: lateral -0.6..0.6 m, yaw -25..25 deg,
 camera height 0.2..0.5 m, pitch -3..8 deg, anywhere along the first 35 m of a 60 m corridor.
 
 Prints, per group: frames, acceptance rate, median |yaw error|, median |lateral error|, the share of
@@ -41,8 +42,9 @@ BARREL = (-0.28, 0.09, 0.0008, -0.0005, 0.0)
 LENSES = {"ideal": (0.0, 0.0, 0.0, 0.0, 0.0), "barrel": BARREL}
 # the camera sits ahead of the wheel axle; the offsets matter for the robot's lateral position
 MOUNT_FORWARD_M, MOUNT_LEFT_M = 0.12, -0.02
-# noisy prior: what a filter would predict (standard deviations)
-PRIOR_YAW_STD_RAD, PRIOR_LATERAL_STD_M = math.radians(2.0), 0.10
+# priors (standard deviations): "noisy" is what a filter predicts soon after a start or a gap in
+# vision, "tracking" what a converged filter predicts between consecutive frames
+PRIOR_STDS = {"noisy prior": (math.radians(2.0), 0.10), "tracking prior": (math.radians(0.5), 0.03)}
 # accepted frames off by more than this are errors the pipeline should have rejected
 GROSS_YAW_DEG, GROSS_LATERAL_M = 3.0, 0.15
 GOOD_YAW_DEG, GOOD_LATERAL_M = 1.0, 0.05
@@ -117,11 +119,14 @@ def run(poses_per_setting: int, seed: int, log=print) -> list[Result]:
             exposure = float(rng.uniform(0.6, 1.4))
             clean = renderer.render(pose.x_m, pose.y_m, pose.yaw_rad, pose.mount)
             dirty = degraded(renderer.render(pose.x_m, pose.y_m, pose.yaw_rad, pose.mount, exposure), rng)
-            noisy_prior = Prior(yaw_rad=pose.yaw_rad + PRIOR_YAW_STD_RAD * float(rng.standard_normal()),
-                                lateral_m=pose.y_m + PRIOR_LATERAL_STD_M * float(rng.standard_normal()),
-                                cov=np.diag([PRIOR_YAW_STD_RAD**2, PRIOR_LATERAL_STD_M**2]))
+            # one draw of the prediction error, scaled to each prior's spread
+            yaw_draw, lateral_draw = float(rng.standard_normal()), float(rng.standard_normal())
+            priors = {"no prior": None}
+            for name, (yaw_std, lateral_std) in PRIOR_STDS.items():
+                priors[name] = Prior(yaw_rad=pose.yaw_rad + yaw_std * yaw_draw, lateral_m=pose.y_m + lateral_std * lateral_draw,
+                                     cov=np.diag([yaw_std**2, lateral_std**2]))
             for condition, image in (("clean", clean), ("degraded", dirty)):
-                for prior_name, prior in (("no prior", None), ("noisy prior", noisy_prior)):
+                for prior_name, prior in priors.items():
                     measurement = pipeline.measure(image, prior)
                     yaw_error, lateral_error = errors(measurement, pose)
                     group = {"condition": condition, "prior": prior_name, "size": f"{width}x{height}",

@@ -82,6 +82,16 @@ class MatchParams:
     accept_two_with_prior : bool
         Accept a corner and one baseboard top (an exact, unchecked fit) when a prior is given.
         Off: on a degraded 320x240 frame this let through a VP 2.8 deg off.
+    prior_gate_sigmas : float
+        Lines that do not check each other (one wall's) are accepted when they agree with a prior to
+        within this many combined standard deviations...
+    max_unchecked_error_m : float
+        ...and that gate, in metres, is no wider than this: only then does agreeing with the prior
+        rule out an impostor that puts the camera far off (a converged filter's prior, not a guess).
+    max_unchecked_yaw_error_rad : float
+        Such a fit also needs the VP's yaw to agree with the prior's within ``prior_gate_sigmas``,
+        a gate no wider than this (one line cannot reveal a VP a few degrees off; checked by
+        :class:`vision.pipeline.VisionPipeline`, which has the prior's yaw).
     seam_outside_score : float
         Penalty for each transverse floor segment a hypothesis puts partly beyond a wall.
     seam_end_error_px : float
@@ -124,6 +134,9 @@ class MatchParams:
     baseboard_side_score: float = 0.7
     max_baseboard_seeds_per_side: int = 8
     accept_two_with_prior: bool = False
+    prior_gate_sigmas: float = 2.5
+    max_unchecked_error_m: float = 0.12
+    max_unchecked_yaw_error_rad: float = math.radians(1.5)
     seam_outside_score: float = 5.0
     seam_end_error_px: float = 3.0
     seam_tolerance_m: float = 0.05
@@ -161,6 +174,9 @@ class CornerFit:
         Chi-square of the lines about the fitted lateral position.
     height_from_corners_m : float or None
         Camera height solved from the corners alone (None with a single corner ray direction).
+    relies_on_prior : bool
+        The lines do not check each other (one wall's); they were accepted because they agree with
+        a tight prior, and the yaw must agree with it too.
     """
 
     lateral_m: float
@@ -172,6 +188,7 @@ class CornerFit:
     baseboard_height_m: float | None
     chi2: float
     height_from_corners_m: float | None
+    relies_on_prior: bool = False
 
 
 @dataclass(frozen=True)
@@ -270,6 +287,7 @@ class _Hypothesis:
     n_corners: int
     n_baseboard_sides: int
     score: float
+    relies_on_prior: bool = False
 
     @property
     def key(self) -> bytes:
@@ -415,11 +433,20 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     verified = (len(walls) == 2 and dof >= 1) or pair_alone
     if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
         verified = True
+    if not verified and prior_camera_y is not None and strong_corners >= 1:
+        # one wall's lines with the known camera height still give y; a tight prior that agrees
+        # rules out the impostors (a baseboard top or seam taken for the corner moves y by tens of cm)
+        prior_mean, prior_std = prior_camera_y
+        used = best.corners | best.baseboards
+        spread = 1.0 / math.sqrt(float(np.sum(1.0 / np.where(best.baseboards, board_std, corner_std)[used] ** 2)))
+        gate = params.prior_gate_sigmas * math.hypot(prior_std, spread)
+        verified = gate <= params.max_unchecked_error_m and abs(best.camera_y_m - prior_mean) <= gate
+        best = replace(best, relies_on_prior=verified)
     if not verified and floor_seams is not None and floor_seams.outside(best.camera_y_m) == 0:
         verified = floor_seams.touch_both_walls(best.camera_y_m)
     if not verified:
-        # even a good prior does not make one line trustworthy: with one line, a VP that is a few
-        # degrees off (the line's own direction cannot tell) goes unnoticed
+        # a loose prior does not make one line trustworthy: with one line, an impostor or a VP a
+        # few degrees off (the line's own direction cannot tell) goes unnoticed
         return NoCornerFit(f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
                            "wall(s) agree well enough: too few to check each other")
     for rival in ranked[1:]:
@@ -547,4 +574,4 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     return CornerFit(lateral_m=float(nominal[1]), camera_lateral_m=best.camera_y_m, cov=cov, corners=names,
                      line_corner=line_corner, baseboard_lines=candidates.index[best.baseboards],
                      baseboard_height_m=best.baseboard_m, chi2=best.chi2,
-                     height_from_corners_m=height_from_corners)
+                     height_from_corners_m=height_from_corners, relies_on_prior=best.relies_on_prior)

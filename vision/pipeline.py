@@ -337,6 +337,8 @@ class VisionPipeline:
                 classes[fit.baseboard_lines] = BASEBOARD
                 lateral, corners, cov = fit.lateral_m, fit.corners, fit.cov
                 result = self._check_covariance(cov)
+                if result is None and fit.relies_on_prior:
+                    result = self._prior_yaw_error(prior, yaw, cov[0, 0])
         elif result is None:
             cov = np.diag([_yaw_var_from_vp(self.camera, vp, pose_vp_cov), math.inf])
             result = self._check_covariance(cov)
@@ -375,6 +377,15 @@ class VisionPipeline:
         if expected is not None and abs(pitch - expected) > self.limits.pitch_tolerance_rad:
             return (f"vanishing point implies a camera pitch of {math.degrees(pitch):.2f} deg, but the "
                     f"calibrated pitch is {math.degrees(expected):.2f} deg")
+        return None
+
+    def _prior_yaw_error(self, prior: Prior, yaw_rad: float, yaw_var: float) -> str | None:
+        """Why a lateral resting on the prior is refused: the VP's yaw disagrees with the prior's."""
+        gate = self.match.prior_gate_sigmas * math.sqrt(max(prior.cov[0, 0], 0.0) + yaw_var)
+        miss = math.remainder(yaw_rad - prior.yaw_rad, 2 * math.pi)
+        if gate > self.match.max_unchecked_yaw_error_rad or abs(miss) > gate:
+            return (f"lines from one wall only, and the yaw {math.degrees(yaw_rad):.2f} deg does not confirm "
+                    f"them: the prior says {math.degrees(prior.yaw_rad):.2f} deg (gate {math.degrees(gate):.2f} deg)")
         return None
 
     def _check_covariance(self, cov: np.ndarray) -> str | None:

@@ -98,11 +98,26 @@ def test_baseboard_tops_stand_in_for_hidden_floor_corners():
     assert result.baseboard_height_m == pytest.approx(0.1, abs=1e-6)
 
 
-def test_one_corner_is_never_enough_even_with_a_prior():
+def test_one_corner_is_not_enough_without_a_tight_prior():
     yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
     lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(-0.3, 0.0)])
     assert isinstance(fit(lines, yaw, mount), NoCornerFit)
+    # a 5 cm prior cannot rule out an impostor tens of centimetres off: its gate is too wide
     assert isinstance(fit(lines, yaw, mount, prior=(-0.18, 0.05)), NoCornerFit)
+
+
+def test_one_corner_agreeing_with_a_tight_prior_is_accepted_as_resting_on_it():
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(-0.3, 0.0)])
+    result = fit(lines, yaw, mount, prior=(-0.17, 0.02))
+    assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
+    assert result.corners == ("floor_left",) and result.relies_on_prior
+    # the prior only chose and confirmed: it is not mixed into the measurement
+    assert fit(lines, yaw, mount, prior=(-0.23, 0.02)).lateral_m == pytest.approx(-0.2, abs=1e-6)
+    # a tight prior that disagrees (by 3.5 of its sigmas) confirms nothing
+    assert isinstance(fit(lines, yaw, mount, prior=(-0.13, 0.02)), NoCornerFit)
+    # checked fits do not rest on the prior
+    assert not fit(corridor_lines(yaw, mount, -0.2), yaw, mount, prior=(-0.17, 0.02)).relies_on_prior
 
 
 def test_corner_and_baseboard_top_of_one_wall_are_unchecked():
