@@ -262,8 +262,8 @@ def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     elevation = np.arctan2(np.abs(rays[:, 1]), np.abs(rays[:, 0]))
     keep = elevation >= params.min_elevation_rad
     index, mid, normal, offset_std, rays = index[keep], mid[keep], normal[keep], offset_std[keep], rays[keep]
-    corner = np.array([CORNER_NAMES.index(_corner_of_quadrant(ry, rz)) for ry, rz in rays], dtype=np.int64)
-    corner_yz = np.array([corridor.corner(CORNER_NAMES[k]) for k in corner]).reshape(-1, 2)
+    corner = _QUADRANT_CORNER[(rays[:, 1] > 0).astype(np.int64), (rays[:, 0] <= 0).astype(np.int64)]
+    corner_yz = np.array([corridor.corner(name) for name in CORNER_NAMES]).reshape(-1, 2)[corner]
     cot = rays[:, 0] / rays[:, 1]
     _, shifted = _cross_section_rays(camera, vp_px, mid + normal * offset_std[:, None])
     cot_std = np.abs(shifted[:, 0] / shifted[:, 1] - cot)
@@ -271,10 +271,9 @@ def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
                        corridor.width_m / 2)
 
 
-def _corner_of_quadrant(ray_y: float, ray_z: float) -> str:
-    side = "left" if ray_y > 0 else "right"
-    level = "ceiling" if ray_z > 0 else "floor"
-    return f"{level}_{side}"
+#: corner index by quadrant of the cross-section ray: [ray_z > 0 (ceiling)][ray_y <= 0 (right wall)]
+_QUADRANT_CORNER = np.array([[CORNER_NAMES.index(f"{level}_{side}") for side in ("left", "right")]
+                             for level in ("floor", "ceiling")], dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -466,13 +465,15 @@ def _height_from_corners(candidates: _Candidates, corners: np.ndarray, weights: 
     if len(np.unique(candidates.corner[corners])) < 2:
         return None
     cot = candidates.cot[corners]
-    A = np.column_stack([np.ones(len(cot)), -cot]) * np.sqrt(weights)[:, None]
-    b = (candidates.wall_y_m[corners] - cot * candidates.corner_z_m[corners]) * np.sqrt(weights)
-    normal_matrix = A.T @ A
-    if np.linalg.cond(normal_matrix) > 1e8:
+    rhs = candidates.wall_y_m[corners] - cot * candidates.corner_z_m[corners]
+    # 2x2 normal equations of the rows [1, -cot] . (y_c, z_c) = rhs, written out
+    a11, a12, a22 = np.sum(weights), -np.sum(weights * cot), np.sum(weights * cot**2)
+    r1, r2 = np.sum(weights * rhs), -np.sum(weights * cot * rhs)
+    det = a11 * a22 - a12 * a12
+    trace = a11 + a22
+    if det <= 1e-8 * trace * trace:   # condition number above ~1e8: the rays are nearly parallel
         return None
-    solution = np.linalg.solve(normal_matrix, A.T @ b)
-    return float(solution[1]), float(math.sqrt(np.linalg.inv(normal_matrix)[1, 1]))
+    return float((a11 * r2 - a12 * r1) / det), float(math.sqrt(a11 / det))
 
 
 def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, classes: np.ndarray,
