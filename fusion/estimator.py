@@ -320,9 +320,9 @@ class Estimator:
         batchable = (times.dtype.kind in "fiu" and lefts.dtype.kind in "iu" and rights.dtype.kind in "iu"
                      and self._config.tick_modulus < 2**53)
         if batchable:
-            times_f = times.astype(np.float64)
-            lefts_i = lefts.astype(np.int64)    # a uint64 beyond int64 turns negative: per sample
-            rights_i = rights.astype(np.int64)
+            times_f = times.astype(np.float64, copy=False)
+            lefts_i = lefts.astype(np.int64, copy=False)    # a uint64 beyond int64 turns negative: per sample
+            rights_i = rights.astype(np.int64, copy=False)
         i = 0
         while i < n:
             count = 0
@@ -345,11 +345,14 @@ class Estimator:
                 odom_out[i] = estimate.odom_pose
                 chunks.append((np.array([estimate.t_s]), estimate.state[None], estimate.cov[None]))
             i += 1
-        if chunks:
+        if len(chunks) == 1:
+            t_out, state_out, cov_out = chunks[0]
+        elif chunks:
             t_out, state_out, cov_out = (np.concatenate(parts) for parts in zip(*chunks))
         else:
             t_out, state_out, cov_out = np.empty(0), np.empty((0, STATE_SIZE)), np.empty((0, STATE_SIZE, STATE_SIZE))
-        return EncoderRun(accepted, t_out, state_out, cov_out, odom_out[accepted])
+        return EncoderRun(accepted, t_out, state_out, cov_out,
+                          odom_out if len(t_out) == n else odom_out[accepted])
 
     def _parse_encoder(self, t_s, left_ticks, right_ticks) -> tuple[float, int, int] | str:
         """(t, left, right) as float and ints, or the rejection reason."""

@@ -176,22 +176,25 @@ class History:
                         right_ticks, left_ticks, self._consts)
             revised = []
         self._newest_time_s = t_s
+        self._after_append(new, t_s)
+        return revised
+
+    def _after_append(self, new: int, t_s: float) -> None:
+        """Evict rows, or schedule the next eviction, once row ``new`` (time ``t_s``) is appended."""
         if new - self._lo >= self._max_rows or t_s > self._evict_after_s:
             self._evict()
         elif new - self._lo == EVICT_BATCH_ROWS + 1:
             self._schedule_eviction()
-        return revised
 
     def append_run(self, t_in: np.ndarray, left_in: np.ndarray, right_in: np.ndarray, start: int,
                    reference: np.ndarray, limits: np.ndarray, odom: np.ndarray,
                    odom_out: np.ndarray) -> int:
         """Append consecutive plain samples in one compiled call (see :func:`fusion.model.append_run`).
 
-        Stops before any sample whose :meth:`append` would do more than predict: one that moves a
-        measurement behind it, compacts the arrays, evicts rows or schedules an eviction; the
-        caller feeds that one through the per-sample path. ``limits[0]`` is set here. Returns the
-        number of samples appended (0 when the first of them needs the per-sample path); the
-        appended rows are the newest ones.
+        Returns 0 when the first sample needs :meth:`append` (it moves a measurement behind it,
+        or the arrays need compacting); the run ends after a sample that evicts rows or schedules
+        an eviction, which is then done here as :meth:`append` does it. ``limits[0]`` is set here.
+        Returns the number of samples appended, as the newest rows.
         """
         capacity = self._times.shape[0]
         if self.empty or self._hi == capacity:
@@ -200,16 +203,17 @@ class History:
         if visions and visions[-1].row == self._hi - 1 + self._offset and visions[-1].t_capture_s >= t_in[start]:
             return 0
         lo = self._lo
-        row_stop = min(capacity, lo + self._max_rows)
+        row_last = lo + self._max_rows                  # that row evicts
         if self._hi <= lo + EVICT_BATCH_ROWS + 1:
-            row_stop = min(row_stop, lo + EVICT_BATCH_ROWS + 1)     # that row schedules an eviction
+            row_last = min(row_last, lo + EVICT_BATCH_ROWS + 1)     # that row schedules an eviction
         limits[0] = self._evict_after_s
-        count = append_run(self._times, self._increments, self._states, self._covs, self._hi, row_stop,
-                           t_in, left_in, right_in, start, t_in.shape[0], reference, limits,
+        count = append_run(self._times, self._increments, self._states, self._covs, self._hi, capacity,
+                           row_last, t_in, left_in, right_in, start, t_in.shape[0], reference, limits,
                            self._consts, odom, odom_out)
         if count:
             self._hi += count
             self._newest_time_s = float(t_in[start + count - 1])
+            self._after_append(self._hi - 1, self._newest_time_s)
         return count
 
     def newest_rows(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -189,21 +189,22 @@ def dead_reckon(pose, right_ticks, left_ticks, metres_per_tick, wheel_base_m):
 
 
 @_njit
-def append_run(times, increments, states, covs, row, row_stop, t_in, left_in, right_in, start, stop,
-               reference, limits, consts, odom, odom_out):
+def append_run(times, increments, states, covs, row, row_stop, row_last, t_in, left_in, right_in, start,
+               stop, reference, limits, consts, odom, odom_out):
     """Store and predict through consecutive encoder samples while each is a plain accepted one.
 
     The batch form of :func:`append_step` with the estimator's step checks and
     :func:`dead_reckon`, for replaying a log: it stops, without consuming it, at the first sample
-    that needs the estimator's full per-sample path (one that would be rejected, or one past
-    ``evict_after_s``), or when rows ``row_stop`` is reached, so every row it writes comes from
-    exactly the operations of the per-sample path, bit for bit.
+    that needs the estimator's full per-sample path (one that would be rejected) or at row
+    ``row_stop``, and stops after a sample that leaves the history something to do (one past
+    ``evict_after_s``, or written to row ``row_last``); every row it writes comes from exactly the
+    operations of the per-sample path, bit for bit.
 
     Parameters
     ----------
     times, increments, states, covs : ndarray
-        The history's row arrays; rows ``row .. row_stop - 1`` may be written, each predicted from
-        the one before it.
+        The history's row arrays; rows ``row .. min(row_stop - 1, row_last)`` may be written, each
+        predicted from the one before it.
     t_in : ndarray, shape (n,), float64
         Sample times, seconds.
     left_in, right_in : ndarray, shape (n,), int64
@@ -214,7 +215,7 @@ def append_run(times, increments, states, covs, row, row_stop, t_in, left_in, ri
         The last accepted sample (t_s, left, right) on entry (tick counts below 2**53 are exact
         in float64); updated to the last one consumed.
     limits : ndarray, shape (6,), float64
-        ``evict_after_s``, ``tick_modulus`` (below 2**53), ``max_encoder_gap_s``,
+        ``evict_after_s`` (a later sample is the run's last), ``tick_modulus`` (below 2**53), ``max_encoder_gap_s``,
         ``max_ticks_per_s``, slack ticks, nominal wheel base (m).
     consts : ndarray, shape (5,)
         From :func:`motion_constants`.
@@ -244,7 +245,7 @@ def append_run(times, increments, states, covs, row, row_stop, t_in, left_in, ri
         t_s = t_in[i]
         left = left_in[i]
         right = right_in[i]
-        if not math.isfinite(t_s) or t_s > evict_after_s:
+        if not math.isfinite(t_s):
             break
         if left < 0 or left >= modulus or right < 0 or right >= modulus:
             break
@@ -264,6 +265,8 @@ def append_run(times, increments, states, covs, row, row_stop, t_in, left_in, ri
         ref_t, ref_left, ref_right = t_s, left, right
         row += 1
         i += 1
+        if t_s > evict_after_s or row > row_last:
+            break
     reference[0] = ref_t
     reference[1] = ref_left
     reference[2] = ref_right

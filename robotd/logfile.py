@@ -49,6 +49,7 @@ it is treated as corruption without reading that far."""
 _LENGTH = struct.Struct("<I")
 _HEAD = struct.Struct("<4sI")   # sync marker, payload length
 _FRAME_OVERHEAD_BYTES = len(SYNC) + 2 * _LENGTH.size
+_new_tuple = tuple.__new__
 
 
 class LogFormatError(ValueError):
@@ -238,6 +239,9 @@ class LogReader:
         self.size_bytes = os.fstat(self._file.fileno()).st_size
         self._data: mmap.mmap | bytes = (
             mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ) if self.size_bytes else b"")
+        # Frames are checked and decoded through slices of one view of the map, without copying
+        # them out; no slice outlives the call that made it, so close() can release the map.
+        self._view = memoryview(self._data)
         self._damage: list[Damage] | None = None
         self.header: dict | None = None
         self._header_damage: list[Damage] = []
@@ -258,9 +262,9 @@ class LogReader:
             self._header_damage.append(Damage(0, first, "bad magic"))
             return first
         start = len(MAGIC)
-        payload, end, reason = self._frame_at(start)
-        if payload is not None:
-            header = self._unpack(payload)
+        end, reason = self._frame_at(start)
+        if end:
+            header = self._unpack_frame(start, end)
             if isinstance(header, dict) and header.get("format") == FORMAT_NAME:
                 version = header.get("schema_version")
                 if not isinstance(version, int) or version > SCHEMA_VERSION:
@@ -279,30 +283,29 @@ class LogReader:
         found = self._data.find(SYNC, after + 1)
         return self.size_bytes if found < 0 else found
 
-    def _frame_at(self, pos: int) -> tuple[memoryview | None, int, str]:
-        """Check the frame starting at ``pos``: (payload, end offset, "") or (None, 0, reason)."""
+    def _frame_at(self, pos: int) -> tuple[int, str]:
+        """Check the frame starting at ``pos``: (end offset, "") or (0, reason)."""
         data, size = self._data, self.size_bytes
         if pos + _FRAME_OVERHEAD_BYTES > size:
             marker = data[pos:pos + len(SYNC)]
             torn = SYNC.startswith(marker) if len(marker) < len(SYNC) else marker == SYNC
-            return None, 0, "truncated record" if torn else "no sync marker"
+            return 0, "truncated record" if torn else "no sync marker"
         marker, length = _HEAD.unpack_from(data, pos)
         if marker != SYNC:
-            return None, 0, "no sync marker"
+            return 0, "no sync marker"
         if length > MAX_PAYLOAD_BYTES:
-            return None, 0, "implausible record length"
+            return 0, "implausible record length"
         end = pos + _FRAME_OVERHEAD_BYTES + length
         if end > size:
-            return None, 0, "truncated record"
-        block = memoryview(data[pos + 4:end])   # length, payload, CRC: one copy out of the map
-        if zlib.crc32(block[:-4]) != int.from_bytes(block[-4:], "little"):
-            return None, 0, "CRC mismatch"
-        return block[4:-4], end, ""
+            return 0, "truncated record"
+        if zlib.crc32(self._view[pos + 4:end - 4]) != _LENGTH.unpack_from(data, end - 4)[0]:
+            return 0, "CRC mismatch"
+        return end, ""
 
-    @staticmethod
-    def _unpack(payload: bytes) -> Any:
+    def _unpack_frame(self, pos: int, end: int) -> Any:
+        """The decoded payload of the checked frame ``pos .. end``, or None if it is not msgpack."""
         try:
-            return msgpack.unpackb(payload, raw=False, strict_map_key=False)
+            return msgpack.unpackb(self._view[pos + 8:end - 4], raw=False, strict_map_key=False)
         except (ValueError, msgpack.UnpackException):
             return None
 
@@ -314,8 +317,19 @@ class LogReader:
         if not (type(topic) is str and type(seq) is int and type(body) is dict
                 and type(t_host) in (float, int) and (t_sensor is None or type(t_sensor) in (float, int))):
             return None
-        return Record(topic, float(t_host), None if t_sensor is None else float(t_sensor), seq, body,
-                      offset)
+        # tuple.__new__ directly: the NamedTuple constructor is a Python-level call per record
+        return _new_tuple(Record, (topic, float(t_host), None if t_sensor is None else float(t_sensor),
+                                   seq, body, offset))
+
+    def _record_at(self, pos: int) -> tuple[Record | None, int, str]:
+        """The record of the frame at ``pos``: (record, end offset, "") or (None, 0, reason)."""
+        end, reason = self._frame_at(pos)
+        if not end:
+            return None, 0, reason
+        record = self._as_record(self._unpack_frame(pos, end), pos)
+        if record is None:
+            return None, 0, "malformed record"
+        return record, end, ""
 
     def records(self, topics: Iterable[str] | None = None) -> Iterator[Record]:
         """Yield the intact records in file order, optionally only those of some topics.
@@ -340,14 +354,28 @@ class LogReader:
             return stop
 
         pos, size = self._start, self.size_bytes
+        data, view, as_record = self._data, self._view, self._as_record
+        head, crc_of, crc32, unpackb = _HEAD.unpack_from, _LENGTH.unpack_from, zlib.crc32, msgpack.unpackb
         while pos < size:
-            payload, end, reason = self._frame_at(pos)
-            if payload is None:
-                pos = skip(pos, reason)
-                continue
-            record = self._as_record(self._unpack(payload), pos)
+            # The intact frame, inline (this loop runs per record); _record_at names what is
+            # wrong with any other. No view slice is kept across the yield (see close()).
+            if pos + _FRAME_OVERHEAD_BYTES <= size:
+                marker, length = head(data, pos)
+                end = pos + _FRAME_OVERHEAD_BYTES + length
+                if (marker == SYNC and length <= MAX_PAYLOAD_BYTES and end <= size
+                        and crc32(view[pos + 4:end - 4]) == crc_of(data, end - 4)[0]):
+                    try:
+                        record = as_record(unpackb(view[pos + 8:end - 4], raw=False, strict_map_key=False), pos)
+                    except (ValueError, msgpack.UnpackException):
+                        record = None
+                    if record is not None:
+                        pos = end
+                        if wanted is None or record.topic in wanted:
+                            yield record
+                        continue
+            record, end, reason = self._record_at(pos)
             if record is None:
-                pos = skip(pos, "malformed record")
+                pos = skip(pos, reason)
                 continue
             pos = end
             if wanted is None or record.topic in wanted:
@@ -367,6 +395,7 @@ class LogReader:
 
     def close(self) -> None:
         """Release the file (idempotent)."""
+        self._view.release()
         if isinstance(self._data, mmap.mmap) and not self._data.closed:
             self._data.close()
         if not self._file.closed:

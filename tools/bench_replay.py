@@ -15,6 +15,7 @@ Prints the sizes of both logs and both factors (targets: >= 10x and >= 200x).
 from __future__ import annotations
 
 import argparse
+import math
 import shutil
 import sys
 import tempfile
@@ -51,30 +52,50 @@ def keep_topics(source: Path, target: Path, topics: set[str]) -> None:
                 out.write(record.topic, record.t_host_s, record.body, record.t_sensor_s)
 
 
-def breakdown(results_log: Path) -> tuple[float, float, int]:
-    """CPU seconds to only read a log, and to only run the estimator over its encoder and vision
-    records (what robotd-replay adds on top is parsing, bookkeeping and outputs); and the number
-    of encoder samples."""
+def breakdown(results_log: Path) -> dict[str, float]:
+    """CPU seconds per encoder sample of the parts of a vision-results replay, measured alone:
+    ``read`` (LogReader over the log), ``estimator`` (``add_encoder`` per sample and
+    ``add_vision``), ``estimator_batched`` (``add_encoders`` per run between vision records, the
+    replay's path); plus ``encoders``, the number of samples. What robotd-replay adds on top is
+    parsing, bookkeeping and outputs."""
     cpu = time.process_time()
     with LogReader(results_log) as log:
         stream = list(log)
         config = config_from_dict(log.header["config"])
     read_s = time.process_time() - cpu
 
-    def run_estimator(records_in: list) -> int:
-        estimator, encoders = Estimator(config.fusion), 0
+    def per_sample(records_in: list) -> None:
+        estimator = Estimator(config.fusion)
         for record in records_in:
             if record.topic == "encoder":
                 estimator.add_encoder(record.t_sensor_s, record.body["left_ticks"], record.body["right_ticks"])
-                encoders += 1
             elif record.topic == "vision" and (fix := records.parse_vision(record.body)) is not None:
                 estimator.add_vision(record.t_sensor_s, *fix)
-        return encoders
 
-    run_estimator(stream[:1000])   # load the compiled kernels before timing
-    cpu = time.process_time()
-    encoders = run_estimator(stream)
-    return read_s, time.process_time() - cpu, encoders
+    def batched(records_in: list) -> None:
+        estimator, run = Estimator(config.fusion), []
+        for record in records_in:
+            if record.topic == "encoder":
+                run.append((record.t_sensor_s, record.body["left_ticks"], record.body["right_ticks"]))
+            elif record.topic == "vision" and (fix := records.parse_vision(record.body)) is not None:
+                if run:
+                    estimator.add_encoders(*zip(*run))
+                    run = []
+                estimator.add_vision(record.t_sensor_s, *fix)
+        if run:
+            estimator.add_encoders(*zip(*run))
+
+    encoders = sum(record.topic == "encoder" for record in stream)
+    figures = {"read": read_s / encoders, "encoders": encoders}
+    for name, feed in (("estimator", per_sample), ("estimator_batched", batched)):
+        feed(stream[:3000])   # load the compiled kernels before timing
+        best = math.inf
+        for _ in range(3):
+            cpu = time.process_time()
+            feed(stream)
+            best = min(best, time.process_time() - cpu)
+        figures[name] = best / encoders
+    return figures
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,9 +137,10 @@ def main(argv: list[str] | None = None) -> int:
                                                 ("vision results instead", results_log, results, 200)):
             print(f"{name:<28}{path.stat().st_size / 1e6:>9.1f}{wall:>9.2f}{cpu:>9.2f}"
                   f"{args.duration_s / wall:>17.1f}{args.duration_s / cpu:>16.1f}{target:>7}x")
-        read_s, estimator_s, encoders = breakdown(results_log)
-        print(f"vision results log, CPU per encoder sample: reading {1e6 * read_s / encoders:.1f} us, "
-              f"estimator alone {1e6 * estimator_s / encoders:.1f} us")
+        parts = breakdown(results_log)
+        print(f"vision results log, CPU per encoder sample: reading {1e6 * parts['read']:.1f} us, "
+              f"estimator alone {1e6 * parts['estimator']:.1f} us per sample (add_encoder), "
+              f"{1e6 * parts['estimator_batched']:.1f} us batched (add_encoders)")
         print(f"\nper frame (vision + its share of the estimator), CPU: "
               f"{1e3 * with_vision[1] / max(1, counts['frame']):.2f} ms; per encoder sample without "
               f"frames, CPU: {1e6 * results[1] / max(1, counts['encoder']):.1f} us")

@@ -270,7 +270,10 @@ class Replay:
         topic = record.topic
         try:
             if topic == "encoder":
-                left, right = records.parse_encoder(record.body)
+                body = record.body
+                left, right = body.get("left_ticks"), body.get("right_ticks")
+                if type(left) is not int or type(right) is not int:    # the check, inline at 1 kHz
+                    left, right = records.parse_encoder(body)           # raises, naming the key
                 self._pending.append((record, left, right))
             elif topic == "frame" or topic == "vision":
                 self.flush()    # vision needs the estimator up to date
