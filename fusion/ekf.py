@@ -28,7 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vision.jit import njit_cached
+
 from .model import STATE_SIZE, Y, YAW, wrap_angle as wrap
+
+_njit = njit_cached()
 
 
 @dataclass(frozen=True)
@@ -120,15 +124,34 @@ def measurement_jacobian(facing_back: bool) -> np.ndarray:
     return H
 
 
-def validity_probability(innovation: np.ndarray, S: np.ndarray, valid_probability: float,
-                         outlier_volume: float) -> float:
-    """P(H0 | z) for an innovation ``nu`` (n,) with covariance ``S`` (n, n); computed in logs.
+@_njit
+def _cholesky_solve(S, n, b0, b1):
+    """(x, log det S) for S x = b with S (n, n), n in {1, 2}, symmetric positive definite.
+
+    Through the Cholesky factor: stable for tiny or huge S (no determinant formed).
+    """
+    l11 = math.sqrt(S[0, 0])
+    if n == 1:
+        return b0 / S[0, 0], 0.0, 2.0 * math.log(l11)
+    l21 = S[1, 0] / l11
+    l22 = math.sqrt(S[1, 1] - l21 * l21)
+    y0 = b0 / l11                       # forward substitution, L y = b
+    y1 = (b1 - l21 * y0) / l22
+    x1 = y1 / l22                       # back substitution, L^T x = y
+    x0 = (y0 - l21 * x1) / l11
+    return x0, x1, 2.0 * (math.log(l11) + math.log(l22))
+
+
+@_njit
+def validity_probability(innovation, S, valid_probability, outlier_volume):
+    """P(H0 | z) for an innovation ``nu`` (n,) with covariance ``S`` (n, n), n in {1, 2}; in logs.
 
     ``outlier_volume`` is V in the units of the measurement (rad, or rad * m).
     """
     n = innovation.shape[0]
-    d2 = float(innovation @ np.linalg.solve(S, innovation))
-    log_det = np.linalg.slogdet(S)[1]        # no under/overflow for tiny or huge S
+    nu1 = innovation[1] if n == 2 else 0.0
+    x0, x1, log_det = _cholesky_solve(S, n, innovation[0], nu1)
+    d2 = innovation[0] * x0 + nu1 * x1
     log_valid = (math.log(valid_probability) - 0.5 * d2 - 0.5 * n * math.log(2.0 * math.pi)
                  - 0.5 * log_det)
     log_outlier = math.log(1.0 - valid_probability) - math.log(outlier_volume)
@@ -138,6 +161,64 @@ def validity_probability(innovation: np.ndarray, S: np.ndarray, valid_probabilit
         e = math.exp(-diff)
         return e / (1.0 + e)
     return 1.0 / (1.0 + math.exp(diff))
+
+
+@_njit
+def _gated_update(state, cov, z, R, valid_probability, accept_probability, volume_with_lateral,
+                  volume_yaw_only, innovation):
+    """The compiled body of :func:`gated_update`; writes ``innovation`` (2,), returns
+    (accepted, probability, facing_back). H has one nonzero per row (yaw; +-y), so H P H^T and
+    P H^T are entries and columns of P."""
+    back = math.cos(state[YAW]) < 0.0
+    sign = -1.0 if back else 1.0
+    innovation[0] = wrap(z[0] - (wrap(state[YAW] - math.pi) if back else state[YAW]))
+    innovation[1] = z[1] - sign * state[Y]
+    n = 1 if math.isnan(z[1]) else 2
+    columns = (YAW, Y)
+    signs = (1.0, sign)
+    S = np.empty((n, n))
+    for a in range(n):
+        for b in range(n):
+            S[a, b] = signs[a] * signs[b] * cov[columns[a], columns[b]] + R[a, b]
+    nu = innovation[:n]
+    probability = validity_probability(nu, S, valid_probability,
+                                       volume_with_lateral if n == 2 else volume_yaw_only)
+    if not probability > accept_probability:
+        return False, probability, back
+    # K = P H^T S^-1, row by row (S symmetric)
+    K = np.zeros((STATE_SIZE, 2))
+    for i in range(STATE_SIZE):
+        p0 = cov[i, YAW]
+        p1 = sign * cov[i, Y] if n == 2 else 0.0
+        K[i, 0], K[i, 1], _ = _cholesky_solve(S, n, p0, p1)
+    for i in range(STATE_SIZE):
+        state[i] += K[i, 0] * nu[0] + (K[i, 1] * nu[1] if n == 2 else 0.0)
+    state[YAW] = wrap(state[YAW])
+    # Joseph form: P = (I - K H) P (I - K H)^T + K R K^T
+    A = np.eye(STATE_SIZE)
+    for i in range(STATE_SIZE):
+        A[i, YAW] -= K[i, 0]
+        if n == 2:
+            A[i, Y] -= sign * K[i, 1]
+    AP = np.zeros((STATE_SIZE, STATE_SIZE))       # loops: numba's matmul would need scipy's BLAS
+    for i in range(STATE_SIZE):
+        for k in range(STATE_SIZE):
+            for j in range(STATE_SIZE):
+                AP[i, j] += A[i, k] * cov[k, j]
+    new_cov = np.zeros((STATE_SIZE, STATE_SIZE))
+    for i in range(STATE_SIZE):
+        for j in range(STATE_SIZE):
+            acc = 0.0
+            for k in range(STATE_SIZE):
+                acc += AP[i, k] * A[j, k]
+            for a in range(n):
+                for b in range(n):
+                    acc += K[i, a] * R[a, b] * K[j, b]
+            new_cov[i, j] = acc
+    for i in range(STATE_SIZE):
+        for j in range(STATE_SIZE):
+            cov[i, j] = 0.5 * (new_cov[i, j] + new_cov[j, i])
+    return True, probability, back
 
 
 def gated_update(state: np.ndarray, cov: np.ndarray, z: np.ndarray, R: np.ndarray,
@@ -155,23 +236,8 @@ def gated_update(state: np.ndarray, cov: np.ndarray, z: np.ndarray, R: np.ndarra
         Its covariance, symmetric positive definite (only ``R[0, 0]`` is used when yaw-only).
     gate : GateParams
     """
-    back = is_facing_back(state[YAW])
-    innovation = z - measurement_prediction(state, back)
-    innovation[0] = wrap(innovation[0])
-    with_lateral = not math.isnan(z[1])
-    rows = slice(0, 2 if with_lateral else 1)
-    H = measurement_jacobian(back)[rows]
-    nu = innovation[rows]
-    R = R[rows, rows]
-    PHt = cov @ H.T
-    S = H @ PHt + R
-    probability = validity_probability(nu, S, gate.valid_probability, gate.volume(with_lateral))
-    if not probability > gate.accept_probability:
-        return UpdateResult(False, probability, innovation, back)
-    K = np.linalg.solve(S, PHt.T).T            # S is symmetric: K = P H^T S^-1
-    state += K @ nu
-    state[YAW] = wrap(state[YAW])
-    I_KH = np.eye(STATE_SIZE) - K @ H
-    new_cov = I_KH @ cov @ I_KH.T + K @ R @ K.T
-    cov[:] = 0.5 * (new_cov + new_cov.T)
-    return UpdateResult(True, probability, innovation, back)
+    innovation = np.empty(2)
+    accepted, probability, back = _gated_update(
+        state, cov, z, R, gate.valid_probability, gate.accept_probability, gate.volume(True),
+        gate.volume(False), innovation)
+    return UpdateResult(accepted, probability, innovation, back)

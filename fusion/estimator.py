@@ -508,17 +508,20 @@ class Estimator:
 
 
 def _usable_covariance(R: np.ndarray) -> bool:
-    """Finite, symmetric (to round-off) and positive definite."""
-    if not np.all(np.isfinite(R)):
+    """Finite, symmetric (to round-off) and positive definite; R is (1, 1) or (2, 2).
+
+    Plain floats, not numpy.linalg: this runs for every visual measurement.
+    """
+    values = R.ravel().tolist()
+    if not all(map(math.isfinite, values)):
         return False
-    scale = float(np.max(np.abs(R)))
-    if not scale > 0.0 or np.any(np.abs(R - R.T) > 1e-9 * scale):
+    scale = max(map(abs, values))
+    if not scale > 0.0 or (len(values) == 4 and abs(values[1] - values[2]) > 1e-9 * scale):
         return False
-    try:
-        np.linalg.cholesky(R)
-    except np.linalg.LinAlgError:
+    # positive definite: its Cholesky factor exists (the update solves through it)
+    if not values[0] > 0.0:
         return False
-    return True
+    return len(values) == 1 or values[3] - values[2] ** 2 / values[0] > 0.0
 
 
 __all__ = ["EncoderRun", "Estimate", "Estimator", "FusionConfig", "STATE_SIZE", "VisionDecision"]
