@@ -124,7 +124,7 @@ class AcceptanceLimits:
     min_segments: int = 4
     max_abs_yaw_rad: float = math.radians(60.0)
     pitch_tolerance_rad: float = math.radians(3.0)
-    max_yaw_std_rad: float = math.radians(0.5)
+    max_yaw_std_rad: float = math.radians(0.7)
     max_lateral_std_m: float = 0.04
     prior_pitch_std_rad: float = math.radians(2.0)
     unknown_pitch_std_rad: float = math.radians(15.0)
