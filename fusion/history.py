@@ -272,9 +272,11 @@ class History:
     def _evict(self) -> None:
         """Drop the rows older than the time window or beyond the row limit, keeping two or more."""
         horizon_s = self._newest_time_s - self._history_s
-        lo = self._lo
-        while self._hi - lo > 2 and (self._hi - lo > self._max_rows or self._times[lo + 1] < horizon_s):
-            lo += 1
+        lo, hi = self._lo, self._hi
+        # The first base from which the row after it is inside the window (times increase) ...
+        in_window = lo + int(np.searchsorted(self._times[lo + 1:hi], horizon_s, side="left"))
+        # ... and within the row limit, keeping two rows or more.
+        lo = max(lo, min(hi - 2, max(hi - self._max_rows, in_window)))
         if lo != self._lo:
             # the new base's state before its measurements: its step from the row before it
             self._scratch_states[0] = self._states[lo - 1]

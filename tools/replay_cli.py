@@ -275,6 +275,7 @@ class Replay:
                 if type(left) is not int or type(right) is not int:    # the check, inline at 1 kHz
                     left, right = records.parse_encoder(body)           # raises, naming the key
                 self._pending.append((record, left, right))
+                return          # counted in flush
             elif topic == "frame" or topic == "vision":
                 self.flush()    # vision needs the estimator up to date
                 if topic == "frame":
@@ -312,6 +313,7 @@ class Replay:
             return
         pending, self._pending = self._pending, []
         encoders = [entry for entry in pending if entry[1] is not None]
+        self.counts["encoder"] += len(encoders)
         times = [record.t_host_s if record.t_sensor_s is None else record.t_sensor_s for record, _, _ in encoders]
         run = self.estimator.add_encoders(times, [left for _, left, _ in encoders],
                                           [right for _, _, right in encoders])
