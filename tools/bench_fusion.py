@@ -1,7 +1,8 @@
 """Benchmark the estimator: microseconds per encoder sample, milliseconds per delayed vision update.
 
 Targets (issue 3): encoder prediction <= 10 us per sample; a vision update that re-applies 100
-buffered encoder samples <= 1 ms. Both are measured through the public ``Estimator`` API, so
+buffered encoder samples <= 1 ms. Also reported: the batch path robotd-replay uses
+(``add_encoders`` on runs of 33 samples, as between 30 fps vision results at 1 kHz). Both are measured through the public ``Estimator`` API, so
 input checks, history bookkeeping and the returned ``Estimate`` are included. The median of
 several repetitions is reported, as CPU time of this process (what the estimator costs) and as
 wall time (which also counts waiting for a core on a shared machine).
@@ -55,6 +56,23 @@ def bench_prediction_us(samples: int, clock=time.process_time) -> float:
     return (clock() - start) / samples * 1e6
 
 
+def bench_batched_prediction_us(samples: int, run_length: int = 33, clock=time.process_time) -> float:
+    """Mean microseconds per sample of ``add_encoders`` over runs of ``run_length`` samples (the
+    replay's path: 1 kHz encoders between 30 fps vision results)."""
+    estimator, t, left, right = warmed_up_estimator()
+    steps = np.arange(1, samples + 1)
+    stamps = t + DT_S * steps
+    lefts = left + TICKS_PER_SAMPLE[0] * steps
+    rights = right + TICKS_PER_SAMPLE[1] * steps
+    runs = [(stamps[i:i + run_length], lefts[i:i + run_length], rights[i:i + run_length])
+            for i in range(0, samples, run_length)]
+    add = estimator.add_encoders
+    start = clock()
+    for run in runs:
+        add(*run)
+    return (clock() - start) / samples * 1e6
+
+
 def bench_delayed_update_ms(updates: int, reapplied: int = 100, clock=time.process_time) -> float:
     """Mean milliseconds per ``add_vision`` for an image captured ``reapplied`` samples ago."""
     estimator, t, left, right = warmed_up_estimator()
@@ -85,10 +103,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--samples, --updates and --repeats must be >= 1")
     for name, clock in (("CPU", time.process_time), ("wall", time.perf_counter)):
         predict = statistics.median(bench_prediction_us(args.samples, clock) for _ in range(args.repeats))
+        batched = statistics.median(bench_batched_prediction_us(args.samples, clock=clock)
+                                    for _ in range(args.repeats))
         update = statistics.median(bench_delayed_update_ms(args.updates, clock=clock)
                                    for _ in range(args.repeats))
         print(f"{name:>4}: encoder prediction (add_encoder) {predict:.2f} us per sample (target <= 10); "
-              f"delayed vision update re-applying 100 samples (add_vision) {update:.3f} ms (target <= 1)")
+              f"delayed vision update re-applying 100 samples (add_vision) {update:.3f} ms (target <= 1); "
+              f"batched prediction (add_encoders, runs of 33) {batched:.2f} us per sample")
     return 0
 
 
