@@ -50,6 +50,9 @@ _LENGTH = struct.Struct("<I")
 _HEAD = struct.Struct("<4sI")   # sync marker, payload length
 _FRAME_OVERHEAD_BYTES = len(SYNC) + 2 * _LENGTH.size
 _new_tuple = tuple.__new__
+_BLOB_BYTES = 1 << 16
+"""A body whose ``data`` entry holds at least this many bytes (a camera frame) is packed and
+framed without intermediate copies; smaller records are cheaper the plain way."""
 
 
 class LogFormatError(ValueError):
@@ -100,13 +103,18 @@ def _pack_default(value: Any) -> Any:
     raise TypeError(f"cannot store a {type(value).__name__} in a log record")
 
 
-def encode_frame(payload: bytes) -> bytes:
-    """Frame a payload: SYNC, length, payload, CRC-32 of length + payload."""
+def frame_parts(payload: bytes | memoryview) -> tuple[bytes, bytes]:
+    """What goes before a payload (SYNC, length) and after it (CRC-32 of length + payload)."""
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise ValueError(f"record of {len(payload)} bytes exceeds the {MAX_PAYLOAD_BYTES}-byte limit")
     length = _LENGTH.pack(len(payload))
-    crc = zlib.crc32(payload, zlib.crc32(length))
-    return b"".join((SYNC, length, payload, _LENGTH.pack(crc)))
+    return SYNC + length, _LENGTH.pack(zlib.crc32(payload, zlib.crc32(length)))
+
+
+def encode_frame(payload: bytes) -> bytes:
+    """Frame a payload: SYNC, length, payload, CRC-32 of length + payload."""
+    head, tail = frame_parts(payload)
+    return b"".join((head, payload, tail))
 
 
 class LogWriter:
@@ -139,6 +147,9 @@ class LogWriter:
             raise TypeError(f"log config must be a dict, got {type(config).__name__}")
         self.path = Path(path)
         self._packer = msgpack.Packer(use_bin_type=True, default=_pack_default)
+        # For records carrying a large binary blob (camera frames): packed into one reused buffer
+        # and framed from a view of it, so the blob is not copied into fresh bytes objects twice.
+        self._blob_packer = msgpack.Packer(use_bin_type=True, default=_pack_default, autoreset=False)
         header = {"format": FORMAT_NAME, "schema_version": SCHEMA_VERSION,
                   "software_version": str(software_version), "config": config}
         for key, value in (metadata or {}).items():
@@ -177,12 +188,30 @@ class LogWriter:
         if not isinstance(body, dict):
             raise TypeError(f"body of a '{topic}' record must be a dict, got {type(body).__name__}")
         sensor = None if t_sensor_s is None else float(t_sensor_s)
-        payload = self._packer.pack([topic, self._seq, float(t_host_s), sensor, body])
-        self._write(encode_frame(payload))
+        record = [topic, self._seq, float(t_host_s), sensor, body]
+        blob = body.get("data")
+        if type(blob) is bytes and len(blob) >= _BLOB_BYTES:
+            self._write_blob_record(record)
+        else:
+            self._write(encode_frame(self._packer.pack(record)))
         self._seq += 1
         return self._seq - 1
 
-    def _write(self, data: bytes) -> None:
+    def _write_blob_record(self, record: list) -> None:
+        packer = self._blob_packer
+        try:
+            packer.pack(record)
+            with packer.getbuffer() as payload:
+                head, tail = frame_parts(payload)
+                if self._flush_each_record:     # one write call per frame: a crash tears at most one
+                    self._write(b"".join((head, payload, tail)))
+                else:                           # the file's buffer joins the parts
+                    for part in (head, payload, tail):
+                        self._write(part)
+        finally:
+            packer.reset()
+
+    def _write(self, data: bytes | memoryview) -> None:
         view = memoryview(data)
         while view:  # an unbuffered write may be partial (signals, pipes)
             written = self._file.write(view)

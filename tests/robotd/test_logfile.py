@@ -260,3 +260,29 @@ def test_worked_example_of_the_documentation(tmp_path):
     with LogWriter(path, {"robot": {"wheel_base_m": 0.3}}, "0.1.0") as log:
         log.write("encoder", 12.0015, records.encoder_body(1000, 4294967290, 7, 12_000_000), t_sensor_s=12.0)
     assert path.read_bytes() == documented
+
+
+@pytest.mark.parametrize("flush_each_record", [True, False])
+def test_camera_sized_frames_are_framed_like_any_record(tmp_path, flush_each_record):
+    """Frames with a large blob take the copy-saving write path; the bytes on disk are the same."""
+    import msgpack
+
+    from robotd.logfile import encode_frame
+
+    rng = np.random.default_rng(5)
+    images = [rng.integers(0, 256, (480, 640), dtype=np.uint8) for _ in range(3)]
+    path = tmp_path / "frames.log"
+    with LogWriter(path, {"k": 1}, flush_each_record=flush_each_record) as log:
+        for seq, image in enumerate(images):
+            log.write("frame", 1.0 + seq, records.frame_body(image, source_seq=seq), t_sensor_s=0.9 + seq)
+            log.write("encoder", 1.5 + seq, records.encoder_body(seq, seq), t_sensor_s=1.5 + seq)
+    data = path.read_bytes()
+    first = encode_frame(msgpack.packb(["frame", 0, 1.0, 0.9, records.frame_body(images[0], source_seq=0)],
+                                       use_bin_type=True))
+    assert first in data
+    with LogReader(path) as log:
+        got = list(log)
+        assert log.damage == []
+    assert [r.topic for r in got] == ["frame", "encoder"] * 3
+    for seq, image in enumerate(images):
+        np.testing.assert_array_equal(records.decode_frame(got[2 * seq].body), image)
