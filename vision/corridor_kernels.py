@@ -15,8 +15,12 @@ import numpy as np
 
 from .jit import njit_cached
 
+# numpy's floating-point semantics (inf/nan, never ZeroDivisionError), as the array code this
+# replaces: a degenerate line (a ray straight down, cot = 0) must drop out, not raise
+_kernel = njit_cached(error_model="numpy")
 
-@njit_cached
+
+@_kernel
 def solve_rows(wall_y, corner_z, cot, corners, boards, weights, height_m):
     """Weighted least squares (camera y, baseboard height or nan) from the member rows.
 
@@ -46,7 +50,7 @@ def solve_rows(wall_y, corner_z, cot, corners, boards, weights, height_m):
     return (a22 * r1 - a12 * r2) / det, (a11 * r2 - a12 * r1) / det
 
 
-@njit_cached
+@_kernel
 def _likeliest_baseboard(wall_y, cot, cot_std, lower, corners, camera_y, height_m, floor_m, gate_sigmas,
                          low_m, high_m):
     """Baseboard height most lower non-corner lines agree on (both walls first, then count); nan if none."""
@@ -82,7 +86,7 @@ def _likeliest_baseboard(wall_y, cot, cot_std, lower, corners, camera_y, height_
     return best
 
 
-@njit_cached
+@_kernel
 def _sides(wall_y, members):
     left = right = False
     for i in range(len(wall_y)):
@@ -94,7 +98,7 @@ def _sides(wall_y, members):
     return int(left) + int(right)
 
 
-@njit_cached
+@_kernel
 def grow_hypotheses(seed_camera_y, seed_baseboard, wall_y, corner_z, corner_index, cot, cot_std, height_m,
                     floor_m, gate_sigmas, low_m, high_m, corner_score, side_score, segment_score,
                     max_segments_per_line, prior_mean_m, prior_std_m):

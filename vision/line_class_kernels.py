@@ -12,8 +12,12 @@ import numpy as np
 
 from .jit import njit_cached
 
+# numpy's floating-point semantics (inf/nan, never ZeroDivisionError), as the array code this
+# replaces: a degenerate line (a ray straight down, cot = 0) must drop out, not raise
+_kernel = njit_cached(error_model="numpy")
 
-@njit_cached
+
+@_kernel
 def endpoint_deviation_px(x1, y1, x2, y2, px, py, pw):
     """Distance of the segment's end points from the line joining its midpoint and (px, py, pw), pixels.
 
@@ -30,7 +34,7 @@ def endpoint_deviation_px(x1, y1, x2, y2, px, py, pw):
     return abs(a * x1 + b * y1 + c) / norm
 
 
-@njit_cached
+@_kernel
 def classify_segments(lines_px, residual_px, points_h, codes, other_code, vp_std_px, tolerance_px,
                       tolerance_sigmas):
     """Class code per segment, shape (N,) int8.

@@ -182,3 +182,15 @@ def test_floor_seams_running_wall_to_wall_confirm_a_two_line_fit():
     # seams that stop short of the walls confirm nothing
     short = [project_segment([x, -0.6, 0.0], [x, 0.6, 0.0], yaw, mount, robot_y) for x in (4.0, 5.0)]
     assert isinstance(fit(np.vstack([lines, short]), yaw, mount), NoCornerFit)
+
+
+def test_a_line_straight_below_the_camera_drops_out_of_the_compiled_growth():
+    """cot = 0 (a floor line right under the camera) must not raise in the kernel nor count as a baseboard."""
+    from vision.corridor_kernels import grow_hypotheses
+    height, wall_y = 0.3, np.array([1.0, -1.0, 1.0])
+    cot = np.array([(0.1 - 1.0) / height, (0.1 + 1.0) / height, 0.0])   # floor corners for camera y 0.1
+    valid, corners, boards, camera_y, baseboard, *_ = grow_hypotheses(
+        np.array([0.1]), np.array([math.nan]), wall_y, np.zeros(3), np.array([0, 1, 0]), cot, np.full(3, 0.01),
+        height, 0.015, 3.0, 0.04, 0.2, 10.0, 0.7, 1.0, 3, math.nan, math.nan)
+    assert valid[0] and camera_y[0] == pytest.approx(0.1)
+    assert corners[0].tolist() == [True, True, False] and not boards[0].any() and math.isnan(baseboard[0])
