@@ -19,6 +19,7 @@ truncated tail).
 
 from __future__ import annotations
 
+import functools
 import mmap
 import os
 import struct
@@ -92,6 +93,156 @@ class Damage(NamedTuple):
     offset: int
     length: int
     reason: str
+
+
+class EncoderBlock(NamedTuple):
+    """Consecutive intact ``encoder`` records, as columns (from :meth:`LogReader.stream`).
+
+    Each array has one entry per record, in file order: ``offset`` (of its frame), ``seq``,
+    ``t_host_s``, ``t_sensor_s``, and the body's ``left_ticks``, ``right_ticks``, ``mcu_seq``,
+    ``mcu_time_us`` (int64; float64 for the times).
+    """
+
+    offset: np.ndarray
+    seq: np.ndarray
+    t_host_s: np.ndarray
+    t_sensor_s: np.ndarray
+    left_ticks: np.ndarray
+    right_ticks: np.ndarray
+    mcu_seq: np.ndarray
+    mcu_time_us: np.ndarray
+
+    def bodies(self) -> list[dict]:
+        """The records' bodies, as :func:`robotd.records.encoder_body` builds them."""
+        return [{"left_ticks": left, "right_ticks": right, "mcu_seq": seq, "mcu_time_us": time_us}
+                for left, right, seq, time_us in zip(self.left_ticks.tolist(), self.right_ticks.tolist(),
+                                                     self.mcu_seq.tolist(), self.mcu_time_us.tolist())]
+
+
+# The msgpack payload of an encoder record as LogWriter writes it, as a template for the scanner:
+# literal bytes, and the places of its integers (any msgpack unsigned width) and float64s.
+_LIT, _INT, _F64 = 0, 1, 2
+
+
+def _encoder_template() -> tuple[np.ndarray, np.ndarray]:
+    """(ops (n, 2) int64: kind and literal length; literal bytes uint8) of an encoder payload."""
+    def string(text: str) -> bytes:
+        return bytes([0xA0 | len(text)]) + text.encode()     # msgpack fixstr
+
+    parts = [(_LIT, b"\x95" + string("encoder")), (_INT, b""), (_F64, b""), (_F64, b""),
+             (_LIT, b"\x84" + string("left_ticks")), (_INT, b""), (_LIT, string("right_ticks")), (_INT, b""),
+             (_LIT, string("mcu_seq")), (_INT, b""), (_LIT, string("mcu_time_us")), (_INT, b"")]
+    ops = np.array([(kind, len(literal)) for kind, literal in parts], dtype=np.int64)
+    return ops, np.frombuffer(b"".join(literal for _, literal in parts), dtype=np.uint8).copy()
+
+
+def _crc32_table() -> np.ndarray:
+    """The byte table of zlib's CRC-32 (reflected polynomial 0xEDB88320)."""
+    table = np.arange(256, dtype=np.uint64)
+    for _ in range(8):
+        table = np.where(table & 1, (table >> np.uint64(1)) ^ np.uint64(0xEDB88320), table >> np.uint64(1))
+    return table.astype(np.int64)
+
+
+def _scan_encoders(buf, pos, size, ops, literal, crc_table, offsets, ints, floats):
+    """Decode consecutive intact encoder frames from ``pos`` (compiled by :func:`_encoder_scanner`).
+
+    Checks each frame as the reader does (marker, length, CRC-32) and its payload against the
+    template byte for byte; stops, without consuming it, at the first frame that is anything else
+    (another topic, damage, another encoding), which the general path then reads. Returns
+    (records decoded, position after them); row ``k`` of ``offsets`` (k,), ``ints`` (k, 5: seq,
+    left, right, mcu_seq, mcu_time_us) and ``floats`` (k, 2: the bits of t_host_s, t_sensor_s) holds
+    record ``k``.
+    """
+    count = 0
+    while count < offsets.shape[0] and pos + 12 <= size:
+        if buf[pos] != 0xC1 or buf[pos + 1] != 0x52 or buf[pos + 2] != 0x42 or buf[pos + 3] != 0x4C:
+            break
+        length = (buf[pos + 4] | (buf[pos + 5] << 8) | (buf[pos + 6] << 16)) | (np.int64(buf[pos + 7]) << 24)
+        end = pos + 12 + length
+        if length > MAX_PAYLOAD_BYTES or end > size:
+            break
+        crc = np.int64(0xFFFFFFFF)
+        for i in range(pos + 4, end - 4):
+            crc = crc_table[(crc ^ buf[i]) & 0xFF] ^ (crc >> 8)
+        stored = (buf[end - 4] | (buf[end - 3] << 8) | (buf[end - 2] << 16)) | (np.int64(buf[end - 1]) << 24)
+        if (crc ^ 0xFFFFFFFF) != stored:
+            break
+        q = pos + 8
+        stop = end - 4
+        lit = 0
+        n_int = 0
+        n_float = 0
+        ok = True
+        for op in range(ops.shape[0]):
+            kind = ops[op, 0]
+            if kind == 0:
+                n = ops[op, 1]
+                if q + n > stop:
+                    ok = False
+                    break
+                for i in range(n):
+                    if buf[q + i] != literal[lit + i]:
+                        ok = False
+                        break
+                if not ok:
+                    break
+                q += n
+                lit += n
+            elif kind == 1:
+                if q >= stop:
+                    ok = False
+                    break
+                b = buf[q]
+                if b <= 0x7F:
+                    width = 0
+                    value = np.int64(b)
+                elif b == 0xCC:
+                    width = 1
+                elif b == 0xCD:
+                    width = 2
+                elif b == 0xCE:
+                    width = 4
+                elif b == 0xCF:
+                    width = 8
+                else:
+                    ok = False
+                    break
+                if q + 1 + width > stop or (width == 8 and buf[q + 1] >= 0x80):
+                    ok = False          # beyond int64: the general path reads it
+                    break
+                if width:
+                    value = np.int64(0)
+                    for i in range(width):
+                        value = (value << 8) | buf[q + 1 + i]
+                ints[count, n_int] = value
+                n_int += 1
+                q += 1 + width
+            else:
+                if q + 9 > stop or buf[q] != 0xCB:
+                    ok = False
+                    break
+                bits = np.uint64(0)
+                for i in range(8):
+                    bits = (bits << np.uint64(8)) | np.uint64(buf[q + 1 + i])
+                floats[count, n_float] = bits
+                n_float += 1
+                q += 9
+        if not ok or q != stop:
+            break
+        offsets[count] = pos
+        count += 1
+        pos = end
+    return count, pos
+
+
+@functools.cache
+def _encoder_scanner():
+    """The compiled scanner and its constant tables (numba is imported only when a log is streamed)."""
+    from vision.jit import njit_cached
+
+    ops, literal = _encoder_template()
+    return njit_cached()(_scan_encoders), ops, literal, _crc32_table()
 
 
 def _pack_default(value: Any) -> Any:
@@ -271,6 +422,7 @@ class LogReader:
         # Frames are checked and decoded through slices of one view of the map, without copying
         # them out; no slice outlives the call that made it, so close() can release the map.
         self._view = memoryview(self._data)
+        self._bytes: np.ndarray | None = None   # uint8 array over the view, for the encoder scanner
         self._damage: list[Damage] | None = None
         self.header: dict | None = None
         self._header_damage: list[Damage] = []
@@ -365,10 +517,31 @@ class LogReader:
 
         A complete pass also fills :attr:`damage`.
         """
-        wanted = None if topics is None else frozenset(topics)
+        return self._iterate(None if topics is None else frozenset(topics), blocks=False)
+
+    def stream(self, block_records: int = 4096) -> Iterator[Record | EncoderBlock]:
+        """Like :meth:`records`, but runs of consecutive encoder records come as :class:`EncoderBlock` s.
+
+        The fast way through a long log (robotd-replay): encoder records, most of a log, are
+        checked and decoded by a compiled scanner straight into arrays, with no Python object
+        per record; any other record, and any encoder record the scanner does not recognise
+        byte for byte, comes as a :class:`Record` as from :meth:`records`. Blocks hold at most
+        ``block_records`` records.
+        """
+        return self._iterate(None, blocks=True, block_records=block_records)
+
+    def _iterate(self, wanted: frozenset[str] | None, blocks: bool,
+                 block_records: int = 0) -> Iterator[Record | EncoderBlock]:
         if self._file.closed:
             raise ValueError(f"{self.path}: log is closed")
         damage = list(self._header_damage)
+        if blocks:
+            scan, ops, literal, crc_table = _encoder_scanner()
+            if self._bytes is None:
+                self._bytes = np.frombuffer(self._view, dtype=np.uint8)
+            offsets = np.empty(block_records, dtype=np.int64)
+            ints = np.empty((block_records, 5), dtype=np.int64)
+            floats = np.empty((block_records, 2), dtype=np.uint64)
 
         def skip(start: int, reason: str) -> int:
             stop = self._next_sync(start)
@@ -386,6 +559,14 @@ class LogReader:
         data, view, as_record = self._data, self._view, self._as_record
         head, crc_of, crc32, unpackb = _HEAD.unpack_from, _LENGTH.unpack_from, zlib.crc32, msgpack.unpackb
         while pos < size:
+            if blocks:
+                count, end = scan(self._bytes, pos, size, ops, literal, crc_table, offsets, ints, floats)
+                if count:
+                    pos = end
+                    columns = ints[:count].T.copy()
+                    times = floats[:count].view(np.float64).T.copy()
+                    yield EncoderBlock(offsets[:count].copy(), columns[0], times[0], times[1], *columns[1:])
+                    continue
             # The intact frame, inline (this loop runs per record); _record_at names what is
             # wrong with any other. No view slice is kept across the yield (see close()).
             if pos + _FRAME_OVERHEAD_BYTES <= size:
@@ -424,6 +605,7 @@ class LogReader:
 
     def close(self) -> None:
         """Release the file (idempotent)."""
+        self._bytes = None
         self._view.release()
         if isinstance(self._data, mmap.mmap) and not self._data.closed:
             self._data.close()

@@ -41,7 +41,7 @@ import robotd
 from fusion.estimator import EncoderRun, Estimator
 from robotd import records
 from robotd.config import ConfigError, RobotConfig, config_from_dict, load_config
-from robotd.logfile import LogFormatError, LogReader, LogWriter, Record
+from robotd.logfile import EncoderBlock, LogFormatError, LogReader, LogWriter, Record
 from tools.dump_cli import Progress
 from tools.dump_plot import pose_errors
 
@@ -72,7 +72,7 @@ class Source:
     header: dict | None
     base_dir: Path
     size_bytes: int
-    records: Iterator[Record | InputError]
+    records: Iterator[Record | EncoderBlock | InputError]
     where: Callable[[Record], str]
     damage_count: Callable[[], int] = lambda: 0
 
@@ -84,9 +84,9 @@ def open_native(path: Path) -> Source:
     except LogFormatError as exc:
         raise FatalError(str(exc)) from None
 
-    def stream() -> Iterator[Record]:
+    def stream() -> Iterator[Record | EncoderBlock]:
         with log:
-            yield from log.records()
+            yield from log.stream()
 
     return Source(str(path), log.header, path.parent, log.size_bytes, stream(),
                   lambda record: f"{path}: record seq {record.seq} at offset {record.offset}",
@@ -236,10 +236,10 @@ class Replay:
         self.counts: Counter[str] = Counter()
         self.decisions: Counter[str] = Counter()
         self.vision_errors: Counter[str] = Counter()
-        # Encoder records (record, left, right) waiting for the next frame or vision record, fed to
-        # the estimator as one run; with an output log, the copied records between them too
-        # (record, None, None), so the output keeps the input's order.
-        self._pending: list[tuple[Record, int | None, int | None]] = []
+        # Encoder input waiting for the next frame or vision record, fed to the estimator as one
+        # run: records (record, left, right) and blocks (EncoderBlock, None, None); with an output
+        # log, the copied records between them too (record, None, None), so it keeps the input's order.
+        self._pending: list[tuple[Record | EncoderBlock, int | None, int | None]] = []
         self._est_t: list[np.ndarray] = []          # per run: (k,) times, (k, 3) fused and odometry poses
         self._est_fused: list[np.ndarray] = []
         self._est_odom: list[np.ndarray] = []
@@ -298,6 +298,10 @@ class Replay:
             self.log_out.write(record.topic, record.t_host_s, record.body if body is None else body,
                                record.t_sensor_s)
 
+    def feed_encoders(self, block: EncoderBlock) -> None:
+        """Process a block of intact encoder records (from :meth:`LogReader.stream`)."""
+        self._pending.append((block, None, None))
+
     def _hold(self, record: Record) -> None:
         """Queue a record that is only copied to the output log, behind the waiting encoder records."""
         if self.log_out is not None:
@@ -312,12 +316,23 @@ class Replay:
         if not self._pending:
             return
         pending, self._pending = self._pending, []
-        encoders = [entry for entry in pending if entry[1] is not None]
-        self.counts["encoder"] += len(encoders)
-        times = [record.t_host_s if record.t_sensor_s is None else record.t_sensor_s for record, _, _ in encoders]
-        run = self.estimator.add_encoders(times, [left for _, left, _ in encoders],
-                                          [right for _, _, right in encoders])
-        self.counts["encoder_rejected"] += len(encoders) - len(run)
+        times: list[float] = []
+        lefts: list[int] = []
+        rights: list[int] = []
+        for item, left, right in pending:
+            if type(item) is EncoderBlock:
+                times += item.t_sensor_s.tolist()
+                lefts += item.left_ticks.tolist()
+                rights += item.right_ticks.tolist()
+            elif left is not None:
+                times.append(item.t_host_s if item.t_sensor_s is None else item.t_sensor_s)
+                lefts.append(left)
+                rights.append(right)
+        if not times and self.log_out is None:
+            return
+        self.counts["encoder"] += len(times)
+        run = self.estimator.add_encoders(times, lefts, rights)
+        self.counts["encoder_rejected"] += len(times) - len(run)
         if len(run):
             self._est_t.append(run.t_s)
             self._est_fused.append(run.state[:, :3])
@@ -327,7 +342,7 @@ class Replay:
         if self.log_out is not None:
             self._write_encoder_outputs(pending, run)
 
-    def _write_encoder_outputs(self, pending: list[tuple[Record, int | None, int | None]],
+    def _write_encoder_outputs(self, pending: list[tuple[Record | EncoderBlock, int | None, int | None]],
                                run: EncoderRun) -> None:
         """The waiting records in input order, each accepted encoder record followed by the pose
         and odom records of its estimate."""
@@ -336,12 +351,24 @@ class Replay:
         accepted = iter(run.accepted.tolist())
         write = self.log_out.write
         k = 0
-        for record, left, _ in pending:
-            write(record.topic, record.t_host_s, record.body, record.t_sensor_s)
+
+        def estimate_records(t_host_s: float) -> None:
+            nonlocal k
+            write("pose", t_host_s, records.state_pose_body(states[k], covs[k]), times[k])
+            write("odom", t_host_s, records.planar_pose_body(*odoms[k]), times[k])
+            k += 1
+
+        for item, left, _ in pending:
+            if type(item) is EncoderBlock:
+                for t_host_s, t_sensor_s, body in zip(item.t_host_s.tolist(), item.t_sensor_s.tolist(),
+                                                      item.bodies()):
+                    write("encoder", t_host_s, body, t_sensor_s)
+                    if next(accepted):
+                        estimate_records(t_host_s)
+                continue
+            write(item.topic, item.t_host_s, item.body, item.t_sensor_s)
             if left is not None and next(accepted):
-                write("pose", record.t_host_s, records.state_pose_body(states[k], covs[k]), times[k])
-                write("odom", record.t_host_s, records.planar_pose_body(*odoms[k]), times[k])
-                k += 1
+                estimate_records(item.t_host_s)
 
     def _frame(self, record: Record) -> None:
         if self.logged_vision:
@@ -471,6 +498,10 @@ def run(args: argparse.Namespace) -> None:
         progress = Progress(source.size_bytes, "replaying")
         try:
             for item in source.records:
+                if type(item) is EncoderBlock:      # intact encoder records, checked by the reader
+                    progress.update(int(item.offset[-1]))
+                    replay.feed_encoders(item)
+                    continue
                 if not isinstance(item, InputError):
                     progress.update(item.offset)
                     try:

@@ -286,3 +286,53 @@ def test_camera_sized_frames_are_framed_like_any_record(tmp_path, flush_each_rec
     assert [r.topic for r in got] == ["frame", "encoder"] * 3
     for seq, image in enumerate(images):
         np.testing.assert_array_equal(records.decode_frame(got[2 * seq].body), image)
+
+
+def streamed(log, block_records=3):
+    """stream() expanded back to (topic, t_host_s, t_sensor_s, seq, body, offset) per record."""
+    from robotd.logfile import EncoderBlock
+
+    out = []
+    for item in log.stream(block_records=block_records):
+        if isinstance(item, EncoderBlock):
+            out += [("encoder", t_host, t_sensor, seq, body, offset) for offset, seq, t_host, t_sensor, body
+                    in zip(item.offset.tolist(), item.seq.tolist(), item.t_host_s.tolist(),
+                           item.t_sensor_s.tolist(), item.bodies())]
+        else:
+            out.append(tuple(item))
+    return out
+
+
+def test_stream_equals_records_on_intact_cut_and_corrupted_logs(tmp_path):
+    """The compiled encoder scanner gives what the general reader gives, damage included."""
+    path = tmp_path / "run.log"
+    written = write_short_log(path, n_encoder=20)
+    with LogWriter(tmp_path / "odd.log", CONFIG) as log:    # integers of every msgpack width, and
+        for value in (0, 127, 128, 255, 256, 65535, 65536, 2**32 - 1, 2**32, 2**63 - 1, 2**64 - 1, -1):
+            log.write("encoder", 1.0, records.encoder_body(value, 5, mcu_seq=value if value >= 0 else 0), 0.5)
+        log.write("encoder", 2.0, {"right_ticks": 1, "left_ticks": 2}, 2.0)   # other key order
+        log.write("encoder", 3, records.encoder_body(1, 2), None)             # int time, no sensor time
+    data = path.read_bytes()
+    variants = [data[:cut] for cut in range(len(data) + 1)]
+    for offset in range(len(MAGIC) + 40, len(data), 37):
+        flipped = bytearray(data)
+        flipped[offset] ^= 0x5A
+        variants.append(bytes(flipped))
+    checked = [tmp_path / "odd.log"]
+    for i, variant in enumerate(variants):
+        checked.append(tmp_path / f"v{i}.log")
+        checked[-1].write_bytes(variant)
+    for file in checked:
+        if file.stat().st_size < len(MAGIC):
+            continue
+        with LogReader(file) as log:
+            general = [tuple(r) for r in log.records()]
+            general_damage = log.damage
+        with LogReader(file) as log:
+            assert repr(streamed(log)) == repr(general), file.name
+            assert log.damage == general_damage, file.name
+    from robotd.logfile import EncoderBlock
+
+    with LogReader(path) as log:
+        assert len(streamed(log)) == len(written)
+        assert sum(len(item.seq) for item in log.stream() if isinstance(item, EncoderBlock)) == 20
