@@ -8,7 +8,8 @@
    every frame, which is what the benchmark times.
 2. Replays it with vision (``robotd-replay LOG -o OUT``): real-time factor = duration / wall time.
 3. Keeps only the encoder, vision and truth records of that output (vision results instead of
-   frames) and replays that: the estimator alone, with the recorded vision results.
+   frames) and replays that: the estimator alone, with the recorded vision results; then again
+   with a CSV, and with a CSV and an output log.
 Prints the sizes of both logs and both factors (targets: >= 10x and >= 200x).
 """
 
@@ -54,7 +55,8 @@ def keep_topics(source: Path, target: Path, topics: set[str]) -> None:
 
 def breakdown(results_log: Path) -> dict[str, float]:
     """CPU seconds per encoder sample of the parts of a vision-results replay, measured alone:
-    ``read`` (LogReader over the log), ``estimator`` (``add_encoder`` per sample and
+    ``read`` (LogReader.records over the log), ``read_stream`` (LogReader.stream, encoder
+    records in blocks: the replay's path), ``estimator`` (``add_encoder`` per sample and
     ``add_vision``), ``estimator_batched`` (``add_encoders`` per run between vision records, the
     replay's path); plus ``encoders``, the number of samples. What robotd-replay adds on top is
     parsing, bookkeeping and outputs."""
@@ -63,6 +65,14 @@ def breakdown(results_log: Path) -> dict[str, float]:
         stream = list(log)
         config = config_from_dict(log.header["config"])
     read_s = time.process_time() - cpu
+    with LogReader(results_log) as log:
+        for _ in log.stream(block_records=100):   # compile or load the scanner before timing
+            break
+    cpu = time.process_time()
+    with LogReader(results_log) as log:
+        for _ in log.stream():
+            pass
+    stream_s = time.process_time() - cpu
 
     def per_sample(records_in: list) -> None:
         estimator = Estimator(config.fusion)
@@ -86,7 +96,7 @@ def breakdown(results_log: Path) -> dict[str, float]:
             estimator.add_encoders(*zip(*run))
 
     encoders = sum(record.topic == "encoder" for record in stream)
-    figures = {"read": read_s / encoders, "encoders": encoders}
+    figures = {"read": read_s / encoders, "read_stream": stream_s / encoders, "encoders": encoders}
     for name, feed in (("estimator", per_sample), ("estimator_batched", batched)):
         feed(stream[:3000])   # load the compiled kernels before timing
         best = math.inf
@@ -131,14 +141,20 @@ def main(argv: list[str] | None = None) -> int:
         with_vision = timed_replay([str(frames_log), "-o", str(replayed)])
         keep_topics(replayed, results_log, {"encoder", "vision", "truth"})
         results = min(timed_replay([str(results_log)]) for _ in range(3))
+        with_csv = timed_replay([str(results_log), "--csv", str(workdir / "poses.csv")])
+        with_outputs = timed_replay([str(results_log), "--csv", str(workdir / "poses.csv"),
+                                     "-o", str(workdir / "results_replayed.log")])
         print(f"\n{'input':<28}{'size_MB':>9}{'wall_s':>9}{'cpu_s':>9}{'x_realtime_wall':>17}"
               f"{'x_realtime_cpu':>16}{'target':>8}")
         for name, path, (wall, cpu), target in (("frames (vision included)", frames_log, with_vision, 10),
-                                                ("vision results instead", results_log, results, 200)):
+                                                ("vision results instead", results_log, results, 200),
+                                                ("  the same, --csv", results_log, with_csv, 200),
+                                                ("  the same, --csv and -o", results_log, with_outputs, 200)):
             print(f"{name:<28}{path.stat().st_size / 1e6:>9.1f}{wall:>9.2f}{cpu:>9.2f}"
                   f"{args.duration_s / wall:>17.1f}{args.duration_s / cpu:>16.1f}{target:>7}x")
         parts = breakdown(results_log)
-        print(f"vision results log, CPU per encoder sample: reading {1e6 * parts['read']:.1f} us, "
+        print(f"vision results log, CPU per encoder sample: reading {1e6 * parts['read']:.1f} us "
+              f"(records), {1e6 * parts['read_stream']:.1f} us (stream, encoder blocks), "
               f"estimator alone {1e6 * parts['estimator']:.1f} us per sample (add_encoder), "
               f"{1e6 * parts['estimator_batched']:.1f} us batched (add_encoders)")
         print(f"\nper frame (vision + its share of the estimator), CPU: "
