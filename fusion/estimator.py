@@ -291,9 +291,10 @@ class Estimator:
         """Predict through a run of encoder samples: the same as calling :meth:`add_encoder` on each.
 
         The batch path for replaying a log: runs of ordinary samples go through one compiled
-        call, and any sample needing more (a rejection, a re-anchoring, a measurement to move, a
-        history eviction) through ``add_encoder``, so states, covariances, counters and
-        decisions are identical to the per-sample path, bit for bit.
+        call (which pauses after a sample that evicts history rows, done then as ``add_encoder``
+        does it), and any sample needing more (a rejection, a re-anchoring, a measurement to move
+        behind it, compacting the history) through ``add_encoder``; so states, covariances,
+        counters and decisions are identical to the per-sample path, bit for bit.
 
         Parameters
         ----------
