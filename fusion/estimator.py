@@ -325,6 +325,7 @@ class Estimator:
             lefts_i = lefts.astype(np.int64, copy=False)    # a uint64 beyond int64 turns negative: per sample
             rights_i = rights.astype(np.int64, copy=False)
         i = 0
+        batched_rows = 0     # the newest history rows, appended by the compiled runs since the last copy
         while i < n:
             count = 0
             if batchable and self._reference is not None:
@@ -336,16 +337,21 @@ class Estimator:
                 self._reference = (float(times_f[last]), int(lefts_i[last]), int(rights_i[last]))
                 self._candidate = None
                 self._counters["encoder_accepted"] += count
-                chunks.append(self._history.newest_rows(count))
+                batched_rows += count
                 accepted[i:i + count] = True
                 i += count
                 continue
+            if batched_rows:        # copied out before add_encoder may compact the history
+                chunks.append(self._history.newest_rows(batched_rows))
+                batched_rows = 0
             estimate = self.add_encoder(times[i].item(), lefts[i].item(), rights[i].item())
             if estimate is not None:
                 accepted[i] = True
                 odom_out[i] = estimate.odom_pose
                 chunks.append((np.array([estimate.t_s]), estimate.state[None], estimate.cov[None]))
             i += 1
+        if batched_rows:
+            chunks.append(self._history.newest_rows(batched_rows))
         if len(chunks) == 1:
             t_out, state_out, cov_out = chunks[0]
         elif chunks:

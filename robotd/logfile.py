@@ -150,8 +150,8 @@ def _scan_encoders(buf, pos, size, ops, literal, crc_table, offsets, ints, float
     Checks each frame as the reader does (marker, length, CRC-32) and its payload against the
     template byte for byte; stops, without consuming it, at the first frame that is anything else
     (another topic, damage, another encoding), which the general path then reads. Returns
-    (records decoded, position after them); row ``k`` of ``offsets`` (k,), ``ints`` (k, 5: seq,
-    left, right, mcu_seq, mcu_time_us) and ``floats`` (k, 2: the bits of t_host_s, t_sensor_s) holds
+    (records decoded, position after them); column ``k`` of ``offsets`` (n,), ``ints`` (5, n: seq,
+    left, right, mcu_seq, mcu_time_us) and ``floats`` (2, n: the bits of t_host_s, t_sensor_s) holds
     record ``k``.
     """
     count = 0
@@ -215,7 +215,7 @@ def _scan_encoders(buf, pos, size, ops, literal, crc_table, offsets, ints, float
                     value = np.int64(0)
                     for i in range(width):
                         value = (value << 8) | buf[q + 1 + i]
-                ints[count, n_int] = value
+                ints[n_int, count] = value
                 n_int += 1
                 q += 1 + width
             else:
@@ -225,7 +225,7 @@ def _scan_encoders(buf, pos, size, ops, literal, crc_table, offsets, ints, float
                 bits = np.uint64(0)
                 for i in range(8):
                     bits = (bits << np.uint64(8)) | np.uint64(buf[q + 1 + i])
-                floats[count, n_float] = bits
+                floats[n_float, count] = bits
                 n_float += 1
                 q += 9
         if not ok or q != stop:
@@ -540,8 +540,8 @@ class LogReader:
             if self._bytes is None:
                 self._bytes = np.frombuffer(self._view, dtype=np.uint8)
             offsets = np.empty(block_records, dtype=np.int64)
-            ints = np.empty((block_records, 5), dtype=np.int64)
-            floats = np.empty((block_records, 2), dtype=np.uint64)
+            ints = np.empty((5, block_records), dtype=np.int64)
+            floats = np.empty((2, block_records), dtype=np.uint64)
 
         def skip(start: int, reason: str) -> int:
             stop = self._next_sync(start)
@@ -563,8 +563,8 @@ class LogReader:
                 count, end = scan(self._bytes, pos, size, ops, literal, crc_table, offsets, ints, floats)
                 if count:
                     pos = end
-                    columns = ints[:count].T.copy()
-                    times = floats[:count].view(np.float64).T.copy()
+                    columns = ints[:, :count].copy()
+                    times = floats[:, :count].copy().view(np.float64)
                     yield EncoderBlock(offsets[:count].copy(), columns[0], times[0], times[1], *columns[1:])
                     continue
             # The intact frame, inline (this loop runs per record); _record_at names what is
