@@ -55,7 +55,12 @@ class VanishingParams:
         The best line's angle is never trusted beyond this (a floor for the covariance when the
         residuals happen to be tiny).
     search_hypotheses : int
-        Manhattan-frame hypotheses tried by the search without a prior.
+        Most Manhattan-frame hypotheses tried by the search without a prior.
+    search_expected_hits : float
+        Adaptive stopping: the search ends once this many hypotheses drawn from two segments of
+        one direction of the best frame so far and a third of another are expected to have been
+        tried (from the shares of seed length consistent with each of its directions), so a
+        scene with a clear consensus needs far fewer than ``search_hypotheses``.
     search_inlier_rad, search_inlier_px : float
         During the search a line supports a direction when its angle to it is within
         ``search_inlier_rad`` and its end points pass within ``search_inlier_px``.
@@ -73,6 +78,7 @@ class VanishingParams:
     min_lines: int = 3
     angle_noise_floor_rad: float = math.radians(0.03)
     search_hypotheses: int = 1500
+    search_expected_hits: float = 150.0
     search_inlier_rad: float = math.radians(2.0)
     search_inlier_px: float = 2.0
     search_min_length_px: float = 25.0
@@ -191,6 +197,16 @@ def _covariance_px2(lines: _Lines, index: np.ndarray, weights: np.ndarray, direc
 def _refine(lines: _Lines, candidates: np.ndarray, weights: np.ndarray, guess: np.ndarray,
             camera: CameraModel, params: VanishingParams) -> VanishingPoint | NoVanishingPoint:
     """LSQ intersection of the candidate lines with iterative elimination of the worst."""
+    fit = _fit_direction(lines, candidates, weights, guess, camera, params)
+    if isinstance(fit, NoVanishingPoint):
+        return fit
+    return _vanishing_point(lines, *fit, weights, camera, params)
+
+
+def _fit_direction(lines: _Lines, candidates: np.ndarray, weights: np.ndarray, guess: np.ndarray,
+                   camera: CameraModel, params: VanishingParams
+                   ) -> tuple[np.ndarray, np.ndarray] | NoVanishingPoint:
+    """(unit direction with z > 0, inlier indices) of :func:`_refine`, before its covariance."""
     candidates = np.asarray(candidates, dtype=np.int64)
     candidates = candidates[weights[candidates] > 0]
     direction, keep = _eliminate(
@@ -206,6 +222,13 @@ def _refine(lines: _Lines, candidates: np.ndarray, weights: np.ndarray, guess: n
         direction = -direction
     if direction[2] < 1e-9:
         return NoVanishingPoint("the lines are parallel in the image: vanishing point at infinity")
+    return direction, index
+
+
+def _vanishing_point(lines: _Lines, direction: np.ndarray, index: np.ndarray, weights: np.ndarray,
+                     camera: CameraModel, params: VanishingParams
+                     ) -> VanishingPoint | NoVanishingPoint:
+    """The fitted direction as a VP in pixels, with its covariance."""
     point = (camera.K @ direction)[:2] / direction[2]
     if not np.all(np.isfinite(point)):
         return NoVanishingPoint("vanishing point at infinity")
@@ -485,40 +508,47 @@ def _search(lines: _Lines, usable: np.ndarray, weights: np.ndarray, camera: Came
     votes = votes[np.argsort(-lines.lengths_px[votes], kind="stable")][:params.search_max_votes]
     frame = _best_manhattan_frame(
         lines.normals, lines.mid_rays, lines.lengths_px, seeds, votes, params.search_hypotheses,
-        math.sin(params.search_inlier_rad), params.search_inlier_px, params.seed)
-    found: list[VanishingPoint] = []
+        params.search_expected_hits, math.sin(params.search_inlier_rad), params.search_inlier_px, params.seed)
+    # Each direction's fit first, the covariance only for the one returned: the most forward.
+    found: list[tuple[np.ndarray, np.ndarray]] = []
     reasons: list[str] = []
     for direction in frame:
         if not np.all(np.isfinite(direction)):
             continue
         candidates = _gate_by_direction(lines, direction, camera, params.search_inlier_rad,
                                         params.search_inlier_px)
-        result = _refine(lines, candidates[usable[candidates]], weights, direction, camera, params)
-        if isinstance(result, VanishingPoint):
-            found.append(result)
+        fit = _fit_direction(lines, candidates[usable[candidates]], weights, direction, camera, params)
+        if not isinstance(fit, NoVanishingPoint):
+            # once more from the fitted direction: the frame came from three segments only
+            candidates = _gate_by_direction(lines, fit[0], camera, params.search_inlier_rad,
+                                            params.search_inlier_px)
+            fit = _fit_direction(lines, candidates[usable[candidates]], weights, fit[0], camera,
+                                 params)
+        if isinstance(fit, NoVanishingPoint):
+            reasons.append(fit.reason)
         else:
-            reasons.append(result.reason)
+            found.append(fit)
     if not found:
         return NoVanishingPoint("no direction is supported by enough lines"
                                 + (f": {reasons[0]}" if reasons else ""))
-    K_inv = np.linalg.inv(camera.K)
-
-    def forwardness(vp: VanishingPoint) -> float:
-        ray = K_inv @ np.array([vp.point_px[0], vp.point_px[1], 1.0])
-        return abs(ray[2]) / np.linalg.norm(ray)
-
-    return max(found, key=forwardness)
+    # a fitted direction is a unit vector with z > 0, so its z is the cosine to the optical axis
+    direction, index = max(found, key=lambda fit: fit[0][2])
+    return _vanishing_point(lines, direction, index, weights, camera, params)
 
 
 @njit_cached
-def _best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses, sin_inlier,
-                          inlier_px, seed):
+def _best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses, expected_hits,
+                          sin_inlier, inlier_px, seed):
     """Best of random Manhattan frames, as a (3, 3) array of unit directions (rows).
 
     Each hypothesis: two seed segments give d1 = n_i x n_j, a third gives d2 = n_k x d1 (on its
     plane and orthogonal to d1), d3 = d1 x d2. The score is the summed length of the voting
     segments consistent with one of the three (angle and end-point miss within the limits), each
     counted once, with a soft weight falling to zero at the limits.
+
+    Stops early, RANSAC-style, once ``expected_hits`` hypotheses whose three segments are
+    consistent with the best frame so far (two of one direction, the third of another) are
+    expected to have been drawn, at most after ``n_hypotheses``.
     """
     np.random.seed(seed)
     n_seeds = seeds.size
@@ -534,7 +564,10 @@ def _best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses
     best_score = -1.0
     best = np.full((3, 3), np.nan)
     frame = np.empty((3, 3), np.float64)
-    for _ in range(n_hypotheses):
+    needed = float(n_hypotheses)
+    for trial in range(n_hypotheses):
+        if trial >= needed:
+            break
         i = seeds[np.searchsorted(cumulative, np.random.random() * total)]
         j = seeds[np.searchsorted(cumulative, np.random.random() * total)]
         k = seeds[np.searchsorted(cumulative, np.random.random() * total)]
@@ -559,7 +592,33 @@ def _best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses
         if score > best_score:
             best_score = score
             best[:, :] = frame
+            needed = expected_hits / _hit_probability(normals, mid_rays, lengths, seeds, best,
+                                                      total, sin_inlier, inlier_px)
     return best
+
+
+@njit_cached
+def _hit_probability(normals, mid_rays, lengths, seeds, frame, total_length, sin_inlier, inlier_px):
+    """Chance that a length-weighted draw of three seeds gives two consistent with one direction
+    of ``frame`` and the third with another (a hypothesis close to ``frame``); at least 1e-9."""
+    share = np.zeros(3)
+    for k in range(seeds.size):
+        line = seeds[k]
+        best_fit = 0.0
+        best_axis = -1
+        for a in range(3):
+            fit = _consistency(normals[line], mid_rays[line], lengths[line], frame[a], sin_inlier,
+                               inlier_px)
+            if fit > best_fit:
+                best_fit = fit
+                best_axis = a
+        if best_axis >= 0:
+            share[best_axis] += lengths[line] / total_length
+    consistent = share[0] + share[1] + share[2]
+    probability = 0.0
+    for a in range(3):
+        probability += share[a] * share[a] * (consistent - share[a])
+    return max(probability, 1e-9)
 
 
 @njit_cached
