@@ -146,17 +146,40 @@ class _Lines:
 
 
 def _lines_geometry(lines_px: np.ndarray, camera: CameraModel) -> _Lines:
-    ends = np.asarray(lines_px, dtype=np.float64).reshape(-1, 4)
-    K_inv = np.linalg.inv(camera.K)
-    first = np.column_stack([ends[:, :2], np.ones(len(ends))]) @ K_inv.T
-    second = np.column_stack([ends[:, 2:], np.ones(len(ends))]) @ K_inv.T
-    normals = np.cross(first, second)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-    midpoints = 0.5 * (ends[:, :2] + ends[:, 2:])
-    mid_rays = np.column_stack([midpoints, np.ones(len(ends))]) @ K_inv.T
-    mid_rays /= np.linalg.norm(mid_rays, axis=1, keepdims=True)
-    lengths = np.hypot(ends[:, 2] - ends[:, 0], ends[:, 3] - ends[:, 1])
-    return _Lines(ends, midpoints, lengths, normals, mid_rays)
+    ends = np.ascontiguousarray(np.asarray(lines_px, dtype=np.float64).reshape(-1, 4))
+    return _Lines(ends, *_geometry_kernel(ends, np.linalg.inv(camera.K)))
+
+
+@njit_cached
+def _geometry_kernel(ends, K_inv):
+    """Midpoints (N, 2), lengths (N,), unit plane normals (N, 3) and unit midpoint rays (N, 3)
+    of segments with end points ``ends`` (N, 4)."""
+    n = ends.shape[0]
+    midpoints = np.empty((n, 2))
+    lengths = np.empty(n)
+    normals = np.empty((n, 3))
+    mid_rays = np.empty((n, 3))
+    first = np.empty(3)
+    second = np.empty(3)
+    for i in range(n):
+        for r in range(3):
+            first[r] = K_inv[r, 0] * ends[i, 0] + K_inv[r, 1] * ends[i, 1] + K_inv[r, 2]
+            second[r] = K_inv[r, 0] * ends[i, 2] + K_inv[r, 1] * ends[i, 3] + K_inv[r, 2]
+        _cross(first, second, normals[i])
+        norm = math.sqrt(normals[i, 0] ** 2 + normals[i, 1] ** 2 + normals[i, 2] ** 2)
+        for r in range(3):
+            normals[i, r] /= max(norm, 1e-300)
+        midpoints[i, 0] = 0.5 * (ends[i, 0] + ends[i, 2])
+        midpoints[i, 1] = 0.5 * (ends[i, 1] + ends[i, 3])
+        norm = 0.0
+        for r in range(3):
+            mid_rays[i, r] = K_inv[r, 0] * midpoints[i, 0] + K_inv[r, 1] * midpoints[i, 1] + K_inv[r, 2]
+            norm += mid_rays[i, r] * mid_rays[i, r]
+        norm = math.sqrt(norm)
+        for r in range(3):
+            mid_rays[i, r] /= norm
+        lengths[i] = math.hypot(ends[i, 2] - ends[i, 0], ends[i, 3] - ends[i, 1])
+    return midpoints, lengths, normals, mid_rays
 
 
 def _residual_scale(lines: _Lines, index: np.ndarray, direction: np.ndarray,
@@ -253,12 +276,18 @@ def _end_residual_px(K, direction, midpoint, endpoint):
 
 
 @njit_cached
-def _end_residuals_all(K, direction, midpoints, endpoints):
-    """:func:`_end_residual_px` of every segment, shape (N,)."""
-    out = np.empty(midpoints.shape[0])
+def _consistent_lines(K, direction, midpoints, endpoints, lengths, sin_angle, end_px):
+    """Indices of the segments whose end-point miss of ``direction`` (:func:`_end_residual_px`)
+    is within ``end_px`` and, as an angle (sine: twice the miss over the length), within
+    ``sin_angle``."""
+    keep = np.empty(midpoints.shape[0], np.int64)
+    count = 0
     for i in range(midpoints.shape[0]):
-        out[i] = _end_residual_px(K, direction, midpoints[i], endpoints[i, :2])
-    return out
+        miss = _end_residual_px(K, direction, midpoints[i], endpoints[i, :2])
+        if miss <= end_px and 2.0 * miss <= sin_angle * max(lengths[i], 1e-12):
+            keep[count] = i
+            count += 1
+    return keep[:count]
 
 
 @njit_cached
@@ -390,10 +419,9 @@ def _gate_by_prior(lines: _Lines, prior: VanishingPrior, params: VanishingParams
 def _gate_by_direction(lines: _Lines, direction: np.ndarray, camera: CameraModel,
                        angle_rad: float, end_px: float) -> np.ndarray:
     """Lines consistent with a scene direction: small angle and small end-point miss."""
-    miss_px = _end_residuals_all(np.ascontiguousarray(camera.K, dtype=np.float64), direction,
-                                 lines.midpoints_px, lines.endpoints_px)
-    angle = np.arcsin(np.clip(2.0 * miss_px / np.maximum(lines.lengths_px, 1e-12), 0.0, 1.0))
-    return np.flatnonzero((angle <= angle_rad) & (miss_px <= end_px))
+    return _consistent_lines(np.ascontiguousarray(camera.K, dtype=np.float64), direction,
+                             lines.midpoints_px, lines.endpoints_px, lines.lengths_px,
+                             math.sin(min(angle_rad, 0.5 * math.pi)), end_px)
 
 
 def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: CameraModel,
@@ -561,6 +589,15 @@ def _best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses
     remaining_after = np.zeros(votes.size + 1)
     for q in range(votes.size - 1, -1, -1):
         remaining_after[q] = remaining_after[q + 1] + lengths[votes[q]]
+    # per voting segment, contiguous: n x m (the score's triple product), m, squared limit
+    vote_cross = np.empty((votes.size, 3))
+    vote_ray = np.empty((votes.size, 3))
+    vote_limit2 = np.empty(votes.size)
+    for q in range(votes.size):
+        line = votes[q]
+        _cross(normals[line], mid_rays[line], vote_cross[q])
+        vote_ray[q, :] = mid_rays[line]
+        vote_limit2[q] = _limit2(lengths[line], sin_inlier, inlier_px)
     best_score = -1.0
     best = np.full((3, 3), np.nan)
     frame = np.empty((3, 3), np.float64)
@@ -582,13 +619,11 @@ def _best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses
         for q in range(votes.size):
             if score + remaining_after[q] <= best_score:
                 break  # even if every remaining segment agreed, this frame could not win
-            line = votes[q]
             best_fit = 0.0
             for a in range(3):
-                fit = _consistency(normals[line], mid_rays[line], lengths[line], frame[a],
-                                   sin_inlier, inlier_px)
+                fit = _agreement(vote_cross[q], vote_ray[q], vote_limit2[q], frame[a])
                 best_fit = max(best_fit, fit)
-            score += best_fit * lengths[line]
+            score += best_fit * lengths[votes[q]]
         if score > best_score:
             best_score = score
             best[:, :] = frame
@@ -622,6 +657,16 @@ def _hit_probability(normals, mid_rays, lengths, seeds, frame, total_length, sin
 
 
 @njit_cached
+def _cross(a, b, out):
+    """out = a x b."""
+    x = a[1] * b[2] - a[2] * b[1]
+    y = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    out[0] = x
+    out[1] = y
+
+
+@njit_cached
 def _cross_unit(a, b, out):
     """out = a x b normalised; False when a and b are (nearly) parallel."""
     x = a[1] * b[2] - a[2] * b[1]
@@ -638,21 +683,35 @@ def _cross_unit(a, b, out):
 
 @njit_cached
 def _consistency(normal, mid_ray, length_px, direction, sin_inlier, inlier_px):
-    """Soft agreement in [0, 1] of a segment with a direction (1: passes exactly through it).
+    """Soft agreement in [0, 1] of a segment with a unit direction (1: passes exactly through it).
 
     The angle at the segment's midpoint between its great circle and the great circle through the
     midpoint and the direction; its sine times half the length approximates the end-point miss.
     """
-    cx = mid_ray[1] * direction[2] - mid_ray[2] * direction[1]
-    cy = mid_ray[2] * direction[0] - mid_ray[0] * direction[2]
-    cz = mid_ray[0] * direction[1] - mid_ray[1] * direction[0]
-    norm = math.sqrt(cx * cx + cy * cy + cz * cz)
-    if norm < 1e-9:
-        return 0.0
-    dot = abs(normal[0] * cx + normal[1] * cy + normal[2] * cz) / norm
-    sine = math.sqrt(max(0.0, 1.0 - dot * dot))
+    cross = np.empty(3)
+    _cross(normal, mid_ray, cross)
+    return _agreement(cross, mid_ray, _limit2(length_px, sin_inlier, inlier_px), direction)
+
+
+@njit_cached
+def _limit2(length_px, sin_inlier, inlier_px):
+    """Squared sine limit of :func:`_consistency`: the angle, or the end-point miss at this length."""
     limit = min(sin_inlier, 2.0 * inlier_px / length_px)
-    if sine >= limit:
+    return limit * limit
+
+
+@njit_cached
+def _agreement(normal_x_ray, mid_ray, limit2, direction):
+    """:func:`_consistency` from n x m (n the plane normal, m the unit midpoint ray) and the
+    squared limit: the sine's numerator n . (m x d) is the triple product (n x m) . d and its
+    denominator |m x d|^2 = 1 - (m . d)^2, so two dot products and no square root."""
+    along = mid_ray[0] * direction[0] + mid_ray[1] * direction[1] + mid_ray[2] * direction[2]
+    norm2 = 1.0 - along * along
+    if norm2 < 1e-18:
         return 0.0
-    ratio = sine / limit
-    return 1.0 - ratio * ratio
+    dot = (normal_x_ray[0] * direction[0] + normal_x_ray[1] * direction[1]
+           + normal_x_ray[2] * direction[2])
+    sine2 = max(0.0, 1.0 - dot * dot / norm2)
+    if sine2 >= limit2:
+        return 0.0
+    return 1.0 - sine2 / limit2
