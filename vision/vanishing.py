@@ -182,9 +182,9 @@ def _geometry_kernel(ends, K_inv):
     return midpoints, lengths, normals, mid_rays
 
 
-def _residual_scale(lines: _Lines, index: np.ndarray, direction: np.ndarray,
-                    camera: CameraModel) -> np.ndarray:
-    """Variance of n_i . d relative to line i's angle variance, shape (M,).
+@njit_cached
+def _residual_scale(mid_ray, length_px, direction, shift_coef):
+    """Variance of n . d relative to the line's angle variance (``shift_coef`` = 1 / (12 fx fy)).
 
     Turning a segment by a small angle about its midpoint changes n . d by the angle times
     sin(D), D the angle between the midpoint's ray and d; moving it sideways by its position
@@ -192,29 +192,60 @@ def _residual_scale(lines: _Lines, index: np.ndarray, direction: np.ndarray,
     that shift over the focal length times cos(D). The second term keeps a segment whose midpoint
     lies near the VP from getting an unbounded weight.
     """
-    sin2 = np.clip(1.0 - (lines.mid_rays[index] @ direction) ** 2, 0.0, 1.0)
-    focal_px2 = camera.fx * camera.fy
-    shift2 = lines.lengths_px[index] ** 2 / (12.0 * focal_px2)
-    return sin2 + shift2 * (1.0 - sin2)
+    along = mid_ray[0] * direction[0] + mid_ray[1] * direction[1] + mid_ray[2] * direction[2]
+    sin2 = min(1.0, max(0.0, 1.0 - along * along))
+    return sin2 + length_px * length_px * shift_coef * (1.0 - sin2)
 
 
 def _covariance_px2(lines: _Lines, index: np.ndarray, weights: np.ndarray, direction: np.ndarray,
                     camera: CameraModel, params: VanishingParams) -> np.ndarray:
     """VP covariance in pixels^2 from the lines' scatter (a-posteriori variance factor)."""
-    w = weights[index] / _residual_scale(lines, index, direction, camera)
-    residual = lines.normals[index] @ direction
-    dof = max(len(index) - 2, 1)
-    # weights are relative inverse angle variances: factor * / weights[i] is line i's variance
-    factor = float(np.sum(w * residual**2) / dof)
-    factor = max(factor, params.angle_noise_floor_rad**2 * float(np.max(weights[index])))
+    return _covariance_kernel(lines.normals, lines.mid_rays, lines.lengths_px, weights,
+                              np.asarray(index, dtype=np.int64), direction, camera.fx, camera.fy,
+                              params.angle_noise_floor_rad)
+
+
+@njit_cached(error_model="numpy")   # a singular information gives an infinite covariance, not an exception
+def _covariance_kernel(normals, mid_rays, lengths, weights, index, direction, fx, fy,
+                       angle_noise_floor_rad):
+    """:func:`_covariance_px2`: the Gauss-Newton information of the residuals n_i . d with
+    respect to the VP's (u, v), scaled by the weighted residual scatter, inverted (2 x 2)."""
+    shift_coef = 1.0 / (12.0 * fx * fy)
+    scaled = np.empty(index.size)
+    scatter = 0.0
+    largest = 0.0
+    for k in range(index.size):
+        i = index[k]
+        scaled[k] = weights[i] / _residual_scale(mid_rays[i], lengths[i], direction, shift_coef)
+        residual = normals[i, 0] * direction[0] + normals[i, 1] * direction[1] + normals[i, 2] * direction[2]
+        scatter += scaled[k] * residual * residual
+        largest = max(largest, weights[i])
+    # weights are relative inverse angle variances: factor / weights[i] is line i's variance
+    factor = max(scatter / max(index.size - 2, 1), angle_noise_floor_rad**2 * largest)
     ray = direction / direction[2]  # K^-1 [u, v, 1] of the VP
-    norm = np.linalg.norm(ray)
+    norm = math.sqrt(ray[0] ** 2 + ray[1] ** 2 + ray[2] ** 2)
     unit = ray / norm
-    d_ray = np.array([[1.0 / camera.fx, 0.0], [0.0, 1.0 / camera.fy], [0.0, 0.0]])
-    d_direction = (np.eye(3) - np.outer(unit, unit)) @ d_ray / norm   # (3, 2)
-    jac = lines.normals[index] @ d_direction                          # (M, 2)
-    information = (jac * (w / factor)[:, None]).T @ jac
-    return np.linalg.inv(information)
+    # d(unit direction) / d(u, v) = (I - unit unit^T) d(ray) / d(u, v) / |ray|, shape (3, 2)
+    d_direction = np.empty((3, 2))
+    for r in range(3):
+        d_direction[r, 0] = ((1.0 if r == 0 else 0.0) - unit[r] * unit[0]) / (fx * norm)
+        d_direction[r, 1] = ((1.0 if r == 1 else 0.0) - unit[r] * unit[1]) / (fy * norm)
+    a = b = c = 0.0   # information [[a, b], [b, c]]
+    for k in range(index.size):
+        i = index[k]
+        ju = normals[i, 0] * d_direction[0, 0] + normals[i, 1] * d_direction[1, 0] + normals[i, 2] * d_direction[2, 0]
+        jv = normals[i, 0] * d_direction[0, 1] + normals[i, 1] * d_direction[1, 1] + normals[i, 2] * d_direction[2, 1]
+        w = scaled[k] / factor
+        a += w * ju * ju
+        b += w * ju * jv
+        c += w * jv * jv
+    det = a * c - b * b
+    cov = np.empty((2, 2))
+    cov[0, 0] = c / det
+    cov[0, 1] = -b / det
+    cov[1, 0] = -b / det
+    cov[1, 1] = a / det
+    return cov
 
 
 def _refine(lines: _Lines, candidates: np.ndarray, weights: np.ndarray, guess: np.ndarray,
@@ -339,10 +370,7 @@ def _weighted_direction(normals, mid_rays, lengths, weights, index, active, gues
             if not active[k]:
                 continue
             i = index[k]
-            along = mid_rays[i, 0] * direction[0] + mid_rays[i, 1] * direction[1] + mid_rays[i, 2] * direction[2]
-            sin2 = min(1.0, max(0.0, 1.0 - along * along))
-            scale = sin2 + lengths[i] * lengths[i] * shift_coef * (1.0 - sin2)
-            w = weights[i] / scale
+            w = weights[i] / _residual_scale(mid_rays[i], lengths[i], direction, shift_coef)
             for r in range(3):
                 for c in range(3):
                     scatter[r, c] += w * normals[i, r] * normals[i, c]
