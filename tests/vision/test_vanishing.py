@@ -204,3 +204,34 @@ def test_rendered_corridor_gives_the_true_yaw_and_pitch(yaw_deg, pitch_deg, late
         found_yaw, found_pitch = yaw_pitch_from_vanishing_point(camera, *found.point_px)
         assert abs(math.degrees(found_yaw) - yaw_deg) < 0.15  # measured: 0.05 and 0.08
         assert abs(math.degrees(found_pitch) - pitch_deg) < 0.15
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 0.5, 1.5, 1.99, 2.5, 30.0])
+def test_search_consistency_is_the_angle_between_great_circles(angle_deg):
+    # the great circle through the midpoint ray m and the direction d, turned about m by the angle:
+    # the search's square-root-free score must give 1 - (sin(angle) / limit)^2 inside the limit
+    from vision.vanishing import _consistency
+
+    mid_ray = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0])
+    direction = np.array([-0.3, 0.05, 1.0]) / np.linalg.norm([-0.3, 0.05, 1.0])
+    through = np.cross(mid_ray, direction)
+    through /= np.linalg.norm(through)
+    angle = math.radians(angle_deg)
+    normal = math.cos(angle) * through + math.sin(angle) * np.cross(mid_ray, through)
+    sin_inlier, inlier_px, length_px = math.sin(math.radians(2.0)), 2.0, 100.0
+    limit = min(sin_inlier, 2.0 * inlier_px / length_px)
+    expected = max(0.0, 1.0 - (math.sin(angle) / limit) ** 2)
+    assert _consistency(normal, mid_ray, length_px, direction, sin_inlier, inlier_px) == \
+        pytest.approx(expected, abs=1e-9)
+
+
+def test_adaptive_stop_of_the_search_gives_the_exhaustive_answer():
+    rng = np.random.default_rng(5)
+    lines, forward_vp = manhattan_scene(math.radians(10.0), math.radians(2.0), rng)
+    all_lines = np.vstack([lines + rng.normal(0.0, 0.2, lines.shape), random_lines(25, rng)])
+    adaptive = find_vanishing_point(all_lines, weights_for(all_lines), CAMERA)
+    exhaustive = find_vanishing_point(all_lines, weights_for(all_lines), CAMERA,
+                                      params=VanishingParams(search_expected_hits=math.inf))
+    assert isinstance(adaptive, VanishingPoint) and isinstance(exhaustive, VanishingPoint)
+    assert np.linalg.norm(adaptive.point_px - exhaustive.point_px) < 0.05
+    assert np.linalg.norm(adaptive.point_px - forward_vp) < 2.0
