@@ -2,7 +2,7 @@
 
 Prints where to connect (one ``key: value`` line each, the keys as in the robot config):
 
-    mcu.url: /tmp/robotd-sim-XXXX/mcu
+    mcu.url: /tmp/robotd-sim-a1b2c3/mcu     (a new temporary directory each run)
     mcu.pty: /dev/pts/3
     camera.source: sim:tcp://127.0.0.1:5560
     truth: tcp://127.0.0.1:5560
