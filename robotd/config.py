@@ -216,6 +216,13 @@ class VisionSection:
     canny_low: float
     canny_high: float
 
+    def hough_params(self):
+        """These settings as ``vision.hough.HoughParams`` (its other fields at their defaults)."""
+        from vision.hough import HoughParams  # the line kernels load only for tools that detect lines
+
+        return HoughParams(tile_px=self.tile_px, n_theta=self.n_theta, canny_low=self.canny_low,
+                           canny_high=self.canny_high)
+
 
 @dataclass(frozen=True)
 class RobotConfig:

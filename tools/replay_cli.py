@@ -250,13 +250,12 @@ class Replay:
     def pipeline(self):
         """The vision pipeline, built on the first frame (vision-free replays never load it)."""
         if self._pipeline is None:
-            from vision.hough import HoughParams
             from vision.pipeline import VisionPipeline
 
             camera = self.config.camera
             # The calibrated pitch lets vision reject a VP that implies an impossible camera tilt.
             self._pipeline = VisionPipeline(camera.calibration, camera.mount, self.config.corridor,
-                                            hough=HoughParams(**dataclasses.asdict(self.config.vision)),
+                                            hough=self.config.vision.hough_params(),
                                             expected_pitch_rad=camera.mount.pitch_rad)
         return self._pipeline
 

@@ -98,8 +98,7 @@ def build_pipeline(args: argparse.Namespace):
         config = _load_config(args.config)
         camera, mount, corridor = config.camera.calibration, config.camera.mount, config.corridor
         pitch = mount.pitch_rad
-        hough = HoughParams(tile_px=config.vision.tile_px, n_theta=config.vision.n_theta,
-                            canny_low=config.vision.canny_low, canny_high=config.vision.canny_high)
+        hough = config.vision.hough_params()
     if args.camera is not None:
         try:
             camera = CameraModel.from_camera_info(args.camera)
