@@ -24,8 +24,9 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-import cv2
 import numpy as np
+
+from drivers.camera.image_codec import decode_compressed_grey, decode_raw_grey, encode_grey
 
 if TYPE_CHECKING:  # only for annotations: reading a log must not import the vision or fusion stack
     from fusion.estimator import Estimate, VisionDecision
@@ -123,16 +124,9 @@ def frame_body(image: np.ndarray, encoding: str = "mono8", jpeg_quality: int = 9
     """
     if image.dtype != np.uint8 or image.ndim != 2:
         raise ValueError(f"frame image must be a 2-D uint8 array, got {image.dtype} {image.shape}")
-    if encoding == "mono8":
-        data = np.ascontiguousarray(image).tobytes()
-    elif encoding in ("png", "jpeg"):
-        params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if encoding == "jpeg" else []
-        ok, buffer = cv2.imencode(".png" if encoding == "png" else ".jpg", image, params)
-        if not ok:
-            raise ValueError(f"OpenCV could not encode the frame as {encoding}")
-        data = buffer.tobytes()
-    else:
+    if encoding not in FRAME_ENCODINGS:
         raise ValueError(f"frame encoding must be one of {FRAME_ENCODINGS}, got {encoding!r}")
+    data = encode_grey(image, None if encoding == "mono8" else encoding, jpeg_quality)
     return {"width_px": int(image.shape[1]), "height_px": int(image.shape[0]), "encoding": encoding,
             "data": data, "source_seq": int(source_seq)}
 
@@ -150,13 +144,14 @@ def decode_frame(body: dict) -> np.ndarray:
     encoding = field(body, "encoding", "frame", "string")
     data = field(body, "data", "frame", "bytes")
     if encoding == "mono8":
-        if len(data) != width * height:
+        image = decode_raw_grey(data, width, height)
+        if image is None:
             raise RecordError(f"frame record holds {len(data)} bytes of mono8 data, "
                               f"expected {width}x{height} = {width * height}")
-        return np.frombuffer(data, dtype=np.uint8).reshape(height, width)
+        return image
     if encoding not in FRAME_ENCODINGS:
         raise RecordError(f"frame record key 'encoding' is {encoding!r}; expected one of {FRAME_ENCODINGS}")
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    image = decode_compressed_grey(data)
     if image is None or image.shape != (height, width):
         got = "undecodable data" if image is None else f"a {image.shape[1]}x{image.shape[0]} image"
         raise RecordError(f"frame record's {encoding} data is {got}, expected {width}x{height}")

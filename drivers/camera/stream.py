@@ -21,12 +21,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import msgpack
 import numpy as np
 import zmq
 
 from .capture import BadFrame, CameraError, RawFrame
+from .image_codec import COMPRESSIONS, decode_compressed_grey, decode_raw_grey, encode_grey
 
 WIRE_VERSION = 1
 FRAME_TOPIC = b"frame"
@@ -58,14 +58,7 @@ def encode_frame(seq: int, t_capture_s: float, image: np.ndarray, encoding: str 
     image = np.ascontiguousarray(image, dtype=np.uint8)
     if image.ndim != 2:
         raise ValueError(f"frames are grey (H, W) images, got shape {image.shape}")
-    if encoding == "gray8":
-        data = image.tobytes()
-    else:
-        params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if encoding == "jpeg" else []
-        ok, buffer = cv2.imencode(".jpg" if encoding == "jpeg" else ".png", image, params)
-        if not ok:
-            raise ValueError(f"cv2.imencode failed for a {image.shape} image as {encoding}")
-        data = buffer.tobytes()
+    data = encode_grey(image, None if encoding == "gray8" else encoding, jpeg_quality)
     return msgpack.packb({"v": WIRE_VERSION, "seq": int(seq), "t_capture_s": float(t_capture_s),
                           "width": int(image.shape[1]), "height": int(image.shape[0]),
                           "encoding": encoding, "data": data}, use_bin_type=True)
@@ -104,11 +97,11 @@ def decode_frame(payload: bytes) -> RawFrame:
     if not (0 < width <= _MAX_SIDE_PX and 0 < height <= _MAX_SIDE_PX):
         raise BadFrame(f"frame message size {width}x{height} px is out of range")
     if encoding == "gray8":
-        if len(data) != width * height:
+        image = decode_raw_grey(data, width, height)
+        if image is None:
             raise BadFrame(f"frame message 'data' has {len(data)} bytes for {width}x{height} gray8")
-        image = np.frombuffer(data, dtype=np.uint8).reshape(height, width)
-    elif encoding in ("jpeg", "png"):
-        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_GRAYSCALE)
+    elif encoding in COMPRESSIONS:
+        image = decode_compressed_grey(data)
         if image is None:
             raise BadFrame(f"frame message 'data' is not a decodable {encoding}")
         if image.shape != (height, width):
