@@ -28,9 +28,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vision.jit import njit_cached
+from robotd.vision.jit import njit_cached
 
-from .model import STATE_SIZE, Y, YAW, wrap_angle as wrap
+from .model import STATE_SIZE, YAW, Y
+from .model import wrap_angle as wrap
 
 _njit = njit_cached()
 

@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from vision.jit import njit_cached
+from robotd.vision.jit import njit_cached
 
 STATE_SIZE = 6
 X, Y, YAW, K_R, K_L, K_B = range(STATE_SIZE)

@@ -16,20 +16,22 @@ from __future__ import annotations
 
 import difflib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import yaml
 
-from drivers.camera.source import SourceError, parse_source
-from fusion.estimator import FusionConfig
-from vision.camera_model import CalibrationError, CameraModel
-from vision.geometry import CameraMount, Corridor
+from robotd.drivers.camera.source import SourceError, parse_source
+from robotd.errors import RobotdError
+from robotd.fusion.estimator import FusionConfig
+from robotd.vision.camera_model import CalibrationError, CameraModel
+from robotd.vision.geometry import CameraMount, Corridor
 
 
-class ConfigError(ValueError):
+class ConfigError(RobotdError, ValueError):
     """A configuration that cannot be used; the message names the file and the key."""
 
 
@@ -218,7 +220,7 @@ class VisionSection:
 
     def hough_params(self):
         """These settings as ``vision.hough.HoughParams`` (its other fields at their defaults)."""
-        from vision.hough import HoughParams  # the line kernels load only for tools that detect lines
+        from robotd.vision.hough import HoughParams  # the line kernels load only for tools that detect lines
 
         return HoughParams(tile_px=self.tile_px, n_theta=self.n_theta, canny_low=self.canny_low,
                            canny_high=self.canny_high)

@@ -24,13 +24,15 @@ import mmap
 import os
 import struct
 import zlib
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any, Iterable, Iterator, NamedTuple
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
 
 import robotd
+from robotd.errors import RobotdError
 
 MAGIC = b"\x89RBTDLOG"
 """First 8 bytes of every log file: a non-ASCII byte (so no text tool mistakes it for text) + name."""
@@ -56,7 +58,7 @@ _BLOB_BYTES = 1 << 16
 framed without intermediate copies; smaller records are cheaper the plain way."""
 
 
-class LogFormatError(ValueError):
+class LogFormatError(RobotdError, ValueError):
     """A file that cannot be read as a robotd log at all; the message names the file."""
 
 
@@ -239,7 +241,7 @@ def _scan_encoders(buf, pos, size, ops, literal, crc_table, offsets, ints, float
 @functools.cache
 def _encoder_scanner():
     """The compiled scanner and its constant tables (numba is imported only when a log is streamed)."""
-    from vision.jit import njit_cached
+    from robotd.vision.jit import njit_cached
 
     ops, literal = _encoder_template()
     return njit_cached()(_scan_encoders), ops, literal, _crc32_table()
@@ -373,7 +375,7 @@ class LogWriter:
         if not self._file.closed:
             self._file.close()
 
-    def __enter__(self) -> "LogWriter":
+    def __enter__(self) -> LogWriter:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -612,7 +614,7 @@ class LogReader:
         if not self._file.closed:
             self._file.close()
 
-    def __enter__(self) -> "LogReader":
+    def __enter__(self) -> LogReader:
         return self
 
     def __exit__(self, *exc_info: object) -> None:

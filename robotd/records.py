@@ -26,17 +26,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from drivers.camera.image_codec import decode_compressed_grey, decode_raw_grey, encode_grey
+from robotd.drivers.camera.image_codec import decode_compressed_grey, decode_raw_grey, encode_grey
+from robotd.errors import RobotdError
 
 if TYPE_CHECKING:  # only for annotations: reading a log must not import the vision or fusion stack
-    from fusion.estimator import Estimate, VisionDecision
-    from vision.pipeline import VisionMeasurement
+    from robotd.fusion.estimator import Estimate, VisionDecision
+    from robotd.vision.pipeline import VisionMeasurement
 
 TOPICS = ("encoder", "frame", "vision", "pose", "odom", "command", "event", "truth")
 FRAME_ENCODINGS = ("mono8", "png", "jpeg")
 
 
-class RecordError(ValueError):
+class RecordError(RobotdError, ValueError):
     """A record body that lacks a key or holds a wrong value; the message names topic and key."""
 
 
@@ -164,13 +165,13 @@ def _list_or_none(value: np.ndarray | None) -> list | None:
     return None if value is None else np.asarray(value, dtype=np.float64).tolist()
 
 
-def decision_body(decision: "VisionDecision") -> dict:
+def decision_body(decision: VisionDecision) -> dict:
     """The ``decision`` entry of a ``vision`` body: the Bayesian test's outcome."""
     return {"accepted": bool(decision.accepted), "probability": float(decision.probability),
             "reason": str(decision.reason), "innovation": _list_or_none(decision.innovation)}
 
 
-def vision_body(measurement: "VisionMeasurement", decision: "VisionDecision | None",
+def vision_body(measurement: VisionMeasurement, decision: VisionDecision | None,
                 include_timings: bool = True) -> dict:
     """Body of a ``vision`` record: the measurement and, when it reached the filter, its decision.
 
@@ -210,7 +211,7 @@ def parse_vision(body: dict) -> tuple[float, float | None, np.ndarray] | None:
 
 # --- pose, odom, truth ---------------------------------------------------------------------------
 
-def pose_body(estimate: "Estimate") -> dict:
+def pose_body(estimate: Estimate) -> dict:
     """Body of a ``pose`` record: fused state [x, y, yaw, k_r, k_l, k_b] and its 6x6 covariance."""
     return state_pose_body(np.asarray(estimate.state, dtype=np.float64).tolist(),
                            np.asarray(estimate.cov, dtype=np.float64).tolist())
@@ -223,7 +224,7 @@ def state_pose_body(state: list[float], cov: list[list[float]]) -> dict:
     return {"x_m": x, "y_m": y, "yaw_rad": yaw, "k_r": k_r, "k_l": k_l, "k_b": k_b, "cov": cov}
 
 
-def odom_body(estimate: "Estimate") -> dict:
+def odom_body(estimate: Estimate) -> dict:
     """Body of an ``odom`` record: the odometry-only pose (nominal parameters)."""
     return planar_pose_body(*estimate.odom_pose)
 

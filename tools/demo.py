@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from robotd.logfile import LogReader
-from tools import dump_cli, make_sim_log, replay_cli, vision_cli
+from robotd.tools import dump_cli, make_sim_log, replay_cli, vision_cli
 
 OVERLAY_START_S = 20.0
 """Frames from here (or from half-way through a shorter mission) on, for 0.4 s, are measured one by

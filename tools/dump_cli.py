@@ -18,11 +18,13 @@ import csv
 import json
 import sys
 from collections import defaultdict
+from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any
 
 import numpy as np
 
+from robotd.errors import RobotdError
 from robotd.logfile import LogFormatError, LogReader, Record
 from robotd.records import RecordError, decode_frame, json_safe
 
@@ -31,7 +33,7 @@ GAP_FACTOR = 5.0
 intervals of that topic (a camera at 30 fps that misses 4 frames in a row is reported)."""
 
 
-class CliError(Exception):
+class CliError(RobotdError):
     """An error reported as one line on stderr; ``status`` is the exit status."""
 
     def __init__(self, message: str, status: int = 2) -> None:
@@ -285,7 +287,7 @@ def run(args: argparse.Namespace) -> None:
                     out.close()
             print(f"robotd-dump: exported {count} records", file=sys.stderr)
         elif args.command == "plot":
-            from tools.dump_plot import MissingExtra, plot_log
+            from robotd.tools.dump_plot import MissingExtra, plot_log
 
             output = args.output or Path(args.log).with_suffix(".png")
             try:
@@ -296,7 +298,7 @@ def run(args: argparse.Namespace) -> None:
                 raise CliError(str(exc)) from None
             print(f"robotd-dump: wrote {output}", file=sys.stderr)
         elif args.command == "mcap":
-            from tools.dump_mcap import MissingExtra, write_mcap
+            from robotd.tools.dump_mcap import MissingExtra, write_mcap
 
             output = args.output or Path(args.log).with_suffix(".mcap")
             try:

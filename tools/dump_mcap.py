@@ -13,13 +13,12 @@ from __future__ import annotations
 import base64
 import json
 import math
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from robotd.logfile import LogReader, Record
 from robotd.records import json_safe
-
-from tools.dump_plot import MissingExtra
+from robotd.tools.dump_plot import MissingExtra
 
 _TIME_SCHEMA = {"type": "object", "properties": {"sec": {"type": "integer", "minimum": 0},
                                                  "nsec": {"type": "integer", "minimum": 0}}}

@@ -12,11 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from robotd.errors import RobotdError
 from robotd.logfile import LogReader
 from robotd.records import parse_planar_pose, parse_pose
 
 
-class MissingExtra(RuntimeError):
+class MissingExtra(RobotdError, RuntimeError):
     """An optional package is not installed; the message says how to install it."""
 
 

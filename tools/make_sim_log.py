@@ -1,8 +1,8 @@
 """Make a simulated run: a robot driving a mission in a rendered corridor, written as a robotd log
 or as JSON Lines + PNG frames (the replay tool's import format).
 
-    python -m tools.make_sim_log run.log   [--duration-s 60] [--encoder-hz 1000] [--fps 30] ...
-    python -m tools.make_sim_log run.jsonl [...]          # frames go to run_frames/*.png
+    python -m robotd.tools.make_sim_log run.log   [--duration-s 60] [--encoder-hz 1000] [--fps 30] ...
+    python -m robotd.tools.make_sim_log run.jsonl [...]          # frames go to run_frames/*.png
 
 The truth is :class:`drivers.sim.plant.DiffDrivePlant` with wheel radii and wheel base that differ
 from the configuration's nominal values (defaults: right wheel +2 %, left -2 %, wheel base +3 %).
@@ -28,11 +28,11 @@ import numpy as np
 import yaml
 
 import robotd
-from drivers.sim.plant import DiffDrivePlant, PlantParams
-from drivers.sim.render import CorridorRenderer, degrade
-from drivers.sim.world import CorridorWorld
 from robotd import records
 from robotd.config import ConfigError, config_from_dict
+from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
+from robotd.drivers.sim.render import CorridorRenderer, degrade
+from robotd.drivers.sim.world import CorridorWorld
 from robotd.logfile import LogWriter
 
 ENCODER_TRANSPORT_S = 0.0005
@@ -308,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
         print("make_sim_log: --fps and --latency-s must be >= 0", file=sys.stderr)
         return 2
     config = default_config(settings.width_px, settings.height_px)
-    metadata = {"source": "tools.make_sim_log", "sim": dataclasses.asdict(settings),
+    metadata = {"source": "robotd.tools.make_sim_log", "sim": dataclasses.asdict(settings),
                 "truth_params": truth_params(settings)}
     try:
         if args.output.suffix == ".jsonl":

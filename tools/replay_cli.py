@@ -32,18 +32,20 @@ import math
 import re
 import sys
 from collections import Counter
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO, Callable, Iterator
+from typing import IO
 
 import numpy as np
 
 import robotd
-from fusion.estimator import EncoderRun, Estimator
 from robotd import records
 from robotd.config import ConfigError, RobotConfig, config_from_dict, load_config
+from robotd.errors import RobotdError
+from robotd.fusion.estimator import EncoderRun, Estimator
 from robotd.logfile import EncoderBlock, LogFormatError, LogReader, LogWriter, Record
-from tools.dump_cli import Progress
-from tools.dump_plot import pose_errors
+from robotd.tools.dump_cli import Progress
+from robotd.tools.dump_plot import pose_errors
 
 CSV_COLUMNS = ("t", "x", "y", "yaw", "cov_xx", "cov_yy", "cov_yawyaw", "k_r", "k_l", "k_b",
                "odom_x", "odom_y", "odom_yaw")
@@ -54,11 +56,11 @@ MAX_ERRORS_SHOWN = 20
 _RECOMPUTED = frozenset({"pose", "odom", "vision"})
 
 
-class InputError(Exception):
+class InputError(RobotdError):
     """One bad input record; the message names where it is (file:line or log offset)."""
 
 
-class FatalError(Exception):
+class FatalError(RobotdError):
     """The replay cannot start; the message names the file at fault."""
 
 
@@ -250,7 +252,7 @@ class Replay:
     def pipeline(self):
         """The vision pipeline, built on the first frame (vision-free replays never load it)."""
         if self._pipeline is None:
-            from vision.pipeline import VisionPipeline
+            from robotd.vision.pipeline import VisionPipeline
 
             camera = self.config.camera
             # The calibrated pitch lets vision reject a VP that implies an impossible camera tilt.
@@ -373,7 +375,7 @@ class Replay:
         if self.logged_vision:
             self._copy(record)
             return
-        from vision.pipeline import Prior
+        from robotd.vision.pipeline import Prior
 
         image, body = load_frame(record)
         self._copy(record, body)

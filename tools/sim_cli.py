@@ -24,17 +24,18 @@ import threading
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from drivers.camera.source import DEFAULT_SIM_ENDPOINT
-from drivers.sim.camera import SimCameraParams
-from drivers.sim.faults import FAULT_KINDS, FaultSpecError, parse_fault
-from drivers.sim.mcu import SimMcuConfig
-from drivers.sim.plant import PlantParams
-from drivers.sim.simulator import Simulator, SimulatorConfig, default_camera_model
-from vision.camera_model import CameraModel
-from vision.geometry import CameraMount, Corridor
+from robotd.drivers.camera.source import DEFAULT_SIM_ENDPOINT
+from robotd.drivers.sim.camera import SimCameraParams
+from robotd.drivers.sim.faults import FAULT_KINDS, FaultSpecError, parse_fault
+from robotd.drivers.sim.mcu import SimMcuConfig
+from robotd.drivers.sim.plant import PlantParams
+from robotd.drivers.sim.simulator import Simulator, SimulatorConfig, default_camera_model
+from robotd.errors import RobotdError
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import CameraMount, Corridor
 
 
-class UsageError(Exception):
+class UsageError(RobotdError):
     """Bad flags or config: printed as one line, exit status 2."""
 
 

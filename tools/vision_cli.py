@@ -19,6 +19,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from robotd.errors import RobotdError
+
 # The vision modules (OpenCV, numba kernels) take seconds to load on a small board; they are
 # imported once the flags are known to be good, so a usage error answers at once.
 
@@ -29,7 +31,7 @@ PRIOR_YAW_STD_RAD = math.radians(5.0)
 PRIOR_LATERAL_STD_M = 0.3
 
 
-class UsageError(Exception):
+class UsageError(RobotdError):
     """A bad flag, calibration or config: reported on one line, exit status 2."""
 
 
@@ -67,7 +69,7 @@ def _finite(name: str, value: float | None, limit: float | None = None) -> None:
 def _load_config(path: str):
     """The robot config, or a UsageError naming the file and key."""
     from robotd.config import ConfigError, load_config
-    from vision.camera_model import CalibrationError
+    from robotd.vision.camera_model import CalibrationError
 
     try:
         return load_config(path)
@@ -88,10 +90,10 @@ def build_pipeline(args: argparse.Namespace):
         raise UsageError("--prior-yaw-deg and --prior-lateral-m go together")
     import numpy as np
 
-    from vision.camera_model import CalibrationError, CameraModel
-    from vision.geometry import CameraMount, Corridor
-    from vision.hough import HoughParams
-    from vision.pipeline import Prior, VisionPipeline
+    from robotd.vision.camera_model import CalibrationError, CameraModel
+    from robotd.vision.geometry import CameraMount, Corridor
+    from robotd.vision.hough import HoughParams
+    from robotd.vision.pipeline import Prior, VisionPipeline
 
     camera, mount, corridor, pitch, hough = None, None, None, None, HoughParams()
     if args.config is not None:
@@ -209,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import cv2
 
-    from vision.overlay import draw_overlay
+    from robotd.vision.overlay import draw_overlay
 
     used_names: set[str] = set()
     for image_path in args.images:

@@ -15,8 +15,10 @@ import cv2
 import numpy as np
 import yaml
 
+from robotd.errors import RobotdError
 
-class CalibrationError(ValueError):
+
+class CalibrationError(RobotdError, ValueError):
     """A camera_info file or dictionary that cannot be used; the message names the file and key."""
 
 
@@ -68,7 +70,7 @@ class CameraModel:
         return bool(np.any(self.dist != 0.0))
 
     @classmethod
-    def from_camera_info(cls, path: str | Path) -> "CameraModel":
+    def from_camera_info(cls, path: str | Path) -> CameraModel:
         """Read a ROS camera_info YAML file.
 
         Raises
@@ -91,7 +93,7 @@ class CameraModel:
         return cls.from_dict(data, source=str(path))
 
     @classmethod
-    def from_dict(cls, data: object, source: str = "camera_info") -> "CameraModel":
+    def from_dict(cls, data: object, source: str = "camera_info") -> CameraModel:
         """Build from the mapping a camera_info YAML file holds (see :meth:`from_camera_info`)."""
         if not isinstance(data, dict):
             raise CalibrationError(f"{source}: expected a camera_info mapping, got {type(data).__name__}")
@@ -139,7 +141,7 @@ class CameraModel:
             raise CalibrationError(f"{source}: key 'distortion_coefficients.data' is not finite")
         return cls(width, height, K, dist, name=source)
 
-    def scaled(self, width_px: int, height_px: int) -> "CameraModel":
+    def scaled(self, width_px: int, height_px: int) -> CameraModel:
         """The same lens at another resolution (e.g. a 640x480 calibration used at 320x240)."""
         sx, sy = width_px / self.width_px, height_px / self.height_px
         K = self.K.copy()

@@ -32,8 +32,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .camera_model import CameraModel
-from .geometry import CORNERS, CameraMount, Corridor, rotation_corridor_from_camera, yaw_pitch_from_vanishing_point
 from .corridor_kernels import grow_hypotheses, solve_rows
+from .geometry import CORNERS, CameraMount, Corridor, rotation_corridor_from_camera, yaw_pitch_from_vanishing_point
 from .line_classes import THROUGH_VP, TRANSVERSE
 
 CORNER_NAMES: tuple[str, ...] = tuple(CORNERS)
@@ -347,7 +347,7 @@ class _FloorSeams:
 
     @classmethod
     def from_lines(cls, lines_px: np.ndarray, camera: CameraModel, vp_px: np.ndarray, height_m: float,
-                   corridor: Corridor, params: MatchParams) -> "_FloorSeams | None":
+                   corridor: Corridor, params: MatchParams) -> _FloorSeams | None:
         if len(lines_px) == 0:
             return None
         ends = lines_px.reshape(-1, 2, 2)
@@ -382,7 +382,7 @@ class _FloorSeams:
 
 
 def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: tuple[float, float] | None,
-                     params: MatchParams, floor_seams: "_FloorSeams | None" = None) -> _Hypothesis | NoCornerFit:
+                     params: MatchParams, floor_seams: _FloorSeams | None = None) -> _Hypothesis | NoCornerFit:
     seeds: dict[tuple[int, int], tuple[float, float]] = {}
     for camera_y, baseboard in _seeds(candidates, height_m, params):
         # pieces of one broken line start the same hypothesis: grow it once. (Skipping seeds that

@@ -25,13 +25,15 @@ import math
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 import cv2
 import numpy as np
 
-from drivers.samples import Frame
+from robotd.drivers.samples import Frame
+from robotd.errors import RobotdError
 
 log = logging.getLogger(__name__)
 
@@ -39,11 +41,11 @@ log = logging.getLogger(__name__)
 SOURCE_KEY = "camera.source"
 
 
-class CameraError(Exception):
+class CameraError(RobotdError):
     """A reader cannot open or read its device; the message names the device and the reason."""
 
 
-class BadFrame(Exception):
+class BadFrame(RobotdError):
     """One frame arrived but cannot be used (corrupt JPEG, malformed message); the device is fine."""
 
 
@@ -194,7 +196,7 @@ class Camera:
         self._failures_in_row = 0
 
     # --- consumer side -------------------------------------------------------------------------
-    def start(self) -> "Camera":
+    def start(self) -> Camera:
         """Start the capture thread (idempotent); returns self."""
         if self._thread is None:
             self._stop.clear()
@@ -211,7 +213,7 @@ class Camera:
             self._thread.join(timeout_s)
             self._thread = None
 
-    def __enter__(self) -> "Camera":
+    def __enter__(self) -> Camera:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

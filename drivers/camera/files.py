@@ -25,20 +25,21 @@ import csv
 import json
 import math
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
 
-from drivers.samples import Frame
+from robotd.drivers.samples import Frame
+from robotd.errors import RobotdError
 
 from .capture import CameraError, RawFrame, to_gray
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".bmp")
 
 
-class FileSourceError(ValueError):
+class FileSourceError(RobotdError, ValueError):
     """A file source that cannot be used; the message names the file (and row or key)."""
 
 

@@ -13,8 +13,10 @@ only, size and stamp checks, stall detection and reopen with capped backoff.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
-from typing import Callable
+
+from robotd.errors import RobotdError
 
 from .capture import SOURCE_KEY, Camera, CameraStatus, CaptureSettings, FrameReader
 from .files import FileSource, FileSourceError, PacedFileReader
@@ -25,7 +27,7 @@ DEFAULT_SIM_ENDPOINT = "tcp://127.0.0.1:5560"
 KINDS = ("v4l2", "files", "sim")
 
 
-class SourceError(ValueError):
+class SourceError(RobotdError, ValueError):
     """A ``camera.source`` string or its target that cannot be used; the message names the key."""
 
 

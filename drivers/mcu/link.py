@@ -24,21 +24,30 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import serial
 
-from drivers.mcu import protocol
-from drivers.mcu.clock import ClockMapper
-from drivers.mcu.protocol import (FLAG_ESTOP, EmergencyStop, EncoderReport, Heartbeat, HostHello, McuHello,
-                                  Status, VelocityCommand)
-from drivers.samples import EncoderSample
+from robotd.drivers.mcu import protocol
+from robotd.drivers.mcu.clock import ClockMapper
+from robotd.drivers.mcu.protocol import (
+    FLAG_ESTOP,
+    EmergencyStop,
+    EncoderReport,
+    Heartbeat,
+    HostHello,
+    McuHello,
+    Status,
+    VelocityCommand,
+)
+from robotd.drivers.samples import EncoderSample
+from robotd.errors import RobotdError
 
 log = logging.getLogger(__name__)
 
 
-class LinkState(str, enum.Enum):
+class LinkState(str, enum.Enum):  # noqa: UP042 (str() of a member is its qualified name in messages)
     """Where the link is in its life cycle."""
 
     CONNECTING = "connecting"     # opening the port
@@ -140,7 +149,7 @@ class LinkConfig:
                              f"cmd_timeout_s ({self.cmd_timeout_s}), or the MCU stops the motors between commands")
 
 
-class _Refused(Exception):
+class _Refused(RobotdError):
     """A port we cannot use and that retrying soon will not fix (the message says why)."""
 
 
@@ -220,7 +229,7 @@ class McuLink:
 
     # ---- public API ------------------------------------------------------------------------
 
-    def start(self) -> "McuLink":
+    def start(self) -> McuLink:
         """Start the reader and ticker threads (connecting happens on the reader)."""
         if not self._threads:
             self._threads = [threading.Thread(target=self._reader, name="mcu-link-reader", daemon=True),
@@ -238,7 +247,7 @@ class McuLink:
         self._threads = []
         self._close_port()
 
-    def __enter__(self) -> "McuLink":
+    def __enter__(self) -> McuLink:
         return self.start()
 
     def __exit__(self, *exc) -> None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import binascii
 import struct
-from typing import NamedTuple, Union
+from typing import NamedTuple
 
 PROTOCOL_MAJOR = 1
 PROTOCOL_MINOR = 0
@@ -114,7 +114,7 @@ class Status(NamedTuple):
     heartbeat_seq: int         # seq of the last Heartbeat received
 
 
-Message = Union[HostHello, McuHello, EncoderReport, VelocityCommand, Heartbeat, EmergencyStop, Status]
+Message = HostHello | McuHello | EncoderReport | VelocityCommand | Heartbeat | EmergencyStop | Status
 
 # type id -> (class, body layout)
 _LAYOUTS: dict[int, tuple[type, struct.Struct]] = {

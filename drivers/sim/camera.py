@@ -18,13 +18,13 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import cv2
 import numpy as np
 
-from vision.geometry import CameraMount
+from robotd.vision.geometry import CameraMount
 
 from .render import CorridorRenderer, degrade
 
@@ -198,7 +198,7 @@ class SimCamera:
         return degrade(image, self._rng, motion_blur_px=blur_px if blur_px >= 0.5 else 0.0,
                        noise_std=p.noise_std, jpeg_quality=p.jpeg_quality)
 
-    def start(self) -> "SimCamera":
+    def start(self) -> SimCamera:
         if self._thread is None:
             self._stop.clear()
             self._thread = threading.Thread(target=self._run, name="sim camera", daemon=True)

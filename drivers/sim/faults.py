@@ -28,6 +28,8 @@ import math
 import re
 from dataclasses import dataclass
 
+from robotd.errors import RobotdError
+
 # kind -> (type of ARG, default ARG)
 FAULT_KINDS: dict[str, tuple[type, object]] = {
     "garbage": (int, 64),
@@ -48,7 +50,7 @@ _RESET_CAUSES = ("power_on", "brownout", "watchdog")
 _SPEC = re.compile(r"^(?P<kind>[a-z-]+)(?::(?P<arg>[^@]+))?(?:@(?P<at>[^@]+))?$")
 
 
-class FaultSpecError(ValueError):
+class FaultSpecError(RobotdError, ValueError):
     """A fault specification that cannot be used; the message quotes it and says why."""
 
 

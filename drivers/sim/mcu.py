@@ -29,18 +29,30 @@ import threading
 import time
 import tty
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from drivers.mcu import protocol
-from drivers.mcu.protocol import (FLAG_ESTOP, FLAG_MOTOR_TIMEOUT, FLAG_RESET_BROWNOUT, FLAG_RESET_POWER_ON,
-                                  FLAG_RESET_WATCHDOG, FLAG_RX_ERRORS, EmergencyStop, EncoderReport,
-                                  Heartbeat, HostHello, McuHello, Status, VelocityCommand)
-from drivers.samples import TICK_MODULUS
-from drivers.sim.plant import DiffDrivePlant
+from robotd.drivers.mcu import protocol
+from robotd.drivers.mcu.protocol import (
+    FLAG_ESTOP,
+    FLAG_MOTOR_TIMEOUT,
+    FLAG_RESET_BROWNOUT,
+    FLAG_RESET_POWER_ON,
+    FLAG_RESET_WATCHDOG,
+    FLAG_RX_ERRORS,
+    EmergencyStop,
+    EncoderReport,
+    Heartbeat,
+    HostHello,
+    McuHello,
+    Status,
+    VelocityCommand,
+)
+from robotd.drivers.samples import TICK_MODULUS
+from robotd.drivers.sim.plant import DiffDrivePlant
 
 RESET_CAUSES = {"power_on": FLAG_RESET_POWER_ON, "brownout": FLAG_RESET_BROWNOUT,
                 "watchdog": FLAG_RESET_WATCHDOG}
@@ -139,7 +151,7 @@ class SimulatedMcu:
 
     # ---- lifecycle -------------------------------------------------------------------------
 
-    def start(self) -> "SimulatedMcu":
+    def start(self) -> SimulatedMcu:
         """Run the firmware on its own thread in real time (samples at the configured rate)."""
         if self._thread is None:
             self._stop.clear()
@@ -157,7 +169,7 @@ class SimulatedMcu:
         if self._own_dir is not None:
             shutil.rmtree(self._own_dir, ignore_errors=True)
 
-    def __enter__(self) -> "SimulatedMcu":
+    def __enter__(self) -> SimulatedMcu:
         return self
 
     def __exit__(self, *exc) -> None:

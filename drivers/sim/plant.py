@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.samples import TICK_MODULUS
+from robotd.drivers.samples import TICK_MODULUS
 
 
 @dataclass(frozen=True)

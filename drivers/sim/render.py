@@ -19,11 +19,11 @@ from statistics import NormalDist
 import cv2
 import numpy as np
 
-from vision.camera_model import CameraModel
-from vision.geometry import CameraMount, camera_position, rotation_corridor_from_camera
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import CameraMount, camera_position, rotation_corridor_from_camera
 
 from . import render_kernel as rk
-from .world import CorridorWorld, LEFT_WALL
+from .world import LEFT_WALL, CorridorWorld
 
 # Size of the cells that index wall rectangles and lights along the corridor, and how far beyond
 # its own extent each item is listed: a pixel whose footprint reaches an item from a neighbouring

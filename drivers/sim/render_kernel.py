@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from vision.jit import njit_cached
+from robotd.vision.jit import njit_cached
 
 # Divisions by zero cannot happen on the paths taken (each divisor is checked first), so the
 # numpy error model spares the per-division check of Python's.

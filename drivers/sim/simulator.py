@@ -21,10 +21,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.camera.source import DEFAULT_SIM_ENDPOINT
-from drivers.camera.stream import FramePublisher, TruthSample
-from vision.camera_model import CameraModel
-from vision.geometry import CameraMount, Corridor, camera_position
+from robotd.drivers.camera.source import DEFAULT_SIM_ENDPOINT
+from robotd.drivers.camera.stream import FramePublisher, TruthSample
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import CameraMount, Corridor, camera_position
 
 from .camera import SimCamera, SimCameraParams
 from .faults import Fault
@@ -232,7 +232,7 @@ class Simulator:
         return TruthSample(t_s, x_m, y_m, yaw_rad)
 
     # --- lifecycle -----------------------------------------------------------------------------
-    def start(self) -> "Simulator":
+    def start(self) -> Simulator:
         """Start the firmware, camera and truth threads (the first start compiles the renderer)."""
         if self._thread is not None:
             return self
@@ -265,7 +265,7 @@ class Simulator:
                 self._publisher.close()
                 self._publisher = None
 
-    def __enter__(self) -> "Simulator":
+    def __enter__(self) -> Simulator:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

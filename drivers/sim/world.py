@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from vision.geometry import Corridor
+from robotd.vision.geometry import Corridor
 
 LEFT_WALL = 1
 RIGHT_WALL = -1
@@ -222,7 +222,7 @@ class CorridorWorld:
 
     @classmethod
     def generate(cls, corridor: Corridor, length_m: float = 60.0, seed: int = 0,
-                 x_min_m: float = -5.0) -> "CorridorWorld":
+                 x_min_m: float = -5.0) -> CorridorWorld:
         """A detailed corridor, the same for the same arguments.
 
         Parameters

@@ -16,14 +16,13 @@ import cv2
 import msgpack
 import numpy as np
 import pytest
-
-from drivers.camera.capture import (BadFrame, Camera, CameraError, CameraState, CaptureSettings,
-                                    to_gray)
-from drivers.camera.files import FileSource, FileSourceError, PacedFileReader
-from drivers.camera.source import SourceError, open_camera, parse_source
-from drivers.camera.stream import FramePublisher, decode_frame, encode_frame
-from drivers.camera.v4l2 import V4L2Reader, decode_mjpeg_gray, decode_yuyv_luma
 from polling import wait_until
+
+from robotd.drivers.camera.capture import BadFrame, Camera, CameraError, CameraState, CaptureSettings, to_gray
+from robotd.drivers.camera.files import FileSource, FileSourceError, PacedFileReader
+from robotd.drivers.camera.source import SourceError, open_camera, parse_source
+from robotd.drivers.camera.stream import FramePublisher, decode_frame, encode_frame
+from robotd.drivers.camera.v4l2 import V4L2Reader, decode_mjpeg_gray, decode_yuyv_luma
 
 WAIT_S = 10.0  # generous: the machine is shared and loaded
 
@@ -60,7 +59,7 @@ def test_missing_v4l2_device_names_device_and_key_and_retries(tmp_path, caplog):
     camera = open_camera(f"v4l2:{device}", settings=CaptureSettings(backoff_initial_s=0.01,
                                                                     backoff_max_s=0.02),
                          on_status=statuses.append)
-    with caplog.at_level(logging.DEBUG, logger="drivers.camera.capture"), camera:
+    with caplog.at_level(logging.DEBUG, logger="robotd.drivers.camera.capture"), camera:
         assert wait_until(lambda: camera.counters.get("open_failures", 0) >= 3)
         status = camera.status
         assert camera.get(0.05) is None

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from drivers.mcu.clock import MCU_CLOCK_MODULUS, ClockMapper
-from tools.bench_clock import simulate
+from robotd.drivers.mcu.clock import MCU_CLOCK_MODULUS, ClockMapper
+from robotd.tools.bench.clock import simulate
 
 
 def test_target_error_within_1_ms_after_10_s_at_200_hz_100_ppm_2_ms_jitter_with_margin():

@@ -10,11 +10,11 @@ import time
 import pytest
 import serial
 
-from drivers.mcu.link import LinkConfig, LinkState, McuLink, asyncio_sink, ramp_toward
-from drivers.mcu.protocol import FLAG_ESTOP, FLAG_MOTOR_TIMEOUT
-from drivers.samples import EncoderSample, tick_delta
-from drivers.sim.mcu import SimMcuConfig, SimulatedMcu
-from drivers.sim.plant import DiffDrivePlant, PlantParams
+from robotd.drivers.mcu.link import LinkConfig, LinkState, McuLink, asyncio_sink, ramp_toward
+from robotd.drivers.mcu.protocol import FLAG_ESTOP, FLAG_MOTOR_TIMEOUT
+from robotd.drivers.samples import EncoderSample, tick_delta
+from robotd.drivers.sim.mcu import SimMcuConfig, SimulatedMcu
+from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
 
 WAIT_S = 10.0      # generous: the machine is shared; waits end on the event, not the timeout
 
@@ -244,7 +244,7 @@ def test_clock_jump_restarts_the_mapping_without_a_reset(sim, link, rec):
 
 def test_missing_device_at_start_names_device_and_key_then_connects_when_it_appears(tmp_path, rec, caplog):
     path = tmp_path / "robot-mcu"
-    with caplog.at_level(logging.DEBUG, logger="drivers.mcu.link"), \
+    with caplog.at_level(logging.DEBUG, logger="robotd.drivers.mcu.link"), \
             McuLink(str(path), on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
         down = rec.wait_state(LinkState.DOWN)
         assert str(path) in down.message and "mcu.url" in down.message

@@ -6,10 +6,23 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.mcu import protocol
-from drivers.mcu.protocol import (MAX_ENCODED_BYTES, Decoder, EmergencyStop, EncoderReport, Heartbeat,
-                                  HostHello, McuHello, Status, VelocityCommand, cobs_decode, cobs_encode,
-                                  crc16, encode, encode_payload)
+from robotd.drivers.mcu import protocol
+from robotd.drivers.mcu.protocol import (
+    MAX_ENCODED_BYTES,
+    Decoder,
+    EmergencyStop,
+    EncoderReport,
+    Heartbeat,
+    HostHello,
+    McuHello,
+    Status,
+    VelocityCommand,
+    cobs_decode,
+    cobs_encode,
+    crc16,
+    encode,
+    encode_payload,
+)
 
 # Every property test runs with deadline=None: the machine is shared and speed is not what they test.
 U8, U16, U32 = (st.integers(0, 2**b - 1) for b in (8, 16, 32))

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fusion.estimator import Estimator, FusionConfig
+from robotd.fusion.estimator import Estimator, FusionConfig
 
 R_VISION = np.diag([math.radians(0.5) ** 2, 0.02**2])
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from fusion.estimator import Estimator, FusionConfig
+from robotd.fusion.estimator import Estimator, FusionConfig
 
 R_VISION = np.diag([math.radians(0.5) ** 2, 0.02**2])
 CONFIGS = {

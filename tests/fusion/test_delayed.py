@@ -8,7 +8,7 @@ import numpy as np
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from fusion.estimator import Estimator, FusionConfig
+from robotd.fusion.estimator import Estimator, FusionConfig
 
 R_VISION = np.diag([math.radians(0.5) ** 2, 0.02**2])
 # a loose start, so that most generated measurements pass the test and some fail it

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fusion.estimator import Estimator, FusionConfig
+from robotd.fusion.estimator import Estimator, FusionConfig
 
 M_PER_TICK = 2 * math.pi * 0.05 / 2048
 R_VISION = np.diag([math.radians(0.3) ** 2, 0.015**2])

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from tools.eval_fusion import RunSpec, chi2_quantile, nees_summary, simulate
+from robotd.tools.eval.fusion import RunSpec, chi2_quantile, nees_summary, simulate
 
 
 def test_chi2_quantile_approximation():

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from fusion.ekf import GateParams, fold, gated_update, validity_probability
-from fusion.model import motion_constants, propagate
+from robotd.fusion.ekf import GateParams, fold, gated_update, validity_probability
+from robotd.fusion.model import motion_constants, propagate
 
 WHEEL_RADIUS_M, TICKS, BASE_M = 0.05, 2048, 0.30
 M_PER_TICK = 2 * math.pi * WHEEL_RADIUS_M / TICKS

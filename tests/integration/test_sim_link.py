@@ -1,6 +1,6 @@
 """Daemon side against ``robotd-sim`` as a separate process: real pty, real link, real sockets.
 
-The simulator is started exactly as a user would (``python -m tools.sim_cli``), its printed
+The simulator is started exactly as a user would (``python -m robotd.tools.sim_cli``), its printed
 ``mcu.url`` is opened with :class:`drivers.mcu.link.McuLink` and its ``camera.source`` with the
 ``sim:`` camera source. Encoder samples and frames must arrive with sane host timestamps, wheel
 commands must move the ticks, faults typed on its stdin must be survived, and SIGTERM must end it
@@ -19,13 +19,13 @@ import time
 from pathlib import Path
 
 import pytest
-
-from drivers.camera.capture import CameraState, CaptureSettings
-from drivers.camera.source import open_camera
-from drivers.camera.stream import TruthSubscriber
-from drivers.mcu.link import LinkConfig, LinkState, McuLink
-from drivers.samples import tick_delta
 from polling import wait_until
+
+from robotd.drivers.camera.capture import CameraState, CaptureSettings
+from robotd.drivers.camera.source import open_camera
+from robotd.drivers.camera.stream import TruthSubscriber
+from robotd.drivers.mcu.link import LinkConfig, LinkState, McuLink
+from robotd.drivers.samples import tick_delta
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # On a cold numba cache robotd-sim compiles the renderer before it prints 'ready' (measured here:
@@ -41,7 +41,7 @@ class SimProcess:
 
     def __init__(self, *args: str) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "tools.sim_cli", *args], cwd=REPO_ROOT, stdin=subprocess.PIPE,
+            [sys.executable, "-m", "robotd.tools.sim_cli", *args], cwd=REPO_ROOT, stdin=subprocess.PIPE,
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1)
         self.lines: queue.Queue[str] = queue.Queue()
         threading.Thread(target=self._pump, daemon=True).start()
@@ -148,7 +148,7 @@ def test_daemon_reads_encoders_and_frames_from_robotd_sim(sim_process):
 
 
 def test_robotd_sim_rejects_bad_flags_without_traceback():
-    result = subprocess.run([sys.executable, "-m", "tools.sim_cli", "--fault", "explode@3"],
+    result = subprocess.run([sys.executable, "-m", "robotd.tools.sim_cli", "--fault", "explode@3"],
                             cwd=REPO_ROOT, capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "unknown kind 'explode'" in result.stderr

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from fusion.estimator import Estimator
 from robotd.config import SCHEMA, ConfigError, config_from_dict, load_config
+from robotd.fusion.estimator import Estimator
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO_ROOT / "robotd.example.yaml"

@@ -195,6 +195,7 @@ def test_not_a_log(tmp_path):
 def test_newer_schema_is_refused(tmp_path):
     path = tmp_path / "new.log"
     import msgpack
+
     from robotd.logfile import encode_frame
     header = msgpack.packb({"format": "robotd-log", "schema_version": 99, "software_version": "9",
                             "config": {}})

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from drivers.samples import TICK_MODULUS, tick_delta
-from drivers.sim.plant import DiffDrivePlant, PlantParams
+from robotd.drivers.samples import TICK_MODULUS, tick_delta
+from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
 
 DT_S = 0.005
 

@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from drivers.sim.render import CorridorRenderer, degrade, motion_blur_kernel
-from drivers.sim.world import LEFT_WALL, CeilingLight, CorridorWorld, Door, Lighting, Surfaces
-from vision.camera_model import CameraModel
-from vision.geometry import CameraMount, Corridor, camera_position, rotation_corridor_from_camera
+from robotd.drivers.sim.render import CorridorRenderer, degrade, motion_blur_kernel
+from robotd.drivers.sim.world import LEFT_WALL, CeilingLight, CorridorWorld, Door, Lighting, Surfaces
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import CameraMount, Corridor, camera_position, rotation_corridor_from_camera
 
 WIDTH_PX, HEIGHT_PX = 320, 240
 CORRIDOR = Corridor(width_m=2.0, height_m=2.5)
@@ -77,7 +77,7 @@ MOUNT = CameraMount(height_m=0.42, pitch_rad=0.06, forward_m=0.1, left_m=-0.02)
 def test_floor_corners_are_where_the_camera_model_projects_them(camera, supersample):
     image = CorridorRenderer(plain_world(), camera, supersample).render(*POSE, MOUNT)
     errors = []
-    for name, y_m in (("floor_left", CORRIDOR.width_m / 2), ("floor_right", -CORRIDOR.width_m / 2)):
+    for _name, y_m in (("floor_left", CORRIDOR.width_m / 2), ("floor_right", -CORRIDOR.width_m / 2)):
         for row in range(126, 236, 6):
             expected = project_corner_row(camera, POSE, MOUNT, y_m, 0.0, row)
             if not 8 < expected < WIDTH_PX - 9:

@@ -7,12 +7,25 @@ import time
 import pytest
 import serial
 
-from drivers.mcu.protocol import (FLAG_ESTOP, FLAG_MOTOR_TIMEOUT, FLAG_RESET_BROWNOUT, FLAG_RESET_POWER_ON,
-                                  FLAG_RX_ERRORS, Decoder, EmergencyStop, EncoderReport, Heartbeat, HostHello,
-                                  McuHello, Status, VelocityCommand, encode)
-from drivers.samples import tick_delta
-from drivers.sim.mcu import SimMcuConfig, SimulatedMcu
-from drivers.sim.plant import DiffDrivePlant, PlantParams
+from robotd.drivers.mcu.protocol import (
+    FLAG_ESTOP,
+    FLAG_MOTOR_TIMEOUT,
+    FLAG_RESET_BROWNOUT,
+    FLAG_RESET_POWER_ON,
+    FLAG_RX_ERRORS,
+    Decoder,
+    EmergencyStop,
+    EncoderReport,
+    Heartbeat,
+    HostHello,
+    McuHello,
+    Status,
+    VelocityCommand,
+    encode,
+)
+from robotd.drivers.samples import tick_delta
+from robotd.drivers.sim.mcu import SimMcuConfig, SimulatedMcu
+from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
 
 DT_S = 0.005
 WAIT_S = 10.0     # generous: the machine is shared

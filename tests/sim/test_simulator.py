@@ -9,18 +9,18 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
-from drivers.camera.capture import CameraState, CaptureSettings
-from drivers.camera.source import open_camera
-from drivers.camera.stream import TruthSubscriber
-from drivers.mcu.link import LinkConfig, LinkState, McuLink
-from drivers.sim.camera import SimCamera, SimCameraParams
-from drivers.sim.faults import Fault, FaultSpecError, parse_fault
-from drivers.sim.render import CorridorRenderer
-from drivers.sim.simulator import PoseHistory, Simulator, SimulatorConfig, default_camera_model
-from drivers.sim.world import CorridorWorld
-from vision.geometry import CameraMount, Corridor
 from polling import wait_until
+
+from robotd.drivers.camera.capture import CameraState, CaptureSettings
+from robotd.drivers.camera.source import open_camera
+from robotd.drivers.camera.stream import TruthSubscriber
+from robotd.drivers.mcu.link import LinkConfig, LinkState, McuLink
+from robotd.drivers.sim.camera import SimCamera, SimCameraParams
+from robotd.drivers.sim.faults import Fault, FaultSpecError, parse_fault
+from robotd.drivers.sim.render import CorridorRenderer
+from robotd.drivers.sim.simulator import PoseHistory, Simulator, SimulatorConfig, default_camera_model
+from robotd.drivers.sim.world import CorridorWorld
+from robotd.vision.geometry import CameraMount, Corridor
 
 WAIT_S = 15.0   # generous: two cores shared by seven engineers' tests
 SMALL = default_camera_model(160, 120)
@@ -166,7 +166,8 @@ def test_sim_camera_motion_blur_follows_the_rotation(renderer):
     sharp = renderer.render(0.0, 0.0, 0.0, MOUNT)
     np.testing.assert_array_equal(still.image_at(0.0), sharp)
     blurred = turning.image_at(0.0)     # 1 rad/s for 20 ms: fx * 0.02 ~ 2.3 px streak
-    horizontal_detail = lambda im: np.abs(np.diff(im.astype(int), axis=1)).sum()
+    def horizontal_detail(im):
+        return np.abs(np.diff(im.astype(int), axis=1)).sum()
     assert horizontal_detail(blurred) < 0.9 * horizontal_detail(sharp)
 
 
@@ -233,8 +234,9 @@ def test_scheduled_faults_run_at_their_time(simulator):
 def test_sim_camera_noise_has_the_configured_std_and_repeats_per_seed(renderer):
     params = SimCameraParams(exposure_s=0.0, noise_std=3.0)
     clean = renderer.render(0.0, 0.0, 0.0, MOUNT).astype(float)
-    make = lambda seed: SimCamera(renderer, MOUNT, lambda t: (0.0, 0.0, 0.0), lambda *a: None, params,
-                                  np.random.default_rng(seed))
+    def make(seed):
+        return SimCamera(renderer, MOUNT, lambda t: (0.0, 0.0, 0.0), lambda *a: None, params,
+                                      np.random.default_rng(seed))
     first, again, other = make(1).image_at(0.0), make(1).image_at(0.0), make(2).image_at(0.0)
     np.testing.assert_array_equal(first, again)
     assert not np.array_equal(first, other)
@@ -257,7 +259,7 @@ initial_pose: {x_m: 1.0, y_m: 0.2, yaw_deg: 10.0}
 
 
 def test_sim_cli_builds_the_simulator_from_a_robot_config(tmp_path):
-    from tools.sim_cli import build_config, build_parser
+    from robotd.tools.sim_cli import build_config, build_parser
 
     (tmp_path / "cam.yaml").write_text(CAMERA_INFO)
     (tmp_path / "robot.yaml").write_text(ROBOT_YAML)
@@ -278,7 +280,7 @@ def test_sim_cli_builds_the_simulator_from_a_robot_config(tmp_path):
 
 
 def test_sim_cli_reports_a_bad_config_key_without_traceback(tmp_path, capsys):
-    from tools.sim_cli import main
+    from robotd.tools.sim_cli import main
 
     (tmp_path / "cam.yaml").write_text(CAMERA_INFO)
     (tmp_path / "robot.yaml").write_text(ROBOT_YAML.replace("wheel_base_m: 0.25", "wheel_base_m: -0.25"))
@@ -297,7 +299,7 @@ def test_simulator_refuses_a_start_outside_the_corridor():
 def test_injected_faults_are_announced_on_the_event_topic(simulator):
     import msgpack
 
-    from drivers.camera.stream import EVENT_TOPIC, subscribe
+    from robotd.drivers.camera.stream import EVENT_TOPIC, subscribe
 
     socket = subscribe(simulator.camera_endpoint, (EVENT_TOPIC,), hwm_messages=100)
     try:
@@ -346,8 +348,9 @@ def test_malformed_frame_faults_are_counted_by_the_link(spec):
     counter = {"oversize": "oversize", "truncated": None, "unknown-type": "unknown_type"}[spec]
     with Simulator(config) as sim, McuLink(sim.mcu_path, LinkConfig(backoff_max_s=0.2)) as link:
         assert wait_until(lambda: link.state is LinkState.UP), link.reason
-        errors = lambda: sum(link.counters[k] for k in ("crc", "framing", "oversize", "length",
-                                                        "unknown_type"))
+        def errors():
+            return sum(link.counters[k] for k in ("crc", "framing", "oversize", "length",
+                                                                "unknown_type"))
         sim.apply(parse_fault(spec))
         assert wait_until(lambda: errors() > 0), link.counters
         if counter is not None:

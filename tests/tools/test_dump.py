@@ -11,7 +11,7 @@ import pytest
 
 from robotd import records
 from robotd.logfile import LogReader
-from tools import dump_cli, make_sim_log, replay_cli
+from robotd.tools import dump_cli, make_sim_log, replay_cli
 
 
 @pytest.fixture(scope="module")
@@ -40,9 +40,9 @@ def test_info_lists_topics_counts_and_no_damage(run_log, capsys):
     counts = topic_counts(run_log)
     assert set(counts) == {"encoder", "frame", "truth", "command", "vision", "pose", "odom"}
     for topic, count in counts.items():
-        line = next(l for l in out.splitlines() if l.startswith(topic + " "))
+        line = next(row for row in out.splitlines() if row.startswith(topic + " "))
         assert int(line.split()[1]) == count
-    encoder_line = next(l for l in out.splitlines() if l.startswith("encoder "))
+    encoder_line = next(row for row in out.splitlines() if row.startswith("encoder "))
     assert float(encoder_line.split()[2]) == pytest.approx(50.0, rel=1e-6)
     assert "damaged ranges: none" in out and "robotd-log schema 1" in out
 
@@ -114,7 +114,7 @@ def test_mcap_reads_back_with_the_mcap_reader(run_log, tmp_path):
                    for channel in summary.channels.values()}
         messages = {}
         first_image = None
-        for schema, channel, message in reader.iter_messages():
+        for _schema, channel, message in reader.iter_messages():
             messages[channel.topic] = messages.get(channel.topic, 0) + 1
             if channel.topic == "/camera/image" and first_image is None:
                 first_image = json.loads(message.data)

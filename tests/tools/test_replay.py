@@ -9,9 +9,9 @@ import pytest
 import yaml
 
 from robotd.logfile import LogReader
-from tools import make_sim_log, replay_cli
-from tools.bench_replay import keep_topics
-from tools.dump_plot import pose_errors
+from robotd.tools import make_sim_log, replay_cli
+from robotd.tools.bench.replay import keep_topics
+from robotd.tools.dump_plot import pose_errors
 
 SIM_ARGS = ["--encoder-hz", "100", "--fps", "2", "--width-px", "320", "--height-px", "240"]
 

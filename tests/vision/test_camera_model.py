@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from vision.camera_model import CalibrationError, CameraModel
+from robotd.vision.camera_model import CalibrationError, CameraModel
 
 INFO = """image_width: 640
 image_height: 480

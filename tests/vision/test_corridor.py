@@ -5,11 +5,17 @@ import math
 import numpy as np
 import pytest
 
-from vision.camera_model import CameraModel
-from vision.corridor import MatchParams, NoCornerFit, fit_corners
-from vision.geometry import (CORNERS, CameraMount, Corridor, camera_position, rotation_corridor_from_camera,
-                             vanishing_point)
-from vision.line_classes import OTHER, THROUGH_VP, TRANSVERSE, VERTICAL, classify_lines
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.corridor import MatchParams, NoCornerFit, fit_corners
+from robotd.vision.geometry import (
+    CORNERS,
+    CameraMount,
+    Corridor,
+    camera_position,
+    rotation_corridor_from_camera,
+    vanishing_point,
+)
+from robotd.vision.line_classes import OTHER, THROUGH_VP, TRANSVERSE, VERTICAL, classify_lines
 
 CAMERA = CameraModel(640, 480, np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]]), np.zeros(5))
 CORRIDOR = Corridor(width_m=2.0, height_m=2.5)
@@ -186,7 +192,7 @@ def test_floor_seams_running_wall_to_wall_confirm_a_two_line_fit():
 
 def test_a_line_straight_below_the_camera_drops_out_of_the_compiled_growth():
     """cot = 0 (a floor line right under the camera) must not raise in the kernel nor count as a baseboard."""
-    from vision.corridor_kernels import grow_hypotheses
+    from robotd.vision.corridor_kernels import grow_hypotheses
     height, wall_y = 0.3, np.array([1.0, -1.0, 1.0])
     cot = np.array([(0.1 - 1.0) / height, (0.1 + 1.0) / height, 0.0])   # floor corners for camera y 0.1
     valid, corners, boards, camera_y, baseboard, *_ = grow_hypotheses(

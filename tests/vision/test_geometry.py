@@ -5,9 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from vision.camera_model import CameraModel
-from vision.geometry import (CameraMount, camera_position, rotation_corridor_from_camera,
-                             vanishing_point, yaw_pitch_from_vanishing_point)
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import (
+    CameraMount,
+    camera_position,
+    rotation_corridor_from_camera,
+    vanishing_point,
+    yaw_pitch_from_vanishing_point,
+)
 
 K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
 CAMERA = CameraModel(640, 480, K, np.zeros(5))

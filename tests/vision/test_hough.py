@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from vision.hough import HoughParams, Segments, detect_segments, rho_lookup_table
+from robotd.vision.hough import HoughParams, Segments, detect_segments, rho_lookup_table
 
 SUPERSAMPLE = 8
 

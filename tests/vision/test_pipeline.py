@@ -6,12 +6,12 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.sim.render import CorridorRenderer, degrade
-from drivers.sim.world import CorridorWorld
-from tools.eval_vision_synthetic import camera_info
-from vision.camera_model import CameraModel
-from vision.geometry import CameraMount, Corridor
-from vision.pipeline import Prior, VisionPipeline
+from robotd.drivers.sim.render import CorridorRenderer, degrade
+from robotd.drivers.sim.world import CorridorWorld
+from robotd.tools.eval.vision_synthetic import camera_info
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import CameraMount, Corridor
+from robotd.vision.pipeline import Prior, VisionPipeline
 
 CORRIDOR = Corridor(width_m=2.0, height_m=2.5)
 WORLD = CorridorWorld.generate(CORRIDOR, length_m=60.0, seed=3)

@@ -5,9 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from vision.camera_model import CameraModel
-from vision.vanishing import (NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior,
-                              find_vanishing_point)
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.vanishing import (
+    NoVanishingPoint,
+    VanishingParams,
+    VanishingPoint,
+    VanishingPrior,
+    find_vanishing_point,
+)
 
 CAMERA = CameraModel(640, 480, np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]]),
                      np.zeros(5), "test")
@@ -181,10 +186,10 @@ def test_wide_prior_admitting_other_directions_still_finds_the_right_point():
 def test_rendered_corridor_gives_the_true_yaw_and_pitch(yaw_deg, pitch_deg, lateral_m):
     """Segments of a rendered corridor (lens distortion, noise) through the VP stage: the VP is the
     corridor's +x direction to within 0.15 deg, with and without a prior."""
-    from drivers.sim.render import CorridorRenderer, degrade
-    from drivers.sim.world import CorridorWorld
-    from vision.geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
-    from vision.hough import detect_segments
+    from robotd.drivers.sim.render import CorridorRenderer, degrade
+    from robotd.drivers.sim.world import CorridorWorld
+    from robotd.vision.geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
+    from robotd.vision.hough import detect_segments
 
     camera = CameraModel(640, 480, CAMERA.K, np.array([-0.15, 0.03, 0.0, 0.0, 0.0]), "distorted")
     world = CorridorWorld.generate(Corridor(width_m=2.2, height_m=2.7), 60.0, seed=4)
@@ -210,7 +215,7 @@ def test_rendered_corridor_gives_the_true_yaw_and_pitch(yaw_deg, pitch_deg, late
 def test_search_consistency_is_the_angle_between_great_circles(angle_deg):
     # the great circle through the midpoint ray m and the direction d, turned about m by the angle:
     # the search's square-root-free score must give 1 - (sin(angle) / limit)^2 inside the limit
-    from vision.vanishing import _consistency
+    from robotd.vision.vanishing import _consistency
 
     mid_ray = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0])
     direction = np.array([-0.3, 0.05, 1.0]) / np.linalg.norm([-0.3, 0.05, 1.0])

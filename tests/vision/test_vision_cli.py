@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import yaml
 
-from drivers.sim.render import CorridorRenderer
-from drivers.sim.world import CorridorWorld
-from tools.eval_vision_synthetic import camera_info
-from vision.camera_model import CameraModel
-from vision.geometry import CameraMount, Corridor
+from robotd.drivers.sim.render import CorridorRenderer
+from robotd.drivers.sim.world import CorridorWorld
+from robotd.tools.eval.vision_synthetic import camera_info
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import CameraMount, Corridor
 
 REPO = Path(__file__).resolve().parents[2]
 KEYS = {"image", "ok", "vp", "yaw_deg", "pitch_deg", "lateral_m", "cov", "corners", "lines", "error"}
@@ -27,7 +27,7 @@ CORRIDOR_FLAGS = ["--corridor-width-m", "2.0", "--corridor-height-m", "2.5", "--
 
 
 def run_cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "tools.vision_cli", *map(str, args)], cwd=cwd or REPO,
+    return subprocess.run([sys.executable, "-m", "robotd.tools.vision_cli", *map(str, args)], cwd=cwd or REPO,
                           capture_output=True, text=True, timeout=300)
 
 

@@ -4,7 +4,7 @@ docs/vision-lines.md), so a failure means a real regression, not noise."""
 
 import numpy as np
 
-from tools.eval_vp_real import evaluate, load_scenes, robotd_vp, summarise
+from robotd.tools.eval.vp_real import evaluate, load_scenes, robotd_vp, summarise
 
 
 def test_vanishing_points_on_real_images_meet_the_targets(yud_dir):

@@ -14,7 +14,7 @@ Figures printed:
 
 Usage::
 
-    python -m tools.eval_vp_real [--data DIR] [--direct] [--verbose]
+    python -m robotd.tools.eval.vp_real [--data DIR] [--direct] [--verbose]
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from vision.camera_model import CalibrationError, CameraModel
-from vision.hough import detect_segments
-from vision.vanishing import VanishingPoint, find_vanishing_point
+from robotd.vision.camera_model import CalibrationError, CameraModel
+from robotd.vision.hough import detect_segments
+from robotd.vision.vanishing import VanishingPoint, find_vanishing_point
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "yud-train"
 FORWARD_LIMIT_DEG = 25.0
@@ -106,7 +106,7 @@ def robotd_vp(camera: CameraModel, direct: bool):
             found = find_vanishing_point(ideal, weights / max(weights.max(initial=0.0), 1e-300), camera)
             return found.point_px if isinstance(found, VanishingPoint) else None
         return detect
-    from vision.pipeline import VisionPipeline
+    from robotd.vision.pipeline import VisionPipeline
 
     pipeline = VisionPipeline(camera, None, None)
 

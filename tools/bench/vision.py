@@ -18,7 +18,7 @@ subprocess) and the import + first call with that cache warm.
 
 Usage::
 
-    python -m tools.bench_vision [--frames N] [--repeats R] [--data DIR]
+    python -m robotd.tools.bench.vision [--frames N] [--repeats R] [--data DIR]
 """
 
 from __future__ import annotations
@@ -27,21 +27,21 @@ import os
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # before numba is imported anywhere
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
+import cv2
+import numpy as np
 
-from vision.camera_model import CameraModel  # noqa: E402
-from vision.geometry import CameraMount, Corridor  # noqa: E402
-from vision.hough import HoughParams  # noqa: E402
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import CameraMount, Corridor
+from robotd.vision.hough import HoughParams
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO_ROOT.parent / "shared" / "data" / "yud-train"
@@ -57,9 +57,9 @@ class Frame:
 def corridor_frames(camera: CameraModel, count: int, seed: int = 7) -> tuple[list[Frame], list]:
     """Rendered corridor frames at random poses, with the true pose as the prior, and their
     per-frame pipelines (the mount differs from frame to frame)."""
-    from drivers.sim.render import CorridorRenderer, degrade
-    from drivers.sim.world import CorridorWorld
-    from vision.pipeline import Prior, VisionPipeline
+    from robotd.drivers.sim.render import CorridorRenderer, degrade
+    from robotd.drivers.sim.world import CorridorWorld
+    from robotd.vision.pipeline import Prior, VisionPipeline
 
     rng = np.random.default_rng(seed)
     corridor = Corridor(width_m=2.0, height_m=2.6)
@@ -145,9 +145,9 @@ COMPILE_PROBE = """
 import time
 start = time.perf_counter()
 import numpy as np
-from vision.hough import detect_segments
-from vision.vanishing import find_vanishing_point, VanishingPrior
-from vision.camera_model import CameraModel
+from robotd.vision.hough import detect_segments
+from robotd.vision.vanishing import find_vanishing_point, VanishingPrior
+from robotd.vision.camera_model import CameraModel
 image = np.zeros((240, 320), np.uint8)
 image[:, 160:] = 200
 image[120:, :] = 90
@@ -182,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.frames < 1 or args.repeats < 1:
         parser.error("--frames and --repeats must be >= 1")
     cv2.setNumThreads(1)
-    from vision.pipeline import VisionPipeline
+    from robotd.vision.pipeline import VisionPipeline
 
     print("robotd vision benchmark: one thread, fastest of "
           f"{args.repeats} runs per frame, mean over frames")

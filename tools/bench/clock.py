@@ -5,7 +5,7 @@ sample reaching the host after a random delay (uniform in [0, jitter] or exponen
 mean), and reports the mapping error (mapped time minus true sample time) after ``--seconds``.
 Target (issue 4): <= 1 ms after 10 s at 200 Hz with 100 ppm drift and 2 ms jitter.
 
-    .venv/bin/python -m tools.bench_clock [--seconds 10] [--jitter-ms 2] [--drift-ppm 100] [--seeds 20]
+    .venv/bin/python -m robotd.tools.bench.clock [--seconds 10] [--jitter-ms 2] [--drift-ppm 100] [--seeds 20]
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import argparse
 
 import numpy as np
 
-from drivers.mcu.clock import MCU_CLOCK_MODULUS, ClockMapper
+from robotd.drivers.mcu.clock import MCU_CLOCK_MODULUS, ClockMapper
 
 
 def simulate(seconds: float, rate_hz: float, drift_ppm: float, jitter_s: float, seed: int,

@@ -1,6 +1,6 @@
 """Accuracy of the vision pipeline on corridors the project renders itself, against the known poses.
 
-    python -m tools.eval_vision_synthetic [--quick] [--poses N] [--seed S]
+    python -m robotd.tools.eval.vision_synthetic [--quick] [--poses N] [--seed S]
 
 Sweeps corridor cross-sections, focal lengths, 640x480 and 320x240, ideal and distorted lenses (the
 distortion given to the pipeline through a camera_info mapping), and for each rendered pose a
@@ -28,11 +28,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.sim.render import CorridorRenderer, degrade
-from drivers.sim.world import CorridorWorld
-from vision.camera_model import CameraModel
-from vision.geometry import CameraMount, Corridor
-from vision.pipeline import Prior, VisionMeasurement, VisionPipeline
+from robotd.drivers.sim.render import CorridorRenderer, degrade
+from robotd.drivers.sim.world import CorridorWorld
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import CameraMount, Corridor
+from robotd.vision.pipeline import Prior, VisionMeasurement, VisionPipeline
 
 CORRIDORS = (Corridor(2.0, 2.5), Corridor(1.6, 2.4), Corridor(2.6, 3.0))
 HFOV_DEG = (55.0, 75.0)
@@ -157,8 +157,8 @@ def summarise(results: list[Result]) -> Summary:
     accepted = [r for r in results if r.measurement.ok and r.measurement.lateral_m is not None]
     yaw = [abs(r.yaw_error_deg) for r in accepted]
     lateral = [abs(r.lateral_error_m) for r in accepted]
-    good = sum(1 for y, l in zip(yaw, lateral) if y <= GOOD_YAW_DEG and l <= GOOD_LATERAL_M)
-    gross = sum(1 for y, l in zip(yaw, lateral) if y > GROSS_YAW_DEG or l > GROSS_LATERAL_M)
+    good = sum(1 for y, lat in zip(yaw, lateral) if y <= GOOD_YAW_DEG and lat <= GOOD_LATERAL_M)
+    gross = sum(1 for y, lat in zip(yaw, lateral) if y > GROSS_YAW_DEG or lat > GROSS_LATERAL_M)
     return Summary(
         frames=len(results), accepted=len(accepted),
         median_yaw_deg=statistics.median(yaw) if yaw else math.nan,

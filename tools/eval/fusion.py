@@ -20,7 +20,7 @@ defaults instead, as a user would start.
 
 Usage::
 
-    python -m tools.eval_fusion [--seeds 9] [--duration-s 60] [--encoder-rate-hz 1000] [--shipped-tuning]
+    python -m robotd.tools.eval.fusion [--seeds 9] [--duration-s 60] [--encoder-rate-hz 1000] [--shipped-tuning]
 """
 
 from __future__ import annotations
@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.sim.plant import DiffDrivePlant, PlantParams
-from fusion.estimator import Estimator, FusionConfig
-from fusion.model import wrap_angle as wrap
+from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
+from robotd.fusion.estimator import Estimator, FusionConfig
+from robotd.fusion.model import wrap_angle as wrap
 
 NOMINAL_RADIUS_M = 0.05
 NOMINAL_BASE_M = 0.30

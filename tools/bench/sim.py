@@ -24,15 +24,15 @@ import time
 import cv2
 import numpy as np
 
-from drivers.camera.capture import CaptureSettings
-from drivers.camera.source import open_camera
-from drivers.sim.camera import SimCamera, SimCameraParams
-from drivers.sim.mcu import SimMcuConfig, SimulatedMcu
-from drivers.mcu.link import McuLink
-from drivers.sim.plant import DiffDrivePlant
-from drivers.sim.render import CorridorRenderer
-from drivers.sim.simulator import Simulator, SimulatorConfig, default_camera_model
-from drivers.sim.world import CorridorWorld
+from robotd.drivers.camera.capture import CaptureSettings
+from robotd.drivers.camera.source import open_camera
+from robotd.drivers.mcu.link import McuLink
+from robotd.drivers.sim.camera import SimCamera, SimCameraParams
+from robotd.drivers.sim.mcu import SimMcuConfig, SimulatedMcu
+from robotd.drivers.sim.plant import DiffDrivePlant
+from robotd.drivers.sim.render import CorridorRenderer
+from robotd.drivers.sim.simulator import Simulator, SimulatorConfig, default_camera_model
+from robotd.drivers.sim.world import CorridorWorld
 
 
 def pin_to_one_core() -> str:

@@ -9,7 +9,7 @@ wall time (which also counts waiting for a core on a shared machine).
 
 Usage::
 
-    python -m tools.bench_fusion [--samples 20000] [--updates 300] [--repeats 5]
+    python -m robotd.tools.bench.fusion [--samples 20000] [--updates 300] [--repeats 5]
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from fusion.estimator import Estimator, FusionConfig
+from robotd.fusion.estimator import Estimator, FusionConfig
 
 DT_S = 0.001                 # 1 kHz encoders
 TICKS_PER_SAMPLE = (10, 11)  # a gentle left curve at ~0.3 m/s

@@ -9,7 +9,7 @@ last sample.
 * stale: step the firmware at its 5 ms period, stop, and time from the last sample's arrival to the
   ``stale`` event, in sample periods.
 
-    .venv/bin/python -m tools.bench_link [--trials 10]
+    .venv/bin/python -m robotd.tools.bench.link [--trials 10]
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ import time
 
 import numpy as np
 
-from drivers.mcu.link import LinkEvent, LinkState, McuLink
-from drivers.sim.mcu import SimMcuConfig, SimulatedMcu
-from drivers.sim.plant import DiffDrivePlant, PlantParams
+from robotd.drivers.mcu.link import LinkEvent, LinkState, McuLink
+from robotd.drivers.sim.mcu import SimMcuConfig, SimulatedMcu
+from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
 
 TIMEOUT_S = 10.0
 
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=10)
     args = parser.parse_args(argv)
-    logging.getLogger("drivers.mcu.link").setLevel(logging.ERROR)   # the unplugs are on purpose
+    logging.getLogger("robotd.drivers.mcu.link").setLevel(logging.ERROR)   # the unplugs are on purpose
     replug = replug_delays_s(args.trials, np.random.default_rng(0))
     print(f"replug -> up: median {np.median(replug) * 1e3:.0f} ms, max {max(replug) * 1e3:.0f} ms "
           f"over {args.trials} unplugs of 0.2-2 s (target < 1000 ms)")

@@ -1,6 +1,6 @@
 """Benchmark robotd-replay: speed relative to real time, with vision and with vision results.
 
-    python -m tools.bench_replay [--duration-s 600] [--encoder-hz 1000] [--fps 30] [--render-hz 1]
+    python -m robotd.tools.bench.replay [--duration-s 600] [--encoder-hz 1000] [--fps 30] [--render-hz 1]
 
 1. Simulates a run (``tools.make_sim_log``) with 1 kHz encoders and 30 fps 640x480 raw frames.
    Rendering costs far more than vision, so by default a new image is rendered once per second of
@@ -23,11 +23,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from fusion.estimator import Estimator
 from robotd import records
 from robotd.config import config_from_dict
+from robotd.fusion.estimator import Estimator
 from robotd.logfile import LogReader, LogWriter
-from tools import make_sim_log, replay_cli
+from robotd.tools import make_sim_log, replay_cli
 
 
 def timed_replay(argv: list[str]) -> tuple[float, float]:

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m tools.bench_render [--frames N] [--seed S]
+    python -m robotd.tools.bench.render [--frames N] [--seed S]
 
 Renders a detailed generated corridor along a drive down the corridor (lateral offset and yaw
 varying) at 640x480 and 320x240, supersample 1 and 2, through a camera with lens distortion. For
@@ -22,10 +22,10 @@ import time
 import cv2
 import numpy as np
 
-from drivers.sim.render import CorridorRenderer, degrade
-from drivers.sim.world import CorridorWorld
-from vision.camera_model import CameraModel
-from vision.geometry import CameraMount, Corridor
+from robotd.drivers.sim.render import CorridorRenderer, degrade
+from robotd.drivers.sim.world import CorridorWorld
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.geometry import CameraMount, Corridor
 
 NOISE_STD = 2.0
 

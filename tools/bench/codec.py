@@ -5,7 +5,7 @@ are part of the measurement. Target (issue 4): >= 100k encoder frames/s decoded.
 per second of wall time and per second of this process's CPU time: on a shared, loaded machine the
 CPU-time rate is what one core of its own would do.
 
-    .venv/bin/python -m tools.bench_codec [--frames 200000] [--chunk-bytes 256] [--repeats 3]
+    .venv/bin/python -m robotd.tools.bench.codec [--frames 200000] [--chunk-bytes 256] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from drivers.mcu.protocol import Decoder, EncoderReport, encode
+from robotd.drivers.mcu.protocol import Decoder, EncoderReport, encode
 
 
 def encoder_stream(n_frames: int) -> bytes:

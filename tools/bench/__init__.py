@@ -1,0 +1,1 @@
+"""Benchmarks: speed of each stage beside a reference measured in the same run."""

@@ -1,0 +1,1 @@
+"""Evaluations: accuracy against ground truth (rendered corridors, York Urban photographs, simulated runs)."""
