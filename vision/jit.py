@@ -10,9 +10,10 @@ through this module.
 
 from __future__ import annotations
 
-import functools
 import os
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar, overload
 
 
 def _default_cache_dir() -> Path:
@@ -25,8 +26,23 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
 
 import numba  # noqa: E402  (must follow the cache directory set-up above)
 
-#: Decorator for every hot loop: compiled once, cached on disk, and releasing the GIL so vision can
-#: run in a worker thread without stalling the serial and control threads.
-njit_cached = functools.partial(numba.njit, cache=True, nogil=True)
+_Function = TypeVar("_Function", bound=Callable[..., Any])
+
+
+@overload
+def njit_cached(function: _Function, /) -> _Function: ...
+@overload
+def njit_cached(function: None = None, /, **options: Any) -> Callable[[_Function], _Function]: ...
+def njit_cached(function: Callable[..., Any] | None = None, /, **options: Any) -> Any:
+    """Decorator for every hot loop: compiled once, cached on disk, and releasing the GIL so vision
+    can run in a worker thread without stalling the serial and control threads.
+
+    ``@njit_cached`` or ``@njit_cached(**numba_options)`` (e.g. ``error_model="numpy"``), as
+    ``numba.njit`` with ``cache=True, nogil=True``. Typed as returning the Python function, so
+    type checkers see a kernel's own signature instead of numba's dispatcher.
+    """
+    decorator = numba.njit(cache=True, nogil=True, **options)
+    return decorator if function is None else decorator(function)
+
 
 __all__ = ["njit_cached", "numba"]
