@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import re
 import sys
 from collections import Counter
@@ -42,7 +41,8 @@ import robotd
 from robotd import records
 from robotd.config import ConfigError, RobotConfig, config_from_dict, load_config
 from robotd.errors import RobotdError
-from robotd.fusion.estimator import EncoderRun, Estimator
+from robotd.factory import build_localiser, build_pipeline
+from robotd.fusion.estimator import EncoderRun, VisionDecision
 from robotd.logfile import EncoderBlock, LogFormatError, LogReader, LogWriter, Record
 from robotd.tools.dump_cli import Progress
 from robotd.tools.dump_plot import pose_errors
@@ -227,7 +227,8 @@ class Replay:
     def __init__(self, config: RobotConfig, csv_out: IO[str] | None, log_out: LogWriter | None,
                  logged_vision: bool) -> None:
         self.config = config
-        self.estimator = Estimator(config.fusion)
+        self.localiser = build_localiser(config)
+        self.estimator = self.localiser.estimator
         self.log_out = log_out
         self.logged_vision = logged_vision
         self.csv_out = csv_out
@@ -252,13 +253,7 @@ class Replay:
     def pipeline(self):
         """The vision pipeline, built on the first frame (vision-free replays never load it)."""
         if self._pipeline is None:
-            from robotd.vision.pipeline import VisionPipeline
-
-            camera = self.config.camera
-            # The calibrated pitch lets vision reject a VP that implies an impossible camera tilt.
-            self._pipeline = VisionPipeline(camera.calibration, camera.mount, self.config.corridor,
-                                            hough=self.config.vision.hough_params(),
-                                            expected_pitch_rad=camera.mount.pitch_rad)
+            self._pipeline = build_pipeline(self.config)
         return self._pipeline
 
     def feed(self, record: Record) -> None:
@@ -332,7 +327,7 @@ class Replay:
         if not times and self.log_out is None:
             return
         self.counts["encoder"] += len(times)
-        run = self.estimator.add_encoders(times, lefts, rights)
+        run = self.localiser.add_encoders(times, lefts, rights)
         self.counts["encoder_rejected"] += len(times) - len(run)
         if len(run):
             self._est_t.append(run.t_s)
@@ -375,20 +370,12 @@ class Replay:
         if self.logged_vision:
             self._copy(record)
             return
-        from robotd.vision.pipeline import Prior
-
         image, body = load_frame(record)
         self._copy(record, body)
         t_capture = record.t_host_s if record.t_sensor_s is None else record.t_sensor_s
         self._measured_captures.add(t_capture)
-        yaw, lateral, cov = self.estimator.prior_at(t_capture)
-        measurement = self.pipeline.measure(image, Prior(yaw, lateral, cov), t_capture_s=t_capture)
-        decision = None
-        if measurement.ok:
-            fix = (measurement.yaw_rad, measurement.lateral_m, measurement.cov)
-            decision = self._apply(t_capture, fix)
-        else:
-            self.vision_errors[error_kind(measurement.error)] += 1
+        measurement, decision = self.localiser.frame(self.pipeline, image, t_capture)
+        self._count(decision, measurement.error)
         if self.log_out is not None:
             self.log_out.write("vision", record.t_host_s,
                                records.vision_body(measurement, decision, include_timings=False), t_capture)
@@ -398,21 +385,16 @@ class Replay:
         if not self.logged_vision and t_capture in self._measured_captures:
             return  # measured again from its frame above
         fix = records.parse_vision(record.body)
-        decision = None
-        if fix is None:
-            self.vision_errors[error_kind(record.body.get("error"))] += 1
-        else:
-            decision = self._apply(t_capture, fix)
+        decision = None if fix is None else self.localiser.apply_fix(t_capture, *fix)
+        self._count(decision, record.body.get("error"))
         self._copy(record, {**record.body, "decision": None if decision is None else records.decision_body(decision)})
 
-    def _apply(self, t_capture: float, fix: tuple) -> object:
-        yaw, lateral, cov = fix
-        cov = np.asarray(cov, dtype=np.float64)
-        if lateral is not None and not math.isfinite(cov[1, 1]):
-            lateral = None  # a yaw-only measurement (no trustworthy corner lines)
-        decision = self.estimator.add_vision(t_capture, yaw, lateral, cov)
-        self.decisions[decision.reason] += 1
-        return decision
+    def _count(self, decision: VisionDecision | None, error: str | None) -> None:
+        """Count a vision result: the filter's decision, or the kind of error of a result without a fix."""
+        if decision is None:
+            self.vision_errors[error_kind(error)] += 1
+        else:
+            self.decisions[decision.reason] += 1
 
     def summary(self, source: Source, input_errors: int) -> str:
         """The multi-line report printed on stderr."""

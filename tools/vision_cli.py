@@ -90,17 +90,17 @@ def build_pipeline(args: argparse.Namespace):
         raise UsageError("--prior-yaw-deg and --prior-lateral-m go together")
     import numpy as np
 
+    from robotd.factory import pipeline_from_parts
     from robotd.vision.camera_model import CalibrationError, CameraModel
     from robotd.vision.geometry import CameraMount, Corridor
-    from robotd.vision.hough import HoughParams
-    from robotd.vision.pipeline import Prior, VisionPipeline
+    from robotd.vision.pipeline import Prior
 
-    camera, mount, corridor, pitch, hough = None, None, None, None, HoughParams()
+    camera, mount, corridor, pitch, vision = None, None, None, None, None
     if args.config is not None:
         config = _load_config(args.config)
         camera, mount, corridor = config.camera.calibration, config.camera.mount, config.corridor
         pitch = mount.pitch_rad
-        hough = config.vision.hough_params()
+        vision = config.vision
     if args.camera is not None:
         try:
             camera = CameraModel.from_camera_info(args.camera)
@@ -128,7 +128,7 @@ def build_pipeline(args: argparse.Namespace):
         raise UsageError(f"camera height {mount.height_m:g} m is not below the corridor height "
                          f"{corridor.height_m:g} m")
 
-    pipeline = VisionPipeline(camera, mount, corridor, hough=hough, expected_pitch_rad=pitch)
+    pipeline = pipeline_from_parts(camera, mount, corridor, vision, pitch)
     prior = None
     if args.prior_yaw_deg is not None:
         prior = Prior(yaw_rad=math.radians(args.prior_yaw_deg), lateral_m=args.prior_lateral_m,

@@ -1,0 +1,95 @@
+"""The localiser: the one sequence that turns encoder runs and camera frames into fused estimates.
+
+``robotd`` (the daemon) and ``robotd-replay`` both drive it, so "replay runs exactly as the daemon
+did" holds by construction:
+
+1. encoder samples go to the Estimator in runs (:meth:`Localiser.add_encoders`);
+2. a frame's prior is taken at its exposure time (:meth:`Localiser.prior`), when the frame is
+   taken up;
+3. the frame is measured against that prior (:func:`measure`; the daemon does this on its vision
+   thread, replay at once);
+4. the measurement goes to the Estimator as a delayed update at its exposure time
+   (:meth:`Localiser.apply_measurement`, or :meth:`Localiser.apply_fix` for a logged result).
+
+The record order of a daemon log is the order of these calls, and a logged vision result holds
+exactly the floats :meth:`apply_measurement` fed to the filter, so replaying the log with its
+vision results reproduces the daemon's estimates bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from robotd.fusion.estimator import EncoderRun, Estimator, VisionDecision
+
+if TYPE_CHECKING:   # the vision stack loads only where frames are measured
+    from robotd.vision.pipeline import Prior, VisionMeasurement, VisionPipeline
+
+
+def measure(pipeline: VisionPipeline, image: np.ndarray, prior: Prior, t_capture_s: float) -> VisionMeasurement:
+    """Step 3: measure one grey frame against the prior taken at its exposure time.
+
+    Safe to call on a worker thread: it touches neither the Estimator nor the localiser (the
+    kernels release the GIL).
+    """
+    return pipeline.measure(image, prior, t_capture_s=t_capture_s)
+
+
+class Localiser:
+    """The Estimator with the steps of the localisation sequence (see the module docstring).
+
+    Parameters
+    ----------
+    estimator : Estimator
+        Owned by the caller's thread (the daemon's event loop, or the replay loop).
+    """
+
+    def __init__(self, estimator: Estimator) -> None:
+        self.estimator = estimator
+
+    def add_encoders(self, t_s: list[float], left_ticks: list[int], right_ticks: list[int]) -> EncoderRun:
+        """Step 1: predict through a run of encoder samples (see ``Estimator.add_encoders``)."""
+        return self.estimator.add_encoders(t_s, left_ticks, right_ticks)
+
+    def prior(self, t_capture_s: float) -> Prior:
+        """Step 2: the filter's [yaw, lateral] prediction at a frame's exposure time."""
+        from robotd.vision.pipeline import Prior
+
+        yaw_rad, lateral_m, cov = self.estimator.prior_at(t_capture_s)
+        return Prior(yaw_rad, lateral_m, cov)
+
+    def apply_measurement(self, measurement: VisionMeasurement) -> VisionDecision | None:
+        """Step 4: feed a measurement to the filter at its exposure time; None when it holds no fix."""
+        if not measurement.ok:
+            return None
+        return self.apply_fix(measurement.t_capture_s, measurement.yaw_rad, measurement.lateral_m, measurement.cov)
+
+    def apply_fix(self, t_capture_s: float, yaw_rad: float, lateral_m: float | None, cov: object) -> VisionDecision:
+        """Step 4 for a fix as a log holds it (``records.parse_vision``): yaw, lateral or None, 2x2 cov.
+
+        A lateral value with an infinite variance is a yaw-only measurement (no trustworthy
+        corner lines): it goes to the filter as one.
+        """
+        cov_2x2 = np.asarray(cov, dtype=np.float64)
+        if lateral_m is not None and not math.isfinite(cov_2x2[1, 1]):
+            lateral_m = None
+        return self.estimator.add_vision(t_capture_s, yaw_rad, lateral_m, cov_2x2)
+
+    def frame(self, pipeline: VisionPipeline, image: np.ndarray, t_capture_s: float
+              ) -> tuple[VisionMeasurement, VisionDecision | None]:
+        """Steps 2-4 at once (replay): prior, measure, apply; the measurement and its decision."""
+        measurement = measure(pipeline, image, self.prior(t_capture_s), t_capture_s)
+        return measurement, self.apply_measurement(measurement)
+
+    def reanchor(self) -> None:
+        """The MCU rebooted (tick counters and timestamps restarted): re-baseline odometry.
+
+        Uses ``Estimator.reanchor_encoders`` where the Estimator has it; without it, the filter's
+        own re-anchoring on two agreeing rejected samples does the same a sample later.
+        """
+        reanchor = getattr(self.estimator, "reanchor_encoders", None)
+        if reanchor is not None:
+            reanchor()
