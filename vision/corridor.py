@@ -225,10 +225,6 @@ class _Candidates:
     def corner_std(self, height_m: float, floor_m: float) -> np.ndarray:
         return np.hypot(np.abs(self.corner_z_m - height_m) * self.cot_std, floor_m)
 
-    def baseboard_camera_y(self, height_m: float, baseboard_m: float) -> np.ndarray:
-        """Camera y if each segment were the top of a baseboard ``baseboard_m`` high, metres."""
-        return self.wall_y_m + (height_m - baseboard_m) * self.cot
-
     def baseboard_std(self, height_m: float, baseboard_m: float, floor_m: float) -> np.ndarray:
         return np.hypot(abs(height_m - baseboard_m) * self.cot_std, floor_m)
 
@@ -476,6 +472,47 @@ def _height_from_corners(candidates: _Candidates, corners: np.ndarray, weights: 
     return float((a11 * r2 - a12 * r1) / det), float(math.sqrt(a11 / det))
 
 
+def _lateral_with_covariance(candidates: _Candidates, best: _Hypothesis, weights: np.ndarray, vp_px: np.ndarray,
+                             vp_cov_px2: np.ndarray, camera: CameraModel, mount: CameraMount, params: MatchParams
+                             ) -> tuple[float, np.ndarray]:
+    """Robot y of the chosen hypothesis (metres) and the covariance (2, 2) of [yaw_rad, lateral_m].
+
+    ``weights`` (M,) are the inverse variances of the candidates' rows (those of ``best`` used).
+    """
+    height = mount.height_m
+    used = best.corners | best.baseboards
+    mid = candidates.midpoint_px[used]
+
+    def measure(vp: np.ndarray) -> np.ndarray:
+        yaw, rays = _cross_section_rays(camera, vp, mid)
+        cot = candidates.cot.copy()
+        cot[used] = rays[:, 0] / rays[:, 1]
+        camera_y, _ = solve_rows(candidates.wall_y_m, candidates.corner_z_m, cot, best.corners, best.baseboards,
+                                 weights, height)
+        robot_y = camera_y - mount.forward_m * math.sin(yaw) - mount.left_m * math.cos(yaw)
+        return np.array([yaw, robot_y])
+
+    nominal = measure(vp_px)
+    # The VP moves yaw and every line at once: numerical Jacobian. Each line's own error moves
+    # only its row: first order through the least-squares gains.
+    jacobian = np.empty((2, 2))
+    for axis in range(2):
+        step = np.zeros(2)
+        step[axis] = 0.5
+        jacobian[:, axis] = (measure(vp_px + step) - measure(vp_px - step)) / (2 * step[axis])
+    cov = jacobian @ vp_cov_px2 @ jacobian.T
+    cov = (cov + cov.T) / 2   # exactly symmetric (rounding leaves the off-diagonal entries a bit apart)
+    gains = _lateral_gains(candidates, best.corners, best.baseboards, weights, best.baseboard_m)
+    row_height = np.where(best.baseboards, best.baseboard_m or 0.0, candidates.corner_z_m)[used]
+    line_std = np.abs(height - row_height) * candidates.cot_std[used]
+    # the per-line model floor averages down like independent noise
+    cov[1, 1] += float(np.sum(gains**2 * (line_std**2 + params.lateral_floor_m**2)))
+    dof = int(used.sum()) - (2 if best.baseboard_m is not None else 1)
+    if dof > 0 and best.chi2 > dof:
+        cov = cov * (best.chi2 / dof)  # scatter larger than modelled: trust the scatter
+    return float(nominal[1]), cov
+
+
 def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, classes: np.ndarray,
                 vp_px: np.ndarray, vp_cov_px2: np.ndarray, camera: CameraModel, mount: CameraMount,
                 corridor: Corridor, prior_lateral: tuple[float, float] | None = None,
@@ -526,39 +563,10 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     if isinstance(best, NoCornerFit):
         return best
 
-    used = best.corners | best.baseboards
     corner_std = candidates.corner_std(height, params.lateral_floor_m)
     board_std = candidates.baseboard_std(height, best.baseboard_m or 0.0, params.lateral_floor_m)
     weights = 1.0 / np.where(best.baseboards, board_std, corner_std) ** 2
-    mid = candidates.midpoint_px[used]
-
-    def measure(vp: np.ndarray) -> np.ndarray:
-        yaw, rays = _cross_section_rays(camera, vp, mid)
-        cot = candidates.cot.copy()
-        cot[used] = rays[:, 0] / rays[:, 1]
-        camera_y, _ = solve_rows(candidates.wall_y_m, candidates.corner_z_m, cot, best.corners, best.baseboards,
-                                 weights, height)
-        robot_y = camera_y - mount.forward_m * math.sin(yaw) - mount.left_m * math.cos(yaw)
-        return np.array([yaw, robot_y])
-
-    nominal = measure(vp_px)
-    # The VP moves yaw and every line at once: numerical Jacobian. Each line's own error moves
-    # only its row: first order through the least-squares gains.
-    jacobian = np.empty((2, 2))
-    for axis in range(2):
-        step = np.zeros(2)
-        step[axis] = 0.5
-        jacobian[:, axis] = (measure(vp_px + step) - measure(vp_px - step)) / (2 * step[axis])
-    cov = jacobian @ vp_cov_px2 @ jacobian.T
-    cov = (cov + cov.T) / 2   # exactly symmetric (rounding leaves the off-diagonal entries a bit apart)
-    gains = _lateral_gains(candidates, best.corners, best.baseboards, weights, best.baseboard_m)
-    row_height = np.where(best.baseboards, best.baseboard_m or 0.0, candidates.corner_z_m)[used]
-    line_std = np.abs(height - row_height) * candidates.cot_std[used]
-    # the per-line model floor averages down like independent noise
-    cov[1, 1] += float(np.sum(gains**2 * (line_std**2 + params.lateral_floor_m**2)))
-    dof = int(used.sum()) - (2 if best.baseboard_m is not None else 1)
-    if dof > 0 and best.chi2 > dof:
-        cov = cov * (best.chi2 / dof)  # scatter larger than modelled: trust the scatter
+    lateral_m, cov = _lateral_with_covariance(candidates, best, weights, vp_px, vp_cov_px2, camera, mount, params)
 
     height_fit = _height_from_corners(candidates, best.corners, weights[best.corners])
     height_from_corners = None
@@ -572,7 +580,7 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     line_corner[candidates.index[best.corners]] = candidates.corner[best.corners]
     used_corners = set(candidates.corner[best.corners].tolist())
     names = tuple(name for k, name in enumerate(CORNER_NAMES) if k in used_corners)
-    return CornerFit(lateral_m=float(nominal[1]), camera_lateral_m=best.camera_y_m, cov=cov, corners=names,
+    return CornerFit(lateral_m=lateral_m, camera_lateral_m=best.camera_y_m, cov=cov, corners=names,
                      line_corner=line_corner, baseboard_lines=candidates.index[best.baseboards],
                      baseboard_height_m=best.baseboard_m, chi2=best.chi2,
                      height_from_corners_m=height_from_corners, relies_on_prior=best.relies_on_prior)

@@ -26,7 +26,7 @@ from .corridor import CORNER_NAMES, MatchParams, NoCornerFit, fit_corners
 from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
 from .hough import HoughParams, detect_segments
 from .line_classes import BASEBOARD, CORNER_CODES, THROUGH_VP, ClassifyParams, classify_lines
-from .vanishing import NoVanishingPoint, VanishingParams, VanishingPrior, find_vanishing_point
+from .vanishing import NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior, find_vanishing_point
 
 
 @dataclass(frozen=True)
@@ -294,10 +294,40 @@ class VisionPipeline:
         ideal = self.camera.undistort_points(lines_px.reshape(-1, 2)).reshape(-1, 4)
 
         stage = time.perf_counter()
+        found, orientation_error = self._vanishing_step(ideal, support, residual, prior)
+        timings["vp"] = time.perf_counter() - stage
+        if isinstance(found, NoVanishingPoint):
+            return failure(f"no vanishing point: {found.reason}", lines_px, classes)
+        vp = np.asarray(found.point_px, dtype=np.float64)
+        yaw, pitch = yaw_pitch_from_vanishing_point(self.camera, float(vp[0]), float(vp[1]))
+
+        stage = time.perf_counter()
+        classes, vp_cov = self._classify_step(ideal, support, residual, vp, np.asarray(found.cov_px2, dtype=np.float64),
+                                              yaw, pitch)
+        result = orientation_error
+        if result is None and not np.all(np.isfinite(vp_cov)):
+            result = "vanishing point not pinned down: fewer than 3 corridor lines, or all along one direction"
+        lateral: float | None = None
+        corners: tuple[str, ...] = ()
+        cov: np.ndarray | None = None
+        if result is None:
+            result, lateral, corners, cov = self._pose_step(ideal, support, residual, classes, vp, vp_cov, yaw, prior)
+        timings["matching"] = time.perf_counter() - stage
+        if result is not None:
+            return failure(result, lines_px, classes, yaw, pitch, vp)
+        timings["total"] = time.perf_counter() - start
+        return VisionMeasurement(t_capture_s, True, yaw, pitch, lateral, cov, vp, corners, lines_px, classes,
+                                 None, timings)
+
+    def _vanishing_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, prior: Prior | None
+                        ) -> tuple[VanishingPoint | NoVanishingPoint, str | None]:
+        """The corridor VP of the undistorted segments, and why it fails the orientation checks (or None).
+
+        The whole-image search first: gating by a prior that is a few degrees off has been seen
+        to lock onto a wrong cluster of lines. The prior (or the calibrated pitch) is only used
+        to retry when the search's answer fails the orientation checks.
+        """
         weights = segment_weights(ideal, support, residual, self.match.pixel_noise_floor_px)
-        # The whole-image search first: gating by a prior that is a few degrees off has been seen
-        # to lock onto a wrong cluster of lines. The prior (or the calibrated pitch) is only used
-        # to retry when the search's answer fails the orientation checks.
         found = find_vanishing_point(ideal, weights, self.camera, None, self.vanishing)
         orientation_error = self._orientation_error(found)
         if orientation_error is not None:
@@ -306,48 +336,44 @@ class VisionPipeline:
                 retry = find_vanishing_point(ideal, weights, self.camera, vp_prior, self.vanishing)
                 if self._orientation_error(retry) is None:
                     found, orientation_error = retry, None
-        timings["vp"] = time.perf_counter() - stage
-        if isinstance(found, NoVanishingPoint):
-            return failure(f"no vanishing point: {found.reason}", lines_px, classes)
-        vp = np.asarray(found.point_px, dtype=np.float64)
-        vp_cov = np.asarray(found.cov_px2, dtype=np.float64)
-        yaw, pitch = yaw_pitch_from_vanishing_point(self.camera, float(vp[0]), float(vp[1]))
+        return found, orientation_error
 
-        stage = time.perf_counter()
+    def _classify_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, vp: np.ndarray,
+                       vp_cov: np.ndarray, yaw: float, pitch: float) -> tuple[np.ndarray, np.ndarray]:
+        """Line classes (N,) int8, and the VP covariance (2, 2): the search's, or the one from the
+        lines through the VP when that is larger or not finite."""
         classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
         through = classes == THROUGH_VP
         own_cov = vp_covariance_px2(ideal[through], support[through], residual[through], vp,
                                     self.match.pixel_noise_floor_px, self.match.support_correlation)
         if not np.all(np.isfinite(own_cov)) or np.trace(own_cov) > np.trace(vp_cov):
             vp_cov = own_cov
-        result = orientation_error
-        if result is None and not np.all(np.isfinite(vp_cov)):
-            result = "vanishing point not pinned down: fewer than 3 corridor lines, or all along one direction"
-        lateral, corners, cov = None, (), None
+        return classes, vp_cov
+
+    def _pose_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, classes: np.ndarray,
+                   vp: np.ndarray, vp_cov: np.ndarray, yaw: float, prior: Prior | None
+                   ) -> tuple[str | None, float | None, tuple[str, ...], np.ndarray | None]:
+        """(error or None, lateral_m, corners, [yaw, lateral] covariance) from a VP that passed its checks.
+
+        With corridor and mount, the corner lines give the lateral position (``classes`` is
+        updated in place with the corners and baseboards matched); without, yaw alone.
+        """
         pose_vp_cov = vp_cov + np.eye(2) * self.match.calibration_std_px**2
-        if result is None and self.mount is not None and self.corridor is not None:
-            prior_lateral = None if prior is None else (prior.lateral_m, math.sqrt(max(prior.cov[1, 1], 0.0)))
-            fit = fit_corners(ideal, support, residual, classes, vp, pose_vp_cov, self.camera, self.mount,
-                              self.corridor, prior_lateral, self.match)
-            if isinstance(fit, NoCornerFit):
-                result = f"no lateral estimate: {fit.reason}"
-            else:
-                matched = fit.line_corner >= 0
-                classes[matched] = [CORNER_CODES[CORNER_NAMES[k]] for k in fit.line_corner[matched]]
-                classes[fit.baseboard_lines] = BASEBOARD
-                lateral, corners, cov = fit.lateral_m, fit.corners, fit.cov
-                result = self._check_covariance(cov)
-                if result is None and fit.relies_on_prior:
-                    result = self._prior_yaw_error(prior, yaw, cov[0, 0])
-        elif result is None:
+        if self.mount is None or self.corridor is None:
             cov = np.diag([_yaw_var_from_vp(self.camera, vp, pose_vp_cov), math.inf])
-            result = self._check_covariance(cov)
-        timings["matching"] = time.perf_counter() - stage
-        if result is not None:
-            return failure(result, lines_px, classes, yaw, pitch, vp)
-        timings["total"] = time.perf_counter() - start
-        return VisionMeasurement(t_capture_s, True, yaw, pitch, lateral, cov, vp, corners, lines_px, classes,
-                                 None, timings)
+            return self._check_covariance(cov), None, (), cov
+        prior_lateral = None if prior is None else (prior.lateral_m, math.sqrt(max(prior.cov[1, 1], 0.0)))
+        fit = fit_corners(ideal, support, residual, classes, vp, pose_vp_cov, self.camera, self.mount,
+                          self.corridor, prior_lateral, self.match)
+        if isinstance(fit, NoCornerFit):
+            return f"no lateral estimate: {fit.reason}", None, (), None
+        matched = fit.line_corner >= 0
+        classes[matched] = [CORNER_CODES[CORNER_NAMES[k]] for k in fit.line_corner[matched]]
+        classes[fit.baseboard_lines] = BASEBOARD
+        result = self._check_covariance(fit.cov)
+        if result is None and fit.relies_on_prior and prior is not None:   # (it relies on one only when given one)
+            result = self._prior_yaw_error(prior, yaw, fit.cov[0, 0])
+        return result, fit.lateral_m, fit.corners, fit.cov
 
     def _vanishing_prior(self, prior: Prior | None) -> VanishingPrior | None:
         """Where the VP should be: from the prior's yaw and the calibrated pitch (None if neither is known)."""

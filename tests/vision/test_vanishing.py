@@ -215,7 +215,7 @@ def test_rendered_corridor_gives_the_true_yaw_and_pitch(yaw_deg, pitch_deg, late
 def test_search_consistency_is_the_angle_between_great_circles(angle_deg):
     # the great circle through the midpoint ray m and the direction d, turned about m by the angle:
     # the search's square-root-free score must give 1 - (sin(angle) / limit)^2 inside the limit
-    from robotd.vision.vanishing import _consistency
+    from robotd.vision.vanishing_kernels import consistency
 
     mid_ray = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0])
     direction = np.array([-0.3, 0.05, 1.0]) / np.linalg.norm([-0.3, 0.05, 1.0])
@@ -226,7 +226,7 @@ def test_search_consistency_is_the_angle_between_great_circles(angle_deg):
     sin_inlier, inlier_px, length_px = math.sin(math.radians(2.0)), 2.0, 100.0
     limit = min(sin_inlier, 2.0 * inlier_px / length_px)
     expected = max(0.0, 1.0 - (math.sin(angle) / limit) ** 2)
-    assert _consistency(normal, mid_ray, length_px, direction, sin_inlier, inlier_px) == \
+    assert consistency(normal, mid_ray, length_px, direction, sin_inlier, inlier_px) == \
         pytest.approx(expected, abs=1e-9)
 
 

@@ -1,0 +1,430 @@
+"""Compiled kernels of the vanishing-point search and fit (:func:`vision.vanishing.find_vanishing_point`).
+
+The method is described in :mod:`vision.vanishing`; this module only runs its inner loops without
+Python overhead: per-line geometry on the Gaussian sphere (:func:`geometry_kernel`), the weighted
+fit with iterative elimination (:func:`eliminate`), the covariance from the lines' scatter
+(:func:`covariance_kernel`), the gate by a direction (:func:`consistent_lines`), the pair
+hypotheses inside a prior's gate (:func:`best_pair_direction`) and the whole-image search over
+Manhattan frames (:func:`best_manhattan_frame`, scored by :func:`consistency`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .jit import njit_cached
+
+
+@njit_cached
+def geometry_kernel(ends, K_inv):
+    """Midpoints (N, 2), lengths (N,), unit plane normals (N, 3) and unit midpoint rays (N, 3)
+    of segments with end points ``ends`` (N, 4)."""
+    n = ends.shape[0]
+    midpoints = np.empty((n, 2))
+    lengths = np.empty(n)
+    normals = np.empty((n, 3))
+    mid_rays = np.empty((n, 3))
+    first = np.empty(3)
+    second = np.empty(3)
+    for i in range(n):
+        for r in range(3):
+            first[r] = K_inv[r, 0] * ends[i, 0] + K_inv[r, 1] * ends[i, 1] + K_inv[r, 2]
+            second[r] = K_inv[r, 0] * ends[i, 2] + K_inv[r, 1] * ends[i, 3] + K_inv[r, 2]
+        _cross(first, second, normals[i])
+        norm = math.sqrt(normals[i, 0] ** 2 + normals[i, 1] ** 2 + normals[i, 2] ** 2)
+        for r in range(3):
+            normals[i, r] /= max(norm, 1e-300)
+        midpoints[i, 0] = 0.5 * (ends[i, 0] + ends[i, 2])
+        midpoints[i, 1] = 0.5 * (ends[i, 1] + ends[i, 3])
+        norm = 0.0
+        for r in range(3):
+            mid_rays[i, r] = K_inv[r, 0] * midpoints[i, 0] + K_inv[r, 1] * midpoints[i, 1] + K_inv[r, 2]
+            norm += mid_rays[i, r] * mid_rays[i, r]
+        norm = math.sqrt(norm)
+        for r in range(3):
+            mid_rays[i, r] /= norm
+        lengths[i] = math.hypot(ends[i, 2] - ends[i, 0], ends[i, 3] - ends[i, 1])
+    return midpoints, lengths, normals, mid_rays
+
+
+@njit_cached
+def _residual_scale(mid_ray, length_px, direction, shift_coef):
+    """Variance of n . d relative to the line's angle variance (``shift_coef`` = 1 / (12 fx fy)).
+
+    Turning a segment by a small angle about its midpoint changes n . d by the angle times
+    sin(D), D the angle between the midpoint's ray and d; moving it sideways by its position
+    uncertainty (for a TLS fit, the angle's standard deviation times L / sqrt(12)) changes it by
+    that shift over the focal length times cos(D). The second term keeps a segment whose midpoint
+    lies near the VP from getting an unbounded weight.
+    """
+    along = mid_ray[0] * direction[0] + mid_ray[1] * direction[1] + mid_ray[2] * direction[2]
+    sin2 = min(1.0, max(0.0, 1.0 - along * along))
+    return sin2 + length_px * length_px * shift_coef * (1.0 - sin2)
+
+
+@njit_cached(error_model="numpy")   # a singular information gives an infinite covariance, not an exception
+def covariance_kernel(normals, mid_rays, lengths, weights, index, direction, fx, fy,
+                      angle_noise_floor_rad):
+    """:func:`vision.vanishing._covariance_px2`: the Gauss-Newton information of the residuals n_i . d with
+    respect to the VP's (u, v), scaled by the weighted residual scatter, inverted (2 x 2)."""
+    shift_coef = 1.0 / (12.0 * fx * fy)
+    scaled = np.empty(index.size)
+    scatter = 0.0
+    largest = 0.0
+    for k in range(index.size):
+        i = index[k]
+        scaled[k] = weights[i] / _residual_scale(mid_rays[i], lengths[i], direction, shift_coef)
+        residual = normals[i, 0] * direction[0] + normals[i, 1] * direction[1] + normals[i, 2] * direction[2]
+        scatter += scaled[k] * residual * residual
+        largest = max(largest, weights[i])
+    # weights are relative inverse angle variances: factor / weights[i] is line i's variance
+    factor = max(scatter / max(index.size - 2, 1), angle_noise_floor_rad**2 * largest)
+    ray = direction / direction[2]  # K^-1 [u, v, 1] of the VP
+    norm = math.sqrt(ray[0] ** 2 + ray[1] ** 2 + ray[2] ** 2)
+    unit = ray / norm
+    # d(unit direction) / d(u, v) = (I - unit unit^T) d(ray) / d(u, v) / |ray|, shape (3, 2)
+    d_direction = np.empty((3, 2))
+    for r in range(3):
+        d_direction[r, 0] = ((1.0 if r == 0 else 0.0) - unit[r] * unit[0]) / (fx * norm)
+        d_direction[r, 1] = ((1.0 if r == 1 else 0.0) - unit[r] * unit[1]) / (fy * norm)
+    a = b = c = 0.0   # information [[a, b], [b, c]]
+    for k in range(index.size):
+        i = index[k]
+        ju = normals[i, 0] * d_direction[0, 0] + normals[i, 1] * d_direction[1, 0] + normals[i, 2] * d_direction[2, 0]
+        jv = normals[i, 0] * d_direction[0, 1] + normals[i, 1] * d_direction[1, 1] + normals[i, 2] * d_direction[2, 1]
+        w = scaled[k] / factor
+        a += w * ju * ju
+        b += w * ju * jv
+        c += w * jv * jv
+    det = a * c - b * b
+    cov = np.empty((2, 2))
+    cov[0, 0] = c / det
+    cov[0, 1] = -b / det
+    cov[1, 0] = -b / det
+    cov[1, 1] = a / det
+    return cov
+
+
+@njit_cached
+def _end_residual_px(K, direction, midpoint, endpoint):
+    """Distance of a segment's end point from the image line through its midpoint and the VP
+    (K d in homogeneous pixels, so a VP at infinity is exact); 0 when the VP is the midpoint."""
+    vx = K[0, 0] * direction[0] + K[0, 1] * direction[1] + K[0, 2] * direction[2]
+    vy = K[1, 1] * direction[1] + K[1, 2] * direction[2]
+    vz = direction[2]
+    a = midpoint[1] * vz - vy
+    b = vx - midpoint[0] * vz
+    c = midpoint[0] * vy - midpoint[1] * vx
+    scale = math.sqrt(a * a + b * b)
+    if scale < 1e-9:
+        return 0.0
+    return abs(a * endpoint[0] + b * endpoint[1] + c) / scale
+
+
+@njit_cached
+def consistent_lines(K, direction, midpoints, endpoints, lengths, sin_angle, end_px):
+    """Indices of the segments whose end-point miss of ``direction`` (:func:`_end_residual_px`)
+    is within ``end_px`` and, as an angle (sine: twice the miss over the length), within
+    ``sin_angle``."""
+    keep = np.empty(midpoints.shape[0], np.int64)
+    count = 0
+    for i in range(midpoints.shape[0]):
+        miss = _end_residual_px(K, direction, midpoints[i], endpoints[i, :2])
+        if miss <= end_px and 2.0 * miss <= sin_angle * max(lengths[i], 1e-12):
+            keep[count] = i
+            count += 1
+    return keep[:count]
+
+
+@njit_cached
+def _smallest_eigenvector(matrix):
+    """Unit eigenvector of the smallest eigenvalue of a symmetric 3 x 3 matrix.
+
+    The eigenvalue in closed form (the trigonometric solution of the characteristic cubic), the
+    vector as the best-conditioned cross product of two rows of (A - lambda I); numba's own
+    eigh would need SciPy's LAPACK.
+    """
+    a = matrix
+    off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
+    mean = (a[0, 0] + a[1, 1] + a[2, 2]) / 3.0
+    spread = math.sqrt(((a[0, 0] - mean) ** 2 + (a[1, 1] - mean) ** 2 + (a[2, 2] - mean) ** 2
+                        + 2.0 * off) / 6.0)
+    out = np.zeros(3)
+    if spread == 0.0:
+        out[2] = 1.0  # a multiple of the identity: every direction is an eigenvector
+        return out
+    b = (a - mean * np.eye(3)) / spread
+    half_det = 0.5 * (b[0, 0] * (b[1, 1] * b[2, 2] - b[1, 2] * b[2, 1])
+                      - b[0, 1] * (b[1, 0] * b[2, 2] - b[1, 2] * b[2, 0])
+                      + b[0, 2] * (b[1, 0] * b[2, 1] - b[1, 1] * b[2, 0]))
+    angle = math.acos(min(1.0, max(-1.0, half_det))) / 3.0
+    smallest = mean + 2.0 * spread * math.cos(angle + 2.0 * math.pi / 3.0)
+    m = a - smallest * np.eye(3)
+    best = -1.0
+    for r1, r2 in ((0, 1), (0, 2), (1, 2)):
+        x = m[r1, 1] * m[r2, 2] - m[r1, 2] * m[r2, 1]
+        y = m[r1, 2] * m[r2, 0] - m[r1, 0] * m[r2, 2]
+        z = m[r1, 0] * m[r2, 1] - m[r1, 1] * m[r2, 0]
+        norm = x * x + y * y + z * z
+        if norm > best:
+            best = norm
+            out[0] = x
+            out[1] = y
+            out[2] = z
+    return out / math.sqrt(best)
+
+
+@njit_cached
+def _weighted_direction(normals, mid_rays, lengths, weights, index, active, guess, shift_coef):
+    """Smallest eigenvector of sum w_i / s_i n_i n_i^T over the active lines (see
+    :func:`_residual_scale` for s_i), re-weighted once with the first answer."""
+    direction = guess.copy()
+    for _ in range(2):
+        scatter = np.zeros((3, 3))
+        for k in range(index.size):
+            if not active[k]:
+                continue
+            i = index[k]
+            w = weights[i] / _residual_scale(mid_rays[i], lengths[i], direction, shift_coef)
+            for r in range(3):
+                for c in range(3):
+                    scatter[r, c] += w * normals[i, r] * normals[i, c]
+        new = _smallest_eigenvector(scatter)
+        if new[0] * guess[0] + new[1] * guess[1] + new[2] * guess[2] < 0.0:
+            new = -new
+        direction = new
+    return direction
+
+
+@njit_cached
+def eliminate(normals, mid_rays, midpoints, endpoints, lengths, weights, K, index, guess,
+              max_residual_px, min_lines, shift_coef):
+    """Fit, drop the line with the largest end-point residual, refit, until all are within
+    ``max_residual_px``. Then re-admit every candidate that fits the result and repeat (at most
+    twice): an outlier with a large weight can pull the first fit so far that a good line is
+    dropped before it. Returns the direction and which of ``index`` are inliers."""
+    active = np.ones(index.size, np.bool_)
+    n_active = index.size
+    direction = guess.copy()
+    for round_index in range(3):
+        while True:
+            if n_active < min_lines:
+                return direction, active
+            direction = _weighted_direction(normals, mid_rays, lengths, weights, index, active,
+                                            direction, shift_coef)
+            worst = -1
+            worst_px = 0.0
+            for k in range(index.size):
+                if active[k]:
+                    i = index[k]
+                    r = _end_residual_px(K, direction, midpoints[i], endpoints[i, :2])
+                    if r > worst_px:
+                        worst_px = r
+                        worst = k
+            if worst_px <= max_residual_px:
+                break
+            active[worst] = False
+            n_active -= 1
+        if round_index == 2:
+            break
+        changed = False
+        for k in range(index.size):
+            i = index[k]
+            fits = _end_residual_px(K, direction, midpoints[i], endpoints[i, :2]) <= max_residual_px
+            if fits != active[k]:
+                changed = True
+                active[k] = fits
+        n_active = 0
+        for k in range(index.size):
+            n_active += active[k]
+        if not changed:
+            break
+    return direction, active
+
+
+@njit_cached
+def best_pair_direction(normals, mid_rays, lengths, seeds, votes, K, prior_px, prior_info,
+                        max_mahalanobis2, sin_inlier, inlier_px):
+    """Direction through two seed segments, within the prior's gate, that the most voting
+    segment length agrees with (soft score of :func:`consistency`); NaNs when none qualifies."""
+    best = np.full(3, np.nan)
+    best_score = 0.0
+    direction = np.empty(3)
+    for a in range(seeds.size):
+        for b in range(a + 1, seeds.size):
+            if not _cross_unit(normals[seeds[a]], normals[seeds[b]], direction):
+                continue
+            if direction[2] < 0.0:
+                direction[:] = -direction
+            if direction[2] < 1e-9:
+                continue
+            du = K[0, 0] * direction[0] / direction[2] + K[0, 2] - prior_px[0]
+            dv = K[1, 1] * direction[1] / direction[2] + K[1, 2] - prior_px[1]
+            mahalanobis2 = (du * (prior_info[0, 0] * du + prior_info[0, 1] * dv)
+                            + dv * (prior_info[1, 0] * du + prior_info[1, 1] * dv))
+            if mahalanobis2 > max_mahalanobis2:
+                continue
+            score = 0.0
+            for q in range(votes.size):
+                line = votes[q]
+                score += lengths[line] * consistency(normals[line], mid_rays[line], lengths[line],
+                                                     direction, sin_inlier, inlier_px)
+            if score > best_score:
+                best_score = score
+                best[:] = direction
+    return best
+
+
+@njit_cached
+def best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses, expected_hits,
+                         sin_inlier, inlier_px, seed):
+    """Best of random Manhattan frames, as a (3, 3) array of unit directions (rows).
+
+    Each hypothesis: two seed segments give d1 = n_i x n_j, a third gives d2 = n_k x d1 (on its
+    plane and orthogonal to d1), d3 = d1 x d2. The score is the summed length of the voting
+    segments consistent with one of the three (angle and end-point miss within the limits), each
+    counted once, with a soft weight falling to zero at the limits.
+
+    Stops early, RANSAC-style, once ``expected_hits`` hypotheses whose three segments are
+    consistent with the best frame so far (two of one direction, the third of another) are
+    expected to have been drawn, at most after ``n_hypotheses``.
+    """
+    np.random.seed(seed)
+    n_seeds = seeds.size
+    cumulative = np.empty(n_seeds, np.float64)
+    total = 0.0
+    for k in range(n_seeds):
+        total += lengths[seeds[k]]
+        cumulative[k] = total
+    # remaining_after[q]: summed length of votes[q:], the most the rest of a score can add
+    remaining_after = np.zeros(votes.size + 1)
+    for q in range(votes.size - 1, -1, -1):
+        remaining_after[q] = remaining_after[q + 1] + lengths[votes[q]]
+    # per voting segment, contiguous: n x m (the score's triple product), m, squared limit
+    vote_cross = np.empty((votes.size, 3))
+    vote_ray = np.empty((votes.size, 3))
+    vote_limit2 = np.empty(votes.size)
+    for q in range(votes.size):
+        line = votes[q]
+        _cross(normals[line], mid_rays[line], vote_cross[q])
+        vote_ray[q, :] = mid_rays[line]
+        vote_limit2[q] = _limit2(lengths[line], sin_inlier, inlier_px)
+    best_score = -1.0
+    best = np.full((3, 3), np.nan)
+    frame = np.empty((3, 3), np.float64)
+    needed = float(n_hypotheses)
+    for trial in range(n_hypotheses):
+        if trial >= needed:
+            break
+        i = seeds[np.searchsorted(cumulative, np.random.random() * total)]
+        j = seeds[np.searchsorted(cumulative, np.random.random() * total)]
+        k = seeds[np.searchsorted(cumulative, np.random.random() * total)]
+        if i == j or i == k or j == k:
+            continue
+        if not _cross_unit(normals[i], normals[j], frame[0]):
+            continue
+        if not _cross_unit(normals[k], frame[0], frame[1]):
+            continue
+        _cross_unit(frame[0], frame[1], frame[2])
+        score = 0.0
+        for q in range(votes.size):
+            if score + remaining_after[q] <= best_score:
+                break  # even if every remaining segment agreed, this frame could not win
+            best_fit = 0.0
+            for a in range(3):
+                fit = _agreement(vote_cross[q], vote_ray[q], vote_limit2[q], frame[a])
+                best_fit = max(best_fit, fit)
+            score += best_fit * lengths[votes[q]]
+        if score > best_score:
+            best_score = score
+            best[:, :] = frame
+            needed = expected_hits / _hit_probability(normals, mid_rays, lengths, seeds, best,
+                                                      total, sin_inlier, inlier_px)
+    return best
+
+
+@njit_cached
+def _hit_probability(normals, mid_rays, lengths, seeds, frame, total_length, sin_inlier, inlier_px):
+    """Chance that a length-weighted draw of three seeds gives two consistent with one direction
+    of ``frame`` and the third with another (a hypothesis close to ``frame``); at least 1e-9."""
+    share = np.zeros(3)
+    for k in range(seeds.size):
+        line = seeds[k]
+        best_fit = 0.0
+        best_axis = -1
+        for a in range(3):
+            fit = consistency(normals[line], mid_rays[line], lengths[line], frame[a], sin_inlier,
+                              inlier_px)
+            if fit > best_fit:
+                best_fit = fit
+                best_axis = a
+        if best_axis >= 0:
+            share[best_axis] += lengths[line] / total_length
+    consistent = share[0] + share[1] + share[2]
+    probability = 0.0
+    for a in range(3):
+        probability += share[a] * share[a] * (consistent - share[a])
+    return max(probability, 1e-9)
+
+
+@njit_cached
+def _cross(a, b, out):
+    """out = a x b."""
+    x = a[1] * b[2] - a[2] * b[1]
+    y = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    out[0] = x
+    out[1] = y
+
+
+@njit_cached
+def _cross_unit(a, b, out):
+    """out = a x b normalised; False when a and b are (nearly) parallel."""
+    x = a[1] * b[2] - a[2] * b[1]
+    y = a[2] * b[0] - a[0] * b[2]
+    z = a[0] * b[1] - a[1] * b[0]
+    norm = math.sqrt(x * x + y * y + z * z)
+    if norm < 1e-9:
+        return False
+    out[0] = x / norm
+    out[1] = y / norm
+    out[2] = z / norm
+    return True
+
+
+@njit_cached
+def consistency(normal, mid_ray, length_px, direction, sin_inlier, inlier_px):
+    """Soft agreement in [0, 1] of a segment with a unit direction (1: passes exactly through it).
+
+    The angle at the segment's midpoint between its great circle and the great circle through the
+    midpoint and the direction; its sine times half the length approximates the end-point miss.
+    """
+    cross = np.empty(3)
+    _cross(normal, mid_ray, cross)
+    return _agreement(cross, mid_ray, _limit2(length_px, sin_inlier, inlier_px), direction)
+
+
+@njit_cached
+def _limit2(length_px, sin_inlier, inlier_px):
+    """Squared sine limit of :func:`consistency`: the angle, or the end-point miss at this length."""
+    limit = min(sin_inlier, 2.0 * inlier_px / length_px)
+    return limit * limit
+
+
+@njit_cached
+def _agreement(normal_x_ray, mid_ray, limit2, direction):
+    """:func:`consistency` from n x m (n the plane normal, m the unit midpoint ray) and the
+    squared limit: the sine's numerator n . (m x d) is the triple product (n x m) . d and its
+    denominator |m x d|^2 = 1 - (m . d)^2, so two dot products and no square root."""
+    along = mid_ray[0] * direction[0] + mid_ray[1] * direction[1] + mid_ray[2] * direction[2]
+    norm2 = 1.0 - along * along
+    if norm2 < 1e-18:
+        return 0.0
+    dot = (normal_x_ray[0] * direction[0] + normal_x_ray[1] * direction[1]
+           + normal_x_ray[2] * direction[2])
+    sine2 = max(0.0, 1.0 - dot * dot / norm2)
+    if sine2 >= limit2:
+        return 0.0
+    return 1.0 - sine2 / limit2
