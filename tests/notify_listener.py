@@ -114,6 +114,13 @@ class NotifyListener:
         """Every message received so far that sets ``key``."""
         return [message for message in self.received if key in message.fields]
 
+    def longest_gap_s(self, key: str = "WATCHDOG", since_s: float = float("-inf")) -> float:
+        """The longest time between two ``key`` messages received after ``since_s`` (or from
+        ``since_s`` to the first, or from the last to now): how long the pings stopped."""
+        times_s = [since_s] if since_s != float("-inf") else []
+        times_s += [m.t_s for m in self.messages(key) if m.t_s > since_s] + [time.monotonic()]
+        return max((b - a for a, b in zip(times_s, times_s[1:])), default=0.0)
+
     def close(self) -> None:
         self._socket.close()
         if not self.address.startswith("@"):

@@ -4,9 +4,11 @@ import os
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 from notify_listener import NotifyListener, notify_listener  # noqa: F401 (a fixture)
+from polling import wait_until
 
 from robotd.sdnotify import Notifier, NotifyError
 
@@ -125,3 +127,16 @@ def test_after_close_calls_are_no_ops(listener):
     assert not notifier.enabled
     assert notifier.send_errors == 0
     assert listener.poll() == []
+
+
+def test_listener_measures_how_long_the_pings_stopped(listener):
+    """What the daemon's event-loop-stall test asserts with: the longest gap between WATCHDOG=1."""
+    notifier = Notifier({"NOTIFY_SOCKET": listener.address})
+    start_s = time.monotonic()
+    notifier.watchdog()
+    listener.wait_for("WATCHDOG")
+    time.sleep(0.3)       # a stalled loop: no pings
+    notifier.watchdog()
+    assert wait_until(lambda: listener.poll() is not None and len(listener.messages("WATCHDOG")) == 2)
+    gap_s = listener.longest_gap_s("WATCHDOG", since_s=start_s)
+    assert 0.3 <= gap_s < 30.0
