@@ -142,3 +142,32 @@ vision:
   canny_low: 40.0
   # Upper Canny threshold (edges above it seed the hysteresis). Default 100.
   canny_high: 100.0
+
+api:
+  # Where the daemon publishes (PUB: pose, odom, vision, status, event) and takes requests
+  # (ROUTER), see docs/api.md. Default null: ipc://RUNTIME/pub.sock and ipc://RUNTIME/cmd.sock,
+  # RUNTIME being $RUNTIME_DIRECTORY (systemd's RuntimeDirectory=, /run/robotd), else
+  # $XDG_RUNTIME_DIR/robotd. tcp://127.0.0.1:PORT is local too; any other tcp:// address is
+  # refused at start-up unless both CURVE keys below are set.
+  pub_endpoint: null
+  # (cmd_endpoint: see pub_endpoint above.)
+  cmd_endpoint: null
+  # Publish every Nth pose, count. Default 1 (one pose per encoder sample). Raise it to save CPU
+  # and bandwidth on slow links; odom and vision are not decimated.
+  pose_decimation: 1
+  # How often the status message is published, Hz. Default 1.
+  status_rate_hz: 1.0
+  # Messages queued per subscriber / per requesting client before the daemon drops, count.
+  # Default 1000. A subscriber that never reads costs memory up to this bound, then nothing.
+  send_hwm_messages: 1000
+  # Requests queued from all clients before ZeroMQ stops reading from them, count. Default 1000.
+  receive_hwm_messages: 1000
+  # Largest request frame, bytes (>= 256). Default 65536. A client sending a larger one is
+  # disconnected by ZeroMQ without a reply (counted as a disconnect).
+  max_message_bytes: 65536
+  # CURVE: the server's secret key file (NAME.key_secret, from `robotctl keygen DIR`), relative to
+  # this file. Default null (no encryption). Needs curve_allow_dir too.
+  curve_secret_key_file: null
+  # CURVE: directory of the allowed clients' public key files (*.key). Clients with any other key
+  # get nothing (logged, counted as denied). Read at start-up.
+  curve_allow_dir: null

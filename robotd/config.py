@@ -25,6 +25,7 @@ import numpy as np
 import yaml
 
 from robotd.drivers.camera.source import SourceError, parse_source
+from robotd import wire
 from robotd.errors import RobotdError
 from robotd.fusion.estimator import FusionConfig
 from robotd.vision.camera_model import CalibrationError, CameraModel
@@ -91,6 +92,10 @@ def _not_empty(value: str) -> str | None:
     return None if value.strip() else "must not be empty"
 
 
+def _api_endpoint(value: str) -> str | None:
+    return wire.endpoint_problem(value)
+
+
 _DEFAULTS = FusionConfig()
 
 SCHEMA: dict[str, dict[str, _Key]] = {
@@ -152,6 +157,18 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "n_theta": _Key("int", 64, _at_least(8)),
         "canny_low": _Key("float", 40.0, _positive),
         "canny_high": _Key("float", 100.0, _positive),
+    },
+    # the ZeroMQ API (robotd.server, docs/api.md); null endpoints: ipc:// in the runtime directory
+    "api": {
+        "pub_endpoint": _Key("str", None, _api_endpoint),
+        "cmd_endpoint": _Key("str", None, _api_endpoint),
+        "pose_decimation": _Key("int", 1, _positive),
+        "status_rate_hz": _Key("float", 1.0, _positive),
+        "send_hwm_messages": _Key("int", 1000, _positive),
+        "receive_hwm_messages": _Key("int", 1000, _positive),
+        "max_message_bytes": _Key("int", 65536, _at_least(256)),
+        "curve_secret_key_file": _Key("str", None, _not_empty),
+        "curve_allow_dir": _Key("str", None, _not_empty),
     },
 }
 REQUIRED_SECTIONS = ("robot", "camera", "corridor", "initial_pose")
@@ -227,6 +244,66 @@ class VisionSection:
 
 
 @dataclass(frozen=True)
+class ApiSection:
+    """The ZeroMQ API (docs/api.md): where it binds, rates, queue bounds and CURVE files.
+
+    Endpoints are resolved: a null ``pub_endpoint``/``cmd_endpoint`` in the file becomes
+    ``ipc://RUNTIME_DIRECTORY/pub.sock``/``cmd.sock`` (``robotd.wire.runtime_directory``). CURVE
+    is on when ``curve_secret_key_file`` (the server's ``*.key_secret``) and ``curve_allow_dir``
+    (the allowed clients' ``*.key`` files) are set; paths are resolved against the config file.
+    """
+
+    pub_endpoint: str
+    cmd_endpoint: str
+    pose_decimation: int = 1
+    status_rate_hz: float = 1.0
+    send_hwm_messages: int = 1000
+    receive_hwm_messages: int = 1000
+    max_message_bytes: int = 65536
+    curve_secret_key_file: str | None = None
+    curve_allow_dir: str | None = None
+
+    @property
+    def curve(self) -> bool:
+        """Whether the sockets use CURVE encryption and the client allow-list."""
+        return self.curve_secret_key_file is not None
+
+    def check_security(self, source: str = "config") -> None:
+        """Refuse a bind other machines could reach without CURVE, and half a CURVE setup.
+
+        Raises
+        ------
+        ConfigError
+            Naming the key at fault.
+        """
+        if (self.curve_secret_key_file is None) != (self.curve_allow_dir is None):
+            given, missing = (("curve_secret_key_file", "curve_allow_dir") if self.curve_allow_dir is None
+                              else ("curve_allow_dir", "curve_secret_key_file"))
+            raise ConfigError(f"{source}: api.{given} is set but api.{missing} is not (CURVE needs both)")
+        for key in ("pub_endpoint", "cmd_endpoint"):
+            endpoint = getattr(self, key)
+            if not self.curve and not wire.is_loopback_endpoint(endpoint):
+                raise ConfigError(f"{source}: api.{key} {endpoint} is reachable from other machines: set "
+                                  "api.curve_secret_key_file and api.curve_allow_dir, or bind to 127.0.0.1 or ipc://")
+
+
+def _api(source: str, base: Path, values: dict) -> ApiSection:
+    def resolved(path: str | None) -> str | None:
+        return None if path is None else str(base / path)
+
+    api = ApiSection(
+        pub_endpoint=values["pub_endpoint"] or wire.default_endpoint("pub"),
+        cmd_endpoint=values["cmd_endpoint"] or wire.default_endpoint("cmd"),
+        pose_decimation=values["pose_decimation"], status_rate_hz=values["status_rate_hz"],
+        send_hwm_messages=values["send_hwm_messages"], receive_hwm_messages=values["receive_hwm_messages"],
+        max_message_bytes=values["max_message_bytes"],
+        curve_secret_key_file=resolved(values["curve_secret_key_file"]),
+        curve_allow_dir=resolved(values["curve_allow_dir"]))
+    api.check_security(source)
+    return api
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """The whole validated configuration.
 
@@ -243,6 +320,7 @@ class RobotConfig:
     fusion: FusionConfig
     mcu: McuSection
     vision: VisionSection
+    api: ApiSection
     source: str
     _normalised: dict = field(repr=False)
 
@@ -333,7 +411,7 @@ def config_from_dict(data: Any, source: str = "config", base_dir: str | Path | N
     normalised["camera"]["height_px"] = camera.height_px
     normalised["camera"]["source"] = camera.source
     return RobotConfig(robot, camera, corridor, initial_pose, fusion, McuSection(**values["mcu"]),
-                       vision, source, normalised)
+                       vision, _api(source, base, values["api"]), source, normalised)
 
 
 def _reject_unknown(source: str, prefix: str, given: dict, known: dict) -> None:

@@ -1,0 +1,199 @@
+"""robotd.server.ApiServer over real sockets: requests from DEALER and REQ clients, bad input, floods,
+publishing to subscribers that never read."""
+
+import asyncio
+
+import msgpack
+import pytest
+import zmq
+from api_client import ApiClient
+from polling import WAIT_S, wait_until
+
+from robotd import wire
+from robotd.server import REQUEST_BATCH, ApiServer
+from robotd.wire import RequestError
+
+VELOCITY = {"linear_mps": 0.25, "angular_radps": 0.5, "ttl_s": 0.5}
+
+
+def test_dealer_and_req_clients_get_replies_with_their_id(api_server, recorder):
+    server = api_server(recorder.handlers("velocity", "status"))
+    with ApiClient(server.cmd) as client:
+        reply = client.request("velocity", {"linear_mps": 1, "angular_radps": 0.5, "ttl_s": 0.5})
+    assert reply == {"v": 1, "id": 1, "ok": True,
+                     "result": {"cmd": "velocity", "args": {"linear_mps": 1.0, "angular_radps": 0.5, "ttl_s": 0.5}}}
+    (seen,) = recorder.requests
+    assert isinstance(seen.client, bytes) and seen.client
+    req = zmq.Context.instance().socket(zmq.REQ)
+    req.linger = 0
+    req.connect(server.cmd)
+    req.send(wire.pack(wire.request_body("req-1", "status")))
+    assert req.poll(int(WAIT_S * 1000))
+    assert wire.unpack(req.recv())["id"] == "req-1"
+    req.close()
+    counters = server.counters()
+    assert counters["requests"] == 2 and counters["replies_ok"] == 2 and counters["errors"] == 0
+
+
+@pytest.mark.parametrize("frames, reason, words", [
+    ([b"\xc1garbage"], "garbage", "not one msgpack value"),
+    ([msgpack.packb([1, 2])], "envelope", "request must be a map"),
+    ([wire.pack({"v": 9, "id": 5, "cmd": "velocity", "args": VELOCITY})], "version", "v must be 1, got 9"),
+    ([wire.pack(wire.request_body(5, "velocity", {**VELOCITY, "ttl_s": float("nan")}))], "args", "args.ttl_s"),
+    ([wire.pack(wire.request_body(5, "velocity", {**VELOCITY, "ttl_s": 3}))], "args", "args.ttl_s must be > 0"),
+    ([wire.pack(wire.request_body(5, "warp"))], "unknown_command", "unknown command 'warp'"),
+    ([wire.pack(wire.request_body(5, "estop", {"engage": True}))], "unknown_command", "no such command"),
+    ([b"a", b"b"], "envelope", "a request is one frame"),
+])
+def test_bad_requests_get_an_error_reply_change_nothing_and_are_counted(api_server, recorder, frames, reason, words):
+    server = api_server(recorder.handlers("velocity"))  # no estop handler: this daemon has no such command
+    with ApiClient(server.cmd) as client:
+        client.send_raw(*frames)
+        reply = client.receive()
+        assert reply["ok"] is False and words in reply["error"], reply
+        assert reply["id"] == (5 if reason not in ("garbage", "envelope") else None)
+        # the server carries on: a good request still works
+        assert client.request("velocity", VELOCITY)["ok"]
+    assert len(recorder.requests) == 1  # only the good one reached the handler
+    counters = server.counters()
+    assert counters[f"error.{reason}"] == 1 and counters["errors"] == 1 and counters["replies_ok"] == 1
+
+
+def test_refusals_and_handler_failures_are_error_replies(api_server):
+    async def refuse(request):
+        raise RequestError("e-stop engaged: release it with estop engage=false")
+
+    async def broken(request):
+        raise ZeroDivisionError
+
+    server = api_server({"velocity": refuse, "stop": broken, "status": lambda request: asyncio.sleep(0, "fine")})
+    with ApiClient(server.cmd) as client:
+        assert client.request("velocity", VELOCITY) == {"v": 1, "id": 1, "ok": False,
+                                                       "error": "e-stop engaged: release it with estop engage=false"}
+        assert client.request("stop")["error"] == "internal error in stop: ZeroDivisionError"
+        assert client.request("status")["result"] == "fine"
+    counters = server.counters()
+    assert counters["error.refused"] == 1 and counters["error.handler"] == 1 and counters["replies_ok"] == 1
+
+
+def test_unserialisable_result_is_an_error_reply(api_server):
+    async def status(request):
+        return {"when": object()}
+
+    server = api_server({"status": status})
+    with ApiClient(server.cmd) as client:
+        reply = client.request("status")
+    assert reply["ok"] is False and "internal error" in reply["error"]
+
+
+def test_oversized_message_disconnects_the_peer_without_a_reply(api_server, recorder):
+    server = api_server(recorder.handlers("status"), max_message_bytes=1024)
+    with ApiClient(server.cmd) as big:
+        big.send_raw(wire.pack(wire.request_body(1, "status")) + b"\x00" * 2000)
+        assert big.receive(timeout_s=1.0) is None
+        assert wait_until(lambda: server.counters()["disconnects"] >= 1)
+    with ApiClient(server.cmd) as other:
+        assert other.request("status")["ok"]
+    assert len(recorder.requests) == 1
+
+
+def test_handler_must_have_a_protocol_command():
+    with pytest.raises(ValueError, match="teleport"):
+        ApiServer(None, {"teleport": None})  # type: ignore[arg-type, dict-item]
+
+
+def test_flood_is_handled_in_bounded_batches_that_let_other_tasks_run(api_server):
+    """10 000 queued requests: between two batches the loop runs its other tasks (the encoder's)."""
+    ticks = [0]
+    seen_ticks: list[int] = []
+
+    async def ticker():
+        while True:
+            ticks[0] += 1
+            await asyncio.sleep(0)
+
+    async def status(request):
+        seen_ticks.append(ticks[0])
+        return None
+
+    server = api_server({"status": status}, receive_hwm_messages=20_000, send_hwm_messages=20_000)
+    ticker_task = server.call(lambda: asyncio.ensure_future(ticker()))
+    n = 10_000
+    with ApiClient(server.cmd) as client:
+        body = wire.pack(wire.request_body(0, "status"))
+        for _ in range(n):
+            client.send_raw(body)
+        replies = 0
+        while replies < n and client.receive() is not None:
+            replies += 1
+    server.call(ticker_task.cancel)
+    assert replies == n
+    runs = [seen_ticks.count(tick) for tick in set(seen_ticks)]
+    assert max(runs) <= REQUEST_BATCH  # never more requests in a row without the ticker running
+
+
+def test_reply_to_a_vanished_client_does_not_block_the_server(api_server):
+    async def slow_status(request):
+        await asyncio.sleep(0.5)
+        return "late"
+
+    server = api_server({"status": slow_status}, send_hwm_messages=1)
+    gone = ApiClient(server.cmd, context=zmq.Context())
+    for _ in range(5):
+        gone.send_raw(wire.pack(wire.request_body(1, "status")))
+    gone.close()
+    gone.context.term()
+    with ApiClient(server.cmd) as client:
+        assert client.request("status")["result"] == "late"
+
+
+def test_published_messages_carry_version_and_per_topic_sequence(api_server):
+    server = api_server({})
+    sub = zmq.Context.instance().socket(zmq.SUB)
+    sub.linger = 0
+    sub.subscribe(b"")
+    sub.connect(server.pub)
+    # a SUB joins asynchronously: publish until the first message arrives
+    assert wait_until(lambda: server.call(lambda: server.server.publish("event", {"t_s": 1.0, "kind": "hello"}))
+                      or sub.poll(0))
+    while sub.poll(200):
+        sub.recv_multipart()
+    body = {"t_s": 12.5, "x_m": 1.0}
+    server.call(lambda: server.server.publish("pose", body))
+    server.call(lambda: server.server.publish("pose", body))
+    messages = [sub.recv_multipart() for _ in range(2)] if sub.poll(int(WAIT_S * 1000)) else []
+    sub.close()
+    assert [topic for topic, _ in messages] == [b"pose", b"pose"]
+    decoded = [wire.unpack(data) for _, data in messages]
+    assert decoded == [{"t_s": 12.5, "x_m": 1.0, "v": 1, "seq": 0}, {"t_s": 12.5, "x_m": 1.0, "v": 1, "seq": 1}]
+    assert body == {"t_s": 12.5, "x_m": 1.0}  # the caller's dict is left alone
+    with pytest.raises(ValueError, match="no t_s"):
+        server.call(lambda: server.server.publish("pose", {"x_m": 1.0}))
+
+
+def test_subscriber_that_never_reads_never_blocks_publishing(api_server):
+    """100 000 messages to a subscriber that reads none: every publish returns, the mark drops the rest."""
+    server = api_server({}, send_hwm_messages=1000)
+    slow = zmq.Context.instance().socket(zmq.SUB)
+    slow.linger = 0
+    slow.rcvhwm = 1000
+    slow.subscribe(b"")
+    slow.connect(server.pub)
+    assert wait_until(lambda: server.call(lambda: server.server.publish("status", {"t_s": 0.0})) or slow.poll(0))
+    n = 100_000
+    pad = "x" * 500
+
+    def publish_all() -> int:
+        for i in range(n):
+            server.server.publish("pose", {"t_s": float(i), "pad": pad})
+        return n
+
+    # a blocking send would never return: call() then fails after its timeout
+    assert server.call(publish_all, timeout_s=120) == n
+    assert server.counters()["published"] >= n
+    received = 0
+    while slow.poll(500):
+        slow.recv_multipart()
+        received += 1
+    slow.close()
+    assert 0 < received < n // 2  # what the queues held; the rest was dropped, not waited for
