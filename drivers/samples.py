@@ -1,4 +1,4 @@
-"""Messages produced at the hardware edge: encoder samples, camera frames, wheel commands.
+"""Messages produced at the hardware edge: encoder samples and camera frames.
 
 Every time is seconds on the host's monotonic clock (``time.monotonic()``), which is the one clock
 the daemon, the recorder and the simulator share on a machine. Units are in the field names.
@@ -27,13 +27,17 @@ class EncoderSample:
     Attributes
     ----------
     t_s : float
-        Sample time mapped to the host monotonic clock, seconds.
+        Sampling instant mapped to the host monotonic clock, seconds (what odometry integrates).
     left_ticks, right_ticks : int
         Cumulative tick counts, unsigned 32-bit, wrapping (see :func:`tick_delta`).
     seq : int
         MCU sequence number (wraps at 2**16).
     mcu_time_us : int
-        The MCU's own timestamp, microseconds (wraps at 2**32).
+        The MCU's own timestamp of the sampling instant, microseconds (wraps at 2**32).
+    t_received_s : float
+        When the bytes carrying it were read from the port, host monotonic seconds; always
+        >= ``t_s`` except while the clock mapping slews (see ``drivers/mcu/clock.py``). The
+        difference is the transport latency; the log records both.
     """
 
     t_s: float
@@ -41,6 +45,7 @@ class EncoderSample:
     right_ticks: int
     seq: int = 0
     mcu_time_us: int = 0
+    t_received_s: float = float("nan")
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,12 +68,3 @@ class Frame:
     image: np.ndarray
     seq: int = 0
     t_received_s: float = float("nan")
-
-
-@dataclass(frozen=True, slots=True)
-class WheelCommand:
-    """Wheel surface speeds to hold until the next command, metres per second (forward positive)."""
-
-    left_mps: float
-    right_mps: float
-    seq: int = 0

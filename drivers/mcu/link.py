@@ -1,19 +1,38 @@
 """The MCU link: owns the serial port, its threads, the handshake, reconnects and commands.
 
-Two threads, so nothing slow can stall the serial path:
+Two threads, so nothing slow can stall the serial path, and nothing the owner calls writes to the
+port on the owner's thread:
 
 * the reader opens the port with ``serial.serial_for_url`` (a device path, a pty, ``socket://``),
-  shakes hands, decodes frames, maps MCU timestamps to the host clock and delivers
+  shakes hands, decodes frames, drops repeated and late reports (``drivers/mcu/sequence.py``),
+  maps MCU timestamps to the host clock and delivers
   :class:`~drivers.samples.EncoderSample` objects; on an unplug (``SerialException``) or a refused
   handshake it closes the port and retries with capped exponential backoff;
 * the ticker sends the rate-limited velocity command at a steady rate, heartbeats and emergency
   stops, and marks odometry stale when samples stop.
 
-Everything that happens is reported through ``on_event`` as a :class:`LinkEvent`: state changes
-(connecting / handshaking / up / stale / down with the reason), MCU resets (tick counters and
-timestamps restart: re-baseline odometry), clock jumps, MCU status flags, protocol errors.
-Callbacks run on the link's threads and must return quickly; hand work to a queue
-(:func:`asyncio_sink` bridges to an asyncio loop).
+Everything that happens is reported through ``on_event`` as a :class:`LinkEvent` whose ``kind`` is
+a :class:`LinkEventKind`: state changes (connecting / handshaking / up / stale / down with the
+reason), MCU resets, clock jumps, MCU status flags, protocol errors. Callbacks run on the link's
+threads and must return quickly; hand work to a queue (:func:`asyncio_sink` bridges to asyncio).
+
+For an asyncio owner (the daemon)
+---------------------------------
+* ``sink = asyncio_sink(loop, queue)``; ``McuLink(url, config, on_sample=sink, on_event=sink)``:
+  one sink for both keeps their order, so a ``MCU_RESET`` event always precedes the first sample of
+  the new boot. The sink wakes the loop once per batch (all items that arrived since the previous
+  wake-up go into the queue in one callback), bounds what is queued, and counts what it drops
+  (``AsyncioSink.dropped``, also ``McuLink.counters["sink_dropped"]``); events are never dropped.
+* ``LinkEventKind.MCU_RESET``: the MCU rebooted (seen live, or after a reconnect from its boot id):
+  tick counters restarted from zero and the clock mapping started over; re-anchor odometry (e.g.
+  ``Estimator.reanchor_encoders()``) before integrating the next sample, never integrate the jump.
+  ``CLOCK_JUMP``: only timestamps jumped, ticks are continuous.
+* :meth:`McuLink.set_velocity` and :meth:`McuLink.emergency_stop` only take a lock for a few
+  microseconds and return: the ticker thread does the writing. An e-stop wakes the ticker at once
+  (it is on the wire about a millisecond after the call; ``python -m robotd.tools.bench.link``
+  measures it), and is repeated with every command tick until the MCU's Status confirms it.
+* Each :class:`~drivers.samples.EncoderSample` carries ``t_s`` (sampling instant, host clock) and
+  ``t_received_s`` (when its bytes were read).
 """
 
 from __future__ import annotations
@@ -24,6 +43,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -33,6 +53,8 @@ from robotd.drivers.mcu import protocol
 from robotd.drivers.mcu.clock import ClockMapper
 from robotd.drivers.mcu.protocol import (
     FLAG_ESTOP,
+    FLAG_MOTOR_FAULT,
+    FLAG_MOTOR_TIMEOUT,
     EmergencyStop,
     EncoderReport,
     Heartbeat,
@@ -41,10 +63,15 @@ from robotd.drivers.mcu.protocol import (
     Status,
     VelocityCommand,
 )
+from robotd.drivers.mcu.sequence import Order, ReportOrder
 from robotd.drivers.samples import EncoderSample
 from robotd.errors import RobotdError
 
 log = logging.getLogger(__name__)
+
+# Messages read while waiting for the McuHello (the MCU streams from boot) are kept, up to this
+# many, and handled once the handshake is accepted; older ones show up as a sequence gap (lost).
+HANDSHAKE_BACKLOG = 1024
 
 
 class LinkState(str, enum.Enum):  # noqa: UP042 (str() of a member is its qualified name in messages)
@@ -57,6 +84,17 @@ class LinkState(str, enum.Enum):  # noqa: UP042 (str() of a member is its qualif
     DOWN = "down"                 # no usable port; ``reason`` says why; retrying
 
 
+class LinkEventKind(enum.StrEnum):
+    """What a :class:`LinkEvent` reports; each value equals the plain string it replaced, so
+    ``event.kind == "mcu_reset"`` and log lines are unchanged."""
+
+    STATE = "state"                    # ``state`` changed
+    MCU_RESET = "mcu_reset"            # the MCU rebooted: ticks and timestamps restarted; re-anchor odometry
+    CLOCK_JUMP = "clock_jump"          # MCU timestamps jumped; ticks continuous; clock mapping restarted
+    MCU_STATUS = "mcu_status"          # the MCU's Status flags changed
+    PROTOCOL_ERROR = "protocol_error"  # unknown message type or wrong body size: version skew
+
+
 @dataclass(frozen=True)
 class LinkEvent:
     """Something the link wants its owner to know.
@@ -65,10 +103,8 @@ class LinkEvent:
     ----------
     t_s : float
         Host monotonic time of the event, seconds.
-    kind : str
-        "state" (``state`` changed), "mcu_reset" (re-baseline odometry: ticks restarted),
-        "clock_jump" (MCU timestamps jumped; ticks continuous), "mcu_status" (fault flags changed),
-        "protocol_error" (unknown message type or wrong body size: version skew).
+    kind : LinkEventKind
+        What happened (see :class:`LinkEventKind`).
     state : LinkState
         The link state after the event.
     message : str
@@ -78,7 +114,7 @@ class LinkEvent:
     """
 
     t_s: float
-    kind: str
+    kind: LinkEventKind
     state: LinkState
     message: str
     flags: int = 0
@@ -99,8 +135,11 @@ class LinkConfig:
     heartbeat_period_s : float
         Heartbeats (answered by Status) are sent this often.
     stale_after_periods : float
-        Odometry is stale after this many MCU sample periods without a sample (target: < 3);
-        the period is the one the MCU reports in its McuHello.
+        Odometry is stale when no sample arrived for ``transport_latency_s`` plus this many MCU
+        sample periods (the period the MCU reports in its McuHello); see :meth:`stale_threshold_s`.
+    transport_latency_s : float
+        Longest time the transport may hold received bytes before the host can read them: a
+        USB-serial bridge's latency timer (FTDI: 16 ms by default), USB polling; >= 0.
     stale_after_s : float or None
         A fixed staleness threshold in seconds instead (when not None).
     max_wheel_speed_mps, max_wheel_accel_mps2 : float
@@ -123,6 +162,7 @@ class LinkConfig:
     command_period_s: float = 0.02
     heartbeat_period_s: float = 0.1
     stale_after_periods: float = 2.0
+    transport_latency_s: float = 0.02
     stale_after_s: float | None = None
     max_wheel_speed_mps: float = 1.0
     max_wheel_accel_mps2: float = 2.0
@@ -140,6 +180,9 @@ class LinkConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"LinkConfig.{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(self.transport_latency_s, (int, float)) and math.isfinite(self.transport_latency_s)
+                and self.transport_latency_s >= 0):
+            raise ValueError(f"LinkConfig.transport_latency_s must be a finite number >= 0, got {self.transport_latency_s!r}")
         if self.stale_after_s is not None and not (math.isfinite(self.stale_after_s) and self.stale_after_s > 0):
             raise ValueError(f"LinkConfig.stale_after_s must be None or a finite number > 0, got {self.stale_after_s!r}")
         if not 0.01 <= self.cmd_timeout_s <= 10.0:
@@ -147,6 +190,17 @@ class LinkConfig:
         if self.command_period_s >= self.cmd_timeout_s:
             raise ValueError(f"LinkConfig.command_period_s ({self.command_period_s}) must be shorter than "
                              f"cmd_timeout_s ({self.cmd_timeout_s}), or the MCU stops the motors between commands")
+
+    def stale_threshold_s(self, sample_period_us: int) -> float:
+        """Silence after which odometry is stale, seconds, for the MCU's sample period (microseconds).
+
+        ``stale_after_s`` when set, else ``transport_latency_s + stale_after_periods`` periods: a
+        bridge that delivers in batches leaves gaps up to its latency between reads even while
+        every sample arrives, so periods alone would flag normal streaming (FTDI, 16 ms, 200 Hz).
+        """
+        if self.stale_after_s is not None:
+            return self.stale_after_s
+        return self.transport_latency_s + self.stale_after_periods * max(sample_period_us, 1) * 1e-6
 
 
 class _Refused(RobotdError):
@@ -160,17 +214,86 @@ def ramp_toward(current_mps: tuple[float, float], target_mps: tuple[float, float
                  for now, goal in zip(current_mps, target_mps))
 
 
-def asyncio_sink(loop: asyncio.AbstractEventLoop, queue: asyncio.Queue) -> Callable[[object], None]:
-    """A callback for ``on_sample``/``on_event`` that hands each item to ``queue`` on ``loop``.
+class AsyncioSink:
+    """A thread-safe ``on_sample``/``on_event`` callback that feeds an asyncio queue in batches.
 
-    Items are dropped (never blocking the link) when the queue is bounded and full.
+    The first item after a delivery schedules one ``call_soon_threadsafe``; every item that
+    arrives before the loop runs it is delivered by that same callback, in order. At most
+    ``max_items`` samples wait (in the sink and in the queue together); further samples are
+    dropped and counted in :attr:`dropped`, the first with a warning. :class:`LinkEvent` items are
+    never dropped by the bound (they are rare, and a lost ``MCU_RESET`` would integrate a tick
+    jump), so give the sink an unbounded queue and let it do the bounding; with a bounded queue a
+    full queue drops (and counts) whatever does not fit.
+
+    Parameters
+    ----------
+    loop : asyncio.AbstractEventLoop
+        The loop that owns ``queue``.
+    queue : asyncio.Queue
+        Where items go (``put_nowait`` on the loop's thread).
+    max_items : int, optional
+        Bound on waiting samples; default the queue's ``maxsize``, or 1000 (5 s at 200 Hz).
+
+    Attributes
+    ----------
+    dropped, delivered, wakeups : int
+        Items dropped, items put into the queue, and loop wake-ups used so far.
     """
-    def put(item: object) -> None:
-        def deliver() -> None:
-            if not queue.full():
-                queue.put_nowait(item)
-        loop.call_soon_threadsafe(deliver)
-    return put
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, queue: asyncio.Queue,
+                 max_items: int | None = None) -> None:
+        self._loop = loop
+        self._queue = queue
+        self.max_items = max_items if max_items is not None else (queue.maxsize or 1000)
+        if self.max_items < 1:
+            raise ValueError(f"AsyncioSink.max_items must be >= 1, got {self.max_items!r}")
+        self._lock = threading.Lock()
+        self._pending: list[object] = []
+        self.dropped = 0
+        self.delivered = 0
+        self.wakeups = 0
+
+    def __call__(self, item: object) -> None:
+        with self._lock:
+            # qsize() from another thread is a length read of the queue's deque: a snapshot at
+            # worst one batch old, which is all a bound needs.
+            if (not isinstance(item, LinkEvent)
+                    and len(self._pending) + self._queue.qsize() >= self.max_items):
+                self._drop(1)
+                return
+            self._pending.append(item)
+            if len(self._pending) > 1:
+                return                     # a wake-up is already on its way and will take this too
+        try:
+            self._loop.call_soon_threadsafe(self._deliver)
+        except RuntimeError:               # the loop is closed: nobody will ever take them
+            with self._lock:
+                self._drop(len(self._pending))
+                self._pending = []
+
+    def _deliver(self) -> None:
+        with self._lock:
+            items, self._pending = self._pending, []
+            self.wakeups += 1
+        for item in items:
+            try:
+                self._queue.put_nowait(item)
+            except asyncio.QueueFull:
+                with self._lock:
+                    self._drop(1)
+            else:
+                self.delivered += 1
+
+    def _drop(self, count: int) -> None:
+        if not self.dropped:
+            log.warning("the asyncio consumer of the MCU link is behind: dropping samples (counted)")
+        self.dropped += count
+
+
+def asyncio_sink(loop: asyncio.AbstractEventLoop, queue: asyncio.Queue, max_items: int | None = None) -> AsyncioSink:
+    """An :class:`AsyncioSink` feeding ``queue`` on ``loop`` (see there); pass it as ``on_sample``
+    and ``on_event`` of one :class:`McuLink` to keep samples and events in order."""
+    return AsyncioSink(loop, queue, max_items)
 
 
 class McuLink:
@@ -181,7 +304,7 @@ class McuLink:
     url : str
         Anything ``serial.serial_for_url`` opens: ``/dev/ttyACM0``, a pty path, ``socket://h:p``.
     config : LinkConfig
-        Rates, limits, timeouts.
+        Rates, limits, timeouts (``robotd.config.link_config`` builds it from a robot config).
     on_sample : callable, optional
         Called with each :class:`~drivers.samples.EncoderSample` (t_s on the host monotonic clock).
     on_event : callable, optional
@@ -198,6 +321,7 @@ class McuLink:
         self.config = config
         self._on_sample = on_sample
         self._on_event = on_event
+        self._sinks = {id(cb): cb for cb in (on_sample, on_event) if isinstance(cb, AsyncioSink)}
         self._clock = clock
         self._lock = threading.RLock()         # state, targets, counters
         self._write_lock = threading.Lock()
@@ -208,10 +332,12 @@ class McuLink:
         self._reason = "not started"
         self._flags = 0
         self._mcu_hello: McuHello | None = None
+        self._boot_id: int | None = None      # of the MCU's current boot, kept across reconnects
+        self._mcu_sends_boot_id = False        # its answers carry one (protocol >= 1.1)
         self._decoder = protocol.Decoder()
         self._decoder_seen = dict.fromkeys(self._decoder.errors, 0)   # decoder counts already added
         self._clock_mapper = ClockMapper()
-        self._last_seq: int | None = None
+        self._order = ReportOrder()
         self._last_sample_rx_s = 0.0
         self._stale_after_s = 0.0          # set from the MCU's sample period at each handshake
         self._target_mps = (0.0, 0.0)
@@ -220,11 +346,13 @@ class McuLink:
         self._command_seq = 0
         self._heartbeat_seq = 0
         self._estop = False
+        self._estop_pending = False        # an e-stop change the ticker has not sent yet
         self._last_hello_sent_s = -math.inf
         self._last_protocol_event_s: dict[str, float] = {}
-        self._counters: dict[str, int] = {"samples": 0, "samples_lost": 0, "reconnects": 0, "mcu_resets": 0,
-                                         "clock_jumps": 0, "commands_sent": 0, "heartbeats_sent": 0,
-                                         "crc": 0, "framing": 0, "oversize": 0, "unknown_type": 0, "length": 0}
+        self._counters: dict[str, int] = {
+            "samples": 0, "samples_lost": 0, "samples_duplicate": 0, "samples_out_of_order": 0,
+            "reconnects": 0, "mcu_resets": 0, "clock_jumps": 0, "commands_sent": 0, "heartbeats_sent": 0,
+            "estops_sent": 0, "crc": 0, "framing": 0, "oversize": 0, "unknown_type": 0, "length": 0}
         self._threads: list[threading.Thread] = []
 
     # ---- public API ------------------------------------------------------------------------
@@ -265,11 +393,15 @@ class McuLink:
 
     @property
     def counters(self) -> dict[str, int]:
-        """A snapshot of the counts: samples, samples_lost (sequence gaps), reconnects, mcu_resets,
-        clock_jumps, commands_sent, heartbeats_sent, and decoder errors by kind (crc, framing,
-        oversize, unknown_type, length)."""
+        """A snapshot of the counts: samples (delivered), samples_lost (sequence gaps),
+        samples_duplicate and samples_out_of_order (dropped), reconnects, mcu_resets, clock_jumps,
+        commands_sent, heartbeats_sent, estops_sent, decoder errors by kind (crc, framing,
+        oversize, unknown_type, length), and sink_dropped (items an :class:`AsyncioSink` given
+        as a callback dropped because its consumer was behind)."""
         with self._lock:
-            return dict(self._counters)
+            counters = dict(self._counters)
+        counters["sink_dropped"] = sum(sink.dropped for sink in self._sinks.values())
+        return counters
 
     @property
     def mcu_flags(self) -> int:
@@ -278,11 +410,13 @@ class McuLink:
 
     @property
     def mcu_hello(self) -> McuHello | None:
-        """The MCU's answer to the latest handshake (firmware and protocol version)."""
+        """The MCU's answer to the latest handshake (firmware and protocol version, boot id)."""
         return self._mcu_hello
 
     def set_velocity(self, left_mps: float, right_mps: float) -> None:
         """Set the wheel speeds to reach; the ticker ramps toward them at the acceleration limit.
+
+        Never blocks on the port: the ticker thread sends the commands.
 
         Raises
         ------
@@ -297,11 +431,16 @@ class McuLink:
                 self._target_mps = (min(max(left_mps, -limit), limit), min(max(right_mps, -limit), limit))
 
     def emergency_stop(self, engaged: bool = True) -> None:
-        """Engage (latched on the MCU) or release the emergency stop; release leaves speeds at zero."""
+        """Engage (latched on the MCU) or release the emergency stop; release leaves speeds at zero.
+
+        Returns at once: the ticker thread is woken and sends it (then repeats it with every
+        command tick until the MCU's Status confirms it). Never blocks on the port.
+        """
         with self._lock:
             self._estop = engaged
             self._target_mps = self._output_mps = (0.0, 0.0)
-        self._send(EmergencyStop(1 if engaged else 0))
+            self._estop_pending = True
+        self._wake_ticker.set()
 
     # ---- reader thread ---------------------------------------------------------------------
 
@@ -309,16 +448,17 @@ class McuLink:
         backoff_s = self.config.backoff_initial_s
         reported_reason = None
         while not self._closing.is_set():
-            if reported_reason is None:
-                # While a failure persists the state stays DOWN (with its reason) between
-                # attempts, so owners see one event per change rather than one per retry.
+            # While a failure persists the state stays DOWN (with its reason) between attempts,
+            # connecting and handshaking included, so owners see one event per change of failure.
+            announce = reported_reason is None
+            if announce:
                 self._set_state(LinkState.CONNECTING, "")
             try:
                 self._open()
-                self._handshake()
+                backlog = self._handshake(announce)
                 backoff_s = self.config.backoff_initial_s
                 reported_reason = None
-                self._stream()
+                self._stream(backlog)
             except _Refused as exc:
                 reason = str(exc)
                 backoff_s = self.config.backoff_max_s     # waiting will not change firmware or config
@@ -350,8 +490,8 @@ class McuLink:
         with self._lock:
             self._port = port
             self._decoder = protocol.Decoder()
-            # The clock mapping and the last sequence number carry over: after a replug they
-            # tell whether the MCU rebooted while it was away (timestamps gone backwards).
+            # The clock mapping, the report order and the boot id carry over: after a replug
+            # they tell whether the MCU rebooted while it was away.
             self._flags = 0
             self._mcu_hello = None
             self._decoder_seen = dict.fromkeys(self._decoder.errors, 0)
@@ -372,16 +512,20 @@ class McuLink:
 
     def _read(self) -> tuple[list, float]:
         port = self._port
+        assert port is not None          # only the reader reads, between _open and _close_port
         data = port.read(port.in_waiting or 1)
         received_s = self._clock()
         messages = self._decoder.feed(data) if data else []
         self._count_decoder_errors(received_s)
         return messages, received_s
 
-    def _handshake(self) -> None:
-        self._set_state(LinkState.HANDSHAKING, "")
+    def _handshake(self, announce: bool) -> list[tuple[protocol.Message, float]]:
+        """Shake hands; the messages read meanwhile (and after the McuHello in its read), in order."""
+        if announce:
+            self._set_state(LinkState.HANDSHAKING, "")
         started_s = self._clock()
         next_hello_s = started_s
+        early: deque[tuple[protocol.Message, float]] = deque(maxlen=HANDSHAKE_BACKLOG)
         while not self._closing.is_set():
             now_s = self._clock()
             if now_s - started_s > self.config.handshake_timeout_s:
@@ -392,12 +536,12 @@ class McuLink:
                 self._send_hello()
                 next_hello_s = now_s + self.config.hello_retry_s
             messages, received_s = self._read()
-            for message in messages:
+            for index, message in enumerate(messages):
                 if isinstance(message, McuHello):
                     self._accept_hello(message, received_s)
-                    return
-                if isinstance(message, Status):
-                    self._flags = message.flags
+                    return [*early, *((later, received_s) for later in messages[index + 1:])]
+                early.append((message, received_s))
+        return []
 
     def _check_protocol(self, hello: McuHello) -> None:
         if hello.protocol_major != protocol.PROTOCOL_MAJOR:
@@ -410,42 +554,62 @@ class McuLink:
         self._check_protocol(hello)
         with self._lock:
             self._mcu_hello = hello
-            sample_period_s = max(hello.sample_period_us, 1) * 1e-6
-            self._stale_after_s = (self.config.stale_after_s if self.config.stale_after_s is not None
-                                   else self.config.stale_after_periods * sample_period_s)
+            self._mcu_sends_boot_id = hello.boot_id is not None
+            self._stale_after_s = self.config.stale_threshold_s(hello.sample_period_us)
+            self._order.sample_period_us = max(hello.sample_period_us, 1)
             self._last_sample_rx_s = received_s
+        if hello.boot_id is not None and self._boot_id is not None and hello.boot_id != self._boot_id:
+            # Rebooted while we were away: only the boot id can tell once its uptime passed the old one.
+            self._mcu_reset(received_s, f"MCU rebooted while the link was down ({_boot_change(self._boot_id, hello)}): "
+                                        "tick counters and timestamps restarted, re-baseline odometry",
+                            reconfigure=False)
+        if hello.boot_id is not None:
+            self._boot_id = hello.boot_id
+        boot = f", boot id {hello.boot_id:08x}" if hello.boot_id is not None else ""
         self._set_state(LinkState.UP, "", f"MCU firmware {hello.firmware_major}.{hello.firmware_minor}."
                         f"{hello.firmware_patch}, protocol {hello.protocol_major}.{hello.protocol_minor}, "
-                        f"sample period {hello.sample_period_us} us, command timeout {hello.cmd_timeout_ms} ms")
+                        f"sample period {hello.sample_period_us} us, command timeout {hello.cmd_timeout_ms} ms{boot}")
         self._wake_ticker.set()
 
-    def _stream(self) -> None:
+    def _stream(self, backlog: list[tuple[protocol.Message, float]]) -> None:
+        for message, received_s in backlog:
+            self._dispatch(message, received_s)
         while not self._closing.is_set():
             messages, received_s = self._read()
             for message in messages:
-                if isinstance(message, EncoderReport):
-                    self._on_report(message, received_s)
-                elif isinstance(message, Status):
-                    self._on_status(message, received_s)
-                elif isinstance(message, McuHello):
-                    self._on_hello_while_up(message, received_s)
+                self._dispatch(message, received_s)
+
+    def _dispatch(self, message: protocol.Message, received_s: float) -> None:
+        if isinstance(message, EncoderReport):
+            self._on_report(message, received_s)
+        elif isinstance(message, Status):
+            self._on_status(message, received_s)
+        elif isinstance(message, McuHello):
+            self._on_hello_while_up(message, received_s)
 
     def _on_report(self, report: EncoderReport, received_s: float) -> None:
+        order, gap = self._order.classify(report.seq, report.mcu_time_us)
+        if order is not Order.NEW:
+            # Repeated or late: delivering it would repeat a time stamp or step time backwards.
+            with self._lock:
+                self._counters[f"samples_{order.value}"] += 1
+            return
         mapped = self._clock_mapper.update(report.mcu_time_us, received_s)
-        expected_seq = None if self._last_seq is None else (self._last_seq + 1) & 0xFFFF
         if mapped.reset:
-            if report.seq != expected_seq:
+            if gap != 0:
                 # The boot Hello was lost (or taken for an answer): the timestamps tell.
-                self._mcu_reset(received_s, f"MCU timestamps and sequence restarted (seq {self._last_seq} -> "
+                self._mcu_reset(received_s, f"MCU timestamps and sequence restarted (seq {self._order.newest_seq} -> "
                                             f"{report.seq}): MCU reset, re-baseline odometry")
+                mapped = self._clock_mapper.update(report.mcu_time_us, received_s)
             else:
                 with self._lock:
                     self._counters["clock_jumps"] += 1
-                self._emit("clock_jump", received_s, f"MCU clock jumped at seq {report.seq}; clock mapping restarted")
-        elif expected_seq is not None and report.seq != expected_seq:
+                self._emit(LinkEventKind.CLOCK_JUMP, received_s,
+                           f"MCU clock jumped at seq {report.seq}; clock mapping restarted")
+        elif gap:
             with self._lock:
-                self._counters["samples_lost"] += (report.seq - expected_seq) & 0xFFFF
-        self._last_seq = report.seq
+                self._counters["samples_lost"] += gap
+        self._order.accept(report.seq, report.mcu_time_us)
         with self._lock:
             self._counters["samples"] += 1
             self._last_sample_rx_s = received_s
@@ -453,33 +617,49 @@ class McuLink:
             self._set_state(LinkState.UP, "", "encoder samples resumed")
         if self._on_sample is not None:
             self._call(self._on_sample, EncoderSample(mapped.host_s, report.left_ticks, report.right_ticks,
-                                                      report.seq, report.mcu_time_us))
+                                                      report.seq, report.mcu_time_us, received_s))
 
     def _on_status(self, status: Status, received_s: float) -> None:
         if status.flags != self._flags:
+            stopped = status.flags & ~self._flags & (FLAG_MOTOR_TIMEOUT | FLAG_MOTOR_FAULT)
             self._flags = status.flags
+            if stopped:
+                with self._lock:
+                    self._output_mps = (0.0, 0.0)   # the MCU stopped the motors: ramp up from rest
             names = ", ".join(protocol.flag_names(status.flags)) or "none"
-            self._emit("mcu_status", received_s, f"MCU status flags: {names}")
+            self._emit(LinkEventKind.MCU_STATUS, received_s, f"MCU status flags: {names}")
 
     def _on_hello_while_up(self, hello: McuHello, received_s: float) -> None:
         # Firmware reflashed with another protocol major and rebooted without re-enumerating.
         self._check_protocol(hello)
-        with self._lock:
-            self._mcu_hello = hello
-        # The MCU answers every HostHello, and the handshake may have sent several; a Hello long
-        # after our last one is the firmware booting.
-        if received_s - self._last_hello_sent_s > self.config.handshake_timeout_s:
+        if hello.boot_id is not None:
+            # An answer to our HostHello: it names the boot, so a reboot cannot hide behind it.
+            with self._lock:
+                self._mcu_hello = hello
+            if self._boot_id is not None and hello.boot_id != self._boot_id:
+                self._mcu_reset(received_s, f"MCU rebooted ({_boot_change(self._boot_id, hello)}): tick counters "
+                                            "and timestamps restarted, re-baseline odometry")
+            self._boot_id = hello.boot_id
+        elif self._mcu_sends_boot_id:
+            # Its answers carry a boot id; the McuHello without one is the boot announcement.
+            self._mcu_reset(received_s, "MCU announced a reboot: tick counters and timestamps restart, "
+                                        "re-baseline odometry")
+        elif received_s - self._last_hello_sent_s > self.config.handshake_timeout_s:
+            # Protocol 1.0 firmware: the MCU answers every HostHello, and the handshake may have sent
+            # several; a Hello long after our last one is the firmware booting.
             self._mcu_reset(received_s, "MCU announced a reboot: tick counters and timestamps restart, "
                                         "re-baseline odometry")
 
-    def _mcu_reset(self, t_s: float, message: str) -> None:
+    def _mcu_reset(self, t_s: float, message: str, reconfigure: bool = True) -> None:
         with self._lock:
             self._counters["mcu_resets"] += 1
             self._clock_mapper = ClockMapper()
-            self._last_seq = None
+            self._order.restart()
+            self._boot_id = None                # the next answer to a HostHello names the new boot
             self._output_mps = (0.0, 0.0)       # the rebooted MCU is at rest: ramp from zero
-        self._emit("mcu_reset", t_s, message)
-        self._send_hello()                      # the rebooted firmware needs its command timeout again
+        self._emit(LinkEventKind.MCU_RESET, t_s, message)
+        if reconfigure:
+            self._send_hello()                  # the rebooted firmware needs its command timeout again
 
     def _count_decoder_errors(self, t_s: float) -> None:
         for kind, count in self._decoder.errors.items():
@@ -494,8 +674,9 @@ class McuLink:
                 last_s = self._last_protocol_event_s.get(kind, -math.inf)
                 if t_s - last_s >= 1.0:
                     self._last_protocol_event_s[kind] = t_s
-                    self._emit("protocol_error", t_s, f"MCU sent a frame this host cannot use ({self._decoder.last_errors[kind]}); "
-                                                      f"ignored and counted: is the firmware newer than robotd?")
+                    self._emit(LinkEventKind.PROTOCOL_ERROR, t_s,
+                               f"MCU sent a frame this host cannot use ({self._decoder.last_errors[kind]}); "
+                               f"ignored and counted: is the firmware newer than robotd?")
 
     # ---- ticker thread ---------------------------------------------------------------------
 
@@ -503,10 +684,15 @@ class McuLink:
         next_command_s = self._clock()
         next_heartbeat_s = next_command_s
         while not self._closing.is_set():
+            # Cleared before the flags are read, so a wake-up during this pass is never lost.
+            self._wake_ticker.clear()
             now_s = self._clock()
             with self._lock:
                 state = self._state
                 stale_at_s = self._last_sample_rx_s + self._stale_after_s
+                estop_pending, self._estop_pending = self._estop_pending, False
+            if estop_pending:
+                self._send_estop()
             if state is LinkState.UP and now_s >= stale_at_s:
                 self._mark_stale_if_quiet(now_s)
             if state in (LinkState.UP, LinkState.STALE):
@@ -525,7 +711,14 @@ class McuLink:
             else:
                 wake_s = now_s + self.config.command_period_s
             self._wake_ticker.wait(max(0.0, wake_s - self._clock()))
-            self._wake_ticker.clear()
+
+    def _send_estop(self) -> None:
+        # The MCU honours EmergencyStop in any state, so it goes out whenever a port is open.
+        with self._lock:
+            engaged = self._estop
+        if self._send(EmergencyStop(1 if engaged else 0)):
+            with self._lock:
+                self._counters["estops_sent"] += 1
 
     def _send_command(self, now_s: float) -> None:
         messages: list[protocol.Message] = []
@@ -543,9 +736,10 @@ class McuLink:
                 messages.append(VelocityCommand(self._command_seq, *self._output_mps))
             self._last_command_s = now_s
         for message in messages:
-            if self._send(message) and isinstance(message, VelocityCommand):
+            if self._send(message):
+                counter = "commands_sent" if isinstance(message, VelocityCommand) else "estops_sent"
                 with self._lock:
-                    self._counters["commands_sent"] += 1
+                    self._counters[counter] += 1
 
     # ---- shared helpers --------------------------------------------------------------------
 
@@ -573,7 +767,7 @@ class McuLink:
             if state is self._state and reason == self._reason:
                 return
             self._state, self._reason = state, reason
-        self._emit("state", self._clock(), message or reason or state.value)
+        self._emit(LinkEventKind.STATE, self._clock(), message or reason or state.value)
 
     def _mark_stale_if_quiet(self, now_s: float) -> None:
         # Checked and changed under the lock, so a sample arriving meanwhile is never overruled.
@@ -582,10 +776,10 @@ class McuLink:
             if self._state is not LinkState.UP or quiet_s < self._stale_after_s:
                 return
             self._state, self._reason = LinkState.STALE, f"no encoder sample for {quiet_s:.3f} s"
-        self._emit("state", now_s, self._reason)
+        self._emit(LinkEventKind.STATE, now_s, self._reason)
 
-    def _emit(self, kind: str, t_s: float, message: str) -> None:
-        if kind != "state":
+    def _emit(self, kind: LinkEventKind, t_s: float, message: str) -> None:
+        if kind is not LinkEventKind.STATE:
             log.info("%s: %s", kind, message)
         if self._on_event is not None:
             self._call(self._on_event, LinkEvent(t_s, kind, self._state, message, self._flags))
@@ -595,3 +789,9 @@ class McuLink:
             callback(item)
         except Exception:       # a consumer's bug must not kill the serial path
             log.exception("link callback %r failed on %r", callback, item)
+
+
+def _boot_change(old_boot_id: int, hello: McuHello) -> str:
+    """'boot id OLD -> NEW, reset cause: ...' for an event message."""
+    causes = ", ".join(protocol.flag_names(hello.reset_cause or 0)) or "not reported"
+    return f"boot id {old_boot_id:08x} -> {hello.boot_id:08x}, reset cause: {causes}"

@@ -13,6 +13,10 @@ ASCII "123456789") over type and body. Sent most significant byte first, the CRC
 decoded payload is then 0, which is the receiver's check. The leading delimiter ends whatever
 garbage came before, so a frame after line noise is never lost; receivers ignore empty frames.
 Bodies are little-endian.
+
+Version 1.1 appends ``boot_id`` and ``reset_cause`` to :class:`McuHello` (the MCU sends them only
+in answer to a HostHello of minor >= 1, so 1.0 hosts keep working); the decoder accepts both
+layouts, and a 1.0 McuHello decodes with those two fields None.
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ import struct
 from typing import NamedTuple
 
 PROTOCOL_MAJOR = 1
-PROTOCOL_MINOR = 0
+PROTOCOL_MINOR = 1
+# The first minor whose McuHello answer carries boot_id and reset_cause.
+BOOT_ID_MINOR = 1
 
 DELIMITER = b"\x00"
 CRC_INIT = 0xFFFF
@@ -39,6 +45,7 @@ FLAG_RESET_BROWNOUT = 1 << 3
 FLAG_RESET_WATCHDOG = 1 << 4
 FLAG_RX_ERRORS = 1 << 5        # the MCU dropped a bad frame from the host since its last Status
 FLAG_MOTOR_FAULT = 1 << 6      # motor driver reports a fault (over-current, over-temperature)
+RESET_FLAGS = FLAG_RESET_POWER_ON | FLAG_RESET_BROWNOUT | FLAG_RESET_WATCHDOG
 
 FLAG_NAMES = {
     FLAG_MOTOR_TIMEOUT: "motor_timeout",
@@ -65,7 +72,11 @@ class HostHello(NamedTuple):
 
 
 class McuHello(NamedTuple):
-    """MCU -> host, type 0x02: the answer to HostHello, and sent unprompted once at boot."""
+    """MCU -> host, type 0x02: the answer to HostHello, and sent unprompted once at boot.
+
+    The last two fields exist from protocol 1.1 on; they are None in a 1.0 McuHello (11-byte body),
+    which is also the layout of the unprompted boot McuHello.
+    """
 
     protocol_major: int
     protocol_minor: int
@@ -74,6 +85,8 @@ class McuHello(NamedTuple):
     firmware_patch: int
     cmd_timeout_ms: int        # the command timeout now in force
     sample_period_us: int      # encoder sample period
+    boot_id: int | None = None       # u32 chosen at boot, different from the previous boot's
+    reset_cause: int | None = None   # RESET_* flags of this boot, kept until the next boot
 
 
 class EncoderReport(NamedTuple):
@@ -119,7 +132,7 @@ Message = HostHello | McuHello | EncoderReport | VelocityCommand | Heartbeat | E
 # type id -> (class, body layout)
 _LAYOUTS: dict[int, tuple[type, struct.Struct]] = {
     0x01: (HostHello, struct.Struct("<BBH")),
-    0x02: (McuHello, struct.Struct("<BBBBBHI")),
+    0x02: (McuHello, struct.Struct("<BBBBBHIIH")),
     0x10: (EncoderReport, struct.Struct("<HIII")),
     0x20: (VelocityCommand, struct.Struct("<Hff")),
     0x21: (Heartbeat, struct.Struct("<H")),
@@ -129,6 +142,11 @@ _LAYOUTS: dict[int, tuple[type, struct.Struct]] = {
 TYPE_IDS: dict[type, int] = {cls: type_id for type_id, (cls, _) in _LAYOUTS.items()}
 # Decoding needs the full payload length (type + body + CRC) and a tuple factory per type id.
 _DECODE = {type_id: (cls, layout, 1 + layout.size + 2) for type_id, (cls, layout) in _LAYOUTS.items()}
+# The McuHello of protocol 1.0 (and of every boot announcement): the 1.1 layout without its last
+# two fields. Looked up only when a payload's length does not match its type's, so the encoder
+# reports' path stays as short as it was.
+_MCU_HELLO_1_0 = struct.Struct("<BBBBBHI")
+_OLDER_LAYOUTS = {(0x02, 1 + _MCU_HELLO_1_0.size + 2): (McuHello, _MCU_HELLO_1_0)}
 
 
 _crc_hqx = binascii.crc_hqx
@@ -214,8 +232,12 @@ def encode(message: Message) -> bytes:
     type_id = TYPE_IDS.get(type(message))
     if type_id is None:
         raise ValueError(f"not a protocol message: {message!r}")
+    layout = _LAYOUTS[type_id][1]
+    fields: tuple = message
+    if isinstance(message, McuHello) and message.boot_id is None and message.reset_cause is None:
+        layout, fields = _MCU_HELLO_1_0, message[:7]
     try:
-        body = _LAYOUTS[type_id][1].pack(*message)
+        body = layout.pack(*fields)
     except struct.error as exc:
         raise ValueError(f"cannot encode {message!r}: {exc}") from None
     return encode_payload(type_id, body)
@@ -275,8 +297,12 @@ class Decoder:
             elif (decoder := _DECODE.get(payload[0])) is None:
                 self._error("unknown_type", f"unknown message type 0x{payload[0]:02x}")
             elif len(payload) != decoder[2]:
-                self._error("length", f"{decoder[0].__name__} (type 0x{payload[0]:02x}) with "
-                                      f"{len(payload) - 3}-byte body, expected {decoder[2] - 3}")
+                older = _OLDER_LAYOUTS.get((payload[0], len(payload)))
+                if older is not None:
+                    messages.append(older[0](*older[1].unpack_from(payload, 1)))
+                else:
+                    self._error("length", f"{decoder[0].__name__} (type 0x{payload[0]:02x}) with "
+                                          f"{len(payload) - 3}-byte body, expected {decoder[2] - 3}")
             else:
                 messages.append(_new_tuple(decoder[0], decoder[1].unpack_from(payload, 1)))
         self.frames += len(messages)

@@ -13,8 +13,14 @@ simply reopens it.
 It runs either on its own thread in real time (:meth:`start`) or stepped by the caller
 (:meth:`step`) for deterministic tests. Fault injection: :meth:`send_garbage`,
 :meth:`send_bad_crc`, :meth:`send_oversize`, :meth:`send_truncated`, :meth:`send_unknown_type`,
-:meth:`unplug` / :meth:`replug`, :meth:`reset`, :meth:`jump_clock`, and a wrong protocol version
-(:meth:`set_protocol_version`, or from the start through :class:`SimMcuConfig`).
+:meth:`send_duplicate`, :meth:`unplug` / :meth:`replug`, :meth:`reset`, :meth:`jump_clock`,
+:meth:`set_motor_fault`, and a wrong protocol version (:meth:`set_protocol_version`, or from the
+start through :class:`SimMcuConfig`).
+
+Output goes through a transmit buffer of whole frames (``SimMcuConfig.tx_buffer_bytes``): a frame
+that does not fit is dropped whole, never torn, as the firmware checklist of
+``docs/mcu-protocol.md`` requires. ``SimMcuConfig.bridge_latency_s`` > 0 models a USB-serial bridge
+with a latency timer (FTDI: 16 ms): bytes reach the host in batches that often.
 """
 
 from __future__ import annotations
@@ -38,11 +44,13 @@ import numpy as np
 from robotd.drivers.mcu import protocol
 from robotd.drivers.mcu.protocol import (
     FLAG_ESTOP,
+    FLAG_MOTOR_FAULT,
     FLAG_MOTOR_TIMEOUT,
     FLAG_RESET_BROWNOUT,
     FLAG_RESET_POWER_ON,
     FLAG_RESET_WATCHDOG,
     FLAG_RX_ERRORS,
+    RESET_FLAGS,
     EmergencyStop,
     EncoderReport,
     Heartbeat,
@@ -78,7 +86,14 @@ class SimMcuConfig:
     firmware_version : tuple of int
         (major, minor, patch) reported in McuHello.
     protocol_major, protocol_minor : int
-        Protocol version reported in McuHello (set a wrong major to test the host's refusal).
+        Protocol version reported in McuHello (set a wrong major to test the host's refusal,
+        minor 0 for a firmware without boot identifiers).
+    tx_buffer_bytes : int
+        Size of the firmware's transmit buffer, bytes; frames that do not fit are dropped whole.
+    bridge_latency_s : float
+        0 delivers every frame at once; > 0 holds the output and delivers it in batches this
+        often, as a USB-serial bridge's latency timer does (checked at every firmware step and,
+        in real-time mode, on its own schedule).
     """
 
     sample_rate_hz: float = 200.0
@@ -88,10 +103,17 @@ class SimMcuConfig:
     firmware_version: tuple[int, int, int] = (1, 0, 0)
     protocol_major: int = protocol.PROTOCOL_MAJOR
     protocol_minor: int = protocol.PROTOCOL_MINOR
+    tx_buffer_bytes: int = 1024
+    bridge_latency_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.sample_rate_hz > 0:
             raise ValueError(f"SimMcuConfig.sample_rate_hz must be > 0, got {self.sample_rate_hz!r}")
+        if not self.tx_buffer_bytes >= 2 * protocol.MAX_ENCODED_BYTES + 4:
+            raise ValueError(f"SimMcuConfig.tx_buffer_bytes must hold two frames (>= "
+                             f"{2 * protocol.MAX_ENCODED_BYTES + 4}), got {self.tx_buffer_bytes!r}")
+        if not (math.isfinite(self.bridge_latency_s) and 0 <= self.bridge_latency_s <= 1.0):
+            raise ValueError(f"SimMcuConfig.bridge_latency_s must be within [0, 1] s, got {self.bridge_latency_s!r}")
         if not 0 <= self.clock_start_us < 2**32:
             raise ValueError(f"SimMcuConfig.clock_start_us must be a u32, got {self.clock_start_us!r}")
 
@@ -128,6 +150,8 @@ class SimulatedMcu:
         # (firmware seconds since boot, command) of the latest velocity commands applied
         self.command_log: deque[tuple[float, VelocityCommand]] = deque(maxlen=self.COMMAND_LOG_LENGTH)
         self._rng = np.random.default_rng(seed)
+        self._boot_rng = np.random.default_rng([seed, 0xB007])     # boot ids, apart from the noise
+        self.boot_id = 0
         self._lock = threading.RLock()
         self._own_dir = None
         if path is None:
@@ -142,8 +166,10 @@ class SimulatedMcu:
         self._elapsed_s = 0.0           # true time since power-on (drives the MCU clock)
         self._clock_jump_us = 0
         self._truth_t_s = self._clock()
-        self.bytes_dropped = 0           # written while no one drained the pty (a UART has no buffer)
-        self.commands_received = 0
+        self.bytes_dropped = 0           # frames dropped whole: unplugged, or the transmit buffer full
+        self.commands_received = 0       # VelocityCommands applied
+        self._tx = bytearray()           # whole frames not yet taken by the pty
+        self._last_flush_s = 0.0         # firmware time of the latest delivery to the pty
         self._protocol_version = (config.protocol_major, config.protocol_minor)
         self._boot(FLAG_RESET_POWER_ON)
         self.replug()
@@ -194,15 +220,22 @@ class SimulatedMcu:
 
     def _run(self) -> None:
         period_s = 1.0 / self.config.sample_rate_hz
+        latency_s = self.config.bridge_latency_s
         last_s = self._clock()
         next_s = last_s + period_s
-        while not self._stop.wait(max(0.0, next_s - self._clock())):
+        next_flush_s = last_s + latency_s if latency_s > 0 else math.inf
+        while not self._stop.wait(max(0.0, min(next_s, next_flush_s) - self._clock())):
             now_s = self._clock()
-            with self._lock:
-                self._advance(now_s - last_s)
-            last_s = now_s
-            # Keep the schedule, but after a stall resume from now instead of bursting.
-            next_s = max(next_s + period_s, now_s)
+            if now_s >= next_s:
+                with self._lock:
+                    self._advance(now_s - last_s)
+                last_s = now_s
+                # Keep the schedule, but after a stall resume from now instead of bursting.
+                next_s = max(next_s + period_s, now_s)
+            if now_s >= next_flush_s:
+                with self._lock:
+                    self._flush()
+                next_flush_s = max(next_flush_s + latency_s, now_s)
 
     # ---- truth and firmware state ----------------------------------------------------------
 
@@ -224,8 +257,8 @@ class SimulatedMcu:
 
     @property
     def motor_targets_mps(self) -> tuple[float, float]:
-        """Wheel speeds the firmware currently drives toward (zero when timed out or e-stopped)."""
-        if self._flags & (FLAG_MOTOR_TIMEOUT | FLAG_ESTOP):
+        """Wheel speeds the firmware currently drives toward (zero when timed out, e-stopped or faulted)."""
+        if self._flags & (FLAG_MOTOR_TIMEOUT | FLAG_ESTOP | FLAG_MOTOR_FAULT):
             return 0.0, 0.0
         return self._target_mps
 
@@ -265,6 +298,20 @@ class SimulatedMcu:
         """Send a well-formed frame of a message type this protocol version does not define."""
         self._write(protocol.encode_payload(type_id, body))
 
+    def send_duplicate(self, back: int = 0) -> None:
+        """Send again the report sent ``back`` reports ago (0: the latest), as a repeating bridge would."""
+        with self._lock:
+            self._write(protocol.encode(self._sent_reports[-1 - back]))
+
+    def set_motor_fault(self, active: bool) -> None:
+        """The motor driver reports a fault (True) or its end (False); see the firmware checklist."""
+        with self._lock:
+            if active:
+                self._target_mps = (0.0, 0.0)
+                self._set_flags(self._flags | FLAG_MOTOR_FAULT)
+            else:
+                self._set_flags(self._flags & ~FLAG_MOTOR_FAULT)
+
     def set_protocol_version(self, major: int, minor: int) -> None:
         """Reflash the firmware with another protocol version: it answers the next HostHello with it."""
         with self._lock:
@@ -301,6 +348,8 @@ class SimulatedMcu:
                     os.close(fd)
             self._master_fd = self._slave_fd = None
             self.pty_path = None
+            self.bytes_dropped += len(self._tx)
+            self._tx.clear()
             try:
                 self.path.unlink()
             except FileNotFoundError:
@@ -331,6 +380,11 @@ class SimulatedMcu:
     # ---- firmware --------------------------------------------------------------------------
 
     def _boot(self, reset_flag: int) -> None:
+        previous_boot_id = self.boot_id
+        while self.boot_id == previous_boot_id:        # differs from the previous boot's, always
+            self.boot_id = int(self._boot_rng.integers(0, 2**32))
+        self._reset_cause = reset_flag
+        self._sent_reports: deque[EncoderReport] = deque(maxlen=64)
         self._boot_clock_us = self.config.clock_start_us if reset_flag == FLAG_RESET_POWER_ON else 0
         self._elapsed_s = 0.0
         self._clock_jump_us = 0
@@ -348,13 +402,17 @@ class SimulatedMcu:
         self._flags = reset_flag | FLAG_MOTOR_TIMEOUT
 
     def _announce_boot(self) -> None:
-        self._write(b"\x00" + protocol.encode(self._hello()))
+        self._write(b"\x00" + protocol.encode(self._hello(host_minor=None)))
         self._send_status()
 
-    def _hello(self) -> McuHello:
+    def _hello(self, host_minor: int | None) -> McuHello:
+        """The McuHello: in the 1.1 layout (with the boot id) only to a host that speaks 1.1."""
         major, minor, patch = self.config.firmware_version
-        return McuHello(*self._protocol_version, major, minor, patch,
-                        self._cmd_timeout_us // 1000, round(1e6 / self.config.sample_rate_hz))
+        hello = McuHello(*self._protocol_version, major, minor, patch,
+                         self._cmd_timeout_us // 1000, round(1e6 / self.config.sample_rate_hz))
+        if host_minor is None or min(host_minor, self._protocol_version[1]) < protocol.BOOT_ID_MINOR:
+            return hello
+        return hello._replace(boot_id=self.boot_id, reset_cause=self._reset_cause)
 
     def _advance(self, dt_s: float) -> None:
         self._elapsed_s += dt_s
@@ -364,6 +422,8 @@ class SimulatedMcu:
         left_mps, right_mps = self.motor_targets_mps
         self.plant.step(dt_s, left_mps, right_mps)
         self._write(protocol.encode(self._next_report()))
+        if self.config.bridge_latency_s == 0 or self._elapsed_s - self._last_flush_s >= self.config.bridge_latency_s:
+            self._flush()
         if self._on_step is not None:
             self._on_step(self._truth_t_s, self.plant.pose)
 
@@ -372,6 +432,7 @@ class SimulatedMcu:
         report = EncoderReport(self._seq, self.mcu_time_us, (left - self._tick_base[0]) % TICK_MODULUS,
                                (right - self._tick_base[1]) % TICK_MODULUS)
         self._seq = (self._seq + 1) & 0xFFFF
+        self._sent_reports.append(report)
         return report
 
     def _receive(self) -> None:
@@ -405,27 +466,37 @@ class SimulatedMcu:
                 if message.cmd_timeout_ms:
                     timeout_ms = min(max(message.cmd_timeout_ms, MIN_CMD_TIMEOUT_MS), MAX_CMD_TIMEOUT_MS)
                     self._cmd_timeout_us = timeout_ms * 1000
-            self._write(protocol.encode(self._hello()))
-            self._set_flags(self._flags & ~(FLAG_RESET_POWER_ON | FLAG_RESET_BROWNOUT | FLAG_RESET_WATCHDOG))
-        elif isinstance(message, VelocityCommand) and self._session_open:
-            if not (math.isfinite(message.left_mps) and math.isfinite(message.right_mps)):
-                self._set_flags(self._flags | FLAG_RX_ERRORS)     # invalid: dropped like a bad frame
-                return
-            self.commands_received += 1
-            self._last_cmd_seq = message.seq
-            self._last_cmd_us = self._elapsed_us()
-            self.command_log.append((self._elapsed_s, message))
-            self._target_mps = (message.left_mps, message.right_mps)
-            self._set_flags(self._flags & ~FLAG_MOTOR_TIMEOUT)
+            self._write(protocol.encode(self._hello(host_minor=message.protocol_minor)))
+            if message.protocol_major == self._protocol_version[0]:
+                self._set_flags(self._flags & ~RESET_FLAGS)
+        elif isinstance(message, VelocityCommand):
+            self._apply_command(message)
         elif isinstance(message, Heartbeat):
             self._heartbeat_seq = message.seq
             self._send_status()
         elif isinstance(message, EmergencyStop):
+            # Any non-zero value engages (a corrupted release must not release); every
+            # EmergencyStop is answered with one Status, so the host sees it confirmed.
             if message.engaged:
                 self._target_mps = (0.0, 0.0)
-                self._set_flags(self._flags | FLAG_ESTOP)
+                self._flags |= FLAG_ESTOP
             else:
-                self._set_flags(self._flags & ~FLAG_ESTOP)
+                self._flags &= ~FLAG_ESTOP
+            self._send_status()
+
+    def _apply_command(self, command: VelocityCommand) -> None:
+        """Apply a VelocityCommand, or ignore it: only applied commands feed the deadman."""
+        if not (math.isfinite(command.left_mps) and math.isfinite(command.right_mps)):
+            self._set_flags(self._flags | FLAG_RX_ERRORS)     # invalid: dropped like a bad frame
+            return
+        if not self._session_open or self._flags & (FLAG_ESTOP | FLAG_MOTOR_FAULT):
+            return
+        self.commands_received += 1
+        self._last_cmd_seq = command.seq
+        self._last_cmd_us = self._elapsed_us()
+        self.command_log.append((self._elapsed_s, command))
+        self._target_mps = (command.left_mps, command.right_mps)
+        self._set_flags(self._flags & ~FLAG_MOTOR_TIMEOUT)
 
     def _elapsed_us(self) -> int:
         # Timeouts run on the firmware's own monotonic time (a clock jump must not trip them).
@@ -449,15 +520,28 @@ class SimulatedMcu:
         self._flags &= ~FLAG_RX_ERRORS
 
     def _write(self, data: bytes) -> None:
+        """Queue one whole frame (or injected bytes) for the wire, or drop it whole."""
         with self._lock:
-            if self._master_fd is None:
+            if self._master_fd is None or len(self._tx) + len(data) > self.config.tx_buffer_bytes:
+                self.bytes_dropped += len(data)      # unplugged, or the host is not reading
                 return
-            try:
-                written = os.write(self._master_fd, data)
-            except BlockingIOError:
-                written = 0
-            except OSError as exc:
-                if exc.errno != errno.EIO:
-                    raise
-                written = 0
-            self.bytes_dropped += len(data) - written
+            self._tx += data
+            if self.config.bridge_latency_s == 0:
+                self._flush()
+
+    def _flush(self) -> None:
+        """Hand the buffered bytes to the pty (the wire); what it does not take stays queued."""
+        self._last_flush_s = self._elapsed_s
+        if self._master_fd is None or not self._tx:
+            return
+        try:
+            written = os.write(self._master_fd, self._tx)
+        except BlockingIOError:
+            written = 0
+        except OSError as exc:
+            if exc.errno != errno.EIO:
+                raise
+            # Linux: no one has the pty open; what was sent is lost, as on an unconnected UART.
+            self.bytes_dropped += len(self._tx)
+            written = len(self._tx)
+        del self._tx[:written]

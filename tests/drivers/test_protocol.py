@@ -29,7 +29,8 @@ U8, U16, U32 = (st.integers(0, 2**b - 1) for b in (8, 16, 32))
 F32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
 MESSAGES = st.one_of(
     st.builds(HostHello, U8, U8, U16),
-    st.builds(McuHello, U8, U8, U8, U8, U8, U16, U32),
+    st.builds(McuHello, U8, U8, U8, U8, U8, U16, U32, boot_id=st.none(), reset_cause=st.none()),   # 1.0
+    st.builds(McuHello, U8, U8, U8, U8, U8, U16, U32, U32, U16),                                   # 1.1
     st.builds(EncoderReport, U16, U32, U32, U32),
     st.builds(VelocityCommand, U16, F32, F32),
     st.builds(Heartbeat, U16),

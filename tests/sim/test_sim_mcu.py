@@ -9,10 +9,13 @@ import serial
 
 from robotd.drivers.mcu.protocol import (
     FLAG_ESTOP,
+    FLAG_MOTOR_FAULT,
     FLAG_MOTOR_TIMEOUT,
     FLAG_RESET_BROWNOUT,
     FLAG_RESET_POWER_ON,
+    FLAG_RESET_WATCHDOG,
     FLAG_RX_ERRORS,
+    PROTOCOL_MINOR,
     Decoder,
     EmergencyStop,
     EncoderReport,
@@ -70,8 +73,8 @@ def host(sim):
     h.port.close()
 
 
-def open_session(sim, host, cmd_timeout_ms=100):
-    host.send(HostHello(1, 0, cmd_timeout_ms))
+def open_session(sim, host, cmd_timeout_ms=100, minor=PROTOCOL_MINOR):
+    host.send(HostHello(1, minor, cmd_timeout_ms))
     sim.step(DT_S, wait_input_s=WAIT_S)
     host.collect(lambda m: isinstance(m, McuHello))
 
@@ -89,12 +92,46 @@ def test_path_is_a_symlink_to_the_current_pty(sim):
     assert os.path.realpath(sim.path) == os.path.realpath(sim.pty_path)
 
 
-def test_handshake_reports_versions_timeout_and_period(sim, host):
+def test_handshake_reports_versions_timeout_period_boot_id_and_reset_cause(sim, host):
     open_session(sim, host, cmd_timeout_ms=120)
     hello = host.of(McuHello)[-1]
-    assert hello == McuHello(1, 0, 1, 0, 0, 120, 5000)
+    assert hello == McuHello(1, 1, 1, 0, 0, 120, 5000, sim.boot_id, FLAG_RESET_POWER_ON)
     assert sim.cmd_timeout_s == pytest.approx(0.120)
     assert not sim.flags & FLAG_RESET_POWER_ON           # acknowledged by the HostHello
+    host.received.clear()
+    open_session(sim, host, cmd_timeout_ms=120)          # the reset cause stays in the McuHello
+    assert host.of(McuHello)[-1].reset_cause == FLAG_RESET_POWER_ON
+
+
+def test_a_protocol_1_0_host_gets_the_1_0_hello_and_so_does_everyone_at_boot(sim, host):
+    open_session(sim, host, minor=0)
+    assert host.of(McuHello)[-1] == McuHello(1, 1, 1, 0, 0, 100, 5000)      # 11-byte body
+    host.received.clear()
+    sim.reset("watchdog")
+    boot_hello = host.collect(lambda m: isinstance(m, McuHello))
+    assert boot_hello.boot_id is None and host.decoder.errors["length"] == 0
+
+
+def test_every_boot_gets_a_new_boot_id_and_reports_its_reset_cause(sim, host):
+    boot_ids = {sim.boot_id}
+    for _ in range(5):
+        sim.reset("watchdog")
+        boot_ids.add(sim.boot_id)
+    assert len(boot_ids) == 6
+    host.send(HostHello(1, PROTOCOL_MINOR, 100))
+    sim.step(DT_S, wait_input_s=WAIT_S)
+    hello = host.collect(lambda m: isinstance(m, McuHello) and m.boot_id is not None)
+    assert hello.boot_id == sim.boot_id and hello.reset_cause == FLAG_RESET_WATCHDOG
+    assert len([m for m in host.of(McuHello) if m.boot_id is None]) == 5     # the boot announcements
+
+
+def test_a_1_0_firmware_never_sends_a_boot_id():
+    with SimulatedMcu(DiffDrivePlant(PlantParams()), SimMcuConfig(protocol_minor=0)) as mcu:
+        h = Host(mcu.path)
+        h.send(HostHello(1, 1, 100))
+        mcu.step(DT_S, wait_input_s=WAIT_S)
+        assert h.collect(lambda m: isinstance(m, McuHello)) == McuHello(1, 0, 1, 0, 0, 100, 5000)
+        h.port.close()
 
 
 def test_timeout_from_the_host_is_clamped_to_the_firmware_range(sim, host):
@@ -165,13 +202,74 @@ def test_emergency_stop_latches_until_released(sim, host):
     open_session(sim, host, cmd_timeout_ms=1000)
     step_with(sim, host, 10, VelocityCommand(5, 0.3, 0.3))
     step_with(sim, host, 1, EmergencyStop(1))
+    applied = sim.commands_received
     step_with(sim, host, 10, VelocityCommand(6, 0.3, 0.3))   # commands do not release it
     assert sim.flags & FLAG_ESTOP and sim.motor_targets_mps == (0.0, 0.0)
+    assert sim.commands_received == applied                  # ignored, and so no deadman food
     host.collect(lambda m: isinstance(m, Status) and m.flags & FLAG_ESTOP)
     step_with(sim, host, 1, EmergencyStop(0))
     assert not sim.flags & FLAG_ESTOP
+    assert sim.motor_targets_mps == (0.0, 0.0)               # release alone does not move
     step_with(sim, host, 1, VelocityCommand(7, 0.25, 0.25))
     assert sim.motor_targets_mps == (0.25, 0.25)
+
+
+def test_every_emergency_stop_is_answered_with_a_status_and_any_non_zero_value_engages(sim, host):
+    open_session(sim, host)
+    for engaged in (7, 1, 1, 0):
+        before = len(host.of(Status))
+        step_with(sim, host, 1, EmergencyStop(engaged))
+        status = host.collect(lambda m, n=before: isinstance(m, Status) and len(host.of(Status)) > n)
+        assert bool(status.flags & FLAG_ESTOP) == bool(engaged)
+
+
+def test_before_a_session_emergency_stop_and_heartbeat_are_honoured_commands_are_not(sim, host):
+    step_with(sim, host, 1, EmergencyStop(1), Heartbeat(9), VelocityCommand(1, 0.2, 0.2))
+    status = host.collect(lambda m: isinstance(m, Status) and m.heartbeat_seq == 9)
+    assert status.flags & FLAG_ESTOP and sim.commands_received == 0
+
+
+def test_motor_fault_stops_the_motors_ignores_commands_and_needs_a_new_command_after_it_clears(sim, host):
+    open_session(sim, host, cmd_timeout_ms=1000)
+    step_with(sim, host, 5, VelocityCommand(1, 0.3, 0.3))
+    sim.set_motor_fault(True)
+    host.collect(lambda m: isinstance(m, Status) and m.flags & FLAG_MOTOR_FAULT)
+    step_with(sim, host, 5, VelocityCommand(2, 0.3, 0.3))
+    assert sim.motor_targets_mps == (0.0, 0.0) and sim.command_log[-1][1].seq == 1
+    sim.set_motor_fault(False)
+    step_with(sim, host, 1)
+    assert sim.motor_targets_mps == (0.0, 0.0)               # still stopped until a command
+    step_with(sim, host, 1, VelocityCommand(3, 0.25, 0.25))
+    assert sim.motor_targets_mps == (0.25, 0.25)
+
+
+def test_a_full_transmit_buffer_drops_whole_frames_never_torn_ones():
+    with SimulatedMcu(DiffDrivePlant(PlantParams()), SimMcuConfig(tx_buffer_bytes=200)) as mcu:
+        h = Host(mcu.path)
+        for _ in range(3000):                    # the host does not read: far more than the pty holds
+            mcu.step(DT_S)
+        assert mcu.bytes_dropped > 0
+        for _ in range(20):
+            mcu.step(DT_S)
+            h.received += h.decoder.feed(h.port.read(h.port.in_waiting or 1))
+        h.collect(lambda m: isinstance(m, EncoderReport) and m.seq == 3019)
+        seqs = [m.seq for m in h.of(EncoderReport)]
+        assert len(seqs) < 3020 and seqs == sorted(seqs)     # some dropped, whole
+        assert sum(h.decoder.errors.values()) == 0          # every frame that left was whole
+        h.port.close()
+
+
+def test_bridge_latency_delivers_in_batches():
+    with SimulatedMcu(DiffDrivePlant(PlantParams()), SimMcuConfig(bridge_latency_s=0.016)) as mcu:
+        h = Host(mcu.path)
+        for _ in range(3):
+            mcu.step(DT_S)
+        assert h.port.in_waiting == 0                        # 15 ms: the bridge still holds them
+        mcu.step(DT_S)                                       # 20 ms >= 16 ms: the batch goes out
+        h.collect(lambda m: isinstance(m, EncoderReport) and m.seq == 3)
+        assert [m.seq for m in h.of(EncoderReport)] == [0, 1, 2, 3]
+        assert isinstance(h.received[0], McuHello) and isinstance(h.received[1], Status)
+        h.port.close()
 
 
 def test_reset_restarts_clock_seq_and_ticks_and_announces_itself(sim, host):
