@@ -3,7 +3,8 @@
 :class:`CorridorRenderer` casts one ray per (sub-)pixel through the camera model, lens distortion
 included: a pixel's ray is ``camera.normalized_rays(pixel)``, the same undistortion the vision
 pipeline applies to line end points, so a distorted ``camera_info`` gives a distorted image exactly
-as the pipeline models it. The rays are computed once per renderer; each frame only rotates them
+as the pipeline models it, whichever of ROS's models it uses (plumb_bob, rational_polynomial,
+equidistant) and with the skew of its K. The rays are computed once per renderer; each frame only rotates them
 to the camera pose and runs the compiled ray caster of :mod:`drivers.sim.render_kernel`.
 
 :func:`degrade` adds what a real camera adds: optical blur, motion blur, sensor noise and JPEG
@@ -138,6 +139,9 @@ def _subpixel_rays(camera: CameraModel, k: int) -> tuple[np.ndarray, np.ndarray]
     v = (np.arange(-1, camera.height_px * k + 1) + 0.5) / k - 0.5
     grid_u, grid_v = np.meshgrid(u, v)
     rays = camera.normalized_rays(np.column_stack([grid_u.ravel(), grid_v.ravel()]))
+    if not np.all(np.isfinite(rays)):
+        # only the one-sample border can get here (CameraModel checks the image itself)
+        raise ValueError(f"render: the lens of {camera.name} has no ray for some pixels at the image border")
     shape = grid_u.shape
     return (np.ascontiguousarray(rays[:, 0].reshape(shape)),
             np.ascontiguousarray(rays[:, 1].reshape(shape)))

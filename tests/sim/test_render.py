@@ -31,6 +31,13 @@ def make_camera(dist=(0.0, 0.0, 0.0, 0.0, 0.0), focal_px=260.0) -> CameraModel:
 PINHOLE = make_camera()
 # barrel distortion of a cheap wide-angle USB camera
 DISTORTED = make_camera(dist=(-0.28, 0.09, 0.001, -0.0005, 0.0))
+# ROS's other two models: a ~120 deg fisheye (equidistant) with a small skew in K, and a wide lens
+# calibrated with the 8-term rational model
+FISHEYE = CameraModel(WIDTH_PX, HEIGHT_PX, np.array([[150.0, 0.2, 160.6], [0.0, 150.5, 119.1], [0.0, 0.0, 1.0]]),
+                      np.array([0.03, -0.012, 0.004, -0.0008]), "fisheye", "equidistant")
+RATIONAL = CameraModel(WIDTH_PX, HEIGHT_PX, np.array([[190.0, 0.0, 159.3], [0.0, 189.5, 120.7], [0.0, 0.0, 1.0]]),
+                       np.array([0.9, 0.15, 0.0006, -0.0004, 0.002, 1.25, 0.35, 0.01]), "rational",
+                       "rational_polynomial")
 
 
 def plain_world(**surfaces) -> CorridorWorld:
@@ -72,7 +79,8 @@ POSE = (0.0, 0.17, 0.12)                           # x_m, y_m, yaw_rad: left of 
 MOUNT = CameraMount(height_m=0.42, pitch_rad=0.06, forward_m=0.1, left_m=-0.02)
 
 
-@pytest.mark.parametrize("camera", [PINHOLE, DISTORTED], ids=["pinhole", "distorted"])
+@pytest.mark.parametrize("camera", [PINHOLE, DISTORTED, FISHEYE, RATIONAL],
+                         ids=["pinhole", "distorted", "fisheye", "rational"])
 @pytest.mark.parametrize("supersample", [1, 2])
 def test_floor_corners_are_where_the_camera_model_projects_them(camera, supersample):
     image = CorridorRenderer(plain_world(), camera, supersample).render(*POSE, MOUNT)
@@ -294,3 +302,29 @@ def test_degrade_refuses_bad_arguments(kwargs, match):
         degrade(np.zeros((4, 4), np.uint8), np.random.default_rng(0), **kwargs)
     with pytest.raises(ValueError, match="2-D uint8"):
         degrade(np.zeros((4, 4), np.float32), np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("model,K,dist", [
+    ("equidistant", [[300.0, 0.4, 321.3], [0.0, 301.0, 238.2], [0.0, 0.0, 1.0]], (0.03, -0.012, 0.004, -0.0008)),
+    ("rational_polynomial", [[380.0, 0.0, 318.7], [0.0, 379.0, 241.4], [0.0, 0.0, 1.0]],
+     (0.9, 0.15, 0.0006, -0.0004, 0.002, 1.25, 0.35, 0.01)),
+])
+def test_frames_rendered_through_each_lens_model_measure_the_known_pose(model, K, dist):
+    """The renderer applies the camera model's own distortion, so the real pipeline, given the same
+    camera_info, measures the pose the frame was rendered at."""
+    from robotd.vision.pipeline import VisionPipeline
+
+    info = {"image_width": 640, "image_height": 480, "distortion_model": model,
+            "camera_matrix": {"rows": 3, "cols": 3, "data": [v for row in K for v in row]},
+            "distortion_coefficients": {"rows": 1, "cols": len(dist), "data": list(dist)}}
+    camera = CameraModel.from_dict(info, source=model)
+    world = CorridorWorld.generate(CORRIDOR, length_m=60.0, seed=3)
+    mount = CameraMount(height_m=0.32, pitch_rad=math.radians(4.0), forward_m=0.12, left_m=-0.02)
+    renderer = CorridorRenderer(world, camera)
+    pipeline = VisionPipeline(camera, mount, CORRIDOR, expected_pitch_rad=mount.pitch_rad)
+    for x_m, y_m, yaw_deg in ((10.0, 0.2, 8.0), (20.0, -0.4, -15.0), (5.0, 0.0, 0.0)):
+        measurement = pipeline.measure(renderer.render(x_m, y_m, math.radians(yaw_deg), mount))
+        assert measurement.ok, measurement.error
+        assert math.degrees(measurement.yaw_rad) == pytest.approx(yaw_deg, abs=0.5)
+        assert math.degrees(measurement.pitch_rad) == pytest.approx(4.0, abs=0.3)
+        assert measurement.lateral_m == pytest.approx(y_m, abs=0.03)
