@@ -12,9 +12,11 @@ caught as surely as a corrupted body. A reader that meets a bad frame searches f
 SYNC marker whose frame checks out, so a torn or damaged record costs only itself; the byte ranges it
 skipped are reported as :class:`Damage`.
 
-The writer hands each complete frame to the operating system in one ``write`` call, so a process
-killed with SIGKILL loses at most the record it was writing (which a reader then reports as a
-truncated tail).
+The writer frames records into a user-space buffer and hands the buffer to the operating system
+in one ``write`` call per :meth:`LogWriter.flush`. With ``flush_each_record`` (the default) every
+record is flushed as it is written, so a process killed with SIGKILL loses at most the record it
+was writing (which a reader then reports as a truncated tail); a recorder that flushes itself (for
+example once a second from a thread) loses at most what it had not flushed.
 """
 
 from __future__ import annotations
@@ -22,7 +24,9 @@ from __future__ import annotations
 import functools
 import mmap
 import os
+import stat
 import struct
+import threading
 import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -48,6 +52,14 @@ SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 1 << 26
 """64 MiB: larger than any frame robotd writes (a raw 4K grey image is 8 MiB); a length field above
 it is treated as corruption without reading that far."""
+
+MAX_TIME_S = float(2**34)
+"""Record times are finite and within +-2**34 s (544 years): more than any monotonic clock reaches,
+and small enough for every consumer (MCAP's uint64 nanoseconds). The writer refuses others; the
+reader reports a record with another time as damage ("time out of range")."""
+
+DEFAULT_BUFFER_BYTES = 1 << 20
+"""A writer that is not flushed per record flushes by itself once this much is buffered."""
 
 _LENGTH = struct.Struct("<I")
 _HEAD = struct.Struct("<4sI")   # sync marker, payload length
@@ -155,6 +167,9 @@ def _scan_encoders(buf, pos, size, ops, literal, crc_table, offsets, ints, float
     (records decoded, position after them); column ``k`` of ``offsets`` (n,), ``ints`` (5, n: seq,
     left, right, mcu_seq, mcu_time_us) and ``floats`` (2, n: the bits of t_host_s, t_sensor_s) holds
     record ``k``.
+
+    One loop on purpose (a numba kernel, about 100 lines): per-byte helper calls in the inner loops
+    cost speed, and this scanner is most of the replay's reading time.
     """
     count = 0
     while count < offsets.shape[0] and pos + 12 <= size:
@@ -227,6 +242,9 @@ def _scan_encoders(buf, pos, size, ops, literal, crc_table, offsets, ints, float
                 bits = np.uint64(0)
                 for i in range(8):
                     bits = (bits << np.uint64(8)) | np.uint64(buf[q + 1 + i])
+                if (bits >> np.uint64(52)) & np.uint64(0x7FF) >= np.uint64(1023 + 34):
+                    ok = False          # NaN, infinite or |t| >= MAX_TIME_S: the general path reports it
+                    break
                 floats[n_float, count] = bits
                 n_float += 1
                 q += 9
@@ -270,8 +288,20 @@ def encode_frame(payload: bytes) -> bytes:
     return b"".join((head, payload, tail))
 
 
+def _check_time(value: float, name: str, topic: str) -> float:
+    t_s = float(value)
+    if not abs(t_s) < MAX_TIME_S:      # also False for NaN
+        raise ValueError(f"'{topic}' record {name} {t_s!r} is not finite or beyond +-{MAX_TIME_S:g} s")
+    return t_s
+
+
 class LogWriter:
-    """Write a robotd log, one frame per record.
+    """Write a robotd log, one frame per record, through a user-space buffer.
+
+    Records are framed into a buffer; :meth:`flush` hands all of it to the operating system in one
+    ``write`` call (and is safe to call from another thread than :meth:`write`, e.g. a recorder
+    that writes from its event loop and flushes once a second from a thread); :meth:`close`
+    flushes. The bytes on disk do not depend on when flushes happen.
 
     Parameters
     ----------
@@ -285,8 +315,11 @@ class LogWriter:
         Extra header entries (e.g. ``{"source": "robotd-replay", "input": "run.log"}``). Keep
         wall-clock times out of it where outputs must be reproducible.
     flush_each_record : bool
-        Hand every record to the operating system as soon as it is written (the daemon's setting:
-        a crash then loses at most one record). Offline tools may pass False to buffer writes.
+        Flush after every record (one ``write`` call per record on the caller's thread: a crash then
+        loses at most one record). False leaves flushing to the caller, and to the writer itself
+        once ``buffer_bytes`` are buffered.
+    buffer_bytes : int
+        Without ``flush_each_record``: flush from :meth:`write` once the buffer holds this much.
 
     Examples
     --------
@@ -295,7 +328,8 @@ class LogWriter:
     """
 
     def __init__(self, path: str | Path, config: dict, software_version: str = robotd.__version__,
-                 *, metadata: dict | None = None, flush_each_record: bool = True) -> None:
+                 *, metadata: dict | None = None, flush_each_record: bool = True,
+                 buffer_bytes: int = DEFAULT_BUFFER_BYTES) -> None:
         if not isinstance(config, dict):
             raise TypeError(f"log config must be a dict, got {type(config).__name__}")
         self.path = Path(path)
@@ -311,14 +345,13 @@ class LogWriter:
             header[key] = value
         header_frame = encode_frame(self._packer.pack(header))
         self._flush_each_record = flush_each_record
-        self._file = open(self.path, "wb", buffering=0 if flush_each_record else 1 << 20)
+        self._buffer_bytes = 0 if flush_each_record else max(0, int(buffer_bytes))
+        self._buffer = bytearray(MAGIC + header_frame)
+        self._lock = threading.Lock()           # guards _buffer (write and flush may run on two threads)
+        self._flush_lock = threading.Lock()     # one flush at a time, so buffers reach the file in order
+        self._file = open(self.path, "wb", buffering=0)
         self._seq = 0
-        self._write(MAGIC + header_frame)
-
-    @property
-    def records_written(self) -> int:
-        """Number of data records written so far (the next record's ``seq``)."""
-        return self._seq
+        self.flush()
 
     def write(self, topic: str, t_host_s: float, body: dict, t_sensor_s: float | None = None) -> int:
         """Append one record; returns its sequence number.
@@ -328,11 +361,16 @@ class LogWriter:
         topic : str
             Record topic, e.g. ``"encoder"``.
         t_host_s : float
-            Host monotonic receive time, seconds.
+            Host monotonic receive time, seconds (finite, within +-:data:`MAX_TIME_S`).
         body : dict
             Topic body; numpy arrays and scalars are stored as msgpack arrays and numbers.
         t_sensor_s : float, optional
             Sensor or capture time, seconds.
+
+        Raises
+        ------
+        ValueError
+            If the log is closed, the topic is empty or a time is not finite or out of range.
         """
         if self._file.closed:
             raise ValueError(f"{self.path}: log is closed")
@@ -340,39 +378,60 @@ class LogWriter:
             raise ValueError(f"log topic must be a non-empty string, got {topic!r}")
         if not isinstance(body, dict):
             raise TypeError(f"body of a '{topic}' record must be a dict, got {type(body).__name__}")
-        sensor = None if t_sensor_s is None else float(t_sensor_s)
-        record = [topic, self._seq, float(t_host_s), sensor, body]
+        sensor = None if t_sensor_s is None else _check_time(t_sensor_s, "t_sensor_s", topic)
+        record = [topic, self._seq, _check_time(t_host_s, "t_host_s", topic), sensor, body]
         blob = body.get("data")
         if type(blob) is bytes and len(blob) >= _BLOB_BYTES:
-            self._write_blob_record(record)
+            self._append_blob_record(record)
         else:
-            self._write(encode_frame(self._packer.pack(record)))
+            payload = self._packer.pack(record)
+            head, tail = frame_parts(payload)
+            with self._lock:
+                self._buffer += head
+                self._buffer += payload
+                self._buffer += tail
         self._seq += 1
+        if len(self._buffer) >= self._buffer_bytes:
+            self.flush()
         return self._seq - 1
 
-    def _write_blob_record(self, record: list) -> None:
+    def _append_blob_record(self, record: list) -> None:
         packer = self._blob_packer
         try:
             packer.pack(record)
             with packer.getbuffer() as payload:
                 head, tail = frame_parts(payload)
-                if self._flush_each_record:     # one write call per frame: a crash tears at most one
-                    self._write(b"".join((head, payload, tail)))
-                else:                           # the file's buffer joins the parts
-                    for part in (head, payload, tail):
-                        self._write(part)
+                with self._lock:
+                    self._buffer += head
+                    self._buffer += payload
+                    self._buffer += tail
         finally:
             packer.reset()
 
-    def _write(self, data: bytes | memoryview) -> None:
-        view = memoryview(data)
-        while view:  # an unbuffered write may be partial (signals, pipes)
-            written = self._file.write(view)
-            view = view[written:]
+    def flush(self) -> None:
+        """Write everything buffered to the file, in one ``write`` call when the system takes it
+        whole (a write may be partial: the rest follows at once)."""
+        with self._flush_lock:
+            with self._lock:
+                if not self._buffer:
+                    return
+                data, self._buffer = self._buffer, bytearray()
+            done, view = 0, memoryview(data)
+            try:
+                while done < len(data):
+                    done += self._file.write(view[done:]) or 0
+            except OSError as exc:      # name the file: a write error (a full disk) has no name
+                raise OSError(exc.errno, exc.strerror, str(self.path)) from None
+            finally:
+                view.release()
 
     def close(self) -> None:
-        """Flush and close the file (idempotent)."""
-        if not self._file.closed:
+        """Flush and close the file (idempotent); the file is closed even when the flush fails."""
+        if self._file.closed:
+            return
+        try:
+            self.flush()
+        finally:
             self._file.close()
 
     def __enter__(self) -> LogWriter:
@@ -389,7 +448,9 @@ class LogReader:
     ----------
     path : str or Path
         The log file. It may be cut anywhere or have corrupted bytes; only a file that is not a
-        robotd log at all (wrong magic and no frame anywhere) raises.
+        robotd log at all raises: not a regular file (a FIFO or a device is refused without
+        reading it), empty, wrong magic and no frame anywhere, or an intact header with
+        mistyped fields.
 
     Attributes
     ----------
@@ -403,6 +464,8 @@ class LogReader:
     ------
     LogFormatError
         If the file cannot be opened, is not a robotd log, or has a newer schema version.
+        Records with a time that is not finite or beyond +-:data:`MAX_TIME_S` are reported as
+        damage ("time out of range"), like any other malformed record.
 
     Examples
     --------
@@ -414,11 +477,11 @@ class LogReader:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        try:
-            self._file = open(self.path, "rb")
-        except OSError as exc:
-            raise LogFormatError(f"{self.path}: cannot open log: {exc.strerror or exc}") from None
+        self._file = self._open_regular(self.path)
         self.size_bytes = os.fstat(self._file.fileno()).st_size
+        if not self.size_bytes:
+            self._file.close()
+            raise LogFormatError(f"{self.path}: empty file, not a robotd log")
         self._data: mmap.mmap | bytes = (
             mmap.mmap(self._file.fileno(), 0, access=mmap.ACCESS_READ) if self.size_bytes else b"")
         # Frames are checked and decoded through slices of one view of the map, without copying
@@ -429,6 +492,32 @@ class LogReader:
         self.header: dict | None = None
         self._header_damage: list[Damage] = []
         self._start = self._read_header()
+
+    @staticmethod
+    def _open_regular(path: Path):
+        """The file opened for reading, if it is a regular file (O_NONBLOCK: opening a FIFO
+        without a writer would otherwise wait forever)."""
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        except OSError as exc:
+            raise LogFormatError(f"{path}: cannot open log: {exc.strerror or exc}") from None
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            os.close(fd)
+            kind = "a directory" if stat.S_ISDIR(mode) else "not a regular file"
+            raise LogFormatError(f"{path}: {kind}, not a robotd log")
+        os.set_blocking(fd, True)
+        return os.fdopen(fd, "rb")
+
+    @staticmethod
+    def _header_problem(header: dict) -> str | None:
+        """What is wrong with the fields of an intact header, or None."""
+        for key, kind, name in (("software_version", str, "a string"), ("config", dict, "a map")):
+            if key in header and not isinstance(header[key], kind):
+                return f"header key '{key}' must be {name}, got {header[key]!r:.40}"
+        if "config" not in header:
+            return "header lacks key 'config'"
+        return None
 
     def _read_header(self) -> int:
         """Check the magic and decode the header frame; returns where the data records start."""
@@ -455,6 +544,10 @@ class LogReader:
                     raise LogFormatError(
                         f"{self.path}: log schema version {version!r} is not supported by this "
                         f"reader (robotd {robotd.__version__} reads versions up to {SCHEMA_VERSION})")
+                problem = self._header_problem(header)
+                if problem is not None:
+                    self.close()
+                    raise LogFormatError(f"{self.path}: {problem}")
                 self.header = header
                 return end
             reason = "malformed header"
@@ -498,7 +591,9 @@ class LogReader:
             return None
         topic, seq, t_host, t_sensor, body = item
         if not (type(topic) is str and type(seq) is int and type(body) is dict
-                and type(t_host) in (float, int) and (t_sensor is None or type(t_sensor) in (float, int))):
+                and type(t_host) in (float, int) and (t_sensor is None or type(t_sensor) in (float, int))
+                and -MAX_TIME_S < t_host < MAX_TIME_S
+                and (t_sensor is None or -MAX_TIME_S < t_sensor < MAX_TIME_S)):
             return None
         # tuple.__new__ directly: the NamedTuple constructor is a Python-level call per record
         return _new_tuple(Record, (topic, float(t_host), None if t_sensor is None else float(t_sensor),
@@ -509,8 +604,12 @@ class LogReader:
         end, reason = self._frame_at(pos)
         if not end:
             return None, 0, reason
-        record = self._as_record(self._unpack_frame(pos, end), pos)
+        item = self._unpack_frame(pos, end)
+        record = self._as_record(item, pos)
         if record is None:
+            times = item[2:4] if type(item) is list and len(item) == 5 else ()
+            if any(type(t) in (float, int) and not -MAX_TIME_S < t < MAX_TIME_S for t in times):
+                return None, 0, "time out of range"
             return None, 0, "malformed record"
         return record, end, ""
 

@@ -123,7 +123,10 @@ def test_cut_at_every_byte_keeps_every_complete_record(tmp_path):
     data = path.read_bytes()
     ends = record_ends(path)
     cut = tmp_path / "cut.log"
-    for size in range(len(data) + 1):
+    cut.write_bytes(b"")
+    with pytest.raises(LogFormatError, match="empty file"):     # nothing at all is not a log
+        LogReader(cut)
+    for size in range(1, len(data) + 1):
         cut.write_bytes(data[:size])
         with LogReader(cut) as log:
             got = as_tuples(log)
