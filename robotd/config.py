@@ -17,7 +17,7 @@ from __future__ import annotations
 import difflib
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +86,10 @@ def _exposure(value) -> str | None:
                            and math.isfinite(value) and value > 0):
         return None
     return "must be 'auto' or a positive number of milliseconds"
+
+
+def _within(low: float, high: float) -> Callable[[Any], str | None]:
+    return lambda value: None if low <= value <= high else f"must be within [{low:g}, {high:g}]"
 
 
 def _not_empty(value: str) -> str | None:
@@ -157,6 +161,24 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "n_theta": _Key("int", 64, _at_least(8)),
         "canny_low": _Key("float", 40.0, _positive),
         "canny_high": _Key("float", 100.0, _positive),
+    },
+    # the daemon's recording (robotd.recorder); no directory: nothing is recorded
+    "log": {
+        "directory": _Key("str", None, _not_empty),
+        "max_file_bytes": _Key("int", 256 * 2**20, _at_least(2**20)),
+        "keep_files": _Key("int", 20, _at_least(1)),
+        "frames_every_n": _Key("int", 10, _non_negative),
+        "frame_encoding": _Key("str", "jpeg", _one_of("jpeg", "png", "mono8")),
+        "jpeg_quality": _Key("int", 90, _within(1, 100)),
+        "flush_interval_s": _Key("float", 0.5, _within(0.01, 1.0)),
+    },
+    # the daemon's motion limits and stop conditions (robotd.safety)
+    "safety": {
+        "max_linear_mps": _Key("float", 0.5, _positive),
+        "max_angular_radps": _Key("float", 1.5, _positive),
+        "max_accel_mps2": _Key("float", 0.5, _positive),
+        "odometry_stale_s": _Key("float", 0.25, _within(0.01, 5.0)),
+        "health_bound_s": _Key("float", 0.5, _within(0.05, 10.0)),
     },
     # the ZeroMQ API (robotd.server, docs/api.md); null endpoints: ipc:// in the runtime directory
     "api": {
@@ -304,6 +326,34 @@ def _api(source: str, base: Path, values: dict) -> ApiSection:
 
 
 @dataclass(frozen=True)
+class LogSection:
+    """The daemon's recording: where, how big a file grows, how many are kept, which frames.
+
+    ``directory`` None records nothing; ``frames_every_n`` 0 keeps no frames (vision results are
+    always recorded).
+    """
+
+    directory: str | None
+    max_file_bytes: int
+    keep_files: int
+    frames_every_n: int
+    frame_encoding: str
+    jpeg_quality: int
+    flush_interval_s: float
+
+
+@dataclass(frozen=True)
+class SafetySection:
+    """Motion limits applied to every command, and when the daemon stops the wheels by itself."""
+
+    max_linear_mps: float
+    max_angular_radps: float
+    max_accel_mps2: float
+    odometry_stale_s: float
+    health_bound_s: float
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     """The whole validated configuration.
 
@@ -320,6 +370,8 @@ class RobotConfig:
     fusion: FusionConfig
     mcu: McuSection
     vision: VisionSection
+    log: LogSection
+    safety: SafetySection
     api: ApiSection
     source: str
     _normalised: dict = field(repr=False)
@@ -410,8 +462,12 @@ def config_from_dict(data: Any, source: str = "config", base_dir: str | Path | N
     normalised["camera"]["width_px"] = camera.width_px
     normalised["camera"]["height_px"] = camera.height_px
     normalised["camera"]["source"] = camera.source
+    log = LogSection(**values["log"])
+    if log.directory is not None and not Path(log.directory).is_absolute():
+        log = replace(log, directory=str(base / log.directory))
     return RobotConfig(robot, camera, corridor, initial_pose, fusion, McuSection(**values["mcu"]),
-                       vision, _api(source, base, values["api"]), source, normalised)
+                       vision, log, SafetySection(**values["safety"]), _api(source, base, values["api"]), source,
+                       normalised)
 
 
 def _reject_unknown(source: str, prefix: str, given: dict, known: dict) -> None:
