@@ -15,6 +15,8 @@ from robotd.localiser import Localiser
 
 if TYPE_CHECKING:   # drivers and vision load only for the components a tool builds
     from robotd.drivers.camera.capture import Camera, CameraStatus
+    from robotd.drivers.mcu.link import LinkEvent, McuLink
+    from robotd.drivers.samples import EncoderSample
     from robotd.vision.camera_model import CameraModel
     from robotd.vision.geometry import CameraMount, Corridor
     from robotd.vision.pipeline import VisionPipeline
@@ -51,6 +53,18 @@ def build_pipeline(config: RobotConfig) -> VisionPipeline:
 def build_localiser(config: RobotConfig) -> Localiser:
     """A localiser over a fresh Estimator for the config's fusion section."""
     return Localiser(Estimator(config.fusion))
+
+
+def build_link(config: RobotConfig, on_sample: Callable[[EncoderSample], None],
+               on_event: Callable[[LinkEvent], None], url: str | None = None) -> McuLink:
+    """The (not yet started) MCU link of the config's ``mcu`` section; ``url`` overrides ``mcu.url``."""
+    from robotd.drivers.mcu.link import LinkConfig, McuLink
+
+    mcu = config.mcu
+    link = LinkConfig(baudrate=mcu.baudrate, cmd_timeout_s=mcu.command_timeout_s,
+                      command_period_s=1.0 / mcu.command_rate_hz, stale_after_periods=mcu.stale_after_periods,
+                      stale_after_s=mcu.stale_after_s, max_wheel_speed_mps=config.robot.max_wheel_speed_mps)
+    return McuLink(url or mcu.url, link, on_sample=on_sample, on_event=on_event)
 
 
 def build_camera(config: RobotConfig, on_status: Callable[[CameraStatus], None],

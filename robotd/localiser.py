@@ -19,11 +19,13 @@ vision results reproduces the daemon's estimates bit for bit.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from robotd.fusion.estimator import EncoderRun, Estimator, VisionDecision
+from robotd import records
+from robotd.fusion.estimator import EncoderRun, Estimator, FusionConfig, VisionDecision
 
 if TYPE_CHECKING:   # the vision stack loads only where frames are measured
     from robotd.vision.pipeline import Prior, VisionMeasurement, VisionPipeline
@@ -93,3 +95,29 @@ class Localiser:
         reanchor = getattr(self.estimator, "reanchor_encoders", None)
         if reanchor is not None:
             reanchor()
+
+    def set_pose(self, fusion: FusionConfig) -> None:
+        """Restart the filter from the pose (and standard deviations) in ``fusion`` (the ``set_pose`` command).
+
+        The odometry parameters restart at their nominal values with the rest of the filter.
+        """
+        self.estimator = Estimator(fusion)
+
+    def apply_event(self, kind: str, body: dict) -> None:
+        """Redo what a recorded ``event`` did to the filter (replay): ``mcu_reset`` re-anchors,
+        ``set_pose`` restarts the filter at the recorded pose; other events change nothing.
+
+        Raises
+        ------
+        RecordError
+            A ``set_pose`` event without one of its numbers.
+        """
+        if kind == "mcu_reset":
+            self.reanchor()
+        elif kind == "set_pose":
+            pose = {key: float(records.field(body, key, "event")) for key in SET_POSE_KEYS}
+            self.set_pose(replace(self.estimator.config, **pose))
+
+
+SET_POSE_KEYS = ("x_m", "y_m", "yaw_rad", "x_std_m", "y_std_m", "yaw_std_rad")
+"""The fields of a ``set_pose`` event: the FusionConfig fields it sets."""

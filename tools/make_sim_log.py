@@ -34,6 +34,7 @@ from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
 from robotd.drivers.sim.render import CorridorRenderer, degrade
 from robotd.drivers.sim.world import CorridorWorld
 from robotd.logfile import LogWriter
+from robotd.simchild import default_config
 
 ENCODER_TRANSPORT_S = 0.0005
 """Serial transport delay from an encoder sample to the host receiving it."""
@@ -48,30 +49,6 @@ TURNED_TOLERANCE_RAD = 0.01
 LEG_LANES = ((0.0, 4.0), (0.4, 7.0), (-0.35, 8.0), (0.0, 7.0))
 """One leg of the mission: (lane y_m as seen facing the direction of travel, duration_s) in turn;
 after the last the robot turns around on the spot and drives the next leg the other way."""
-
-
-def default_config(width_px: int, height_px: int) -> dict:
-    """The nominal robot, camera and corridor of the simulated runs (a ``config_from_dict`` mapping).
-
-    The camera is a 640x480 lens with ~65 deg horizontal field of view and mild barrel
-    distortion, scaled to the requested size.
-    """
-    sx, sy = width_px / 640.0, height_px / 480.0
-    calibration = {
-        "image_width": width_px, "image_height": height_px, "camera_name": "sim",
-        "camera_matrix": {"rows": 3, "cols": 3, "data": [500.0 * sx, 0.0, (319.5 + 0.5) * sx - 0.5,
-                                                          0.0, 500.0 * sy, (239.5 + 0.5) * sy - 0.5,
-                                                          0.0, 0.0, 1.0]},
-        "distortion_model": "plumb_bob",
-        "distortion_coefficients": {"rows": 1, "cols": 5, "data": [-0.05, 0.01, 0.0, 0.0, 0.0]},
-    }
-    return {
-        "robot": {"wheel_radius_m": 0.05, "wheel_base_m": 0.30, "ticks_per_rev": 2048},
-        "camera": {"calibration": calibration, "height_m": 0.30, "pitch_deg": 3.0,
-                   "forward_m": 0.0, "left_m": 0.0, "source": "sim"},
-        "corridor": {"width_m": 2.0, "height_m": 2.6},
-        "initial_pose": {"x_m": 0.0, "y_m": 0.0, "yaw_deg": 0.0},
-    }
 
 
 def wrap(angle_rad: float) -> float:

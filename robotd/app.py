@@ -1,0 +1,407 @@
+"""The daemon: one asyncio loop owns the Estimator, the safety arbiter and the API.
+
+Threads feed the loop and never wait on it: the MCU link's reader (encoder samples and link events
+through ``asyncio_sink``), the camera's capture thread, the vision worker (one thread, newest frame
+wins), the recorder's writer. On the loop, nothing waits on vision, the disk or a subscriber:
+encoder samples are fused and published as they arrive, commands are answered from memory, the
+safety tick runs at :data:`TICK_HZ`. Start-up order: recorder, API, vision warm-up (kernels compile
+or load), link and camera, READY; shutdown reverses it after commanding the wheels to zero.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+from robotd import factory, records
+from robotd.config import RobotConfig
+from robotd.drivers.mcu.link import LinkEvent, LinkState, asyncio_sink
+from robotd.drivers.samples import EncoderSample
+from robotd.localiser import SET_POSE_KEYS, Localiser
+from robotd.messages import pose_bodies, vision_message
+from robotd.metrics import CpuShare, Latency, Rates
+from robotd.recorder import Recorder
+from robotd.safety import MotionRefused, Safety
+from robotd.sdnotify import Notifier
+from robotd.server import ApiServer
+from robotd.vision_worker import VisionWorker
+from robotd.wire import Request, RequestError
+
+if TYPE_CHECKING:
+    from robotd.drivers.camera.capture import CameraStatus
+    from robotd.drivers.samples import Frame
+    from robotd.vision.pipeline import Prior, VisionMeasurement
+
+log = logging.getLogger(__name__)
+
+TICK_HZ = 50.0
+"""Safety tick: TTL, health and limits are applied, and wheel speeds sent, this often."""
+STARTUP_TIMEOUT_S = 30.0
+"""READY without a link that is up and a camera that delivers after this long (degraded STATUS)."""
+ODOMETRY_ONLY_AFTER_S = 2.0
+"""Status says "odometry only" when no visual update was applied for this long."""
+SHUTDOWN_ZERO_S = 0.2
+"""At shutdown, the link gets this long to send the zero command before it closes."""
+
+
+class Daemon:
+    """Everything ``robotd`` runs, wired on one loop.
+
+    Parameters
+    ----------
+    config : RobotConfig
+    mcu_url, camera_source : str
+        Where the drivers connect (the config's, or the simulator's under ``--sim``).
+    sim : bool
+        Bind the API on free loopback ports.
+    notifier : Notifier
+        sd_notify (a no-op outside systemd).
+    print_line : callable (str) -> None
+        Where the ``key: value`` and ``ready`` lines go (stdout).
+    """
+
+    def __init__(self, config: RobotConfig, mcu_url: str, camera_source: str, *, sim: bool,
+                 notifier: Notifier, print_line: Callable[[str], None]) -> None:
+        self.config = config
+        self.mcu_url, self.camera_source, self.sim = mcu_url, camera_source, sim
+        self.notifier = notifier
+        self.print_line = print_line
+        self.localiser: Localiser = factory.build_localiser(config)
+        self.safety = Safety(config.safety, config.robot.wheel_base_m)
+        self.recorder: Recorder | None = None
+        self.recording_error: str | None = None
+        self.server = ApiServer(config.api, self._handlers(), sim=sim)
+        self.stopping = asyncio.Event()
+        self.ready = False
+        self._started_s = time.monotonic()
+        self._rates = Rates(self._started_s)
+        self._latency = Latency()
+        self._cpu = CpuShare()
+        self._counters: dict[str, int] = {"encoder_samples": 0, "poses": 0, "frames_taken": 0, "frames_recorded": 0,
+                                          "vision_results": 0, "vision_accepted": 0, "vision_rejected": 0,
+                                          "sink_drops": 0}
+        self._last_sample_handled_s = -math.inf
+        self._last_vision_applied_s = -math.inf
+        self._last_tick_s = time.monotonic()
+        self._camera_status: Any = None
+        self._vision_reasons: dict[str, int] = {}
+        self._sent_wheels = (math.nan, math.nan)
+        self._command_seq = 0
+        self._pose_offset = 0
+
+    # ---- life cycle ---------------------------------------------------------------------------
+    async def run(self) -> int:
+        """Start everything, run until :attr:`stopping` is set, shut down; the exit status."""
+        loop = asyncio.get_running_loop()
+        self._start_recorder(loop)
+        pub, cmd = await self.server.start()
+        self.print_line(f"api.pub: {pub}")
+        self.print_line(f"api.cmd: {cmd}")
+        tasks = [asyncio.create_task(self.server.serve(), name="api")]
+        pipeline = factory.build_pipeline(self.config)
+        samples: asyncio.Queue[EncoderSample] = asyncio.Queue()
+        events: asyncio.Queue[LinkEvent] = asyncio.Queue()
+        self.link = factory.build_link(self.config, asyncio_sink(loop, samples), asyncio_sink(loop, events),
+                                       url=self.mcu_url)
+        self.camera = factory.build_camera(self.config, self._camera_status_from_thread(loop),
+                                           source=self.camera_source)
+        self.vision = VisionWorker(loop, self.camera, pipeline, self._take_frame, self._on_vision)
+        self.notifier.status("warming up vision (compiling kernels)")
+        self.notifier.extend_timeout(STARTUP_TIMEOUT_S + 120.0)
+        warm_s = await loop.run_in_executor(None, self.vision.warm_up)
+        log.info("vision warmed up in %.1f s", warm_s)
+        self.link.start()
+        self.camera.start()
+        self.vision.start()
+        tasks += [asyncio.create_task(self._encoder_task(samples), name="encoders"),
+                  asyncio.create_task(self._link_event_task(events), name="link-events"),
+                  asyncio.create_task(self._tick_task(), name="safety"),
+                  asyncio.create_task(self._status_task(), name="status"),
+                  asyncio.create_task(self._watchdog_task(), name="watchdog"),
+                  asyncio.create_task(self._ready_task(), name="ready")]
+        await self.stopping.wait()
+        await self._shutdown(tasks)
+        return 0
+
+    def _start_recorder(self, loop: asyncio.AbstractEventLoop) -> None:
+        if self.config.log.directory is None:
+            return
+
+        def failed(reason: str) -> None:     # on the recorder's thread
+            loop.call_soon_threadsafe(self._recording_failed, reason)
+        self.recorder = Recorder(self.config.log, self.config.to_dict(), failed).start()
+
+    def _recording_failed(self, reason: str) -> None:
+        self.recording_error = reason
+        self.event("recording_stopped", reason)
+
+    async def _ready_task(self) -> None:
+        """READY=1 when the link is up and the camera delivered, or after the start-up timeout (degraded)."""
+        deadline_s = time.monotonic() + STARTUP_TIMEOUT_S
+        while time.monotonic() < deadline_s:
+            if self.link.state is LinkState.UP and self._counters["frames_taken"] > 0:
+                break
+            await asyncio.sleep(0.05)
+        self.ready = True
+        summary = self.summary()
+        self.notifier.ready(summary)
+        self.print_line("ready")
+        log.info("ready: %s", summary)
+
+    async def _shutdown(self, tasks: list[asyncio.Task]) -> None:
+        now_s = time.monotonic()
+        self.notifier.stopping()
+        self.safety.shutdown(now_s)
+        self._send_wheels(self.safety.tick(now_s), now_s)
+        self._publish_stop_events()
+        await asyncio.sleep(SHUTDOWN_ZERO_S)      # the link's ticker sends the zero command meanwhile
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await self.server.close()
+        loop = asyncio.get_running_loop()
+        await loop.run_in_executor(None, self._stop_threads)
+        log.info("stopped")
+
+    def _stop_threads(self) -> None:
+        self.vision.stop()
+        self.camera.stop()
+        self.link.close()
+        if self.recorder is not None:
+            self.recorder.close()
+
+    # ---- encoder samples and link events -------------------------------------------------------
+    async def _encoder_task(self, samples: asyncio.Queue[EncoderSample]) -> None:
+        while True:
+            batch = [await samples.get()]
+            while not samples.empty():
+                batch.append(samples.get_nowait())
+            self._on_samples(batch)
+
+    def _on_samples(self, batch: list[EncoderSample]) -> None:
+        """Fuse a batch of encoder samples, record them and their estimates, publish the poses."""
+        now_s = time.monotonic()
+        self._last_sample_handled_s = now_s
+        self._counters["encoder_samples"] += len(batch)
+        self._rates.add("encoder", len(batch))
+        times = [sample.t_s for sample in batch]
+        run = self.localiser.add_encoders(times, [s.left_ticks for s in batch], [s.right_ticks for s in batch])
+        recorder = self.recorder
+        if recorder is not None:
+            for sample in batch:
+                recorder.record("encoder", now_s, records.encoder_body(sample.left_ticks, sample.right_ticks,
+                                                                       sample.seq, sample.mcu_time_us), sample.t_s)
+            states, covs = run.state.tolist(), run.cov.tolist()
+            for k, t_s in enumerate(run.t_s.tolist()):
+                recorder.record("pose", now_s, records.state_pose_body(states[k], covs[k]), t_s)
+                recorder.record("odom", now_s, records.planar_pose_body(*run.odom_pose[k].tolist()), t_s)
+        every_n = self.config.api.pose_decimation
+        for pose, odom in pose_bodies(run, every_n, self._pose_offset):
+            self.server.publish("pose", pose)
+            self.server.publish("odom", odom)
+            self._latency.add(time.monotonic() - pose["t_s"])
+        self._pose_offset = (self._pose_offset + len(run)) % every_n
+        self._counters["poses"] += len(run)
+
+    async def _link_event_task(self, events: asyncio.Queue[LinkEvent]) -> None:
+        while True:
+            self._on_link_event(await events.get())
+
+    def _on_link_event(self, event: LinkEvent) -> None:
+        if event.kind == "mcu_reset":
+            self.localiser.reanchor()
+            self.event("mcu_reset", event.message)
+        elif event.kind == "state":
+            self.event(f"link_{event.state.value}", event.message)
+        else:
+            self.event(event.kind, event.message)
+
+    # ---- camera and vision ----------------------------------------------------------------------
+    def _camera_status_from_thread(self, loop: asyncio.AbstractEventLoop) -> Callable[[CameraStatus], None]:
+        def on_status(status: CameraStatus) -> None:
+            loop.call_soon_threadsafe(self._on_camera_status, status)
+        return on_status
+
+    def _on_camera_status(self, status: CameraStatus) -> None:
+        self._camera_status = status
+        self.event(f"camera_{status.state.value}", status.reason or status.state.value)
+
+    def _take_frame(self, frame: Frame) -> Prior:
+        """On the loop, for the vision worker: record the frame (every Nth) and return its prior."""
+        self._counters["frames_taken"] += 1
+        self._rates.add("frame")
+        every_n = self.config.log.frames_every_n
+        if self.recorder is not None and every_n and (self._counters["frames_taken"] - 1) % every_n == 0:
+            t_received_s = frame.t_received_s if math.isfinite(frame.t_received_s) else time.monotonic()
+            self.recorder.record_frame(t_received_s, frame.t_capture_s, frame.image, frame.seq)
+            self._counters["frames_recorded"] += 1
+        return self.localiser.prior(frame.t_capture_s)
+
+    def _on_vision(self, measurement: VisionMeasurement) -> None:
+        """On the loop: apply a measurement at its exposure time, record it as applied, publish it."""
+        now_s = time.monotonic()
+        decision = self.localiser.apply_measurement(measurement)
+        self._counters["vision_results"] += 1
+        self._rates.add("vision")
+        if decision is not None and decision.accepted:
+            self._counters["vision_accepted"] += 1
+            self._last_vision_applied_s = now_s
+        else:
+            self._counters["vision_rejected"] += 1
+            reason = decision.reason if decision is not None else (measurement.error or "no fix").split(":")[0]
+            self._vision_reasons[reason] = self._vision_reasons.get(reason, 0) + 1
+        if self.recorder is not None:
+            self.recorder.record("vision", now_s, records.vision_body(measurement, decision), measurement.t_capture_s)
+        self.server.publish("vision", vision_message(measurement, decision, now_s))
+
+    # ---- safety, status, watchdog ---------------------------------------------------------------
+    async def _tick_task(self) -> None:
+        period_s = 1.0 / TICK_HZ
+        while True:
+            now_s = time.monotonic()
+            self._last_tick_s = now_s
+            link_problem = None
+            # a STALE link is judged by safety.odometry_stale_s below: the link's own few-period
+            # threshold is for its status, too tight to stop the robot on a loaded host
+            if self.link.state not in (LinkState.UP, LinkState.STALE):
+                link_problem = f"MCU link {self.link.state.value}" + (f": {self.link.reason}" if self.link.reason else "")
+            quiet_s = now_s - self._last_sample_handled_s
+            odometry_problem = (f"odometry stale: no encoder sample for {quiet_s:.2f} s"
+                                if quiet_s > self.config.safety.odometry_stale_s else None)
+            self.safety.set_health(now_s, link_problem, odometry_problem)
+            self._send_wheels(self.safety.tick(now_s), now_s)
+            self._publish_stop_events()
+            await asyncio.sleep(period_s)
+
+    def _send_wheels(self, wheels: tuple[float, float], now_s: float) -> None:
+        if wheels == self._sent_wheels:
+            return
+        self._sent_wheels = wheels
+        self.link.set_velocity(*wheels)
+        self._command_seq += 1
+        if self.recorder is not None:
+            self.recorder.record("command", now_s, records.command_body(*wheels, self._command_seq))
+
+    def _publish_stop_events(self) -> None:
+        for stop in self.safety.take_events():
+            self.event("safety_stop", stop.detail, cause=stop.cause.value)
+
+    def event(self, kind: str, detail: str, **fields: Any) -> None:
+        """Publish an ``event`` and record it (stop causes, link and camera changes, errors)."""
+        now_s = time.monotonic()
+        log.info("event %s: %s", kind, detail)
+        self.server.publish("event", {"t_s": now_s, "kind": kind, "detail": detail, **fields})
+        if self.recorder is not None:
+            self.recorder.record("event", now_s, records.event_body(kind, detail, **fields))
+
+    async def _status_task(self) -> None:
+        period_s = 1.0 / self.config.api.status_rate_hz
+        while True:
+            await asyncio.sleep(period_s)
+            body = self.status()
+            self.server.publish("status", body)
+            self.notifier.status(self.summary())
+
+    async def _watchdog_task(self) -> None:
+        interval_s = self.notifier.watchdog_interval_s
+        if interval_s is None:
+            return
+        while True:
+            await asyncio.sleep(interval_s / 2.0)
+            if self.healthy():
+                self.notifier.watchdog()
+
+    def healthy(self) -> bool:
+        """The loop runs its tick, and (with the link up) encoder samples are handled within the bound."""
+        now_s = time.monotonic()
+        bound_s = self.config.safety.health_bound_s
+        if now_s - self._last_tick_s > bound_s:
+            return False
+        return self.link.state is not LinkState.UP or now_s - self._last_sample_handled_s <= bound_s
+
+    def summary(self) -> str:
+        """One line for systemd's STATUS= and the journal."""
+        link = self.link.state.value
+        camera = "unknown" if self._camera_status is None else self._camera_status.state.value
+        odometry_only = time.monotonic() - self._last_vision_applied_s > ODOMETRY_ONLY_AFTER_S
+        state = self.safety.status(time.monotonic())
+        return (f"link {link}, camera {camera}, {'odometry only' if odometry_only else 'fusing vision'}, "
+                f"{state['doing']}" + (f" ({state['stopped_because']})" if state["stopped_because"] else "")
+                + (f"; recording stopped: {self.recording_error}" if self.recording_error else ""))
+
+    def status(self) -> dict:
+        """The ``status`` body (published at ``api.status_rate_hz`` and answered to ``status``)."""
+        now_s = time.monotonic()
+        camera = self._camera_status
+        return {
+            "t_s": now_s, "ready": self.ready, "uptime_s": round(now_s - self._started_s, 3),
+            "summary": self.summary(),
+            "link": {"state": self.link.state.value, "reason": self.link.reason, "counters": self.link.counters},
+            "camera": {"state": None if camera is None else camera.state.value,
+                       "reason": None if camera is None else camera.reason, "counters": self.camera.counters},
+            "vision": {"odometry_only": now_s - self._last_vision_applied_s > ODOMETRY_ONLY_AFTER_S,
+                       "last_applied_age_s": _age(now_s, self._last_vision_applied_s),
+                       "rejected_by_reason": dict(self._vision_reasons), "measured": self.vision.measured},
+            "rates": self._rates.take(now_s, ("encoder", "frame", "vision")),
+            "latency": self._latency.percentiles_ms(),
+            "cpu_percent": self._cpu.take(),
+            "estimator": self.localiser.estimator.counters,
+            "counters": dict(self._counters),
+            "safety": self.safety.status(now_s),
+            "recording": None if self.recorder is None else self.recorder.status(),
+            "api": self.server.counters(),
+        }
+
+    # ---- requests ---------------------------------------------------------------------------
+    def _handlers(self) -> dict[str, Callable[[Request], Any]]:
+        return {"status": self._status_request, "velocity": self._velocity, "stop": self._stop,
+                "estop": self._estop, "set_pose": self._set_pose, "config": self._config}
+
+    async def _status_request(self, request: Request) -> dict:
+        return self.status()
+
+    async def _velocity(self, request: Request) -> dict:
+        args = request.args
+        try:
+            return self.safety.velocity(request.client, args["linear_mps"], args["angular_radps"], args["ttl_s"],
+                                        time.monotonic())
+        except MotionRefused as exc:
+            self.event("command_rejected", str(exc), cmd="velocity")
+            raise RequestError(str(exc)) from None
+
+    async def _stop(self, request: Request) -> dict:
+        now_s = time.monotonic()
+        self.safety.stop(now_s, f"stop requested by client {request.client.hex()}")
+        self._send_wheels(self.safety.tick(now_s), now_s)
+        self._publish_stop_events()
+        return {"stopped": True}
+
+    async def _estop(self, request: Request) -> dict:
+        now_s = time.monotonic()
+        engage = request.args["engage"]
+        self.safety.estop(engage, now_s)
+        self.link.emergency_stop(engage)
+        self._send_wheels(self.safety.tick(now_s), now_s)
+        self._publish_stop_events()
+        if not engage:
+            self.event("estop_released", f"e-stop released by client {request.client.hex()}")
+        return {"estop": engage}
+
+    async def _set_pose(self, request: Request) -> dict:
+        args = request.args
+        fusion = self.config.fusion
+        pose = {key: float(args.get(key, getattr(fusion, key))) for key in SET_POSE_KEYS}
+        self.event("set_pose", f"pose set by client {request.client.hex()}", **pose)   # recorded before it acts
+        self.localiser.apply_event("set_pose", pose)
+        return pose
+
+    async def _config(self, request: Request) -> dict:
+        return self.config.to_dict()
+
+
+def _age(now_s: float, then_s: float) -> float | None:
+    return None if not math.isfinite(then_s) else round(now_s - then_s, 3)
