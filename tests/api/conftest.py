@@ -11,9 +11,11 @@ import asyncio
 import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
+from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 from polling import WAIT_S
 
 from robotd.config import ApiSection
@@ -127,3 +129,24 @@ class Recorder:
 @pytest.fixture
 def recorder() -> Recorder:
     return Recorder()
+
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+CAMERA_INFO = {
+    "image_width": 640, "image_height": 480,
+    "camera_matrix": {"rows": 3, "cols": 3, "data": [500.0, 0, 319.5, 0, 500.0, 239.5, 0, 0, 1]},
+    "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0, 0, 0, 0, 0]},
+}
+
+
+def _config_with_api(**api) -> dict:
+    data = yaml.safe_load((REPO_ROOT / "robotd.example.yaml").read_text())
+    data["camera"]["calibration"] = CAMERA_INFO
+    data["api"] = api
+    return data
+
+
+@pytest.fixture
+def config_with_api() -> Callable[..., dict]:
+    """``config_with_api(**api_keys)``: the example config (inline calibration) with this api section."""
+    return _config_with_api

@@ -1,29 +1,12 @@
 """The config's api section: defaults under the runtime directory, and binds other machines could reach."""
 
-from pathlib import Path
-
 import pytest
-import yaml
 
 from robotd import wire
 from robotd.config import ApiSection, ConfigError, config_from_dict
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-CAMERA_INFO = {
-    "image_width": 640, "image_height": 480,
-    "camera_matrix": {"rows": 3, "cols": 3, "data": [500.0, 0, 319.5, 0, 500.0, 239.5, 0, 0, 1]},
-    "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0, 0, 0, 0, 0]},
-}
 
-
-def config_with_api(**api) -> dict:
-    data = yaml.safe_load((REPO_ROOT / "robotd.example.yaml").read_text())
-    data["camera"]["calibration"] = CAMERA_INFO
-    data["api"] = api
-    return data
-
-
-def test_defaults_are_ipc_sockets_in_the_runtime_directory(monkeypatch):
+def test_defaults_are_ipc_sockets_in_the_runtime_directory(monkeypatch, config_with_api):
     monkeypatch.setenv("RUNTIME_DIRECTORY", "/run/robotd")
     api = config_from_dict(config_with_api(), "robotd.yaml").api
     assert (api.pub_endpoint, api.cmd_endpoint) == ("ipc:///run/robotd/pub.sock", "ipc:///run/robotd/cmd.sock")
@@ -33,7 +16,7 @@ def test_defaults_are_ipc_sockets_in_the_runtime_directory(monkeypatch):
     assert config_from_dict(config_with_api(), "x").to_dict()["api"]["cmd_endpoint"] is None
 
 
-def test_curve_paths_resolve_against_the_config_file(tmp_path):
+def test_curve_paths_resolve_against_the_config_file(tmp_path, config_with_api):
     config = config_from_dict(config_with_api(cmd_endpoint="tcp://0.0.0.0:7001", pub_endpoint="tcp://*:7002",
                                               curve_secret_key_file="keys/server.key_secret",
                                               curve_allow_dir="/etc/robotd/clients"), "robotd.yaml", base_dir=tmp_path)
@@ -55,7 +38,7 @@ def test_curve_paths_resolve_against_the_config_file(tmp_path):
     ({"status_rate_hz": "fast"}, "api.status_rate_hz must be a finite number"),
     ({"sndhwm": 5}, "unknown key api.sndhwm"),
 ])
-def test_bad_api_settings_name_the_key(api, words):
+def test_bad_api_settings_name_the_key(api, words, config_with_api):
     with pytest.raises(ConfigError) as caught:
         config_from_dict(config_with_api(**api), "robotd.yaml")
     assert words in str(caught.value)

@@ -7,9 +7,9 @@ import stat
 import pytest
 import zmq
 import zmq.auth
-
 from api_client import ApiClient
 from polling import wait_until
+
 from robotd.config import ApiSection, ConfigError
 from robotd.server import ApiServer
 

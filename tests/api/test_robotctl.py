@@ -1,0 +1,142 @@
+"""robotctl as a user runs it (a subprocess) against a real ApiServer whose handlers are the test's own."""
+
+import json
+import math
+import os
+import stat
+import subprocess
+import sys
+import threading
+
+import pytest
+import yaml
+import zmq.auth
+from polling import WAIT_S
+
+from robotd.wire import RequestError
+
+STATUS = {"t_s": 5.0, "summary": "link up, camera streaming, fusing vision, idle", "ready": True,
+          "safety": {"doing": "idle", "stopped_because": None}, "rates": {"encoder": 200.0}}
+
+
+def robotctl(*args, timeout_s=60):
+    return subprocess.run([sys.executable, "-m", "robotd.tools.robotctl", *args], capture_output=True, text=True,
+                          timeout=timeout_s)
+
+
+@pytest.fixture
+def daemon(api_server, recorder):
+    """A server answering every command: status with STATUS, the others with what they received."""
+    handlers = recorder.handlers("velocity", "stop", "estop", "set_pose", "config")
+    handlers["status"] = recorder.handler(STATUS)
+    return api_server(handlers)
+
+
+def test_status_human_and_json(daemon):
+    done = robotctl("--endpoint", daemon.cmd, "status")
+    assert done.returncode == 0, done.stderr
+    assert "summary: link up, camera streaming, fusing vision, idle" in done.stdout
+    assert "safety:\n  doing: idle\n  stopped_because: -" in done.stdout
+    done = robotctl("--endpoint", daemon.cmd, "status", "--json")
+    assert json.loads(done.stdout) == STATUS
+
+
+def test_commands_send_checked_arguments(daemon, recorder):
+    for args in (["velocity", "0.3", "-0.2", "--ttl-s", "0.4"], ["stop"], ["estop", "on"], ["estop", "off"],
+                 ["set-pose", "1.5", "-0.2", "90", "--std-m", "0.5"]):
+        done = robotctl("--endpoint", daemon.cmd, *args)
+        assert done.returncode == 0, done.stderr
+    seen = [(request.cmd, request.args) for request in recorder.requests]
+    assert seen == [("velocity", {"linear_mps": 0.3, "angular_radps": -0.2, "ttl_s": 0.4}), ("stop", {}),
+                    ("estop", {"engage": True}), ("estop", {"engage": False}),
+                    ("set_pose", {"x_m": 1.5, "y_m": -0.2, "yaw_rad": math.pi / 2, "x_std_m": 0.5, "y_std_m": 0.5})]
+
+
+def test_refusal_is_one_line_and_status_1(api_server):
+    async def refuse(request):
+        raise RequestError("e-stop engaged")
+
+    server = api_server({"velocity": refuse})
+    done = robotctl("--endpoint", server.cmd, "velocity", "0.1", "0")
+    assert (done.returncode, done.stderr) == (1, "robotctl: velocity refused: e-stop engaged\n")
+    done = robotctl("--endpoint", server.cmd, "velocity", "0.1", "0", "--ttl-s", "5")  # checked by the daemon
+    assert done.returncode == 1 and "args.ttl_s must be > 0 and <= 1" in done.stderr
+
+
+def test_no_daemon_is_a_clear_error_not_a_hang(tmp_path):
+    done = robotctl("--endpoint", "tcp://127.0.0.1:9", "--timeout-s", "0.5", "status")
+    assert done.returncode == 4
+    assert done.stderr == "robotctl: no reply from tcp://127.0.0.1:9 within 0.5 s (is robotd running?)\n"
+    done = robotctl("--endpoint", f"ipc://{tmp_path}/cmd.sock", "stop")
+    assert done.returncode == 4 and f"no robotd socket at {tmp_path}/cmd.sock (is robotd running?" in done.stderr
+    env = {**os.environ, "XDG_RUNTIME_DIR": str(tmp_path), "RUNTIME_DIRECTORY": ""}
+    done = subprocess.run([sys.executable, "-m", "robotd.tools.robotctl", "status"], capture_output=True, text=True,
+                          env=env, timeout=60)
+    if not os.path.exists("/run/robotd/cmd.sock"):
+        assert done.returncode == 4 and f"{tmp_path}/robotd/cmd.sock" in done.stderr
+
+
+@pytest.mark.parametrize("args, words", [(["estop", "maybe"], "invalid choice"), (["velocity", "nan", "0"], "finite"),
+                                         (["--timeout-s", "0", "status"], "--timeout-s must be > 0"),
+                                         (["--endpoint", "tcp://host", "status"], "--endpoint tcp://host must be")])
+def test_bad_arguments_are_status_2(args, words):
+    done = robotctl(*args)
+    assert done.returncode == 2 and words in done.stderr and done.stderr.count("\n") == 1
+
+
+def test_endpoints_from_the_daemons_config(daemon, tmp_path, config_with_api):
+    config = config_with_api(cmd_endpoint=daemon.cmd, pub_endpoint=daemon.pub)
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(config))
+    done = robotctl("--config", str(tmp_path / "robot.yaml"), "status", "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["summary"] == STATUS["summary"]
+    (tmp_path / "bad.yaml").write_text("robot: [\n")
+    done = robotctl("--config", str(tmp_path / "bad.yaml"), "status")
+    assert done.returncode == 2 and "bad.yaml: not valid YAML" in done.stderr
+
+
+def test_keygen_and_curve(api_server, recorder, tmp_path):
+    for name in ("server", "laptop"):
+        done = robotctl("keygen", str(tmp_path / "keys"), "--name", name)
+        assert done.returncode == 0, done.stderr
+    assert stat.S_IMODE(os.stat(tmp_path / "keys" / "laptop.key_secret").st_mode) == 0o600
+    again = robotctl("keygen", str(tmp_path / "keys"), "--name", "laptop")
+    assert again.returncode == 2 and "exists: not overwriting" in again.stderr
+    zmq.auth.create_certificates(tmp_path / "keys", "stranger")
+    (tmp_path / "allowed").mkdir()
+    (tmp_path / "allowed" / "laptop.key").write_bytes((tmp_path / "keys" / "laptop.key").read_bytes())
+    server = api_server(recorder.handlers("status"), curve_secret_key_file=str(tmp_path / "keys" / "server.key_secret"),
+                        curve_allow_dir=str(tmp_path / "allowed"))
+    common = ["--endpoint", server.cmd, "--server-key", str(tmp_path / "keys" / "server.key"), "--timeout-s", "1"]
+    done = robotctl(*common, "--key", str(tmp_path / "keys" / "laptop.key_secret"), "status")
+    assert done.returncode == 0, done.stderr
+    done = robotctl(*common, "--key", str(tmp_path / "keys" / "stranger.key_secret"), "status")
+    assert done.returncode == 4 and "is this client's key in its api.curve_allow_dir?" in done.stderr
+    done = robotctl(*common, "status")
+    assert done.returncode == 2 and "give this client's key with --key" in done.stderr
+
+
+def test_watch_prints_lines_and_events_when_not_a_terminal(api_server):
+    server = api_server({})
+    stop = threading.Event()
+
+    def publish():
+        while not stop.wait(0.05):
+            server.call(lambda: server.server.publish("pose", {"t_s": 1.0, "x_m": 1.25, "y_m": -0.5, "yaw_rad": 0.0,
+                                                                "cov": [[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.0001]]}))
+            server.call(lambda: server.server.publish("status", {**STATUS, "t_s": 1.0}))
+            server.call(lambda: server.server.publish("event", {"t_s": 1.0, "kind": "safety_stop", "detail": "ttl lapsed"}))
+
+    publisher = threading.Thread(target=publish)
+    publisher.start()
+    try:
+        done = robotctl("--endpoint", server.cmd, "--pub-endpoint", server.pub, "watch", "--for-s", "3",
+                        timeout_s=WAIT_S + 30)
+    finally:
+        stop.set()
+        publisher.join()
+    assert done.returncode == 0, done.stderr
+    assert "event safety_stop: ttl lapsed" in done.stdout
+    pose_lines = [line for line in done.stdout.splitlines() if line.startswith("pose")]
+    assert pose_lines and "x   +1.250 m  y  -0.500 m" in pose_lines[-1]
+    assert "sd 0.100 m 0.100 m 0.57 deg" in pose_lines[-1] and STATUS["summary"] in pose_lines[-1]

@@ -1,0 +1,126 @@
+"""robotctl teleop on a real pseudo-terminal: keys typed on the pty arrive as velocity requests at the
+test's server; every way out stops the robot and restores the terminal."""
+
+import os
+import pty
+import signal
+import sys
+import termios
+import threading
+import time
+
+import pytest
+from polling import wait_until
+
+
+class Pty:
+    """``robotctl teleop`` on a new pty (its controlling terminal); the output is drained by a thread."""
+
+    def __init__(self, endpoint: str) -> None:
+        pid, fd = pty.fork()
+        if pid == 0:  # the child: nothing but exec
+            os.execv(sys.executable, [sys.executable, "-m", "robotd.tools.robotctl", "--endpoint", endpoint,
+                                      "teleop", "--repeat-delay-s", "0.5"])
+        self.pid, self.fd = pid, fd
+        self.output = bytearray()
+        self.status: int | None = None
+        self.before = termios.tcgetattr(fd)
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                data = os.read(self.fd, 4096)
+            except OSError:
+                return
+            if not data:
+                return
+            self.output += data
+
+    def raw(self) -> bool:
+        return not termios.tcgetattr(self.fd)[3] & termios.ECHO
+
+    def type(self, data: bytes, times: int = 1, every_s: float = 0.03) -> None:
+        for _ in range(times):
+            os.write(self.fd, data)
+            time.sleep(every_s)
+
+    def exited(self) -> bool:
+        if self.status is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.status = os.waitstatus_to_exitcode(status)
+        return self.status is not None
+
+    def kill(self) -> None:
+        if not self.exited():
+            os.kill(self.pid, signal.SIGKILL)
+            os.waitpid(self.pid, 0)
+        try:
+            os.close(self.fd)
+        except OSError:
+            pass
+
+
+@pytest.fixture
+def teleop(api_server, recorder):
+    started = []
+
+    def start():
+        server = api_server({"velocity": recorder.handler({"accepted": True}),
+                             "status": recorder.handler({"summary": "idle, link up"})})
+        session = Pty(server.cmd)
+        started.append(session)
+        assert wait_until(lambda: session.raw() and b"daemon: idle, link up" in session.output), bytes(session.output)
+        return session
+
+    yield start
+    for session in started:
+        session.kill()
+
+
+def velocities(recorder):
+    return [(request.args["linear_mps"], request.args["angular_radps"]) for request in recorder.requests
+            if request.cmd == "velocity"]
+
+
+def test_held_key_drives_release_stops_q_quits_and_restores_the_terminal(teleop, recorder):
+    session = teleop()
+    session.type(b"w", times=30)  # a held key: the terminal repeats it every 30 ms
+    assert wait_until(lambda: velocities(recorder).count((0.2, 0.0)) >= 5)
+    assert b"v +0.20 m/s" in session.output
+    assert wait_until(lambda: velocities(recorder)[-1] == (0.0, 0.0))  # released: no repeat came
+    session.type(b"\x1b[D", times=10)  # left arrow
+    assert wait_until(lambda: (0.0, 0.8) in velocities(recorder))
+    assert wait_until(lambda: velocities(recorder)[-1] == (0.0, 0.0))
+    session.type(b"q")
+    assert wait_until(session.exited) and session.status == 0
+    after = termios.tcgetattr(session.fd)
+    assert after[3] & termios.ECHO and after[3] & termios.ICANON and after[3] == session.before[3]
+
+
+@pytest.mark.parametrize("way_out", ["ctrl-c", "sigterm", "hangup"])
+def test_every_way_out_stops_the_robot(teleop, recorder, way_out):
+    session = teleop()
+    session.type(b"d", times=5)
+    assert wait_until(lambda: (0.0, -0.8) in velocities(recorder))
+    moving = len(velocities(recorder))
+    if way_out == "ctrl-c":
+        session.type(b"\x03")
+    elif way_out == "sigterm":
+        os.kill(session.pid, signal.SIGTERM)
+    else:
+        os.close(session.fd)  # the terminal goes away: SIGHUP, then EOF
+    assert wait_until(session.exited)
+    assert session.status == 0
+    assert (0.0, 0.0) in velocities(recorder)[moving - 1:]
+
+
+def test_teleop_needs_a_terminal(api_server, recorder):
+    import subprocess
+
+    server = api_server({"status": recorder.handler({"summary": "idle"})})
+    done = subprocess.run([sys.executable, "-m", "robotd.tools.robotctl", "--endpoint", server.cmd, "teleop"],
+                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "teleop needs a terminal" in done.stderr

@@ -1,0 +1,360 @@
+"""robotctl: talk to a running robotd over its ZeroMQ API (docs/api.md).
+
+    robotctl status [--json]              the daemon's status (human-readable, or the reply as JSON)
+    robotctl watch [--for-s S]            live pose, rates, status and events (redrawn in place on a
+                                          terminal, one line per second and per event otherwise)
+    robotctl teleop                       drive with the arrow keys or WASD (see below)
+    robotctl velocity LINEAR ANGULAR      one velocity command, m/s and rad/s (--ttl-s, default 0.5)
+    robotctl stop                         stop the robot
+    robotctl estop on|off                 engage or release the e-stop
+    robotctl set-pose X Y YAW_DEG         reset the pose estimate (m, m, deg; --std-m, --yaw-std-deg)
+    robotctl config                       the daemon's effective configuration (JSON)
+    robotctl keygen DIR [--name NAME]     write a CURVE key pair NAME.key / NAME.key_secret
+
+Where the daemon is: ``--endpoint`` (requests) and ``--pub-endpoint`` (published messages), or the
+``api`` section of ``--config ROBOT.yaml``, or the default ipc:// sockets of this machine
+(``$RUNTIME_DIRECTORY``, ``$XDG_RUNTIME_DIR/robotd``, ``/run/robotd``). With CURVE, ``--server-key``
+is the daemon's public key file and ``--key`` this client's ``NAME.key_secret`` (whose public half
+must be in the daemon's ``api.curve_allow_dir``).
+
+teleop: a key held drives (up/w forward, down/s back, left/a and right/d turn), renewing the command's
+time-to-live while the terminal repeats the key; no repeat within the hold window (release), space
+or k stop; + and - change the speed; q, Ctrl-C, Ctrl-D, a hang-up of the terminal or SIGTERM stop
+the robot and quit. The terminal is restored on every exit.
+
+Every request has a timeout (``--timeout-s``, default 3): robotctl never hangs on a daemon that is
+not running. Exit status: 0 done; 1 the daemon refused the request (its error is printed);
+2 bad arguments, a bad config or key file; 4 no reply from the daemon (not running, wrong
+endpoint, or a CURVE key it does not accept); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zmq
+import zmq.auth
+
+from robotd import wire
+from robotd.tools.cli import EXIT_FAILURE, ArgumentParser, CliError, finite_float, run_main
+
+PROG = "robotctl"
+EXIT_NO_DAEMON = 4
+DEFAULT_TIMEOUT_S = 3.0
+
+
+# ---------------------------------------------------------------------------- settings
+@dataclass(frozen=True)
+class Settings:
+    """Where the daemon is and how to authenticate (CURVE keys are raw 32-byte or z85 keys)."""
+
+    cmd_endpoint: str
+    pub_endpoint: str
+    server_key: bytes | None = None
+    client_keys: tuple[bytes, bytes] | None = None
+    timeout_s: float = DEFAULT_TIMEOUT_S
+
+
+def connect_endpoint(endpoint: str) -> str:
+    """The address to connect to for a bind address: ``tcp://*:P`` / ``0.0.0.0`` -> 127.0.0.1, ``[::]`` -> ``[::1]``."""
+    if endpoint.startswith("tcp://"):
+        host, _, port = endpoint[len("tcp://"):].rpartition(":")
+        host = {"*": "127.0.0.1", "0.0.0.0": "127.0.0.1", "[::]": "[::1]"}.get(host, host)
+        return f"tcp://{host}:{port}"
+    return endpoint
+
+
+def _public_key(path: str, what: str) -> bytes:
+    try:
+        public, _ = zmq.auth.load_certificate(path)
+    except (OSError, ValueError) as exc:
+        raise CliError(f"{what} {path}: cannot read a public key: {exc}") from None
+    return public
+
+
+def _key_pair(path: str) -> tuple[bytes, bytes]:
+    try:
+        public, secret = zmq.auth.load_certificate(path)
+    except (OSError, ValueError) as exc:
+        raise CliError(f"--key {path}: cannot read the key: {exc}") from None
+    if secret is None:
+        raise CliError(f"--key {path}: holds no secret key (give NAME.key_secret, not NAME.key)")
+    return public, secret
+
+
+def settings_from_args(args: argparse.Namespace) -> Settings:
+    """Command-line flags over the ``api`` section of ``--config`` over this machine's defaults."""
+    cmd_endpoint = pub_endpoint = server_key_file = None
+    if args.config is not None:
+        from robotd.config import load_config  # loads numpy and the vision models: only when asked for
+
+        api = load_config(args.config).api
+        cmd_endpoint, pub_endpoint = api.cmd_endpoint, api.pub_endpoint
+        if api.curve_secret_key_file is not None:
+            secret = api.curve_secret_key_file
+            public_file = secret[:-len("_secret")] if secret.endswith("_secret") else secret
+            server_key_file = public_file if Path(public_file).exists() else secret
+    cmd_endpoint = args.endpoint or cmd_endpoint or wire.client_default_endpoint("cmd")
+    pub_endpoint = args.pub_endpoint or pub_endpoint or wire.client_default_endpoint("pub")
+    for flag, endpoint in (("--endpoint", cmd_endpoint), ("--pub-endpoint", pub_endpoint)):
+        problem = wire.endpoint_problem(endpoint)
+        if problem is not None:
+            raise CliError(f"{flag} {endpoint} {problem}")
+    server_key = None
+    if args.server_key is not None:
+        server_key = _public_key(args.server_key, "--server-key")
+    elif server_key_file is not None:
+        server_key = _public_key(server_key_file, "the server key of api.curve_secret_key_file (or give --server-key)")
+    client_keys = _key_pair(args.key) if args.key is not None else None
+    if server_key is not None and client_keys is None:
+        raise CliError("the daemon uses CURVE: give this client's key with --key NAME.key_secret "
+                       "(robotctl keygen DIR writes one)")
+    return Settings(connect_endpoint(cmd_endpoint), connect_endpoint(pub_endpoint), server_key, client_keys,
+                    args.timeout_s)
+
+
+def _require_socket_file(endpoint: str) -> None:
+    """Fail fast for an ipc:// endpoint whose socket file does not exist (no daemon there)."""
+    if endpoint.startswith("ipc:///") and not Path(endpoint[len("ipc://"):]).exists():
+        raise CliError(f"no robotd socket at {endpoint[len('ipc://'):]} (is robotd running? "
+                       "--endpoint or --config say where it is)", EXIT_NO_DAEMON)
+
+
+def _secure(socket: zmq.Socket, settings: Settings) -> None:
+    if settings.server_key is not None and settings.client_keys is not None:
+        socket.curve_serverkey = settings.server_key
+        socket.curve_publickey, socket.curve_secretkey = settings.client_keys
+
+
+# ---------------------------------------------------------------------------- requests
+class Client:
+    """A DEALER to the daemon: ``request`` waits for the reply with a deadline; ``send`` does not."""
+
+    def __init__(self, settings: Settings, context: zmq.Context | None = None) -> None:
+        _require_socket_file(settings.cmd_endpoint)
+        self.settings = settings
+        self.socket = (context or zmq.Context.instance()).socket(zmq.DEALER)
+        self.socket.linger = 500  # a last stop command still leaves when robotctl exits at once
+        _secure(self.socket, settings)
+        self.socket.connect(settings.cmd_endpoint)
+        self._ids = itertools.count(1)
+
+    def send(self, cmd: str, args: dict | None = None) -> int:
+        """Send a request without waiting; its id."""
+        request_id = next(self._ids)
+        self.socket.send(wire.pack(wire.request_body(request_id, cmd, args)), flags=zmq.NOBLOCK)
+        return request_id
+
+    def receive_now(self) -> dict | None:
+        """A reply that has arrived, or None."""
+        try:
+            frames = self.socket.recv_multipart(flags=zmq.NOBLOCK)
+        except zmq.Again:
+            return None
+        try:
+            reply = wire.unpack(frames[-1])
+        except wire.WireError:
+            return None
+        return reply if isinstance(reply, dict) else None
+
+    def request(self, cmd: str, args: dict | None = None) -> Any:
+        """The result of one request.
+
+        Raises
+        ------
+        CliError
+            Status 1 with the daemon's error when it refused; status 4 without a reply in time.
+        """
+        request_id = self.send(cmd, args)
+        deadline = time.monotonic() + self.settings.timeout_s
+        while (left_s := deadline - time.monotonic()) > 0:
+            if not self.socket.poll(max(1, int(left_s * 1000))):
+                break
+            reply = self.receive_now()
+            if reply is not None and reply.get("id") == request_id:
+                if reply.get("ok"):
+                    return reply.get("result")
+                raise CliError(f"{cmd} refused: {reply.get('error')}", EXIT_FAILURE)
+        raise CliError(self.no_reply_message(), EXIT_NO_DAEMON)
+
+    def no_reply_message(self) -> str:
+        hint = ("is robotd running, and is this client's key in its api.curve_allow_dir?"
+                if self.settings.server_key is not None else "is robotd running?")
+        return f"no reply from {self.settings.cmd_endpoint} within {self.settings.timeout_s:g} s ({hint})"
+
+    def close(self, linger_s: float | None = None) -> None:
+        self.socket.close(linger=None if linger_s is None else int(linger_s * 1000))
+
+
+def subscriber(settings: Settings, topics: tuple[str, ...]) -> zmq.Socket:
+    """A SUB socket on the daemon's published messages of ``topics``."""
+    _require_socket_file(settings.pub_endpoint)
+    socket: zmq.Socket = zmq.Context.instance().socket(zmq.SUB)
+    socket.linger = 0
+    _secure(socket, settings)
+    for topic in topics:
+        socket.subscribe(topic.encode())
+    socket.connect(settings.pub_endpoint)
+    return socket
+
+
+# ---------------------------------------------------------------------------- simple commands
+def render(value: Any, indent: int = 0) -> list[str]:
+    """A nested status map as indented ``key: value`` lines (floats to 4 significant digits)."""
+    lines = []
+    for key, item in value.items() if isinstance(value, dict) else []:
+        if key in ("v", "seq", "t_s"):
+            continue
+        if isinstance(item, dict) and item:
+            lines.append(f"{'  ' * indent}{key}:")
+            lines.extend(render(item, indent + 1))
+        else:
+            lines.append(f"{'  ' * indent}{key}: {compact(item)}")
+    return lines
+
+
+def compact(value: Any) -> str:
+    """One value on one line: 4 significant digits, ``-`` for nil."""
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, dict):
+        return ", ".join(f"{key} {compact(item)}" for key, item in value.items()) or "-"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(compact(item) for item in value) + "]"
+    return str(value)
+
+
+def cmd_status(client: Client, args: argparse.Namespace) -> int:
+    result = client.request("status")
+    if args.json:
+        print(json.dumps(result, indent=2, sort_keys=True, default=repr))
+    else:
+        print("\n".join(render(result)))
+    return 0
+
+
+def cmd_simple(client: Client, args: argparse.Namespace) -> int:
+    """stop, estop, velocity, set-pose, config: one request, its result as JSON."""
+    if args.command == "stop":
+        result = client.request("stop")
+    elif args.command == "estop":
+        result = client.request("estop", {"engage": args.state == "on"})
+    elif args.command == "velocity":
+        result = client.request("velocity", {"linear_mps": args.linear_mps, "angular_radps": args.angular_radps,
+                                             "ttl_s": args.ttl_s})
+    elif args.command == "set-pose":
+        pose = {"x_m": args.x_m, "y_m": args.y_m, "yaw_rad": math.radians(args.yaw_deg)}
+        if args.std_m is not None:
+            pose.update(x_std_m=args.std_m, y_std_m=args.std_m)
+        if args.yaw_std_deg is not None:
+            pose["yaw_std_rad"] = math.radians(args.yaw_std_deg)
+        result = client.request("set_pose", pose)
+    else:
+        result = client.request("config")
+    print(json.dumps(result, indent=2 if args.command == "config" else None, sort_keys=True, default=repr))
+    return 0
+
+
+def cmd_keygen(args: argparse.Namespace) -> int:
+    directory = Path(args.directory)
+    files = [directory / f"{args.name}.key", directory / f"{args.name}.key_secret"]
+    existing = [str(path) for path in files if path.exists()]
+    if existing:
+        raise CliError(f"{existing[0]} exists: not overwriting a key (remove it first, or choose --name)")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        public, secret = zmq.auth.create_certificates(directory, args.name)
+        os.chmod(secret, 0o600)
+    except OSError as exc:
+        raise CliError(f"{directory}: cannot write the keys: {exc.strerror or exc}") from None
+    print(f"{public}: public key. Daemon: copy a client's into api.curve_allow_dir; clients: --server-key")
+    print(f"{secret}: secret key (mode 600, keep it private). Daemon: api.curve_secret_key_file; clients: --key")
+    return 0
+
+
+# ---------------------------------------------------------------------------- arguments
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = ArgumentParser(prog=PROG, description="Talk to a running robotd (docs/api.md).",
+                            epilog="Exit status: 0 done, 1 refused by the daemon, 2 bad arguments or files, "
+                                   "4 no reply from the daemon, 130 interrupted.")
+    parser.add_argument("--config", help="the daemon's ROBOT.yaml: endpoints and CURVE server key from its api section")
+    parser.add_argument("--endpoint", help="request endpoint (api.cmd_endpoint), e.g. tcp://127.0.0.1:7001")
+    parser.add_argument("--pub-endpoint", help="published-messages endpoint (api.pub_endpoint)")
+    parser.add_argument("--server-key", help="the daemon's CURVE public key file (NAME.key)")
+    parser.add_argument("--key", help="this client's CURVE key file (NAME.key_secret)")
+    parser.add_argument("--timeout-s", type=finite_float, default=DEFAULT_TIMEOUT_S,
+                        help=f"how long to wait for each reply, s (default {DEFAULT_TIMEOUT_S:g})")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    status = commands.add_parser("status", help="the daemon's status")
+    status.add_argument("--json", action="store_true", help="the status reply as JSON")
+    watch = commands.add_parser("watch", help="live pose, rates, status and events")
+    watch.add_argument("--for-s", type=finite_float, default=None, help="stop after this many seconds")
+    teleop = commands.add_parser("teleop", help="drive with the arrow keys or WASD")
+    teleop.add_argument("--linear-mps", type=finite_float, default=0.2, help="forward speed, m/s (default 0.2)")
+    teleop.add_argument("--angular-radps", type=finite_float, default=0.8, help="turn rate, rad/s (default 0.8)")
+    teleop.add_argument("--ttl-s", type=finite_float, default=0.5, help="time-to-live of each command, s (default 0.5)")
+    teleop.add_argument("--repeat-delay-s", type=finite_float, default=0.7,
+                        help="how long a first key press drives before the terminal's key repeat must begin, s "
+                             "(default 0.7; above your keyboard's repeat delay)")
+    velocity = commands.add_parser("velocity", help="one velocity command")
+    velocity.add_argument("linear_mps", type=finite_float, metavar="LINEAR_MPS")
+    velocity.add_argument("angular_radps", type=finite_float, metavar="ANGULAR_RADPS")
+    velocity.add_argument("--ttl-s", type=finite_float, default=0.5, help="time-to-live, s (default 0.5, at most 1)")
+    commands.add_parser("stop", help="stop the robot")
+    estop = commands.add_parser("estop", help="engage (on) or release (off) the e-stop")
+    estop.add_argument("state", choices=("on", "off"))
+    set_pose = commands.add_parser("set-pose", help="reset the pose estimate")
+    set_pose.add_argument("x_m", type=finite_float, metavar="X_M")
+    set_pose.add_argument("y_m", type=finite_float, metavar="Y_M")
+    set_pose.add_argument("yaw_deg", type=finite_float, metavar="YAW_DEG")
+    set_pose.add_argument("--std-m", type=finite_float, help="standard deviation of x and y, m")
+    set_pose.add_argument("--yaw-std-deg", type=finite_float, help="standard deviation of the yaw, deg")
+    commands.add_parser("config", help="the daemon's effective configuration")
+    keygen = commands.add_parser("keygen", help="write a CURVE key pair")
+    keygen.add_argument("directory", metavar="DIR")
+    keygen.add_argument("--name", default="client", help="file name of the pair (default client)")
+    args = parser.parse_args(argv)
+    if args.timeout_s <= 0:
+        parser.error("--timeout-s must be > 0")
+    return args
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.command == "keygen":
+        return cmd_keygen(args)
+    settings = settings_from_args(args)
+    if args.command == "watch":
+        from robotd.tools.robotctl_watch import watch
+
+        return watch(settings, args.for_s)
+    client = Client(settings)
+    try:
+        if args.command == "teleop":
+            from robotd.tools.robotctl_teleop import teleop
+
+            return teleop(client, args)
+        return cmd_status(client, args) if args.command == "status" else cmd_simple(client, args)
+    finally:
+        client.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``robotctl``; returns the exit status."""
+    return run_main(PROG, lambda: run(parse_args(argv)))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
