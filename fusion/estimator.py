@@ -5,8 +5,11 @@ threads: every time is an argument), so a recorded stream replays to identical r
 
 State and models: :mod:`fusion.model` (odometry with wheel scale and wheel-base parameters),
 :mod:`fusion.ekf` (visual measurement, Bayesian test, update), :mod:`fusion.history` (late
-measurements applied at their capture time). Input checking lives here: every rejected input is
-counted under a reason, and nothing non-finite ever reaches the state.
+measurements applied at their capture time), :mod:`fusion.encoder_step` (when an encoder sample
+may follow the last one). Input checking lives here: every rejected input is counted under a
+reason, and nothing non-finite ever reaches the state. The link tells the estimator about MCU
+resets and link gaps through :meth:`Estimator.reanchor_encoders` and
+:meth:`Estimator.resume_after_gap`.
 """
 
 from __future__ import annotations
@@ -18,13 +21,14 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .ekf import GateParams, fold
+from .encoder_step import STEP_OK, STEP_REASONS, EncoderLimits, step_problem, tick_delta
 from .history import History, VisionEvent
 from .model import C_METRES_PER_TICK, STATE_SIZE, dead_reckon, motion_constants
 
-# Tick jumps: a wheel may exceed max_wheel_speed_mps briefly (wheel spin, a bump), and each count
-# is quantised, so allow this factor over the limit plus this many ticks before calling it a glitch.
-TICK_JUMP_SPEED_MARGIN = 1.5
-TICK_JUMP_SLACK_TICKS = 2
+#: Over a link gap bridged by :meth:`Estimator.resume_after_gap` the wheel travel is known but not
+#: the path it took, so x and y get this standard deviation per metre of path on top of the model's
+#: noise (the heading change follows from the two wheels' travel and needs nothing extra).
+GAP_POSITION_STD_PER_M = 0.5
 
 _NUMBER_TYPES = (int, float, np.integer, np.floating)
 
@@ -214,8 +218,8 @@ class Estimator:
                                         config.wheel_noise_m2_per_m, config.wheel_scale_walk_per_m,
                                         config.wheel_base_walk_per_m)
         self._metres_per_tick = float(self._consts[C_METRES_PER_TICK])
-        self._max_ticks_per_s = (config.max_wheel_speed_mps * TICK_JUMP_SPEED_MARGIN
-                                 / self._metres_per_tick)
+        self._limits = EncoderLimits.from_wheel(config.tick_modulus, config.max_encoder_gap_s,
+                                                config.max_wheel_speed_mps, self._metres_per_tick)
         gate = GateParams(config.vision_valid_probability, config.vision_accept_probability,
                           config.outlier_yaw_range_rad, config.outlier_lateral_range_m)
         self._history = History(self._consts, gate, config.history_s, config.max_history_samples)
@@ -223,12 +227,11 @@ class Estimator:
         self._odom = self._initial_state[:3].copy()
         self._reference: tuple[float, int, int] | None = None   # last accepted (t_s, left, right)
         self._candidate: tuple[float, int, int] | None = None   # last rejected, for re-anchoring
+        # what the link said before the next sample: "reset" (reanchor_encoders) or "gap" (resume_after_gap)
+        self._link_event: str | None = None
         self._arrivals = 0
         self._counters: Counter[str] = Counter()
-        # add_encoders' arguments to the compiled run (reference sample, check limits)
-        self._run_reference = np.zeros(3)
-        self._run_limits = np.array([np.inf, config.tick_modulus, config.max_encoder_gap_s,
-                                     self._max_ticks_per_s, TICK_JUMP_SLACK_TICKS, config.wheel_base_m])
+        self._run_reference = np.zeros(3)       # add_encoders' reference sample for the compiled run
 
     # ------------------------------------------------------------------ encoder
     def add_encoder(self, t_s: float, left_ticks: int, right_ticks: int) -> Estimate | None:
@@ -254,37 +257,111 @@ class Estimator:
         After a glitch (a clock step, an MCU reset zeroing its counters) every later sample would
         be rejected against the last good one; so when two consecutive rejected samples agree
         with each other, the filter re-anchors on them (``encoder_reanchored``): the motion
-        across the glitch is lost, the history restarts, and the estimate continues.
+        across the glitch is lost, the history restarts, and the estimate continues. A caller that
+        knows of the reset (the MCU link reports it) calls :meth:`reanchor_encoders` first and
+        loses no sample; after a link gap without a reset it calls :meth:`resume_after_gap`.
         """
         sample = self._parse_encoder(t_s, left_ticks, right_ticks)
         if isinstance(sample, str):
-            return self._reject_encoder(sample, None)
+            self._reject_encoder(sample, None)
+            return None
         t_s, left, right = sample
         modulus = self._config.tick_modulus
         if not (0 <= left < modulus and 0 <= right < modulus):
-            return self._reject_encoder("ticks_out_of_range", None)
+            self._reject_encoder("ticks_out_of_range", None)
+            return None
         if self._reference is None:
             self._reference = sample
+            self._link_event = None
             self._history.reset(t_s, self._initial_state, self._initial_cov)
             self._counters["encoder_accepted"] += 1
             return self.estimate
+        if self._link_event is not None and t_s > self._reference[0]:
+            estimate = self._after_link_event(sample)
+            if estimate is not None:
+                return estimate
         problem, d_left, d_right = self._check_step(self._reference, sample)
         if problem is not None:
             if self._candidate is None:
-                return self._reject_encoder(problem, sample)
+                self._reject_encoder(problem, sample)
+                return None
             again, d_left, d_right = self._check_step(self._candidate, sample)
             if again is not None:
-                return self._reject_encoder(problem, sample)
+                self._reject_encoder(problem, sample)
+                return None
             # two rejected samples agree: restart from the first of them
             self._history.reset(self._candidate[0], self._history.state.copy(), self._history.cov.copy())
             self._counters["encoder_reanchored"] += 1
+            self._link_event = None
+        self._accept_step(sample, d_left, d_right)
+        revised = self._history.append(t_s, d_left, d_right)
+        if revised:
+            self._count_revisions(revised)
+        return self.estimate
+
+    def _accept_step(self, sample: tuple[float, int, int], left_delta_ticks: int, right_delta_ticks: int) -> None:
+        """Bookkeeping of an accepted sample that follows the reference by these increments."""
+        self._set_reference(sample)
+        dead_reckon(self._odom, left_delta_ticks, right_delta_ticks, self._metres_per_tick,
+                    self._config.wheel_base_m)
+
+    def _set_reference(self, sample: tuple[float, int, int]) -> None:
+        """``sample`` accepted: the next one is checked against it."""
         self._candidate = None
         self._reference = sample
         self._counters["encoder_accepted"] += 1
-        revised = self._history.append(t_s, d_right, d_left)
-        if revised:
-            self._count_revisions(revised)
-        dead_reckon(self._odom, d_right, d_left, self._metres_per_tick, self._config.wheel_base_m)
+
+    def reanchor_encoders(self) -> None:
+        """Take the next encoder sample as a new tick baseline: call after an MCU reset.
+
+        An MCU that resets (a reboot, or a reset while the cable was out, which the link detects)
+        restarts its counters, so no increment may be integrated across the reset. The next sample
+        later than the last accepted one is accepted as it is, with the estimate unchanged (no pose
+        jump; the motion between the last sample before the reset and this one is lost, as it is
+        unknown, and vision corrects the pose), and counted ``encoder_reanchored``. The history
+        restarts there, so a visual measurement captured before it is then refused as
+        ``older_than_history``. Without this call the estimator still recovers (two agreeing
+        rejected samples re-anchor it, see :meth:`add_encoder`), at the cost of one rejected sample
+        and a counted ``tick_jump`` or ``time_*`` rejection. Idempotent until the next sample.
+        """
+        self._link_event = "reset"
+
+    def resume_after_gap(self) -> None:
+        """Integrate the wheel travel over a link gap: call when the link comes back WITHOUT a reset.
+
+        While the cable was out (or the link stalled) the MCU kept counting, so the next sample's
+        increments are the travel over the gap. If that sample comes more than
+        ``max_encoder_gap_s`` after the last accepted one (which :meth:`add_encoder` alone rejects
+        as ``time_jump`` and then re-anchors on, losing the travel), the travel is integrated as
+        one step, counted ``encoder_gap_bridged``: the model's noise, plus a position variance of
+        ``(GAP_POSITION_STD_PER_M * path_m)**2`` on x and y, since the path taken in between is
+        unknown (the heading change is not: it follows from the two wheels' travel); the history
+        restarts after it. If the increments are more than the wheels can do in that time
+        (``max_wheel_speed_mps``), the MCU must have reset after all, and the sample re-anchors as
+        after :meth:`reanchor_encoders`. A sample within ``max_encoder_gap_s`` is an ordinary one.
+        """
+        self._link_event = "gap"
+
+    def _after_link_event(self, sample: tuple[float, int, int]) -> Estimate | None:
+        """The first sample after :meth:`reanchor_encoders` / :meth:`resume_after_gap`, later than the
+        reference; None when it is an ordinary sample after all (a short gap)."""
+        assert self._reference is not None
+        event, self._link_event = self._link_event, None
+        t_s = sample[0]
+        if event == "gap":
+            problem, d_left, d_right = self._check_step(self._reference, sample, max_gap_s=math.inf)
+            if problem is None and t_s - self._reference[0] <= self._limits.max_encoder_gap_s:
+                return None
+            if problem is None:
+                path_m = 0.5 * self._metres_per_tick * (abs(d_left) + abs(d_right))
+                self._history.restart_after_step(t_s, d_left, d_right, (GAP_POSITION_STD_PER_M * path_m) ** 2)
+                self._accept_step(sample, d_left, d_right)
+                self._counters["encoder_gap_bridged"] += 1
+                return self.estimate
+        # a new tick baseline: nothing integrated across it, the estimate kept
+        self._history.reset(t_s, self._history.state.copy(), self._history.cov.copy())
+        self._set_reference(sample)
+        self._counters["encoder_reanchored"] += 1
         return self.estimate
 
     def add_encoders(self, t_s, left_ticks, right_ticks) -> EncoderRun:
@@ -328,10 +405,10 @@ class Estimator:
         batched_rows = 0     # the newest history rows, appended by the compiled runs since the last copy
         while i < n:
             count = 0
-            if batchable and self._reference is not None:
+            if batchable and self._reference is not None and self._link_event is None:
                 self._run_reference[:] = self._reference
                 count = self._history.append_run(times_f, lefts_i, rights_i, i, self._run_reference,
-                                                 self._run_limits, self._odom, odom_out)
+                                                 self._limits, self._odom, odom_out)
             if count:
                 last = i + count - 1
                 self._reference = (float(times_f[last]), int(lefts_i[last]), int(rights_i[last]))
@@ -379,31 +456,29 @@ class Estimator:
             return "non_integer_ticks"
         return t, int(left_ticks), int(right_ticks)
 
-    def _check_step(self, old: tuple[float, int, int], new: tuple[float, int, int]
-                    ) -> tuple[str | None, int, int]:
-        """Why ``new`` cannot follow ``old`` (or None), and the signed tick increments."""
-        dt = new[0] - old[0]
-        if dt < 0.0:
-            return "time_backwards", 0, 0
-        if dt == 0.0:
-            return "time_repeated", 0, 0
-        if dt > self._config.max_encoder_gap_s:
-            return "time_jump", 0, 0
-        # The same modular difference as drivers.samples.tick_delta, with the modulus from the
-        # config: fusion sits below drivers in the layering and must not import it.
-        modulus = self._config.tick_modulus
-        d_left = (new[1] - old[1] + modulus // 2) % modulus - modulus // 2
-        d_right = (new[2] - old[2] + modulus // 2) % modulus - modulus // 2
-        limit = self._max_ticks_per_s * dt + TICK_JUMP_SLACK_TICKS
-        if abs(d_left) > limit or abs(d_right) > limit:
-            return "tick_jump", 0, 0
+    def _check_step(self, old: tuple[float, int, int], new: tuple[float, int, int],
+                    max_gap_s: float | None = None) -> tuple[str | None, int, int]:
+        """Why ``new`` cannot follow ``old`` (or None), and the signed tick increments (left, right).
+
+        :mod:`fusion.encoder_step`'s rule with this estimator's limits (``max_gap_s`` replaces
+        ``max_encoder_gap_s`` when given).
+        """
+        limits = self._limits
+        modulus = limits.tick_modulus
+        d_left = tick_delta(new[1], old[1], modulus)
+        d_right = tick_delta(new[2], old[2], modulus)
+        code = step_problem(new[0] - old[0], d_left, d_right,
+                            limits.max_encoder_gap_s if max_gap_s is None else max_gap_s,
+                            limits.max_ticks_per_s, limits.slack_ticks)
+        if code != STEP_OK:
+            return STEP_REASONS[code], 0, 0
         return None, d_left, d_right
 
     def _reject_encoder(self, reason: str, sample: tuple[float, int, int] | None) -> None:
+        """Count a rejection; ``sample`` (when its format was good) becomes the re-anchoring candidate."""
         self._counters[f"encoder_rejected_{reason}"] += 1
         if sample is not None:
             self._candidate = sample
-        return None
 
     # ------------------------------------------------------------------ vision
     def add_vision(self, t_capture_s: float, yaw_rad: float, lateral_m: float | None,
@@ -454,7 +529,7 @@ class Estimator:
         event = VisionEvent(t, z, R, self._arrivals)
         self._arrivals += 1
         revised = self._history.insert(event)
-        result = event.result
+        result = event.decision
         self._counters["vision_accepted" if result.accepted else "vision_rejected_outlier"] += 1
         if revised:
             self._count_revisions(revised)
@@ -467,7 +542,7 @@ class Estimator:
 
     def _count_revisions(self, revised: list[VisionEvent]) -> None:
         for event in revised:
-            now_accepted = event.result.accepted
+            now_accepted = event.decision.accepted
             self._counters["vision_accepted"] += 1 if now_accepted else -1
             self._counters["vision_rejected_outlier"] += -1 if now_accepted else 1
             self._counters["vision_revised"] += 1

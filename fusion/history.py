@@ -1,6 +1,6 @@
 """Bounded history of the filter, so a late visual measurement is applied at its image's time.
 
-Each accepted encoder sample is one *row*: its time, its tick increments and the state and
+Each accepted encoder sample is one *row*: its time, its tick increments (left, right) and the state and
 covariance after it (after the visual updates attached to it as well). A visual measurement for
 an image exposed at ``t_capture`` is attached to the last row with ``t <= t_capture``; within a
 row, measurements are ordered by capture time, then by arrival. Inserting one recomputes the rows
@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .ekf import GateParams, UpdateResult, gated_update
-from .model import STATE_SIZE, append_run, append_step, propagate
+from .encoder_step import EncoderLimits
+from .model import STATE_SIZE, X, Y, append_run, append_step, propagate
 
 # Rows are dropped in batches once this many are past the time window, so the per-sample cost is
 # one float comparison; the history therefore spans between history_s and a batch more.
@@ -61,6 +62,12 @@ class VisionEvent:
 
     def key(self) -> tuple[int, float, int]:
         return self.row, self.t_capture_s, self.arrival
+
+    @property
+    def decision(self) -> UpdateResult:
+        """The latest decision (:meth:`History.insert` makes one for every event it holds)."""
+        assert self.result is not None, "a VisionEvent is decided when it is inserted"
+        return self.result
 
 
 class History:
@@ -150,8 +157,8 @@ class History:
         self._newest_time_s = float(t_s)
         self._evict_after_s = float("inf")
 
-    def append(self, t_s: float, right_ticks: int, left_ticks: int) -> list[VisionEvent]:
-        """Predict through one encoder sample (``t_s`` later than every row).
+    def append(self, t_s: float, left_delta_ticks: int, right_delta_ticks: int) -> list[VisionEvent]:
+        """Predict through one encoder sample (``t_s`` later than every row) with these tick increments.
 
         Measurements attached to the previous row but captured at or after ``t_s`` move behind
         the new row, and are re-applied there. Returns the measurements whose decision changed.
@@ -164,7 +171,7 @@ class History:
         # sorted, so only the newest measurement can sit on the previous row with a later capture
         if visions and visions[-1].row == new - 1 + self._offset and visions[-1].t_capture_s >= t_s:
             self._times[new] = t_s
-            self._increments[new] = (right_ticks, left_ticks)
+            self._increments[new] = (left_delta_ticks, right_delta_ticks)
             for event in reversed(visions):
                 if event.row != new - 1 + self._offset or event.t_capture_s < t_s:
                     break
@@ -173,7 +180,7 @@ class History:
             revised = self._replay(new - 1)
         else:
             append_step(self._times, self._increments, self._states, self._covs, new, t_s,
-                        right_ticks, left_ticks, self._consts)
+                        left_delta_ticks, right_delta_ticks, self._consts)
             revised = []
         self._newest_time_s = t_s
         self._after_append(new, t_s)
@@ -187,13 +194,15 @@ class History:
             self._schedule_eviction()
 
     def append_run(self, t_in: np.ndarray, left_in: np.ndarray, right_in: np.ndarray, start: int,
-                   reference: np.ndarray, limits: np.ndarray, odom: np.ndarray,
+                   reference: np.ndarray, limits: EncoderLimits, odom: np.ndarray,
                    odom_out: np.ndarray) -> int:
         """Append consecutive plain samples in one compiled call (see :func:`fusion.model.append_run`).
 
+        ``t_in``, ``left_in``, ``right_in`` are sample times and cumulative tick counts (n,),
+        ``reference`` the last accepted (t_s, left_ticks, right_ticks), ``limits`` the step rule's.
         Returns 0 when the first sample needs :meth:`append` (it moves a measurement behind it,
         or the arrays need compacting); the run ends after a sample that evicts rows or schedules
-        an eviction, which is then done here as :meth:`append` does it. ``limits[0]`` is set here.
+        an eviction, which is then done here as :meth:`append` does it.
         Returns the number of samples appended, as the newest rows.
         """
         capacity = self._times.shape[0]
@@ -206,15 +215,32 @@ class History:
         row_last = lo + self._max_rows                  # that row evicts
         if self._hi <= lo + EVICT_BATCH_ROWS + 1:
             row_last = min(row_last, lo + EVICT_BATCH_ROWS + 1)     # that row schedules an eviction
-        limits[0] = self._evict_after_s
         count = append_run(self._times, self._increments, self._states, self._covs, self._hi, capacity,
-                           row_last, t_in, left_in, right_in, start, t_in.shape[0], reference, limits,
-                           self._consts, odom, odom_out)
+                           row_last, t_in, left_in, right_in, start, t_in.shape[0], reference,
+                           self._evict_after_s, limits.tick_modulus, limits.max_encoder_gap_s,
+                           limits.max_ticks_per_s, limits.slack_ticks, self._consts, odom, odom_out)
         if count:
             self._hi += count
             self._newest_time_s = float(t_in[start + count - 1])
             self._after_append(self._hi - 1, self._newest_time_s)
         return count
+
+    def restart_after_step(self, t_s: float, left_delta_ticks: int, right_delta_ticks: int,
+                           position_var_m2: float) -> None:
+        """Predict one step from the newest row, add ``position_var_m2`` to x and y, and restart there.
+
+        For a step the ordinary rows cannot hold (the wheel travel over a long link gap, whose
+        path is unknown): the result becomes the base of a new history at ``t_s``, as :meth:`reset`.
+        """
+        newest = self._hi - 1
+        self._scratch_states[0] = self._states[newest]
+        self._scratch_covs[0] = self._covs[newest]
+        self._scratch_increments[1] = (left_delta_ticks, right_delta_ticks)
+        propagate(self._scratch_states, self._scratch_covs, self._scratch_increments, 1, 2, self._consts)
+        cov = self._scratch_covs[1].copy()
+        cov[X, X] += position_var_m2
+        cov[Y, Y] += position_var_m2
+        self.reset(t_s, self._scratch_states[1].copy(), cov)
 
     def newest_rows(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Times (count,), states (count, 6) and covariances (count, 6, 6) of the newest rows, copies."""

@@ -4,7 +4,7 @@ State ``x`` (shape (6,)): ``[x_m, y_m, yaw_rad, k_r, k_l, k_b]``; the pose of th
 midpoint in the corridor frame plus the right/left wheel scale factors and the wheel-base scale
 (all nominally 1). ``P`` (shape (6, 6)) is its covariance.
 
-For one encoder sample with tick increments ``dR, dL`` and ``m = 2 pi r / N`` metres per tick:
+For one encoder sample with tick increments ``dL, dR`` and ``m = 2 pi r / N`` metres per tick:
 
     ds_R = k_r m dR,  ds_L = k_l m dL,  b = k_b b_nominal
     ds = (ds_R + ds_L) / 2,  dyaw = (ds_R - ds_L) / b,  mid = yaw + dyaw / 2
@@ -19,6 +19,9 @@ The kernels are compiled with numba through ``vision.jit`` (the project's one nu
 puts the on-disk cache in a writable place; fusion uses no other part of vision): a Python version
 of the same 6x6 propagation costs about ten times as much and the estimator's budget is 10 us per
 encoder sample.
+
+Argument order is left before right everywhere (the state keeps its documented order, k_r before
+k_l); ``*_delta_ticks`` are increments between two samples, not cumulative counts.
 """
 
 from __future__ import annotations
@@ -27,7 +30,11 @@ import math
 
 import numpy as np
 
+from robotd import angles
 from robotd.vision.jit import njit_cached
+
+from . import encoder_step
+from .encoder_step import STEP_OK
 
 STATE_SIZE = 6
 X, Y, YAW, K_R, K_L, K_B = range(STATE_SIZE)
@@ -54,15 +61,17 @@ def motion_constants(wheel_radius_m: float, ticks_per_rev: int, wheel_base_m: fl
                      wheel_noise_m2_per_m, scale_walk_per_m, base_walk_per_m], dtype=np.float64)
 
 
-@_njit
-def wrap_angle(angle_rad: float) -> float:
-    """Angle folded into [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+#: :func:`robotd.angles.wrap_angle` (the project's one angle wrap), compiled for the kernels.
+wrap_angle = _njit(angles.wrap_angle)
+#: :mod:`fusion.encoder_step`'s rule, compiled for :func:`append_run` (the estimator runs the same
+#: functions in Python).
+_tick_delta = _njit(encoder_step.tick_delta)
+_step_problem = _njit(encoder_step.step_problem)
 
 
 @_njit
-def _move(pose, ds_r, ds_l, base):
-    """Apply wheel travels ``ds_r, ds_l`` (m) to ``pose[0:3]`` in place; returns (ds, dyaw, cos, sin) of the step."""
+def _move(pose, ds_l, ds_r, base):
+    """Apply wheel travels ``ds_l, ds_r`` (m) to ``pose[0:3]`` in place; returns (ds, dyaw, cos, sin) of the step."""
     ds = 0.5 * (ds_r + ds_l)
     dyaw = (ds_r - ds_l) / base
     mid = pose[YAW] + 0.5 * dyaw
@@ -75,18 +84,18 @@ def _move(pose, ds_r, ds_l, base):
 
 
 @_njit
-def _predict_one(state_in, cov_in, right_ticks, left_ticks, consts, state_out, cov_out):
+def _predict_one(state_in, cov_in, left_delta_ticks, right_delta_ticks, consts, state_out, cov_out):
     """One encoder sample: state and covariance from ``*_in`` into ``*_out`` (may not alias)."""
     m = consts[C_METRES_PER_TICK]
     k_r, k_l, k_b = state_in[K_R], state_in[K_L], state_in[K_B]
-    a_r = m * right_ticks              # d ds_R / d k_r
-    a_l = m * left_ticks               # d ds_L / d k_l
+    a_r = m * right_delta_ticks        # d ds_R / d k_r
+    a_l = m * left_delta_ticks         # d ds_L / d k_l
     ds_r = k_r * a_r
     ds_l = k_l * a_l
     base = k_b * consts[C_WHEEL_BASE_M]
     for i in range(STATE_SIZE):
         state_out[i] = state_in[i]
-    ds, dyaw, c, s = _move(state_out, ds_r, ds_l, base)
+    ds, dyaw, c, s = _move(state_out, ds_l, ds_r, base)
 
     # E = F - I, nonzero only in the three pose rows, columns yaw..k_b.
     # d(mid)/dp = 0.5 d(dyaw)/dp, so each column is (d ds cos - ds s d mid, d ds sin + ds c d mid, d dyaw).
@@ -157,7 +166,7 @@ def propagate(states, covs, increments, start, stop, consts):
     covs : ndarray, shape (n, 6, 6)
         Likewise for the covariance.
     increments : ndarray, shape (n, 2)
-        Tick increments (right, left) of each sample.
+        Tick increments (left, right) of each sample.
     start, stop : int
         Rows ``start .. stop - 1`` are recomputed; ``start >= 1``.
     consts : ndarray, shape (5,)
@@ -169,36 +178,36 @@ def propagate(states, covs, increments, start, stop, consts):
 
 
 @_njit
-def append_step(times, increments, states, covs, index, t_s, right_ticks, left_ticks, consts):
+def append_step(times, increments, states, covs, index, t_s, left_delta_ticks, right_delta_ticks, consts):
     """Store one encoder sample at row ``index`` and predict into it from row ``index - 1``.
 
     The single compiled call per sample keeps the estimator within its per-sample budget.
     """
     times[index] = t_s
-    increments[index, 0] = right_ticks
-    increments[index, 1] = left_ticks
-    _predict_one(states[index - 1], covs[index - 1], right_ticks, left_ticks, consts,
+    increments[index, 0] = left_delta_ticks
+    increments[index, 1] = right_delta_ticks
+    _predict_one(states[index - 1], covs[index - 1], left_delta_ticks, right_delta_ticks, consts,
                  states[index], covs[index])
 
 
 @_njit
-def dead_reckon(pose, right_ticks, left_ticks, metres_per_tick, wheel_base_m):
+def dead_reckon(pose, left_delta_ticks, right_delta_ticks, metres_per_tick, wheel_base_m):
     """Odometry-only pose update with nominal parameters, in place; ``pose`` is (x_m, y_m, yaw_rad)."""
-    _move(pose, metres_per_tick * right_ticks, metres_per_tick * left_ticks, wheel_base_m)
-
+    _move(pose, metres_per_tick * left_delta_ticks, metres_per_tick * right_delta_ticks, wheel_base_m)
 
 
 @_njit
 def append_run(times, increments, states, covs, row, row_stop, row_last, t_in, left_in, right_in, start,
-               stop, reference, limits, consts, odom, odom_out):
+               stop, reference, evict_after_s, tick_modulus, max_encoder_gap_s, max_ticks_per_s, slack_ticks,
+               consts, odom, odom_out):
     """Store and predict through consecutive encoder samples while each is a plain accepted one.
 
-    The batch form of :func:`append_step` with the estimator's step checks and
-    :func:`dead_reckon`, for replaying a log: it stops, without consuming it, at the first sample
-    that needs the estimator's full per-sample path (one that would be rejected) or at row
-    ``row_stop``, and stops after a sample that leaves the history something to do (one past
-    ``evict_after_s``, or written to row ``row_last``); every row it writes comes from exactly the
-    operations of the per-sample path, bit for bit.
+    The batch form of :func:`append_step` with the estimator's step rule
+    (:mod:`fusion.encoder_step`) and :func:`dead_reckon`, for replaying a log: it stops, without
+    consuming it, at the first sample that needs the estimator's full per-sample path (one that
+    would be rejected) or at row ``row_stop``, and stops after a sample that leaves the history
+    something to do (one past ``evict_after_s``, or written to row ``row_last``); every row it
+    writes comes from exactly the operations of the per-sample path, bit for bit.
 
     Parameters
     ----------
@@ -212,11 +221,12 @@ def append_run(times, increments, states, covs, row, row_stop, row_last, t_in, l
     start, stop : int
         Samples ``start .. stop - 1`` are offered.
     reference : ndarray, shape (3,), float64
-        The last accepted sample (t_s, left, right) on entry (tick counts below 2**53 are exact
-        in float64); updated to the last one consumed.
-    limits : ndarray, shape (6,), float64
-        ``evict_after_s`` (a later sample is the run's last), ``tick_modulus`` (below 2**53), ``max_encoder_gap_s``,
-        ``max_ticks_per_s``, slack ticks, nominal wheel base (m).
+        The last accepted sample (t_s, left_ticks, right_ticks) on entry (tick counts below 2**53
+        are exact in float64); updated to the last one consumed.
+    evict_after_s : float
+        A sample later than this is the run's last (the history then evicts rows).
+    tick_modulus, max_encoder_gap_s, max_ticks_per_s, slack_ticks
+        The fields of :class:`fusion.encoder_step.EncoderLimits` (``tick_modulus`` below 2**53).
     consts : ndarray, shape (5,)
         From :func:`motion_constants`.
     odom : ndarray, shape (3,)
@@ -229,14 +239,8 @@ def append_run(times, increments, states, covs, row, row_stop, row_last, t_in, l
     int
         Number of samples consumed (rows written from ``row`` on).
     """
-    evict_after_s = limits[0]
-    modulus = np.int64(limits[1])
-    half = modulus // 2
-    max_gap_s = limits[2]
-    max_ticks_per_s = limits[3]
-    slack = limits[4]
-    wheel_base_m = limits[5]
     metres_per_tick = consts[C_METRES_PER_TICK]
+    wheel_base_m = consts[C_WHEEL_BASE_M]
     ref_t = reference[0]
     ref_left = np.int64(reference[1])
     ref_right = np.int64(reference[2])
@@ -247,19 +251,15 @@ def append_run(times, increments, states, covs, row, row_stop, row_last, t_in, l
         right = right_in[i]
         if not math.isfinite(t_s):
             break
-        if left < 0 or left >= modulus or right < 0 or right >= modulus:
+        if left < 0 or left >= tick_modulus or right < 0 or right >= tick_modulus:
             break
-        dt = t_s - ref_t
-        if not dt > 0.0 or dt > max_gap_s:
+        d_left = _tick_delta(left, ref_left, tick_modulus)
+        d_right = _tick_delta(right, ref_right, tick_modulus)
+        if _step_problem(t_s - ref_t, d_left, d_right, max_encoder_gap_s, max_ticks_per_s,
+                         slack_ticks) != STEP_OK:
             break
-        # the estimator's modular difference (Python's sign convention: numba's % follows it)
-        d_left = (left - ref_left + half) % modulus - half
-        d_right = (right - ref_right + half) % modulus - half
-        limit = max_ticks_per_s * dt + slack
-        if abs(d_left) > limit or abs(d_right) > limit:
-            break
-        append_step(times, increments, states, covs, row, t_s, d_right, d_left, consts)
-        dead_reckon(odom, d_right, d_left, metres_per_tick, wheel_base_m)
+        append_step(times, increments, states, covs, row, t_s, d_left, d_right, consts)
+        dead_reckon(odom, d_left, d_right, metres_per_tick, wheel_base_m)
         for k in range(3):
             odom_out[i, k] = odom[k]
         ref_t, ref_left, ref_right = t_s, left, right

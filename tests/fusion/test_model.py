@@ -14,11 +14,11 @@ WHEEL_RADIUS_M, TICKS, BASE_M = 0.05, 2048, 0.30
 M_PER_TICK = 2 * math.pi * WHEEL_RADIUS_M / TICKS
 
 
-def step(state, cov, right, left, consts):
-    """One prediction through the compiled kernel; returns the new state and covariance."""
+def step(state, cov, left, right, consts):
+    """One prediction through the compiled kernel (tick increments left, right); returns the new state and covariance."""
     states = np.array([state, np.zeros(6)], dtype=float)
     covs = np.array([cov, np.zeros((6, 6))], dtype=float)
-    increments = np.array([[0.0, 0.0], [right, left]])
+    increments = np.array([[0.0, 0.0], [left, right]])
     propagate(states, covs, increments, 1, 2, consts)
     return states[1], covs[1]
 
@@ -29,10 +29,10 @@ def test_straight_and_turning_motion():
     np.testing.assert_allclose(state, [1.0 + 1000 * M_PER_TICK, 2.0, 0.0, 1, 1, 1], atol=1e-15)
     # spin in place by pi/2: wheels travel +-(b/2)(pi/2)
     ticks = (BASE_M / 2) * (math.pi / 2) / M_PER_TICK
-    state, _ = step([0.0, 0.0, 0.0, 1.0, 1.0, 1.0], np.eye(6), ticks, -ticks, consts)
+    state, _ = step([0.0, 0.0, 0.0, 1.0, 1.0, 1.0], np.eye(6), -ticks, ticks, consts)
     np.testing.assert_allclose(state[:3], [0.0, 0.0, math.pi / 2], atol=1e-12)
     # a wheel-base scale of 2 halves the turn; a right scale of 1.1 lengthens the right wheel's arc
-    state, _ = step([0.0, 0.0, 0.0, 1.0, 1.0, 2.0], np.eye(6), ticks, -ticks, consts)
+    state, _ = step([0.0, 0.0, 0.0, 1.0, 1.0, 2.0], np.eye(6), -ticks, ticks, consts)
     assert state[2] == pytest.approx(math.pi / 4)
     state, _ = step([0.0, 0.0, 0.0, 1.1, 1.0, 1.0], np.eye(6), 1000, 1000, consts)
     assert state[2] == pytest.approx(0.1 * 1000 * M_PER_TICK / BASE_M)
@@ -41,7 +41,7 @@ def test_straight_and_turning_motion():
 def test_yaw_wraps_into_minus_pi_pi():
     consts = motion_constants(WHEEL_RADIUS_M, TICKS, BASE_M, 0.0, 0.0, 0.0)
     ticks = (BASE_M / 2) * 0.2 / M_PER_TICK
-    state, _ = step([0.0, 0.0, math.pi - 0.1, 1.0, 1.0, 1.0], np.eye(6), ticks, -ticks, consts)
+    state, _ = step([0.0, 0.0, math.pi - 0.1, 1.0, 1.0, 1.0], np.eye(6), -ticks, ticks, consts)
     assert state[2] == pytest.approx(-math.pi + 0.1)
 
 
@@ -62,15 +62,15 @@ def test_covariance_propagation_matches_finite_difference_jacobians():
     A = rng.normal(size=(6, 6))
     P = A @ A.T * 1e-3 + np.eye(6) * 1e-4
     no_noise = motion_constants(WHEEL_RADIUS_M, TICKS, BASE_M, 0.0, 0.0, 0.0)
-    F = numeric_jacobian(lambda x: step(x, P, right, left, no_noise)[0], state)
-    _, P_next = step(state, P, right, left, no_noise)
+    F = numeric_jacobian(lambda x: step(x, P, left, right, no_noise)[0], state)
+    _, P_next = step(state, P, left, right, no_noise)
     np.testing.assert_allclose(P_next, F @ P @ F.T, rtol=1e-7, atol=1e-12)
 
     kappa, walk_s, walk_b = 1e-3, 1e-5, 2e-5
     noisy = motion_constants(WHEEL_RADIUS_M, TICKS, BASE_M, kappa, walk_s, walk_b)
-    _, Q = step(state, np.zeros((6, 6)), right, left, noisy)
+    _, Q = step(state, np.zeros((6, 6)), left, right, noisy)
     # G: derivative with respect to each wheel's travel = tick derivative / (k * metres per tick)
-    G = numeric_jacobian(lambda u: step(state, P, u[0], u[1], no_noise)[0], [right, left], eps=1e-2)
+    G = numeric_jacobian(lambda u: step(state, P, u[1], u[0], no_noise)[0], [right, left], eps=1e-2)  # columns: right, left
     G = G / (np.array([state[3], state[4]]) * M_PER_TICK)
     ds_r, ds_l = state[3] * right * M_PER_TICK, state[4] * left * M_PER_TICK
     expected = G @ np.diag([kappa * ds_r, kappa * ds_l]) @ G.T
