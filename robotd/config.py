@@ -165,18 +165,18 @@ SCHEMA: dict[str, dict[str, _Key]] = {
     # the daemon's recording (robotd.recorder); no directory: nothing is recorded
     "log": {
         "directory": _Key("str", None, _not_empty),
-        "max_file_bytes": _Key("int", 256 * 2**20, _at_least(2**20)),
-        "keep_files": _Key("int", 20, _at_least(1)),
-        "frames_every_n": _Key("int", 10, _non_negative),
+        "max_file_bytes": _Key("int", 256 * 2**20, _within(2**20, 2**40)),
+        "keep_files": _Key("int", 20, _within(1, 100_000)),
+        "frames_every_n": _Key("int", 10, _within(0, 1_000_000)),
         "frame_encoding": _Key("str", "jpeg", _one_of("jpeg", "png", "mono8")),
         "jpeg_quality": _Key("int", 90, _within(1, 100)),
         "flush_interval_s": _Key("float", 0.5, _within(0.01, 1.0)),
     },
     # the daemon's motion limits and stop conditions (robotd.safety)
     "safety": {
-        "max_linear_mps": _Key("float", 0.5, _positive),
-        "max_angular_radps": _Key("float", 1.5, _positive),
-        "max_accel_mps2": _Key("float", 0.5, _positive),
+        "max_linear_mps": _Key("float", 0.5, _within(0.001, 10.0)),
+        "max_angular_radps": _Key("float", 1.5, _within(0.001, 50.0)),
+        "max_accel_mps2": _Key("float", 0.5, _within(0.001, 50.0)),
         "odometry_stale_s": _Key("float", 0.25, _within(0.01, 5.0)),
         "health_bound_s": _Key("float", 0.5, _within(0.05, 10.0)),
     },
