@@ -171,3 +171,40 @@ api:
   # CURVE: directory of the allowed clients' public key files (*.key). Clients with any other key
   # get nothing (logged, counted as denied). Read at start-up.
   curve_allow_dir: null
+
+log:
+  # Where the daemon records its runs (robotd-YYYYmmdd-HHMMSS-NNN.log, UTC start time and part),
+  # relative to this file or absolute. Default null: nothing is recorded. Under systemd:
+  # /var/lib/robotd/logs (StateDirectory=). An unwritable directory or a full disk stops
+  # recording with an event and an error in status; the robot keeps localising.
+  directory: null
+  # A file is closed and the next part opened at this size, bytes (>= 1 MiB). Default 256 MiB.
+  max_file_bytes: 268435456
+  # Newest files kept in the directory, count (>= 1). Default 20; older ones are deleted.
+  keep_files: 20
+  # Record every Nth camera frame, count. Default 10 (3 a second at 30 fps); 0 records none.
+  # Vision results are always recorded, so a replay reproduces the run without frames.
+  frames_every_n: 10
+  # How recorded frames are stored: jpeg (small, lossy), png (lossless, ~3x jpeg) or mono8 (raw,
+  # 300 KB per 640x480 frame). Default jpeg. Re-measuring a jpeg frame gives slightly other results.
+  frame_encoding: jpeg
+  # JPEG quality, 1-100. Default 90.
+  jpeg_quality: 90
+  # The log is handed to the operating system this often, s (0.01-1). Default 0.5: a SIGKILL or
+  # power cut loses at most this much.
+  flush_interval_s: 0.5
+
+safety:
+  # Teleop commands are clipped to these speeds: linear, m/s (default 0.5) ...
+  max_linear_mps: 0.5
+  # ... and angular, rad/s (default 1.5).
+  max_angular_radps: 1.5
+  # Wheel speeds change by at most this much per second, m/s^2. Default 0.5. A stop (any
+  # cause) commands zero at once; the MCU link's own ramp still bounds the deceleration.
+  max_accel_mps2: 0.5
+  # No encoder sample handled for this long, s: the wheels are stopped and motion refused until
+  # samples are back. Default 0.25 (50 samples at 200 Hz).
+  odometry_stale_s: 0.25
+  # The systemd watchdog is pinged only while the event loop ticks and (with the link up) encoder
+  # samples are handled within this bound, s. Default 0.5.
+  health_bound_s: 0.5
