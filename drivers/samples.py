@@ -10,14 +10,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robotd.fusion import encoder_step
+
 # Cumulative tick counters are unsigned 32-bit on the wire and wrap; consumers take differences
 # with :func:`tick_delta`, which is exact as long as fewer than 2**31 ticks pass between samples.
 TICK_MODULUS = 2**32
 
 
 def tick_delta(new_ticks: int, old_ticks: int) -> int:
-    """Signed tick increment between two wrapping cumulative counts."""
-    return (new_ticks - old_ticks + TICK_MODULUS // 2) % TICK_MODULUS - TICK_MODULUS // 2
+    """Signed tick increment between two wrapping cumulative counts (the estimator's rule,
+    :func:`robotd.fusion.encoder_step.tick_delta`, at the wire's modulus)."""
+    return encoder_step.tick_delta(new_ticks, old_ticks, TICK_MODULUS)
 
 
 @dataclass(frozen=True, slots=True)
