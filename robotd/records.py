@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from robotd.drivers.camera.image_codec import decode_compressed_grey, decode_raw_grey, encode_grey
+from robotd.drivers.camera.image_codec import ImageError, decode_compressed_grey, decode_raw_grey, encode_grey
 from robotd.errors import RobotdError
 
 if TYPE_CHECKING:  # only for annotations: reading a log must not import the vision or fusion stack
@@ -152,11 +152,10 @@ def decode_frame(body: dict) -> np.ndarray:
         return image
     if encoding not in FRAME_ENCODINGS:
         raise RecordError(f"frame record key 'encoding' is {encoding!r}; expected one of {FRAME_ENCODINGS}")
-    image = decode_compressed_grey(data)
-    if image is None or image.shape != (height, width):
-        got = "undecodable data" if image is None else f"a {image.shape[1]}x{image.shape[0]} image"
-        raise RecordError(f"frame record's {encoding} data is {got}, expected {width}x{height}")
-    return image
+    try:
+        return decode_compressed_grey(data, encoding, width, height)
+    except ImageError as exc:
+        raise RecordError(f"frame record's {encoding} data is undecodable: {exc}") from None
 
 
 # --- vision --------------------------------------------------------------------------------------

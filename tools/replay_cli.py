@@ -181,12 +181,13 @@ def jsonl_record(line: bytes, where: str, seq: int, offset: int, base_dir: Path)
 def load_frame(record: Record) -> tuple[np.ndarray, dict]:
     """The grey image of a frame record and the frame body to store in an output log."""
     if "path" in record.body:  # from JSON Lines
-        import cv2
+        from robotd.drivers.camera.image_codec import ImageError, read_image_file
 
         path = record.body["path"]
-        image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-        if image is None:
-            raise InputError(f"cannot read frame image '{path}'")
+        try:   # the header's size is checked before any pixel is decoded (decompression bombs)
+            image = read_image_file(path)
+        except ImageError as exc:
+            raise InputError(f"cannot read frame image '{path}': {exc}") from None
         return image, records.frame_body(image, "png")
     return records.decode_frame(record.body), record.body
 

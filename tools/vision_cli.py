@@ -137,21 +137,17 @@ def build_pipeline(args: argparse.Namespace):
 
 
 def read_image(path: str):
-    """Decoded image array (unchanged depth and channels), or a message saying why it cannot be read."""
-    import cv2
-    import numpy as np
+    """Decoded image array (unchanged depth and channels), or a message saying why it cannot be read.
+
+    The header's size is checked before any pixel is decoded (decompression bombs: see
+    :mod:`robotd.drivers.camera.image_codec`).
+    """
+    from robotd.drivers.camera.image_codec import ImageError, read_image_file
 
     try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except (OSError, ValueError) as exc:
-        reason = getattr(exc, "strerror", None) or str(exc)
-        return f"cannot read image: {reason}"
-    if data.size == 0:
-        return "cannot read image: the file is empty"
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    if image is None:
-        return "cannot read image: not an image format OpenCV can decode"
-    return image
+        return read_image_file(path, grey=False)
+    except ImageError as exc:
+        return f"cannot read image: {exc}"
 
 
 def _number(value: float | None, digits: int | None = None) -> float | None:

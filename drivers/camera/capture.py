@@ -13,6 +13,19 @@ its own thread and turns it into a robust source:
 - state changes (connecting / up / stalled / down with the reason) go to a callback and to
   :attr:`Camera.status`, so the daemon can report why there are no frames.
 
+Taking frames: :meth:`Camera.get` waits (a worker thread's loop); :meth:`Camera.latest` never does
+(it returns the newest frame not yet taken, or None), and the ``on_frame`` callback, called on the
+capture thread with each accepted frame, tells an event loop when to call it, without polling::
+
+    loop = asyncio.get_running_loop()
+    camera = open_camera(source, on_frame=lambda _frame: loop.call_soon_threadsafe(frame_ready.set))
+    ...
+    await frame_ready.wait(); frame_ready.clear()
+    frame = camera.latest()          # None if a get() elsewhere took it first
+
+Both ways take from the same cursor: a frame is handed out once, and frames replaced before
+anyone took them are counted as ``superseded``.
+
 Times are host monotonic seconds (``time.monotonic()``, CLOCK_MONOTONIC on Linux, the clock V4L2
 stamps its buffers with).
 """
@@ -27,13 +40,14 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
-import cv2
 import numpy as np
 
 from robotd.drivers.samples import Frame
 from robotd.errors import RobotdError
+
+from .image_codec import to_grey
 
 log = logging.getLogger(__name__)
 
@@ -53,18 +67,21 @@ class BadFrame(RobotdError):
 class RawFrame:
     """What a reader returns: an image as the device delivered it and its exposure stamp.
 
+    The fields are those of :class:`~drivers.samples.Frame`, in the same order, without the receive
+    time (which :class:`Camera` adds).
+
     Attributes
     ----------
-    image : ndarray, shape (H, W) or (H, W, 3), uint8
-        Grey or BGR image; :class:`Camera` converts BGR to grey.
     t_capture_s : float
         Exposure time on the host monotonic clock, seconds.
+    image : ndarray, shape (H, W) or (H, W, 3), uint8
+        Grey or BGR image; :class:`Camera` converts BGR to grey.
     seq : int
         The device's own frame counter.
     """
 
-    image: np.ndarray
     t_capture_s: float
+    image: np.ndarray
     seq: int
 
 
@@ -143,17 +160,6 @@ class CaptureSettings:
         return self.frame_period_s * self.stall_periods
 
 
-def to_gray(image: np.ndarray) -> np.ndarray:
-    """Grey uint8 view of a grey, BGR or BGRA uint8 image (shape (H, W))."""
-    if image.ndim == 3 and image.shape[2] == 1:
-        return image[:, :, 0]
-    if image.ndim == 3 and image.shape[2] == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    if image.ndim == 3 and image.shape[2] == 4:
-        return cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY)
-    return image
-
-
 def _describe(exc: Exception, name: str) -> str:
     """A reader's failure as one line: its own message for a CameraError, else type and text."""
     if isinstance(exc, CameraError):
@@ -174,15 +180,21 @@ class Camera:
         Timing and validation limits.
     on_status : callable (CameraStatus) -> None, optional
         Called from the capture thread on every state change.
+    on_frame : callable (Frame) -> None, optional
+        Called from the capture thread with each accepted frame, after :meth:`latest` can return
+        it. It must not block (it delays the next read); an exception is logged and capture goes
+        on. Frames passed here are still taken through :meth:`latest` / :meth:`get`.
     """
 
     def __init__(self, open_reader: Callable[[], FrameReader], name: str,
                  settings: CaptureSettings = CaptureSettings(),
-                 on_status: Callable[[CameraStatus], None] | None = None) -> None:
+                 on_status: Callable[[CameraStatus], None] | None = None,
+                 on_frame: Callable[[Frame], None] | None = None) -> None:
         self._open_reader = open_reader
         self.name = name
         self.settings = settings
         self._on_status = on_status
+        self._on_frame = on_frame
         self._cond = threading.Condition()
         self._latest: Frame | None = None
         self._delivered = 0          # frames accepted so far; the consumer's cursor compares to it
@@ -220,8 +232,9 @@ class Camera:
         self.stop()
 
     def get(self, timeout_s: float) -> Frame | None:
-        """The newest frame not yet returned by ``get``, waiting up to ``timeout_s``; None if none.
+        """The newest frame not yet taken, waiting up to ``timeout_s``; None if none came.
 
+        Blocks the calling thread: an asyncio loop uses :meth:`latest` and ``on_frame`` instead.
         Frames that arrived and were replaced before this call are skipped (counted as
         ``superseded``).
         """
@@ -232,14 +245,21 @@ class Camera:
                 if remaining <= 0 or self._stop.is_set():
                     return None
                 self._cond.wait(remaining)
-            self._counters["superseded"] += self._delivered - self._taken - 1
-            self._taken = self._delivered
-            return self._latest
+            return self._take()
 
     def latest(self) -> Frame | None:
-        """The newest accepted frame without waiting (may be one already returned)."""
+        """The newest frame not yet taken (by :meth:`get` or :meth:`latest`), or None; never waits.
+
+        Safe to call from any thread, e.g. from an asyncio callback scheduled by ``on_frame``.
+        """
         with self._cond:
-            return self._latest
+            return None if self._delivered == self._taken else self._take()
+
+    def _take(self) -> Frame | None:
+        # under self._cond, with at least one frame not yet taken
+        self._counters["superseded"] += self._delivered - self._taken - 1
+        self._taken = self._delivered
+        return self._latest
 
     @property
     def status(self) -> CameraStatus:
@@ -262,11 +282,14 @@ class Camera:
             if status == self._status:
                 return
             self._status = status
-        if self._on_status is not None:
+        self._call(self._on_status, status, "on_status")
+
+    def _call(self, callback: Callable[[Any], None] | None, argument: object, what: str) -> None:
+        if callback is not None:
             try:
-                self._on_status(status)
+                callback(argument)
             except Exception:   # the owner's bug must not stop the capture thread
-                log.exception("%s: on_status callback failed", self.name)
+                log.exception("%s: %s callback failed", self.name, what)
 
     def _count(self, key: str) -> int:
         with self._cond:
@@ -335,6 +358,7 @@ class Camera:
                         self._delivered += 1
                         self._counters["frames"] += 1
                         self._cond.notify_all()
+                    self._call(self._on_frame, frame, "on_frame")
             if now_s - last_good_s > settings.stall_timeout_s:
                 self._count("stalls")
                 reason = (f"{self.name}: no good frame within {settings.stall_timeout_s:.2f} s "
@@ -345,7 +369,7 @@ class Camera:
         return accepted_any
 
     def _check(self, raw: RawFrame, now_s: float) -> Frame | None:
-        image = to_gray(raw.image)
+        image = to_grey(raw.image)
         expected = self.settings.expected_size_px
         if image.ndim != 2 or image.dtype != np.uint8:
             self._reject("rejected_format", f"{self.name}: frame {raw.seq} has shape {image.shape} "

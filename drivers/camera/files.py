@@ -25,7 +25,7 @@ import csv
 import json
 import math
 import time
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from pathlib import Path
 
 import cv2
@@ -34,7 +34,8 @@ import numpy as np
 from robotd.drivers.samples import Frame
 from robotd.errors import RobotdError
 
-from .capture import CameraError, RawFrame, to_gray
+from .capture import BadFrame, CameraError, RawFrame
+from .image_codec import ImageError, check_size, read_image_file, to_grey
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".bmp")
 
@@ -151,9 +152,14 @@ class FileSource:
                  self.path.with_name(self.path.name + ".times.json")])
             capture = cv2.VideoCapture(str(self.path))
             opened = capture.isOpened()
+            size_px = (int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)))
             capture.release()
             if not opened:
                 raise FileSourceError(f"{self.path}: OpenCV cannot open it as a video")
+            try:   # the container's size, before any frame is decoded
+                check_size(*size_px, "video frames are")
+            except ImageError as exc:
+                raise FileSourceError(f"{self.path}: {exc}") from None
             self.files: list[Path] = []
             self.times_s: np.ndarray | None = None
             if times_file is not None:
@@ -189,16 +195,29 @@ class FileSource:
         return int(self.times_s.size)
 
     def __iter__(self) -> Iterator[Frame]:
+        """The frames in time order; raises :class:`FileSourceError` at the first unusable one."""
+        for item in self.items():
+            if isinstance(item, FileSourceError):
+                raise item
+            yield item
+
+    def items(self) -> Generator[Frame | FileSourceError, None, None]:
+        """Like iterating, but an image file that cannot be used (unreadable, not an image, a
+        decompression bomb: see :mod:`drivers.camera.image_codec`) comes as its error, in its place,
+        and the images after it still come. A video still raises."""
         return self._iter_video() if self.is_video else self._iter_images()
 
-    def _iter_images(self) -> Iterator[Frame]:
+    def _iter_images(self) -> Generator[Frame | FileSourceError, None, None]:
+        assert self.times_s is not None     # an image directory always has its times
         for seq, (path, t_s) in enumerate(zip(self.files, self.times_s)):
-            image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-            if image is None:
-                raise FileSourceError(f"{path}: not a readable image")
+            try:
+                image = read_image_file(path)
+            except ImageError as exc:
+                yield FileSourceError(f"{path}: {exc}")
+                continue
             yield Frame(t_capture_s=float(t_s), image=image, seq=seq, t_received_s=float(t_s))
 
-    def _iter_video(self) -> Iterator[Frame]:
+    def _iter_video(self) -> Generator[Frame | FileSourceError, None, None]:
         capture = cv2.VideoCapture(str(self.path))
         try:
             seq = 0
@@ -219,7 +238,7 @@ class FileSource:
                                               f"{pts_s} s is not after {last_t_s} s; give a times file")
                     t_s = pts_s
                 last_t_s = t_s
-                yield Frame(t_capture_s=t_s, image=np.ascontiguousarray(to_gray(image)), seq=seq,
+                yield Frame(t_capture_s=t_s, image=np.ascontiguousarray(to_grey(image)), seq=seq,
                             t_received_s=t_s)
                 seq += 1
             if self.times_s is not None and seq != self.times_s.size:
@@ -233,12 +252,13 @@ class PacedFileReader:
 
     Frame ``i`` is delivered at ``t_open + (t_i - t_0)`` on the host monotonic clock and stamped with
     that time, so a recording replays at its own rate. After the last frame it delivers nothing
-    (the camera then sees a stall and reopens, which plays the source again).
+    (the camera then sees a stall and reopens, which plays the source again). An image that cannot
+    be used is a :class:`~drivers.camera.capture.BadFrame` (counted; the next image follows).
     """
 
     def __init__(self, source: FileSource) -> None:
         self.name = f"files:{source.path}"
-        self._frames = iter(source)
+        self._frames = source.items()
         self._t_open_s = time.monotonic()
         self._t_first_s: float | None = None
         self._pending: Frame | None = None
@@ -247,11 +267,15 @@ class PacedFileReader:
     def read(self, timeout_s: float) -> RawFrame | None:
         if self._pending is None and not self._ended:
             try:
-                self._pending = next(self._frames)
+                item = next(self._frames)
             except StopIteration:
                 self._ended = True
             except FileSourceError as exc:
                 raise CameraError(str(exc)) from None
+            else:
+                if isinstance(item, FileSourceError):
+                    raise BadFrame(str(item))
+                self._pending = item
         if self._pending is None:
             time.sleep(timeout_s)
             return None
@@ -265,9 +289,7 @@ class PacedFileReader:
         if wait_s > 0:
             time.sleep(wait_s)
         frame, self._pending = self._pending, None
-        return RawFrame(image=frame.image, t_capture_s=due_s, seq=frame.seq)
+        return RawFrame(t_capture_s=due_s, image=frame.image, seq=frame.seq)
 
     def close(self) -> None:
-        close = getattr(self._frames, "close", None)
-        if close is not None:
-            close()
+        self._frames.close()

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import replace
 
+from robotd.drivers.samples import Frame
 from robotd.errors import RobotdError
 
 from .capture import SOURCE_KEY, Camera, CameraStatus, CaptureSettings, FrameReader
@@ -57,7 +58,8 @@ def parse_source(source: str) -> tuple[str, str]:
 def open_camera(source: str, *, width_px: int = 640, height_px: int = 480, fps: float = 30.0,
                 pixel_format: str = "MJPG", exposure: str | float | None = "auto",
                 settings: CaptureSettings | None = None,
-                on_status: Callable[[CameraStatus], None] | None = None) -> Camera:
+                on_status: Callable[[CameraStatus], None] | None = None,
+                on_frame: Callable[[Frame], None] | None = None) -> Camera:
     """A (not yet started) :class:`Camera` for ``source``.
 
     Parameters
@@ -75,6 +77,8 @@ def open_camera(source: str, *, width_px: int = 640, height_px: int = 480, fps: 
         Capture timing; its ``frame_period_s`` and ``expected_size_px`` are set from fps and size.
     on_status : callable, optional
         Called on each state change of the camera.
+    on_frame : callable, optional
+        Called on the capture thread with each accepted frame (see :class:`Camera`).
 
     Raises
     ------
@@ -107,4 +111,5 @@ def open_camera(source: str, *, width_px: int = 640, height_px: int = 480, fps: 
     else:
         def open_reader() -> FrameReader:
             return StreamReader(target)
-    return Camera(open_reader, name=f"{kind}:{target}", settings=settings, on_status=on_status)
+    return Camera(open_reader, name=f"{kind}:{target}", settings=settings, on_status=on_status,
+                  on_frame=on_frame)

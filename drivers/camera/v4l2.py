@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from .capture import BadFrame, CameraError, RawFrame
+from .image_codec import ImageError, decode_compressed_grey
 
 # OpenCV's V4L2 backend waits this long (seconds) in select() for a buffer before grab() fails; its
 # default of 10 s would hide a stall for 10 s. Read once by OpenCV, so set before the first grab.
@@ -99,18 +100,20 @@ def decode_yuyv_luma(raw: np.ndarray, width_px: int, height_px: int) -> np.ndarr
     return flat.reshape(height_px, width_px * 2)[:, 0::2]
 
 
-def decode_mjpeg_gray(raw: np.ndarray) -> np.ndarray:
-    """Decode one MJPG buffer straight to grey.
+def decode_mjpeg_grey(raw: np.ndarray, width_px: int, height_px: int) -> np.ndarray:
+    """Decode one MJPG buffer of the negotiated size straight to grey, shape (height_px, width_px).
 
     Raises
     ------
     BadFrame
-        The JPEG is corrupt (e.g. a torn USB transfer).
+        The JPEG is corrupt (e.g. a torn USB transfer) or declares another size (checked before
+        decoding, :func:`~drivers.camera.image_codec.decode_compressed_grey`).
     """
-    image = cv2.imdecode(np.asarray(raw, dtype=np.uint8).reshape(-1), cv2.IMREAD_GRAYSCALE)
-    if image is None:
-        raise BadFrame(f"MJPG buffer of {np.asarray(raw).size} bytes is not a decodable JPEG")
-    return image
+    data = np.asarray(raw, dtype=np.uint8).reshape(-1).tobytes()
+    try:
+        return decode_compressed_grey(data, "jpeg", width_px, height_px)
+    except ImageError as exc:
+        raise BadFrame(f"MJPG buffer of {len(data)} bytes: {exc}") from None
 
 
 class V4L2Reader:
@@ -151,7 +154,7 @@ class V4L2Reader:
         self._seq += 1
         if self._decode is not None:
             image = self._decode(image)
-        return RawFrame(image=image, t_capture_s=t_capture_s, seq=self._seq)
+        return RawFrame(t_capture_s=t_capture_s, image=image, seq=self._seq)
 
     def close(self) -> None:
         self._capture.release()
@@ -180,7 +183,7 @@ def open_v4l2(settings: V4L2Settings) -> V4L2Reader:
     if not capture.isOpened():
         capture.release()
         raise CameraError(f"camera {device}: OpenCV's V4L2 backend cannot open it (not a capture device?)")
-    fourcc = cv2.VideoWriter_fourcc(*settings.pixel_format)
+    fourcc = cv2.VideoWriter.fourcc(*settings.pixel_format)
     # Format first: each set re-initialises the stream, and the size list depends on the format.
     capture.set(cv2.CAP_PROP_FOURCC, fourcc)
     capture.set(cv2.CAP_PROP_FRAME_WIDTH, settings.width_px)
@@ -200,6 +203,6 @@ def open_v4l2(settings: V4L2Settings) -> V4L2Reader:
     if actual_format == "YUYV" and capture.set(cv2.CAP_PROP_CONVERT_RGB, 0):
         decode = functools.partial(decode_yuyv_luma, width_px=width, height_px=height)
     elif actual_format == "MJPG" and capture.set(cv2.CAP_PROP_CONVERT_RGB, 0):
-        decode = decode_mjpeg_gray
+        decode = functools.partial(decode_mjpeg_grey, width_px=width, height_px=height)
     stamp_offset_s = 0.0 if settings.exposure == "auto" else float(settings.exposure) / 2000.0
     return V4L2Reader(capture, f"v4l2:{device} ({width}x{height} {actual_format})", decode, stamp_offset_s)

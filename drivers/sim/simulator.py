@@ -4,38 +4,59 @@ A daemon talks to it exactly as to hardware: the serial link opens :attr:`Simula
 stable symlink to the current pty, re-pointed on replug), and the camera source
 ``sim:<Simulator.camera_endpoint>`` subscribes to its frames. Ground truth (the plant's pose) and
 the faults it injects are published on the same socket (topics ``truth`` and ``event``, see
-:mod:`drivers.camera.stream`) for evaluation.
+:mod:`drivers.sim.truth`) for evaluation.
 
 Threads: the MCU firmware steps the plant in real time on its own thread; the camera renders on
-another (the renderer releases the GIL); a third publishes truth and runs scheduled faults.
+another (the renderer releases the GIL); a third publishes truth and runs scheduled faults. A fault
+that fails when applied is logged with its specification and published as a ``fault-failed``
+event, and the thread goes on; anything else that stops the thread is kept in
+:attr:`Simulator.failure` (``robotd-sim`` then exits with status 1) instead of dying unseen.
 """
 
 from __future__ import annotations
 
 import bisect
+import logging
 import math
+import shutil
+import tempfile
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
+from robotd.drivers.camera.image_codec import MAX_IMAGE_SIDE_PX
 from robotd.drivers.camera.source import DEFAULT_SIM_ENDPOINT
-from robotd.drivers.camera.stream import FramePublisher, TruthSample
+from robotd.drivers.camera.stream import FramePublisher
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor, camera_position
 
 from .camera import SimCamera, SimCameraParams
-from .faults import Fault
+from .faults import CAMERA_FAULTS, Fault, FaultSpecError, check_fault
 from .mcu import SimMcuConfig, SimulatedMcu
 from .plant import DiffDrivePlant, PlantParams
 from .render import CorridorRenderer
+from .truth import EVENT_TOPIC, TRUTH_TOPIC, TruthSample, encode_event, encode_truth
 from .world import CorridorWorld
 
 
 def default_camera_model(width_px: int = 640, height_px: int = 480, hfov_deg: float = 70.0) -> CameraModel:
-    """An ideal pinhole camera of the given size and horizontal field of view (no distortion)."""
+    """An ideal pinhole camera of the given size and horizontal field of view (no distortion).
+
+    Raises
+    ------
+    ValueError
+        A side outside 1 .. :data:`~drivers.camera.image_codec.MAX_IMAGE_SIDE_PX` pixels (the most a
+        camera source accepts), or a field of view outside (0, 180) degrees.
+    """
+    for name, value in (("width_px", width_px), ("height_px", height_px)):
+        if not 1 <= value <= MAX_IMAGE_SIDE_PX:
+            raise ValueError(f"camera {name} must be 1 .. {MAX_IMAGE_SIDE_PX}, got {value!r}")
+    if not 0 < hfov_deg < 180:
+        raise ValueError(f"camera horizontal field of view must be in (0, 180) degrees, got {hfov_deg!r}")
     fx = (width_px / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
     K = np.array([[fx, 0.0, (width_px - 1) / 2.0], [0.0, fx, (height_px - 1) / 2.0], [0.0, 0.0, 1.0]])
     return CameraModel(width_px, height_px, K, np.zeros(5), name=f"sim pinhole {width_px}x{height_px}")
@@ -93,6 +114,21 @@ class SimulatorConfig:
     truth_rate_hz: float = 50.0
     camera_enabled: bool = True
 
+    def __post_init__(self) -> None:
+        # What the parts' own checks leave open and would only fail once threads run.
+        if not math.isfinite(self.mcu.clock_drift_ppm):
+            raise ValueError(f"MCU clock drift must be finite, got {self.mcu.clock_drift_ppm!r} ppm")
+        if not (math.isfinite(self.truth_rate_hz) and self.truth_rate_hz > 0):
+            raise ValueError(f"truth_rate_hz must be finite and > 0, got {self.truth_rate_hz!r}")
+        if not self.supersample >= 1:
+            raise ValueError(f"supersample must be >= 1, got {self.supersample!r}")
+        if self.seed < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed!r}")
+        if not all(math.isfinite(value) for value in self.initial_pose):
+            raise ValueError(f"initial pose must be finite, got {self.initial_pose!r}")
+
+
+log = logging.getLogger(__name__)
 
 # How long a reflashed MCU is gone from the USB bus before it re-enumerates, seconds.
 _REFLASH_REPLUG_S = 0.2
@@ -179,11 +215,23 @@ class Simulator:
         seeds = np.random.SeedSequence(config.seed).spawn(2)
         self.plant = _RecordingPlant(config.plant, self._history, config.initial_pose,
                                      np.random.default_rng(seeds[0]))
-        self.mcu = SimulatedMcu(self.plant, config.mcu, path=config.mcu_path, seed=config.seed)
         self._publisher: FramePublisher | None = None
         self._publish_lock = threading.Lock()     # one ZeroMQ socket, used from three threads
         self._endpoint = ""
         self.camera: SimCamera | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        # The temporary directory of the device symlink is this object's, so that whatever fails
+        # from here on (here, in start(), or at stop) removes it with the link.
+        self._own_dir: Path | None = None
+        if config.mcu_path is None:
+            self._own_dir = Path(tempfile.mkdtemp(prefix="robotd-sim-"))
+        mcu_path = self._own_dir / "mcu" if self._own_dir is not None else Path(str(config.mcu_path))
+        try:
+            self.mcu = SimulatedMcu(self.plant, config.mcu, path=mcu_path, seed=config.seed)
+        except BaseException:
+            self._remove_link(mcu_path)    # the MCU may have failed after linking its pty
+            raise
         try:
             self._publisher = FramePublisher(config.camera_endpoint)
             self._endpoint = self._publisher.endpoint
@@ -199,11 +247,10 @@ class Simulator:
         except BaseException:
             self.close()
             raise
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._pending: list[Fault] = []
         self._pending_lock = threading.Lock()
         self._t_start_s = math.nan
+        self._failure: str | None = None
         self.faults_applied: list[str] = []
 
     # --- what a daemon connects to ---------------------------------------------------------------
@@ -233,18 +280,26 @@ class Simulator:
 
     # --- lifecycle -----------------------------------------------------------------------------
     def start(self) -> Simulator:
-        """Start the firmware, camera and truth threads (the first start compiles the renderer)."""
+        """Start the firmware, camera and truth threads (the first start compiles the renderer).
+
+        If starting fails, everything is stopped and released (as by :meth:`stop`) before the
+        exception propagates.
+        """
         if self._thread is not None:
             return self
-        if self.camera is not None:
-            self.camera.image_at(time.monotonic())   # compile / load the kernel before real time starts
-        self._t_start_s = time.monotonic()
-        self.mcu.start()
-        if self.camera is not None:
-            self.camera.start()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="sim truth+faults", daemon=True)
-        self._thread.start()
+        try:
+            if self.camera is not None:
+                self.camera.image_at(time.monotonic())   # compile / load the kernel before real time starts
+            self._t_start_s = time.monotonic()
+            self.mcu.start()
+            if self.camera is not None:
+                self.camera.start()
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="sim truth+faults", daemon=True)
+            self._thread.start()
+        except BaseException:
+            self.stop()
+            raise
         return self
 
     def stop(self) -> None:
@@ -258,12 +313,21 @@ class Simulator:
         self.close()
 
     def close(self) -> None:
-        """Release the pty and the socket (after :meth:`stop`; threads still running publish nothing)."""
+        """Release the pty, the device symlink (and its temporary directory) and the socket (after
+        :meth:`stop`; threads still running publish nothing); safe to call twice."""
         self.mcu.close()
+        self._remove_link(self.mcu.path)
         with self._publish_lock:
             if self._publisher is not None:
                 self._publisher.close()
                 self._publisher = None
+
+    def _remove_link(self, path: Path) -> None:
+        if path.is_symlink():
+            path.unlink()
+        if self._own_dir is not None:
+            shutil.rmtree(self._own_dir, ignore_errors=True)
+            self._own_dir = None
 
     def __enter__(self) -> Simulator:
         return self.start()
@@ -273,20 +337,39 @@ class Simulator:
 
     # --- faults --------------------------------------------------------------------------------
     def schedule(self, faults: list[Fault]) -> None:
-        """Queue faults; each runs at its ``at_s`` after start (or at once if it has none)."""
+        """Queue faults; each runs at its ``at_s`` after start (or at once if it has none).
+
+        Raises
+        ------
+        FaultSpecError
+            A fault the simulator cannot carry out (:func:`~drivers.sim.faults.check_fault`, or
+            a camera fault without a camera); nothing is queued then.
+        """
+        checked = [check_fault(fault) for fault in faults]
+        if self.camera is None:
+            for fault in checked:
+                if fault.kind in CAMERA_FAULTS:
+                    raise FaultSpecError(f"fault {str(fault)!r}: the simulator runs without a camera")
         with self._pending_lock:
-            self._pending.extend(faults)
+            self._pending.extend(checked)
             self._pending.sort(key=lambda f: -1.0 if f.at_s is None else f.at_s)
 
     def apply(self, fault: Fault) -> None:
-        """Inject one fault now (``fault.at_s`` is ignored)."""
-        kind, arg = fault.kind, fault.arg
+        """Inject one fault now (``fault.at_s`` is ignored).
+
+        Raises
+        ------
+        FaultSpecError
+            A fault the simulator cannot carry out (:func:`~drivers.sim.faults.check_fault`).
+        """
+        kind, arg = fault.kind, check_fault(replace(fault, at_s=None)).arg
+        number = float(arg) if isinstance(arg, (int, float)) else math.nan   # the numeric ARG kinds
         if kind == "garbage":
-            self.mcu.send_garbage(int(arg))
+            self.mcu.send_garbage(int(number))
         elif kind == "bad-crc":
             self.mcu.send_bad_crc()
         elif kind == "oversize":
-            self.mcu.send_oversize(int(arg))
+            self.mcu.send_oversize(int(number))
         elif kind == "truncated":
             self.mcu.send_truncated()
         elif kind == "unknown-type":
@@ -299,23 +382,23 @@ class Simulator:
             self._replug_after(_REFLASH_REPLUG_S)
         elif kind == "unplug":
             self.mcu.unplug()
-            self._replug_after(float(arg))
+            self._replug_after(number)
         elif kind == "mcu-reset":
             self.mcu.reset(str(arg))
         elif kind == "clock-jump":
-            self.mcu.jump_clock(float(arg))
+            self.mcu.jump_clock(number)
         elif self.camera is None:
-            raise ValueError(f"fault {fault}: the simulator runs without a camera")
+            raise FaultSpecError(f"fault {fault}: the simulator runs without a camera")
         elif kind == "drop":
-            self.camera.faults.drop(int(arg))
+            self.camera.faults.drop(int(number))
         elif kind == "freeze":
-            self.camera.faults.freeze("repeat", float(arg))
+            self.camera.faults.freeze("repeat", number)
         elif kind == "no-frames":
-            self.camera.faults.freeze("stop", float(arg))
+            self.camera.faults.freeze("stop", number)
         elif kind == "wrong-size":
-            self.camera.faults.wrong_size(int(arg))
+            self.camera.faults.wrong_size(int(number))
         else:
-            raise ValueError(f"fault {fault}: unknown kind")
+            raise FaultSpecError(f"fault {fault}: unknown kind")
         self.faults_applied.append(str(fault))
         self._publish_event(kind, str(fault))
 
@@ -336,21 +419,38 @@ class Simulator:
                 self._publisher.publish_frame(seq, t_capture_s, image)
 
     def _publish_event(self, kind: str, detail: str) -> None:
+        self._send(EVENT_TOPIC, encode_event(time.monotonic(), kind, detail))
+
+    def _send(self, topic: bytes, body: bytes) -> None:
         with self._publish_lock:
             if self._publisher is not None:
-                self._publisher.publish_event(time.monotonic(), kind, detail)
+                self._publisher.send(topic, body)
+
+    @property
+    def failure(self) -> str | None:
+        """Why the truth-and-faults thread stopped on its own (None while it runs or after stop)."""
+        return self._failure
 
     def _run(self) -> None:
+        try:
+            self._publish_loop()
+        except Exception as exc:    # keep the reason: a dead thread must not look like a quiet one
+            self._failure = f"the truth and fault thread stopped: {type(exc).__name__}: {exc}"
+            log.error("%s", self._failure)
+            log.debug("where it stopped", exc_info=True)
+
+    def _publish_loop(self) -> None:
         period_s = 1.0 / self.config.truth_rate_hz
         while not self._stop.wait(period_s):
-            truth = self.truth()
-            with self._publish_lock:
-                if self._publisher is not None:
-                    self._publisher.publish_truth(truth)
+            self._send(TRUTH_TOPIC, encode_truth(self.truth()))
             elapsed_s = time.monotonic() - self._t_start_s
             due: list[Fault] = []
             with self._pending_lock:
                 while self._pending and (self._pending[0].at_s or 0.0) <= elapsed_s:
                     due.append(self._pending.pop(0))
             for fault in due:
-                self.apply(fault)
+                try:
+                    self.apply(fault)
+                except Exception as exc:   # one fault that cannot be applied must not stop the rest
+                    log.error("fault %s failed: %s: %s", fault, type(exc).__name__, exc)
+                    self._publish_event("fault-failed", f"{fault}: {exc}")

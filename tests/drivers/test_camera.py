@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 from polling import wait_until
 
-from robotd.drivers.camera.capture import BadFrame, Camera, CameraError, CameraState, CaptureSettings, to_gray
+from robotd.drivers.camera.capture import BadFrame, Camera, CameraError, CameraState, CaptureSettings
 from robotd.drivers.camera.files import FileSource, FileSourceError, PacedFileReader
+from robotd.drivers.camera.image_codec import to_grey
 from robotd.drivers.camera.source import SourceError, open_camera, parse_source
 from robotd.drivers.camera.stream import FramePublisher, decode_frame, encode_frame
-from robotd.drivers.camera.v4l2 import V4L2Reader, decode_mjpeg_gray, decode_yuyv_luma
+from robotd.drivers.camera.v4l2 import V4L2Reader, decode_mjpeg_grey, decode_yuyv_luma
 
 WAIT_S = 10.0  # generous: the machine is shared and loaded
 
@@ -224,7 +225,7 @@ def test_sim_source_wrong_size_counted():
 
 def test_frame_message_round_trip_and_corrupt_messages():
     image = (np.arange(48 * 64) % 251).astype(np.uint8).reshape(48, 64)
-    for encoding in ("gray8", "png"):
+    for encoding in ("mono8", "png"):
         raw = decode_frame(encode_frame(7, 12.5, image, encoding))
         assert raw.seq == 7 and raw.t_capture_s == 12.5
         np.testing.assert_array_equal(raw.image, image)
@@ -234,7 +235,7 @@ def test_frame_message_round_trip_and_corrupt_messages():
         decode_frame(b"\xc1garbage")
     body = msgpack.unpackb(encode_frame(1, 1.0, image))
     body["data"] = body["data"][:-10]
-    with pytest.raises(BadFrame, match="'data' has 3062 bytes for 64x48 gray8"):
+    with pytest.raises(BadFrame, match="'data' has 3062 bytes for 64x48 mono8"):
         decode_frame(msgpack.packb(body))
     body["v"] = 2
     with pytest.raises(BadFrame, match="wire version 2"):
@@ -251,9 +252,13 @@ def test_yuyv_luma_and_mjpeg_decoders():
     with pytest.raises(BadFrame, match="does not fit 32x24"):
         decode_yuyv_luma(yuyv.reshape(-1)[:-2], 32, 24)
     ok, jpeg = cv2.imencode(".jpg", grey, [cv2.IMWRITE_JPEG_QUALITY, 100])
-    assert np.abs(decode_mjpeg_gray(jpeg).astype(int) - grey).max() <= 3
-    with pytest.raises(BadFrame, match="not a decodable JPEG"):
-        decode_mjpeg_gray(jpeg[: len(jpeg) // 3][::-1])
+    assert np.abs(decode_mjpeg_grey(jpeg, 32, 24).astype(int) - grey).max() <= 3
+    with pytest.raises(BadFrame, match="not an image of an accepted format"):
+        decode_mjpeg_grey(jpeg[: len(jpeg) // 3][::-1], 32, 24)
+    with pytest.raises(BadFrame, match="does not decode"):
+        decode_mjpeg_grey(jpeg[: len(jpeg) // 3], 32, 24)
+    with pytest.raises(BadFrame, match="header says 32x24 px, expected 64x48"):
+        decode_mjpeg_grey(jpeg, 64, 48)
 
 
 # --- file sources -------------------------------------------------------------------------------------
@@ -380,7 +385,7 @@ def test_v4l2_reader_stamps_from_the_capture_position_plus_half_the_exposure(tmp
     reader.close()
     assert [f.t_capture_s for f in frames] == pytest.approx([0.005, 0.045, 0.085, 0.125], abs=1e-9)
     assert [f.seq for f in frames] == [1, 2, 3, 4]
-    assert [int(to_gray(f.image)[0, 0]) for f in frames] == pytest.approx([0, 23, 46, 69], abs=2)
+    assert [int(to_grey(f.image)[0, 0]) for f in frames] == pytest.approx([0, 23, 46, 69], abs=2)
 
 
 def test_unexpected_device_errors_reopen_instead_of_killing_the_thread(tmp_path):

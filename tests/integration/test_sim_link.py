@@ -23,9 +23,9 @@ from polling import wait_until
 
 from robotd.drivers.camera.capture import CameraState, CaptureSettings
 from robotd.drivers.camera.source import open_camera
-from robotd.drivers.camera.stream import TruthSubscriber
 from robotd.drivers.mcu.link import LinkConfig, LinkState, McuLink
 from robotd.drivers.samples import tick_delta
+from robotd.drivers.sim.truth import TruthSubscriber
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # On a cold numba cache robotd-sim compiles the renderer before it prints 'ready' (measured here:

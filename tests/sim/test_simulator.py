@@ -13,12 +13,12 @@ from polling import wait_until
 
 from robotd.drivers.camera.capture import CameraState, CaptureSettings
 from robotd.drivers.camera.source import open_camera
-from robotd.drivers.camera.stream import TruthSubscriber
 from robotd.drivers.mcu.link import LinkConfig, LinkState, McuLink
 from robotd.drivers.sim.camera import SimCamera, SimCameraParams
 from robotd.drivers.sim.faults import Fault, FaultSpecError, parse_fault
 from robotd.drivers.sim.render import CorridorRenderer
 from robotd.drivers.sim.simulator import PoseHistory, Simulator, SimulatorConfig, default_camera_model
+from robotd.drivers.sim.truth import TruthSubscriber
 from robotd.drivers.sim.world import CorridorWorld
 from robotd.vision.geometry import CameraMount, Corridor
 
@@ -45,12 +45,20 @@ def test_fault_specs_parse_with_defaults_and_times():
 @pytest.mark.parametrize("spec, message", [
     ("explode", "unknown kind 'explode'"),
     ("drop:many", "'many' is not an integer"),
-    ("drop:0", "must be > 0"),
+    ("drop:0", "from 1 to 1e"),
     ("bad-crc:3", "takes no argument"),
     ("mcu-reset:meteor", "reset cause must be one of"),
     ("freeze:1@soon", "'soon' is not a number"),
-    ("unplug:1@-2", "must be >= 0"),
+    ("unplug:1@-2", "time must be 0 .. 1e"),
     ("protocol-version:two", "must be MAJOR.MINOR"),
+    # numbers the simulator cannot carry out: refused when parsed, not when their time comes
+    ("clock-jump:1e308@1", "from -2147.48 to 2147.48, got 1e[+]308"),
+    ("clock-jump:nan", "finite"),
+    ("unplug:1e308", "from 0.001 to 3600"),
+    ("garbage:100000000000", "from 1 to 65536"),
+    ("freeze:inf", "finite"),
+    ("protocol-version:999.0", "each 0-255"),
+    ("drop:5@1e300", "time must be 0 .. 1e"),
 ])
 def test_bad_fault_specs_say_why(spec, message):
     with pytest.raises(FaultSpecError, match=message) as info:
@@ -299,7 +307,8 @@ def test_simulator_refuses_a_start_outside_the_corridor():
 def test_injected_faults_are_announced_on_the_event_topic(simulator):
     import msgpack
 
-    from robotd.drivers.camera.stream import EVENT_TOPIC, subscribe
+    from robotd.drivers.camera.stream import subscribe
+    from robotd.drivers.sim.truth import EVENT_TOPIC
 
     socket = subscribe(simulator.camera_endpoint, (EVENT_TOPIC,), hwm_messages=100)
     try:

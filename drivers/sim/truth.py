@@ -1,0 +1,78 @@
+"""What only the simulator knows: the true pose and the faults it injected, on the frame socket.
+
+The simulator publishes these beside its frames (:mod:`drivers.camera.stream`), on the same ZeroMQ
+PUB socket, as two-part messages ``[topic, msgpack body]``:
+
+``truth``  ``{"v": 1, "t_s": float, "x_m": float, "y_m": float, "yaw_rad": float}`` — the plant's
+true pose at host monotonic time ``t_s``, for evaluation only.
+
+``event``  ``{"v": 1, "t_s": float, "kind": str, "detail": str}`` — a fault the simulator injected
+(``kind`` as in :mod:`drivers.sim.faults`, ``detail`` the whole specification) or ``replug``.
+
+A camera never subscribes to them; evaluation tools and tests do, with :class:`TruthSubscriber`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import msgpack
+import zmq
+
+from robotd.drivers.camera.stream import WIRE_VERSION, subscribe
+
+TRUTH_TOPIC = b"truth"
+EVENT_TOPIC = b"event"
+TRUTH_BUFFER_MESSAGES = 10_000   # 200 s of truth at 50 Hz
+
+
+@dataclass(frozen=True, slots=True)
+class TruthSample:
+    """The simulated robot's true pose at ``t_s`` (host monotonic seconds)."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    yaw_rad: float
+
+
+def encode_truth(truth: TruthSample) -> bytes:
+    """msgpack body of a ``truth`` message."""
+    return msgpack.packb({"v": WIRE_VERSION, "t_s": truth.t_s, "x_m": truth.x_m, "y_m": truth.y_m,
+                          "yaw_rad": truth.yaw_rad})
+
+
+def encode_event(t_s: float, kind: str, detail: str = "") -> bytes:
+    """msgpack body of an ``event`` message."""
+    return msgpack.packb({"v": WIRE_VERSION, "t_s": t_s, "kind": kind, "detail": detail})
+
+
+def decode_truth(payload: bytes) -> TruthSample:
+    """Body of a ``truth`` message; raises ValueError naming the missing field."""
+    body = msgpack.unpackb(payload, raw=False)
+    try:
+        return TruthSample(float(body["t_s"]), float(body["x_m"]), float(body["y_m"]),
+                           float(body["yaw_rad"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"truth message lacks or mangles field {exc}") from None
+
+
+class TruthSubscriber:
+    """Receives the simulator's ``truth`` samples (for evaluation tools and tests), in order.
+
+    Unlike frames, every truth sample matters to an evaluation, so the receive buffer holds
+    minutes of them (:data:`TRUTH_BUFFER_MESSAGES`).
+    """
+
+    def __init__(self, endpoint: str, context: zmq.Context | None = None) -> None:
+        self._socket = subscribe(endpoint, (TRUTH_TOPIC,), context, hwm_messages=TRUTH_BUFFER_MESSAGES)
+
+    def receive(self, timeout_s: float) -> TruthSample | None:
+        """The next truth sample, or None if none arrives within ``timeout_s``."""
+        if not self._socket.poll(int(timeout_s * 1000)):
+            return None
+        _, payload = self._socket.recv_multipart()
+        return decode_truth(payload)
+
+    def close(self) -> None:
+        self._socket.close(linger=0)
