@@ -2,65 +2,13 @@
 test's server; every way out stops the robot and restores the terminal."""
 
 import os
-import pty
 import signal
 import sys
 import termios
-import threading
-import time
 
 import pytest
+from api.teleop_pty import Pty
 from polling import wait_until
-
-
-class Pty:
-    """``robotctl teleop`` on a new pty (its controlling terminal); the output is drained by a thread."""
-
-    def __init__(self, endpoint: str) -> None:
-        pid, fd = pty.fork()
-        if pid == 0:  # the child: nothing but exec
-            os.execv(sys.executable, [sys.executable, "-m", "robotd.tools.robotctl", "--endpoint", endpoint,
-                                      "teleop", "--repeat-delay-s", "0.5"])
-        self.pid, self.fd = pid, fd
-        self.output = bytearray()
-        self.status: int | None = None
-        self.before = termios.tcgetattr(fd)
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        while True:
-            try:
-                data = os.read(self.fd, 4096)
-            except OSError:
-                return
-            if not data:
-                return
-            self.output += data
-
-    def raw(self) -> bool:
-        return not termios.tcgetattr(self.fd)[3] & termios.ECHO
-
-    def type(self, data: bytes, times: int = 1, every_s: float = 0.03) -> None:
-        for _ in range(times):
-            os.write(self.fd, data)
-            time.sleep(every_s)
-
-    def exited(self) -> bool:
-        if self.status is None:
-            pid, status = os.waitpid(self.pid, os.WNOHANG)
-            if pid:
-                self.status = os.waitstatus_to_exitcode(status)
-        return self.status is not None
-
-    def kill(self) -> None:
-        if not self.exited():
-            os.kill(self.pid, signal.SIGKILL)
-            os.waitpid(self.pid, 0)
-        try:
-            os.close(self.fd)
-        except OSError:
-            pass
 
 
 @pytest.fixture
