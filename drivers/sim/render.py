@@ -331,7 +331,10 @@ def degrade(image: np.ndarray, rng: np.random.Generator, *, noise_std: float = 0
         ok, encoded = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
         if not ok:
             raise RuntimeError("degrade: OpenCV could not encode the image as JPEG")
-        out = cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE)
+        decoded = cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE)
+        if decoded is None:
+            raise RuntimeError("degrade: OpenCV could not decode its own JPEG")
+        out = decoded
     return out.copy() if out is image else out
 
 

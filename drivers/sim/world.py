@@ -194,7 +194,8 @@ class CorridorWorld:
             raise ValueError(f"corridor width_m and height_m must be positive, got {width!r} x {height!r}")
         if not (math.isfinite(self.length_m) and self.length_m > 0):
             raise ValueError(f"corridor length_m must be positive, got {self.length_m!r}")
-        for item in (*self.doors, *self.posters):
+        items: tuple[Door | Poster, ...] = (*self.doors, *self.posters)
+        for item in items:
             if item.side not in (LEFT_WALL, RIGHT_WALL):
                 raise ValueError(f"{item!r}: side must be LEFT_WALL (+1) or RIGHT_WALL (-1)")
         for group in (self.surfaces, self.lighting):
