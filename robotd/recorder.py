@@ -7,8 +7,8 @@ most the last interval. Records reach the file in the order they were queued, wh
 the Estimator consumed its inputs (the app queues each input as it feeds it).
 
 Files are ``DIRECTORY/robotd-YYYYmmdd-HHMMSS-NNN.log`` (UTC start time, part number); a file that
-reaches ``log.max_file_bytes`` is closed and the next part opened, and only the newest
-``log.keep_files`` are kept. When the directory is unwritable or the disk is full, recording
+reaches ``log.max_file_bytes`` is closed and the next part opened with the next record, and only
+the newest ``log.keep_files`` are kept. When the directory is unwritable or the disk is full, recording
 stops: ``on_error`` is called once with the reason (the app publishes it as an event and shows it
 in status) and the robot keeps localising.
 """
@@ -140,8 +140,11 @@ class Recorder:
             if type(body) is _Frame:
                 body = records.frame_body(body.image, self.section.frame_encoding, self.section.jpeg_quality,
                                           body.seq)
+            if self._writer is None:        # the previous part was full: the next one starts here
+                self._open_next()
+                if self._writer is None:
+                    return
             try:
-                assert self._writer is not None
                 self._writer.write(topic, t_host_s, body, t_sensor_s)
             except OSError as exc:          # a flush inside write (buffer full) met the disk's error
                 self._fail(f"cannot write {self.path}: {exc.strerror or exc}")
@@ -161,7 +164,6 @@ class Recorder:
         self.counters["bytes"] = size
         if size >= self.section.max_file_bytes:
             self._close_file()
-            self._open_next()
 
     def _open_next(self) -> None:
         self._part += 1
