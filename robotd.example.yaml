@@ -1,27 +1,31 @@
 # robotd configuration: every key, with its unit, default and what goes wrong when it is off.
 # Copy to robotd.yaml and edit. Units are in the key names; angles are in degrees here (radians
-# inside the code). Unknown keys are errors (typos never fall back silently to a default).
+# inside the code). Unknown keys are errors (typos never fall back silently to a default), and
+# every number has a range (given below as lo..hi; the reasons are in docs/configuration.md).
+# The file must be UTF-8 text, plain YAML data (no tags), at most 1 MiB.
 # Sections robot, camera, corridor and initial_pose are required; the others may be left out.
 # Full reference: docs/configuration.md.
 
 robot:
-  # Nominal wheel radius, m. Required. The filter estimates each wheel's scale correction
+  # Nominal wheel radius, m. Required, 0.005..1. The filter estimates each wheel's scale correction
   # (k_r, k_l) but starts from this: a value off by more than a few % makes the first metres of
   # odometry wrong until vision has corrected the scale.
   wheel_radius_m: 0.05
-  # Nominal distance between the wheels' contact points, m. Required. Off by x % turns every
+  # Nominal distance between the wheels' contact points, m. Required, 0.02..5. Off by x % turns every
   # heading change by x % until the filter's k_b has converged (a few turns).
   wheel_base_m: 0.30
-  # Encoder ticks per wheel revolution (after any gearing), count. Required. Wrong here means
+  # Encoder ticks per wheel revolution (after any gearing), count. Required, 1..16777216. Wrong here means
   # every distance is scaled wrongly by the same factor (common scale is poorly observable).
   ticks_per_rev: 2048
-  # Fastest a wheel can turn, m/s. Default 1.0. Encoder increments faster than 1.5x this are
+  # Fastest a wheel can turn, m/s. Default 1.0 (at most 10). Encoder increments faster than 1.5x this are
   # rejected as glitches; too low rejects real motion, too high lets counter glitches through.
   max_wheel_speed_mps: 1.0
 
 camera:
   # ROS camera_info YAML of the camera, a path relative to this file. Required. A calibration of
-  # another camera gives wrong yaw (fx) and wrong lateral position (K, distortion).
+  # another camera gives wrong yaw (fx) and wrong lateral position (K, distortion). Models:
+  # plumb_bob, rational_polynomial, equidistant (fisheye); distortion_coefficients is required.
+  # Images must be raw (not rectified): rectification_matrix and projection_matrix are ignored.
   calibration: camera_info.yaml
   # Optical centre above the floor, m. Required; must be below corridor.height_m. Off by x %
   # scales every floor-corner lateral estimate by x %.
@@ -29,35 +33,35 @@ camera:
   # Downward tilt of the camera, deg (positive looks down). Required; |pitch| < 90. Only the
   # prior for the vanishing point's row: vision measures the actual pitch in every image.
   pitch_deg: 3.0
-  # Optical centre ahead of the wheel-axle midpoint, m. Default 0.0. Off makes lateral estimates
+  # Optical centre ahead of the wheel-axle midpoint, m. Default 0.0 (-5..5). Off makes lateral estimates
   # wrong by (error x sin yaw) while the robot is turned.
   forward_m: 0.0
-  # Optical centre left of the wheel-axle midpoint, m. Default 0.0. Off shifts every lateral
+  # Optical centre left of the wheel-axle midpoint, m. Default 0.0 (-5..5). Off shifts every lateral
   # estimate by the error.
   left_m: 0.0
   # Where images come from. Default v4l2:/dev/video0. One of v4l2:DEVICE, files:DIR (an image
   # sequence; a relative DIR resolves against this file) or sim[:ENDPOINT] (the simulator).
   source: v4l2:/dev/video0
-  # Capture size, px. Default: the calibration's image size. Another size with the same aspect
+  # Capture size, px (16..8192). Default: the calibration's image size. Another size with the same aspect
   # ratio scales the calibration; a different aspect ratio is an error.
   width_px: 640
   # Capture height, px. Default: the calibration's.
   height_px: 480
-  # Frames per second requested from the camera, Hz. Default 30. More frames than vision can
+  # Frames per second requested from the camera, Hz. Default 30 (0.1..1000). More frames than vision can
   # process are dropped (the newest is kept); fewer slow the lateral corrections.
   fps: 30
   # Pixel format requested from a V4L2 camera: MJPG or YUYV. Default MJPG. YUYV at 640x480
   # exceeds USB 2 bandwidth at 30 fps on many cameras.
   pixel_format: MJPG
-  # Exposure: auto, or a fixed exposure time in ms. Default auto. Long exposures blur lines while
+  # Exposure: auto, or a fixed exposure time in ms (up to 10000). Default auto. Long exposures blur lines while
   # turning; auto exposure may flicker under fluorescent lights.
   exposure: auto
 
 corridor:
-  # Wall-to-wall width, m. Required. Off by x % shifts lateral estimates near the walls and
+  # Wall-to-wall width, m. Required, 0.3..100. Off by x % shifts lateral estimates near the walls and
   # confuses the corner matching when far off.
   width_m: 2.0
-  # Floor-to-ceiling height, m. Required. Used by the ceiling corners; off biases them.
+  # Floor-to-ceiling height, m. Required, 0.3..100. Used by the ceiling corners; off biases them.
   height_m: 2.6
 
 initial_pose:
@@ -113,7 +117,8 @@ fusion:
   # How late an image's result may arrive behind the newest encoder sample, s. Default 1.0.
   # Later results are rejected (counted as older_than_history). Memory grows with it.
   history_s: 1.0
-  # Bound on buffered encoder samples whatever their rate, count. Default 4096 (about 3 MB).
+  # Bound on buffered encoder samples whatever their rate, count. Default 4096 (about 3 MB);
+  # 2..100000 (720 bytes each).
   # At 1 kHz, 4096 covers history_s up to 4 s.
   max_history_samples: 4096
   # Longest plausible interval between encoder samples, s. Default 0.5. A longer forward jump
@@ -132,10 +137,10 @@ fusion:
   outlier_yaw_range_deg: 180.0
 
 vision:
-  # Side of the segmented Hough transform's tiles, px. Default 32. Smaller follows short edges,
+  # Side of the segmented Hough transform's tiles, px. Default 32 (8..128). Smaller follows short edges,
   # larger collects more votes per line piece.
   tile_px: 32
-  # Angle bins over 180 deg per tile, count. Default 64 (about 2 x tile_px).
+  # Angle bins over 180 deg per tile, count. Default 64 (about 2 x tile_px; 8..1024).
   n_theta: 64
   # Canny hysteresis thresholds on the Sobel magnitude. Defaults 40 and 100; low must be < high.
   # Lower finds fainter corners but also floor texture.
