@@ -20,6 +20,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from robotd.angles import wrap_angle_exact
+
 from .ekf import GateParams, fold
 from .encoder_step import STEP_OK, STEP_REASONS, EncoderLimits, step_problem, tick_delta
 from .history import History, VisionEvent
@@ -120,7 +122,7 @@ class FusionConfig:
 
     def initial_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Initial state (6,), yaw folded into [-pi, pi] (exactly), and covariance (6, 6)."""
-        state = np.array([self.x_m, self.y_m, math.remainder(self.yaw_rad, 2.0 * math.pi), 1.0, 1.0, 1.0])
+        state = np.array([self.x_m, self.y_m, wrap_angle_exact(self.yaw_rad), 1.0, 1.0, 1.0])
         std = np.array([self.x_std_m, self.y_std_m, self.yaw_std_rad,
                         self.wheel_scale_std, self.wheel_scale_std, self.wheel_base_scale_std])
         return state, np.diag(std**2)

@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from robotd.angles import wrap_angle_exact
+
 from .camera_model import CameraModel
 from .corridor import CORNER_NAMES, MatchParams, NoCornerFit, fit_corners
 from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
@@ -408,7 +410,7 @@ class VisionPipeline:
     def _prior_yaw_error(self, prior: Prior, yaw_rad: float, yaw_var: float) -> str | None:
         """Why a lateral resting on the prior is refused: the VP's yaw disagrees with the prior's."""
         gate = self.match.prior_gate_sigmas * math.sqrt(max(prior.cov[0, 0], 0.0) + yaw_var)
-        miss = math.remainder(yaw_rad - prior.yaw_rad, 2 * math.pi)
+        miss = wrap_angle_exact(yaw_rad - prior.yaw_rad)
         if gate > self.match.max_unchecked_yaw_error_rad or abs(miss) > gate:
             return (f"lines from one wall only, and the yaw {math.degrees(yaw_rad):.2f} deg does not confirm "
                     f"them: the prior says {math.degrees(prior.yaw_rad):.2f} deg (gate {math.degrees(gate):.2f} deg)")

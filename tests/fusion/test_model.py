@@ -154,3 +154,17 @@ def test_yaw_only_measurement_leaves_lateral_alone():
     cov = np.diag([1e-2, 1e-2, 1e-3, 1e-4, 1e-4, 1e-4])
     result = gated_update(state, cov, np.array([0.0, np.nan]), R, GATE)
     assert result.accepted and state[2] < 0.002 and state[1] == 0.1
+
+
+def test_compiled_wrap_angle_gives_the_bits_of_the_python_and_numpy_one():
+    # fusion compiles robotd.angles.wrap_angle; tools call it in Python and on arrays: one rule, same bits
+    from robotd.angles import wrap_angle
+    from robotd.fusion.model import wrap_angle as compiled
+
+    rng = np.random.default_rng(3)
+    angles = np.concatenate([rng.uniform(-50.0, 50.0, 2000), [0.0, -0.0, math.pi, -math.pi, 3 * math.pi,
+                                                              np.nextafter(math.pi, 0.0), 1e-300, -1e-300]])
+    on_array = wrap_angle(angles)
+    for angle, expected in zip(angles, on_array):
+        assert compiled(float(angle)).hex() == wrap_angle(float(angle)).hex() == float(expected).hex()
+        assert -math.pi <= expected <= math.pi

@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from robotd.angles import wrap_angle as wrap
 from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
 from robotd.fusion.estimator import Estimator, FusionConfig
-from robotd.fusion.model import wrap_angle as wrap
 
 NOMINAL_RADIUS_M = 0.05
 NOMINAL_BASE_M = 0.30
