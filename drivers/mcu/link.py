@@ -55,6 +55,7 @@ from robotd.drivers.mcu.protocol import (
     FLAG_ESTOP,
     FLAG_MOTOR_FAULT,
     FLAG_MOTOR_TIMEOUT,
+    RESET_FLAGS,
     EmergencyStop,
     EncoderReport,
     Heartbeat,
@@ -219,7 +220,7 @@ class AsyncioSink:
 
     The first item after a delivery schedules one ``call_soon_threadsafe``; every item that
     arrives before the loop runs it is delivered by that same callback, in order. At most
-    ``max_items`` samples wait (in the sink and in the queue together); further samples are
+    ``max_items`` items wait (in the sink and in the queue together); further samples are
     dropped and counted in :attr:`dropped`, the first with a warning. :class:`LinkEvent` items are
     never dropped by the bound (they are rare, and a lost ``MCU_RESET`` would integrate a tick
     jump), so give the sink an unbounded queue and let it do the bounding; with a bounded queue a
@@ -232,7 +233,7 @@ class AsyncioSink:
     queue : asyncio.Queue
         Where items go (``put_nowait`` on the loop's thread).
     max_items : int, optional
-        Bound on waiting samples; default the queue's ``maxsize``, or 1000 (5 s at 200 Hz).
+        Bound on waiting items; default the queue's ``maxsize``, or 1000 (5 s at 200 Hz).
 
     Attributes
     ----------
@@ -348,6 +349,7 @@ class McuLink:
         self._estop = False
         self._estop_pending = False        # an e-stop change the ticker has not sent yet
         self._last_hello_sent_s = -math.inf
+        self._reset_flags_cleared = False  # a Status without reset causes came after our last HostHello
         self._last_protocol_event_s: dict[str, float] = {}
         self._counters: dict[str, int] = {
             "samples": 0, "samples_lost": 0, "samples_duplicate": 0, "samples_out_of_order": 0,
@@ -556,7 +558,6 @@ class McuLink:
             self._mcu_hello = hello
             self._mcu_sends_boot_id = hello.boot_id is not None
             self._stale_after_s = self.config.stale_threshold_s(hello.sample_period_us)
-            self._order.sample_period_us = max(hello.sample_period_us, 1)
             self._last_sample_rx_s = received_s
         if hello.boot_id is not None and self._boot_id is not None and hello.boot_id != self._boot_id:
             # Rebooted while we were away: only the boot id can tell once its uptime passed the old one.
@@ -620,6 +621,14 @@ class McuLink:
                                                       report.seq, report.mcu_time_us, received_s))
 
     def _on_status(self, status: Status, received_s: float) -> None:
+        if status.flags & RESET_FLAGS:
+            if self._reset_flags_cleared:
+                # Our HostHello cleared them and no HostHello went out since: only a boot sets them.
+                causes = ", ".join(protocol.flag_names(status.flags & RESET_FLAGS))
+                self._mcu_reset(received_s, f"MCU reports a reset cause again ({causes}): it rebooted, tick "
+                                            "counters and timestamps restarted, re-baseline odometry")
+        else:
+            self._reset_flags_cleared = True
         if status.flags != self._flags:
             stopped = status.flags & ~self._flags & (FLAG_MOTOR_TIMEOUT | FLAG_MOTOR_FAULT)
             self._flags = status.flags
@@ -745,6 +754,7 @@ class McuLink:
 
     def _send_hello(self) -> None:
         self._last_hello_sent_s = self._clock()
+        self._reset_flags_cleared = False      # until the MCU's next Status shows them cleared
         # The leading delimiter ends any partial frame the MCU may hold from before.
         self._send(HostHello(protocol.PROTOCOL_MAJOR, protocol.PROTOCOL_MINOR,
                              round(self.config.cmd_timeout_s * 1000)), delimiter=True)

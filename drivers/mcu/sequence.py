@@ -6,12 +6,13 @@ bridge reconnecting, a buggy firmware retransmitting) must not make the host del
 twice or step time backwards, nor count a repeat as a wrap-around of 65535 lost samples.
 
 A report is *old* when its ``seq`` is at most :data:`REORDER_WINDOW` - 1 behind the newest report
-accepted and its timestamp is not later than the newest one's, by no more than the time that many
-sample periods take (twice over, for a firmware with jittery stamps). An old report is a
-``duplicate`` when a report with its ``seq`` was accepted, ``out_of_order`` when its ``seq`` had
-been skipped (it was counted lost when the gap was seen, and it stays lost: its time is behind the
-samples already delivered). Anything else is ``new``; its gap (reports skipped) is returned, and
-the caller (which also sees the clock) decides whether a discontinuity is a reset.
+accepted and it matches what was seen: a ``duplicate`` repeats an accepted report's ``seq`` with
+the very same timestamp; an ``out_of_order`` report has a ``seq`` that was skipped (it was counted
+lost when the gap was seen, and it stays lost: samples after it were already delivered) and a
+timestamp between those of the reports either side of the gap. Anything else is ``new``: its gap
+(reports skipped) is returned, and the caller, which also sees the clock, decides whether a
+discontinuity is a reset. Requiring a match keeps an MCU that rebooted soon after its previous
+boot (seq and timestamps restarting just behind the old ones) from being taken for repeats.
 
 No I/O, no clocks: the link calls :meth:`ReportOrder.classify` then :meth:`ReportOrder.accept`.
 """
@@ -19,6 +20,7 @@ No I/O, no clocks: the link calls :meth:`ReportOrder.classify` then :meth:`Repor
 from __future__ import annotations
 
 import enum
+from collections import deque
 
 SEQ_MODULUS = 2**16
 MCU_CLOCK_MODULUS = 2**32
@@ -37,23 +39,18 @@ class Order(str, enum.Enum):  # noqa: UP042 (the values are the counter names)
 
 
 class ReportOrder:
-    """Classifies EncoderReports by ``seq`` and MCU time; see the module docstring.
+    """Classifies EncoderReports by ``seq`` and MCU time; see the module docstring."""
 
-    Parameters
-    ----------
-    sample_period_us : int
-        The MCU's sample period (from its McuHello), microseconds.
-    """
-
-    def __init__(self, sample_period_us: int = 5000) -> None:
-        self.sample_period_us = max(int(sample_period_us), 1)
+    def __init__(self) -> None:
         self.restart()
 
     def restart(self) -> None:
         """Forget every report (after an MCU reset: its sequence starts over)."""
         self._newest_seq: int | None = None
         self._newest_time_us = 0
-        self._skipped: set[int] = set()      # seqs within the window that never arrived
+        self._seen: dict[int, int] = {}                   # seq -> timestamp of the window's accepted reports
+        self._seen_order: deque[int] = deque()
+        self._skipped: dict[int, tuple[int, int]] = {}    # seq -> timestamps of the reports around its gap
 
     @property
     def newest_seq(self) -> int | None:
@@ -68,24 +65,37 @@ class ReportOrder:
         """
         if self._newest_seq is None:
             return Order.NEW, None
-        behind = (self._newest_seq - seq) % SEQ_MODULUS
-        if behind < REORDER_WINDOW:
-            earlier_us = (self._newest_time_us - mcu_time_us) % MCU_CLOCK_MODULUS
-            if earlier_us <= 2 * (behind + 1) * self.sample_period_us:
-                if seq in self._skipped:
-                    self._skipped.discard(seq)           # a second copy of it is a duplicate
-                    return Order.OUT_OF_ORDER, 0
+        if (self._newest_seq - seq) % SEQ_MODULUS < REORDER_WINDOW:
+            if self._seen.get(seq) == mcu_time_us:
                 return Order.DUPLICATE, 0
+            around = self._skipped.get(seq)
+            if around is not None and _between(around[0], mcu_time_us, around[1]):
+                del self._skipped[seq]
+                self._remember(seq, mcu_time_us)          # a further copy of it is a duplicate
+                return Order.OUT_OF_ORDER, 0
         return Order.NEW, (seq - self._newest_seq - 1) % SEQ_MODULUS
 
     def accept(self, seq: int, mcu_time_us: int) -> None:
         """Make a ``NEW`` report the newest one (call after :meth:`classify`)."""
         if self._newest_seq is not None:
             gap = (seq - self._newest_seq - 1) % SEQ_MODULUS
-            if gap:
-                first = max(0, gap - REORDER_WINDOW)          # only the window's can still arrive
-                self._skipped.update((self._newest_seq + 1 + i) % SEQ_MODULUS for i in range(first, gap))
-        self._skipped.discard(seq)
+            around = (self._newest_time_us, mcu_time_us)
+            for i in range(max(0, gap - REORDER_WINDOW), gap):    # only the window's can still arrive
+                self._skipped[(self._newest_seq + 1 + i) % SEQ_MODULUS] = around
         self._newest_seq, self._newest_time_us = seq, mcu_time_us
+        self._remember(seq, mcu_time_us)
         if self._skipped:
-            self._skipped = {s for s in self._skipped if (seq - s) % SEQ_MODULUS < REORDER_WINDOW}
+            self._skipped = {s: t for s, t in self._skipped.items() if (seq - s) % SEQ_MODULUS < REORDER_WINDOW}
+
+    def _remember(self, seq: int, mcu_time_us: int) -> None:
+        self._seen[seq] = mcu_time_us
+        self._seen_order.append(seq)
+        if len(self._seen_order) > REORDER_WINDOW:
+            old = self._seen_order.popleft()
+            if (self._newest_seq - old) % SEQ_MODULUS >= REORDER_WINDOW:   # not re-seen meanwhile
+                self._seen.pop(old, None)
+
+
+def _between(low_us: int, time_us: int, high_us: int) -> bool:
+    """low < time < high on the wrapping u32 MCU clock."""
+    return 0 < (time_us - low_us) % MCU_CLOCK_MODULUS < (high_us - low_us) % MCU_CLOCK_MODULUS

@@ -13,7 +13,7 @@ simply reopens it.
 It runs either on its own thread in real time (:meth:`start`) or stepped by the caller
 (:meth:`step`) for deterministic tests. Fault injection: :meth:`send_garbage`,
 :meth:`send_bad_crc`, :meth:`send_oversize`, :meth:`send_truncated`, :meth:`send_unknown_type`,
-:meth:`send_duplicate`, :meth:`unplug` / :meth:`replug`, :meth:`reset`, :meth:`jump_clock`,
+:meth:`send_duplicate`, :meth:`hold_next_report`, :meth:`unplug` / :meth:`replug`, :meth:`reset`, :meth:`jump_clock`,
 :meth:`set_motor_fault`, and a wrong protocol version (:meth:`set_protocol_version`, or from the
 start through :class:`SimMcuConfig`).
 
@@ -298,6 +298,11 @@ class SimulatedMcu:
         """Send a well-formed frame of a message type this protocol version does not define."""
         self._write(protocol.encode_payload(type_id, body))
 
+    def hold_next_report(self, count: int = 1) -> None:
+        """Send the next report late, after ``count`` later ones (out of order, as a reordering bridge would)."""
+        with self._lock:
+            self._hold_for = count
+
     def send_duplicate(self, back: int = 0) -> None:
         """Send again the report sent ``back`` reports ago (0: the latest), as a repeating bridge would."""
         with self._lock:
@@ -385,6 +390,8 @@ class SimulatedMcu:
             self.boot_id = int(self._boot_rng.integers(0, 2**32))
         self._reset_cause = reset_flag
         self._sent_reports: deque[EncoderReport] = deque(maxlen=64)
+        self._hold_for = 0                               # hold_next_report(): reports still to pass it
+        self._held: tuple[int, bytes] | None = None      # (reports still to pass it, its frame)
         self._boot_clock_us = self.config.clock_start_us if reset_flag == FLAG_RESET_POWER_ON else 0
         self._elapsed_s = 0.0
         self._clock_jump_us = 0
@@ -421,11 +428,22 @@ class SimulatedMcu:
         self._check_timeout()
         left_mps, right_mps = self.motor_targets_mps
         self.plant.step(dt_s, left_mps, right_mps)
-        self._write(protocol.encode(self._next_report()))
+        self._send_report(self._next_report())
         if self.config.bridge_latency_s == 0 or self._elapsed_s - self._last_flush_s >= self.config.bridge_latency_s:
             self._flush()
         if self._on_step is not None:
             self._on_step(self._truth_t_s, self.plant.pose)
+
+    def _send_report(self, report: EncoderReport) -> None:
+        if self._hold_for:
+            self._held, self._hold_for = (self._hold_for, protocol.encode(report)), 0
+            return
+        self._write(protocol.encode(report))
+        if self._held is not None:
+            remaining, frame = self._held
+            self._held = (remaining - 1, frame) if remaining > 1 else None
+            if remaining <= 1:
+                self._write(frame)
 
     def _next_report(self) -> EncoderReport:
         left, right = self.plant.ticks

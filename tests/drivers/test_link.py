@@ -2,6 +2,7 @@
 
 import asyncio
 import logging
+import math
 import select
 import socket
 import threading
@@ -10,8 +11,15 @@ import time
 import pytest
 import serial
 
-from robotd.drivers.mcu.link import LinkConfig, LinkState, McuLink, asyncio_sink, ramp_toward
-from robotd.drivers.mcu.protocol import FLAG_ESTOP, FLAG_MOTOR_TIMEOUT
+from robotd.drivers.mcu.link import (
+    LinkConfig,
+    LinkEventKind,
+    LinkState,
+    McuLink,
+    asyncio_sink,
+    ramp_toward,
+)
+from robotd.drivers.mcu.protocol import FLAG_ESTOP, FLAG_MOTOR_FAULT, FLAG_MOTOR_TIMEOUT
 from robotd.drivers.samples import EncoderSample, tick_delta
 from robotd.drivers.sim.mcu import SimMcuConfig, SimulatedMcu
 from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
@@ -64,6 +72,26 @@ class Recorder:
     def kinds(self, since=0):
         return [(e.kind, e.state) for e in self.events[since:]]
 
+    def states(self, since=0):
+        return [e.state for e in self.events[since:] if e.kind == "state"]
+
+    def count(self, kind, since=0):
+        return sum(e.kind == kind for e in self.events[since:])
+
+
+def step_until(mcu, condition):
+    """A wait_for predicate that steps a hand-driven firmware one period first."""
+    return lambda: (mcu.step(0.005, wait_input_s=0.005), condition())[1]
+
+
+def assert_every_report_accounted_for(link, samples):
+    """Between the first and the last sample delivered, each report was delivered once or counted lost."""
+    seqs = [s.seq for s in samples]
+    assert len(set(seqs)) == len(seqs), "a sample was delivered twice"
+    span = (seqs[-1] - seqs[0]) % 2**16 + 1
+    assert link.counters["samples"] == len(seqs)
+    assert len(seqs) + link.counters["samples_lost"] == span
+
 
 def assert_connection_kept(link, rec, since):
     """The port stayed open: no reconnect. (STALE may flicker on a loaded machine: that is fine.)"""
@@ -101,7 +129,9 @@ def test_samples_flow_with_host_times_consecutive_seq_and_the_plants_ticks(sim, 
     samples = list(rec.samples)
     assert [s.seq for s in samples] == list(range(samples[0].seq, samples[0].seq + len(samples)))
     assert all(b.t_s > a.t_s for a, b in zip(samples, samples[1:]))
-    assert link.mcu_hello.sample_period_us == 5000
+    assert all(b.t_received_s >= a.t_received_s for a, b in zip(samples, samples[1:]))
+    assert all(math.isfinite(s.t_received_s) and s.t_received_s - s.t_s < 1.0 for s in samples)
+    assert link.mcu_hello.sample_period_us == 5000 and link.mcu_hello.boot_id == sim.boot_id
     assert sim.cmd_timeout_s == pytest.approx(0.3)           # the link configured the firmware
     assert link.counters["samples_lost"] == 0 and link.counters["crc"] == 0
 
@@ -156,14 +186,27 @@ def test_unknown_message_type_is_reported_and_ignored(sim, link, rec):
     assert link.counters["unknown_type"] == 1
 
 
-def test_wrong_protocol_version_gives_a_clear_reason_and_retries(rec):
+def test_wrong_protocol_version_gives_a_clear_reason_and_retries_with_one_down_event(rec):
     with make_sim(protocol_major=2, protocol_minor=1).start() as mcu, \
             McuLink(str(mcu.path), on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
         down = rec.wait_state(LinkState.DOWN)
-        assert "protocol 2.1" in down.message and "1.0" in down.message
+        assert "protocol 2.1" in down.message and "1.1" in down.message
         assert "update the firmware" in mcu_link.reason
-        rec.wait_for(lambda: mcu_link.counters["reconnects"] >= 2, "a retry")
+        rec.wait_for(lambda: mcu_link.counters["reconnects"] >= 4, "retries")
         assert rec.samples == [] and mcu.commands_received == 0
+        # one event while the same failure persists: no connecting/handshaking/down per retry
+        assert rec.states() == [LinkState.CONNECTING, LinkState.HANDSHAKING, LinkState.DOWN]
+
+
+def test_an_mcu_that_never_answers_gives_one_down_event_however_often_it_is_retried(rec):
+    with make_sim() as mcu, McuLink(str(mcu.path), LinkConfig(handshake_timeout_s=0.1, backoff_max_s=0.05),
+                                    on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
+        down = rec.wait_state(LinkState.DOWN)         # the hand-stepped firmware stays silent
+        assert "did not answer the handshake" in down.message
+        rec.wait_for(lambda: mcu_link.counters["reconnects"] >= 5, "retries")
+        assert rec.count("state") == 3
+        rec.wait_for(step_until(mcu, lambda: LinkState.UP in rec.states()), "the MCU to answer at last")
+        assert rec.states()[2:4] == [LinkState.DOWN, LinkState.UP]
 
 
 def test_firmware_rebooting_with_another_protocol_major_while_up_is_refused(sim, link, rec):
@@ -200,6 +243,45 @@ def test_mcu_reset_while_unplugged_is_reported_after_the_replug(sim, link, rec):
     event = rec.wait_event("mcu_reset", since)
     assert "restarted" in event.message
     assert link.counters["mcu_resets"] == 1
+
+
+def test_a_reboot_while_unplugged_whose_uptime_passes_the_old_one_is_caught_by_the_boot_id(sim, link, rec):
+    rec.wait_samples(50)
+    before = rec.samples[-1]
+    lost_before = link.counters["samples_lost"]
+    since = len(rec.events)
+    sim.unplug()
+    rec.wait_state(LinkState.DOWN, since)
+    sim.reset("watchdog")              # self-powered: the firmware reboots and keeps running unplugged
+    rec.wait_for(lambda: sim.mcu_time_us > before.mcu_time_us + 200_000, "the new uptime to pass the old")
+    count = len(rec.samples)
+    replugged_s = time.monotonic()
+    sim.replug()
+    event = rec.wait_event("mcu_reset", since)
+    assert "boot id" in event.message and "reset_watchdog" in event.message
+    assert event.kind is LinkEventKind.MCU_RESET
+    rec.wait_samples(20, "samples after the replug")
+    after = rec.samples[count:]
+    # the clock mapping started over: no sample stamped before it was taken, no clock jump later
+    assert min(s.t_s for s in after) >= replugged_s
+    assert after[0].mcu_time_us > before.mcu_time_us            # the case timestamps alone cannot tell
+    assert link.counters["samples_lost"] == lost_before      # a restart is not a gap
+    assert link.counters["mcu_resets"] == 1 and link.counters["clock_jumps"] == 0
+    assert [s.seq for s in after] == list(range(after[0].seq, after[0].seq + len(after)))
+
+
+def test_a_protocol_1_0_firmware_is_still_accepted_and_its_live_reboots_caught(rec):
+    with make_sim(protocol_minor=0).start() as mcu, \
+            McuLink(str(mcu.path), LinkConfig(cmd_timeout_s=0.3), on_sample=rec.on_sample,
+                    on_event=rec.on_event) as mcu_link:
+        rec.wait_state(LinkState.UP)
+        rec.wait_samples(50)
+        assert mcu_link.mcu_hello.protocol_minor == 0 and mcu_link.mcu_hello.boot_id is None
+        since = len(rec.events)
+        mcu.reset("brownout")
+        rec.wait_event("mcu_reset", since)
+        rec.wait_for(lambda: mcu.cmd_timeout_s == pytest.approx(0.3), "the command timeout sent again")
+        assert mcu_link.counters["mcu_resets"] == 1
 
 
 def test_mcu_reset_is_reported_and_the_link_reconfigures_the_firmware(sim, link, rec):
@@ -264,7 +346,14 @@ def test_malformed_url_is_a_clear_reason_not_a_traceback(rec):
         assert all(thread.is_alive() for thread in mcu_link._threads)
 
 
-@pytest.mark.parametrize("config, threshold_s", [(LinkConfig(), 2.0 * 0.005),
+def test_the_default_stale_threshold_outlasts_a_16_ms_bridge_latency_timer():
+    period_us = 5000
+    assert LinkConfig().stale_threshold_s(period_us) >= 0.016 + 2 * period_us * 1e-6
+    assert LinkConfig(transport_latency_s=0.0, stale_after_periods=3).stale_threshold_s(period_us) == 0.015
+    assert LinkConfig(stale_after_s=0.2).stale_threshold_s(period_us) == 0.2
+
+
+@pytest.mark.parametrize("config, threshold_s", [(LinkConfig(), 0.02 + 2.0 * 0.005),
                                                  (LinkConfig(stale_after_s=0.05), 0.05)])
 def test_stale_odometry_when_samples_stop_and_recovery_when_they_resume(rec, config, threshold_s):
     with make_sim() as mcu, McuLink(str(mcu.path), config, on_sample=rec.on_sample,
@@ -315,6 +404,138 @@ def test_samples_can_be_delivered_to_an_asyncio_queue(sim):
 
     samples = asyncio.run(main())
     assert [s.seq for s in samples] == list(range(samples[0].seq, samples[0].seq + 5))
+
+
+def _block_the_loop_until(condition, what):
+    """Hold the event loop's thread (as a slow handler would) until ``condition()``."""
+    deadline = time.monotonic() + WAIT_S
+    while not condition():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.005)
+
+
+def test_the_asyncio_sink_delivers_everything_since_the_last_wake_up_in_one(sim):
+    async def main():
+        queue = asyncio.Queue()
+        sink = asyncio_sink(asyncio.get_running_loop(), queue)
+        with McuLink(str(sim.path), on_sample=sink, on_event=sink) as mcu_link:
+            _block_the_loop_until(lambda: len(sink._pending) >= 30, "30 samples to wait")
+            wakeups = sink.wakeups
+            await asyncio.sleep(0)                 # one turn of the loop
+            assert sink.wakeups == wakeups + 1 and queue.qsize() >= 30
+            items = [queue.get_nowait() for _ in range(queue.qsize())]
+            return items, sink, mcu_link.counters
+
+    items, sink, counters = asyncio.run(main())
+    samples = [item for item in items if not hasattr(item, "kind")]
+    events = [item for item in items if hasattr(item, "kind")]
+    assert events and events[0].kind == "state"       # events and samples share the sink, in order
+    assert [s.seq for s in samples] == list(range(samples[0].seq, samples[0].seq + len(samples)))
+    assert sink.wakeups < sink.delivered and sink.dropped == 0 and counters["sink_dropped"] == 0
+
+
+def test_the_asyncio_sink_counts_what_it_drops_and_never_drops_events(sim):
+    async def main():
+        queue = asyncio.Queue()
+        sink = asyncio_sink(asyncio.get_running_loop(), queue, max_items=10)
+        with McuLink(str(sim.path), on_sample=sink, on_event=sink) as mcu_link:
+            _block_the_loop_until(lambda: sink.dropped >= 20, "the consumer to fall behind")
+            sim.send_unknown_type()                # an event while the sink is full
+            _block_the_loop_until(lambda: any(getattr(i, "kind", "") == "protocol_error" for i in sink._pending),
+                                  "the protocol_error event")
+            await asyncio.sleep(0)
+            items = [queue.get_nowait() for _ in range(queue.qsize())]
+            return items, sink.dropped, mcu_link.counters
+
+    items, dropped, counters = asyncio.run(main())
+    samples = [item for item in items if not hasattr(item, "kind")]
+    assert len(items) >= 10 and len(samples) <= 10 and dropped >= 20
+    assert counters["sink_dropped"] >= 20 and counters["samples"] >= len(samples) + 20
+    assert any(getattr(item, "kind", None) == "protocol_error" for item in items)
+
+
+def test_samples_in_the_same_read_as_the_mcu_hello_are_kept(rec):
+    # A bridge with a 16 ms latency timer hands over the McuHello together with the samples
+    # around it, in one read.
+    with make_sim(bridge_latency_s=0.016) as mcu, McuLink(str(mcu.path), on_sample=rec.on_sample,
+                                                         on_event=rec.on_event) as mcu_link:
+        rec.wait_state(LinkState.HANDSHAKING)         # the port is open: nothing sent from here is lost
+        rec.wait_for(step_until(mcu, lambda: len(rec.samples) >= 40), "samples")
+        seqs = [s.seq for s in rec.samples]
+        assert seqs == list(range(len(seqs)))         # from the firmware's first report on, none missing
+        assert mcu_link.counters["samples_lost"] == 0 and mcu_link.counters["samples"] == len(seqs)
+
+
+def test_replugs_through_a_batching_bridge_lose_nothing_uncounted(rec):
+    with make_sim(bridge_latency_s=0.016).start() as mcu, \
+            McuLink(str(mcu.path), LinkConfig(backoff_max_s=0.1), on_sample=rec.on_sample,
+                    on_event=rec.on_event) as mcu_link:
+        rec.wait_state(LinkState.UP)
+        for _ in range(3):
+            rec.wait_samples(20)
+            since = len(rec.events)
+            mcu.unplug()
+            rec.wait_state(LinkState.DOWN, since)
+            mcu.replug()
+            rec.wait_state(LinkState.UP, since)
+        rec.wait_samples(20)
+        assert_every_report_accounted_for(mcu_link, rec.samples)
+        assert mcu_link.counters["samples_duplicate"] == mcu_link.counters["mcu_resets"] == 0
+
+
+def test_duplicated_reports_are_dropped_and_counted_not_taken_for_a_wrap(sim, link, rec):
+    for back in (0, 0, 3, 10, 0):
+        sim.send_duplicate(back)
+        rec.wait_samples(2)
+    rec.wait_samples(10)
+    counters = link.counters
+    assert counters["samples_duplicate"] == 5
+    assert counters["samples_lost"] == 0 and counters["samples_out_of_order"] == 0
+    assert counters["mcu_resets"] == counters["clock_jumps"] == 0
+    assert all(b.t_s > a.t_s and b.seq == (a.seq + 1) % 2**16 for a, b in zip(rec.samples, rec.samples[1:]))
+
+
+def test_a_late_report_is_dropped_and_counted_out_of_order_after_its_gap_was_counted_lost(sim, link, rec):
+    sim.hold_next_report(3)
+    rec.wait_samples(10)
+    sim.hold_next_report(1)
+    rec.wait_samples(10)
+    counters = link.counters
+    assert counters["samples_lost"] == 2 and counters["samples_out_of_order"] == 2
+    assert counters["samples_duplicate"] == 0 and counters["mcu_resets"] == 0
+    assert all(b.t_s > a.t_s for a, b in zip(rec.samples, rec.samples[1:]))
+    assert_every_report_accounted_for(link, rec.samples)
+
+
+def test_commands_never_write_on_the_callers_thread(sim, link, rec):
+    link.set_velocity(0.3, 0.3)
+    rec.wait_for(lambda: sim.plant.wheel_speeds_mps[0] > 0.1, "the wheels to turn")
+    with link._write_lock:                  # as if a write to a stuck port were in progress
+        caller = threading.Thread(target=lambda: (link.set_velocity(0.1, 0.1), link.emergency_stop()))
+        caller.start()
+        caller.join(WAIT_S)
+        assert not caller.is_alive()        # returned although the port is busy
+        assert not sim.flags & FLAG_ESTOP
+    rec.wait_for(lambda: sim.flags & FLAG_ESTOP and link.mcu_flags & FLAG_ESTOP, "the e-stop to reach the MCU")
+    assert link.counters["estops_sent"] >= 1
+
+
+def test_after_the_mcu_stops_the_motors_by_itself_commands_ramp_up_from_rest(sim, link, rec):
+    link.set_velocity(0.5, 0.5)
+    rec.wait_for(lambda: sim.command_log and sim.command_log[-1][1].left_mps == 0.5, "full speed")
+    sim.set_motor_fault(True)
+    rec.wait_for(lambda: link.mcu_flags & FLAG_MOTOR_FAULT, "the fault reported")
+    applied = sim.commands_received
+    sim.set_motor_fault(False)
+    rec.wait_for(lambda: sim.commands_received > applied, "commands applied again")
+    first = [command for _, command in sim.command_log][applied - sim.commands_received]
+    assert 0.0 <= first.left_mps < 0.2                 # the ramp restarted, no step to 0.5 m/s
+
+
+def test_event_kinds_are_an_enum_equal_to_their_old_strings(link, rec):
+    event = rec.events[0]
+    assert isinstance(event.kind, LinkEventKind) and event.kind is LinkEventKind.STATE
+    assert event.kind == "state" and f"{event.kind}" == "state"
 
 
 def test_a_socket_url_works_like_a_device_path(sim, rec):
