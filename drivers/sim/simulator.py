@@ -274,9 +274,14 @@ class Simulator:
         return self._history.at(t_s)
 
     def truth(self) -> TruthSample:
-        """The latest true pose of the plant."""
+        """The latest true pose of the plant, with the motor targets and speeds.
+
+        The motors are read first, so ``t_s`` is never older than the motor state it is sent with.
+        """
+        targets_mps = self.mcu.motor_targets_mps
+        speeds_mps = self.mcu.plant.wheel_speeds_mps
         t_s, (x_m, y_m, yaw_rad) = self.mcu.truth()
-        return TruthSample(t_s, x_m, y_m, yaw_rad)
+        return TruthSample(t_s, x_m, y_m, yaw_rad, *targets_mps, *speeds_mps)
 
     # --- lifecycle -----------------------------------------------------------------------------
     def start(self) -> Simulator:

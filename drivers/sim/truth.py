@@ -3,8 +3,12 @@
 The simulator publishes these beside its frames (:mod:`drivers.camera.stream`), on the same ZeroMQ
 PUB socket, as two-part messages ``[topic, msgpack body]``:
 
-``truth``  ``{"v": 1, "t_s": float, "x_m": float, "y_m": float, "yaw_rad": float}`` — the plant's
-true pose at host monotonic time ``t_s``, for evaluation only.
+``truth``  ``{"v": 1, "t_s": float, "x_m": float, "y_m": float, "yaw_rad": float, "left_cmd_mps":
+float, "right_cmd_mps": float, "left_mps": float, "right_mps": float}`` — the plant's true pose at
+host monotonic time ``t_s``, the wheel speeds the firmware drives toward (zero once it stopped the
+motors: command timeout, e-stop, fault) and the motors' actual speeds, both in the firmware's
+nominal surface speed; for evaluation only (e.g. how soon the wheels stop when a teleop client
+dies, ``tools/bench/daemon.py``).
 
 ``event``  ``{"v": 1, "t_s": float, "kind": str, "detail": str}`` — a fault the simulator injected
 (``kind`` as in :mod:`drivers.sim.faults`, ``detail`` the whole specification) or ``replug``.
@@ -28,18 +32,24 @@ TRUTH_BUFFER_MESSAGES = 10_000   # 200 s of truth at 50 Hz
 
 @dataclass(frozen=True, slots=True)
 class TruthSample:
-    """The simulated robot's true pose at ``t_s`` (host monotonic seconds)."""
+    """The simulated robot's true pose at ``t_s`` (host monotonic seconds), its motor targets and speeds."""
 
     t_s: float
     x_m: float
     y_m: float
     yaw_rad: float
+    left_cmd_mps: float
+    right_cmd_mps: float
+    left_mps: float
+    right_mps: float
 
 
 def encode_truth(truth: TruthSample) -> bytes:
     """msgpack body of a ``truth`` message."""
     return msgpack.packb({"v": WIRE_VERSION, "t_s": truth.t_s, "x_m": truth.x_m, "y_m": truth.y_m,
-                          "yaw_rad": truth.yaw_rad})
+                          "yaw_rad": truth.yaw_rad, "left_cmd_mps": truth.left_cmd_mps,
+                          "right_cmd_mps": truth.right_cmd_mps, "left_mps": truth.left_mps,
+                          "right_mps": truth.right_mps})
 
 
 def encode_event(t_s: float, kind: str, detail: str = "") -> bytes:
@@ -51,8 +61,7 @@ def decode_truth(payload: bytes) -> TruthSample:
     """Body of a ``truth`` message; raises ValueError naming the missing field."""
     body = msgpack.unpackb(payload, raw=False)
     try:
-        return TruthSample(float(body["t_s"]), float(body["x_m"]), float(body["y_m"]),
-                           float(body["yaw_rad"]))
+        return TruthSample(*(float(body[name]) for name in TruthSample.__dataclass_fields__))
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"truth message lacks or mangles field {exc}") from None
 

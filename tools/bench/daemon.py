@@ -271,8 +271,8 @@ class WheelState:
     """One ``truth`` message's view of the simulated MCU's motors."""
 
     t_s: float
-    targets_zero: bool      # the firmware drives both motors toward 0
-    standstill: bool        # and both have reached it
+    target_mps: float       # the larger magnitude of the two speeds the firmware drives toward
+    speed_mps: float        # the larger magnitude of the two motors' actual speeds
 
 
 class TruthWatcher:
@@ -298,12 +298,12 @@ class TruthWatcher:
             _topic, payload = self._socket.recv_multipart()
             body = msgpack.unpackb(payload, raw=False)
             try:
-                targets = (float(body["left_cmd_mps"]), float(body["right_cmd_mps"]))
-                speeds = (float(body["left_mps"]), float(body["right_mps"]))
+                target_mps = max(abs(float(body["left_cmd_mps"])), abs(float(body["right_cmd_mps"])))
+                speed_mps = max(abs(float(body["left_mps"])), abs(float(body["right_mps"])))
             except KeyError as exc:
                 self.problem = f"the simulator's truth messages carry no {exc} (motor targets and speeds)"
-                targets = speeds = (math.nan, math.nan)
-            state = WheelState(float(body["t_s"]), targets == (0.0, 0.0), speeds == (0.0, 0.0))
+                target_mps = speed_mps = math.nan
+            state = WheelState(float(body["t_s"]), target_mps, speed_mps)
             with self._changed:
                 self.states.append(state)
                 self._times_s.append(state.t_s)
@@ -350,27 +350,24 @@ def teleop(cmd_endpoint: str, linear_mps: float, ttl_s: float, last_send_s, firs
 
 @dataclass
 class TeleopFigures:
-    """Teleop client SIGKILLed while driving: from its last request to motors commanded to zero."""
+    """Teleop client SIGKILLed while driving: seconds from its last request to three moments at the MCU."""
 
     trials: int
     ttl_s: float
-    stop_s: list[float]          # to the motor targets at zero
-    standstill_s: list[float]    # to the wheels at rest (the motors' deceleration included)
-
-    @property
-    def max_stop_s(self) -> float:
-        return max(self.stop_s)
+    stop_began_s: list[float] = field(default_factory=list)   # the motor targets start to fall
+    zero_s: list[float] = field(default_factory=list)         # they reach zero (after the link's ramp)
+    standstill_s: list[float] = field(default_factory=list)   # the wheels are at rest
 
 
-def teleop_kill_trial(daemon: Daemon, watcher: TruthWatcher, linear_mps: float, ttl_s: float) -> tuple[float, float]:
-    """One trial: (seconds to motor targets at zero, seconds to standstill) after the last request."""
+def teleop_kill_trial(daemon: Daemon, watcher: TruthWatcher, linear_mps: float, ttl_s: float) -> tuple[float, float, float]:
+    """One trial: seconds from the last request to the stop beginning, the targets at zero, standstill."""
     last_send_s = _SPAWN.Value("d", math.nan)
     replies = _SPAWN.Queue()
     client = _SPAWN.Process(target=teleop, args=(daemon.cmd, linear_mps, ttl_s, last_send_s, replies), name="teleop")
     started_s = time.monotonic()
     client.start()
     try:
-        driving = watcher.first(lambda s: not s.targets_zero, started_s, timeout_s=30.0)
+        driving = watcher.first(lambda s: s.target_mps >= abs(linear_mps) - 1e-9, started_s, timeout_s=30.0)
         if driving is None:
             reply = replies.get(timeout=1.0) if not replies.empty() else "no reply"
             raise BenchError(f"the teleop client never got the wheels moving; the daemon answered: {reply}")
@@ -379,24 +376,24 @@ def teleop_kill_trial(daemon: Daemon, watcher: TruthWatcher, linear_mps: float, 
         client.kill()
         client.join()
     t_last_s = last_send_s.value
-    stopped = watcher.first(lambda s: s.targets_zero, t_last_s, timeout_s=ttl_s + 10.0)
-    if stopped is None:
-        raise BenchError(f"the motors were still commanded {ttl_s + 10:g} s after the teleop client died")
-    rest = watcher.first(lambda s: s.standstill, stopped.t_s - 1e-9, timeout_s=10.0)
-    if rest is None:
-        raise BenchError("the wheels did not come to rest within 10 s of the zero command")
-    return stopped.t_s - t_last_s, rest.t_s - t_last_s
+    began = watcher.first(lambda s: s.target_mps < abs(linear_mps) - 1e-9, t_last_s, timeout_s=ttl_s + 10.0)
+    zero = watcher.first(lambda s: s.target_mps == 0.0, t_last_s, timeout_s=ttl_s + 10.0)
+    rest = watcher.first(lambda s: s.speed_mps == 0.0, t_last_s, timeout_s=ttl_s + 10.0)
+    if began is None or zero is None or rest is None:
+        raise BenchError(f"the wheels were still driven {ttl_s + 10:g} s after the teleop client died")
+    return began.t_s - t_last_s, zero.t_s - t_last_s, rest.t_s - t_last_s
 
 
 def measure_teleop_kill(daemon: Daemon, trials: int, ttl_s: float, linear_mps: float,
                         context: zmq.Context) -> TeleopFigures:
     """Phase 3: ``trials`` kills, driving forward and back in turn so the robot stays put."""
     watcher = TruthWatcher(daemon.truth, context)
-    figures = TeleopFigures(trials, ttl_s, [], [])
+    figures = TeleopFigures(trials, ttl_s)
     try:
         for trial in range(trials):
-            stop_s, rest_s = teleop_kill_trial(daemon, watcher, linear_mps if trial % 2 == 0 else -linear_mps, ttl_s)
-            figures.stop_s.append(stop_s)
+            began_s, zero_s, rest_s = teleop_kill_trial(daemon, watcher, linear_mps if trial % 2 == 0 else -linear_mps, ttl_s)
+            figures.stop_began_s.append(began_s)
+            figures.zero_s.append(zero_s)
             figures.standstill_s.append(rest_s)
             time.sleep(0.2)
     finally:
@@ -532,10 +529,11 @@ def report(results: dict[str, Any], ttl_s: float) -> str:
                          f"({load.error_replies} errors{errors})", "10 000/s sent", None))
     teleop: TeleopFigures | None = results.get("teleop")
     if teleop:
-        stop = np.asarray(teleop.stop_s)
-        rows += [_row(f"teleop SIGKILL: to zero command, max of {teleop.trials}", f"{stop.max():.3f} s (median "
-                      f"{np.median(stop):.3f})", f"<= TTL + 0.1 = {ttl_s + 0.1:.2f} s", stop.max() <= ttl_s + 0.1),
-                 _row("teleop SIGKILL: to standstill, max", f"{max(teleop.standstill_s):.3f} s", "(deceleration included)", None)]
+        target = f"<= TTL + 0.1 = {ttl_s + 0.1:.2f} s"
+        for label, times_s in (("stop reaches the MCU", teleop.stop_began_s), ("motor targets at zero", teleop.zero_s),
+                               ("wheels at rest", teleop.standstill_s)):
+            rows.append(_row(f"teleop SIGKILL: {label}, max of {teleop.trials}", f"{max(times_s):.3f} s (median "
+                             f"{np.median(times_s):.3f})", target, max(times_s) <= ttl_s + 0.1))
     kill: KillFigures | None = results.get("sigkill")
     if kill:
         rows += [_row("daemon SIGKILL: poses > 1 s old missing from the log", f"{kill.old_poses_missing} of "
