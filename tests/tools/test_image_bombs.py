@@ -1,0 +1,134 @@
+"""Decompression bombs and formats whose size is not checked, through the real tools as subprocesses.
+
+A PNG whose header declares 60000 x 60000 pixels (OpenCV raises ``cv2.error``) and a complete,
+valid 30000 x 30000 one (0.9 Gpx, under OpenCV's own limit: it would be decoded in full) must each
+give ``ok: false`` naming the size, with no traceback, the other images still processed, and the
+tool's peak memory far below what decoding would take.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import subprocess
+import sys
+import zlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[2]
+# robotd-vision imports OpenCV, numba and the vision kernels (~300 MB); a decoded 30000 x 30000
+# grey image alone is 900 MB.
+MAX_RSS_BYTES = 700 * 2**20
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def grey_png(width_px: int, height_px: int, rows: int | None = None) -> bytes:
+    """An all-black 8-bit grey PNG of the declared size holding ``rows`` rows (all by default).
+
+    Each block of rows is compressed after a full flush, so the identical compressed block is
+    repeated instead of compressing 900 MB (the zlib stream stays valid, with its Adler-32).
+    """
+    rows = height_px if rows is None else rows
+    row = b"\0" * (width_px + 1)                  # filter byte 0, then the pixels
+    per_block = max(1, min(rows, (1 << 22) // len(row)))
+    blocks, rest = divmod(rows, per_block)
+    block = row * per_block
+    z = zlib.compressobj(9)
+    first = z.compress(block) + z.flush(zlib.Z_FULL_FLUSH)
+    again = z.compress(block) + z.flush(zlib.Z_FULL_FLUSH)
+    tail = z.compress(row * rest) + z.flush(zlib.Z_FULL_FLUSH) if rest else b""
+    adler = 1
+    for _ in range(blocks):
+        adler = zlib.adler32(block, adler)
+    adler = zlib.adler32(row * rest, adler)
+    stream = first + again * (blocks - 1) + tail + b"\x03\x00" + struct.pack(">I", adler)
+    header = struct.pack(">IIBBBBB", width_px, height_px, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header) + _chunk(b"IDAT", stream) + _chunk(b"IEND", b"")
+
+
+def test_the_bomb_helper_makes_real_pngs():
+    image = cv2.imdecode(np.frombuffer(grey_png(300, 200), np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert image.shape == (200, 300) and not image.any()
+
+
+@pytest.fixture(scope="module")
+def images(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bombs")
+    (root / "claims_60000.png").write_bytes(grey_png(60000, 60000, rows=20))
+    (root / "full_30000.png").write_bytes(grey_png(30000, 30000))
+    cv2.imwrite(str(root / "blank.png"), np.full((48, 64), 90, np.uint8))
+    cv2.imwrite(str(root / "scene.tiff"), np.full((48, 64), 90, np.uint8))
+    return root
+
+
+def run_measured(args: list[str], cwd: Path, stdin: str | None = None) -> tuple[int, str, str, int]:
+    """(exit status, stdout, stderr, peak resident memory in bytes) of a tool run."""
+    process = subprocess.Popen([sys.executable, "-m", *args], cwd=cwd, stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    out, err = process.communicate(stdin, timeout=300)
+    # the child is reaped by communicate(); its rusage is the maximum over reaped children
+    import resource
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+    return process.returncode, out, err, peak
+
+
+def test_robotd_vision_refuses_bombs_and_goes_on(images, tmp_path):
+    names = ["claims_60000.png", "full_30000.png", "blank.png", "scene.tiff"]
+    config = write_config(tmp_path / "robot.yaml", 64, 48)
+    status, out, err, peak = run_measured(["robotd.tools.vision_cli", *names, "--config", str(config)], images)
+    assert status == 0, err
+    assert "Traceback" not in err and "cv2.error" not in err
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert [row["image"] for row in rows] == names
+    claims, full, blank, tiff = rows
+    assert not claims["ok"] and "PNG header says 60000x60000 px" in claims["error"]
+    assert not full["ok"] and "PNG header says 30000x30000 px" in full["error"]
+    assert not blank["ok"] and "blank image" in blank["error"], "the image after the bombs is processed"
+    assert not tiff["ok"] and "TIFF images are not accepted" in tiff["error"]
+    assert peak < MAX_RSS_BYTES, f"peak memory {peak / 2**20:.0f} MiB: was a bomb decoded?"
+
+
+def write_config(path: Path, width_px: int, height_px: int) -> Path:
+    """The example config with an inline pinhole calibration of the given size."""
+    config = yaml.safe_load((REPO / "robotd.example.yaml").read_text())
+    config["camera"].update(width_px=width_px, height_px=height_px, source="sim", calibration={
+        "image_width": width_px, "image_height": height_px, "camera_name": "test",
+        "camera_matrix": {"rows": 3, "cols": 3, "data": [0.8 * width_px, 0, (width_px - 1) / 2,
+                                                         0, 0.8 * width_px, (height_px - 1) / 2, 0, 0, 1]},
+        "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0.0] * 5}})
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+def test_robotd_replay_counts_a_bomb_frame_as_bad_input(images, tmp_path):
+    run = tmp_path / "run.jsonl"
+    lines = [{"topic": "encoder", "t": 0.00, "left": 0, "right": 0},
+             {"topic": "frame", "t": 0.01, "t_capture": 0.005, "path": str(images / "full_30000.png")},
+             {"topic": "frame", "t": 0.02, "t_capture": 0.015, "path": str(images / "claims_60000.png")},
+             {"topic": "encoder", "t": 0.03, "left": 40, "right": 41},
+             {"topic": "frame", "t": 0.04, "t_capture": 0.035, "path": str(images / "blank.png")},
+             {"topic": "encoder", "t": 0.05, "left": 80, "right": 82}]
+    run.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    before = run.read_bytes()
+    config = write_config(tmp_path / "robot.yaml", 64, 48)
+    status, out, err, peak = run_measured(["robotd.tools.replay_cli", str(run), "--config", str(config),
+                                           "--csv", str(tmp_path / "out.csv")], tmp_path)
+    assert status == 0, err
+    assert "Traceback" not in err and "cv2.error" not in err
+    assert f"{run}:2: cannot read frame image" in err and "30000x30000 px" in err
+    assert f"{run}:3: cannot read frame image" in err and "60000x60000 px" in err
+    assert "2 bad input records skipped" in err
+    assert "1 frames" in err, "the frame after the bombs went through vision"
+    assert len((tmp_path / "out.csv").read_text().splitlines()) == 1 + 3, "every encoder sample replayed"
+    assert run.read_bytes() == before
+    assert peak < MAX_RSS_BYTES, f"peak memory {peak / 2**20:.0f} MiB"
+    assert not [p for p in os.listdir(tmp_path) if p.startswith(".")], "no temporary file left behind"
