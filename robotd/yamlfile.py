@@ -203,6 +203,10 @@ def parse_yaml(text: str, source: str) -> Any:
     YamlFileError
         ``"SOURCE: not valid YAML (line L, column C: problem)"``, or a refused bound, tag or key.
     """
+    if text.lstrip().startswith("%YAML:1."):
+        # cv::FileStorage's dialect (as its calibration samples write): a bad directive to YAML
+        raise YamlFileError(f"{source}: is an OpenCV FileStorage file (it starts with %YAML:1.0), not plain "
+                            f"YAML; write it as a ROS camera_info file")
     try:
         loader = _BoundedLoader(text)
     except yaml.reader.ReaderError as exc:        # a control character, checked on construction

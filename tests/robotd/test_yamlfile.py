@@ -76,6 +76,7 @@ def test_deep_nesting_is_refused():
     ("a: 1\n---\nb: 2\n", "not valid YAML (line 2, column 1: expected a single document"),
     ('a: "\x07"\n', "not valid YAML (line 1: control character #x0007 is not allowed)"),
     ("a: *nope\n", "found undefined alias 'nope'"),
+    ("%YAML:1.0\ncamera_matrix: !!opencv-matrix\n  rows: 3\n", "is an OpenCV FileStorage file (it starts with %YAML:1.0)"),
 ])
 def test_only_plain_data_is_kept(text, message):
     assert message in refused(text)
