@@ -719,3 +719,26 @@ class LogReader:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
+
+def copy_log(source: str | Path, target: str | Path, topics: Iterable[str] | None = None) -> int:
+    """Copy a log's intact records (only those of ``topics``, if given) into a new log with the
+    same header; returns the number of records copied.
+
+    Raises
+    ------
+    LogFormatError
+        If ``source`` is not a log or its header is damaged (there is no config to copy).
+    """
+    with LogReader(source) as log:
+        header = log.header
+        if header is None:
+            raise LogFormatError(f"{source}: the header is damaged; nothing to copy it from")
+        metadata = {k: v for k, v in header.items()
+                    if k not in ("format", "schema_version", "software_version", "config")}
+        count = 0
+        with LogWriter(target, header["config"], header["software_version"], metadata=metadata,
+                       flush_each_record=False) as out:
+            for record in log.records(topics):
+                out.write(record.topic, record.t_host_s, record.body, record.t_sensor_s)
+                count += 1
+    return count

@@ -34,6 +34,8 @@ if TYPE_CHECKING:  # only for annotations: reading a log must not import the vis
     from robotd.vision.pipeline import VisionMeasurement
 
 TOPICS = ("encoder", "frame", "vision", "pose", "odom", "command", "event", "truth")
+INTEGER_RANGE = (-2**63, 2**64)
+"""Integers a body may hold: what msgpack, and so a log, can store (``[low, high)``)."""
 FRAME_ENCODINGS = ("mono8", "png", "jpeg")
 
 
@@ -53,7 +55,8 @@ def field(body: dict, key: str, topic: str, kind: str = "number") -> Any:
     topic : str
         Record topic, for the error message.
     kind : {"number", "integer", "string", "bytes", "bool"}
-        What the entry must hold. Numbers come back as float, integers as int.
+        What the entry must hold. Numbers must be finite (NaN and infinities are refused) and come
+        back as float; integers must lie in :data:`INTEGER_RANGE` and come back as int.
 
     Raises
     ------
@@ -78,7 +81,20 @@ def field(body: dict, key: str, topic: str, kind: str = "number") -> Any:
         ok = kind_type is bool
     if not ok:
         raise RecordError(f"{topic} record key '{key}' must be a {kind}, got {value!r:.60}")
+    if kind == "number" or kind == "integer":
+        check_number(value, f"{topic} record key '{key}'")
     return float(value) if kind == "number" else value
+
+
+def check_number(value: float | int, what: str) -> None:
+    """:class:`RecordError` naming ``what`` unless ``value`` is a finite float or an integer in
+    :data:`INTEGER_RANGE` (a number anything downstream can compute with)."""
+    if type(value) is float:
+        if not math.isfinite(value):
+            raise RecordError(f"{what} must be a finite number, got {value!r}")
+    elif not INTEGER_RANGE[0] <= value < INTEGER_RANGE[1]:
+        shown = str(value) if value.bit_length() <= 100 else f"an integer of {value.bit_length()} bits"
+        raise RecordError(f"{what} is out of range (at most 64 bits), got {shown}")
 
 
 def _matrix(value: Any, shape: tuple[int, int], topic: str, key: str) -> np.ndarray:
@@ -89,6 +105,8 @@ def _matrix(value: Any, shape: tuple[int, int], topic: str, key: str) -> np.ndar
     if array is None or array.shape != shape:
         raise RecordError(f"{topic} record key '{key}' must be a {shape[0]}x{shape[1]} matrix, "
                           f"got {value!r:.60}")
+    if np.isnan(array).any():   # an infinite variance is meaningful (unknown), NaN is not
+        raise RecordError(f"{topic} record key '{key}' holds NaN")
     return array
 
 

@@ -7,8 +7,12 @@ convert it to MCAP for Foxglove.
     robotd-dump LOG plot -o run.png
     robotd-dump LOG mcap -o run.mcap
 
-Exit status: 0 on success (also when damage was found and reported), 2 on bad arguments or an
-unreadable file, 3 when an optional extra (matplotlib, mcap) is missing.
+Damaged byte ranges are skipped by the reader and reported; a record whose body is malformed for
+the command (a mistyped pose, an undecodable frame) is skipped, counted and reported too, and the
+rest is written. Outputs are written to a temporary file renamed when complete; an output that is
+the log (or another output) is refused. Exit status (``robotd.tools.cli``): 0 on success (also when
+damage or malformed records were skipped), 2 on bad arguments or an unreadable log, 1 when an
+output cannot be written, 3 when an optional extra (matplotlib, mcap) is missing.
 """
 
 from __future__ import annotations
@@ -18,67 +22,55 @@ import csv
 import json
 import sys
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 
-from robotd.errors import RobotdError
 from robotd.logfile import LogFormatError, LogReader, Record
-from robotd.records import RecordError, decode_frame, json_safe
+from robotd.records import TOPICS, RecordError, decode_frame, json_safe
+from robotd.tools.cli import (
+    EXIT_MISSING_EXTRA,
+    ArgumentParser,
+    CliError,
+    Overlap,
+    Progress,
+    did_you_mean,
+    finite_float,
+    open_output,
+    output_path,
+    refuse_overlap,
+    run_main,
+    write_bytes,
+    write_error,
+)
 
+PROG = "robotd-dump"
 GAP_FACTOR = 5.0
 """An interval between two records of a topic counts as a gap when it exceeds this many median
 intervals of that topic (a camera at 30 fps that misses 4 frames in a row is reported)."""
+MAX_SKIPPED_SHOWN = 10
+"""Malformed records named on stderr before the rest are only counted."""
 
 
-class CliError(RobotdError):
-    """An error reported as one line on stderr; ``status`` is the exit status."""
+class Skipped:
+    """Malformed records left out of an output: the first few named on stderr, all counted."""
 
-    def __init__(self, message: str, status: int = 2) -> None:
-        super().__init__(message)
-        self.status = status
+    def __init__(self) -> None:
+        self.count = 0
 
+    def add(self, record: Record, reason: object) -> None:
+        self.count += 1
+        if self.count <= MAX_SKIPPED_SHOWN:
+            print(f"{PROG}: record seq {record.seq} at offset {record.offset}: {reason} (skipped)", file=sys.stderr)
 
-class Progress:
-    """A one-line progress bar on stderr, drawn only when stderr is a terminal.
-
-    Parameters
-    ----------
-    total : int
-        Amount that means 100 % (e.g. the file size in bytes).
-    label : str
-        Text before the bar.
-    """
-
-    WIDTH = 30
-    """Characters of the bar itself."""
-
-    def __init__(self, total: int, label: str, stream: IO[str] | None = None) -> None:
-        self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() and total > 0
-        self.total, self.label, self._shown = total, label, -1
-
-    def update(self, done: int) -> None:
-        """Redraw when the shown percentage changes (cheap to call per record)."""
-        if not self.enabled:
-            return
-        percent = min(100, 100 * done // self.total)
-        if percent != self._shown:
-            self._shown = percent
-            filled = self.WIDTH * percent // 100
-            self.stream.write(f"\r{self.label} [{'#' * filled}{'.' * (self.WIDTH - filled)}] {percent:3d}%")
-            self.stream.flush()
-
-    def close(self) -> None:
-        """Erase the bar."""
-        if self.enabled and self._shown >= 0:
-            self.stream.write("\r" + " " * (len(self.label) + self.WIDTH + 8) + "\r")
-            self.stream.flush()
+    def report(self) -> None:
+        if self.count:
+            print(f"{PROG}: {self.count} malformed records skipped", file=sys.stderr)
 
 
-def iterate_with_progress(log: LogReader, label: str, topics: set[str] | None = None) -> Iterator[Record]:
+def iterate_with_progress(log: LogReader, label: str, topics: Iterable[str] | None = None) -> Iterator[Record]:
     """The log's records, with a progress bar over the file's bytes."""
     progress = Progress(log.size_bytes, label)
     try:
@@ -187,36 +179,52 @@ def selected(log: LogReader, topics: set[str] | None, start_s: float | None, end
             yield record
 
 
-def export(log: LogReader, topics: set[str] | None, fmt: str, out: IO[str], start_s: float | None,
-           end_s: float | None, frames_dir: Path | None, out_dir: Path) -> int:
-    """Write the chosen records as CSV (one topic) or JSON Lines; returns the number written."""
+def _converted(records: Iterable[Record], convert: Callable[[Record], Any], skipped: Skipped) -> Iterator[Any]:
+    """``convert(record)`` of each record; a malformed one (RecordError, a body nested too deeply)
+    is skipped and counted instead of ending the export."""
+    for record in records:
+        try:
+            yield convert(record)
+        except (RecordError, RecursionError) as exc:
+            skipped.add(record, "body nested too deeply" if isinstance(exc, RecursionError) else exc)
+
+
+def export_csv(log: LogReader, topics: set[str] | None, out: IO[str], window: tuple[float | None, float | None],
+               skipped: Skipped) -> int:
+    """Write one topic's records as CSV (a column per flattened body entry); returns the number written."""
+    if topics is None or len(topics) != 1:
+        raise CliError("CSV export takes exactly one topic (e.g. --topics pose); use --format jsonl for several")
     base = ("topic", "seq", "t_host_s", "t_sensor_s")
-    if fmt == "csv":
-        if topics is None or len(topics) != 1:
-            raise CliError("CSV export takes exactly one topic (e.g. --topics pose); "
-                           "use --format jsonl for several")
-        columns: dict[str, None] = {}
-        for record in selected(log, topics, start_s, end_s, "scanning"):
-            columns.update(dict.fromkeys(flatten(record.body)))
-        writer = csv.writer(out, lineterminator="\n")
-        writer.writerow(base + tuple(columns))
-        count = 0
-        for record in selected(log, topics, start_s, end_s, "exporting"):
-            flat = flatten(record.body)
-            writer.writerow([record.topic, record.seq, repr(record.t_host_s),
-                             "" if record.t_sensor_s is None else repr(record.t_sensor_s)]
-                            + [_csv_cell(flat.get(c)) for c in columns])
-            count += 1
-        return count
+    columns: dict[str, None] = {}
+    for flat in _converted(selected(log, topics, *window, "scanning"), lambda r: flatten(r.body), Skipped()):
+        columns.update(dict.fromkeys(flat))
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(base + tuple(columns))
     count = 0
-    for record in selected(log, topics, start_s, end_s, "exporting"):
+    for record, flat in _converted(selected(log, topics, *window, "exporting"), lambda r: (r, flatten(r.body)),
+                                   skipped):
+        writer.writerow([record.topic, record.seq, repr(record.t_host_s),
+                         "" if record.t_sensor_s is None else repr(record.t_sensor_s)]
+                        + [_csv_cell(flat.get(c)) for c in columns])
+        count += 1
+    return count
+
+
+def export_jsonl(log: LogReader, topics: set[str] | None, out: IO[str], window: tuple[float | None, float | None],
+                 frames: FrameWriter | None, skipped: Skipped) -> int:
+    """Write the chosen records as JSON Lines (frames as PNG files when ``frames`` is given)."""
+    def line(record: Record) -> str:
         body = dict(record.body)
-        if record.topic == "frame" and frames_dir is not None:
+        if record.topic == "frame" and frames is not None:
             body.pop("data", None)
-            body["path"] = write_frame_png(record, frames_dir, out_dir)
-        line = {"topic": record.topic, "seq": record.seq, "t_host_s": record.t_host_s,
+            body["path"] = frames.write(record)
+        item = {"topic": record.topic, "seq": record.seq, "t_host_s": record.t_host_s,
                 "t_sensor_s": record.t_sensor_s, "body": json_safe(body)}
-        out.write(json.dumps(line, allow_nan=False) + "\n")
+        return json.dumps(item, allow_nan=False) + "\n"
+
+    count = 0
+    for text in _converted(selected(log, topics, *window, "exporting"), line, skipped):
+        out.write(text)
         count += 1
     return count
 
@@ -229,43 +237,157 @@ def _csv_cell(value: Any) -> str:
     return str(value)
 
 
-def write_frame_png(record: Record, frames_dir: Path, out_dir: Path) -> str:
-    """Save a frame record's image as PNG; returns its path relative to ``out_dir`` (POSIX form)."""
-    import cv2
+class FrameWriter:
+    """Saves frame records as PNG files in a directory, named by sequence number.
 
-    try:
+    Parameters
+    ----------
+    frames_dir : Path
+        Where the PNG files go (created when the first frame is written).
+    out_dir : Path
+        The JSON Lines file's directory: the paths written are relative to it where possible.
+    overlap : Overlap
+        The run's inputs and outputs; a frame file that is one of them is refused.
+    """
+
+    def __init__(self, frames_dir: Path, out_dir: Path, overlap: Overlap) -> None:
+        self.frames_dir, self.out_dir, self.overlap = frames_dir, out_dir, overlap
+
+    def write(self, record: Record) -> str:
+        """Save a frame record's image as PNG; returns its path relative to ``out_dir`` (POSIX form).
+
+        Raises
+        ------
+        RecordError
+            If the record's image cannot be decoded (the caller skips the record).
+        """
+        import cv2
+
         image = decode_frame(record.body)
-    except RecordError as exc:
-        raise CliError(f"record seq {record.seq} at offset {record.offset}: {exc}") from None
-    frames_dir.mkdir(parents=True, exist_ok=True)
-    path = frames_dir / f"frame_{record.seq:08d}.png"
-    if not cv2.imwrite(str(path), image):
-        raise CliError(f"{path}: cannot write frame image")
-    try:
-        return path.resolve().relative_to(out_dir.resolve()).as_posix()
-    except ValueError:
-        return str(path.resolve())
+        path = self.frames_dir / f"frame_{record.seq:08d}.png"
+        self.overlap.add_output(path, "a frame file")
+        ok, png = cv2.imencode(".png", image)
+        if not ok:
+            raise RecordError("cannot encode its image as PNG")
+        try:
+            self.frames_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise write_error(self.frames_dir, exc) from None
+        write_bytes(path, png.tobytes())
+        try:
+            return path.resolve().relative_to(self.out_dir.resolve()).as_posix()
+        except ValueError:
+            return str(path.resolve())
 
 
 # --- command line --------------------------------------------------------------------------------
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="robotd-dump", description=__doc__.split("\n\n")[0])
-    parser.add_argument("log", help="robotd log file")
+    parser = ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser.add_argument("log", type=Path, help="robotd log file")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     sub.add_parser("info", help="topics, counts, rates, time span, gaps, damaged ranges")
     exp = sub.add_parser("export", help="chosen topics and a time window to CSV or JSON Lines")
     exp.add_argument("--topics", help="comma-separated topics (default: all; CSV: exactly one)")
     exp.add_argument("--format", choices=("csv", "jsonl"), default="jsonl")
-    exp.add_argument("--start-s", type=float, help="first host time to export, seconds (as info shows)")
-    exp.add_argument("--end-s", type=float, help="last host time to export, seconds")
+    exp.add_argument("--start-s", type=finite_float, help="first host time to export, seconds (as info shows)")
+    exp.add_argument("--end-s", type=finite_float, help="last host time to export, seconds")
     exp.add_argument("--frames-dir", type=Path, help="JSON Lines: save frames here as PNG and refer to them")
     exp.add_argument("-o", "--output", type=Path, help="output file (default: stdout)")
     plot = sub.add_parser("plot", help="trajectory, lateral and yaw error, parameters -> PNG (needs matplotlib)")
     plot.add_argument("-o", "--output", type=Path, help="PNG file (default: LOG with .png)")
     mc = sub.add_parser("mcap", help="convert to MCAP with JSON-schema channels for Foxglove (needs mcap)")
     mc.add_argument("-o", "--output", type=Path, help="MCAP file (default: LOG with .mcap)")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.command == "export" and None not in (args.start_s, args.end_s) and args.start_s > args.end_s:
+        raise CliError(f"--start-s {args.start_s:g} is after --end-s {args.end_s:g}: nothing to export")
+    return args
+
+
+def chosen_topics(text: str | None, log: LogReader) -> set[str] | None:
+    """The ``--topics`` set; a name that is neither a robotd topic nor in the log is a usage error
+    (with the nearest name), so that a typo does not silently export nothing."""
+    if not text:
+        return None
+    topics = {t.strip() for t in text.split(",") if t.strip()}
+    if not topics <= set(TOPICS):     # a custom topic is fine if the log holds it
+        known = set(TOPICS) | {record.topic for record in iterate_with_progress(log, "scanning")}
+        for name in sorted(topics - known):
+            raise CliError(f"--topics: no topic '{name}' in robotd logs or in {log.path}"
+                           f"{did_you_mean(name, known)}; topics: {', '.join(sorted(known))}")
+    return topics
+
+
+def run_export(args: argparse.Namespace, log: LogReader) -> None:
+    overlap = refuse_overlap({"the log": args.log}, {"the -o output": args.output})
+    topics = chosen_topics(args.topics, log)
+    if args.format == "csv" and (topics is None or len(topics) != 1):
+        raise CliError("CSV export takes exactly one topic (e.g. --topics pose); use --format jsonl for several")
+    frames = None
+    if args.frames_dir is not None and args.format == "jsonl":
+        frames = FrameWriter(args.frames_dir, args.output.parent if args.output else Path.cwd(), overlap)
+    skipped = Skipped()
+    window = (args.start_s, args.end_s)
+    with open_output(args.output) if args.output else _stdout() as out:
+        if args.format == "csv":
+            count = export_csv(log, topics, out, window, skipped)
+        else:
+            count = export_jsonl(log, topics, out, window, frames, skipped)
+    skipped.report()
+    print(f"{PROG}: exported {count} records", file=sys.stderr)
+
+
+class _stdout:
+    """Standard output as an export target (left open)."""
+
+    def __enter__(self) -> IO[str]:
+        return sys.stdout
+
+    def __exit__(self, *exc_info: object) -> None:
+        return None
+
+
+def run_plot(args: argparse.Namespace, log: LogReader) -> None:
+    from robotd.tools.dump_plot import MissingExtra, plot_log
+
+    output = args.output or args.log.with_suffix(".png")
+    refuse_overlap({"the log": args.log}, {"the plot": output})
+    try:
+        with output_path(output) as target:
+            try:
+                traj = plot_log(log, target, iterate_with_progress(log, "reading"))
+            except OSError as exc:      # matplotlib's write errors carry no file name
+                raise write_error(output, exc) from None
+    except MissingExtra as exc:
+        raise CliError(str(exc), status=EXIT_MISSING_EXTRA) from None
+    except ValueError as exc:  # a log without poses
+        raise CliError(str(exc)) from None
+    for reason in traj.skipped[:MAX_SKIPPED_SHOWN]:
+        print(f"{PROG}: {reason} (skipped)", file=sys.stderr)
+    if traj.skipped:
+        print(f"{PROG}: {len(traj.skipped)} malformed records skipped", file=sys.stderr)
+    print(f"{PROG}: wrote {output}", file=sys.stderr)
+
+
+def run_mcap(args: argparse.Namespace, log: LogReader) -> None:
+    from robotd.tools.dump_mcap import MissingExtra, write_mcap
+
+    output = args.output or args.log.with_suffix(".mcap")
+    refuse_overlap({"the log": args.log}, {"the MCAP output": output})
+    skipped = Skipped()
+    try:
+        with output_path(output) as target:
+            try:
+                # write_mcap checks each record against its channel's schema; a bad one is skipped here
+                count = write_mcap(log, target, iterate_with_progress(log, "converting"), on_bad=skipped.add)
+            except OSError as exc:
+                raise write_error(output, exc) from None
+    except MissingExtra as exc:
+        raise CliError(str(exc), status=EXIT_MISSING_EXTRA) from None
+    except (TypeError, ValueError) as exc:  # a body the checks above let through
+        raise CliError(f"{args.log}: cannot convert a record to MCAP: {exc}") from None
+    skipped.report()
+    print(f"{PROG}: wrote {count} messages to {output}", file=sys.stderr)
 
 
 def run(args: argparse.Namespace) -> None:
@@ -273,62 +395,16 @@ def run(args: argparse.Namespace) -> None:
     with log:
         if args.command == "info":
             describe(log, sys.stdout)
-        elif args.command == "export":
-            topics = None if not args.topics else {t.strip() for t in args.topics.split(",") if t.strip()}
-            out_dir = (args.output.parent if args.output else Path.cwd())
-            try:
-                out = open(args.output, "w", newline="") if args.output else sys.stdout
-            except OSError as exc:
-                raise CliError(f"{args.output}: cannot write: {exc.strerror}") from None
-            try:
-                count = export(log, topics, args.format, out, args.start_s, args.end_s, args.frames_dir, out_dir)
-            finally:
-                if out is not sys.stdout:
-                    out.close()
-            print(f"robotd-dump: exported {count} records", file=sys.stderr)
-        elif args.command == "plot":
-            from robotd.tools.dump_plot import MissingExtra, plot_log
-
-            output = args.output or Path(args.log).with_suffix(".png")
-            try:
-                plot_log(log, output)
-            except MissingExtra as exc:
-                raise CliError(str(exc), status=3) from None
-            except ValueError as exc:  # a log without poses, or a malformed pose body
-                raise CliError(str(exc)) from None
-            print(f"robotd-dump: wrote {output}", file=sys.stderr)
-        elif args.command == "mcap":
-            from robotd.tools.dump_mcap import MissingExtra, write_mcap
-
-            output = args.output or Path(args.log).with_suffix(".mcap")
-            try:
-                count = write_mcap(log, output, iterate_with_progress(log, "converting"))
-            except MissingExtra as exc:
-                raise CliError(str(exc), status=3) from None
-            except (TypeError, ValueError) as exc:  # a body with a mistyped pose or image field
-                raise CliError(f"{args.log}: cannot convert a record to MCAP: {exc}") from None
-            print(f"robotd-dump: wrote {count} messages to {output}", file=sys.stderr)
+        else:
+            {"export": run_export, "plot": run_plot, "mcap": run_mcap}[args.command](args, log)
         if log.damage and args.command != "info":
-            print(f"robotd-dump: {args.log}: {len(log.damage)} damaged ranges skipped "
+            print(f"{PROG}: {args.log}: {len(log.damage)} damaged ranges skipped "
                   f"(see robotd-dump {args.log} info)", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``robotd-dump``; returns the exit status."""
-    args = parse_args(argv)
-    try:
-        run(args)
-    except CliError as exc:
-        print(f"robotd-dump: {exc}", file=sys.stderr)
-        return exc.status
-    except BrokenPipeError:  # e.g. `robotd-dump LOG export | head`
-        return 0
-    except KeyboardInterrupt:
-        return 130
-    except OSError as exc:
-        print(f"robotd-dump: {exc.filename or args.log}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
-    return 0
+    """Entry point of ``robotd-dump``; returns the exit status (see :mod:`robotd.tools.cli`)."""
+    return run_main(PROG, lambda: run(parse_args(argv)))
 
 
 if __name__ == "__main__":

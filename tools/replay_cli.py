@@ -19,33 +19,50 @@ input and the config: no wall-clock time is written anywhere.
 Outputs: ``--csv`` one row per estimate (after each accepted encoder sample); ``-o`` a robotd log
 with the input records plus fresh ``vision``, ``pose`` and ``odom`` records; a summary on stderr
 (counts, vision decisions and, with truth records, RMS and max errors of the fused and of the
-odometry-only pose). Bad records are reported with file and line (or log offset), skipped and
-counted; exit status 0 then, 2 when the run cannot start (missing file, bad config).
+odometry-only pose). Bad records (not JSON, a missing key, a number that is not finite or a time
+beyond +-2**34 s, an integer beyond 64 bits) are reported with file and line (or log offset),
+skipped and counted, and never reach an output. Outputs are written to temporary files renamed
+when the replay is complete; an output that is an input (or the other output) is refused.
+Exit status (``robotd.tools.cli``): 0 also when bad records were skipped, 2 when the run cannot
+start (bad flags, missing or unusable input, bad config), 1 when an output cannot be written.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
-import re
 import sys
 from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 
 import robotd
 from robotd import records
 from robotd.config import ConfigError, RobotConfig, config_from_dict, load_config
-from robotd.errors import RobotdError
 from robotd.factory import build_localiser, build_pipeline
 from robotd.fusion.estimator import EncoderRun, VisionDecision
-from robotd.logfile import EncoderBlock, LogFormatError, LogReader, LogWriter, Record
-from robotd.tools.dump_cli import Progress
-from robotd.tools.dump_plot import pose_errors
+from robotd.logfile import MAX_TIME_S, EncoderBlock, LogFormatError, LogReader, LogWriter, Record
+from robotd.records import RecordError
+from robotd.tools.cli import (
+    ArgumentParser,
+    CliError,
+    ErrorKinds,
+    Overlap,
+    Progress,
+    open_output,
+    output_path,
+    refuse_overlap,
+    regular_input,
+    run_main,
+)
+from robotd.truth import pose_errors, truth_params
+
+PROG = "robotd-replay"
 
 CSV_COLUMNS = ("t", "x", "y", "yaw", "cov_xx", "cov_yy", "cov_yawyaw", "k_r", "k_l", "k_b",
                "odom_x", "odom_y", "odom_yaw")
@@ -54,14 +71,6 @@ MAX_ERRORS_SHOWN = 20
 
 # Input topics that replay recomputes instead of copying to the output log.
 _RECOMPUTED = frozenset({"pose", "odom", "vision"})
-
-
-class InputError(RobotdError):
-    """One bad input record; the message names where it is (file:line or log offset)."""
-
-
-class FatalError(RobotdError):
-    """The replay cannot start; the message names the file at fault."""
 
 
 # --- inputs --------------------------------------------------------------------------------------
@@ -74,7 +83,7 @@ class Source:
     header: dict | None
     base_dir: Path
     size_bytes: int
-    records: Iterator[Record | EncoderBlock | InputError]
+    records: Iterator[Record | EncoderBlock | RecordError]
     where: Callable[[Record], str]
     damage_count: Callable[[], int] = lambda: 0
 
@@ -84,7 +93,7 @@ def open_native(path: Path) -> Source:
     try:
         log = LogReader(path)
     except LogFormatError as exc:
-        raise FatalError(str(exc)) from None
+        raise CliError(str(exc)) from None
 
     def stream() -> Iterator[Record | EncoderBlock]:
         with log:
@@ -100,18 +109,14 @@ def open_jsonl(path: Path) -> Source:
     try:
         handle = open(path, "rb")
     except OSError as exc:
-        raise FatalError(f"{path}: cannot open: {exc.strerror or exc}") from None
+        raise CliError(f"{path}: cannot open: {exc.strerror or exc}") from None
     size = path.stat().st_size
+    if not size:
+        handle.close()
+        raise CliError(f"{path}: empty file, no records to replay")
     first = handle.readline()
-    header = None
-    try:
-        item = json.loads(first) if first.strip() else None
-    except ValueError:
-        item = None
-    if isinstance(item, dict) and item.get("topic") == "header":
-        header = {key: value for key, value in item.items() if key != "topic"}
-        if not isinstance(header.get("config"), dict):
-            raise FatalError(f"{path}:1: header line lacks a 'config' mapping")
+    header = _jsonl_header(first, path)
+    if header is not None:
         start_line, pending = 2, []
     else:
         start_line, pending = 1, [first]
@@ -120,7 +125,7 @@ def open_jsonl(path: Path) -> Source:
         yield from pending
         yield from handle
 
-    def stream() -> Iterator[Record | InputError]:
+    def stream() -> Iterator[Record | RecordError]:
         with handle:
             offset = 0 if pending else len(first)
             for number, line in enumerate(lines(), start=start_line):
@@ -130,52 +135,81 @@ def open_jsonl(path: Path) -> Source:
                     continue
                 try:
                     yield jsonl_record(line, where, number - 1, record_offset, path.parent)
-                except InputError as exc:
+                except RecordError as exc:
                     yield exc
 
     # a JSON Lines record's seq is its line number - 1
     return Source(str(path), header, path.parent, size, stream(), lambda record: f"{path}:{record.seq + 1}")
 
 
-def _number(item: dict, key: str, where: str, topic: str, integer: bool = False) -> float | int:
+def _jsonl_header(first: bytes, path: Path) -> dict | None:
+    """The header of a JSON Lines run from its first line, or None when that line is a record."""
+    try:
+        item = json.loads(first) if first.strip() else None
+    except (ValueError, RecursionError):
+        return None
+    if not (isinstance(item, dict) and item.get("topic") == "header"):
+        return None
+    header = {key: value for key, value in item.items() if key != "topic"}
+    if not isinstance(header.get("config"), dict):
+        raise CliError(f"{path}:1: header line lacks a 'config' mapping")
+    return header
+
+
+def _number(item: dict, key: str, where: str, topic: str, integer: bool = False, time: bool = False) -> Any:
+    """A number of a JSON Lines record: finite; an integer within 64 bits; a time within +-MAX_TIME_S."""
     if key not in item:
-        raise InputError(f"{where}: {topic} record lacks key '{key}'")
+        raise RecordError(f"{where}: {topic} record lacks key '{key}'")
     value = item[key]
     ok = isinstance(value, int) if integer else isinstance(value, (int, float))
     if isinstance(value, bool) or not ok:
         kind = "an integer" if integer else "a number"
-        raise InputError(f"{where}: {topic} key '{key}' must be {kind}, got {value!r:.40}")
-    return value if integer else float(value)
+        raise RecordError(f"{where}: {topic} key '{key}' must be {kind}, got {value!r:.40}")
+    records.check_number(value, f"{where}: {topic} key '{key}'")
+    if integer:
+        return value
+    value = float(value)
+    if time and not abs(value) < MAX_TIME_S:
+        raise RecordError(f"{where}: {topic} key '{key}' must be a time within +-2**34 s, got {value!r}")
+    return value
 
 
 def jsonl_record(line: bytes, where: str, seq: int, offset: int, base_dir: Path) -> Record:
-    """One JSON Lines record as a :class:`Record` with a native body (frames keep their path)."""
+    """One JSON Lines record as a :class:`Record` with a native body (frames keep their path).
+
+    Raises
+    ------
+    RecordError
+        Naming ``where`` (file:line) and the key at fault.
+    """
     try:
         item = json.loads(line)
+    except RecursionError:
+        raise RecordError(f"{where}: JSON nested too deeply") from None
     except ValueError as exc:
-        raise InputError(f"{where}: not valid JSON ({exc})") from None
+        raise RecordError(f"{where}: not valid JSON ({exc})") from None
     if not isinstance(item, dict):
-        raise InputError(f"{where}: expected a JSON object, got {type(item).__name__}")
+        raise RecordError(f"{where}: expected a JSON object, got {type(item).__name__}")
     topic = item.get("topic")
     if topic == "encoder":
-        t = _number(item, "t", where, topic)
+        t = _number(item, "t", where, topic, time=True)
         body = records.encoder_body(_number(item, "left", where, topic, True),
                                     _number(item, "right", where, topic, True))
         return Record(topic, t, t, seq, body, offset)
     if topic == "frame":
-        t = _number(item, "t", where, topic)
-        t_capture = _number(item, "t_capture", where, topic)
+        t = _number(item, "t", where, topic, time=True)
+        t_capture = _number(item, "t_capture", where, topic, time=True)
         path = item.get("path")
-        if not isinstance(path, str) or not path:
-            raise InputError(f"{where}: frame record lacks key 'path' (an image file relative to the jsonl)")
+        if not isinstance(path, str) or not path or "\0" in path:
+            raise RecordError(f"{where}: frame record lacks key 'path' (an image file relative to the jsonl)")
         return Record(topic, t, t_capture, seq, {"path": str(base_dir / path)}, offset)
     if topic == "truth":
-        t = _number(item, "t", where, topic)
+        t = _number(item, "t", where, topic, time=True)
         body = records.planar_pose_body(*(_number(item, k, where, topic) for k in ("x", "y", "yaw")))
         return Record(topic, t, t, seq, body, offset)
     if topic == "header":
-        raise InputError(f"{where}: a header line is only allowed as the first line")
-    raise InputError(f"{where}: unknown topic {topic!r} (expected encoder, frame or truth)")
+        raise RecordError(f"{where}: a header line is only allowed as the first line")
+    raise RecordError(f"{where}: unknown topic {str(topic)!r:.40} (expected encoder, frame or truth)")
 
 
 def load_frame(record: Record) -> tuple[np.ndarray, dict]:
@@ -187,19 +221,12 @@ def load_frame(record: Record) -> tuple[np.ndarray, dict]:
         try:   # the header's size is checked before any pixel is decoded (decompression bombs)
             image = read_image_file(path)
         except ImageError as exc:
-            raise InputError(f"cannot read frame image '{path}': {exc}") from None
+            raise RecordError(f"cannot read frame image '{path}': {exc}") from None
         return image, records.frame_body(image, "png")
     return records.decode_frame(record.body), record.body
 
 
 # --- the replay ----------------------------------------------------------------------------------
-
-def error_kind(error: str | None) -> str:
-    """A vision error message without its numbers and details, for counting by kind
-    ("no vanishing point: only 2 lines agree ..." -> "no vanishing point")."""
-    head = str(error or "not ok").split(":")[0]
-    return re.sub(r"\s+", " ", re.sub(r"\([^)]*\)|[-+]?\d+(\.\d+)?", "#", head)).strip()
-
 
 _CSV_ROW = ",".join(["%r"] * len(CSV_COLUMNS)) + "\n"
 """One CSV row: every value as Python's shortest round-trip repr (so the CSV reads back exactly)."""
@@ -223,13 +250,15 @@ class Replay:
     log_out : LogWriter or None
     logged_vision : bool
         Use recorded vision results and skip frames.
+    overlap : Overlap, optional
+        The run's inputs and outputs: a JSON Lines frame image that is an output is refused.
     """
 
     def __init__(self, config: RobotConfig, csv_out: IO[str] | None, log_out: LogWriter | None,
-                 logged_vision: bool) -> None:
+                 logged_vision: bool, overlap: Overlap | None = None) -> None:
         self.config = config
+        self.overlap = overlap
         self.localiser = build_localiser(config)
-        self.estimator = self.localiser.estimator
         self.log_out = log_out
         self.logged_vision = logged_vision
         self.csv_out = csv_out
@@ -239,7 +268,7 @@ class Replay:
         self._measured_captures: set[float] = set()
         self.counts: Counter[str] = Counter()
         self.decisions: Counter[str] = Counter()
-        self.vision_errors: Counter[str] = Counter()
+        self.vision_errors = ErrorKinds()
         # Encoder input waiting for the next frame or vision record, fed to the estimator as one
         # run: records (record, left, right) and blocks (EncoderBlock, None, None); with an output
         # log, the copied records between them too (record, None, None), so it keeps the input's order.
@@ -258,36 +287,39 @@ class Replay:
         return self._pipeline
 
     def feed(self, record: Record) -> None:
-        """Process one input record (raises :class:`InputError` for a bad one, without location).
+        """Process one input record (raises :class:`RecordError` for a bad one, without location).
 
         Encoder records are checked at once but reach the estimator (and the outputs) in runs,
         when the next other record comes or at :meth:`finish`: the order of everything written
         is the order of the input.
         """
         topic = record.topic
-        try:
-            if topic == "encoder":
-                body = record.body
-                left, right = body.get("left_ticks"), body.get("right_ticks")
-                if type(left) is not int or type(right) is not int:    # the check, inline at 1 kHz
-                    left, right = records.parse_encoder(body)           # raises, naming the key
-                self._pending.append((record, left, right))
-                return          # counted in flush
-            elif topic == "frame" or topic == "vision":
-                self.flush()    # vision needs the estimator up to date
-                if topic == "frame":
-                    self._frame(record)
-                else:
-                    self._logged_vision(record)
-            elif topic == "truth":
-                x, y, yaw = records.parse_planar_pose(record.body, "truth")
-                self.truth_t.append(record.t_host_s if record.t_sensor_s is None else record.t_sensor_s)
-                self.truth.append((x, y, yaw))
-                self._hold(record)
-            elif topic not in _RECOMPUTED:
-                self._hold(record)
-        except records.RecordError as exc:
-            raise InputError(str(exc)) from None
+        if topic == "encoder":
+            body = record.body
+            left, right = body.get("left_ticks"), body.get("right_ticks")
+            if type(left) is not int or type(right) is not int:    # the check, inline at 1 kHz
+                left, right = records.parse_encoder(body)           # raises, naming the key
+            self._pending.append((record, left, right))
+            return          # counted in flush
+        elif topic == "frame" or topic == "vision":
+            if topic == "frame" and self.overlap is not None and "path" in record.body:
+                self.overlap.check_input(Path(record.body["path"]), "this frame image")
+            self.flush()    # vision needs the estimator up to date
+            if topic == "frame":
+                self._frame(record)
+            else:
+                self._logged_vision(record)
+        elif topic == "event":
+            self.flush()    # the event acted on the filter after the encoder samples before it
+            self.localiser.apply_event(str(record.body.get("kind")), record.body)
+            self._hold(record)
+        elif topic == "truth":
+            x, y, yaw = records.parse_planar_pose(record.body, "truth")
+            self.truth_t.append(record.t_host_s if record.t_sensor_s is None else record.t_sensor_s)
+            self.truth.append((x, y, yaw))
+            self._hold(record)
+        elif topic not in _RECOMPUTED:
+            self._hold(record)
         self.counts[record.topic] += 1
 
     def _copy(self, record: Record, body: dict | None = None) -> None:
@@ -393,7 +425,7 @@ class Replay:
     def _count(self, decision: VisionDecision | None, error: str | None) -> None:
         """Count a vision result: the filter's decision, or the kind of error of a result without a fix."""
         if decision is None:
-            self.vision_errors[error_kind(error)] += 1
+            self.vision_errors.add(error)
         else:
             self.decisions[decision.reason] += 1
 
@@ -405,52 +437,60 @@ class Replay:
                  f"{c['truth']} truth; {input_errors} bad input records skipped"
                  + (f"; {source.damage_count()} damaged log ranges" if source.damage_count() else "")]
         measured = sum(self.decisions.values())
-        failed = sum(self.vision_errors.values())
+        failed = self.vision_errors.total()
         lines.append(f"vision: {measured} measurements to the filter, {failed} without a fix"
-                     + (f" ({', '.join(f'{k}: {v}' for k, v in sorted(self.vision_errors.items()))})" if failed else ""))
+                     + (f" ({self.vision_errors.describe()})" if failed else ""))
         accepted = self.decisions.get("accepted", 0)
         rejected = {k: v for k, v in self.decisions.items() if k != "accepted"}
         lines.append(f"filter: {accepted} vision updates accepted, {sum(rejected.values())} rejected"
                      + (f" ({', '.join(f'{k}: {v}' for k, v in sorted(rejected.items()))})" if rejected else ""))
-        counters = self.estimator.counters
+        counters = self.localiser.estimator.counters
         if counters:
             lines.append("estimator counters: " + ", ".join(f"{k}={v}" for k, v in sorted(counters.items())))
-        state = self.estimator.estimate.state
-        truth_params = (source.header or {}).get("truth_params") or {}
+        state = self.localiser.estimator.estimate.state
+        true = truth_params(source.header) or {}
         lines.append("final parameters: " + ", ".join(
-            f"{name}={state[3 + i]:.4f}" + (f" (true {float(truth_params[name]):.4f})" if name in truth_params else "")
+            f"{name}={state[3 + i]:.4f}" + (f" (true {float(true[name]):.4f})" if name in true else "")
             for i, name in enumerate(("k_r", "k_l", "k_b"))))
         if self.truth_t and self._est_t:
-            lines.append(f"errors vs truth ({len(self.truth_t)} truth samples):"
-                         f"{'rms':>10}{'max':>10}")
-            for label, poses in (("fused", self._est_fused), ("odometry only", self._est_odom)):
-                stats = pose_errors(np.concatenate(self._est_t), np.concatenate(poses), np.asarray(self.truth_t),
-                                    np.asarray(self.truth)).summary()
-                for i, (name, unit) in enumerate((("lateral", "m"), ("yaw", "deg"), ("x", "m"), ("xy", "m"))):
-                    key = f"{name}_{unit}"
-                    head = f"  {label:<14}" if i == 0 else " " * 16
-                    lines.append(f"{head}{name + ' [' + unit + ']':<14}{stats['rms_' + key]:>10.4f}"
-                                 f"{stats['max_' + key]:>10.4f}")
+            lines += self._truth_lines()
         return "\n".join(lines)
+
+    def _truth_lines(self) -> list[str]:
+        """The summary's table of fused and odometry-only errors against the truth."""
+        errors = {label: pose_errors(np.concatenate(self._est_t), np.concatenate(poses), np.asarray(self.truth_t),
+                                     np.asarray(self.truth))
+                  for label, poses in (("fused", self._est_fused), ("odometry only", self._est_odom))}
+        if not errors["fused"].t_s.size:
+            return [f"errors vs truth: none of the {len(self.truth_t)} truth samples is inside the estimates' time span"]
+        lines = [f"errors vs truth ({len(self.truth_t)} truth samples):{'rms':>10}{'max':>10}"]
+        for label, pose_error in errors.items():
+            stats = pose_error.summary()
+            for i, (name, unit) in enumerate((("lateral", "m"), ("yaw", "deg"), ("x", "m"), ("xy", "m"))):
+                key = f"{name}_{unit}"
+                head = f"  {label:<14}" if i == 0 else " " * 16
+                lines.append(f"{head}{name + ' [' + unit + ']':<14}{stats['rms_' + key]:>10.4f}"
+                             f"{stats['max_' + key]:>10.4f}")
+        return lines
 
 
 # --- command line --------------------------------------------------------------------------------
 
 def resolve_config(args: argparse.Namespace, source: Source) -> RobotConfig:
-    """The config from ``--config``, else from the input's header; FatalError naming the key if bad."""
+    """The config from ``--config``, else from the input's header; CliError naming the key if bad."""
     try:
         if args.config is not None:
-            return load_config(args.config)
+            return load_config(regular_input(args.config, "config"))
         if source.header is not None and isinstance(source.header.get("config"), dict):
             return config_from_dict(source.header["config"], source=f"{source.name} header",
                                     base_dir=source.base_dir)
     except ConfigError as exc:
-        raise FatalError(str(exc)) from None
-    raise FatalError(f"{source.name}: no config in its header (missing or damaged); pass --config ROBOT.yaml")
+        raise CliError(str(exc)) from None
+    raise CliError(f"{source.name}: no config in its header (missing or damaged); pass --config ROBOT.yaml")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="robotd-replay", description=__doc__.split("\n\n")[0])
+    parser = ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("input", type=Path, help="robotd log, or JSON Lines file (.jsonl)")
     parser.add_argument("--config", type=Path, help="robot config YAML (default: the input's header)")
     parser.add_argument("--csv", type=Path, help="write one row per estimate here")
@@ -460,66 +500,63 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+def replay_records(source: Source, replay: Replay) -> int:
+    """Feed every record of ``source`` to ``replay``; returns the number of bad records (each
+    reported on stderr, up to :data:`MAX_ERRORS_SHOWN`, with where it is)."""
+    errors = 0
+    progress = Progress(source.size_bytes, "replaying")
+    try:
+        for item in source.records:
+            if type(item) is EncoderBlock:      # intact encoder records, checked by the reader
+                progress.update(int(item.offset[-1]))
+                replay.feed_encoders(item)
+                continue
+            if isinstance(item, Record):
+                progress.update(item.offset)
+                try:
+                    replay.feed(item)
+                    continue
+                except RecordError as exc:
+                    item = RecordError(f"{source.where(item)}: {exc}")
+            errors += 1
+            if errors <= MAX_ERRORS_SHOWN:
+                progress.close()
+                print(f"{PROG}: {item} (skipped)", file=sys.stderr)
+            elif errors == MAX_ERRORS_SHOWN + 1:
+                print(f"{PROG}: further bad records are counted, not shown", file=sys.stderr)
+        replay.finish()
+    finally:
+        progress.close()
+    return errors
+
+
 def run(args: argparse.Namespace) -> None:
-    """Replay one input as the command line asks; FatalError when it cannot start."""
-    if not args.input.is_file():
-        raise FatalError(f"{args.input}: no such file")
+    """Replay one input as the command line asks; CliError when it cannot start."""
+    regular_input(args.input)
+    overlap = refuse_overlap({"the input": args.input, "the config": args.config},
+                             {"the --csv output": args.csv, "the -o output": args.output})
     source = open_jsonl(args.input) if args.input.suffix == ".jsonl" else open_native(args.input)
     config = resolve_config(args, source)
-    csv_out = log_out = None
-    try:
-        try:
-            csv_out = open(args.csv, "w", newline="") if args.csv else None
-            metadata = {"source": "robotd-replay", "input": args.input.name}
-            if source.header and "truth_params" in source.header:
-                metadata["truth_params"] = source.header["truth_params"]
-            log_out = (LogWriter(args.output, config.to_dict(), robotd.__version__, metadata=metadata,
-                                 flush_each_record=False) if args.output else None)
-        except OSError as exc:
-            raise FatalError(f"{exc.filename}: cannot write: {exc.strerror}") from None
-        replay = Replay(config, csv_out, log_out, args.logged_vision)
-        errors = 0
-        progress = Progress(source.size_bytes, "replaying")
-        try:
-            for item in source.records:
-                if type(item) is EncoderBlock:      # intact encoder records, checked by the reader
-                    progress.update(int(item.offset[-1]))
-                    replay.feed_encoders(item)
-                    continue
-                if not isinstance(item, InputError):
-                    progress.update(item.offset)
-                    try:
-                        replay.feed(item)
-                        continue
-                    except InputError as exc:
-                        item = InputError(f"{source.where(item)}: {exc}")
-                errors += 1
-                if errors <= MAX_ERRORS_SHOWN:
-                    progress.close()
-                    print(f"robotd-replay: {item} (skipped)", file=sys.stderr)
-                elif errors == MAX_ERRORS_SHOWN + 1:
-                    print("robotd-replay: further bad records are counted, not shown", file=sys.stderr)
-            replay.finish()
-        finally:
-            progress.close()
+    with contextlib.ExitStack() as outputs:
+        csv_out = outputs.enter_context(open_output(args.csv)) if args.csv else None
+        log_out = None
+        if args.output:
+            metadata = {"source": PROG, "input": args.input.name}
+            if (params := truth_params(source.header)) is not None:
+                metadata["truth_params"] = params
+            log_out = outputs.enter_context(LogWriter(outputs.enter_context(output_path(args.output)),
+                                                      config.to_dict(), robotd.__version__, metadata=metadata,
+                                                      flush_each_record=False))
+        replay = Replay(config, csv_out, log_out, args.logged_vision, overlap)
+        errors = replay_records(source, replay)
+        if log_out is not None:
+            log_out.close()     # flushed and closed before the file is renamed
         print(replay.summary(source, errors), file=sys.stderr)
-    finally:
-        for out in (csv_out, log_out):
-            if out is not None:
-                out.close()
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``robotd-replay``; returns the exit status."""
-    args = parse_args(argv)
-    try:
-        run(args)
-    except FatalError as exc:
-        print(f"robotd-replay: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-    return 0
+    """Entry point of ``robotd-replay``; returns the exit status (see :mod:`robotd.tools.cli`)."""
+    return run_main(PROG, lambda: run(parse_args(argv)))
 
 
 if __name__ == "__main__":

@@ -7,7 +7,9 @@
 Each line of standard output is ``{"image", "ok", "vp", "yaw_deg", "pitch_deg", "lateral_m", "cov",
 "corners", "lines", "error"}`` for one image, in input order (see docs/vision-pose.md). A bad image
 gives ``"ok": false`` with the reason and the next image is processed; bad flags, calibration or
-config give one line on standard error and exit status 2. Exit status 0 otherwise.
+config give one line on standard error and exit status 2; an overlay or standard output that
+cannot be written, exit status 1; a closed standard output (``| head -1``) ends it quietly.
+Exit status 0 otherwise (see :mod:`robotd.tools.cli`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from robotd.errors import RobotdError
+from robotd.tools.cli import ArgumentParser, CliError, refuse_overlap, regular_input, run_main, write_bytes
 
 # The vision modules (OpenCV, numba kernels) take seconds to load on a small board; they are
 # imported once the flags are known to be good, so a usage error answers at once.
@@ -31,17 +33,8 @@ PRIOR_YAW_STD_RAD = math.radians(5.0)
 PRIOR_LATERAL_STD_M = 0.3
 
 
-class UsageError(RobotdError):
-    """A bad flag, calibration or config: reported on one line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse's default prints the usage block too
-        raise UsageError(message)
-
-
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog=PROG, description="Measure camera yaw, pitch and lateral position in corridor images.")
+    parser = ArgumentParser(prog=PROG, description="Measure camera yaw, pitch and lateral position in corridor images.")
     parser.add_argument("images", nargs="+", metavar="IMAGE", help="image files (PNG, JPEG, ...)")
     parser.add_argument("--camera", metavar="CAMERA_INFO.yaml", help="ROS camera_info calibration")
     parser.add_argument("--corridor-width-m", type=float, metavar="W", help="corridor width, metres")
@@ -57,37 +50,37 @@ def _parser() -> argparse.ArgumentParser:
 
 def _positive(name: str, value: float | None) -> None:
     if value is not None and not (math.isfinite(value) and value > 0):
-        raise UsageError(f"{name} must be a positive number of metres, got {value:g}")
+        raise CliError(f"{name} must be a positive number of metres, got {value:g}")
 
 
 def _finite(name: str, value: float | None, limit: float | None = None) -> None:
     if value is not None and not (math.isfinite(value) and (limit is None or abs(value) < limit)):
         bound = f" within +-{limit:g}" if limit is not None else ""
-        raise UsageError(f"{name} must be a finite number{bound}, got {value:g}")
+        raise CliError(f"{name} must be a finite number{bound}, got {value:g}")
 
 
 def _load_config(path: str):
-    """The robot config, or a UsageError naming the file and key."""
+    """The robot config, or a CliError naming the file and key."""
     from robotd.config import ConfigError, load_config
     from robotd.vision.camera_model import CalibrationError
 
     try:
-        return load_config(path)
+        return load_config(regular_input(Path(path), "config"))
     except (ConfigError, CalibrationError) as exc:
-        raise UsageError(str(exc)) from None
+        raise CliError(str(exc)) from None
     except OSError as exc:
-        raise UsageError(f"{path}: cannot read config: {exc.strerror or exc}") from None
+        raise CliError(f"{path}: cannot read config: {exc.strerror or exc}") from None
 
 
 def build_pipeline(args: argparse.Namespace):
-    """The (VisionPipeline, Prior or None) the flags and config describe; UsageError when they do not fit."""
+    """The (VisionPipeline, Prior or None) the flags and config describe; CliError when they do not fit."""
     for name in ("corridor_width_m", "corridor_height_m", "camera_height_m"):
         _positive("--" + name.replace("_", "-"), getattr(args, name))
     _finite("--camera-pitch-deg", args.camera_pitch_deg, 90.0)
     _finite("--prior-yaw-deg", args.prior_yaw_deg, 90.0)
     _finite("--prior-lateral-m", args.prior_lateral_m)
     if (args.prior_yaw_deg is None) != (args.prior_lateral_m is None):
-        raise UsageError("--prior-yaw-deg and --prior-lateral-m go together")
+        raise CliError("--prior-yaw-deg and --prior-lateral-m go together")
     import numpy as np
 
     from robotd.factory import pipeline_from_parts
@@ -103,17 +96,17 @@ def build_pipeline(args: argparse.Namespace):
         vision = config.vision
     if args.camera is not None:
         try:
-            camera = CameraModel.from_camera_info(args.camera)
+            camera = CameraModel.from_camera_info(regular_input(Path(args.camera), "calibration"))
         except CalibrationError as exc:
-            raise UsageError(str(exc)) from None
+            raise CliError(str(exc)) from None
     if camera is None:
-        raise UsageError("--camera CAMERA_INFO.yaml (or --config with a camera calibration) is required")
+        raise CliError("--camera CAMERA_INFO.yaml (or --config with a camera calibration) is required")
 
     if corridor is not None or args.corridor_width_m is not None or args.corridor_height_m is not None:
         width = args.corridor_width_m if args.corridor_width_m is not None else getattr(corridor, "width_m", None)
         height = args.corridor_height_m if args.corridor_height_m is not None else getattr(corridor, "height_m", None)
         if width is None or height is None:
-            raise UsageError("--corridor-width-m and --corridor-height-m go together")
+            raise CliError("--corridor-width-m and --corridor-height-m go together")
         corridor = Corridor(width_m=width, height_m=height)
     if args.camera_height_m is not None:
         mount = (replace(mount, height_m=args.camera_height_m) if mount is not None
@@ -122,11 +115,14 @@ def build_pipeline(args: argparse.Namespace):
         pitch = math.radians(args.camera_pitch_deg)
         mount = replace(mount, pitch_rad=pitch) if mount is not None else None
     if (corridor is None) != (mount is None):
-        raise UsageError("the lateral position needs --corridor-width-m, --corridor-height-m and "
+        raise CliError("the lateral position needs --corridor-width-m, --corridor-height-m and "
                          "--camera-height-m together")
-    if corridor is not None and not mount.height_m < corridor.height_m:
-        raise UsageError(f"camera height {mount.height_m:g} m is not below the corridor height "
+    if corridor is not None and mount is not None and not mount.height_m < corridor.height_m:
+        raise CliError(f"camera height {mount.height_m:g} m is not below the corridor height "
                          f"{corridor.height_m:g} m")
+    if corridor is not None and args.prior_lateral_m is not None and not abs(args.prior_lateral_m) < corridor.width_m / 2:
+        raise CliError(f"--prior-lateral-m {args.prior_lateral_m:g} is outside the {corridor.width_m:g} m wide "
+                       f"corridor (the walls are at +-{corridor.width_m / 2:g} m)")
 
     pipeline = pipeline_from_parts(camera, mount, corridor, vision, pitch)
     prior = None
@@ -190,27 +186,33 @@ def _overlay_path(directory: Path, image: str, used: set[str]) -> Path:
     return directory / f"{name}.png"
 
 
-def main(argv: list[str] | None = None) -> int:
+def overlay_targets(args: argparse.Namespace) -> list[Path] | None:
+    """One overlay PNG path per image (None without ``--overlay``), refused if one is an input."""
+    if args.overlay is None:
+        return None
+    directory, used = Path(args.overlay), set()
+    targets = [_overlay_path(directory, image, used) for image in args.images]
+    inputs = {f"input image {image}": Path(image) for image in args.images}
+    inputs.update({"the calibration": args.camera and Path(args.camera), "the config": args.config and Path(args.config)})
+    refuse_overlap(inputs, {f"the overlay of {image}": target for image, target in zip(args.images, targets)})
     try:
-        args = _parser().parse_args(argv)
-        pipeline, prior = build_pipeline(args)
-        overlay_dir = None
-        if args.overlay is not None:
-            overlay_dir = Path(args.overlay)
-            try:
-                overlay_dir.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise UsageError(f"--overlay {args.overlay}: cannot create directory: {exc.strerror or exc}") from None
-    except UsageError as exc:
-        print(f"{PROG}: error: {exc} (see {PROG} --help)", file=sys.stderr)
-        return 2
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--overlay {args.overlay}: cannot create directory: {exc.strerror or exc}") from None
+    return targets
+
+
+def run(argv: list[str] | None) -> None:
+    """Measure every image the command line names; CliError when the flags do not fit."""
+    args = _parser().parse_args(argv)
+    pipeline, prior = build_pipeline(args)
+    targets = overlay_targets(args)
 
     import cv2
 
     from robotd.vision.overlay import draw_overlay
 
-    used_names: set[str] = set()
-    for image_path in args.images:
+    for index, image_path in enumerate(args.images):
         image = read_image(image_path)
         if isinstance(image, str):
             print(json.dumps(_failure(image_path, image)), flush=True)
@@ -221,12 +223,17 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps(_failure(image_path, f"internal error: {type(exc).__name__}: {exc}")), flush=True)
             continue
         print(json.dumps(to_json(image_path, measurement)), flush=True)
-        if overlay_dir is not None:
-            target = _overlay_path(overlay_dir, image_path, used_names)
+        if targets is not None:
             picture = draw_overlay(image, measurement, pipeline.camera, pipeline.mount, pipeline.corridor)
-            if not cv2.imwrite(str(target), picture):
-                print(f"{PROG}: warning: could not write overlay {target}", file=sys.stderr)
-    return 0
+            ok, png = cv2.imencode(".png", picture)
+            if not ok:
+                raise CliError(f"{targets[index]}: cannot encode the overlay as PNG", status=1)
+            write_bytes(targets[index], png.tobytes())
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``robotd-vision``; returns the exit status."""
+    return run_main(PROG, lambda: run(argv))
 
 
 if __name__ == "__main__":

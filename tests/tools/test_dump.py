@@ -11,7 +11,10 @@ import pytest
 
 from robotd import records
 from robotd.logfile import LogReader
-from robotd.tools import dump_cli, make_sim_log, replay_cli
+from robotd.simchild import default_config
+from robotd.simlog import SimSettings, write_run
+from robotd.tools import dump_cli, replay_cli
+from robotd.tools.cli import Progress
 
 
 @pytest.fixture(scope="module")
@@ -19,8 +22,8 @@ def run_log(tmp_path_factory):
     """A 3 s simulated run at 160x120, replayed: encoder, frame, truth, command, vision, pose, odom."""
     work = tmp_path_factory.mktemp("dump")
     sim = work / "sim.log"
-    assert make_sim_log.main([str(sim), "--duration-s", "3", "--encoder-hz", "50", "--fps", "2",
-                              "--width-px", "160", "--height-px", "120", "--frame-encoding", "png"]) == 0
+    write_run(sim, SimSettings(duration_s=3, encoder_hz=50, fps=2, width_px=160, height_px=120, frame_encoding="png"),
+              default_config(160, 120))
     out = work / "run.log"
     assert replay_cli.main([str(sim), "-o", str(out)]) == 0
     return out
@@ -141,7 +144,7 @@ def test_progress_bar_only_on_a_terminal():
 
     shown, hidden = Terminal(), io.StringIO()
     for stream in (shown, hidden):
-        bar = dump_cli.Progress(200, "reading", stream)
+        bar = Progress(200, "reading", stream)
         for done in range(0, 201, 50):
             bar.update(done)
         bar.close()

@@ -8,19 +8,26 @@ import numpy as np
 import pytest
 import yaml
 
-from robotd.logfile import LogReader
-from robotd.tools import make_sim_log, replay_cli
-from robotd.tools.bench.replay import keep_topics
-from robotd.tools.dump_plot import pose_errors
+from robotd.logfile import LogReader, copy_log
+from robotd.simchild import default_config
+from robotd.simlog import SimSettings, write_run
+from robotd.tools import replay_cli
+from robotd.truth import pose_errors
 
-SIM_ARGS = ["--encoder-hz", "100", "--fps", "2", "--width-px", "320", "--height-px", "240"]
+SIM = {"encoder_hz": 100, "fps": 2, "width_px": 320, "height_px": 240}
+
+
+def sim_run(path, **settings):
+    """A simulated run written to ``path`` (robotd.simlog, as make_sim_log writes it)."""
+    chosen = SimSettings(**{**SIM, **settings})
+    return write_run(path, chosen, default_config(chosen.width_px, chosen.height_px))
 
 
 @pytest.fixture(scope="module")
 def sim_log(tmp_path_factory):
     """20 s of the mission with the default wheel errors (+2 % / -2 % radii, +3 % wheel base)."""
     path = tmp_path_factory.mktemp("replay") / "sim.log"
-    assert make_sim_log.main([str(path), "--duration-s", "20", *SIM_ARGS]) == 0
+    sim_run(path, duration_s=20)
     return path
 
 
@@ -90,7 +97,7 @@ def test_logged_vision_results_replace_frames(replayed, tmp_path, capsys):
     """A log of vision results (no frames) replays through the estimator alone, to the same poses."""
     first_csv, first_log = replayed
     results = tmp_path / "results.log"
-    keep_topics(first_log, results, {"encoder", "vision", "truth"})
+    copy_log(first_log, results, {"encoder", "vision", "truth"})
     out_csv = tmp_path / "results.csv"
     assert replay_cli.main([str(results), "--csv", str(out_csv)]) == 0
     assert out_csv.read_bytes() == first_csv.read_bytes()
@@ -100,7 +107,7 @@ def test_logged_vision_results_replace_frames(replayed, tmp_path, capsys):
 def test_jsonl_run_gives_the_same_estimates_as_the_native_log(tmp_path):
     native, jsonl = tmp_path / "short.log", tmp_path / "short.jsonl"
     for path in (native, jsonl):
-        assert make_sim_log.main([str(path), "--duration-s", "2", *SIM_ARGS, "--fps", "4"]) == 0
+        sim_run(path, duration_s=2, fps=4)
     assert (tmp_path / "short_frames").is_dir()
     csvs = []
     for path in (native, jsonl):
@@ -111,7 +118,7 @@ def test_jsonl_run_gives_the_same_estimates_as_the_native_log(tmp_path):
 
 
 def write_config(tmp_path):
-    config = make_sim_log.default_config(64, 48)
+    config = default_config(64, 48)
     path = tmp_path / "robot.yaml"
     path.write_text(yaml.safe_dump(config))
     return path
@@ -154,7 +161,7 @@ def test_jsonl_bad_input_is_reported_with_file_and_line(tmp_path, capsys):
 
 def test_fatal_input_problems_exit_2_with_a_message(tmp_path, capsys):
     assert replay_cli.main([str(tmp_path / "absent.log")]) == 2
-    assert "absent.log: no such file" in capsys.readouterr().err
+    assert "absent.log: cannot read input: No such file" in capsys.readouterr().err
     run = tmp_path / "noheader.jsonl"
     run.write_text(json.dumps({"topic": "encoder", "t": 0.0, "left": 0, "right": 0}) + "\n")
     assert replay_cli.main([str(run)]) == 2
@@ -162,7 +169,8 @@ def test_fatal_input_problems_exit_2_with_a_message(tmp_path, capsys):
     config = write_config(tmp_path)
     config.write_text(config.read_text().replace("wheel_base_m: 0.3", "wheel_base_m: -0.3"))
     assert replay_cli.main([str(run), "--config", str(config)]) == 2
-    assert "robot.wheel_base_m must be > 0" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "robot.yaml" in err and "robot.wheel_base_m" in err and len(err.splitlines()) == 1
     text = tmp_path / "text.log"
     text.write_text("hello\n")
     assert replay_cli.main([str(text)]) == 2
@@ -196,8 +204,6 @@ def test_simulation_is_deterministic_per_seed(tmp_path):
     outputs = []
     for name, seed in (("a.log", 3), ("b.log", 3), ("c.log", 4)):
         path = tmp_path / name
-        assert make_sim_log.main([str(path), "--duration-s", "1", "--encoder-hz", "100", "--fps", "2",
-                                  "--width-px", "96", "--height-px", "72", "--slip-std", "0.01",
-                                  "--seed", str(seed)]) == 0
+        sim_run(path, duration_s=1, width_px=96, height_px=72, slip_std=0.01, seed=seed)
         outputs.append(path.read_bytes())
     assert outputs[0] == outputs[1] and outputs[0] != outputs[2]

@@ -2,7 +2,7 @@
 
     python -m robotd.tools.bench.replay [--duration-s 600] [--encoder-hz 1000] [--fps 30] [--render-hz 1]
 
-1. Simulates a run (``tools.make_sim_log``) with 1 kHz encoders and 30 fps 640x480 raw frames.
+1. Simulates a run (:mod:`robotd.simlog`) with 1 kHz encoders and 30 fps 640x480 raw frames.
    Rendering costs far more than vision, so by default a new image is rendered once per second of
    simulated time and repeated for the frames in between (``--render-hz``); vision still measures
    every frame, which is what the benchmark times.
@@ -26,8 +26,10 @@ from pathlib import Path
 from robotd import records
 from robotd.config import config_from_dict
 from robotd.fusion.estimator import Estimator
-from robotd.logfile import LogReader, LogWriter
-from robotd.tools import make_sim_log, replay_cli
+from robotd.logfile import LogReader, copy_log
+from robotd.simchild import default_config
+from robotd.simlog import NativeSink, SimSettings, simulate, true_scales
+from robotd.tools import replay_cli
 
 
 def timed_replay(argv: list[str]) -> tuple[float, float]:
@@ -41,18 +43,6 @@ def timed_replay(argv: list[str]) -> tuple[float, float]:
     return wall, cpu
 
 
-def keep_topics(source: Path, target: Path, topics: set[str]) -> None:
-    """Copy a log keeping only some topics."""
-    with LogReader(source) as log:
-        header = log.header
-        metadata = {k: v for k, v in header.items()
-                    if k not in ("format", "schema_version", "software_version", "config")}
-        with LogWriter(target, header["config"], header["software_version"], metadata=metadata,
-                       flush_each_record=False) as out:
-            for record in log.records(topics):
-                out.write(record.topic, record.t_host_s, record.body, record.t_sensor_s)
-
-
 def breakdown(results_log: Path) -> dict[str, float]:
     """CPU seconds per encoder sample of the parts of a vision-results replay, measured alone:
     ``read`` (LogReader.records over the log), ``read_stream`` (LogReader.stream, encoder
@@ -63,7 +53,7 @@ def breakdown(results_log: Path) -> dict[str, float]:
     cpu = time.process_time()
     with LogReader(results_log) as log:
         stream = list(log)
-        config = config_from_dict(log.header["config"])
+        config = config_from_dict((log.header or {})["config"])
     read_s = time.process_time() - cpu
     with LogReader(results_log) as log:
         for _ in log.stream(block_records=100):   # compile or load the scanner before timing
@@ -123,15 +113,13 @@ def main(argv: list[str] | None = None) -> int:
     try:
         frames_log, results_log = workdir / "frames.log", workdir / "vision_results.log"
         replayed = workdir / "replayed.log"
-        settings = make_sim_log.SimSettings(duration_s=args.duration_s, encoder_hz=args.encoder_hz,
-                                            fps=args.fps, render_hz=args.render_hz,
-                                            width_px=args.width_px, height_px=args.height_px)
+        settings = SimSettings(duration_s=args.duration_s, encoder_hz=args.encoder_hz, fps=args.fps,
+                               render_hz=args.render_hz, width_px=args.width_px, height_px=args.height_px)
         start = time.perf_counter()
-        config = make_sim_log.default_config(args.width_px, args.height_px)
-        sink = make_sim_log.NativeSink(frames_log, config, {"truth_params": make_sim_log.truth_params(settings)},
-                                       "mono8")
+        config = default_config(args.width_px, args.height_px)
+        sink = NativeSink(frames_log, config, {"truth_params": true_scales(settings)}, "mono8")
         try:
-            counts = make_sim_log.simulate(settings, sink, config)
+            counts = simulate(settings, sink, config)
         finally:
             sink.close()
         print(f"generated {frames_log.name} in {time.perf_counter() - start:.1f} s: "
@@ -139,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
               f"({counts['rendered']} rendered), {frames_log.stat().st_size / 1e6:.1f} MB", flush=True)
 
         with_vision = timed_replay([str(frames_log), "-o", str(replayed)])
-        keep_topics(replayed, results_log, {"encoder", "vision", "truth"})
+        copy_log(replayed, results_log, {"encoder", "vision", "truth"})
         results = min(timed_replay([str(results_log)]) for _ in range(3))
         with_csv = timed_replay([str(results_log), "--csv", str(workdir / "poses.csv")])
         with_outputs = timed_replay([str(results_log), "--csv", str(workdir / "poses.csv"),

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import math
-import re
 import statistics
 import sys
 import time
@@ -30,6 +29,7 @@ import numpy as np
 
 from robotd.drivers.sim.render import CorridorRenderer, degrade
 from robotd.drivers.sim.world import CorridorWorld
+from robotd.tools.cli import ErrorKinds
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.vision.pipeline import Prior, VisionMeasurement, VisionPipeline
@@ -181,15 +181,12 @@ def report(results: list[Result]) -> Summary:
     for key in ("condition", "prior", "size", "lens"):
         for value in sorted({r.group[key] for r in results}):
             print(format_row(f"  {key}={value}", summarise([r for r in results if r.group[key] == value])))
-    failures: dict[str, int] = {}
+    failures = ErrorKinds(examples=1, whole=True)
     for r in results:
         if not r.measurement.ok:
-            # the kind of failure, without the figures that make every message unique
-            reason = re.sub(r"[-+]?\d+(\.\d+)?", "#", r.measurement.error or "")
-            reason = re.sub(r"\(#, #\)", "(u, v)", reason)
-            failures[reason] = failures.get(reason, 0) + 1
-    if failures:
-        print("rejections:")
+            failures.add(r.measurement.error)
+    if failures.total():
+        print("rejections (by kind, with the first messages of each):")
         for reason, count in sorted(failures.items(), key=lambda item: -item[1]):
             print(f"  {count:>5}  {reason}")
     overall = summarise(results)
