@@ -22,14 +22,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from robotd.drivers.camera.source import SourceError, parse_source
 from robotd import wire
+from robotd.drivers.camera.source import SourceError, parse_source
 from robotd.errors import RobotdError
 from robotd.fusion.estimator import FusionConfig
-from robotd.vision.camera_model import CalibrationError, CameraModel
+from robotd.vision.camera_model import MAX_IMAGE_SIDE_PX, MIN_IMAGE_SIDE_PX, CalibrationError, CameraModel, read_camera_info
 from robotd.vision.geometry import CameraMount, Corridor
+from robotd.yamlfile import YamlFileError, load_yaml
 
 
 class ConfigError(RobotdError, ValueError):
@@ -65,6 +65,11 @@ def _at_least(limit) -> Callable[[Any], str | None]:
     return lambda value: None if value >= limit else f"must be >= {limit}"
 
 
+def _up_to(high: float) -> Callable[[Any], str | None]:
+    """Positive and at most ``high`` (a bound the docs give a reason for)."""
+    return lambda value: None if 0 < value <= high else f"must be > 0 and <= {_show(high)}"
+
+
 def _angle_below_90(value) -> str | None:
     return None if abs(value) < 90 else "must be within +-90 deg"
 
@@ -83,13 +88,18 @@ def _camera_source(value: str) -> str | None:
 
 def _exposure(value) -> str | None:
     if value == "auto" or (isinstance(value, (int, float)) and not isinstance(value, bool)
-                           and math.isfinite(value) and value > 0):
+                           and math.isfinite(value) and 0 < value <= _MAX_EXPOSURE_MS):
         return None
-    return "must be 'auto' or a positive number of milliseconds"
+    return f"must be 'auto' or a positive number of milliseconds up to {_MAX_EXPOSURE_MS:g}"
 
 
 def _within(low: float, high: float) -> Callable[[Any], str | None]:
-    return lambda value: None if low <= value <= high else f"must be within [{low:g}, {high:g}]"
+    return lambda value: None if low <= value <= high else f"must be within [{_show(low)}, {_show(high)}]"
+
+
+def _show(value: float) -> str:
+    """A bound as written: integers in full (2**64 is not 1.84467e+19), floats shortest."""
+    return str(value) if isinstance(value, int) else f"{value:g}"
 
 
 def _not_empty(value: str) -> str | None:
@@ -101,38 +111,46 @@ def _api_endpoint(value: str) -> str | None:
 
 
 _DEFAULTS = FusionConfig()
+# Range bounds of the keys (docs/configuration.md gives the reason of each): outside them a value
+# is mistyped (a unit slipped: mm as m) or makes the code that uses it overflow or allocate
+# without bound (fusion.max_history_samples: 720 bytes each, so 100000 is 72 MB).
+_MAX_EXPOSURE_MS = 10_000.0
+_MAX_HISTORY_SAMPLES = 100_000
+# The Canny thresholds apply to the L1 Sobel magnitude, at most 2 x 4 x 255 for 8-bit images:
+# above it nothing is an edge.
+_MAX_CANNY = 2040.0
 
 SCHEMA: dict[str, dict[str, _Key]] = {
     "robot": {
-        "wheel_radius_m": _Key("float", check=_positive),
-        "wheel_base_m": _Key("float", check=_positive),
-        "ticks_per_rev": _Key("int", check=_positive),
-        "max_wheel_speed_mps": _Key("float", 1.0, _positive),
+        "wheel_radius_m": _Key("float", check=_within(0.005, 1.0)),
+        "wheel_base_m": _Key("float", check=_within(0.02, 5.0)),
+        "ticks_per_rev": _Key("int", check=_within(1, 2**24)),
+        "max_wheel_speed_mps": _Key("float", 1.0, _up_to(10.0)),
     },
     "camera": {
         "calibration": _Key("any"),
         "height_m": _Key("float", check=_positive),
         "pitch_deg": _Key("float", check=_angle_below_90),
-        "forward_m": _Key("float", 0.0),
-        "left_m": _Key("float", 0.0),
+        "forward_m": _Key("float", 0.0, _within(-5.0, 5.0)),
+        "left_m": _Key("float", 0.0, _within(-5.0, 5.0)),
         "source": _Key("str", "v4l2:/dev/video0", _camera_source),
-        "width_px": _Key("int", None, _positive),
-        "height_px": _Key("int", None, _positive),
-        "fps": _Key("float", 30.0, _positive),
+        "width_px": _Key("int", None, _within(MIN_IMAGE_SIDE_PX, MAX_IMAGE_SIDE_PX)),
+        "height_px": _Key("int", None, _within(MIN_IMAGE_SIDE_PX, MAX_IMAGE_SIDE_PX)),
+        "fps": _Key("float", 30.0, _within(0.1, 1000.0)),
         "pixel_format": _Key("str", "MJPG", _one_of("MJPG", "YUYV")),
         "exposure": _Key("any", "auto", _exposure),
     },
     "corridor": {
-        "width_m": _Key("float", check=_positive),
-        "height_m": _Key("float", check=_positive),
+        "width_m": _Key("float", check=_within(0.3, 100.0)),
+        "height_m": _Key("float", check=_within(0.3, 100.0)),
     },
     "initial_pose": {
-        "x_m": _Key("float"),
+        "x_m": _Key("float", check=_within(-1e6, 1e6)),
         "y_m": _Key("float"),
-        "yaw_deg": _Key("float"),
-        "x_std_m": _Key("float", _DEFAULTS.x_std_m, _positive),
-        "y_std_m": _Key("float", _DEFAULTS.y_std_m, _positive),
-        "yaw_std_deg": _Key("float", math.degrees(_DEFAULTS.yaw_std_rad), _positive),
+        "yaw_deg": _Key("float", check=_within(-360.0, 360.0)),
+        "x_std_m": _Key("float", _DEFAULTS.x_std_m, _within(1e-6, 1e4)),
+        "y_std_m": _Key("float", _DEFAULTS.y_std_m, _within(1e-6, 1e3)),
+        "yaw_std_deg": _Key("float", math.degrees(_DEFAULTS.yaw_std_rad), _within(1e-6, 180.0)),
     },
     "mcu": {
         "url": _Key("str", "/dev/ttyACM0", _not_empty),
@@ -143,24 +161,25 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "stale_after_s": _Key("float", None, _positive),
     },
     "fusion": {
-        "wheel_noise_m2_per_m": _Key("float", _DEFAULTS.wheel_noise_m2_per_m, _non_negative),
-        "wheel_scale_walk_per_m": _Key("float", _DEFAULTS.wheel_scale_walk_per_m, _non_negative),
-        "wheel_base_walk_per_m": _Key("float", _DEFAULTS.wheel_base_walk_per_m, _non_negative),
-        "wheel_scale_std": _Key("float", _DEFAULTS.wheel_scale_std, _positive),
-        "wheel_base_scale_std": _Key("float", _DEFAULTS.wheel_base_scale_std, _positive),
-        "history_s": _Key("float", _DEFAULTS.history_s, _positive),
-        "max_history_samples": _Key("int", _DEFAULTS.max_history_samples, _at_least(2)),
-        "max_encoder_gap_s": _Key("float", _DEFAULTS.max_encoder_gap_s, _positive),
-        "tick_modulus": _Key("int", _DEFAULTS.tick_modulus, _at_least(2)),
+        "wheel_noise_m2_per_m": _Key("float", _DEFAULTS.wheel_noise_m2_per_m, _within(0.0, 1.0)),
+        "wheel_scale_walk_per_m": _Key("float", _DEFAULTS.wheel_scale_walk_per_m, _within(0.0, 1.0)),
+        "wheel_base_walk_per_m": _Key("float", _DEFAULTS.wheel_base_walk_per_m, _within(0.0, 1.0)),
+        "wheel_scale_std": _Key("float", _DEFAULTS.wheel_scale_std, _up_to(1.0)),
+        "wheel_base_scale_std": _Key("float", _DEFAULTS.wheel_base_scale_std, _up_to(1.0)),
+        "history_s": _Key("float", _DEFAULTS.history_s, _up_to(60.0)),
+        "max_history_samples": _Key("int", _DEFAULTS.max_history_samples, _within(2, _MAX_HISTORY_SAMPLES)),
+        "max_encoder_gap_s": _Key("float", _DEFAULTS.max_encoder_gap_s, _up_to(60.0)),
+        "tick_modulus": _Key("int", _DEFAULTS.tick_modulus, _within(2, 2**63)),
         "vision_valid_probability": _Key("float", _DEFAULTS.vision_valid_probability, _probability),
         "vision_accept_probability": _Key("float", _DEFAULTS.vision_accept_probability, _probability),
-        "outlier_yaw_range_deg": _Key("float", math.degrees(_DEFAULTS.outlier_yaw_range_rad), _positive),
+        "outlier_yaw_range_deg": _Key("float", math.degrees(_DEFAULTS.outlier_yaw_range_rad), _up_to(360.0)),
     },
     "vision": {
-        "tile_px": _Key("int", 32, _at_least(8)),
-        "n_theta": _Key("int", 64, _at_least(8)),
-        "canny_low": _Key("float", 40.0, _positive),
-        "canny_high": _Key("float", 100.0, _positive),
+        # HoughParams' own limits (vision.hough): 4..128 px tiles, 4..1024 angle bins
+        "tile_px": _Key("int", 32, _within(8, 128)),
+        "n_theta": _Key("int", 64, _within(8, 1024)),
+        "canny_low": _Key("float", 40.0, _up_to(_MAX_CANNY)),
+        "canny_high": _Key("float", 100.0, _up_to(_MAX_CANNY)),
     },
     # the daemon's recording (robotd.recorder); no directory: nothing is recorded
     "log": {
@@ -395,15 +414,11 @@ def load_config(path: str | Path) -> RobotConfig:
     """
     path = Path(path)
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        raise ConfigError(f"{path}: not valid YAML{where}") from None
+        data = load_yaml(path, "config")    # bounded, UTF-8, plain data only (robotd.yamlfile)
+    except YamlFileError as exc:
+        raise ConfigError(str(exc)) from None
+    if data is None:
+        raise ConfigError(f"{path}: the config file is empty")
     return config_from_dict(data, source=str(path), base_dir=path.parent)
 
 
@@ -488,16 +503,18 @@ def _value(source: str, where: str, given: dict, name: str, key: _Key) -> Any:
         return None  # an optional key written out as null, as the example file does
     if key.kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(f"{source}: {where} must be a finite number, got {value!r}")
+            raise ConfigError(f"{source}: {where} must be a finite number, got {value!r:.60}")
         value = float(value)
     elif key.kind == "int":
+        if isinstance(value, float) and value.is_integer() and abs(value) < 2**63:
+            value = int(value)          # 1e3 or 4096.0: the integer the user means
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{source}: {where} must be an integer, got {value!r}")
+            raise ConfigError(f"{source}: {where} must be an integer, got {value!r:.60}")
     elif key.kind == "str" and not isinstance(value, str):
-        raise ConfigError(f"{source}: {where} must be a string, got {value!r}")
+        raise ConfigError(f"{source}: {where} must be a string, got {value!r:.60}")
     complaint = key.check(value) if key.check is not None and value is not None else None
     if complaint is not None:
-        raise ConfigError(f"{source}: {where} {complaint}, got {value!r}")
+        raise ConfigError(f"{source}: {where} {complaint}, got {value!r:.60}")
     return value
 
 
@@ -507,13 +524,7 @@ def _camera(source: str, base: Path, values: dict, corridor: Corridor) -> tuple[
     try:
         if isinstance(calibration, str):
             calibration_path = base / calibration
-            try:
-                calibration_dict = yaml.safe_load(calibration_path.read_text())
-            except OSError as exc:
-                raise CalibrationError(f"{calibration_path}: cannot read camera calibration: "
-                                       f"{exc.strerror or exc}") from None
-            except yaml.YAMLError:
-                raise CalibrationError(f"{calibration_path}: not valid YAML") from None
+            calibration_dict = read_camera_info(calibration_path)
             model = CameraModel.from_dict(calibration_dict, source=str(calibration_path))
         elif isinstance(calibration, dict):
             calibration_dict = calibration
@@ -531,7 +542,10 @@ def _camera(source: str, base: Path, values: dict, corridor: Corridor) -> tuple[
         if width * model.height_px != height * model.width_px:
             raise ConfigError(f"{source}: camera.width_px x camera.height_px = {width}x{height} does not "
                               f"have the aspect ratio of the calibration ({model.width_px}x{model.height_px})")
-        model = model.scaled(width, height)
+        try:
+            model = model.scaled(width, height)
+        except CalibrationError as exc:
+            raise ConfigError(f"{source}: camera.width_px x camera.height_px = {width}x{height}: {exc}") from None
     if not values["height_m"] < corridor.height_m:
         raise ConfigError(f"{source}: camera.height_m must be below corridor.height_m "
                           f"({corridor.height_m:g}), got {values['height_m']:g}")

@@ -6,6 +6,7 @@ import math
 import shutil
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 import yaml
@@ -84,7 +85,7 @@ def test_optional_sections_and_keys_take_their_defaults():
 
 
 @pytest.mark.parametrize("section, key, value, message", [
-    ("robot", "wheel_base_m", -0.3, "mini.yaml: robot.wheel_base_m must be > 0, got -0.3"),
+    ("robot", "wheel_base_m", -0.3, "mini.yaml: robot.wheel_base_m must be within [0.02, 5], got -0.3"),
     ("robot", "wheel_radius_m", "5 cm", "mini.yaml: robot.wheel_radius_m must be a finite number, got '5 cm'"),
     ("robot", "ticks_per_rev", 2048.5, "mini.yaml: robot.ticks_per_rev must be an integer, got 2048.5"),
     ("robot", "ticks_per_rev", True, "mini.yaml: robot.ticks_per_rev must be an integer, got True"),
@@ -96,14 +97,14 @@ def test_optional_sections_and_keys_take_their_defaults():
     ("camera", "exposure", "manual", "camera.exposure must be 'auto' or a positive number of milliseconds"),
     ("camera", "exposure", -5, "camera.exposure must be 'auto' or a positive number"),
     ("camera", "width_px", 800, "camera.width_px x camera.height_px = 800x480 does not have the aspect ratio"),
-    ("corridor", "width_m", 0, "mini.yaml: corridor.width_m must be > 0, got 0"),
+    ("corridor", "width_m", 0, "mini.yaml: corridor.width_m must be within [0.3, 100], got 0"),
     ("initial_pose", "y_m", 1.5, "initial_pose.y_m must be inside the corridor"),
-    ("initial_pose", "yaw_std_deg", 0.0, "initial_pose.yaw_std_deg must be > 0"),
+    ("initial_pose", "yaw_std_deg", 0.0, "initial_pose.yaw_std_deg must be within [1e-06, 180]"),
     ("mcu", "baudrate", "fast", "mcu.baudrate must be an integer"),
     ("mcu", "url", " ", "mcu.url must not be empty"),
     ("fusion", "vision_accept_probability", 1.0, "fusion.vision_accept_probability must be between 0 and 1"),
-    ("fusion", "wheel_noise_m2_per_m", -1e-5, "fusion.wheel_noise_m2_per_m must be >= 0"),
-    ("fusion", "max_history_samples", 1, "fusion.max_history_samples must be >= 2"),
+    ("fusion", "wheel_noise_m2_per_m", -1e-5, "fusion.wheel_noise_m2_per_m must be within [0, 1]"),
+    ("fusion", "max_history_samples", 1, "fusion.max_history_samples must be within [2, 100000]"),
     ("vision", "canny_low", 150.0, "vision.canny_low must be < vision.canny_high"),
 ])
 def test_bad_value_names_file_and_key(section, key, value, message):
@@ -185,3 +186,47 @@ def test_to_dict_round_trips_and_is_self_contained(example_dir):
     assert again.to_dict() == data
     assert again.fusion == config.fusion and again.camera.mount == config.camera.mount
     np.testing.assert_array_equal(again.camera.calibration.K, config.camera.calibration.K)
+
+
+MY_SECTIONS = ("robot", "camera", "corridor", "initial_pose", "fusion", "vision")
+
+
+@pytest.mark.parametrize("section,key", [(s, k) for s in MY_SECTIONS for k, spec in SCHEMA[s].items()
+                                         if spec.kind in ("float", "int")])
+@pytest.mark.parametrize("value", [1e300, -1e300, 10**19])
+def test_every_number_has_a_range_and_the_message_names_file_key_and_value(section, key, value):
+    """No number the file may hold passes validation and then overflows or allocates without bound."""
+    data = example_data()
+    data[section][key] = value
+    with pytest.raises(ConfigError) as error:
+        config_from_dict(data, "mini.yaml")
+    assert str(error.value).startswith(f"mini.yaml: {section}.{key} "), str(error.value)
+    assert f"got {value!r}" in str(error.value) or f"got {float(value)!r}" in str(error.value) or (
+        "corridor" in str(error.value)), str(error.value)
+
+
+def test_numbers_as_a_user_writes_them(tmp_path):
+    text = EXAMPLE.read_text().replace("wheel_noise_m2_per_m: 1.0e-5", "wheel_noise_m2_per_m: 1e-5")
+    text = text.replace("max_history_samples: 4096", "max_history_samples: 4.096e3")
+    (tmp_path / "robotd.yaml").write_text(text)
+    (tmp_path / "camera_info.yaml").write_text(yaml.safe_dump(CAMERA_INFO) + "calibration_date: 2024-03-01\n")
+    config = load_config(tmp_path / "robotd.yaml")
+    assert config.fusion.wheel_noise_m2_per_m == 1e-5
+    assert config.fusion.max_history_samples == 4096 and isinstance(config.fusion.max_history_samples, int)
+    assert config.to_dict()["camera"]["calibration"]["calibration_date"] == "2024-03-01"
+    msgpack.packb(config.to_dict())        # the log header holds it
+
+
+@pytest.mark.parametrize("content,message", [
+    (b"\x89PNG\r\n\x1a\n" + bytes(40), "robotd.yaml: is a PNG image, not a config"),
+    ("robot: {a: 1}\n".encode("utf-16"), "robotd.yaml: is UTF-16 text"),
+    (b"", "robotd.yaml: the config file is empty"),
+    (b"robot: &r {x: *r}\n", "robotd.yaml: key 'robot.x' (line 1) is an alias of a collection it is inside"),
+    (b"robot: {}\nrobot: {}\n", "robotd.yaml: the document has the key 'robot' twice (line 1 and line 2)"),
+])
+def test_hostile_config_files(tmp_path, content, message):
+    (tmp_path / "robotd.yaml").write_bytes(content)
+    with pytest.raises(ConfigError) as error:
+        load_config(tmp_path / "robotd.yaml")
+    assert message in str(error.value) and "\n" not in str(error.value), str(error.value)
+
