@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from robotd.drivers.mcu.clock import MCU_CLOCK_MODULUS, ClockMapper
-from robotd.tools.bench.clock import simulate
+from robotd.drivers.sim.clock_trial import clock_mapping_errors
 
 
 def test_target_error_within_1_ms_after_10_s_at_200_hz_100_ppm_2_ms_jitter_with_margin():
     for seed in range(3):
-        errors = simulate(10.0, 200.0, 100.0, 2e-3, seed)
+        errors = clock_mapping_errors(10.0, 200.0, 100.0, 2e-3, seed)
         # the target is 1 ms; demand a quarter of it so the test fails well before the target does
         assert np.max(np.abs(errors[-200:])) < 0.25e-3
 

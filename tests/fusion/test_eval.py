@@ -1,4 +1,4 @@
-"""The simulated evaluation meets the estimator's targets (a short version of tools/eval_fusion)."""
+"""The simulated fusion trial meets the estimator's targets (a short version of tools/eval/fusion.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from robotd.tools.eval.fusion import RunSpec, chi2_quantile, nees_summary, simulate
+from robotd.drivers.sim.fusion_trial import RunSpec, chi2_quantile, nees_summary, simulate
 
 
 def test_chi2_quantile_approximation():

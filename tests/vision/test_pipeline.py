@@ -6,9 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
+from robotd.drivers.sim.calibration import camera_info
 from robotd.drivers.sim.render import CorridorRenderer, degrade
 from robotd.drivers.sim.world import CorridorWorld
-from robotd.tools.eval.vision_synthetic import camera_info
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.vision.pipeline import Prior, VisionPipeline

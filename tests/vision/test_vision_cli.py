@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
+from robotd.drivers.sim.calibration import camera_info
 from robotd.drivers.sim.render import CorridorRenderer
 from robotd.drivers.sim.world import CorridorWorld
-from robotd.tools.eval.vision_synthetic import camera_info
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
 

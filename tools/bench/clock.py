@@ -1,8 +1,9 @@
 """Benchmark: MCU -> host clock mapping error under drift and transport jitter.
 
-Simulates an MCU whose crystal runs ``--drift-ppm`` fast, sampling at ``--rate-hz``, with each
-sample reaching the host after a random delay (uniform in [0, jitter] or exponential with that
-mean), and reports the mapping error (mapped time minus true sample time) after ``--seconds``.
+Runs :func:`robotd.drivers.sim.clock_trial.clock_mapping_errors`: an MCU whose crystal runs
+``--drift-ppm`` fast, sampling at ``--rate-hz``, with each sample reaching the host after a random
+delay (uniform in [0, jitter] or exponential with that mean); reports the mapping error (mapped
+time minus true sample time) after ``--seconds``.
 Target (issue 4): <= 1 ms after 10 s at 200 Hz with 100 ppm drift and 2 ms jitter.
 
     .venv/bin/python -m robotd.tools.bench.clock [--seconds 10] [--jitter-ms 2] [--drift-ppm 100] [--seeds 20]
@@ -14,27 +15,7 @@ import argparse
 
 import numpy as np
 
-from robotd.drivers.mcu.clock import MCU_CLOCK_MODULUS, ClockMapper
-
-
-def simulate(seconds: float, rate_hz: float, drift_ppm: float, jitter_s: float, seed: int,
-             exponential: bool = False, host_start_s: float = 12345.678,
-             mcu_start_us: int = MCU_CLOCK_MODULUS - 3_000_000) -> np.ndarray:
-    """Mapping errors (mapped - true host time) of every sample of one run, seconds.
-
-    The MCU counter starts 3 s before its wrap, so every run also crosses the u32 wrap.
-    """
-    rng = np.random.default_rng(seed)
-    mapper = ClockMapper()
-    n = int(seconds * rate_hz)
-    true_host_s = host_start_s + np.arange(n) / rate_hz
-    mcu_us = (mcu_start_us + np.round((true_host_s - host_start_s) * (1 + drift_ppm * 1e-6) * 1e6)
-              .astype(np.int64)) % MCU_CLOCK_MODULUS
-    delay_s = rng.exponential(jitter_s, n) if exponential else rng.uniform(0.0, jitter_s, n)
-    errors = np.empty(n)
-    for i in range(n):
-        errors[i] = mapper.update(int(mcu_us[i]), float(true_host_s[i] + delay_s[i])).host_s - true_host_s[i]
-    return errors
+from robotd.drivers.sim.clock_trial import clock_mapping_errors
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     for exponential in (False, True):
         final, worst_by_window = [], []
         for seed in range(args.seeds):
-            errors = np.abs(simulate(args.seconds, args.rate_hz, args.drift_ppm, args.jitter_ms * 1e-3, seed,
+            errors = np.abs(clock_mapping_errors(args.seconds, args.rate_hz, args.drift_ppm, args.jitter_ms * 1e-3, seed,
                                      exponential))
             final.append(errors[-1])
             worst_by_window.append([errors[int(a * args.rate_hz):int(b * args.rate_hz)].max()

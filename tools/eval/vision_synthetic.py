@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robotd.drivers.sim.calibration import camera_info
 from robotd.drivers.sim.render import CorridorRenderer, degrade
 from robotd.drivers.sim.world import CorridorWorld
 from robotd.tools.cli import ErrorKinds
@@ -48,15 +49,6 @@ PRIOR_STDS = {"noisy prior": (math.radians(2.0), 0.10), "tracking prior": (math.
 # accepted frames off by more than this are errors the pipeline should have rejected
 GROSS_YAW_DEG, GROSS_LATERAL_M = 3.0, 0.15
 GOOD_YAW_DEG, GOOD_LATERAL_M = 1.0, 0.05
-
-
-def camera_info(width_px: int, height_px: int, hfov_deg: float, distortion: tuple[float, ...]) -> dict:
-    """A ROS camera_info mapping for a camera with the given horizontal field of view."""
-    focal = (width_px / 2) / math.tan(math.radians(hfov_deg) / 2)
-    cx, cy = (width_px - 1) / 2 + 0.3, (height_px - 1) / 2 - 0.4   # real centres are never exact
-    return {"image_width": width_px, "image_height": height_px, "distortion_model": "plumb_bob",
-            "camera_matrix": {"rows": 3, "cols": 3, "data": [focal, 0.0, cx, 0.0, focal * 1.003, cy, 0.0, 0.0, 1.0]},
-            "distortion_coefficients": {"rows": 1, "cols": 5, "data": list(distortion)}}
 
 
 @dataclass(frozen=True)
