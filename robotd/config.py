@@ -29,7 +29,7 @@ from robotd.errors import RobotdError
 from robotd.fusion.estimator import FusionConfig
 from robotd.vision.camera_model import MAX_IMAGE_SIDE_PX, MIN_IMAGE_SIDE_PX, CalibrationError, CameraModel, read_camera_info
 from robotd.vision.geometry import CameraMount, Corridor
-from robotd.yamlfile import YamlFileError, load_yaml
+from robotd.yamlfile import YamlFileError, check_plain, load_yaml
 
 
 class ConfigError(RobotdError, ValueError):
@@ -444,6 +444,10 @@ def config_from_dict(data: Any, source: str = "config", base_dir: str | Path | N
     base = Path(base_dir) if base_dir is not None else Path(".")
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping of sections, got {type(data).__name__}")
+    try:
+        check_plain(data, source)       # a log header's config did not come through the YAML loader
+    except YamlFileError as exc:
+        raise ConfigError(str(exc)) from None
     _reject_unknown(source, "", data, SCHEMA)
     values: dict[str, dict[str, Any]] = {}
     for section, keys in SCHEMA.items():

@@ -31,6 +31,8 @@ layer that reads such a file, :mod:`robotd.vision.camera_model`, can use it as w
 
 from __future__ import annotations
 
+import fcntl
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -274,13 +276,52 @@ def read_text(path: str | Path, what: str, max_bytes: int = MAX_FILE_BYTES) -> s
         ``"PATH: cannot read WHAT: reason"``, too large, or not UTF-8 text.
     """
     try:
-        with open(path, "rb") as stream:
+        # O_NONBLOCK: opening a FIFO nobody writes to returns at once (and then reads as empty)
+        # instead of waiting forever; reads block again as usual, so a pipe still delivers.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) & ~os.O_NONBLOCK)
+        with os.fdopen(fd, "rb") as stream:
             data = stream.read(max_bytes + 1)
     except OSError as exc:
         raise YamlFileError(f"{path}: cannot read {what}: {exc.strerror or exc}") from None
     if len(data) > max_bytes:
         raise YamlFileError(f"{path}: is larger than {max_bytes >> 10} KiB, too large for a {what}")
     return decode_text(data, str(path), what)
+
+
+def check_plain(data: Any, source: str) -> None:
+    """Refuse a structure that did not come through :func:`parse_yaml` (e.g. a log header's config)
+    unless it keeps the same bounds: plain types, str keys, 64-bit integers, depth, node count.
+
+    Raises
+    ------
+    YamlFileError
+        ``"SOURCE: key 'a.b' ..."`` naming the first offending key.
+    """
+    stack: list[tuple[Any, str, int]] = [(data, "", 1)]
+    nodes = 0
+    while stack:
+        value, path, depth = stack.pop()
+        nodes += 1
+        where = f"key '{path.lstrip('.')[:80]}'" if path else "the document"
+        if depth > MAX_DEPTH or nodes > MAX_NODES:
+            raise YamlFileError(f"{source}: {where} is nested deeper than {MAX_DEPTH} levels or holds more "
+                                f"than {MAX_NODES} values")
+        if isinstance(value, dict):
+            for key, item in value.items():
+                if not isinstance(key, str):
+                    raise YamlFileError(f"{source}: {where} has a key that is not text: {key!r:.40}")
+                stack.append((item, f"{path}.{key}", depth + 1))
+        elif isinstance(value, list):
+            stack.extend((item, f"{path}[{index}]", depth + 1) for index, item in enumerate(value))
+        elif isinstance(value, bool) or value is None or isinstance(value, (str, float)):
+            continue
+        elif isinstance(value, int):
+            if not _INT_MIN <= value <= _INT_MAX:
+                raise YamlFileError(f"{source}: {where} is an integer outside 64 bits")
+        else:
+            raise YamlFileError(f"{source}: {where} holds a {type(value).__name__}: only text, numbers, "
+                                f"true/false, null, lists and mappings are kept")
 
 
 def load_yaml(path: str | Path, what: str) -> Any:

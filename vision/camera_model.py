@@ -300,6 +300,8 @@ def _reject_near_misses(source: str, data: dict) -> None:
 
 def _image_side(source: str, data: dict, key: str) -> int:
     value = data.get(key)
+    if isinstance(value, float) and value.is_integer() and abs(value) < 2**31:
+        value = int(value)          # 640.0, as some writers put it
     if isinstance(value, bool) or not isinstance(value, int):
         what = "is missing" if key not in data else f"must be an integer, got {_short(value)}"
         raise CalibrationError(f"{source}: key '{key}' {what}")

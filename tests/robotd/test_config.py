@@ -230,3 +230,16 @@ def test_hostile_config_files(tmp_path, content, message):
         load_config(tmp_path / "robotd.yaml")
     assert message in str(error.value) and "\n" not in str(error.value), str(error.value)
 
+
+def test_a_mapping_from_a_log_header_keeps_the_loaders_bounds():
+    data = example_data()
+    deep: list = []
+    for _ in range(5000):
+        deep = [deep]
+    data["camera"]["calibration"] = dict(CAMERA_INFO, notes=deep)
+    with pytest.raises(ConfigError, match=r"^run.log header: key 'camera.calibration.notes\[0\]\[0\]"):
+        config_from_dict(data, "run.log header")
+    data = example_data()
+    data["robot"]["wheel_radius_m"] = b"\x00"
+    with pytest.raises(ConfigError, match="key 'robot.wheel_radius_m' holds a bytes"):
+        config_from_dict(data, "run.log header")

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import tracemalloc
 
 import msgpack
 import pytest
 
-from robotd.yamlfile import MAX_DEPTH, MAX_FILE_BYTES, MAX_NODES, YamlFileError, load_yaml, parse_yaml
+from robotd.yamlfile import MAX_DEPTH, MAX_FILE_BYTES, MAX_NODES, YamlFileError, check_plain, load_yaml, parse_yaml
 
 
 def billion_laughs(levels: int) -> str:
@@ -126,3 +127,43 @@ def test_a_utf8_byte_order_mark_is_fine_and_missing_files_name_the_file(tmp_path
 def test_an_endless_device_is_cut_at_the_size_bound():
     with pytest.raises(YamlFileError, match="/dev/zero: is larger than"):
         load_yaml("/dev/zero", "config")
+
+
+def test_a_fifo_nobody_writes_to_reads_as_empty_instead_of_hanging(tmp_path):
+    fifo = tmp_path / "config.fifo"
+    os.mkfifo(fifo)
+    assert load_yaml(fifo, "config") is None
+
+
+def test_a_pipe_with_a_writer_is_read(tmp_path):
+    read_end, write_end = os.pipe()
+    os.write(write_end, b"a: 1e-5\n")
+    os.close(write_end)
+    try:
+        assert load_yaml(f"/dev/fd/{read_end}", "config") == {"a": 1e-5}
+    finally:
+        os.close(read_end)
+
+
+@pytest.mark.parametrize("data,message", [
+    ({"a": {"b": [{"c": 1}]}}, None),
+    ({"a": b"bytes"}, "x: key 'a' holds a bytes"),
+    ({"a": {1: 2}}, "x: key 'a' has a key that is not text: 1"),
+    ({"a": [0, 2**70]}, "x: key 'a[1]' is an integer outside 64 bits"),
+    ({"a": (1, 2)}, "x: key 'a' holds a tuple"),
+])
+def test_check_plain_applies_the_same_rules_to_a_mapping(data, message):
+    if message is None:
+        check_plain(data, "x")
+    else:
+        with pytest.raises(YamlFileError) as error:
+            check_plain(data, "x")
+        assert str(error.value) == message or str(error.value).startswith(message), str(error.value)
+
+
+def test_check_plain_bounds_depth_without_recursion():
+    deep: list = []
+    for _ in range(100_000):
+        deep = [deep]
+    with pytest.raises(YamlFileError, match="nested deeper than 32 levels"):
+        check_plain({"a": deep}, "x")

@@ -217,3 +217,10 @@ def test_hostile_files_give_one_line_naming_the_file(tmp_path, content, message)
     with pytest.raises(CalibrationError) as error:
         CameraModel.from_camera_info(path)
     assert str(error.value).startswith(f"{path}: ") and message in str(error.value), str(error.value)
+
+
+def test_an_image_size_written_as_a_whole_float_is_accepted():
+    data = info("plumb_bob", (0.0,) * 5, RATIONAL_K, width=640.0, height=480.0)
+    assert CameraModel.from_dict(data).width_px == 640
+    with pytest.raises(CalibrationError, match="key 'image_width' must be an integer, got 640.5"):
+        CameraModel.from_dict(info("plumb_bob", (0.0,) * 5, RATIONAL_K, width=640.5))
