@@ -2,7 +2,9 @@
 
     ./run demo [--out DIR] [--duration-s 60]
 
-It chains the project's own tools, exactly as a user would run them one by one:
+It chains the project's own tools, exactly as a user would run them one by one: each step is the
+tool's command (``python -m robotd.tools.NAME``) in a child process, so the demo uses nothing of the
+tools but their command lines, and a failing step stops it with that tool's own message.
 
 1. ``tools.make_sim_log``: the simulated plant (wheel radii and wheel base off their nominal values)
    drives lane changes and turn-arounds while the simulated camera renders the corridor; encoder
@@ -16,17 +18,16 @@ It chains the project's own tools, exactly as a user would run them one by one:
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import json
 import math
+import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from robotd.logfile import LogReader
-from robotd.tools import dump_cli, make_sim_log, replay_cli, vision_cli
+from robotd.tools.cli import ArgumentParser, CliError, finite_float, run_main
 
 OVERLAY_START_S = 20.0
 """Frames from here (or from half-way through a shorter mission) on, for 0.4 s, are measured one by
@@ -38,8 +39,15 @@ def step(number: int, text: str) -> None:
     print(f"\n[{number}/4] {text}", file=sys.stderr, flush=True)
 
 
-def run_tool(name: str, main, argv: list[str]) -> None:
-    status = main(argv)
+def run_tool(name: str, module: str, argv: list[str], stdout_path: Path | None = None) -> None:
+    """Run ``python -m robotd.tools.MODULE ARGV`` (standard output into ``stdout_path`` if given);
+    SystemExit when it fails (its own message is already on stderr)."""
+    command = [sys.executable, "-m", f"robotd.tools.{module}", *argv]
+    if stdout_path is None:
+        status = subprocess.run(command).returncode
+    else:
+        with open(stdout_path, "w") as out:
+            status = subprocess.run(command, stdout=out).returncode
     if status:
         raise SystemExit(f"demo: {name} failed with status {status}")
 
@@ -62,45 +70,49 @@ def print_vision_vs_truth(mission: Path, frames_jsonl: Path, vision_jsonl: Path)
               f"{len(result['corners'])} {result['error'] or ''}", file=sys.stderr)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="./run demo", description=__doc__.split("\n\n")[0])
+def run(argv: list[str] | None) -> None:
+    """Run the four steps."""
+    parser = ArgumentParser(prog="./run demo", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("demo-output"), help="where to write everything")
-    parser.add_argument("--duration-s", type=float, default=60.0, help="length of the mission")
+    parser.add_argument("--duration-s", type=finite_float, default=60.0, help="length of the mission")
     args = parser.parse_args(argv)
     if not args.duration_s >= 2 * OVERLAY_LENGTH_S:
-        parser.error(f"--duration-s must be at least {2 * OVERLAY_LENGTH_S} s")
+        raise CliError(f"--duration-s must be at least {2 * OVERLAY_LENGTH_S} s")
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     mission, replayed = out / "mission.log", out / "replayed.log"
     config, frames_dir = out / "robot.yaml", out / "frames"
 
     step(1, f"simulating a {args.duration_s:g} s corridor mission and rendering its camera -> {mission}")
-    run_tool("make_sim_log", make_sim_log.main,
+    run_tool("make_sim_log", "make_sim_log",
              [str(mission), "--duration-s", str(args.duration_s), "--frame-encoding", "jpeg",
               "--config-out", str(config)])
 
     step(2, f"replaying it through vision and the EKF (robotd-replay) -> {out / 'poses.csv'}")
-    run_tool("robotd-replay", replay_cli.main,
+    run_tool("robotd-replay", "replay_cli",
              [str(mission), "--csv", str(out / "poses.csv"), "-o", str(replayed)])
 
     step(3, f"plotting truth, fused and odometry-only (robotd-dump plot) -> {out / 'trajectory.png'}")
-    run_tool("robotd-dump plot", dump_cli.main, [str(replayed), "plot", "-o", str(out / "trajectory.png")])
+    run_tool("robotd-dump plot", "dump_cli", [str(replayed), "plot", "-o", str(out / "trajectory.png")])
 
     step(4, f"single frames through robotd-vision with overlays -> {out / 'overlays'}")
     start_s = min(OVERLAY_START_S, args.duration_s / 2)
     end_s = start_s + OVERLAY_LENGTH_S
-    run_tool("robotd-dump export", dump_cli.main,
+    run_tool("robotd-dump export", "dump_cli",
              [str(mission), "export", "--topics", "frame", "--start-s", str(start_s), "--end-s", str(end_s),
               "--frames-dir", str(frames_dir), "-o", str(out / "frames.jsonl")])
     images = sorted(str(p) for p in frames_dir.glob("*.png"))
-    with open(out / "vision.jsonl", "w") as results, contextlib.redirect_stdout(results):
-        run_tool("robotd-vision", vision_cli.main,
-                 images + ["--config", str(config), "--overlay", str(out / "overlays")])
+    run_tool("robotd-vision", "vision_cli", images + ["--config", str(config), "--overlay", str(out / "overlays")],
+             stdout_path=out / "vision.jsonl")
     print_vision_vs_truth(mission, out / "frames.jsonl", out / "vision.jsonl")
 
     print(f"\ndemo: done. Open {out / 'trajectory.png'} and {out / 'overlays'}/; "
           f"inspect the log with: .venv/bin/robotd-dump {replayed} info", file=sys.stderr)
-    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``./run demo``; returns the exit status."""
+    return run_main("demo", lambda: run(argv))
 
 
 if __name__ == "__main__":
