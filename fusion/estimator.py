@@ -510,10 +510,15 @@ class Estimator:
         scalars = (t_capture_s, yaw_rad) if lateral_m is None else (t_capture_s, yaw_rad, lateral_m)
         if not all(isinstance(v, _NUMBER_TYPES) and not isinstance(v, bool) for v in scalars):
             return self._reject_vision(float("nan"), "non_numeric", nan2)
-        t = float(t_capture_s)
-        z = np.array([yaw_rad, np.nan if lateral_m is None else lateral_m], dtype=np.float64)
+        try:
+            t = float(t_capture_s)
+            z = np.array([yaw_rad, np.nan if lateral_m is None else lateral_m], dtype=np.float64)
+        except OverflowError:           # an integer beyond any float
+            return self._reject_vision(float("nan"), "non_finite", nan2)
         try:
             R = np.array(cov, dtype=np.float64)
+        except OverflowError:
+            return self._reject_vision(t, "bad_covariance", nan2)
         except (TypeError, ValueError):
             return self._reject_vision(t, "non_numeric", nan2)
         yaw_only = lateral_m is None

@@ -207,8 +207,6 @@ class _Candidates:
     wall_y_m: np.ndarray       # (M,) y of that corner's wall
     corner_z_m: np.ndarray     # (M,) z of that corner
     midpoint_px: np.ndarray    # (M, 2)
-    normal_px: np.ndarray      # (M, 2) unit normal of the line through the VP and the midpoint
-    offset_std_px: np.ndarray  # (M,) std of the midpoint across the line, pixels
     cot: np.ndarray            # (M,) r_y / r_z of the cross-section ray
     cot_std: np.ndarray        # (M,) its standard deviation
     half_width_m: float        # half the corridor's width
@@ -263,8 +261,7 @@ def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     cot = rays[:, 0] / rays[:, 1]
     _, shifted = _cross_section_rays(camera, vp_px, mid + normal * offset_std[:, None])
     cot_std = np.abs(shifted[:, 0] / shifted[:, 1] - cot)
-    return _Candidates(index, corner, corner_yz[:, 0], corner_yz[:, 1], mid, normal, offset_std, cot, cot_std,
-                       corridor.width_m / 2)
+    return _Candidates(index, corner, corner_yz[:, 0], corner_yz[:, 1], mid, cot, cot_std, corridor.width_m / 2)
 
 
 #: corner index by quadrant of the cross-section ray: [ray_z > 0 (ceiling)][ray_y <= 0 (right wall)]
@@ -280,7 +277,6 @@ class _Hypothesis:
     baseboard_m: float | None
     chi2: float
     n_corners: int
-    n_baseboard_sides: int
     score: float
     relies_on_prior: bool = False
 
@@ -390,7 +386,7 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     seed_y, seed_b = np.array(list(seeds.values()), dtype=np.float64).reshape(-1, 2).T
     prior_mean, prior_std = prior_camera_y if prior_camera_y is not None else (math.nan, math.nan)
     low, high = params.baseboard_height_range_m
-    valid, corners, boards, camera_y, baseboard, chi2, n_corners, n_sides, score = grow_hypotheses(
+    valid, corners, boards, camera_y, baseboard, chi2, n_corners, _, score = grow_hypotheses(
         np.ascontiguousarray(seed_y), np.ascontiguousarray(seed_b), candidates.wall_y_m, candidates.corner_z_m,
         candidates.corner, candidates.cot, candidates.cot_std, height_m, params.lateral_floor_m, params.gate_sigmas,
         low, high, params.corner_score, params.baseboard_side_score, params.segment_score,
@@ -399,7 +395,7 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     for k in np.flatnonzero(valid):
         grown = _Hypothesis(corners[k], boards[k], float(camera_y[k]),
                             None if math.isnan(baseboard[k]) else float(baseboard[k]), float(chi2[k]),
-                            int(n_corners[k]), int(n_sides[k]), float(score[k]))
+                            int(n_corners[k]), float(score[k]))
         hypotheses.setdefault(grown.key, grown)
     # the camera is on a robot: it cannot be in (or within a body's width of) a wall
     limit = candidates.half_width_m - params.min_wall_clearance_m

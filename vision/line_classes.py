@@ -30,9 +30,6 @@ TRANSVERSE = 3
 CORNER_CODES: dict[str, int] = {name: 4 + index for index, name in enumerate(CORNERS)}
 BASEBOARD = 8
 _DIRECTION_CODES = np.array([THROUGH_VP, VERTICAL, TRANSVERSE], dtype=np.int8)  # rows of direction_vanishing_points
-CLASS_NAMES: dict[int, str] = {OTHER: "other", THROUGH_VP: "through_vp", VERTICAL: "vertical",
-                               TRANSVERSE: "transverse", **{code: name for name, code in CORNER_CODES.items()},
-                               BASEBOARD: "baseboard"}
 
 
 @dataclass(frozen=True)

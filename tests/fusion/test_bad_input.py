@@ -133,6 +133,10 @@ def test_standing_still_gains_no_uncertainty():
     (0.15, 0.0, 0.0, np.eye(3), "bad_covariance"),
     (0.15, 0.0, 0.0, "cov", "non_numeric"),
     (0.15, "0.1", 0.0, R_VISION, "non_numeric"),
+    (10**400, 0.0, 0.0, R_VISION, "non_finite"),        # integers beyond any float
+    (0.15, 10**400, 0.0, R_VISION, "non_finite"),
+    (0.15, 0.0, -(10**400), R_VISION, "non_finite"),
+    (0.15, 0.0, 0.0, [[10**400, 0], [0, 1]], "bad_covariance"),
 ])
 def test_bad_vision_measurement_is_rejected_with_its_reason(t, yaw, lateral, cov, reason):
     estimator, _ = driven()
