@@ -88,15 +88,22 @@ mcu:
   url: /dev/ttyACM0
   # Serial speed, baud. Default 115200. Must match the firmware or nothing decodes.
   baudrate: 115200
-  # How often wheel commands are sent, Hz. Default 20.
-  command_rate_hz: 20
-  # The MCU stops the wheels when no command arrived for this long, s. Default 0.5. Too short
+  # How often wheel commands are sent, Hz, 1..1000. Default 50 (the acceleration ramp advances
+  # one step per command).
+  command_rate_hz: 50
+  # The MCU stops the wheels when no command arrived for this long, s, 0.01..10, longer than one
+  # command period. Default 0.25 (12 commands; 0.25 m at 1 m/s after the host died). Too short
   # stutters on a loaded host; too long drives on after the host died.
-  command_timeout_s: 0.5
-  # Odometry is marked stale (and the robot stopped) when no encoder sample came for this many
-  # of the MCU's sample periods (it announces its period in the handshake). Default 2.
+  command_timeout_s: 0.25
+  # Odometry is marked stale (and the robot stopped) when no encoder sample came for
+  # transport_latency_s plus this many of the MCU's sample periods (it announces its period in
+  # the handshake). Default 2.
   stale_after_periods: 2
-  # Or a fixed time instead, s; overrides stale_after_periods. Default null (unset).
+  # Longest time the serial transport holds received bytes before the host can read them, s.
+  # Default 0.02: FTDI-type USB-serial bridges deliver every 16 ms (their latency timer); USB CDC
+  # and a Pi's UART need less. Raise it for ser2net over a network (docs/hardware.md).
+  transport_latency_s: 0.02
+  # Or a fixed stale time instead, s; overrides the two above. Default null (unset).
   stale_after_s: null
 
 fusion:

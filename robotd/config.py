@@ -25,6 +25,7 @@ import numpy as np
 
 from robotd import wire
 from robotd.drivers.camera.source import SourceError, parse_source
+from robotd.drivers.mcu.link import LinkConfig
 from robotd.errors import RobotdError
 from robotd.fusion.estimator import FusionConfig
 from robotd.vision.camera_model import MAX_IMAGE_SIDE_PX, MIN_IMAGE_SIDE_PX, CalibrationError, CameraModel, read_camera_info
@@ -111,6 +112,7 @@ def _api_endpoint(value: str) -> str | None:
 
 
 _DEFAULTS = FusionConfig()
+_LINK_DEFAULTS = LinkConfig()     # the mcu section's defaults: LinkConfig is their one source
 # Range bounds of the keys (docs/configuration.md gives the reason of each): outside them a value
 # is mistyped (a unit slipped: mm as m) or makes the code that uses it overflow or allocate
 # without bound (fusion.max_history_samples: 720 bytes each, so 100000 is 72 MB).
@@ -154,11 +156,12 @@ SCHEMA: dict[str, dict[str, _Key]] = {
     },
     "mcu": {
         "url": _Key("str", "/dev/ttyACM0", _not_empty),
-        "baudrate": _Key("int", 115200, _positive),
-        "command_rate_hz": _Key("float", 20.0, _positive),
-        "command_timeout_s": _Key("float", 0.5, _positive),
-        "stale_after_periods": _Key("float", 2.0, _positive),
-        "stale_after_s": _Key("float", None, _positive),
+        "baudrate": _Key("int", _LINK_DEFAULTS.baudrate, _positive),
+        "command_rate_hz": _Key("float", 1.0 / _LINK_DEFAULTS.command_period_s, _within(1.0, 1000.0)),
+        "command_timeout_s": _Key("float", _LINK_DEFAULTS.cmd_timeout_s, _within(0.01, 10.0)),
+        "stale_after_periods": _Key("float", _LINK_DEFAULTS.stale_after_periods, _within(0.5, 1000.0)),
+        "transport_latency_s": _Key("float", _LINK_DEFAULTS.transport_latency_s, _within(0.0, 10.0)),
+        "stale_after_s": _Key("float", None, _within(0.001, 60.0)),
     },
     "fusion": {
         "wheel_noise_m2_per_m": _Key("float", _DEFAULTS.wheel_noise_m2_per_m, _within(0.0, 1.0)),
@@ -264,7 +267,35 @@ class McuSection:
     command_rate_hz: float
     command_timeout_s: float
     stale_after_periods: float
+    transport_latency_s: float
     stale_after_s: float | None
+
+
+def link_config(config: RobotConfig) -> LinkConfig:
+    """The MCU link's settings from a robot configuration (its ``mcu`` section and the robot's
+    speed limit); the one mapping from config keys to :class:`~drivers.mcu.link.LinkConfig`.
+
+    Raises
+    ------
+    ConfigError
+        When the values do not fit together, naming the file and the keys.
+    """
+    return _link_config(config.source, config.mcu, config.robot)
+
+
+def _link_config(source: str, mcu: McuSection, robot: RobotSection) -> LinkConfig:
+    command_period_s = 1.0 / mcu.command_rate_hz
+    if not command_period_s < mcu.command_timeout_s:
+        raise ConfigError(f"{source}: mcu.command_timeout_s ({mcu.command_timeout_s:g} s) must be longer than "
+                          f"one command period (1 / mcu.command_rate_hz = {command_period_s:g} s), or the MCU "
+                          "stops the motors between commands")
+    try:
+        return LinkConfig(baudrate=mcu.baudrate, cmd_timeout_s=mcu.command_timeout_s,
+                          command_period_s=command_period_s, stale_after_periods=mcu.stale_after_periods,
+                          transport_latency_s=mcu.transport_latency_s, stale_after_s=mcu.stale_after_s,
+                          max_wheel_speed_mps=robot.max_wheel_speed_mps, config_key="mcu.url")
+    except ValueError as exc:          # a combination the checks above do not know of
+        raise ConfigError(f"{source}: section mcu: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -481,10 +512,12 @@ def config_from_dict(data: Any, source: str = "config", base_dir: str | Path | N
     normalised["camera"]["width_px"] = camera.width_px
     normalised["camera"]["height_px"] = camera.height_px
     normalised["camera"]["source"] = camera.source
+    mcu = McuSection(**values["mcu"])
+    _link_config(source, mcu, robot)       # refuse values the link would refuse, at load time
     log = LogSection(**values["log"])
     if log.directory is not None and not Path(log.directory).is_absolute():
         log = replace(log, directory=str(base / log.directory))
-    return RobotConfig(robot, camera, corridor, initial_pose, fusion, McuSection(**values["mcu"]),
+    return RobotConfig(robot, camera, corridor, initial_pose, fusion, mcu,
                        vision, log, SafetySection(**values["safety"]), _api(source, base, values["api"]), source,
                        normalised)
 

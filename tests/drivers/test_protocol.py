@@ -23,6 +23,7 @@ from robotd.drivers.mcu.protocol import (
     encode,
     encode_payload,
 )
+from robotd.tools.bench.codec import fuzz_decoder
 
 # Every property test runs with deadline=None: the machine is shared and speed is not what they test.
 U8, U16, U32 = (st.integers(0, 2**b - 1) for b in (8, 16, 32))
@@ -61,6 +62,10 @@ def test_crc_matches_the_bitwise_definition(data):
 
 # The worked examples of docs/mcu-protocol.md, byte for byte.
 WORKED_EXAMPLES = [
+    (HostHello(1, 1, 250), "00 05 01 01 01 fa 03 06 d3 00"),
+    (McuHello(1, 1, 1, 0, 0, 250, 5000, 0x12345678, protocol.FLAG_RESET_POWER_ON),
+     "00 05 02 01 01 01 01 02 fa 03 88 13 01 06 78 56 34 12 04 03 d7 f2 00"),
+    (McuHello(1, 1, 1, 0, 0, 250, 5000), "00 05 02 01 01 01 01 02 fa 03 88 13 01 03 8b 4a 00"),
     (HostHello(1, 0, 250), "00 03 01 01 02 fa 03 31 e3 00"),
     (McuHello(1, 0, 1, 0, 0, 250, 5000), "00 03 02 01 02 01 01 02 fa 03 88 13 01 03 e4 0f 00"),
     (EncoderReport(1, 1_000_000, 4096, 0xFFFFFFFE), "00 03 10 01 04 40 42 0f 01 02 10 01 07 fe ff ff ff cc bf 00"),
@@ -201,3 +206,24 @@ def test_velocity_command_carries_float32_metres_per_second():
     payload = _payload(frame)
     assert payload[0] == 0x20
     assert struct.unpack("<Hff", payload[1:11]) == (5, 0.25, -0.5)
+
+
+def test_mcu_hello_layouts_of_both_minors_decode_and_others_are_length_errors():
+    decoder = Decoder()
+    old = McuHello(1, 0, 2, 3, 4, 250, 5000)
+    new = McuHello(1, 1, 2, 3, 4, 250, 5000, 0xDEADBEEF, protocol.FLAG_RESET_WATCHDOG)
+    assert decoder.feed(encode(old) + encode(new)) == [old, new]
+    assert decoder.feed(encode_payload(0x02, bytes(13))) == []
+    assert decoder.errors["length"] == 1 and "expected 17" in decoder.last_errors["length"]
+    with pytest.raises(ValueError, match="McuHello"):
+        encode(McuHello(1, 1, 2, 3, 4, 250, 5000, boot_id=7))      # a boot id needs its reset cause
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_fuzzed_streams_never_raise_stay_bounded_and_give_every_intact_frame(seed):
+    # The benchmark runs the same generator over a million inputs (python -m robotd.tools.bench.codec --fuzz).
+    result = fuzz_decoder(1500, seed, batch=500)
+    assert result["inputs"] == 1500 and result["intact_frames"] > 400
+    assert result["decoded"] >= result["intact_frames"]
+    assert result["max_pending_bytes"] <= MAX_ENCODED_BYTES
+    assert all(result[f"error_{kind}"] > 0 for kind in ("crc", "framing", "oversize", "unknown_type"))

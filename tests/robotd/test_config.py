@@ -48,7 +48,7 @@ def test_example_loads_with_documented_meanings(example_dir):
     assert config.corridor.width_m == 2.0 and config.corridor.height_m == 2.6
     assert config.initial_pose.yaw_rad == 0.0
     assert config.camera.exposure_ms is None and config.camera.pixel_format == "MJPG"
-    assert config.mcu.url == "/dev/ttyACM0" and config.mcu.command_timeout_s == 0.5
+    assert config.mcu.url == "/dev/ttyACM0" and config.mcu.command_timeout_s == 0.25
     assert config.vision.tile_px == 32
     fusion = config.fusion
     assert fusion.wheel_radius_m == 0.05 and fusion.outlier_lateral_range_m == 2.0
