@@ -103,3 +103,51 @@ def test_robotd_replay_counts_a_bomb_frame_as_bad_input(images, tmp_path):
     assert run.read_bytes() == before
     assert peak < MAX_RSS_BYTES, f"peak memory {peak / 2**20:.0f} MiB"
     assert not [p for p in os.listdir(tmp_path) if p.startswith(".")], "no temporary file left behind"
+
+
+def write_log_with_a_bomb_frame(path: Path) -> int:
+    """A log: encoder samples, a good frame, a PNG frame record declaring (and holding the header
+    of) 30000 x 30000, another good frame; returns the bomb record's seq."""
+    from robotd import records
+    from robotd.logfile import LogWriter
+
+    image = np.full((48, 64), 90, np.uint8)
+    with LogWriter(path, {"note": "bomb"}) as log:
+        log.write("encoder", 0.0, records.encoder_body(0, 0), t_sensor_s=0.0)
+        log.write("frame", 0.01, records.frame_body(image, "png"), t_sensor_s=0.005)
+        bomb = log.write("frame", 0.02, {"width_px": 30000, "height_px": 30000, "encoding": "png",
+                                         "data": grey_png(30000, 30000, rows=4), "source_seq": 1},
+                         t_sensor_s=0.015)
+        log.write("frame", 0.03, records.frame_body(image, "png"), t_sensor_s=0.025)
+        log.write("encoder", 0.04, records.encoder_body(40, 41), t_sensor_s=0.04)
+    return bomb
+
+
+def test_robotd_dump_export_counts_a_bomb_frame_and_exports_the_rest(tmp_path):
+    log_path = tmp_path / "bomb.log"
+    bomb = write_log_with_a_bomb_frame(log_path)
+    out, frames = tmp_path / "out.jsonl", tmp_path / "frames"
+    status, _, err, peak = run_measured(["robotd.tools.dump_cli", str(log_path), "export", "--format", "jsonl",
+                                         "--frames-dir", str(frames), "-o", str(out)], tmp_path)
+    assert status == 0, err
+    assert "Traceback" not in err and "cv2.error" not in err
+    assert f"record seq {bomb} at offset" in err and "30000x30000 px" in err
+    assert "1 malformed records skipped" in err
+    exported = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [row["topic"] for row in exported] == ["encoder", "frame", "frame", "encoder"]
+    assert len(list(frames.iterdir())) == 2
+    assert peak < MAX_RSS_BYTES
+
+
+def test_robotd_replay_counts_a_bomb_frame_record_of_a_log(tmp_path):
+    log_path = tmp_path / "bomb.log"
+    bomb = write_log_with_a_bomb_frame(log_path)
+    config = write_config(tmp_path / "robot.yaml", 64, 48)
+    status, _, err, peak = run_measured(["robotd.tools.replay_cli", str(log_path), "--config", str(config),
+                                         "--csv", str(tmp_path / "out.csv")], tmp_path)
+    assert status == 0, err
+    assert "Traceback" not in err and "cv2.error" not in err
+    assert f"{log_path}: record seq {bomb} at offset" in err and "30000x30000 px" in err
+    assert "1 bad input records skipped" in err
+    assert "2 frames" in err, "both good frames went through vision"
+    assert peak < MAX_RSS_BYTES
