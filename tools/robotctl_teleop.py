@@ -114,7 +114,9 @@ class _Session:
 
     def take_replies(self) -> None:
         while (reply := self.client.receive_now()) is not None:
-            self.screen.take_reply(self.in_flight.pop(reply.get("id"), ""), reply)
+            request_id = reply.get("id")
+            cmd = self.in_flight.pop(request_id, "") if isinstance(request_id, int) else ""
+            self.screen.take_reply(cmd, reply)
 
     def run(self) -> None:
         poller = zmq.Poller()

@@ -140,3 +140,45 @@ def test_watch_prints_lines_and_events_when_not_a_terminal(api_server):
     pose_lines = [line for line in done.stdout.splitlines() if line.startswith("pose")]
     assert pose_lines and "x   +1.250 m  y  -0.500 m" in pose_lines[-1]
     assert "sd 0.100 m 0.100 m 0.57 deg" in pose_lines[-1] and STATUS["summary"] in pose_lines[-1]
+
+
+def test_curve_keys_from_the_daemons_config(api_server, recorder, tmp_path, config_with_api):
+    keys = tmp_path / "keys"
+    keys.mkdir()
+    for name in ("server", "laptop"):
+        zmq.auth.create_certificates(keys, name)
+    (tmp_path / "allowed").mkdir()
+    (tmp_path / "allowed" / "laptop.key").write_bytes((keys / "laptop.key").read_bytes())
+    server = api_server(recorder.handlers("status"), curve_secret_key_file=str(keys / "server.key_secret"),
+                        curve_allow_dir=str(tmp_path / "allowed"))
+    port = server.cmd.rpartition(":")[2]
+    config = config_with_api(cmd_endpoint=f"tcp://0.0.0.0:{port}", pub_endpoint="tcp://0.0.0.0:7",
+                             curve_secret_key_file="keys/server.key_secret", curve_allow_dir="allowed")
+    (tmp_path / "robot.yaml").write_text(yaml.safe_dump(config))
+    # the server's public key is read from server.key beside the secret file; the bind address is connected on loopback
+    done = robotctl("--config", str(tmp_path / "robot.yaml"), "--key", str(keys / "laptop.key_secret"), "status")
+    assert done.returncode == 0, done.stderr
+
+
+def test_watch_redraws_in_place_on_a_terminal(api_server):
+    import pty
+
+    server = api_server({})
+    pid, fd = pty.fork()
+    if pid == 0:
+        os.execv(sys.executable, [sys.executable, "-m", "robotd.tools.robotctl", "--pub-endpoint", server.pub,
+                                  "--endpoint", server.cmd, "watch", "--for-s", "1.5"])
+    output = bytearray()
+    while True:
+        try:
+            data = os.read(fd, 4096)
+        except OSError:
+            break
+        if not data:
+            break
+        output += data
+    _, status = os.waitpid(pid, 0)
+    os.close(fd)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert output.count(b"\x1b[H\x1b[J") >= 2 and f"robotd on {server.pub}".encode() in output
+    assert output.endswith(b"\x1b[?25h")  # the cursor is shown again
