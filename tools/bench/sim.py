@@ -26,7 +26,8 @@ import numpy as np
 
 from robotd.drivers.camera.capture import CaptureSettings
 from robotd.drivers.camera.source import open_camera
-from robotd.drivers.mcu.link import McuLink
+from robotd.drivers.mcu.link import LinkState, McuLink
+from robotd.drivers.samples import EncoderSample
 from robotd.drivers.sim.camera import SimCamera, SimCameraParams
 from robotd.drivers.sim.mcu import SimMcuConfig, SimulatedMcu
 from robotd.drivers.sim.plant import DiffDrivePlant
@@ -55,12 +56,12 @@ def throughput(config: SimulatorConfig, seconds: float) -> tuple[float, float]:
     camera = SimCamera(renderer, config.mount, lambda t: (0.3 * (t - t0_s), 0.0, 0.4 * (t - t0_s)),
                        lambda *frame: None, config.camera, np.random.default_rng(0))
     camera.image_at(time.monotonic())            # compile or load the kernel first
-    samples = []
+    samples: list[EncoderSample] = []
     with SimulatedMcu(plant, SimMcuConfig(sample_rate_hz=200.0)) as mcu, \
             McuLink(str(mcu.path), on_sample=samples.append) as link:
         mcu.start()
         deadline_s = time.monotonic() + 10.0
-        while link.state != "up" and time.monotonic() < deadline_s:
+        while link.state is not LinkState.UP and time.monotonic() < deadline_s:
             time.sleep(0.01)
         first_sample = len(samples)
         start_s = time.monotonic()
@@ -76,6 +77,7 @@ def throughput(config: SimulatorConfig, seconds: float) -> tuple[float, float]:
 def real_time(config: SimulatorConfig, seconds: float) -> dict[str, float]:
     """Frames/s the running simulator delivers, skips, and what a subscriber on the same core gets."""
     with Simulator(config) as sim:
+        assert sim.camera is not None, "the benchmark runs the simulator with its camera"
         model = config.camera_model
         camera = open_camera(f"sim:{sim.camera_endpoint}", width_px=model.width_px,
                              height_px=model.height_px, fps=config.camera.fps,
