@@ -151,3 +151,15 @@ def test_robotd_replay_counts_a_bomb_frame_record_of_a_log(tmp_path):
     assert "1 bad input records skipped" in err
     assert "2 frames" in err, "both good frames went through vision"
     assert peak < MAX_RSS_BYTES
+
+
+def test_robotd_vision_does_not_wait_on_a_fifo_or_read_a_device(images, tmp_path):
+    fifo = tmp_path / "camera.png"
+    os.mkfifo(fifo)
+    config = write_config(tmp_path / "robot.yaml", 64, 48)
+    status, out, err, _ = run_measured(["robotd.tools.vision_cli", str(fifo), "/dev/zero", str(images / "blank.png"),
+                                        "--config", str(config)], tmp_path)
+    assert status == 0, err
+    rows = [json.loads(line) for line in out.splitlines()]
+    assert [row["error"] for row in rows[:2]] == ["cannot read image: not a regular file"] * 2
+    assert "blank image" in rows[2]["error"]
