@@ -104,7 +104,7 @@ class ClockMapper:
         reset = False
         step_us = 0
         if self._last_raw_us is not None:
-            step_us = self._signed_step_us(mcu_time_us)
+            step_us = _signed_step_us(mcu_time_us, self._last_raw_us)
             jumped = step_us < 0 or (self._map_ext(self._last_ext_us + step_us)
                                      > host_receive_s + self.max_lead_s)
             if jumped:
@@ -131,11 +131,7 @@ class ClockMapper:
         """Host time of an MCU timestamp near the latest one (within +-35 minutes), seconds."""
         if self._last_raw_us is None:
             return math.nan
-        return self._map_ext(self._last_ext_us + self._signed_step_us(mcu_time_us))
-
-    def _signed_step_us(self, mcu_time_us: int) -> int:
-        step = (mcu_time_us - self._last_raw_us) % MCU_CLOCK_MODULUS
-        return step - MCU_CLOCK_MODULUS if step >= MCU_CLOCK_MODULUS // 2 else step
+        return self._map_ext(self._last_ext_us + _signed_step_us(mcu_time_us, self._last_raw_us))
 
     def _mcu_s(self, ext_us: int) -> float:
         return (ext_us - self._origin_us) * 1e-6
@@ -179,6 +175,12 @@ class ClockMapper:
         if 2 <= len(kept) < len(points):
             intercept, slope, ref = _line_fit(kept)
         self._intercept_s, self._slope, self._ref_s = intercept, slope, ref
+
+
+def _signed_step_us(mcu_time_us: int, last_raw_us: int) -> int:
+    """Microseconds from ``last_raw_us`` to ``mcu_time_us`` on the wrapping u32 clock, -2**31..2**31-1."""
+    step = (mcu_time_us - last_raw_us) % MCU_CLOCK_MODULUS
+    return step - MCU_CLOCK_MODULUS if step >= MCU_CLOCK_MODULUS // 2 else step
 
 
 def _line_fit(points: list[tuple[float, float]]) -> tuple[float, float, float]:

@@ -211,8 +211,9 @@ class _Refused(RobotdError):
 def ramp_toward(current_mps: tuple[float, float], target_mps: tuple[float, float],
                 max_change_mps: float) -> tuple[float, float]:
     """Left and right speeds moved toward their targets by at most ``max_change_mps`` each."""
-    return tuple(now + min(max(goal - now, -max_change_mps), max_change_mps)
-                 for now, goal in zip(current_mps, target_mps))
+    def step(now: float, goal: float) -> float:
+        return now + min(max(goal - now, -max_change_mps), max_change_mps)
+    return step(current_mps[0], target_mps[0]), step(current_mps[1], target_mps[1])
 
 
 class AsyncioSink:

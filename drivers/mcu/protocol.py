@@ -281,7 +281,7 @@ class Decoder:
             self._pending = b""
             self._discarding = True
             self._error("oversize", f"frame longer than {self.max_encoded_bytes} bytes")
-        messages = []
+        messages: list[Message] = []
         for part in parts:
             if not part:
                 continue                   # empty frame between back-to-back delimiters

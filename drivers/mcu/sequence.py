@@ -92,7 +92,8 @@ class ReportOrder:
         self._seen_order.append(seq)
         if len(self._seen_order) > REORDER_WINDOW:
             old = self._seen_order.popleft()
-            if (self._newest_seq - old) % SEQ_MODULUS >= REORDER_WINDOW:   # not re-seen meanwhile
+            newest = seq if self._newest_seq is None else self._newest_seq
+            if (newest - old) % SEQ_MODULUS >= REORDER_WINDOW:   # not re-seen meanwhile
                 self._seen.pop(old, None)
 
 

@@ -281,6 +281,7 @@ class SimulatedMcu:
             report = self._next_report()
             body = protocol.encode(report)
             payload = protocol.cobs_decode(body.strip(b"\x00"))
+            assert payload is not None               # our own frame
             corrupted = payload[:-1] + bytes((payload[-1] ^ 0x5A,))
             self._write(protocol.frame(corrupted))
 

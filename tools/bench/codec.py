@@ -75,11 +75,12 @@ def random_message(rng: random.Random) -> Message:
     kind = rng.randrange(9)
     if kind < 3:                                           # the common case on a real line
         return EncoderReport(u16(), u32(), u32(), u32())
-    return [HostHello(u8(), u8(), u16()),
+    others: list[Message] = [HostHello(u8(), u8(), u16()),
             McuHello(u8(), u8(), u8(), u8(), u8(), u16(), u32()),
             McuHello(u8(), u8(), u8(), u8(), u8(), u16(), u32(), u32(), u16()),
             VelocityCommand(u16(), _f32(rng), _f32(rng)), Heartbeat(u16()), EmergencyStop(u8()),
-            Status(u32(), u16(), u16(), u16())][kind - 3]
+            Status(u32(), u16(), u16(), u16())]
+    return others[kind - 3]
 
 
 def fuzz_pieces(rng: random.Random, n_inputs: int) -> Iterator[tuple[bytes, Message | None]]:
@@ -96,10 +97,10 @@ def fuzz_pieces(rng: random.Random, n_inputs: int) -> Iterator[tuple[bytes, Mess
         elif kind == 4:                                     # line noise, zeros included
             yield rng.randbytes(rng.randrange(1, 80)), None
         elif kind == 5:                                     # a frame with one to three bytes changed
-            frame = bytearray(encode(random_message(rng)))
+            damaged = bytearray(encode(random_message(rng)))
             for _ in range(rng.randrange(1, 4)):
-                frame[rng.randrange(len(frame))] = rng.getrandbits(8)
-            yield bytes(frame), None
+                damaged[rng.randrange(len(damaged))] = rng.getrandbits(8)
+            yield bytes(damaged), None
         elif kind == 6:                                     # a torn frame: no trailing delimiter
             frame = encode(random_message(rng))
             yield frame[:rng.randrange(1, len(frame) - 1)], None
