@@ -1,5 +1,5 @@
 """Hostile and odd config / camera_info files through the real tools (robotd-vision, robotd-replay,
-robotd-sim as subprocesses): a one-line error naming the file and key, exit status 2, no
+robotd-sim and the daemon's robotd --check-config as subprocesses): a one-line error naming the file and key, exit status 2, no
 traceback, bounded time, inputs untouched; and the odd-but-fine files (dates, 1e-5) accepted."""
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ from robotd.logfile import LogReader
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLE = REPO / "robotd.example.yaml"
-TOOLS = {"vision": "robotd.tools.vision_cli", "replay": "robotd.tools.replay_cli", "sim": "robotd.tools.sim_cli"}
+TOOLS = {"vision": "robotd.tools.vision_cli", "replay": "robotd.tools.replay_cli", "sim": "robotd.tools.sim_cli",
+         "daemon": "robotd.cli"}
 CAMERA_INFO = """image_width: 640
 image_height: 480
 camera_name: test
@@ -78,6 +79,8 @@ def tool_args(tool: str, flag: str, name: str) -> list[str]:
         return ["frame.png", flag, name]
     if tool == "replay":
         return ["input.jsonl", "--config", name]
+    if tool == "daemon":
+        return ["--check-config", name]
     return ["--config", name, "--camera-endpoint", "ipc://sim.sock"]
 
 
@@ -117,7 +120,7 @@ def test_hostile_camera_info_through_robotd_vision(workdir, kind):
     assert hashlib.sha256((workdir / "hostile.yaml").read_bytes()).hexdigest() == digest
 
 
-@pytest.mark.parametrize("tool", ["vision", "replay", "sim"])
+@pytest.mark.parametrize("tool", ["vision", "replay", "sim", "daemon"])
 @pytest.mark.parametrize("kind", ["bomb", "recursive", "png", "utf16", "latin1", "set_tag"])
 def test_hostile_config_through_every_tool(workdir, tool, kind):
     content, message = HOSTILE[kind]
@@ -129,7 +132,7 @@ def test_hostile_config_through_every_tool(workdir, tool, kind):
         ["camera_info.yaml", "robotd.yaml", "input.jsonl", "frame.png", "hostile.yaml"])   # nothing left behind
 
 
-@pytest.mark.parametrize("tool", ["vision", "replay", "sim"])
+@pytest.mark.parametrize("tool", ["vision", "replay", "sim", "daemon"])
 @pytest.mark.parametrize("kind", ["bomb", "latin1", "misspelt", "huge_focal"])
 def test_hostile_calibration_named_by_a_config_through_every_tool(workdir, tool, kind):
     content, message = {**HOSTILE, **BAD_CALIBRATIONS}[kind]
@@ -147,7 +150,7 @@ def test_calibrations_that_parse_but_cannot_be_a_camera(workdir, kind):
     assert_one_line_refusal(result, "cam.yaml: ", message)
 
 
-@pytest.mark.parametrize("tool", ["replay", "sim"])
+@pytest.mark.parametrize("tool", ["replay", "sim", "daemon"])
 @pytest.mark.parametrize("section,key,value", sorted(BAD_KEYS))
 def test_values_that_would_crash_later_are_refused_naming_file_and_key(workdir, tool, section, key, value):
     data = yaml.safe_load(EXAMPLE.read_text())
