@@ -13,7 +13,7 @@ import pytest
 
 import robotd
 from robotd import records
-from robotd.logfile import MAGIC, SYNC, LogFormatError, LogReader, LogWriter
+from robotd.logfile import MAGIC, SYNC, LogFormatError, LogReader, LogWriter, copy_log, encode_frame
 
 CONFIG = {"robot": {"wheel_radius_m": 0.05, "wheel_base_m": 0.3, "ticks_per_rev": 2048}}
 
@@ -340,3 +340,71 @@ def test_stream_equals_records_on_intact_cut_and_corrupted_logs(tmp_path):
     with LogReader(path) as log:
         assert len(streamed(log)) == len(written)
         assert sum(len(item.seq) for item in log.stream() if isinstance(item, EncoderBlock)) == 20
+
+
+def test_buffered_writer_writes_only_on_flush_and_the_bytes_do_not_depend_on_when(tmp_path):
+    """LogWriter frames records into a buffer: nothing reaches the file between flushes, and the
+    file is the same whether it was flushed after every record, never, or from another thread."""
+    import threading
+
+    def write_all(log, flush_every=None):
+        for i in range(300):
+            log.write("encoder", 0.001 * i, records.encoder_body(i, 2 * i), t_sensor_s=0.001 * i - 0.0005)
+            if flush_every and i % flush_every == 0:
+                flusher = threading.Thread(target=log.flush)
+                flusher.start()
+                flusher.join()
+
+    each = tmp_path / "each.log"
+    with LogWriter(each, CONFIG) as log:
+        write_all(log)
+    buffered = tmp_path / "buffered.log"
+    log = LogWriter(buffered, CONFIG, flush_each_record=False, buffer_bytes=1 << 30)
+    header_only = buffered.stat().st_size
+    write_all(log)
+    assert buffered.stat().st_size == header_only          # all 300 records still in the buffer
+    log.flush()
+    assert buffered.stat().st_size == each.stat().st_size  # one flush wrote them
+    log.close()
+    threaded = tmp_path / "threaded.log"
+    with LogWriter(threaded, CONFIG, flush_each_record=False, buffer_bytes=1 << 30) as log:
+        write_all(log, flush_every=7)
+    assert buffered.read_bytes() == each.read_bytes() == threaded.read_bytes()
+
+
+def test_writer_refuses_times_a_reader_would_not_accept(tmp_path):
+    with LogWriter(tmp_path / "t.log", CONFIG) as log:
+        for t_host, t_sensor in ((math.nan, 0.0), (0.0, math.inf), (1e308, None), (-2.0**34, 0.0)):
+            with pytest.raises(ValueError, match="not finite or beyond"):
+                log.write("encoder", t_host, records.encoder_body(0, 0), t_sensor_s=t_sensor)
+        log.write("encoder", 2.0**34 - 1, records.encoder_body(0, 0), t_sensor_s=-(2.0**34 - 1))
+    with LogReader(tmp_path / "t.log") as log:
+        assert [(r.seq, r.t_host_s) for r in log] == [(0, 2.0**34 - 1)] and log.damage == []
+
+
+def test_reader_refuses_what_is_not_a_log_without_blocking(tmp_path):
+    fifo = tmp_path / "fifo.log"
+    os.mkfifo(fifo)
+    with pytest.raises(LogFormatError, match="not a regular file"):
+        LogReader(fifo)         # a blocking open would wait for a writer forever
+    with pytest.raises(LogFormatError, match="directory"):
+        LogReader(tmp_path)
+    with pytest.raises(LogFormatError, match="not a regular file"):
+        LogReader(os.devnull)
+    import msgpack
+
+    path = tmp_path / "config5.log"
+    header = {"format": "robotd-log", "schema_version": 1, "software_version": "0", "config": 5}
+    path.write_bytes(MAGIC + encode_frame(msgpack.packb(header)))
+    with pytest.raises(LogFormatError, match="header key 'config' must be a map, got 5"):
+        LogReader(path)
+
+
+def test_copy_log_keeps_header_and_chosen_topics(tmp_path):
+    path = tmp_path / "run.log"
+    written = write_short_log(path)
+    copy_log(path, tmp_path / "copy.log", {"encoder"})
+    with LogReader(path) as source, LogReader(tmp_path / "copy.log") as copy:
+        assert copy.header == source.header
+        assert [(r.topic, r.t_host_s, r.body) for r in copy] == [
+            (w[0], w[1], w[3]) for w in written if w[0] == "encoder"]
