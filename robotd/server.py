@@ -8,6 +8,8 @@
   wake-up and then yields to the event loop, so a client flooding requests cannot delay the encoder
   handling that shares the loop. Replies never block: a reply to a vanished or full peer is dropped
   (``ROUTER_MANDATORY`` off, non-blocking sends).
+- Requests are answered one at a time, in arrival order: handlers must return quickly (they
+  change state and answer from memory; slow work belongs to tasks of its own).
 - Every request is checked by :func:`robotd.wire.parse_request` before a handler sees it; bad
   requests get an error reply naming the field and are counted in :meth:`ApiServer.counters`. A
   frame larger than ``api.max_message_bytes`` makes ZeroMQ drop the connection without a reply.
@@ -44,8 +46,12 @@ Handler = Callable[[Request], Awaitable[Any]]
 REQUEST_BATCH = 32
 """Requests handled per wake-up of the request loop before it yields to the event loop."""
 
-HEARTBEAT_IVL_MS = 1000
-"""ZMTP heartbeat on the ROUTER: a dead peer's queue is dropped after 3 missed beats."""
+TCP_KEEPALIVE_IDLE_S = 10
+"""TCP keep-alive on the ROUTER: a peer that vanished without closing (host off, cable pulled) is
+dropped after 10 s idle plus 3 unanswered probes 5 s apart. Not ZMTP heartbeats: libzmq 4.3.5
+aborts the process (``Assertion failed: !_io_error (src/stream_engine_base.cpp:310)``) when a
+heartbeat times out on a connection whose input it stopped reading at the receive high-water mark,
+which is what a flooding client does (tools/bench/daemon.py's flood phase hit it)."""
 
 DENIAL_LOG_INTERVAL_S = 60.0
 """A denied CURVE key is logged at most this often (ZeroMQ clients reconnect every 0.1 s)."""
@@ -127,10 +133,8 @@ class ApiServer:
         Raises
         ------
         ConfigError
-            A non-loopback bind without CURVE, or an unreadable key file or allow-list directory
-            (naming the ``api.`` key).
-        zmq.ZMQError
-            When an endpoint cannot be bound (in use, no permission).
+            A non-loopback bind without CURVE, an unreadable key file or allow-list directory, or
+            an endpoint that cannot be bound (in use, no permission), naming the ``api.`` key.
         """
         self.api.check_security()
         server_keys = self._load_server_keys()
@@ -155,8 +159,10 @@ class ApiServer:
         self._router.rcvhwm = self.api.receive_hwm_messages
         self._router.maxmsgsize = self.api.max_message_bytes
         self._router.router_mandatory = 0
-        self._router.heartbeat_ivl = HEARTBEAT_IVL_MS
-        self._router.heartbeat_timeout = 3 * HEARTBEAT_IVL_MS
+        self._router.tcp_keepalive = 1
+        self._router.tcp_keepalive_idle = TCP_KEEPALIVE_IDLE_S
+        self._router.tcp_keepalive_intvl = TCP_KEEPALIVE_IDLE_S // 2
+        self._router.tcp_keepalive_cnt = 3
         self._router_now = zmq.Socket.shadow(self._router.underlying)
         for socket in (self._pub, self._router):
             socket.linger = 0
@@ -167,7 +173,7 @@ class ApiServer:
             zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
             | zmq.EVENT_HANDSHAKE_FAILED_AUTH)
         self._monitor_now = zmq.Socket.shadow(self._monitor.underlying)
-        bound = (_bind(self._pub, pub_endpoint), _bind(self._router, cmd_endpoint))
+        bound = (_bind(self._pub, pub_endpoint, "api.pub_endpoint"), _bind(self._router, cmd_endpoint, "api.cmd_endpoint"))
         log.info("API: publishing on %s, requests on %s", *bound)
         return bound
 
@@ -261,7 +267,12 @@ class ApiServer:
                 frames = self._router_now.recv_multipart(flags=zmq.NOBLOCK)
             except zmq.Again:
                 return
-            await self._handle(frames)
+            try:
+                await self._handle(frames)
+            except Exception:  # a bug of ours must cost one request, not the API
+                log.exception("request from client %s not handled", frames[0].hex())
+                self._counters["errors"] += 1
+                self._counters["error.handler"] += 1
 
     async def _handle(self, frames: list[bytes]) -> None:
         """One ROUTER message: ``[identity, body]`` (DEALER) or ``[identity, b"", body]`` (REQ)."""
@@ -327,12 +338,24 @@ class ApiServer:
         return {name: self._counters[name] for name in COUNTER_NAMES}
 
 
-def _bind(socket: zmq.Socket, endpoint: str) -> str:
-    """Bind, creating the directory of an ipc:// socket (mode 0750) and letting its group connect."""
-    if endpoint.startswith("ipc:///"):
-        Path(endpoint[len("ipc://"):]).parent.mkdir(mode=0o750, parents=True, exist_ok=True)
-    socket.bind(endpoint)
-    bound = socket.getsockopt_string(zmq.LAST_ENDPOINT)
-    if bound.startswith("ipc:///"):
-        Path(bound[len("ipc://"):]).chmod(0o660)
+def _bind(socket: zmq.Socket, endpoint: str, key: str) -> str:
+    """Bind, creating the directory of an ipc:// socket (mode 0750) and letting its group connect.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``key`` (``api.pub_endpoint``...) when the endpoint cannot be bound (in use, no
+        permission, an ipc path too long, an address of no interface).
+    """
+    try:
+        if endpoint.startswith("ipc:///"):
+            Path(endpoint[len("ipc://"):]).parent.mkdir(mode=0o750, parents=True, exist_ok=True)
+        socket.ipv6 = endpoint.startswith("tcp://[")
+        socket.bind(endpoint)
+        bound = socket.getsockopt_string(zmq.LAST_ENDPOINT)
+        if bound.startswith("ipc:///"):
+            Path(bound[len("ipc://"):]).chmod(0o660)
+    except (zmq.ZMQError, OSError) as exc:
+        hint = " (is another robotd running?)" if getattr(exc, "errno", None) == zmq.EADDRINUSE else ""
+        raise ConfigError(f"{key} {endpoint}: cannot bind: {exc.strerror or exc}{hint}") from None
     return bound

@@ -574,23 +574,32 @@ def run(args: argparse.Namespace, work_dir: Path) -> dict[str, Any]:
     context = zmq.Context()
     daemon = start_daemon(args.robotd.split(), log_dir, work_dir)
     try:
-        if "latency" in phases:
-            print(f"daemon: phase 1, pose latency and CPU for {args.duration_s:g} s", file=sys.stderr)
-            results["latency"] = measure_latency(daemon, args.duration_s, context)
-        if "flood" in phases:
-            print(f"daemon: phase 2, the same under a {args.flood_rate_hz:g}/s flood and an idle subscriber", file=sys.stderr)
-            results["flood_latency"], results["flood"] = measure_under_flood(daemon, args.duration_s, args.flood_rate_hz, context)
-        if "teleop" in phases:
-            print(f"daemon: phase 3, {args.trials} teleop clients killed while driving", file=sys.stderr)
-            results["teleop"] = measure_teleop_kill(daemon, args.trials, args.ttl_s, args.linear_mps, context)
-        if "sigkill" in phases:
-            print("daemon: phase 4, SIGKILL while recording", file=sys.stderr)
-            results["sigkill"] = measure_sigkill(daemon, log_dir, dump_command, args.record_s, context)
+        _run_phases(args, phases, daemon, log_dir, dump_command, context, results)
+    except BenchError as exc:
+        state = "running" if daemon.process.poll() is None else f"exited with {daemon.process.returncode}"
+        raise BenchError(f"{exc}\n(the daemon is {state}; its stderr ends:)\n{daemon.stderr_tail()}") from None
     finally:
         daemon.stop()
         context.destroy(linger=0)
     results["load_1min"].append(os.getloadavg()[0])
     return results
+
+
+def _run_phases(args: argparse.Namespace, phases: set[str], daemon: Daemon, log_dir: Path, dump_command: list[str],
+                context: zmq.Context, results: dict[str, Any]) -> None:
+    """The chosen phases in order, their figures into ``results``."""
+    if "latency" in phases:
+        print(f"daemon: phase 1, pose latency and CPU for {args.duration_s:g} s", file=sys.stderr)
+        results["latency"] = measure_latency(daemon, args.duration_s, context)
+    if "flood" in phases:
+        print(f"daemon: phase 2, the same under a {args.flood_rate_hz:g}/s flood and an idle subscriber", file=sys.stderr)
+        results["flood_latency"], results["flood"] = measure_under_flood(daemon, args.duration_s, args.flood_rate_hz, context)
+    if "teleop" in phases:
+        print(f"daemon: phase 3, {args.trials} teleop clients killed while driving", file=sys.stderr)
+        results["teleop"] = measure_teleop_kill(daemon, args.trials, args.ttl_s, args.linear_mps, context)
+    if "sigkill" in phases:
+        print("daemon: phase 4, SIGKILL while recording", file=sys.stderr)
+        results["sigkill"] = measure_sigkill(daemon, log_dir, dump_command, args.record_s, context)
 
 
 def main(argv: list[str] | None = None) -> int:
