@@ -91,7 +91,8 @@ def _no_extensions(code: int, data: bytes) -> Any:
 
 
 def unpack(data: bytes) -> Any:
-    """Decode one msgpack frame; nesting is bounded by msgpack's own stack (about 1000 levels).
+    """Decode one msgpack frame; map keys must be strings (or bytes); nesting is bounded by
+    msgpack's own stack (about 1000 levels).
 
     The frame's size is bounded before it gets here (the socket's ``MAXMSGSIZE``).
 
@@ -101,8 +102,9 @@ def unpack(data: bytes) -> Any:
         ``reason="garbage"``: not exactly one msgpack value, or an extension type.
     """
     try:
-        return msgpack.unpackb(data, raw=False, strict_map_key=False, ext_hook=_no_extensions)
-    except (ValueError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError) as exc:
+        return msgpack.unpackb(data, raw=False, ext_hook=_no_extensions)
+    except (ValueError, TypeError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError) as exc:
+        # TypeError: kept in case msgpack lets an unhashable map key through (a map or an array)
         detail = str(exc) or type(exc).__name__
         raise WireError(f"message is not one msgpack value ({detail})", reason="garbage") from None
 

@@ -34,6 +34,7 @@ class ApiClient:
         self.context = context or zmq.Context.instance()
         self.socket = self.context.socket(zmq.DEALER)
         self.socket.linger = 0
+        self.socket.ipv6 = True  # tcp://[::1]:PORT too
         if server_key is not None:
             assert client_keys is not None, "CURVE needs the client's own key pair too"
             self.socket.curve_serverkey = server_key

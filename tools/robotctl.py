@@ -130,6 +130,8 @@ def _require_socket_file(endpoint: str) -> None:
 
 
 def _secure(socket: zmq.Socket, settings: Settings) -> None:
+    """CURVE keys when the daemon uses CURVE; IPv6 for a ``tcp://[...]`` endpoint."""
+    socket.ipv6 = True
     if settings.server_key is not None and settings.client_keys is not None:
         socket.curve_serverkey = settings.server_key
         socket.curve_publickey, socket.curve_secretkey = settings.client_keys

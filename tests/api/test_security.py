@@ -118,3 +118,29 @@ def test_sim_binds_free_loopback_ports(api_server, recorder):
     assert all(endpoint.startswith("tcp://127.0.0.1:") for endpoint in server.endpoints)
     with ApiClient(server.cmd) as client:
         assert client.request("status")["ok"]
+
+
+def _start_and_close(server: ApiServer):
+    async def run():
+        try:
+            return await server.start()
+        finally:
+            await server.close()
+    return asyncio.run(run())
+
+
+def test_endpoints_that_cannot_be_bound_are_config_errors_naming_the_key(api_server, tmp_path):
+    taken = api_server({})
+    busy = ApiServer(ApiSection(pub_endpoint="tcp://127.0.0.1:*", cmd_endpoint=taken.cmd), {})
+    with pytest.raises(ConfigError, match=rf"api.cmd_endpoint {taken.cmd}: cannot bind: .*another robotd running"):
+        _start_and_close(busy)
+    too_long = f"ipc://{tmp_path}/{'x' * 120}.sock"
+    with pytest.raises(ConfigError, match="api.pub_endpoint ipc://.*: cannot bind"):
+        _start_and_close(ApiServer(ApiSection(pub_endpoint=too_long, cmd_endpoint="tcp://127.0.0.1:*"), {}))
+
+
+def test_ipv6_loopback(api_server, recorder):
+    server = api_server(recorder.handlers("status"), cmd_endpoint="tcp://[::1]:*", pub_endpoint="tcp://[::1]:*")
+    assert server.cmd.startswith("tcp://[::1]:")
+    with ApiClient(server.cmd) as client:
+        assert client.request("status")["ok"]

@@ -37,6 +37,7 @@ def test_dealer_and_req_clients_get_replies_with_their_id(api_server, recorder):
 
 @pytest.mark.parametrize("frames, reason, words", [
     ([b"\xc1garbage"], "garbage", "not one msgpack value"),
+    ([b"\x81\x91\x01\x02"], "garbage", "not allowed for map key"),  # a map key that is an array
     ([msgpack.packb([1, 2])], "envelope", "request must be a map"),
     ([wire.pack({"v": 9, "id": 5, "cmd": "velocity", "args": VELOCITY})], "version", "v must be 1, got 9"),
     ([wire.pack(wire.request_body(5, "velocity", {**VELOCITY, "ttl_s": float("nan")}))], "args", "args.ttl_s"),

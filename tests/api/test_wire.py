@@ -5,6 +5,8 @@ import math
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from robotd import wire
 from robotd.wire import WireError
@@ -118,3 +120,42 @@ def test_loopback_endpoints(endpoint, loopback):
 def test_endpoint_syntax(endpoint, problem):
     found = wire.endpoint_problem(endpoint)
     assert (found is None) if problem is None else (problem in found)
+
+
+@pytest.mark.parametrize("data", [b"\x81\x91\x01\x02", b"\x81\x80\x01", b"\x81\x01\x02"])
+def test_map_keys_that_are_not_strings_are_garbage(data):
+    with pytest.raises(WireError) as caught:
+        wire.parse_request(data, b"c")
+    assert caught.value.reason == "garbage"
+
+
+_plain_values = st.recursive(st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats()
+                             | st.text(max_size=8) | st.binary(max_size=8),
+                             lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner,
+                                                                                         max_size=4), max_leaves=12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=64))
+def test_any_bytes_give_a_request_or_a_wire_error(data):
+    try:
+        wire.parse_request(data, b"c")
+    except WireError:
+        pass
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.fixed_dictionaries({}, optional={"v": _plain_values | st.just(1), "id": _plain_values,
+                                           "cmd": st.sampled_from(sorted(wire.COMMANDS)) | _plain_values,
+                                           "args": st.dictionaries(st.sampled_from(["linear_mps", "angular_radps", "ttl_s",
+                                                                                    "engage", "x_m", "y_m", "yaw_rad"]),
+                                                                   _plain_values, max_size=4) | _plain_values}))
+def test_any_request_shaped_map_gives_a_checked_request_or_a_wire_error(body):
+    try:
+        request = wire.parse_request(msgpack.packb(body, use_bin_type=True), b"c")
+    except WireError as exc:
+        assert str(exc)
+        return
+    spec = {arg.name: arg for arg in wire.COMMANDS[request.cmd]}
+    assert set(request.args) <= set(spec)
+    assert all(math.isfinite(value) for value in request.args.values() if isinstance(value, float))
