@@ -341,8 +341,10 @@ class Estimator:
         restarts after it. If the increments are more than the wheels can do in that time
         (``max_wheel_speed_mps``), the MCU must have reset after all, and the sample re-anchors as
         after :meth:`reanchor_encoders`. A sample within ``max_encoder_gap_s`` is an ordinary one.
+        A :meth:`reanchor_encoders` still pending is kept (a reset, then the link up again).
         """
-        self._link_event = "gap"
+        if self._link_event != "reset":
+            self._link_event = "gap"
 
     def _after_link_event(self, sample: tuple[float, int, int]) -> Estimate | None:
         """The first sample after :meth:`reanchor_encoders` / :meth:`resume_after_gap`, later than the

@@ -119,6 +119,19 @@ def test_short_gap_after_resume_is_an_ordinary_sample():
     assert told.counters == plain.counters
 
 
+def test_a_pending_reset_is_kept_when_the_link_comes_back():
+    estimator = Estimator(FusionConfig())
+    t, left, right = drive(estimator, 0.0, 5_000_000, 5_000_000, 100)
+    before = estimator.estimate
+    estimator.reanchor_encoders()
+    estimator.resume_after_gap()        # the link's "up" after the reset must not undo it
+    # counts that could pass for travel over the gap: only the reset says they are a new baseline
+    back = estimator.add_encoder(t + 2.0, left + 100, right + 100)
+    assert back is not None
+    np.testing.assert_array_equal(back.state, before.state)
+    assert estimator.counters["encoder_reanchored"] == 1
+
+
 def test_bad_samples_after_the_call_leave_it_pending():
     estimator = Estimator(FusionConfig())
     t, left, right = drive(estimator, 0.0, 5_000_000, 5_000_000, 100)
