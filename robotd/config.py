@@ -3,10 +3,11 @@
 Every key has a unit in its name, a type, a range and (unless required) a default; ``docs/
 configuration.md`` and ``robotd.example.yaml`` document each. Any problem is a
 :class:`ConfigError` whose message names the file and the key, e.g.
-``config.yaml: robot.wheel_base_m must be > 0, got -0.3``; unknown keys are errors too, so a typo
-never silently falls back to a default.
+``config.yaml: robot.wheel_base_m must be within [0.02, 5], got -0.3``; unknown keys are errors
+too, so a typo never silently falls back to a default.
 
-``load_config(path)`` reads a file; ``config_from_dict(data, source)`` validates a mapping (the
+``load_config(path)`` reads a file (and the camera_info it names) through :mod:`robotd.yamlfile`:
+size-bounded, UTF-8, plain data only; ``config_from_dict(data, source)`` validates a mapping (the
 replay tool reads the config embedded in a log header). ``RobotConfig.to_dict()`` gives back a
 mapping ``config_from_dict`` accepts, with the camera calibration inlined so a log header is
 self-contained.
