@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from robotd import factory, records
 from robotd.config import RobotConfig
-from robotd.drivers.mcu.link import LinkEvent, LinkState, asyncio_sink
+from robotd.drivers.mcu.link import LinkEvent, LinkEventKind, LinkState, asyncio_sink
 from robotd.drivers.samples import EncoderSample
 from robotd.localiser import SET_POSE_KEYS, Localiser
 from robotd.messages import pose_bodies, vision_message
@@ -44,6 +44,8 @@ STARTUP_TIMEOUT_S = 30.0
 """READY without a link that is up and a camera that delivers after this long (degraded STATUS)."""
 ODOMETRY_ONLY_AFTER_S = 2.0
 """Status says "odometry only" when no visual update was applied for this long."""
+SINK_MAX_ITEMS = 2000
+"""Encoder samples waiting for the loop beyond which the link's sink drops them (10 s at 200 Hz)."""
 SHUTDOWN_ZERO_S = 0.2
 """At shutdown, the link gets this long to send the zero command before it closes."""
 
@@ -82,8 +84,7 @@ class Daemon:
         self._latency = Latency()
         self._cpu = CpuShare()
         self._counters: dict[str, int] = {"encoder_samples": 0, "poses": 0, "frames_taken": 0, "frames_recorded": 0,
-                                          "vision_results": 0, "vision_accepted": 0, "vision_rejected": 0,
-                                          "sink_drops": 0}
+                                          "vision_results": 0, "vision_accepted": 0, "vision_rejected": 0}
         self._last_sample_handled_s = -math.inf
         self._last_vision_applied_s = -math.inf
         self._last_tick_s = time.monotonic()
@@ -103,10 +104,10 @@ class Daemon:
         self.print_line(f"api.cmd: {cmd}")
         tasks = [asyncio.create_task(self.server.serve(), name="api")]
         pipeline = factory.build_pipeline(self.config)
-        samples: asyncio.Queue[EncoderSample] = asyncio.Queue()
-        events: asyncio.Queue[LinkEvent] = asyncio.Queue()
-        self.link = factory.build_link(self.config, asyncio_sink(loop, samples), asyncio_sink(loop, events),
-                                       url=self.mcu_url)
+        # one sink for samples and events keeps them in the link's order (a reset before the samples after it)
+        items: asyncio.Queue[EncoderSample | LinkEvent] = asyncio.Queue()
+        self._sink = asyncio_sink(loop, items, max_items=SINK_MAX_ITEMS)
+        self.link = factory.build_link(self.config, self._sink, self._sink, url=self.mcu_url)
         self.camera = factory.build_camera(self.config, self._camera_status_from_thread(loop),
                                            source=self.camera_source)
         self.vision = VisionWorker(loop, self.camera, pipeline, self._take_frame, self._on_vision)
@@ -117,8 +118,7 @@ class Daemon:
         self.link.start()
         self.camera.start()
         self.vision.start()
-        tasks += [asyncio.create_task(self._encoder_task(samples), name="encoders"),
-                  asyncio.create_task(self._link_event_task(events), name="link-events"),
+        tasks += [asyncio.create_task(self._link_task(items), name="link"),
                   asyncio.create_task(self._tick_task(), name="safety"),
                   asyncio.create_task(self._status_task(), name="status"),
                   asyncio.create_task(self._watchdog_task(), name="watchdog"),
@@ -175,12 +175,24 @@ class Daemon:
             self.recorder.close()
 
     # ---- encoder samples and link events -------------------------------------------------------
-    async def _encoder_task(self, samples: asyncio.Queue[EncoderSample]) -> None:
+    async def _link_task(self, items: asyncio.Queue[EncoderSample | LinkEvent]) -> None:
+        """Everything the link delivered so far, in its order: runs of samples between events."""
         while True:
-            batch = [await samples.get()]
-            while not samples.empty():
-                batch.append(samples.get_nowait())
-            self._on_samples(batch)
+            batch: list[EncoderSample] = []
+            item = await items.get()
+            while True:
+                if isinstance(item, LinkEvent):
+                    if batch:
+                        self._on_samples(batch)
+                        batch = []
+                    self._on_link_event(item)
+                else:
+                    batch.append(item)
+                if items.empty():
+                    break
+                item = items.get_nowait()
+            if batch:
+                self._on_samples(batch)
 
     def _on_samples(self, batch: list[EncoderSample]) -> None:
         """Fuse a batch of encoder samples, record them and their estimates, publish the poses."""
@@ -193,8 +205,9 @@ class Daemon:
         recorder = self.recorder
         if recorder is not None:
             for sample in batch:
-                recorder.record("encoder", now_s, records.encoder_body(sample.left_ticks, sample.right_ticks,
-                                                                       sample.seq, sample.mcu_time_us), sample.t_s)
+                recorder.record("encoder", _received(sample.t_received_s, now_s),
+                                records.encoder_body(sample.left_ticks, sample.right_ticks, sample.seq,
+                                                     sample.mcu_time_us), sample.t_s)
             states, covs = run.state.tolist(), run.cov.tolist()
             for k, t_s in enumerate(run.t_s.tolist()):
                 recorder.record("pose", now_s, records.state_pose_body(states[k], covs[k]), t_s)
@@ -207,18 +220,11 @@ class Daemon:
         self._pose_offset = (self._pose_offset + len(run)) % every_n
         self._counters["poses"] += len(run)
 
-    async def _link_event_task(self, events: asyncio.Queue[LinkEvent]) -> None:
-        while True:
-            self._on_link_event(await events.get())
-
     def _on_link_event(self, event: LinkEvent) -> None:
-        if event.kind == "mcu_reset":
-            self.localiser.reanchor()
-            self.event("mcu_reset", event.message)
-        elif event.kind == "state":
-            self.event(f"link_{event.state.value}", event.message)
-        else:
-            self.event(event.kind, event.message)
+        """Publish and record a link event; those that act on odometry (MCU reset, link back) act."""
+        kind = f"link_{event.state.value}" if event.kind is LinkEventKind.STATE else str(event.kind)
+        self.event(kind, event.message)
+        self.localiser.apply_event(kind, {})
 
     # ---- camera and vision ----------------------------------------------------------------------
     def _camera_status_from_thread(self, loop: asyncio.AbstractEventLoop) -> Callable[[CameraStatus], None]:
@@ -236,8 +242,8 @@ class Daemon:
         self._rates.add("frame")
         every_n = self.config.log.frames_every_n
         if self.recorder is not None and every_n and (self._counters["frames_taken"] - 1) % every_n == 0:
-            t_received_s = frame.t_received_s if math.isfinite(frame.t_received_s) else time.monotonic()
-            self.recorder.record_frame(t_received_s, frame.t_capture_s, frame.image, frame.seq)
+            self.recorder.record_frame(_received(frame.t_received_s, time.monotonic()), frame.t_capture_s,
+                                       frame.image, frame.seq)
             self._counters["frames_recorded"] += 1
         return self.localiser.prior(frame.t_capture_s)
 
@@ -350,7 +356,7 @@ class Daemon:
             "latency": self._latency.percentiles_ms(),
             "cpu_percent": self._cpu.take(),
             "estimator": self.localiser.estimator.counters,
-            "counters": dict(self._counters),
+            "counters": {**self._counters, "sink_drops": self._sink.dropped},
             "safety": self.safety.status(now_s),
             "recording": None if self.recorder is None else self.recorder.status(),
             "api": self.server.counters(),
@@ -401,6 +407,11 @@ class Daemon:
 
     async def _config(self, request: Request) -> dict:
         return self.config.to_dict()
+
+
+def _received(t_received_s: float, now_s: float) -> float:
+    """A driver's receive time, or now for a source that has none (NaN)."""
+    return t_received_s if math.isfinite(t_received_s) else now_s
 
 
 def _age(now_s: float, then_s: float) -> float | None:

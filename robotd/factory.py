@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-from robotd.config import RobotConfig, VisionSection
+from robotd.config import RobotConfig, VisionSection, link_config
 from robotd.fusion.estimator import Estimator
 from robotd.localiser import Localiser
 
@@ -58,13 +58,9 @@ def build_localiser(config: RobotConfig) -> Localiser:
 def build_link(config: RobotConfig, on_sample: Callable[[EncoderSample], None],
                on_event: Callable[[LinkEvent], None], url: str | None = None) -> McuLink:
     """The (not yet started) MCU link of the config's ``mcu`` section; ``url`` overrides ``mcu.url``."""
-    from robotd.drivers.mcu.link import LinkConfig, McuLink
+    from robotd.drivers.mcu.link import McuLink
 
-    mcu = config.mcu
-    link = LinkConfig(baudrate=mcu.baudrate, cmd_timeout_s=mcu.command_timeout_s,
-                      command_period_s=1.0 / mcu.command_rate_hz, stale_after_periods=mcu.stale_after_periods,
-                      stale_after_s=mcu.stale_after_s, max_wheel_speed_mps=config.robot.max_wheel_speed_mps)
-    return McuLink(url or mcu.url, link, on_sample=on_sample, on_event=on_event)
+    return McuLink(url or config.mcu.url, link_config(config), on_sample=on_sample, on_event=on_event)
 
 
 def build_camera(config: RobotConfig, on_status: Callable[[CameraStatus], None],

@@ -51,9 +51,11 @@ class Localiser:
 
     def __init__(self, estimator: Estimator) -> None:
         self.estimator = estimator
+        self._reset_pending = False     # an MCU reset since the last sample: a link_up must not undo it
 
     def add_encoders(self, t_s: list[float], left_ticks: list[int], right_ticks: list[int]) -> EncoderRun:
         """Step 1: predict through a run of encoder samples (see ``Estimator.add_encoders``)."""
+        self._reset_pending = False
         return self.estimator.add_encoders(t_s, left_ticks, right_ticks)
 
     def prior(self, t_capture_s: float) -> Prior:
@@ -86,16 +88,6 @@ class Localiser:
         measurement = measure(pipeline, image, self.prior(t_capture_s), t_capture_s)
         return measurement, self.apply_measurement(measurement)
 
-    def reanchor(self) -> None:
-        """The MCU rebooted (tick counters and timestamps restarted): re-baseline odometry.
-
-        Uses ``Estimator.reanchor_encoders`` where the Estimator has it; without it, the filter's
-        own re-anchoring on two agreeing rejected samples does the same a sample later.
-        """
-        reanchor = getattr(self.estimator, "reanchor_encoders", None)
-        if reanchor is not None:
-            reanchor()
-
     def set_pose(self, fusion: FusionConfig) -> None:
         """Restart the filter from the pose (and standard deviations) in ``fusion`` (the ``set_pose`` command).
 
@@ -104,8 +96,10 @@ class Localiser:
         self.estimator = Estimator(fusion)
 
     def apply_event(self, kind: str, body: dict) -> None:
-        """Redo what a recorded ``event`` did to the filter (replay): ``mcu_reset`` re-anchors,
-        ``set_pose`` restarts the filter at the recorded pose; other events change nothing.
+        """What an ``event`` does to the filter, live and in replay (the daemon records each event
+        where it applied it): ``mcu_reset`` re-anchors odometry (ticks restarted), ``link_up`` lets
+        the next sample bridge the gap (the MCU kept counting), ``set_pose`` restarts the filter at
+        the recorded pose; other events change nothing.
 
         Raises
         ------
@@ -113,7 +107,10 @@ class Localiser:
             A ``set_pose`` event without one of its numbers.
         """
         if kind == "mcu_reset":
-            self.reanchor()
+            self.estimator.reanchor_encoders()
+            self._reset_pending = True
+        elif kind == "link_up" and not self._reset_pending:
+            self.estimator.resume_after_gap()
         elif kind == "set_pose":
             pose = {key: float(records.field(body, key, "event")) for key in SET_POSE_KEYS}
             self.set_pose(replace(self.estimator.config, **pose))

@@ -69,13 +69,16 @@ def test_sigterm_stops_cleanly_with_the_log_closed(recorded_run):
 def test_replay_with_logged_vision_reproduces_live_poses_bit_for_bit(recorded_run, tmp_path):
     _, logs, _, _ = recorded_run
     path = _only_log(logs)
-    out = tmp_path / "replayed.log"
+    out = logs.parent / "replayed.log"
     replay = subprocess.run([sys.executable, "-m", "robotd.tools.replay_cli", str(path), "--logged-vision",
                              "-o", str(out)], capture_output=True, text=True)
     assert replay.returncode == 0, replay.stderr
     live, replayed = _poses(path), _poses(out)
     assert len(live) > 500
-    assert live == replayed
+    first = next((i for i, (a, b) in enumerate(zip(live, replayed)) if a != b), None)
+    assert first is None and len(live) == len(replayed), (
+        f"{len(live)} live and {len(replayed)} replayed poses, first difference at {first}: "
+        f"{live[first] if first is not None else None} != {replayed[first] if first is not None else None}")
 
 
 def test_sigkill_while_recording_loses_at_most_the_last_second_and_no_orphan(tmp_path):
