@@ -46,8 +46,7 @@ import numpy as np
 
 from robotd.drivers.samples import Frame
 from robotd.errors import RobotdError
-
-from .image_codec import to_grey
+from robotd.vision.pipeline import to_grey
 
 log = logging.getLogger(__name__)
 
@@ -371,9 +370,8 @@ class Camera:
     def _check(self, raw: RawFrame, now_s: float) -> Frame | None:
         image = to_grey(raw.image)
         expected = self.settings.expected_size_px
-        if image.ndim != 2 or image.dtype != np.uint8:
-            self._reject("rejected_format", f"{self.name}: frame {raw.seq} has shape {image.shape} "
-                                            f"and dtype {image.dtype}; expected grey or BGR uint8")
+        if isinstance(image, str):
+            self._reject("rejected_format", f"{self.name}: frame {raw.seq}: {image}")
             return None
         if expected is not None and (image.shape[1], image.shape[0]) != tuple(expected):
             self._reject("rejected_size", f"{self.name}: frame {raw.seq} is {image.shape[1]}x"

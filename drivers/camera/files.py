@@ -33,9 +33,10 @@ import numpy as np
 
 from robotd.drivers.samples import Frame
 from robotd.errors import RobotdError
+from robotd.vision.pipeline import to_grey
 
 from .capture import BadFrame, CameraError, RawFrame
-from .image_codec import ImageError, check_size, read_image_file, to_grey
+from .image_codec import ImageError, check_size, read_image_file
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".bmp")
 
@@ -238,8 +239,10 @@ class FileSource:
                                               f"{pts_s} s is not after {last_t_s} s; give a times file")
                     t_s = pts_s
                 last_t_s = t_s
-                yield Frame(t_capture_s=t_s, image=np.ascontiguousarray(to_grey(image)), seq=seq,
-                            t_received_s=t_s)
+                grey = to_grey(image)
+                if isinstance(grey, str):
+                    raise FileSourceError(f"{self.path}: frame {seq + 1}: {grey}")
+                yield Frame(t_capture_s=t_s, image=grey, seq=seq, t_received_s=t_s)
                 seq += 1
             if self.times_s is not None and seq != self.times_s.size:
                 raise FileSourceError(f"{self.path}: {seq} frames but {self.times_s.size} times")

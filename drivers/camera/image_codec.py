@@ -239,17 +239,6 @@ def read_image_file(path: str | Path, grey: bool = True) -> np.ndarray:
     return decode_image(data, grey)
 
 
-def to_grey(image: np.ndarray) -> np.ndarray:
-    """Grey uint8 view of a grey, BGR or BGRA uint8 image (shape (H, W)); other shapes unchanged."""
-    if image.ndim == 3 and image.shape[2] == 1:
-        return image[:, :, 0]
-    if image.ndim == 3 and image.shape[2] == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    if image.ndim == 3 and image.shape[2] == 4:
-        return cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY)
-    return image
-
-
 def encode_grey(image: np.ndarray, compression: str | None, jpeg_quality: int = 90) -> bytes:
     """Bytes of a grey image.
 

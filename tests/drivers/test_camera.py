@@ -20,10 +20,10 @@ from polling import wait_until
 
 from robotd.drivers.camera.capture import BadFrame, Camera, CameraError, CameraState, CaptureSettings
 from robotd.drivers.camera.files import FileSource, FileSourceError, PacedFileReader
-from robotd.drivers.camera.image_codec import to_grey
 from robotd.drivers.camera.source import SourceError, open_camera, parse_source
 from robotd.drivers.camera.stream import FramePublisher, decode_frame, encode_frame
 from robotd.drivers.camera.v4l2 import V4L2Reader, decode_mjpeg_grey, decode_yuyv_luma
+from robotd.vision.pipeline import to_grey
 
 WAIT_S = 10.0  # generous: the machine is shared and loaded
 
