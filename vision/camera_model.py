@@ -110,6 +110,9 @@ class CameraModel:
 
     def __post_init__(self) -> None:
         K = np.array(self.K, dtype=np.float64).reshape(3, 3)
+        if K[0, 1] != 0.0 and self.skew_px != 0.0:
+            raise CalibrationError(f"{self.name}: the skew is given twice (K[0,1] = {K[0, 1]:g} and "
+                                   f"skew_px = {self.skew_px:g})")
         skew = float(self.skew_px) + float(K[0, 1])
         K[0, 1] = 0.0
         object.__setattr__(self, "K", K)
@@ -172,7 +175,7 @@ class CameraModel:
                                    f"got {_short(K.tolist())}")
         model = data.get("distortion_model")
         model = "plumb_bob" if model is None else model     # ROS's default for files without it
-        if model not in DISTORTION_TERMS:
+        if not isinstance(model, str) or model not in DISTORTION_TERMS:
             close = difflib.get_close_matches(str(model), list(DISTORTION_TERMS), n=1)
             hint = f" (did you mean {close[0]}?)" if close else ""
             raise CalibrationError(f"{source}: key 'distortion_model' is {_short(model)}{hint}; supported: "

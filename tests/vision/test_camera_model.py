@@ -152,6 +152,7 @@ def test_scaled_carries_the_skew():
     ({"distortion_model": "fisheye"}, "'distortion_model' is 'fisheye'; supported: plumb_bob, rational_polynomial, "
                                       "equidistant"),
     ({"distortion_model": "equidistance"}, "(did you mean equidistant?)"),
+    ({"distortion_model": ["plumb_bob"]}, "key 'distortion_model' is ['plumb_bob'] (did you mean plumb_bob?)"),
     ({"distortion_coefficents": {"rows": 1, "cols": 5, "data": [-0.36, 0.1, 0, 0, 0]},
       "distortion_coefficients": None}, "unknown key 'distortion_coefficents' (did you mean 'distortion_coefficients'?)"),
     ({"distortion_coefficients": None}, "key 'distortion_coefficients' is missing (ROS refuses"),
@@ -224,3 +225,10 @@ def test_an_image_size_written_as_a_whole_float_is_accepted():
     assert CameraModel.from_dict(data).width_px == 640
     with pytest.raises(CalibrationError, match="key 'image_width' must be an integer, got 640.5"):
         CameraModel.from_dict(info("plumb_bob", (0.0,) * 5, RATIONAL_K, width=640.5))
+
+
+def test_the_skew_is_given_once():
+    K = np.array([[500.0, 0.3, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])
+    assert CameraModel(640, 480, K, np.zeros(5)).skew_px == 0.3
+    with pytest.raises(CalibrationError, match="the skew is given twice"):
+        CameraModel(640, 480, K, np.zeros(5), skew_px=0.3)
