@@ -30,7 +30,7 @@ import threading
 import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import msgpack
 import numpy as np
@@ -618,7 +618,8 @@ class LogReader:
 
         A complete pass also fills :attr:`damage`.
         """
-        return self._iterate(None if topics is None else frozenset(topics), blocks=False)
+        # without blocks, _iterate yields Records only
+        return cast(Iterator[Record], self._iterate(None if topics is None else frozenset(topics), blocks=False))
 
     def stream(self, block_records: int = 4096) -> Iterator[Record | EncoderBlock]:
         """Like :meth:`records`, but runs of consecutive encoder records come as :class:`EncoderBlock` s.

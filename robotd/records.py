@@ -89,7 +89,7 @@ def field(body: dict, key: str, topic: str, kind: str = "number") -> Any:
 def check_number(value: float | int, what: str) -> None:
     """:class:`RecordError` naming ``what`` unless ``value`` is a finite float or an integer in
     :data:`INTEGER_RANGE` (a number anything downstream can compute with)."""
-    if type(value) is float:
+    if isinstance(value, float):
         if not math.isfinite(value):
             raise RecordError(f"{what} must be a finite number, got {value!r}")
     elif not INTEGER_RANGE[0] <= value < INTEGER_RANGE[1]:

@@ -146,7 +146,7 @@ def simulate(settings: SimSettings, sink, config: dict) -> dict:
     render_hz = settings.render_hz or settings.fps
     counts = {"encoder": 0, "frame": 0, "truth": 0, "command": 0, "rendered": 0}
     pending: list[tuple[float, float, np.ndarray, int]] = []   # frames still being "processed"
-    image, image_slot = None, -1
+    image, image_slot = np.zeros((0, 0), np.uint8), -1    # the first frame's slot always renders
     left_cmd = right_cmd = 0.0
     for step in range(n_steps + 1):
         t_s = step * dt_s

@@ -121,7 +121,8 @@ def describe(log: LogReader, out: IO[str]) -> None:
         intervals = np.diff(t)
         rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else float("nan")
         max_gap = float(intervals.max()) if intervals.size else float("nan")
-        gaps = np.flatnonzero(intervals > GAP_FACTOR * np.median(intervals)) if intervals.size > 1 else []
+        gaps = (np.flatnonzero(intervals > GAP_FACTOR * np.median(intervals)) if intervals.size > 1
+                else np.zeros(0, dtype=np.int64))
         out.write(f"{topic:<10}{len(t):>9}{rate:>11.2f}{t[0]:>15.6f}{t[-1]:>15.6f}{max_gap:>11.4f}{len(gaps):>6}\n")
         for i in list(gaps)[:5]:
             gap_lines.append(f"  {topic}: {intervals[i]:.4f} s without a record after t={t[i]:.6f} s\n")

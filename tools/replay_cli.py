@@ -349,11 +349,11 @@ class Replay:
         lefts: list[int] = []
         rights: list[int] = []
         for item, left, right in pending:
-            if type(item) is EncoderBlock:
+            if isinstance(item, EncoderBlock):
                 times += item.t_sensor_s.tolist()
                 lefts += item.left_ticks.tolist()
                 rights += item.right_ticks.tolist()
-            elif left is not None:
+            elif left is not None and right is not None:
                 times.append(item.t_host_s if item.t_sensor_s is None else item.t_sensor_s)
                 lefts.append(left)
                 rights.append(right)
@@ -378,6 +378,8 @@ class Replay:
         states, odoms, covs = run.state.tolist(), run.odom_pose.tolist(), run.cov.tolist()
         times = run.t_s.tolist()
         accepted = iter(run.accepted.tolist())
+        if self.log_out is None:
+            return
         write = self.log_out.write
         k = 0
 
@@ -388,7 +390,7 @@ class Replay:
             k += 1
 
         for item, left, _ in pending:
-            if type(item) is EncoderBlock:
+            if isinstance(item, EncoderBlock):
                 for t_host_s, t_sensor_s, body in zip(item.t_host_s.tolist(), item.t_sensor_s.tolist(),
                                                       item.bodies()):
                     write("encoder", t_host_s, body, t_sensor_s)

@@ -190,7 +190,7 @@ def overlay_targets(args: argparse.Namespace) -> list[Path] | None:
     """One overlay PNG path per image (None without ``--overlay``), refused if one is an input."""
     if args.overlay is None:
         return None
-    directory, used = Path(args.overlay), set()
+    directory, used = Path(args.overlay), set[str]()
     targets = [_overlay_path(directory, image, used) for image in args.images]
     inputs = {f"input image {image}": Path(image) for image in args.images}
     inputs.update({"the calibration": args.camera and Path(args.camera), "the config": args.config and Path(args.config)})

@@ -119,11 +119,11 @@ def test_mcap_reads_back_with_the_mcap_reader(run_log, tmp_path):
         first_image = None
         for _schema, channel, message in reader.iter_messages():
             messages[channel.topic] = messages.get(channel.topic, 0) + 1
-            if channel.topic == "/camera/image" and first_image is None:
+            if channel.topic == "/camera/image/png" and first_image is None:
                 first_image = json.loads(message.data)
-    assert schemas["/camera/image"] == "foxglove.CompressedImage"
+    assert schemas["/camera/image/png"] == "foxglove.CompressedImage"
     assert schemas["/pose"] == "robotd.pose" and schemas["/truth/frame"] == "foxglove.PoseInFrame"
-    assert messages["/camera/image"] == counts["frame"] and messages["/encoder"] == counts["encoder"]
+    assert messages["/camera/image/png"] == counts["frame"] and messages["/encoder"] == counts["encoder"]
     assert messages["/pose/frame"] == counts["pose"]
     with LogReader(run_log) as log:
         frame = next(iter(log.records({"frame"})))

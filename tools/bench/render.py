@@ -47,7 +47,8 @@ def time_case(renderer: CorridorRenderer, mount: CameraMount, poses, seed: int) 
     wall_start = time.perf_counter()
     for pose in poses:
         t0 = time.thread_time()
-        image = renderer.render(*pose, mount)
+        x_m, y_m, yaw_rad = pose
+        image = renderer.render(x_m, y_m, yaw_rad, mount)
         t1 = time.thread_time()
         degrade(image, rng, noise_std=NOISE_STD)
         t2 = time.thread_time()

@@ -108,8 +108,8 @@ def opencv_methods(hough: HoughParams) -> dict:
 def time_frames(frames: list[Frame], pipelines: list, repeats: int) -> tuple[dict, dict]:
     """Mean over frames of the fastest run: robotd stages and the OpenCV methods, seconds."""
     methods = opencv_methods(pipelines[0].hough)
-    ours = {stage: [] for stage in STAGES}
-    theirs = {name: [] for name in methods}
+    ours: dict[str, list[float]] = {stage: [] for stage in STAGES}
+    theirs: dict[str, list[float]] = {name: [] for name in methods}
     for frame, pipeline in zip(frames, pipelines):
         best_ours = {stage: math.inf for stage in STAGES}
         best_theirs = {name: math.inf for name in methods}

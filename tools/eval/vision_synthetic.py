@@ -92,7 +92,8 @@ def errors(measurement: VisionMeasurement, pose: Pose) -> tuple[float, float]:
 
 def nees(result: Result) -> float:
     error = np.array([math.radians(result.yaw_error_deg), result.lateral_error_m])
-    return float(error @ np.linalg.solve(result.measurement.cov, error))
+    cov = result.measurement.cov
+    return math.nan if cov is None else float(error @ np.linalg.solve(cov, error))
 
 
 def run(poses_per_setting: int, seed: int, log=print) -> list[Result]:
@@ -113,7 +114,7 @@ def run(poses_per_setting: int, seed: int, log=print) -> list[Result]:
             dirty = degraded(renderer.render(pose.x_m, pose.y_m, pose.yaw_rad, pose.mount, exposure), rng)
             # one draw of the prediction error, scaled to each prior's spread
             yaw_draw, lateral_draw = float(rng.standard_normal()), float(rng.standard_normal())
-            priors = {"no prior": None}
+            priors: dict[str, Prior | None] = {"no prior": None}
             for name, (yaw_std, lateral_std) in PRIOR_STDS.items():
                 priors[name] = Prior(yaw_rad=pose.yaw_rad + yaw_std * yaw_draw, lateral_m=pose.y_m + lateral_std * lateral_draw,
                                      cov=np.diag([yaw_std**2, lateral_std**2]))
