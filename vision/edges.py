@@ -43,12 +43,12 @@ class EdgePixels:
         return int(self.col_px.size)
 
 
-def detect_edges(gray: np.ndarray, low_threshold: float, high_threshold: float) -> EdgePixels:
+def detect_edges(grey: np.ndarray, low_threshold: float, high_threshold: float) -> EdgePixels:
     """Canny edges with sub-pixel positions and gradient directions.
 
     Parameters
     ----------
-    gray : ndarray, shape (H, W), uint8
+    grey : ndarray, shape (H, W), uint8
         Grey image.
     low_threshold, high_threshold : float
         Canny hysteresis thresholds on the L1 magnitude |gx| + |gy| of the 3x3 Sobel gradient (a
@@ -58,8 +58,8 @@ def detect_edges(gray: np.ndarray, low_threshold: float, high_threshold: float) 
     -------
     EdgePixels
     """
-    grad_x = cv2.Sobel(gray, cv2.CV_16S, 1, 0, ksize=3)
-    grad_y = cv2.Sobel(gray, cv2.CV_16S, 0, 1, ksize=3)
+    grad_x = cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3)
+    grad_y = cv2.Sobel(grey, cv2.CV_16S, 0, 1, ksize=3)
     edge_map = cv2.Canny(grad_x, grad_y, low_threshold, high_threshold)
     return EdgePixels(*_subpixel_edges(edge_map, grad_x, grad_y))
 

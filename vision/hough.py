@@ -145,12 +145,12 @@ def rho_lookup_table(tile_px: int, n_theta: int) -> np.ndarray:
     return np.ascontiguousarray((np.rint(rho).astype(np.int64) + rho_max).astype(np.uint8))
 
 
-def detect_segments(gray: np.ndarray, params: HoughParams = HoughParams()) -> Segments:
+def detect_segments(grey: np.ndarray, params: HoughParams = HoughParams()) -> Segments:
     """Find straight segments in a grey image with the segmented Hough transform.
 
     Parameters
     ----------
-    gray : ndarray, shape (H, W), uint8
+    grey : ndarray, shape (H, W), uint8
         Grey image (a colour image must be converted first).
     params : HoughParams
         Thresholds and tiling.
@@ -163,17 +163,17 @@ def detect_segments(gray: np.ndarray, params: HoughParams = HoughParams()) -> Se
     Raises
     ------
     ValueError
-        If ``gray`` is not a 2-D uint8 array.
+        If ``grey`` is not a 2-D uint8 array.
     """
-    gray = np.asarray(gray)
-    if gray.ndim != 2 or gray.dtype != np.uint8:
-        raise ValueError(f"detect_segments needs a 2-D uint8 grey image, got shape {gray.shape} "
-                         f"dtype {gray.dtype}")
-    gray = np.ascontiguousarray(gray)
+    grey = np.asarray(grey)
+    if grey.ndim != 2 or grey.dtype != np.uint8:
+        raise ValueError(f"detect_segments needs a 2-D uint8 grey image, got shape {grey.shape} "
+                         f"dtype {grey.dtype}")
+    grey = np.ascontiguousarray(grey)
     t0 = time.perf_counter()
-    edges = detect_edges(gray, params.canny_low, params.canny_high)
+    edges = detect_edges(grey, params.canny_low, params.canny_high)
     t1 = time.perf_counter()
-    height, width = gray.shape
+    height, width = grey.shape
     window = params.n_theta if params.gradient_window_bins is None else params.gradient_window_bins
     window = min(window, params.n_theta // 2)
     bin_rad = math.pi / params.n_theta

@@ -245,13 +245,13 @@ class VisionPipeline:
         self.limits = limits
         self.expected_pitch_rad = expected_pitch_rad
 
-    def measure(self, gray: np.ndarray, prior: Prior | None = None,
+    def measure(self, image: np.ndarray, prior: Prior | None = None,
                 t_capture_s: float = float("nan")) -> VisionMeasurement:
         """Measure yaw, pitch and (with corridor and mount) lateral position in one image.
 
         Parameters
         ----------
-        gray : ndarray, shape (height_px, width_px) uint8, or a colour (..., 3/4) uint8 image
+        image : ndarray, shape (height_px, width_px) uint8 grey, or a colour (..., 3/4) uint8 image
         prior : Prior, optional
             The filter's prediction; gates the VP search and chooses between corner hypotheses.
         t_capture_s : float
@@ -273,7 +273,7 @@ class VisionPipeline:
             return VisionMeasurement(t_capture_s, False, yaw, pitch, None, None, vp, (), lines, classes,
                                      reason, timings)
 
-        grey = to_grey(gray)
+        grey = to_grey(image)
         if isinstance(grey, str):
             return failure(grey)
         height, width = grey.shape
