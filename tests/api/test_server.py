@@ -198,3 +198,26 @@ def test_subscriber_that_never_reads_never_blocks_publishing(api_server):
         received += 1
     slow.close()
     assert 0 < received < n // 2  # what the queues held; the rest was dropped, not waited for
+
+
+def test_client_stalled_at_the_receive_mark_for_seconds_is_served_to_the_end(api_server):
+    """Requests queued past RCVHWM for longer than a heartbeat timeout (3 s): every one is answered.
+
+    With ZMTP heartbeats on the ROUTER, libzmq 4.3.5 aborted the process here (a heartbeat timing
+    out on a connection whose input it had stopped reading): the server uses TCP keep-alive instead.
+    """
+    async def slow_status(request):
+        await asyncio.sleep(0.004)
+        return None
+
+    server = api_server({"status": slow_status}, receive_hwm_messages=100)
+    n = 1000  # 4 s of handling at least; within the client's own send mark (1000)
+    with ApiClient(server.cmd) as client:
+        body = wire.pack(wire.request_body(0, "status"))
+        for _ in range(n):
+            client.send_raw(body)
+        replies = 0
+        while replies < n and client.receive(timeout_s=30) is not None:
+            replies += 1
+        assert replies == n
+        assert client.request("status")["ok"]
