@@ -550,7 +550,8 @@ def _value(source: str, where: str, given: dict, name: str, key: _Key) -> Any:
             raise ConfigError(f"{source}: {where} must be an integer, got {value!r:.60}")
     elif key.kind == "str" and not isinstance(value, str):
         raise ConfigError(f"{source}: {where} must be a string, got {value!r:.60}")
-    complaint = key.check(value) if key.check is not None and value is not None else None
+    # (a null for a key whose default is not null is checked like any value: exposure: null)
+    complaint = key.check(value) if key.check is not None else None
     if complaint is not None:
         raise ConfigError(f"{source}: {where} {complaint}, got {value!r:.60}")
     return value
