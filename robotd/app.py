@@ -83,6 +83,7 @@ class Daemon:
         self._rates = Rates(self._started_s)
         self._latency = Latency()
         self._cpu = CpuShare()
+        self._period_figures: dict[str, Any] = {"rates": None, "cpu_percent": None}
         self._counters: dict[str, int] = {"encoder_samples": 0, "poses": 0, "frames_taken": 0, "frames_recorded": 0,
                                           "vision_results": 0, "vision_accepted": 0, "vision_rejected": 0}
         self._last_sample_handled_s = -math.inf
@@ -143,9 +144,11 @@ class Daemon:
         """READY=1 when the link is up and the camera delivered, or after the start-up timeout (degraded)."""
         deadline_s = time.monotonic() + STARTUP_TIMEOUT_S
         while time.monotonic() < deadline_s:
-            if self.link.state is LinkState.UP and self._counters["frames_taken"] > 0:
+            if (self.link.state is LinkState.UP and self._counters["frames_taken"] > 0
+                    and self._counters["encoder_samples"] > 0):
                 break
             await asyncio.sleep(0.05)
+        await asyncio.sleep(2.0 / TICK_HZ)       # a safety tick has seen the link up
         self.ready = True
         summary = self.summary()
         self.notifier.ready(summary)
@@ -276,8 +279,10 @@ class Daemon:
             if self.link.state not in (LinkState.UP, LinkState.STALE):
                 link_problem = f"MCU link {self.link.state.value}" + (f": {self.link.reason}" if self.link.reason else "")
             quiet_s = now_s - self._last_sample_handled_s
-            odometry_problem = (f"odometry stale: no encoder sample for {quiet_s:.2f} s"
-                                if quiet_s > self.config.safety.odometry_stale_s else None)
+            odometry_problem = None
+            if quiet_s > self.config.safety.odometry_stale_s:
+                odometry_problem = ("odometry stale: " + (f"no encoder sample for {quiet_s:.2f} s" if math.isfinite(quiet_s)
+                                                          else "no encoder sample yet"))
             self.safety.set_health(now_s, link_problem, odometry_problem)
             self._send_wheels(self.safety.tick(now_s), now_s)
             self._publish_stop_events()
@@ -308,6 +313,9 @@ class Daemon:
         period_s = 1.0 / self.config.api.status_rate_hz
         while True:
             await asyncio.sleep(period_s)
+            # rates and CPU over the status period, the same figures for every status until the next
+            self._period_figures = {"rates": self._rates.take(time.monotonic(), ("encoder", "frame", "vision")),
+                                    "cpu_percent": self._cpu.take()}
             body = self.status()
             self.server.publish("status", body)
             self.notifier.status(self.summary())
@@ -352,9 +360,8 @@ class Daemon:
             "vision": {"odometry_only": now_s - self._last_vision_applied_s > ODOMETRY_ONLY_AFTER_S,
                        "last_applied_age_s": _age(now_s, self._last_vision_applied_s),
                        "rejected_by_reason": dict(self._vision_reasons), "measured": self.vision.measured},
-            "rates": self._rates.take(now_s, ("encoder", "frame", "vision")),
+            **self._period_figures,
             "latency": self._latency.percentiles_ms(),
-            "cpu_percent": self._cpu.take(),
             "estimator": self.localiser.estimator.counters,
             "counters": {**self._counters, "sink_drops": self._sink.dropped},
             "safety": self.safety.status(now_s),

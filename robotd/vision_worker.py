@@ -12,7 +12,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -97,6 +96,12 @@ class VisionWorker:
             self._thread = None
 
     def _run(self) -> None:
+        try:
+            self._measure_frames()
+        except Exception:       # a bug here must show, and must not take the daemon down silently
+            log.exception("vision worker stopped")
+
+    def _measure_frames(self) -> None:
         while not self._stop.is_set():
             frame = self._camera.get(FRAME_WAIT_S)
             if frame is None:
@@ -120,7 +125,7 @@ class VisionWorker:
         def take() -> None:
             try:
                 future.set_result(self._take_frame(frame))
-            except Exception as exc:    # handed to the worker, which logs it
+            except Exception as exc:    # handed to the worker thread, which raises it there
                 future.set_exception(exc)
         try:
             self._loop.call_soon_threadsafe(take)
@@ -133,7 +138,3 @@ class VisionWorker:
                 continue
         return None
 
-
-def finite_or_none(value: float | None) -> float | None:
-    """A float for a msgpack body, None for NaN/Inf/None (subscribers get plain values)."""
-    return None if value is None or not math.isfinite(value) else float(value)
