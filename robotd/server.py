@@ -4,9 +4,10 @@
 
 - :meth:`ApiServer.publish` never blocks and never raises because of a subscriber: PUB drops a
   slow subscriber's messages once ``api.send_hwm_messages`` are queued for it.
-- The request loop (:meth:`ApiServer.serve`) handles at most :data:`REQUEST_BATCH` requests per
-  wake-up and then yields to the event loop, so a client flooding requests cannot delay the encoder
-  handling that shares the loop. Replies never block: a reply to a vanished or full peer is dropped
+- The request loop (:meth:`ApiServer.serve`) handles at most :data:`REQUEST_BATCH` requests, and
+  starts no new one after :data:`REQUEST_BUDGET_S`, per wake-up, and then yields to the event
+  loop, so a client flooding requests cannot delay the encoder handling that shares the loop by
+  more than that. Replies never block: a reply to a vanished or full peer is dropped
   (``ROUTER_MANDATORY`` off, non-blocking sends).
 - Requests are answered one at a time, in arrival order: handlers must return quickly (they
   change state and answer from memory; slow work belongs to tasks of its own).
@@ -45,6 +46,10 @@ Handler = Callable[[Request], Awaitable[Any]]
 
 REQUEST_BATCH = 32
 """Requests handled per wake-up of the request loop before it yields to the event loop."""
+
+REQUEST_BUDGET_S = 0.002
+"""No new request is started in a wake-up after this long, so that expensive handlers (a status
+map built per request) flooded at 10 000/s still leave the loop to its other work every few ms."""
 
 TCP_KEEPALIVE_IDLE_S = 10
 """TCP keep-alive on the ROUTER: a peer that vanished without closing (host off, cable pulled) is
@@ -262,7 +267,10 @@ class ApiServer:
 
     async def _handle_batch(self) -> None:
         assert self._router_now is not None
+        end_s = time.monotonic() + REQUEST_BUDGET_S
         for _ in range(REQUEST_BATCH):
+            if time.monotonic() > end_s:
+                return
             try:
                 frames = self._router_now.recv_multipart(flags=zmq.NOBLOCK)
             except zmq.Again:

@@ -2,6 +2,7 @@
 publishing to subscribers that never read."""
 
 import asyncio
+import time
 
 import msgpack
 import pytest
@@ -10,7 +11,7 @@ from api_client import ApiClient
 from polling import WAIT_S, wait_until
 
 from robotd import wire
-from robotd.server import REQUEST_BATCH, ApiServer
+from robotd.server import REQUEST_BATCH, REQUEST_BUDGET_S, ApiServer
 from robotd.wire import RequestError
 
 VELOCITY = {"linear_mps": 0.25, "angular_radps": 0.5, "ttl_s": 0.5}
@@ -131,6 +132,37 @@ def test_flood_is_handled_in_bounded_batches_that_let_other_tasks_run(api_server
     assert replies == n
     runs = [seen_ticks.count(tick) for tick in set(seen_ticks)]
     assert max(runs) <= REQUEST_BATCH  # never more requests in a row without the ticker running
+
+
+def test_expensive_requests_end_a_batch_after_the_time_budget(api_server):
+    """Handlers that each hold the loop for >= 1 ms: a wake-up starts no request after 2 ms (at most 3)."""
+    ticks = [0]
+    seen_ticks: list[int] = []
+
+    async def ticker():
+        while True:
+            ticks[0] += 1
+            await asyncio.sleep(0)
+
+    async def status(request):
+        seen_ticks.append(ticks[0])
+        time.sleep(0.001)  # a handler that computes for a millisecond without yielding
+        return None
+
+    assert REQUEST_BUDGET_S == 0.002
+    server = api_server({"status": status})
+    ticker_task = server.call(lambda: asyncio.ensure_future(ticker()))
+    n = 200
+    with ApiClient(server.cmd) as client:
+        body = wire.pack(wire.request_body(0, "status"))
+        for _ in range(n):
+            client.send_raw(body)
+        replies = 0
+        while replies < n and client.receive() is not None:
+            replies += 1
+    server.call(ticker_task.cancel)
+    assert replies == n
+    assert max(seen_ticks.count(tick) for tick in set(seen_ticks)) <= 3
 
 
 def test_reply_to_a_vanished_client_does_not_block_the_server(api_server):
