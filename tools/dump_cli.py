@@ -31,7 +31,6 @@ import numpy as np
 from robotd.logfile import LogFormatError, LogReader, Record
 from robotd.records import TOPICS, RecordError, decode_frame, json_safe
 from robotd.tools.cli import (
-    EXIT_MISSING_EXTRA,
     ArgumentParser,
     CliError,
     Overlap,
@@ -349,7 +348,7 @@ class _stdout:
 
 
 def run_plot(args: argparse.Namespace, log: LogReader) -> None:
-    from robotd.tools.dump_plot import MissingExtra, plot_log
+    from robotd.tools.dump_plot import plot_log
 
     output = args.output or args.log.with_suffix(".png")
     refuse_overlap({"the log": args.log}, {"the plot": output})
@@ -359,8 +358,6 @@ def run_plot(args: argparse.Namespace, log: LogReader) -> None:
                 traj = plot_log(log, target, iterate_with_progress(log, "reading"))
             except OSError as exc:      # matplotlib's write errors carry no file name
                 raise write_error(output, exc) from None
-    except MissingExtra as exc:
-        raise CliError(str(exc), status=EXIT_MISSING_EXTRA) from None
     except ValueError as exc:  # a log without poses
         raise CliError(str(exc)) from None
     for reason in traj.skipped[:MAX_SKIPPED_SHOWN]:
@@ -371,7 +368,7 @@ def run_plot(args: argparse.Namespace, log: LogReader) -> None:
 
 
 def run_mcap(args: argparse.Namespace, log: LogReader) -> None:
-    from robotd.tools.dump_mcap import MissingExtra, write_mcap
+    from robotd.tools.dump_mcap import write_mcap
 
     output = args.output or args.log.with_suffix(".mcap")
     refuse_overlap({"the log": args.log}, {"the MCAP output": output})
@@ -383,8 +380,6 @@ def run_mcap(args: argparse.Namespace, log: LogReader) -> None:
                 count = write_mcap(log, target, iterate_with_progress(log, "converting"), on_bad=skipped.add)
             except OSError as exc:
                 raise write_error(output, exc) from None
-    except MissingExtra as exc:
-        raise CliError(str(exc), status=EXIT_MISSING_EXTRA) from None
     except (TypeError, ValueError) as exc:  # a body the checks above let through
         raise CliError(f"{args.log}: cannot convert a record to MCAP: {exc}") from None
     skipped.report()

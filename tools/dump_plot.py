@@ -14,14 +14,17 @@ from pathlib import Path
 import numpy as np
 
 from robotd.angles import wrap_angle
-from robotd.errors import RobotdError
 from robotd.logfile import LogReader, Record
 from robotd.records import RecordError, parse_planar_pose, parse_pose
+from robotd.tools.cli import EXIT_MISSING_EXTRA, CliError
 from robotd.truth import pose_errors, truth_params
 
 
-class MissingExtra(RobotdError, RuntimeError):
-    """An optional package is not installed; the message says how to install it."""
+class MissingExtra(CliError):
+    """An optional package is not installed; the message says how to install it (exit status 3)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, status=EXIT_MISSING_EXTRA)
 
 
 @dataclass(frozen=True)
