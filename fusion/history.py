@@ -232,15 +232,11 @@ class History:
         For a step the ordinary rows cannot hold (the wheel travel over a long link gap, whose
         path is unknown): the result becomes the base of a new history at ``t_s``, as :meth:`reset`.
         """
-        newest = self._hi - 1
-        self._scratch_states[0] = self._states[newest]
-        self._scratch_covs[0] = self._covs[newest]
-        self._scratch_increments[1] = (left_delta_ticks, right_delta_ticks)
-        propagate(self._scratch_states, self._scratch_covs, self._scratch_increments, 1, 2, self._consts)
-        cov = self._scratch_covs[1].copy()
+        state, cov = self._step_from(self._hi - 1, left_delta_ticks, right_delta_ticks)
+        cov = cov.copy()
         cov[X, X] += position_var_m2
         cov[Y, Y] += position_var_m2
-        self.reset(t_s, self._scratch_states[1].copy(), cov)
+        self.reset(t_s, state.copy(), cov)
 
     def newest_rows(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Times (count,), states (count, 6) and covariances (count, 6, 6) of the newest rows, copies."""
@@ -305,17 +301,21 @@ class History:
         lo = max(lo, min(hi - 2, max(hi - self._max_rows, in_window)))
         if lo != self._lo:
             # the new base's state before its measurements: its step from the row before it
-            self._scratch_states[0] = self._states[lo - 1]
-            self._scratch_covs[0] = self._covs[lo - 1]
-            self._scratch_increments[1] = self._increments[lo]
-            propagate(self._scratch_states, self._scratch_covs, self._scratch_increments, 1, 2, self._consts)
-            self._base_state[:] = self._scratch_states[1]
-            self._base_cov[:] = self._scratch_covs[1]
+            self._base_state[:], self._base_cov[:] = self._step_from(lo - 1, *self._increments[lo])
             self._lo = lo
             first_kept = bisect.bisect_left(self._visions, (lo + self._offset, -np.inf, -1),
                                             key=VisionEvent.key)
             del self._visions[:first_kept]
         self._schedule_eviction()
+
+    def _step_from(self, index: int, left_delta_ticks: float, right_delta_ticks: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """State and covariance one encoder step after row ``index`` (scratch views: copy to keep)."""
+        self._scratch_states[0] = self._states[index]
+        self._scratch_covs[0] = self._covs[index]
+        self._scratch_increments[1] = (left_delta_ticks, right_delta_ticks)
+        propagate(self._scratch_states, self._scratch_covs, self._scratch_increments, 1, 2, self._consts)
+        return self._scratch_states[1], self._scratch_covs[1]
 
     def _schedule_eviction(self) -> None:
         """Due when the row a batch past the base falls out of the window."""
