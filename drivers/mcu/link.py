@@ -73,6 +73,8 @@ log = logging.getLogger(__name__)
 # Messages read while waiting for the McuHello (the MCU streams from boot) are kept, up to this
 # many, and handled once the handshake is accepted; older ones show up as a sequence gap (lost).
 HANDSHAKE_BACKLOG = 1024
+# An AsyncioSink lets events pass its bound up to this many times the bound.
+EVENT_CAP_FACTOR = 10
 
 
 class LinkState(str, enum.Enum):  # noqa: UP042 (str() of a member is its qualified name in messages)
@@ -222,10 +224,11 @@ class AsyncioSink:
     The first item after a delivery schedules one ``call_soon_threadsafe``; every item that
     arrives before the loop runs it is delivered by that same callback, in order. At most
     ``max_items`` items wait (in the sink and in the queue together); further samples are
-    dropped and counted in :attr:`dropped`, the first with a warning. :class:`LinkEvent` items are
-    never dropped by the bound (they are rare, and a lost ``MCU_RESET`` would integrate a tick
-    jump), so give the sink an unbounded queue and let it do the bounding; with a bounded queue a
-    full queue drops (and counts) whatever does not fit.
+    dropped and counted in :attr:`dropped`, the first with a warning. :class:`LinkEvent` items
+    pass that bound (they are rare, and a lost ``MCU_RESET`` would integrate a tick jump) up to
+    ``EVENT_CAP_FACTOR`` times it, which only a loop that stopped running reaches; so give the
+    sink an unbounded queue and let it do the bounding (with a bounded queue a full queue drops,
+    and counts, whatever does not fit).
 
     Parameters
     ----------
@@ -259,8 +262,9 @@ class AsyncioSink:
         with self._lock:
             # qsize() from another thread is a length read of the queue's deque: a snapshot at
             # worst one batch old, which is all a bound needs.
-            if (not isinstance(item, LinkEvent)
-                    and len(self._pending) + self._queue.qsize() >= self.max_items):
+            waiting = len(self._pending) + self._queue.qsize()
+            # Events pass the bound (up to a hard cap, so a loop that died cannot grow this forever).
+            if waiting >= (EVENT_CAP_FACTOR * self.max_items if isinstance(item, LinkEvent) else self.max_items):
                 self._drop(1)
                 return
             self._pending.append(item)
@@ -560,6 +564,7 @@ class McuLink:
             self._mcu_sends_boot_id = hello.boot_id is not None
             self._stale_after_s = self.config.stale_threshold_s(hello.sample_period_us)
             self._last_sample_rx_s = received_s
+            self._order.sample_period_us = max(hello.sample_period_us, 1)
         if hello.boot_id is not None and self._boot_id is not None and hello.boot_id != self._boot_id:
             # Rebooted while we were away: only the boot id can tell once its uptime passed the old one.
             self._mcu_reset(received_s, f"MCU rebooted while the link was down ({_boot_change(self._boot_id, hello)}): "
@@ -568,6 +573,10 @@ class McuLink:
         if hello.boot_id is not None:
             self._boot_id = hello.boot_id
         boot = f", boot id {hello.boot_id:08x}" if hello.boot_id is not None else ""
+        if hello.cmd_timeout_ms * 1e-3 <= self.config.command_period_s:
+            log.warning("MCU on %r keeps a command timeout of %d ms, not longer than the command period "
+                        "(%.0f ms): its motors will stop between commands", self.url, hello.cmd_timeout_ms,
+                        self.config.command_period_s * 1e3)
         self._set_state(LinkState.UP, "", f"MCU firmware {hello.firmware_major}.{hello.firmware_minor}."
                         f"{hello.firmware_patch}, protocol {hello.protocol_major}.{hello.protocol_minor}, "
                         f"sample period {hello.sample_period_us} us, command timeout {hello.cmd_timeout_ms} ms{boot}")
@@ -591,11 +600,15 @@ class McuLink:
 
     def _on_report(self, report: EncoderReport, received_s: float) -> None:
         order, gap = self._order.classify(report.seq, report.mcu_time_us)
-        if order is not Order.NEW:
+        if order in (Order.DUPLICATE, Order.OUT_OF_ORDER):
             # Repeated or late: delivering it would repeat a time stamp or step time backwards.
             with self._lock:
                 self._counters[f"samples_{order.value}"] += 1
             return
+        if order is Order.RESTART:
+            self._mcu_reset(received_s, f"MCU sequence restarted (seq {self._order.newest_seq} -> {report.seq}) "
+                                        "while its clock ran on: MCU reset, re-baseline odometry")
+            gap = None
         mapped = self._clock_mapper.update(report.mcu_time_us, received_s)
         if mapped.reset:
             if gap != 0:
@@ -646,6 +659,7 @@ class McuLink:
             # An answer to our HostHello: it names the boot, so a reboot cannot hide behind it.
             with self._lock:
                 self._mcu_hello = hello
+                self._mcu_sends_boot_id = True    # also when the handshake took its boot McuHello
             if self._boot_id is not None and hello.boot_id != self._boot_id:
                 self._mcu_reset(received_s, f"MCU rebooted ({_boot_change(self._boot_id, hello)}): tick counters "
                                             "and timestamps restarted, re-baseline odometry")

@@ -9,9 +9,12 @@ A report is *old* when its ``seq`` is at most :data:`REORDER_WINDOW` - 1 behind 
 accepted and it matches what was seen: a ``duplicate`` repeats an accepted report's ``seq`` with
 the very same timestamp; an ``out_of_order`` report has a ``seq`` that was skipped (it was counted
 lost when the gap was seen, and it stays lost: samples after it were already delivered) and a
-timestamp between those of the reports either side of the gap. Anything else is ``new``: its gap
-(reports skipped) is returned, and the caller, which also sees the clock, decides whether a
-discontinuity is a reset. Requiring a match keeps an MCU that rebooted soon after its previous
+timestamp between those of the reports either side of the gap. A gap of at least
+:data:`REORDER_WINDOW` reports, more than the MCU time since the newest one can hold (less than
+half of it), is a ``restart``: the sequence started over while
+the MCU clock ran on, as after a reset that does not restart the timer. Anything else is ``new``:
+its gap (reports skipped) is returned, and the caller, which also sees the clock, decides whether a
+backwards timestamp is a reset or a clock jump. Requiring a match keeps an MCU that rebooted soon after its previous
 boot (seq and timestamps restarting just behind the old ones) from being taken for repeats.
 
 No I/O, no clocks: the link calls :meth:`ReportOrder.classify` then :meth:`ReportOrder.accept`.
@@ -36,12 +39,22 @@ class Order(str, enum.Enum):  # noqa: UP042 (the values are the counter names)
     NEW = "new"
     DUPLICATE = "duplicate"
     OUT_OF_ORDER = "out_of_order"
+    RESTART = "restart"        # seq jumped further than the time since the newest report allows
 
 
 class ReportOrder:
-    """Classifies EncoderReports by ``seq`` and MCU time; see the module docstring."""
+    """Classifies EncoderReports by ``seq`` and MCU time; see the module docstring.
 
-    def __init__(self) -> None:
+    Attributes
+    ----------
+    sample_period_us : int
+        The MCU's sample period (from its McuHello), microseconds: a gap of ``g`` reports needs
+        about ``(g + 1)`` periods of MCU time; a large one with less than half that is ``RESTART``
+        (large: a burst of a few frames sent back to back must not count).
+    """
+
+    def __init__(self, sample_period_us: int = 5000) -> None:
+        self.sample_period_us = max(int(sample_period_us), 1)
         self.restart()
 
     def restart(self) -> None:
@@ -73,7 +86,14 @@ class ReportOrder:
                 del self._skipped[seq]
                 self._remember(seq, mcu_time_us)          # a further copy of it is a duplicate
                 return Order.OUT_OF_ORDER, 0
-        return Order.NEW, (seq - self._newest_seq - 1) % SEQ_MODULUS
+        gap = (seq - self._newest_seq - 1) % SEQ_MODULUS
+        step_us = (mcu_time_us - self._newest_time_us) % MCU_CLOCK_MODULUS
+        if (gap >= REORDER_WINDOW and step_us < MCU_CLOCK_MODULUS // 2
+                and 2 * step_us < (gap + 1) * self.sample_period_us):
+            # Far more reports missing than the MCU could have sent meanwhile: its sequence
+            # started over while its clock ran on (a reset that does not restart the timer).
+            return Order.RESTART, gap
+        return Order.NEW, gap
 
     def accept(self, seq: int, mcu_time_us: int) -> None:
         """Make a ``NEW`` report the newest one (call after :meth:`classify`)."""

@@ -328,7 +328,7 @@ class SimulatedMcu:
         with self._lock:
             self._clock_jump_us += round(delta_s * 1e6)
 
-    def reset(self, cause: str = "power_on", announce: bool = True) -> None:
+    def reset(self, cause: str = "power_on", announce: bool = True, clock_continues: bool = False) -> None:
         """Reboot the firmware: clock, sequence and tick counters restart; motors stop.
 
         Parameters
@@ -338,11 +338,17 @@ class SimulatedMcu:
         announce : bool
             False models the boot McuHello and Status being lost on the line, so the host can
             only tell from the restarted timestamps and sequence numbers.
+        clock_continues : bool
+            True models a timer that a reset does not restart: ``mcu_time_us`` runs on while the
+            sequence numbers and ticks start over.
         """
         if cause not in RESET_CAUSES:
             raise ValueError(f"reset cause must be one of {sorted(RESET_CAUSES)}, got {cause!r}")
         with self._lock:
+            clock_us = self.mcu_time_us
             self._boot(RESET_CAUSES[cause])
+            if clock_continues:
+                self._boot_clock_us = clock_us
             if announce:
                 self._announce_boot()
 

@@ -313,6 +313,21 @@ def test_answers_to_repeated_hellos_from_a_slow_mcu_are_not_taken_for_a_reboot(r
         assert not [e for e in rec.events if e.kind == "mcu_reset"]
 
 
+def test_a_silent_reset_that_keeps_the_clock_running_is_caught_from_the_sequence(sim, link, rec):
+    rec.wait_samples(100)
+    since = len(rec.events)
+    count = len(rec.samples)
+    sim.reset("watchdog", announce=False, clock_continues=True)
+    event = rec.wait_event("mcu_reset", since)
+    assert "sequence restarted" in event.message
+    rec.wait_samples(20)
+    counters = link.counters
+    assert counters["mcu_resets"] == 1 and counters["samples_lost"] == 0      # not 65000 lost
+    after = [s.seq for s in rec.samples[count:]]
+    assert after[after.index(0):] == list(range(len(after) - after.index(0)))
+    rec.wait_for(lambda: sim.cmd_timeout_s == pytest.approx(0.3), "the command timeout sent again")
+
+
 def test_clock_jump_restarts_the_mapping_without_a_reset(sim, link, rec):
     rec.wait_samples(50)
     since = len(rec.events)
