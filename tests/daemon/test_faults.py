@@ -158,6 +158,8 @@ def test_mcu_unplug_replug_while_driving(robotd):
         mover.stop()
     travelled = travelled_m(robotd.truth.of("truth", truth_from - 0.1))
     assert _distance(last_before, first_after) <= travelled + 0.05, "the fused pose jumped across the unplug"
+    # the replug is not a reboot: the travel over the gap was integrated, not dropped
+    assert robotd.client.ok("status")["estimator"].get("encoder_gap_bridged", 0) >= 1
     robotd.client.ok("stop")
     assert wait_until(lambda: _truth_still(robotd), 30)
 
@@ -170,6 +172,9 @@ def test_mcu_reset_reanchors(robotd):
     robotd.sub.wait_for("event", lambda e: e["kind"] == "mcu_reset", since)
     after = robotd.sub.wait_for("pose", lambda p: p["t_s"] > before["t_s"] + 1.0, since)
     assert _distance(before, after) < 0.02, "the pose jumped at the MCU reset (robot at rest)"
+    counters = robotd.client.ok("status")["estimator"]
+    assert counters.get("encoder_reanchored", 0) >= 1          # re-anchored on the link's report,
+    assert not any(key.startswith("encoder_rejected") for key in counters), counters   # not after rejections
     assert wait_until(lambda: _link_up(robotd), 30)
 
 
