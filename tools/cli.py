@@ -193,6 +193,8 @@ class Overlap:
             return
         if os.path.realpath(path) == os.path.realpath(os.devnull):
             return      # writing several outputs to /dev/null discards them all, as asked
+        if os.path.isdir(path):
+            raise CliError(f"{path}: is a directory; {role} must be a file")
         _, clash = self._clash(path)
         if clash is not None:
             raise CliError(f"{path}: {role} is the same file as {clash}; refusing to overwrite it")

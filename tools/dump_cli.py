@@ -252,6 +252,8 @@ class FrameWriter:
 
     def __init__(self, frames_dir: Path, out_dir: Path, overlap: Overlap) -> None:
         self.frames_dir, self.out_dir, self.overlap = frames_dir, out_dir, overlap
+        if frames_dir.exists() and not frames_dir.is_dir():
+            raise CliError(f"--frames-dir {frames_dir}: exists and is not a directory")
 
     def write(self, record: Record) -> str:
         """Save a frame record's image as PNG; returns its path relative to ``out_dir`` (POSIX form).
@@ -270,7 +272,7 @@ class FrameWriter:
         if not ok:
             raise RecordError("cannot encode its image as PNG")
         try:
-            self.frames_dir.mkdir(parents=True, exist_ok=True)
+            self.frames_dir.mkdir(parents=True, exist_ok=True)      # on the first frame: no empty directory
         except OSError as exc:
             raise write_error(self.frames_dir, exc) from None
         write_bytes(path, png.tobytes())
@@ -310,6 +312,8 @@ def chosen_topics(text: str | None, log: LogReader) -> set[str] | None:
     if not text:
         return None
     topics = {t.strip() for t in text.split(",") if t.strip()}
+    if not topics:
+        raise CliError(f"--topics {text!r} names no topic")
     if not topics <= set(TOPICS):     # a custom topic is fine if the log holds it
         known = set(TOPICS) | {record.topic for record in iterate_with_progress(log, "scanning")}
         for name in sorted(topics - known):

@@ -154,7 +154,7 @@ def plot_log(log: LogReader, output: Path, records: Iterable[Record] | None = No
     fig.suptitle(Path(log.path).name)
     fig.tight_layout()
     try:
-        fig.savefig(output, dpi=100, format="png")
+        fig.savefig(output, dpi=100)    # the format follows the suffix (PNG, PDF, SVG, ...)
     finally:
         plt.close(fig)
     return traj

@@ -113,6 +113,18 @@ def test_an_output_that_is_an_input_is_refused(work, module, args, named):
     assert snapshot(work) == before
 
 
+@pytest.mark.parametrize("module,args", [
+    ("replay_cli", ["run.log", "--csv", "run_frames"]),
+    ("replay_cli", ["run.log", "-o", "."]),
+    ("dump_cli", ["run.log", "export", "-o", "run_frames"]),
+    ("dump_cli", ["run.log", "mcap", "-o", "."]),
+])
+def test_an_output_that_is_a_directory_is_refused(work, module, args):
+    before = snapshot(work)
+    refused(tool(module, *args, cwd=work), 2, "is a directory", "must be a file")
+    assert snapshot(work) == before
+
+
 def test_a_jsonl_frame_image_named_as_output_is_refused_and_nothing_is_written(work):
     """The frame files are only known while reading: the run stops there, the outputs are not made
     and an output file that existed before keeps its bytes."""
@@ -340,6 +352,8 @@ def test_one_malformed_record_is_skipped_and_counted_not_fatal(malformed, work, 
     (["--end-s", "inf"], ["--end-s", "finite"]),
     (["--start-s", "2", "--end-s", "1"], ["--start-s 2 is after --end-s 1"]),
     (["--format", "csv", "--topics", "pose,odom"], ["exactly one topic"]),
+    (["--topics", ",,"], ["--topics ',,' names no topic"]),
+    (["--frames-dir", "run.log"], ["--frames-dir run.log", "not a directory"]),
 ])
 def test_export_flags_that_would_export_nothing_are_usage_errors(work, args, words):
     refused(tool("dump_cli", "run.log", "export", *args, "-o", "out.jsonl", cwd=work), 2, *words)
