@@ -226,7 +226,7 @@ def render(value: Any, indent: int = 0) -> list[str]:
 
 def compact(value: Any) -> str:
     """One value on one line: 4 significant digits, ``-`` for nil."""
-    if value is None:
+    if value is None or value == "":
         return "-"
     if isinstance(value, bool):
         return "yes" if value else "no"

@@ -21,6 +21,7 @@ TOPICS = ("pose", "odom", "vision", "status", "event")
 RATE_WINDOW_S = 2.0
 REDRAW_S = 0.2
 LINE_S = 1.0
+API_SHOWN = ("requests", "errors", "denied", "disconnects", "published")
 MAX_DRAIN = 2000
 """Messages read per wake-up at most, so a fast pose stream cannot starve the redraw."""
 
@@ -62,6 +63,9 @@ class WatchView:
         if isinstance(cov, list) and len(cov) == 3:
             stds = [_std(cov[i][i]) if isinstance(cov[i], list) and len(cov[i]) == 3 else math.nan for i in range(3)]
             line += f"  sd {stds[0]:.3f} m {stds[1]:.3f} m {math.degrees(stds[2]):.2f} deg"
+        age_s = time.monotonic() - pose["t_s"] if isinstance(pose.get("t_s"), (int, float)) else math.nan
+        if 0 <= age_s < 10:  # the daemon's clock is this machine's (monotonic): the newest pose's age
+            line += f"  age {age_s * 1000:.0f} ms"
         return line
 
     def rates_line(self, now_s: float) -> str:
@@ -75,15 +79,18 @@ class WatchView:
         pose = self.latest.get("pose", {})
         safety: dict = status["safety"] if isinstance(status.get("safety"), dict) else {}
         lines = [f"robotd on {endpoint}   (Ctrl-C quits)", "", self.pose_line("pose"), self.pose_line("odom"),
-                 f"scales  k_r {compact(pose.get('k_r'))}  k_l {compact(pose.get('k_l'))}  k_b {compact(pose.get('k_b'))}",
+                 "scales  " + "  ".join(f"{key} {_num(pose.get(key), '.4f')}" for key in ("k_r", "k_l", "k_b")),
                  self.rates_line(now_s), "",
                  f"status  {status.get('summary', 'waiting for the first status message')}"]
         for key in ("doing", "stopped_because", "owner"):
             if key in safety:
                 lines.append(f"  {key}: {compact(safety[key])}")
-        for key in ("latency", "cpu_percent", "api"):
+        for key in ("latency", "cpu_percent"):
             if key in status:
                 lines.append(f"  {key}: {compact(status[key])}")
+        api = status.get("api")
+        if isinstance(api, dict):
+            lines.append("  api: " + compact({key: api.get(key) for key in API_SHOWN}))
         lines += ["", "events", *(f"  {line}" for line in self.events)]
         return lines
 
