@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import random
 import shutil
 from pathlib import Path
 
@@ -96,6 +97,7 @@ def test_optional_sections_and_keys_take_their_defaults():
     ("camera", "pixel_format", "RGB3", "camera.pixel_format must be one of MJPG, YUYV, got 'RGB3'"),
     ("camera", "exposure", "manual", "camera.exposure must be 'auto' or a positive number of milliseconds"),
     ("camera", "exposure", -5, "camera.exposure must be 'auto' or a positive number"),
+    ("camera", "exposure", None, "camera.exposure must be 'auto' or a positive number of milliseconds up to 10000, got None"),
     ("camera", "width_px", 800, "camera.width_px x camera.height_px = 800x480 does not have the aspect ratio"),
     ("corridor", "width_m", 0, "mini.yaml: corridor.width_m must be within [0.3, 100], got 0"),
     ("initial_pose", "y_m", 1.5, "initial_pose.y_m must be inside the corridor"),
@@ -243,3 +245,31 @@ def test_a_mapping_from_a_log_header_keeps_the_loaders_bounds():
     data["robot"]["wheel_radius_m"] = b"\x00"
     with pytest.raises(ConfigError, match="key 'robot.wheel_radius_m' holds a bytes"):
         config_from_dict(data, "run.log header")
+
+
+ODD_VALUES = [None, "x", "", [], {}, 1e308, -1e308, -1, 0, 1, 2, 7, 2**63 - 1, 2**64 - 1, float("nan"), float("inf"),
+              True, 1e-300, 0.5, 1e6, 100000, 1.5, "auto", 8, 128, 1024, 2040.0, 0.3, 100.0, 16, 8192]
+
+
+def test_mutated_configs_load_and_run_or_give_a_one_line_config_error():
+    """Seeded random values in one to three keys of any section: either a ConfigError, or a config
+    whose every part can be built (estimator, Hough settings, msgpack header, reloaded header)."""
+    rng = random.Random(11)
+    loaded = 0
+    for _ in range(800):
+        data = example_data()
+        for _ in range(rng.randint(1, 3)):
+            section = rng.choice(list(SCHEMA))
+            key = rng.choice([name for name in SCHEMA[section] if name != "calibration"])
+            data.setdefault(section, {})[key] = rng.choice(ODD_VALUES)
+        try:
+            config = config_from_dict(data, "f.yaml")
+        except ConfigError as error:
+            assert str(error).startswith("f.yaml: ") and "\n" not in str(error) and len(str(error)) < 400
+            continue
+        msgpack.packb(config.to_dict())
+        config.vision.hough_params()
+        Estimator(config.fusion)
+        assert config_from_dict(config.to_dict(), "header").to_dict() == config.to_dict()
+        loaded += 1
+    assert 20 < loaded < 800
