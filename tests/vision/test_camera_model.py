@@ -1,6 +1,8 @@
 """camera_info parsing, errors that name the key, and point undistortion."""
 
+import copy
 import math
+import random
 
 import cv2
 import numpy as np
@@ -232,3 +234,47 @@ def test_the_skew_is_given_once():
     assert CameraModel(640, 480, K, np.zeros(5)).skew_px == 0.3
     with pytest.raises(CalibrationError, match="the skew is given twice"):
         CameraModel(640, 480, K, np.zeros(5), skew_px=0.3)
+
+
+ODD_VALUES = [None, "x", "", [], {}, [1.0] * 9, [1.0] * 5, [1.0] * 4, [1.0] * 8, 1e308, -1e308, -1, 0, 2**63,
+              float("nan"), float("inf"), True, 1.5, "equidistant", "rational_polynomial", ["a"], {"a": {"b": 1}},
+              {"data": None}, {"data": "abc"}, {"data": [[1, 2, 3]]}, {"rows": "a", "cols": None, "data": [0.0] * 5},
+              {"rows": 1, "cols": 5, "data": [1e300] * 5}]
+ODD_ENTRIES = [1e300, -1e300, 0.0, -5.0, 5e3, 1e-300, 3.0, 700.0, -0.5]
+
+
+def mutated(rng, data):
+    """A camera_info mapping with one to three keys, fields or matrix entries replaced or removed."""
+    data = copy.deepcopy(data)
+    for _ in range(rng.randint(1, 3)):
+        key = rng.choice([*data, "extra"])
+        entry = data.get(key)
+        if key in data and rng.random() < 0.2:
+            del data[key]
+        elif isinstance(entry, dict) and isinstance(entry.get("data"), list) and entry["data"] and rng.random() < 0.5:
+            entry["data"][rng.randrange(len(entry["data"]))] = rng.choice(ODD_ENTRIES)
+        elif isinstance(entry, dict) and rng.random() < 0.5:
+            entry[rng.choice(["rows", "cols", "data"])] = copy.deepcopy(rng.choice(ODD_VALUES))
+        else:
+            data[key] = copy.deepcopy(rng.choice(ODD_VALUES))
+    return data
+
+
+def test_mutated_camera_infos_give_a_usable_camera_or_a_one_line_calibration_error():
+    """Seeded mutations of every key, field and matrix entry: a model that projects, undistorts
+    and scales, or a CalibrationError; never another exception."""
+    rng = random.Random(7)
+    base = info("plumb_bob", (-0.1, 0.01, 0.0, 0.0, 0.0), [500.0, 0, 319.5, 0, 500.0, 239.5, 0, 0, 1])
+    refused = 0
+    for _ in range(2000):
+        data = mutated(rng, base)
+        try:
+            cam = CameraModel.from_dict(data, source="f.yaml")
+        except CalibrationError as error:
+            refused += 1
+            assert str(error).startswith("f.yaml: ") and "\n" not in str(error) and len(str(error)) < 400
+            continue
+        assert np.all(np.isfinite(cam.undistort_points([[0.0, 0.0], [639.0, 479.0]])))
+        assert np.all(np.isfinite(cam.project([[0.1, 0.1, 1.0]])))
+        cam.scaled(320, 240)
+    assert 500 < refused < 2000        # both outcomes are exercised
