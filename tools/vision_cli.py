@@ -195,6 +195,8 @@ def overlay_targets(args: argparse.Namespace) -> list[Path] | None:
     inputs = {f"input image {image}": Path(image) for image in args.images}
     inputs.update({"the calibration": args.camera and Path(args.camera), "the config": args.config and Path(args.config)})
     refuse_overlap(inputs, {f"the overlay of {image}": target for image, target in zip(args.images, targets)})
+    if directory.exists() and not directory.is_dir():
+        raise CliError(f"--overlay {args.overlay}: exists and is not a directory")
     try:
         directory.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
