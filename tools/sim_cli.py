@@ -42,6 +42,7 @@ from robotd.drivers.sim.simulator import Simulator, SimulatorConfig, default_cam
 from robotd.tools.cli import EXIT_FAILURE, EXIT_OK, ArgumentParser, CliError, finite_float, regular_input, run_main
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
+from robotd.wire import endpoint_problem
 
 # Flag -> (lowest, highest) accepted value, both included: what the simulator can run, refused at
 # start-up rather than when a thread meets it. Sizes stop at the largest image a camera source takes.
@@ -107,11 +108,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def check_flags(args: argparse.Namespace) -> None:
-    """Refuse (:class:`CliError`) a flag value outside :data:`FLAG_RANGES` or an unusable ``--mcu-link``."""
+    """Refuse (:class:`CliError`) a flag value outside :data:`FLAG_RANGES`, a malformed
+    ``--camera-endpoint`` or an unusable ``--mcu-link``."""
     for name, (low, high) in FLAG_RANGES.items():
         value = getattr(args, name)
         if value is not None and not low <= value <= high:
             raise CliError(f"--{name.replace('_', '-')} must be from {low:g} to {high:g}, got {value!r}")
+    problem = endpoint_problem(args.camera_endpoint)    # ZeroMQ would bind port 99999 as 34463
+    if problem is not None:
+        raise CliError(f"--camera-endpoint {args.camera_endpoint}: {problem}")
     if args.mcu_link is not None:
         link = Path(args.mcu_link)
         if not link.parent.is_dir():

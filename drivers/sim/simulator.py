@@ -62,6 +62,12 @@ def default_camera_model(width_px: int = 640, height_px: int = 480, hfov_deg: fl
     return CameraModel(width_px, height_px, K, np.zeros(5), name=f"sim pinhole {width_px}x{height_px}")
 
 
+MAX_RENDER_SUBPIXELS = 4096 * 2048
+"""Most sub-pixels (width x height x supersample**2) the simulated camera renders: 1920 x 1080 at
+supersample 2 fits. The renderer keeps about 60 bytes of ray tables per sub-pixel (0.5 GB at the
+bound), built at start-up, and renders every frame in real time."""
+
+
 @dataclass(frozen=True)
 class SimulatorConfig:
     """Everything the simulated robot is made of.
@@ -122,6 +128,11 @@ class SimulatorConfig:
             raise ValueError(f"truth_rate_hz must be finite and > 0, got {self.truth_rate_hz!r}")
         if not self.supersample >= 1:
             raise ValueError(f"supersample must be >= 1, got {self.supersample!r}")
+        subpixels = self.camera_model.width_px * self.camera_model.height_px * self.supersample**2
+        if self.camera_enabled and subpixels > MAX_RENDER_SUBPIXELS:
+            raise ValueError(f"camera {self.camera_model.width_px}x{self.camera_model.height_px} px at "
+                             f"supersample {self.supersample} is {subpixels / 1e6:.1f} M sub-pixels to render, "
+                             f"more than the {MAX_RENDER_SUBPIXELS / 1e6:.1f} M the simulator renders")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed!r}")
         if not all(math.isfinite(value) for value in self.initial_pose):

@@ -61,6 +61,12 @@ def refused(tmp_path: Path, *args: str) -> str:
     (["--fault", "protocol-version:300.0"], "each 0-255"),
     (["--no-camera", "--fault", "drop:3@1"], "fault 'drop:3@1': the simulator runs without a camera"),
     (["--mcu-link", "/nonexistent-dir/mcu"], "--mcu-link /nonexistent-dir/mcu: directory /nonexistent-dir does not exist"),
+    # ZeroMQ itself would bind port 99999 as 34463
+    (["--no-camera", "--camera-endpoint", "tcp://127.0.0.1:99999"], "--camera-endpoint tcp://127.0.0.1:99999: must be"),
+    (["--camera-endpoint", "bogus"], "--camera-endpoint bogus: must be tcp://HOST:PORT or ipc://PATH"),
+    # each within its range, together more than the renderer is given
+    (["--width-px", "8192", "--height-px", "6144"], "50.3 M sub-pixels to render, more than the 8.4 M"),
+    (["--width-px", "1920", "--height-px", "1080", "--supersample", "4"], "33.2 M sub-pixels"),
 ])
 def test_bad_flags_are_refused_before_anything_is_created(tmp_path, args, message):
     assert message in refused(tmp_path, *args)
