@@ -50,6 +50,7 @@ class TeleopScreen:
         self.fd = fd
         self.daemon = "waiting for the daemon"
         self.refused: str | None = None
+        self.clipped: str | None = None
         self.last_reply_s = time.monotonic()
         self._shown = ""
 
@@ -61,12 +62,16 @@ class TeleopScreen:
             self.daemon = str(reply["result"].get("summary") or compact(reply["result"].get("safety")))
         elif cmd == "velocity":
             self.refused = None
+            result = reply.get("result")
+            self.clipped = (f"limited to {compact(result.get('linear_mps'))} m/s {compact(result.get('angular_radps'))} rad/s"
+                            if isinstance(result, dict) and result.get("clipped") else None)
 
     def show(self, linear_mps: float, angular_radps: float, scale: float) -> None:
         silent_s = time.monotonic() - self.last_reply_s
         daemon = (f"NO REPLY for {silent_s:.0f} s" if silent_s > NO_REPLY_AFTER_S
                   else f"REFUSED: {self.refused}" if self.refused else f"daemon: {self.daemon}")
-        line = f"v {linear_mps:+.2f} m/s  w {angular_radps:+.2f} rad/s  x{scale:.2f} | {daemon} | {HELP}"
+        limited = f" ({self.clipped})" if self.clipped and (linear_mps or angular_radps) else ""
+        line = f"v {linear_mps:+.2f} m/s  w {angular_radps:+.2f} rad/s  x{scale:.2f}{limited} | {daemon} | {HELP}"
         if line != self._shown:
             self._shown = line
             try:

@@ -15,8 +15,8 @@ from polling import wait_until
 def teleop(api_server, recorder):
     started = []
 
-    def start():
-        server = api_server({"velocity": recorder.handler({"accepted": True}),
+    def start(velocity_result=None):
+        server = api_server({"velocity": recorder.handler(velocity_result or {"accepted": True}),
                              "status": recorder.handler({"summary": "idle, link up"})})
         session = Pty(server.cmd)
         started.append(session)
@@ -46,6 +46,14 @@ def test_held_key_drives_release_stops_q_quits_and_restores_the_terminal(teleop,
     assert wait_until(session.exited) and session.status == 0
     after = termios.tcgetattr(session.fd)
     assert after[3] & termios.ECHO and after[3] & termios.ICANON and after[3] == session.before[3]
+
+
+def test_the_daemons_limit_is_shown(teleop, recorder):
+    session = teleop({"linear_mps": 0.1, "angular_radps": 0.0, "clipped": True, "expires_in_s": 0.5})
+    session.type(b"w", times=10)
+    assert wait_until(lambda: b"v +0.20 m/s  w +0.00 rad/s  x1.00 (limited to 0.1 m/s 0 rad/s)" in session.output)
+    session.type(b"q")
+    assert wait_until(session.exited) and session.status == 0
 
 
 @pytest.mark.parametrize("way_out", ["ctrl-c", "sigterm", "hangup"])
