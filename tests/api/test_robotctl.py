@@ -182,3 +182,17 @@ def test_watch_redraws_in_place_on_a_terminal(api_server):
     assert os.waitstatus_to_exitcode(status) == 0
     assert output.count(b"\x1b[H\x1b[J") >= 2 and f"robotd on {server.pub}".encode() in output
     assert output.endswith(b"\x1b[?25h")  # the cursor is shown again
+
+
+def test_default_ipc_endpoints_need_no_flags(api_server, recorder, tmp_path, monkeypatch):
+    runtime = tmp_path / "xdg"
+    monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
+    monkeypatch.delenv("RUNTIME_DIRECTORY", raising=False)
+    from robotd import wire
+
+    server = api_server(recorder.handlers("stop"), pub_endpoint=wire.default_endpoint("pub"),
+                        cmd_endpoint=wire.default_endpoint("cmd"))
+    assert server.cmd == f"ipc://{runtime}/robotd/cmd.sock"
+    done = robotctl("stop")  # the child inherits XDG_RUNTIME_DIR and finds the same socket
+    assert done.returncode == 0, done.stderr
+    assert [request.cmd for request in recorder.requests] == ["stop"]
