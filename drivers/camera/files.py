@@ -22,6 +22,7 @@ camera, re-stamped onto the host monotonic clock.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import time
@@ -34,23 +35,31 @@ import numpy as np
 from robotd.drivers.samples import Frame
 from robotd.errors import RobotdError
 from robotd.vision.pipeline import to_grey
+from robotd.yamlfile import YamlFileError, read_text
 
 from .capture import BadFrame, CameraError, RawFrame
 from .image_codec import ImageError, check_size, read_image_file
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".bmp")
+# A times file of a day of video at 30 fps is ~50 MB of CSV; larger is not a times file.
+_MAX_TIMES_BYTES = 64 << 20
 
 
 class FileSourceError(RobotdError, ValueError):
     """A file source that cannot be used; the message names the file (and row or key)."""
 
 
-def _read_times_csv(path: Path) -> tuple[list[str] | None, list[float]]:
+def _read_text(path: Path) -> str:
+    """The file's UTF-8 text, bounded: a one-line error for a binary or non-UTF-8 file, a FIFO
+    or an endless device, instead of a UnicodeDecodeError or a hang (robotd.yamlfile.read_text)."""
     try:
-        with path.open(newline="") as handle:
-            rows = list(csv.reader(handle))
-    except OSError as exc:
-        raise FileSourceError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        return read_text(path, "times file", _MAX_TIMES_BYTES)
+    except YamlFileError as exc:
+        raise FileSourceError(str(exc)) from None
+
+
+def _read_times_csv(path: Path) -> tuple[list[str] | None, list[float]]:
+    rows = list(csv.reader(io.StringIO(_read_text(path), newline="")))
     if not rows:
         raise FileSourceError(f"{path}: empty; expected a header 'file,t_capture_s' or 't_capture_s'")
     header = [cell.strip() for cell in rows[0]]
@@ -74,12 +83,13 @@ def _read_times_csv(path: Path) -> tuple[list[str] | None, list[float]]:
 
 
 def _read_times_json(path: Path) -> tuple[list[str] | None, list[float]]:
+    text = _read_text(path)
     try:
-        data = json.loads(path.read_text())
-    except OSError as exc:
-        raise FileSourceError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise FileSourceError(f"{path}: not valid JSON (line {exc.lineno})") from None
+    except RecursionError:
+        raise FileSourceError(f"{path}: nested too deeply to be a times file") from None
     try:
         if isinstance(data, dict):
             return list(data), [float(t) for t in data.values()]
@@ -87,7 +97,7 @@ def _read_times_json(path: Path) -> tuple[list[str] | None, list[float]]:
             return [str(item["file"]) for item in data], [float(item["t_capture_s"]) for item in data]
         if isinstance(data, list):
             return None, [float(t) for t in data]
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise FileSourceError(f"{path}: every entry needs 'file' and a numeric 't_capture_s' "
                               f"({exc!r})") from None
     raise FileSourceError(f"{path}: expected a list of times or of {{file, t_capture_s}} objects")
