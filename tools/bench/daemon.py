@@ -172,6 +172,8 @@ class LatencyFigures:
     max_ms: float
     daemon_cpu_percent: float
     window_s: float
+    inside_p50_ms: float     # sample -> publish inside the daemon: median of its status reports' p50
+    inside_p99_ms: float     # and of their p99 (each over the daemon's last 2000 poses)
 
 
 def measure_latency(daemon: Daemon, duration_s: float, context: zmq.Context) -> LatencyFigures:
@@ -179,6 +181,7 @@ def measure_latency(daemon: Daemon, duration_s: float, context: zmq.Context) -> 
     socket = context.socket(zmq.SUB)
     socket.setsockopt(zmq.RCVHWM, 100_000)
     socket.setsockopt(zmq.SUBSCRIBE, b"pose")
+    socket.setsockopt(zmq.SUBSCRIBE, b"status")
     socket.connect(daemon.pub)
     try:
         if not socket.poll(int(REQUEST_TIMEOUT_S * 1000)):
@@ -186,14 +189,20 @@ def measure_latency(daemon: Daemon, duration_s: float, context: zmq.Context) -> 
         socket.recv_multipart()   # the subscription is live from here on
         latencies_s: list[float] = []
         seqs: list[int] = []
+        inside_ms: list[tuple[float, float]] = []
         cpu0_s, t0_s = daemon.cpu_s(), time.monotonic()
         end_s = t0_s + duration_s
         while (now_s := time.monotonic()) < end_s:
             if not socket.poll(max(1, int((end_s - now_s) * 1000))):
                 continue
-            _topic, payload = socket.recv_multipart()
+            topic, payload = socket.recv_multipart()
             received_s = time.monotonic()
             body = msgpack.unpackb(payload, raw=False)
+            if topic == b"status":
+                inside = body.get("latency") or {}
+                if inside.get("p99_ms") is not None:
+                    inside_ms.append((float(inside["p50_ms"]), float(inside["p99_ms"])))
+                continue
             latencies_s.append(received_s - float(body["t_s"]))
             seqs.append(int(body["seq"]))
         cpu1_s, t1_s = daemon.cpu_s(), time.monotonic()
@@ -203,8 +212,10 @@ def measure_latency(daemon: Daemon, duration_s: float, context: zmq.Context) -> 
         raise BenchError(f"no pose within {duration_s:g} s")
     ms = np.asarray(latencies_s) * 1e3
     missed = int(np.sum(np.clip(np.diff(seqs) - 1, 0, None))) if len(seqs) > 1 else 0
+    inside = np.median(np.asarray(inside_ms), axis=0) if inside_ms else (math.nan, math.nan)
     return LatencyFigures(len(ms), missed, float(np.percentile(ms, 50)), float(np.percentile(ms, 99)),
-                          float(ms.max()), 100.0 * (cpu1_s - cpu0_s) / (t1_s - t0_s), t1_s - t0_s)
+                          float(ms.max()), 100.0 * (cpu1_s - cpu0_s) / (t1_s - t0_s), t1_s - t0_s,
+                          float(inside[0]), float(inside[1]))
 
 
 @dataclass
@@ -515,12 +526,16 @@ def report(results: dict[str, Any], ttl_s: float) -> str:
     if base:
         rows += [_row("pose latency p50", f"{base.p50_ms:.2f} ms", "<= 2 ms", base.p50_ms <= 2.0),
                  _row("pose latency p99", f"{base.p99_ms:.2f} ms (max {base.max_ms:.1f})", "<= 10 ms", base.p99_ms <= 10.0),
+                 _row("  of which inside the daemon (sample -> publish)", f"p50 {base.inside_p50_ms:.2f} ms, p99 "
+                      f"{base.inside_p99_ms:.2f} ms (its status reports, medians)", "", None),
                  _row("daemon CPU", f"{base.daemon_cpu_percent:.1f} % of one core", "<= 60 %", base.daemon_cpu_percent <= 60.0),
                  _row("poses received / missed", f"{base.poses} / {base.missed_poses} in {base.window_s:.0f} s", "", None)]
     flooded: LatencyFigures | None = results.get("flood_latency")
     if flooded and base:
         rows += [_row("flood + idle subscriber: p99", f"{flooded.p99_ms:.2f} ms = {flooded.p99_ms / base.p99_ms:.2f}x "
                       f"(p50 {flooded.p50_ms:.2f} ms)", "<= 2x", flooded.p99_ms <= 2.0 * base.p99_ms),
+                 _row("  flood: inside the daemon", f"p50 {flooded.inside_p50_ms:.2f} ms, p99 {flooded.inside_p99_ms:.2f} ms",
+                      "", None),
                  _row("flood: daemon CPU", f"{flooded.daemon_cpu_percent:.1f} % of one core", "", None)]
     load: FloodFigures | None = results.get("flood")
     if load:
