@@ -63,7 +63,9 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 # Markers without a length field: TEM, RST0..7, SOI.
 _JPEG_STANDALONE = frozenset([0x01, *range(0xD0, 0xD8), 0xD8])
-_PNM_TOKENS = re.compile(rb"(?:\s|#[^\n]*\n?)*(\d+)(?:\s|#[^\n]*\n?)+(\d+)\s")
+# Possessive: a comment runs to its line's end and is never given back, so a hostile header of
+# many '#' cannot make the match backtrack exponentially.
+_PNM_TOKENS = re.compile(rb"(?:\s|#[^\n]*+)*+(\d++)(?:\s|#[^\n]*+)++(\d++)\s")
 # Formats OpenCV decodes whose size is not read here, by signature, for the refusal message.
 _REFUSED = ((b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"), (b"GIF8", "GIF"), (b"\xff\x4f\xff\x51", "JPEG 2000"),
             (b"\x00\x00\x00\x0cjP  ", "JPEG 2000"), (b"#?RADIANCE", "Radiance HDR"), (b"#?RGBE", "Radiance HDR"),

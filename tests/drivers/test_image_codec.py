@@ -58,6 +58,12 @@ def test_progressive_jpeg_colour_image_and_text_pnm():
     assert read_header(text).format == "PNM" and decode_image(text).tolist() == [[0, 1, 2], [3, 4, 5]]
 
 
+def test_a_pnm_header_of_many_comment_marks_is_refused_without_backtracking():
+    # with a backtracking pattern, 14 marks took 3 s and each one more doubled it; 2000 would not end
+    with pytest.raises(ImageError, match="PNM header has no width and height"):
+        read_header(b"P5\n" + b"# " * 2000 + b"x")
+
+
 @pytest.mark.parametrize("width, height", [(60000, 60000), (30000, 30000), (MAX_IMAGE_SIDE_PX + 1, 10),
                                            (8192, 8192), (0, 10)])
 def test_a_declared_size_out_of_bounds_is_refused_before_decoding(width, height):
