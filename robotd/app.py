@@ -21,6 +21,7 @@ from robotd import factory, records
 from robotd.config import RobotConfig
 from robotd.drivers.mcu.link import LinkEvent, LinkEventKind, LinkState, asyncio_sink
 from robotd.drivers.samples import EncoderSample
+from robotd.fusion.estimator import EncoderRun
 from robotd.localiser import SET_POSE_KEYS, Localiser
 from robotd.messages import pose_bodies, vision_message
 from robotd.metrics import CpuShare, Latency, Rates
@@ -205,23 +206,27 @@ class Daemon:
         self._rates.add("encoder", len(batch))
         times = [sample.t_s for sample in batch]
         run = self.localiser.add_encoders(times, [s.left_ticks for s in batch], [s.right_ticks for s in batch])
-        recorder = self.recorder
-        if recorder is not None:
-            for sample in batch:
-                recorder.record("encoder", _received(sample.t_received_s, now_s),
-                                records.encoder_body(sample.left_ticks, sample.right_ticks, sample.seq,
-                                                     sample.mcu_time_us), sample.t_s)
-            states, covs = run.state.tolist(), run.cov.tolist()
-            for k, t_s in enumerate(run.t_s.tolist()):
-                recorder.record("pose", now_s, records.state_pose_body(states[k], covs[k]), t_s)
-                recorder.record("odom", now_s, records.planar_pose_body(*run.odom_pose[k].tolist()), t_s)
         every_n = self.config.api.pose_decimation
-        for pose, odom in pose_bodies(run, every_n, self._pose_offset):
+        for pose, odom in pose_bodies(run, every_n, self._pose_offset):     # subscribers first, the disk after
             self.server.publish("pose", pose)
             self.server.publish("odom", odom)
             self._latency.add(time.monotonic() - pose["t_s"])
         self._pose_offset = (self._pose_offset + len(run)) % every_n
         self._counters["poses"] += len(run)
+        if self.recorder is not None:
+            self._record_samples(self.recorder, batch, run, now_s)
+
+    @staticmethod
+    def _record_samples(recorder: Recorder, batch: list[EncoderSample], run: EncoderRun, now_s: float) -> None:
+        """The encoder records of a batch, then the pose and odom records of its accepted samples."""
+        for sample in batch:
+            recorder.record("encoder", _received(sample.t_received_s, now_s),
+                            records.encoder_body(sample.left_ticks, sample.right_ticks, sample.seq,
+                                                 sample.mcu_time_us), sample.t_s)
+        states, covs, odoms = run.state.tolist(), run.cov.tolist(), run.odom_pose.tolist()
+        for k, t_s in enumerate(run.t_s.tolist()):
+            recorder.record("pose", now_s, records.state_pose_body(states[k], covs[k]), t_s)
+            recorder.record("odom", now_s, records.planar_pose_body(*odoms[k]), t_s)
 
     def _on_link_event(self, event: LinkEvent) -> None:
         """Publish and record a link event; those that act on odometry (MCU reset, link back) act."""

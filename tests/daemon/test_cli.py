@@ -52,3 +52,35 @@ def test_journald_lines_carry_the_priority_and_no_timestamp(capsys):
     journal, plain = capsys.readouterr().err.splitlines()
     assert journal == "<4>robotd.test: link down"
     assert plain.endswith("robotd INFO robotd.test: link up") and plain[:4].isdigit()
+
+
+def test_on_a_robot_without_its_devices_it_serves_and_says_why(tmp_path):
+    """``robotd --config`` (no --sim) with an absent MCU and camera: the API answers, status names the
+    device and key at fault, motion is refused, SIGTERM stops it with status 0."""
+    from daemon.robotd_harness import Client
+    from polling import wait_until
+
+    config = default_config(640, 480)
+    config["mcu"] = {"url": str(tmp_path / "no-such-tty")}
+    config["camera"]["source"] = "sim:tcp://127.0.0.1:9"          # nothing publishes there
+    config["api"] = {"pub_endpoint": f"ipc://{tmp_path}/pub.sock", "cmd_endpoint": f"ipc://{tmp_path}/cmd.sock"}
+    path = tmp_path / "robot.yaml"
+    path.write_text(yaml.safe_dump(config))
+    process = subprocess.Popen([sys.executable, "-m", "robotd.cli", "--config", str(path)], stdout=subprocess.PIPE,
+                               stderr=subprocess.DEVNULL, text=True)
+    client = None
+    try:
+        assert process.stdout.readline().strip() == f"api.pub: ipc://{tmp_path}/pub.sock"
+        assert process.stdout.readline().strip() == f"api.cmd: ipc://{tmp_path}/cmd.sock"
+        client = Client(f"ipc://{tmp_path}/cmd.sock")
+        assert wait_until(lambda: "mcu.url" in client.ok("status")["link"]["reason"], 300)
+        status = client.ok("status")
+        assert status["link"]["state"] != "up" and str(tmp_path / "no-such-tty") in status["link"]["reason"]
+        reply = client.request("velocity", linear_mps=0.1, angular_radps=0.0, ttl_s=0.5)
+        assert not reply["ok"] and "MCU link" in reply["error"]
+    finally:
+        if client is not None:
+            client.close()
+        process.terminate()
+        code = process.wait(120)
+    assert code == 0
