@@ -59,7 +59,10 @@ def encode_event(t_s: float, kind: str, detail: str = "") -> bytes:
 
 def decode_truth(payload: bytes) -> TruthSample:
     """Body of a ``truth`` message; raises ValueError naming the missing field."""
-    body = msgpack.unpackb(payload, raw=False)
+    try:
+        body = msgpack.unpackb(payload, raw=False)
+    except (ValueError, msgpack.UnpackException) as exc:
+        raise ValueError(f"truth message is not msgpack ({exc})") from None
     try:
         return TruthSample(*(float(body[name]) for name in TruthSample.__dataclass_fields__))
     except (KeyError, TypeError, ValueError) as exc:
@@ -77,11 +80,14 @@ class TruthSubscriber:
         self._socket = subscribe(endpoint, (TRUTH_TOPIC,), context, hwm_messages=TRUTH_BUFFER_MESSAGES)
 
     def receive(self, timeout_s: float) -> TruthSample | None:
-        """The next truth sample, or None if none arrives within ``timeout_s``."""
+        """The next truth sample, or None if none arrives within ``timeout_s``; ValueError for a
+        malformed message."""
         if not self._socket.poll(int(timeout_s * 1000)):
             return None
-        _, payload = self._socket.recv_multipart()
-        return decode_truth(payload)
+        parts = self._socket.recv_multipart()
+        if len(parts) != 2:
+            raise ValueError(f"truth message has {len(parts)} parts, expected [topic, body]")
+        return decode_truth(parts[1])
 
     def close(self) -> None:
         self._socket.close(linger=0)
