@@ -288,44 +288,63 @@ def cmd_keygen(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- arguments
+def _connection_flags(under_command: bool) -> argparse.ArgumentParser:
+    """The flags that say where the daemon is; accepted before and after the command name.
+
+    After it (``under_command``) they default to "not given", so they never undo the same flag given
+    before the command.
+    """
+    flags = argparse.ArgumentParser(add_help=False)
+    unset = {"default": argparse.SUPPRESS} if under_command else {}
+    flags.add_argument("--config", help="the daemon's ROBOT.yaml: endpoints and CURVE server key from its api section",
+                       **unset)
+    flags.add_argument("--endpoint", help="request endpoint (api.cmd_endpoint), e.g. tcp://127.0.0.1:7001", **unset)
+    flags.add_argument("--pub-endpoint", help="published-messages endpoint (api.pub_endpoint)", **unset)
+    flags.add_argument("--server-key", help="the daemon's CURVE public key file (NAME.key)", **unset)
+    flags.add_argument("--key", help="this client's CURVE key file (NAME.key_secret)", **unset)
+    flags.add_argument("--timeout-s", type=finite_float, help=f"how long to wait for each reply, s (default "
+                                                              f"{DEFAULT_TIMEOUT_S:g})",
+                       **(unset or {"default": DEFAULT_TIMEOUT_S}))
+    return flags
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = ArgumentParser(prog=PROG, description="Talk to a running robotd (docs/api.md).",
+                            parents=[_connection_flags(False)],
                             epilog="Exit status: 0 done, 1 refused by the daemon, 2 bad arguments or files, "
                                    "4 no reply from the daemon, 130 interrupted.")
-    parser.add_argument("--config", help="the daemon's ROBOT.yaml: endpoints and CURVE server key from its api section")
-    parser.add_argument("--endpoint", help="request endpoint (api.cmd_endpoint), e.g. tcp://127.0.0.1:7001")
-    parser.add_argument("--pub-endpoint", help="published-messages endpoint (api.pub_endpoint)")
-    parser.add_argument("--server-key", help="the daemon's CURVE public key file (NAME.key)")
-    parser.add_argument("--key", help="this client's CURVE key file (NAME.key_secret)")
-    parser.add_argument("--timeout-s", type=finite_float, default=DEFAULT_TIMEOUT_S,
-                        help=f"how long to wait for each reply, s (default {DEFAULT_TIMEOUT_S:g})")
+    flags = _connection_flags(True)
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    status = commands.add_parser("status", help="the daemon's status")
+
+    def command(name: str, help: str) -> argparse.ArgumentParser:
+        return commands.add_parser(name, help=help, parents=[flags])
+
+    status = command("status", help="the daemon's status")
     status.add_argument("--json", action="store_true", help="the status reply as JSON")
-    watch = commands.add_parser("watch", help="live pose, rates, status and events")
+    watch = command("watch", help="live pose, rates, status and events")
     watch.add_argument("--for-s", type=finite_float, default=None, help="stop after this many seconds")
-    teleop = commands.add_parser("teleop", help="drive with the arrow keys or WASD")
+    teleop = command("teleop", help="drive with the arrow keys or WASD")
     teleop.add_argument("--linear-mps", type=finite_float, default=0.2, help="forward speed, m/s (default 0.2)")
     teleop.add_argument("--angular-radps", type=finite_float, default=0.8, help="turn rate, rad/s (default 0.8)")
     teleop.add_argument("--ttl-s", type=finite_float, default=0.5, help="time-to-live of each command, s (default 0.5)")
     teleop.add_argument("--repeat-delay-s", type=finite_float, default=0.7,
                         help="how long a first key press drives before the terminal's key repeat must begin, s "
                              "(default 0.7; above your keyboard's repeat delay)")
-    velocity = commands.add_parser("velocity", help="one velocity command")
+    velocity = command("velocity", help="one velocity command")
     velocity.add_argument("linear_mps", type=finite_float, metavar="LINEAR_MPS")
     velocity.add_argument("angular_radps", type=finite_float, metavar="ANGULAR_RADPS")
     velocity.add_argument("--ttl-s", type=finite_float, default=0.5, help="time-to-live, s (default 0.5, at most 1)")
-    commands.add_parser("stop", help="stop the robot")
-    estop = commands.add_parser("estop", help="engage (on) or release (off) the e-stop")
+    command("stop", help="stop the robot")
+    estop = command("estop", help="engage (on) or release (off) the e-stop")
     estop.add_argument("state", choices=("on", "off"))
-    set_pose = commands.add_parser("set-pose", help="reset the pose estimate")
+    set_pose = command("set-pose", help="reset the pose estimate")
     set_pose.add_argument("x_m", type=finite_float, metavar="X_M")
     set_pose.add_argument("y_m", type=finite_float, metavar="Y_M")
     set_pose.add_argument("yaw_deg", type=finite_float, metavar="YAW_DEG")
     set_pose.add_argument("--std-m", type=finite_float, help="standard deviation of x and y, m")
     set_pose.add_argument("--yaw-std-deg", type=finite_float, help="standard deviation of the yaw, deg")
-    commands.add_parser("config", help="the daemon's effective configuration")
-    keygen = commands.add_parser("keygen", help="write a CURVE key pair")
+    command("config", help="the daemon's effective configuration")
+    keygen = command("keygen", help="write a CURVE key pair")
     keygen.add_argument("directory", metavar="DIR")
     keygen.add_argument("--name", default="client", help="file name of the pair (default client)")
     args = parser.parse_args(argv)

@@ -13,6 +13,7 @@ import yaml
 import zmq.auth
 from polling import WAIT_S
 
+from robotd import wire
 from robotd.wire import RequestError
 
 STATUS = {"t_s": 5.0, "summary": "link up, camera streaming, fusing vision, idle", "ready": True,
@@ -37,8 +38,10 @@ def test_status_human_and_json(daemon):
     assert done.returncode == 0, done.stderr
     assert "summary: link up, camera streaming, fusing vision, idle" in done.stdout
     assert "safety:\n  doing: idle\n  stopped_because: -" in done.stdout
-    done = robotctl("--endpoint", daemon.cmd, "status", "--json")
+    done = robotctl("status", "--json", "--endpoint", daemon.cmd)  # the connection flags after the command too
     assert json.loads(done.stdout) == STATUS
+    done = robotctl("--endpoint", "tcp://127.0.0.1:9", "status", "--endpoint", daemon.cmd)  # the later one wins
+    assert done.returncode == 0, done.stderr
 
 
 def test_commands_send_checked_arguments(daemon, recorder):
@@ -188,8 +191,6 @@ def test_default_ipc_endpoints_need_no_flags(api_server, recorder, tmp_path, mon
     runtime = tmp_path / "xdg"
     monkeypatch.setenv("XDG_RUNTIME_DIR", str(runtime))
     monkeypatch.delenv("RUNTIME_DIRECTORY", raising=False)
-    from robotd import wire
-
     server = api_server(recorder.handlers("stop"), pub_endpoint=wire.default_endpoint("pub"),
                         cmd_endpoint=wire.default_endpoint("cmd"))
     assert server.cmd == f"ipc://{runtime}/robotd/cmd.sock"
