@@ -26,7 +26,8 @@ where there is one) instead of a traceback, a hang or an out-of-memory kill:
 
 A leaf module beside :mod:`robotd.errors` (it imports nothing else of robotd), so that the lowest
 layer that reads such a file, :mod:`robotd.vision.camera_model`, can use it as well as
-:mod:`robotd.config`.
+:mod:`robotd.config`; :func:`read_text` alone (size bound, UTF-8, FIFOs) also reads other small
+text inputs, such as a ``files:`` camera source's times file (:mod:`robotd.drivers.camera.files`).
 """
 
 from __future__ import annotations
