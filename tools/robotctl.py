@@ -288,23 +288,26 @@ def cmd_keygen(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- arguments
-def _connection_flags(under_command: bool) -> argparse.ArgumentParser:
+def _connection_flags(under_command: bool) -> ArgumentParser:
     """The flags that say where the daemon is; accepted before and after the command name.
 
     After it (``under_command``) they default to "not given", so they never undo the same flag given
     before the command.
     """
-    flags = argparse.ArgumentParser(add_help=False)
-    unset = {"default": argparse.SUPPRESS} if under_command else {}
-    flags.add_argument("--config", help="the daemon's ROBOT.yaml: endpoints and CURVE server key from its api section",
-                       **unset)
-    flags.add_argument("--endpoint", help="request endpoint (api.cmd_endpoint), e.g. tcp://127.0.0.1:7001", **unset)
-    flags.add_argument("--pub-endpoint", help="published-messages endpoint (api.pub_endpoint)", **unset)
-    flags.add_argument("--server-key", help="the daemon's CURVE public key file (NAME.key)", **unset)
-    flags.add_argument("--key", help="this client's CURVE key file (NAME.key_secret)", **unset)
-    flags.add_argument("--timeout-s", type=finite_float, help=f"how long to wait for each reply, s (default "
-                                                              f"{DEFAULT_TIMEOUT_S:g})",
-                       **(unset or {"default": DEFAULT_TIMEOUT_S}))
+    flags = ArgumentParser(add_help=False)
+    unset: Any = argparse.SUPPRESS
+    flags.add_argument("--config", default=unset if under_command else None,
+                       help="the daemon's ROBOT.yaml: endpoints and CURVE server key from its api section")
+    flags.add_argument("--endpoint", default=unset if under_command else None,
+                       help="request endpoint (api.cmd_endpoint), e.g. tcp://127.0.0.1:7001")
+    flags.add_argument("--pub-endpoint", default=unset if under_command else None,
+                       help="published-messages endpoint (api.pub_endpoint)")
+    flags.add_argument("--server-key", default=unset if under_command else None,
+                       help="the daemon's CURVE public key file (NAME.key)")
+    flags.add_argument("--key", default=unset if under_command else None,
+                       help="this client's CURVE key file (NAME.key_secret)")
+    flags.add_argument("--timeout-s", type=finite_float, default=unset if under_command else DEFAULT_TIMEOUT_S,
+                       help=f"how long to wait for each reply, s (default {DEFAULT_TIMEOUT_S:g})")
     return flags
 
 
