@@ -167,11 +167,12 @@ def test_mcu_unplug_replug_while_driving(robotd):
 def test_mcu_reset_reanchors(robotd):
     assert wait_until(lambda: _link_up(robotd), 30)
     since = time.monotonic()
-    before = robotd.sub.wait_for("pose", since_s=since)
+    # odometry, not the fused pose: vision may correct the fused one by centimetres meanwhile
+    before = robotd.sub.wait_for("odom", since_s=since)
     robotd.inject("mcu-reset")
     robotd.sub.wait_for("event", lambda e: e["kind"] == "mcu_reset", since)
-    after = robotd.sub.wait_for("pose", lambda p: p["t_s"] > before["t_s"] + 1.0, since)
-    assert _distance(before, after) < 0.02, "the pose jumped at the MCU reset (robot at rest)"
+    after = robotd.sub.wait_for("odom", lambda p: p["t_s"] > before["t_s"] + 1.0, since)
+    assert _distance(before, after) < 0.005, f"odometry jumped at the MCU reset (robot at rest): {before} -> {after}"
     counters = robotd.client.ok("status")["estimator"]
     assert counters.get("encoder_reanchored", 0) >= 1          # re-anchored on the link's report,
     assert not any(key.startswith("encoder_rejected") for key in counters), counters   # not after rejections
