@@ -345,7 +345,7 @@ class LogWriter:
             header[key] = value
         header_frame = encode_frame(self._packer.pack(header))
         self._flush_each_record = flush_each_record
-        self._buffer_bytes = 0 if flush_each_record else max(0, int(buffer_bytes))
+        self._buffer_bytes = 0 if flush_each_record else max(0, int(buffer_bytes))   # 0: flush every record
         self._buffer = bytearray(MAGIC + header_frame)
         self._lock = threading.Lock()           # guards _buffer (write and flush may run on two threads)
         self._flush_lock = threading.Lock()     # one flush at a time, so buffers reach the file in order
@@ -378,20 +378,27 @@ class LogWriter:
             raise ValueError(f"log topic must be a non-empty string, got {topic!r}")
         if not isinstance(body, dict):
             raise TypeError(f"body of a '{topic}' record must be a dict, got {type(body).__name__}")
-        sensor = None if t_sensor_s is None else _check_time(t_sensor_s, "t_sensor_s", topic)
-        record = [topic, self._seq, _check_time(t_host_s, "t_host_s", topic), sensor, body]
+        host, sensor = float(t_host_s), None if t_sensor_s is None else float(t_sensor_s)
+        if not (-MAX_TIME_S < host < MAX_TIME_S and (sensor is None or -MAX_TIME_S < sensor < MAX_TIME_S)):
+            _check_time(host, "t_host_s", topic)    # inline above (per record); this names the culprit
+            _check_time(sensor or 0.0, "t_sensor_s", topic)
+        record = [topic, self._seq, host, sensor, body]
         blob = body.get("data")
         if type(blob) is bytes and len(blob) >= _BLOB_BYTES:
             self._append_blob_record(record)
         else:
             payload = self._packer.pack(record)
             head, tail = frame_parts(payload)
-            with self._lock:
-                self._buffer += head
-                self._buffer += payload
-                self._buffer += tail
+            if self._flush_each_record:     # the buffer stays empty: straight to the file, one write
+                with self._flush_lock:
+                    self._write_all(b"".join((head, payload, tail)))
+            else:
+                with self._lock:
+                    self._buffer += head
+                    self._buffer += payload
+                    self._buffer += tail
         self._seq += 1
-        if len(self._buffer) >= self._buffer_bytes:
+        if len(self._buffer) >= self._buffer_bytes and self._buffer:
             self.flush()
         return self._seq - 1
 
@@ -416,14 +423,18 @@ class LogWriter:
                 if not self._buffer:
                     return
                 data, self._buffer = self._buffer, bytearray()
-            done, view = 0, memoryview(data)
-            try:
-                while done < len(data):
-                    done += self._file.write(view[done:]) or 0
-            except OSError as exc:      # name the file: a write error (a full disk) has no name
-                raise OSError(exc.errno, exc.strerror, str(self.path)) from None
-            finally:
-                view.release()
+            self._write_all(data)
+
+    def _write_all(self, data: bytes | bytearray) -> None:
+        """Hand ``data`` to the file (call with ``_flush_lock`` held)."""
+        done, view = 0, memoryview(data)
+        try:
+            while done < len(data):
+                done += self._file.write(view[done:]) or 0
+        except OSError as exc:      # name the file: a write error (a full disk) has no name
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from None
+        finally:
+            view.release()
 
     def close(self) -> None:
         """Flush and close the file (idempotent); the file is closed even when the flush fails."""
