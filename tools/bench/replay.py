@@ -26,7 +26,7 @@ from pathlib import Path
 from robotd import records
 from robotd.config import config_from_dict
 from robotd.fusion.estimator import Estimator
-from robotd.logfile import LogReader, copy_log
+from robotd.logfile import LogReader, LogWriter, copy_log
 from robotd.simchild import default_config
 from robotd.simlog import NativeSink, SimSettings, simulate, true_scales
 from robotd.tools import replay_cli
@@ -98,6 +98,23 @@ def breakdown(results_log: Path) -> dict[str, float]:
     return figures
 
 
+def writer_cost(directory: Path, records_n: int = 200_000) -> dict[str, float]:
+    """CPU seconds per encoder record of LogWriter, best of 3: ``per_record`` (flush_each_record,
+    one write per record) and ``buffered`` (one write per MiB)."""
+    body = records.encoder_body(12345, 67890, 7, 123456)
+    costs = {}
+    for name, flush_each in (("per_record", True), ("buffered", False)):
+        best = math.inf
+        for _ in range(3):
+            cpu = time.process_time()
+            with LogWriter(directory / "writer.log", {}, flush_each_record=flush_each) as log:
+                for i in range(records_n):
+                    log.write("encoder", 0.001 * i, body, 0.001 * i)
+            best = min(best, time.process_time() - cpu)
+        costs[name] = best / records_n
+    return costs
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bench_replay", description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration-s", type=float, default=600.0)
@@ -145,6 +162,9 @@ def main(argv: list[str] | None = None) -> int:
               f"(records), {1e6 * parts['read_stream']:.1f} us (stream, encoder blocks), "
               f"estimator alone {1e6 * parts['estimator']:.1f} us per sample (add_encoder), "
               f"{1e6 * parts['estimator_batched']:.1f} us batched (add_encoders)")
+        writer = writer_cost(workdir)
+        print(f"LogWriter, CPU per encoder record: {1e6 * writer['per_record']:.2f} us flushed per record, "
+              f"{1e6 * writer['buffered']:.2f} us buffered")
         print(f"\nper frame (vision + its share of the estimator), CPU: "
               f"{1e3 * with_vision[1] / max(1, counts['frame']):.2f} ms; per encoder sample without "
               f"frames, CPU: {1e6 * results[1] / max(1, counts['encoder']):.1f} us")
