@@ -100,9 +100,10 @@ mcu:
   # the handshake). Default 2.
   stale_after_periods: 2
   # Longest time the serial transport holds received bytes before the host can read them, s.
-  # Default 0.02: FTDI-type USB-serial bridges deliver every 16 ms (their latency timer); USB CDC
-  # and a Pi's UART need less. Raise it for ser2net over a network (docs/hardware.md).
-  transport_latency_s: 0.02
+  # Default 0.03: FTDI-type USB-serial bridges deliver every 16 ms (their latency timer), plus USB
+  # polling, Python's 5 ms GIL switch interval and scheduling; USB CDC and a Pi's UART need less.
+  # Raise it for ser2net over a network (docs/hardware.md).
+  transport_latency_s: 0.03
   # Or a fixed stale time instead, s; overrides the two above. Default null (unset).
   stale_after_s: null
 

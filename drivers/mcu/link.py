@@ -141,8 +141,9 @@ class LinkConfig:
         Odometry is stale when no sample arrived for ``transport_latency_s`` plus this many MCU
         sample periods (the period the MCU reports in its McuHello); see :meth:`stale_threshold_s`.
     transport_latency_s : float
-        Longest time the transport may hold received bytes before the host can read them: a
-        USB-serial bridge's latency timer (FTDI: 16 ms by default), USB polling; >= 0.
+        Longest time the transport may hold received bytes before the host can read them, plus
+        the reader thread's own delays: a USB-serial bridge's latency timer (FTDI: 16 ms by
+        default), USB polling (1 ms), Python's GIL switch interval (5 ms) and scheduling; >= 0.
     stale_after_s : float or None
         A fixed staleness threshold in seconds instead (when not None).
     max_wheel_speed_mps, max_wheel_accel_mps2 : float
@@ -165,7 +166,7 @@ class LinkConfig:
     command_period_s: float = 0.02
     heartbeat_period_s: float = 0.1
     stale_after_periods: float = 2.0
-    transport_latency_s: float = 0.02
+    transport_latency_s: float = 0.03
     stale_after_s: float | None = None
     max_wheel_speed_mps: float = 1.0
     max_wheel_accel_mps2: float = 2.0

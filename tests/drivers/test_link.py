@@ -373,7 +373,7 @@ def test_the_default_stale_threshold_outlasts_a_16_ms_bridge_latency_timer():
     assert LinkConfig(stale_after_s=0.2).stale_threshold_s(period_us) == 0.2
 
 
-@pytest.mark.parametrize("config, threshold_s", [(LinkConfig(), 0.02 + 2.0 * 0.005),
+@pytest.mark.parametrize("config, threshold_s", [(LinkConfig(), 0.03 + 2.0 * 0.005),
                                                  (LinkConfig(stale_after_s=0.05), 0.05)])
 def test_stale_odometry_when_samples_stop_and_recovery_when_they_resume(rec, config, threshold_s):
     with make_sim() as mcu, McuLink(str(mcu.path), config, on_sample=rec.on_sample,
