@@ -25,6 +25,7 @@ from robotd.drivers.mcu.protocol import (
     Status,
     VelocityCommand,
     encode,
+    encode_payload,
 )
 from robotd.drivers.samples import tick_delta
 from robotd.drivers.sim.mcu import SimMcuConfig, SimulatedMcu
@@ -375,3 +376,29 @@ def test_bad_config_names_the_field():
         SimMcuConfig(sample_rate_hz=0)
     with SimulatedMcu(DiffDrivePlant(PlantParams())) as mcu, pytest.raises(ValueError, match="reset cause"):
         mcu.reset("lightning")
+
+
+def test_heartbeats_do_not_feed_the_deadman(sim, host):
+    open_session(sim, host, cmd_timeout_ms=100)
+    step_with(sim, host, 5, VelocityCommand(1, 0.3, 0.3))
+    step_with(sim, host, 25, Heartbeat(2))             # 125 ms of heartbeats only
+    assert sim.flags & FLAG_MOTOR_TIMEOUT and sim.motor_targets_mps == (0.0, 0.0)
+
+
+def test_an_unknown_message_type_from_the_host_is_a_bad_frame(sim, host):
+    open_session(sim, host)
+    host.port.write(encode_payload(0x7E, b"\x01\x02"))
+    sim.step(DT_S, wait_input_s=WAIT_S)
+    host.collect(lambda m: isinstance(m, Status) and m.flags & FLAG_RX_ERRORS)
+    assert sim._decoder.errors["unknown_type"] == 1
+
+
+def test_a_reset_clears_the_emergency_stop_latch_and_holds_the_motors_until_a_command(sim, host):
+    open_session(sim, host)
+    step_with(sim, host, 1, EmergencyStop(1))
+    assert sim.flags & FLAG_ESTOP
+    host.received.clear()
+    sim.reset("watchdog")
+    status = host.collect(lambda m: isinstance(m, Status))
+    assert not status.flags & FLAG_ESTOP
+    assert status.flags & FLAG_MOTOR_TIMEOUT and status.flags & FLAG_RESET_WATCHDOG
