@@ -55,6 +55,7 @@ from robotd.drivers.mcu.protocol import (
     FLAG_ESTOP,
     FLAG_MOTOR_FAULT,
     FLAG_MOTOR_TIMEOUT,
+    FLAG_RX_ERRORS,
     RESET_FLAGS,
     EmergencyStop,
     EncoderReport,
@@ -75,6 +76,9 @@ log = logging.getLogger(__name__)
 HANDSHAKE_BACKLOG = 1024
 # An AsyncioSink lets events pass its bound up to this many times the bound.
 EVENT_CAP_FACTOR = 10
+# A protocol_error (version skew) is reported at the first occurrence per connection and kind, then
+# at most this often, seconds, while it persists.
+PROTOCOL_EVENT_REPEAT_S = 60.0
 
 
 class LinkState(str, enum.Enum):  # noqa: UP042 (str() of a member is its qualified name in messages)
@@ -360,7 +364,7 @@ class McuLink:
         self._counters: dict[str, int] = {
             "samples": 0, "samples_lost": 0, "samples_duplicate": 0, "samples_out_of_order": 0,
             "reconnects": 0, "mcu_resets": 0, "clock_jumps": 0, "commands_sent": 0, "heartbeats_sent": 0,
-            "estops_sent": 0, "crc": 0, "framing": 0, "oversize": 0, "unknown_type": 0, "length": 0}
+            "estops_sent": 0, "mcu_rx_errors": 0, "crc": 0, "framing": 0, "oversize": 0, "unknown_type": 0, "length": 0}
         self._threads: list[threading.Thread] = []
 
     # ---- public API ------------------------------------------------------------------------
@@ -403,7 +407,8 @@ class McuLink:
     def counters(self) -> dict[str, int]:
         """A snapshot of the counts: samples (delivered), samples_lost (sequence gaps),
         samples_duplicate and samples_out_of_order (dropped), reconnects, mcu_resets, clock_jumps,
-        commands_sent, heartbeats_sent, estops_sent, decoder errors by kind (crc, framing,
+        commands_sent, heartbeats_sent, estops_sent, mcu_rx_errors (Status messages in which the
+        MCU reported bad frames from the host), decoder errors by kind (crc, framing,
         oversize, unknown_type, length), and sink_dropped (items an :class:`AsyncioSink` given
         as a callback dropped because its consumer was behind)."""
         with self._lock:
@@ -503,6 +508,7 @@ class McuLink:
             self._flags = 0
             self._mcu_hello = None
             self._decoder_seen = dict.fromkeys(self._decoder.errors, 0)
+            self._last_protocol_event_s = {}
 
     def _close_port(self) -> None:
         # Under the write lock, so the ticker never writes to a port being closed (pyserial's
@@ -644,13 +650,18 @@ class McuLink:
                                             "counters and timestamps restarted, re-baseline odometry")
         else:
             self._reset_flags_cleared = True
-        if status.flags != self._flags:
-            stopped = status.flags & ~self._flags & (FLAG_MOTOR_TIMEOUT | FLAG_MOTOR_FAULT)
-            self._flags = status.flags
-            if stopped:
-                with self._lock:
-                    self._output_mps = (0.0, 0.0)   # the MCU stopped the motors: ramp up from rest
-            names = ", ".join(protocol.flag_names(status.flags)) or "none"
+        if status.flags & FLAG_RX_ERRORS:
+            with self._lock:
+                self._counters["mcu_rx_errors"] += 1
+        changed = status.flags ^ self._flags
+        stopped = status.flags & changed & (FLAG_MOTOR_TIMEOUT | FLAG_MOTOR_FAULT)
+        self._flags = status.flags
+        if stopped:
+            with self._lock:
+                self._output_mps = (0.0, 0.0)   # the MCU stopped the motors: ramp up from rest
+        # RX_ERRORS comes and goes with each Status after a bad frame: counted, not an event each time.
+        if changed & ~FLAG_RX_ERRORS:
+            names = ", ".join(protocol.flag_names(status.flags & ~FLAG_RX_ERRORS)) or "none"
             self._emit(LinkEventKind.MCU_STATUS, received_s, f"MCU status flags: {names}")
 
     def _on_hello_while_up(self, hello: McuHello, received_s: float) -> None:
@@ -695,9 +706,10 @@ class McuLink:
             with self._lock:
                 self._counters[kind] += new_errors
             if kind in ("unknown_type", "length"):
-                # Version skew, not line noise: say so, at most once a second per kind.
+                # Version skew, not line noise: say so once per connection and kind (it persists),
+                # then as a reminder at most once every PROTOCOL_EVENT_REPEAT_S.
                 last_s = self._last_protocol_event_s.get(kind, -math.inf)
-                if t_s - last_s >= 1.0:
+                if t_s - last_s >= PROTOCOL_EVENT_REPEAT_S:
                     self._last_protocol_event_s[kind] = t_s
                     self._emit(LinkEventKind.PROTOCOL_ERROR, t_s,
                                f"MCU sent a frame this host cannot use ({self._decoder.last_errors[kind]}); "

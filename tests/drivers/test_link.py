@@ -190,6 +190,27 @@ def test_unknown_message_type_is_reported_and_ignored(sim, link, rec):
     assert link.counters["unknown_type"] == 1
 
 
+def test_a_persisting_unknown_type_is_one_event_and_counted_every_time(sim, link, rec):
+    since = len(rec.events)
+    for _ in range(6):
+        sim.send_unknown_type(0x7E)
+        rec.wait_samples(40)                    # 0.2 s apart: over a second in all
+    rec.wait_for(lambda: link.counters["unknown_type"] == 6, "all six counted")
+    assert rec.count("protocol_error", since) == 1
+
+
+def test_bad_frames_the_mcu_reports_are_counted_not_announced_each_time(sim, link, rec):
+    since = len(rec.events)
+    for _ in range(3):
+        with link._write_lock:                  # line noise on the way to the MCU
+            link._port.write(b"\x00\x05junk\x00")
+        rec.wait_for(lambda: sim._decoder.errors["crc"] + sim._decoder.errors["framing"] >= 1, "the MCU to see it")
+        rec.wait_samples(30)
+    rec.wait_for(lambda: link.counters["mcu_rx_errors"] >= 1, "the MCU's report")
+    assert not [e for e in rec.events[since:] if e.kind == "mcu_status" and "rx_errors" in e.message]
+    assert_connection_kept(link, rec, since)
+
+
 def test_wrong_protocol_version_gives_a_clear_reason_and_retries_with_one_down_event(rec):
     with make_sim(protocol_major=2, protocol_minor=1).start() as mcu, \
             McuLink(str(mcu.path), on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
