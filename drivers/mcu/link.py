@@ -22,15 +22,17 @@ For an asyncio owner (the daemon)
   one sink for both keeps their order, so a ``MCU_RESET`` event always precedes the first sample of
   the new boot. The sink wakes the loop once per batch (all items that arrived since the previous
   wake-up go into the queue in one callback), bounds what is queued, and counts what it drops
-  (``AsyncioSink.dropped``, also ``McuLink.counters["sink_dropped"]``); events are never dropped.
+  (``AsyncioSink.dropped``, also ``McuLink.counters["sink_dropped"]``); events pass the bound
+  (only a loop that stopped running loses them).
 * ``LinkEventKind.MCU_RESET``: the MCU rebooted (seen live, or after a reconnect from its boot id):
   tick counters restarted from zero and the clock mapping started over; re-anchor odometry (e.g.
   ``Estimator.reanchor_encoders()``) before integrating the next sample, never integrate the jump.
   ``CLOCK_JUMP``: only timestamps jumped, ticks are continuous.
 * :meth:`McuLink.set_velocity` and :meth:`McuLink.emergency_stop` only take a lock for a few
   microseconds and return: the ticker thread does the writing. An e-stop wakes the ticker at once
-  (it is on the wire about a millisecond after the call; ``python -m robotd.tools.bench.link``
-  measures it), and is repeated with every command tick until the MCU's Status confirms it.
+  (its frame is on the wire a median 0.3 ms after the call, measured by ``python -m
+  robotd.tools.bench.link``; a write stuck at that moment delays it by at most its 0.5 s write
+  timeout, and the firmware's deadman is still there), and is repeated with every command tick until the MCU's Status confirms it.
 * Each :class:`~drivers.samples.EncoderSample` carries ``t_s`` (sampling instant, host clock) and
   ``t_received_s`` (when its bytes were read).
 """
