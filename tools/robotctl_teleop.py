@@ -72,6 +72,12 @@ class TeleopScreen:
                   else f"REFUSED: {self.refused}" if self.refused else f"daemon: {self.daemon}")
         limited = f" ({self.clipped})" if self.clipped and (linear_mps or angular_radps) else ""
         line = f"v {linear_mps:+.2f} m/s  w {angular_radps:+.2f} rad/s  x{scale:.2f}{limited} | {daemon} | {HELP}"
+        try:
+            columns = os.get_terminal_size(self.fd).columns
+        except OSError:
+            columns = 0  # not known (0 too: a pty nobody sized)
+        if columns > 1:
+            line = line[:columns - 1]  # a wrapped line would not redraw in place
         if line != self._shown:
             self._shown = line
             try:

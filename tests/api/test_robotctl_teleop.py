@@ -1,8 +1,10 @@
 """robotctl teleop on a real pseudo-terminal: keys typed on the pty arrive as velocity requests at the
 test's server; every way out stops the robot and restores the terminal."""
 
+import fcntl
 import os
 import signal
+import struct
 import sys
 import termios
 
@@ -52,6 +54,16 @@ def test_the_daemons_limit_is_shown(teleop, recorder):
     session = teleop({"linear_mps": 0.1, "angular_radps": 0.0, "clipped": True, "expires_in_s": 0.5})
     session.type(b"w", times=10)
     assert wait_until(lambda: b"v +0.20 m/s  w +0.00 rad/s  x1.00 (limited to 0.1 m/s 0 rad/s)" in session.output)
+    session.type(b"q")
+    assert wait_until(session.exited) and session.status == 0
+
+
+def test_the_line_fits_the_terminal(teleop):
+    session = teleop()
+    fcntl.ioctl(session.fd, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 40, 0, 0))
+    session.type(b"w", times=10)
+    line = b"v +0.20 m/s  w +0.00 rad/s  x1.00 | daemon: idle, link up"[:39]
+    assert wait_until(lambda: b"\r" + line + b"\x1b[K" in session.output)
     session.type(b"q")
     assert wait_until(session.exited) and session.status == 0
 
