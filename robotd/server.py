@@ -63,7 +63,7 @@ DENIAL_LOG_INTERVAL_S = 60.0
 
 COUNTER_NAMES = ("requests", "replies_ok", "errors", "error.garbage", "error.envelope", "error.version",
                  "error.unknown_command", "error.args", "error.refused", "error.handler", "replies_dropped",
-                 "disconnects", "handshake_failures", "denied", "published")
+                 "disconnects", "handshake_failures", "denied", "published", "publish_errors")
 """Every counter :meth:`ApiServer.counters` reports (all present, zero when nothing happened)."""
 
 
@@ -227,6 +227,10 @@ class ApiServer:
             The message; must hold ``"t_s"`` (host monotonic s). ``"v"`` and a per-topic ``"seq"``
             (0, 1, 2, ...) are added; the caller's dict is not modified.
 
+        A body msgpack cannot encode (a value of a type it does not know) is not sent: it is logged
+        (once per topic) and counted in ``publish_errors``, so a bad value never stops the caller's
+        encoder or vision handling.
+
         Raises
         ------
         ValueError
@@ -237,9 +241,16 @@ class ApiServer:
         if self._pub is None:
             return
         seq = self._seq.get(topic, 0)
-        self._seq[topic] = seq + 1
         message = {**body, "v": wire.PROTOCOL_VERSION, "seq": seq}
-        data = wire.pack(message)
+        try:
+            data = wire.pack(message)
+        except WireError as exc:
+            if self._counters[f"publish_errors.{topic}"] == 0:
+                log.error("%s message not published: %s", topic, exc)
+            self._counters[f"publish_errors.{topic}"] += 1
+            self._counters["publish_errors"] += 1
+            return
+        self._seq[topic] = seq + 1
         try:  # two sends: a third cheaper than send_multipart for messages this small
             self._pub.send(topic.encode(), zmq.SNDMORE | zmq.NOBLOCK)
             self._pub.send(data, zmq.NOBLOCK)

@@ -253,3 +253,14 @@ def test_client_stalled_at_the_receive_mark_for_seconds_is_served_to_the_end(api
             replies += 1
         assert replies == n
         assert client.request("status")["ok"]
+
+
+def test_a_body_msgpack_cannot_encode_is_counted_not_raised(api_server, caplog):
+    server = api_server({})
+    with caplog.at_level("ERROR", logger="robotd.api"):
+        for _ in range(3):
+            server.call(lambda: server.server.publish("vision", {"t_s": 1.0, "reasons": {"a", "b"}}))
+    counters = server.counters()
+    assert counters["publish_errors"] == 3 and counters["published"] == 0
+    assert [record.getMessage() for record in caplog.records if "not published" in record.getMessage()] == [
+        "vision message not published: cannot encode message: cannot serialise set"]
