@@ -264,3 +264,24 @@ def test_a_body_msgpack_cannot_encode_is_counted_not_raised(api_server, caplog):
     assert counters["publish_errors"] == 3 and counters["published"] == 0
     assert [record.getMessage() for record in caplog.records if "not published" in record.getMessage()] == [
         "vision message not published: cannot encode message: cannot serialise set"]
+
+
+def test_a_flooding_client_does_not_starve_another(api_server):
+    """ZeroMQ queues each client separately and the ROUTER takes from them in turn."""
+    async def status(request):
+        await asyncio.sleep(0)
+        return None
+
+    server = api_server({"status": status}, receive_hwm_messages=100)
+    n = 3000
+    with ApiClient(server.cmd) as flood, ApiClient(server.cmd) as other:
+        body = wire.pack(wire.request_body(0, "status"))
+        assert flood.request("status") is not None and other.request("status") is not None  # both connected
+        for _ in range(n):
+            flood.send_raw(body)
+        other.send_raw(wire.pack(wire.request_body("mine", "status")))
+        flood_replies = 0
+        while other.receive(timeout_s=0) is None:
+            assert flood.receive() is not None
+            flood_replies += 1
+    assert flood_replies < n // 2  # answered long before the flood was
