@@ -112,8 +112,10 @@ class Localiser:
         elif kind == "link_up" and not self._reset_pending:
             self.estimator.resume_after_gap()
         elif kind == "set_pose":
-            pose = {key: float(records.field(body, key, "event")) for key in SET_POSE_KEYS}
-            self.set_pose(replace(self.estimator.config, **pose))
+            x_m, y_m, yaw_rad, x_std_m, y_std_m, yaw_std_rad = (float(records.field(body, key, "event"))
+                                                                for key in SET_POSE_KEYS)
+            self.set_pose(replace(self.estimator.config, x_m=x_m, y_m=y_m, yaw_rad=yaw_rad, x_std_m=x_std_m,
+                                  y_std_m=y_std_m, yaw_std_rad=yaw_std_rad))
 
 
 SET_POSE_KEYS = ("x_m", "y_m", "yaw_rad", "x_std_m", "y_std_m", "yaw_std_rad")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -43,7 +44,13 @@ def recorded_run(tmp_path_factory):
     daemon = Robotd(directory, "--log-dir", str(logs)).start()
     try:
         wait_until(lambda: daemon.client.ok("status")["counters"]["vision_accepted"] > 5, 60)
-        drive(daemon.client, 0.3, 3.0, angular_radps=0.2)
+        drive(daemon.client, 0.3, 2.0, angular_radps=0.2)
+        # set_pose mid-run: the filter restarts there, live and (from the recorded event) in replay
+        daemon.client.ok("set_pose", x_m=5.0, y_m=0.1, yaw_rad=0.05)
+        since = time.monotonic()
+        moved = daemon.sub.wait_for("pose", lambda p: abs(p["x_m"] - 5.0) < 0.2, since)
+        assert abs(moved["y_m"] - 0.1) < 0.2
+        drive(daemon.client, 0.3, 2.0, angular_radps=-0.2)
         daemon.client.ok("stop")
         status = daemon.client.ok("status")
     finally:
