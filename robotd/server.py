@@ -146,11 +146,16 @@ class ApiServer:
         self._context = zmq.asyncio.Context()
         if server_keys is not None:
             assert self.api.curve_allow_dir is not None
+            if not Path(self.api.curve_allow_dir).is_dir():
+                raise ConfigError(f"api.curve_allow_dir {self.api.curve_allow_dir}: no such directory")
             try:
                 allow = _AllowList(self.api.curve_allow_dir, self._counters)
             except (OSError, ValueError) as exc:
                 raise ConfigError(f"api.curve_allow_dir {self.api.curve_allow_dir}: cannot read the client "
                                   f"keys: {exc}") from None
+            if not allow.keys:
+                log.warning("api.curve_allow_dir %s holds no client keys (*.key): no client can connect",
+                            allow.directory)
             self._auth = AsyncioAuthenticator(self._context)
             self._auth.start()
             self._auth.configure_curve_callback("*", allow)
@@ -186,6 +191,9 @@ class ApiServer:
         path = self.api.curve_secret_key_file
         if path is None:
             return None
+        if not Path(path).is_file():
+            raise ConfigError(f"api.curve_secret_key_file {path}: no such file (robotctl keygen DIR --name server "
+                              "writes one)")
         try:
             public, secret = zmq.auth.load_certificate(path)
         except (OSError, ValueError) as exc:

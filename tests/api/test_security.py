@@ -83,8 +83,9 @@ def test_public_bind_without_curve_is_refused_at_start():
         asyncio.run(server.start())
 
 
-@pytest.mark.parametrize("which, words", [("secret", "api.curve_secret_key_file"), ("public", "holds no secret key"),
-                                          ("allow", "api.curve_allow_dir")])
+@pytest.mark.parametrize("which, words", [("secret", "api.curve_secret_key_file .*missing.key_secret: no such file"),
+                                          ("public", "holds no secret key"),
+                                          ("allow", "api.curve_allow_dir .*no-such-dir: no such directory")])
 def test_unreadable_curve_files_are_config_errors_naming_the_key(keys, tmp_path, which, words):
     key_dir, allowed = keys
     secret = {"secret": tmp_path / "missing.key_secret", "public": key_dir / "server.key"}.get(
@@ -144,3 +145,10 @@ def test_ipv6_loopback(api_server, recorder):
     assert server.cmd.startswith("tcp://[::1]:")
     with ApiClient(server.cmd) as client:
         assert client.request("status")["ok"]
+
+
+def test_an_empty_allow_list_is_warned_about(api_server, keys, tmp_path, caplog):
+    (tmp_path / "empty").mkdir()
+    with caplog.at_level("WARNING", logger="robotd.api"):
+        api_server({}, curve_secret_key_file=str(keys[0] / "server.key_secret"), curve_allow_dir=str(tmp_path / "empty"))
+    assert any("holds no client keys" in record.getMessage() for record in caplog.records)
