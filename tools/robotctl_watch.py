@@ -85,7 +85,7 @@ class WatchView:
         for key in ("doing", "stopped_because", "owner"):
             if key in safety:
                 lines.append(f"  {key}: {compact(safety[key])}")
-        for key in ("latency", "cpu_percent"):
+        for key in ("rates", "latency", "cpu_percent"):
             if key in status:
                 lines.append(f"  {key}: {compact(status[key])}")
         api = status.get("api")
