@@ -46,8 +46,10 @@ from robotd.errors import RobotdError
 # about a second with PyYAML's pure-Python loader.
 MAX_FILE_BYTES = 1 << 20
 # Nodes (scalars, lists, mappings) the document may expand to, each alias counted every time it
-# is used: a config has ~100, a camera_info ~50.
-MAX_NODES = 100_000
+# is used: a config has ~150, a camera_info ~50. Counted as the nodes are composed, so at most this
+# many nodes (a few MB) are ever built: a flat 1 MiB list is refused after 0.2-0.5 s of PyYAML's
+# pure-Python parser (1-2 s on a loaded 2-core machine).
+MAX_NODES = 10_000
 # Characters of scalar text the document may expand to (aliases counted each time).
 MAX_SCALAR_CHARS = 4 << 20
 # Nesting levels; configs use 2-3.
@@ -108,6 +110,8 @@ class _BoundedLoader(yaml.SafeLoader):
         self._path: list[str] = []
         # expanded (nodes, scalar characters) of every finished collection node, by id
         self._sizes: dict[int, tuple[int, int]] = {}
+        # expanded (nodes, scalar characters) of the document so far
+        self._total = (0, 0)
 
     def _where(self) -> str:
         path = "".join(self._path).lstrip(".")
@@ -137,28 +141,34 @@ class _BoundedLoader(yaml.SafeLoader):
         if isinstance(node, yaml.ScalarNode):
             if node.tag == _TAG + "int":
                 self._check_int(node)
-            return
-        if alias:
+            self._count(node, (1, len(node.value)))
+        elif alias:
             if id(node) not in self._sizes:
                 raise _Refused(f"{self._where()} ({_line(node)}) is an alias of a collection it is "
                                f"inside (a recursive structure)")
-            return
-        if isinstance(node, yaml.MappingNode):
-            self._check_keys(node)
-            children = [child for pair in node.value for child in pair]
+            self._count(node, self._sizes[id(node)])
         else:
-            children = node.value
-        nodes, chars = 1, 0
-        for child in children:
-            child_nodes, child_chars = (self._sizes[id(child)] if id(child) in self._sizes
-                                        else (1, len(child.value)))
-            nodes += child_nodes
-            chars += child_chars
-        if nodes > MAX_NODES or chars > MAX_SCALAR_CHARS:
-            raise _Refused(f"{self._where()} ({_line(node)}) expands to more than "
-                           f"{MAX_NODES} nodes or {MAX_SCALAR_CHARS >> 20} MiB of text (aliases "
-                           f"counted each time used): a YAML bomb?")
-        self._sizes[id(node)] = (nodes, chars)
+            if isinstance(node, yaml.MappingNode):
+                self._check_keys(node)
+                children = [child for pair in node.value for child in pair]
+            else:
+                children = node.value
+            nodes, chars = 1, 0
+            for child in children:
+                child_nodes, child_chars = (self._sizes[id(child)] if id(child) in self._sizes
+                                            else (1, len(child.value)))
+                nodes += child_nodes
+                chars += child_chars
+            self._sizes[id(node)] = (nodes, chars)
+            self._count(node, (1, 0))       # its children were counted as they were composed
+
+    def _count(self, node: Any, size: tuple[int, int]) -> None:
+        """Add what a node (an alias: its whole expansion) adds to the document; refuse past the bounds."""
+        self._total = (self._total[0] + size[0], self._total[1] + size[1])
+        if self._total[0] > MAX_NODES or self._total[1] > MAX_SCALAR_CHARS:
+            where = f"{self._where()} ({_line(node)})" if "".join(self._path) else _line(node)
+            raise _Refused(f"the document expands to more than {MAX_NODES} nodes or {MAX_SCALAR_CHARS >> 20} MiB "
+                           f"of text by {where} (aliases counted each time used): a YAML bomb?")
 
     def _check_int(self, node: Any) -> None:
         # Python refuses to convert more than 4300 digits; anything over 64 bits is refused anyway

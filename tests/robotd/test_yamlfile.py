@@ -34,13 +34,13 @@ def test_billion_laughs_is_refused_before_it_expands(levels):
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
-    assert f"expands to more than {MAX_NODES} nodes" in message and "key 'a4'" in message
+    assert f"the document expands to more than {MAX_NODES} nodes" in message and "by key 'a3[" in message
     assert peak < 5 * 2**20        # the 10**levels expansion is never built
 
 
 def test_a_document_just_inside_the_bound_loads():
-    data = parse_yaml(billion_laughs(4), "x.yaml")          # 10**4 strings: within 100000 nodes
-    assert len(data["a3"]) == 10 and data["a3"][0][0][0][0] == "lol"
+    data = parse_yaml(billion_laughs(3), "x.yaml")          # 10**3 strings: within 10000 nodes
+    assert len(data["a2"]) == 10 and data["a2"][0][0][0] == "lol"
 
 
 def test_many_aliases_of_one_long_string_are_counted_by_their_text():

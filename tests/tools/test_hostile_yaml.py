@@ -36,7 +36,7 @@ def billion_laughs(levels: int = 9) -> str:
 
 # (file content, what the one-line error must say); {name} is the hostile file's name
 HOSTILE = {
-    "bomb": (billion_laughs(), "{name}: key 'a4' (line 5) expands to more than 100000 nodes"),
+    "bomb": (billion_laughs(), "{name}: the document expands to more than 10000 nodes or 4 MiB of text by key 'a3["),
     "recursive": ("a: &x [1, *x]\n", "{name}: key 'a[1]' (line 1) is an alias of a collection it is inside"),
     "deep": ("[" * 100_000, "(line 1) is nested deeper than 32 levels"),
     "png": (b"\x89PNG\r\n\x1a\n" + bytes(200), "{name}: is a PNG image"),
@@ -69,7 +69,8 @@ BAD_KEYS = {
 
 
 def run_tool(tool: str, *args, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", TOOLS[tool], *map(str, args)], cwd=cwd, capture_output=True,
+    args = tuple(str(arg).replace("{cwd}", str(cwd)) for arg in args)
+    return subprocess.run([sys.executable, "-m", TOOLS[tool], *args], cwd=cwd, capture_output=True,
                           text=True, timeout=180)
 
 
@@ -81,7 +82,7 @@ def tool_args(tool: str, flag: str, name: str) -> list[str]:
         return ["input.jsonl", "--config", name]
     if tool == "daemon":
         return ["--check-config", name]
-    return ["--config", name, "--camera-endpoint", "ipc://sim.sock"]
+    return ["--config", name, "--camera-endpoint", "ipc://{cwd}/sim.sock"]
 
 
 @pytest.fixture
