@@ -22,9 +22,12 @@ into a temporary directory) is measured in four phases, each against the targets
    hole, damage only in the torn tail). Also checks that the simulator child died with it.
 
     .venv/bin/python -m robotd.tools.bench.daemon [--duration-s 60] [--trials 20] [--json OUT]
+    .venv/bin/python -m robotd.tools.bench.daemon --robotd "nice -n -5 .venv/bin/robotd"   # as the unit runs it
 
 The figures depend on the machine and on what else runs on it: the project's are from a shared
-2-core machine (README).
+2-core machine (README), and the table ends with the machine's load average at start and end.
+The teleop figures are the daemon's TTL, its 50 Hz safety tick and the link's command period, then
+(for "targets at zero") the link's ramp down at its acceleration limit, then the motors' own.
 """
 
 from __future__ import annotations
@@ -575,7 +578,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--flood-rate-hz", type=float, default=10_000.0, help="status requests per second (default %(default)s)")
     parser.add_argument("--record-s", type=float, default=5.0, help="recording before the SIGKILL (default %(default)s)")
     parser.add_argument("--phases", default="latency,flood,teleop,sigkill", help="which phases (default %(default)s)")
-    parser.add_argument("--robotd", default=str(scripts / "robotd"), help="the daemon's command (default %(default)s)")
+    parser.add_argument("--robotd", default=str(scripts / "robotd"),
+                        help="the daemon's command, split at spaces, e.g. 'nice -n -5 robotd' as the unit runs it "
+                        "(default %(default)s)")
     parser.add_argument("--json", type=Path, help="also write the figures as JSON here")
     return parser
 
@@ -584,7 +589,7 @@ def run(args: argparse.Namespace, work_dir: Path) -> dict[str, Any]:
     """Start the daemon, run the chosen phases in order, stop it (phase 4 kills it)."""
     phases = set(args.phases.split(","))
     log_dir = work_dir / "logs"
-    dump_command = [str(Path(args.robotd).with_name("robotd-dump"))]
+    dump_command = [str(Path(sys.executable).parent / "robotd-dump")]
     results: dict[str, Any] = {"load_1min": [os.getloadavg()[0]]}
     context = zmq.Context()
     daemon = start_daemon(args.robotd.split(), log_dir, work_dir)
@@ -619,6 +624,7 @@ def _run_phases(args: argparse.Namespace, phases: set[str], daemon: Daemon, log_
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # unwind: stop the daemon, remove the files
     work_dir = Path(tempfile.mkdtemp(prefix="robotd-bench-daemon-"))
     try:
         results = run(args, work_dir)
