@@ -1,15 +1,21 @@
-"""robotctl against a real ``robotd --sim``: status, a velocity command, stop, watch, and teleop on a pty
-driving the simulated robot (its motion measured on the simulator's truth stream)."""
+"""The API of a real ``robotd --sim``: robotctl status, a velocity command, stop, watch, and teleop on a
+pty driving the simulated robot (its motion measured on the simulator's truth stream); malformed,
+out-of-range, oversized and flooding requests; a subscriber that never reads."""
 
 import json
+import math
 import subprocess
 import sys
 import time
 
 import pytest
+import zmq
 from api.teleop_pty import Pty
+from api_client import ApiClient
 from daemon.robotd_harness import Robotd, travelled_m
 from polling import wait_until
+
+from robotd import wire
 
 pytestmark = pytest.mark.daemon
 
@@ -67,3 +73,53 @@ def test_teleop_drives_the_simulated_robot_and_stops_on_release(robotd):
         assert wait_until(session.exited) and session.status == 0
     finally:
         session.kill()
+
+
+def test_malformed_out_of_range_and_oversized_requests_change_nothing(robotd):
+    before = robotd.client.ok("status")
+    with ApiClient(robotd.lines["api.cmd"]) as client:
+        bad = [b"\xc1\xc1", wire.pack([1, 2]), wire.pack({"v": 2, "id": 1, "cmd": "status", "args": {}}),
+               wire.pack(wire.request_body(2, "velocity", {"linear_mps": math.nan, "angular_radps": 0.0, "ttl_s": 0.5})),
+               wire.pack(wire.request_body(3, "velocity", {"linear_mps": 0.2, "angular_radps": 0.0, "ttl_s": 5})),
+               wire.pack(wire.request_body(4, "teleport", {}))]
+        for frame in bad:
+            client.send_raw(frame)
+            reply = client.receive()
+            assert reply is not None and reply["ok"] is False and reply["error"], reply
+        client.send_raw(b"\x00" * 70_000)  # over api.max_message_bytes: dropped with the connection
+        assert client.receive(timeout_s=1.0) is None
+    after = robotd.client.ok("status")
+    assert after["safety"]["wheels_mps"] == [0.0, 0.0]
+    for key in ("velocity_accepted", "velocity_refused"):  # no request reached the safety layer
+        assert after["safety"]["counters"][key] == before["safety"]["counters"][key]
+    grew = {key: after["api"][key] - before["api"][key] for key in after["api"]}
+    assert grew["errors"] == len(bad) and grew["error.args"] == 2 and grew["error.garbage"] == 1
+    assert grew["error.version"] == 1 and grew["error.unknown_command"] == 1 and grew["error.envelope"] == 1
+    assert wait_until(lambda: robotd.client.ok("status")["api"]["disconnects"] > before["api"]["disconnects"])
+
+
+def test_request_flood_and_a_subscriber_that_never_reads(robotd):
+    """3000 requests as fast as a client can send them, while another subscriber reads nothing: poses
+    keep coming to the reading subscriber, and every request is answered."""
+    context = zmq.Context()
+    stuck = context.socket(zmq.SUB)
+    stuck.subscribe(b"")
+    stuck.connect(robotd.lines["api.pub"])
+    try:
+        with ApiClient(robotd.lines["api.cmd"], context=context) as flood:
+            started_s = time.monotonic()
+            body = wire.pack(wire.request_body(0, "status"))
+            n = 3000
+            for _ in range(n):
+                flood.send_raw(body)
+            replies = 0
+            while replies < n and flood.receive() is not None:
+                replies += 1
+            ended_s = time.monotonic()
+        assert replies == n
+        poses = [pose["t_s"] for pose in robotd.sub.of("pose", started_s)]
+        assert poses and max(b - a for a, b in zip([started_s, *poses], [*poses, ended_s])) < 5.0
+        assert robotd.client.ok("status")["link"]["state"] == "up"
+    finally:
+        stuck.close(linger=0)
+        context.term()
