@@ -252,7 +252,9 @@ class Estimator:
             The estimate after the sample, or None when the sample was rejected (counted under
             ``encoder_rejected_<reason>``: ``non_numeric``, ``non_finite``, ``non_integer_ticks``,
             ``ticks_out_of_range`` (outside ``[0, tick_modulus)``),
-            ``time_backwards``, ``time_repeated``, ``time_jump``, ``tick_jump``).
+            ``time_backwards``, ``time_repeated``, ``time_jump``, ``tick_jump``). Accepted
+            samples count as ``encoder_accepted``; re-anchoring and bridged link gaps as
+            ``encoder_reanchored`` and ``encoder_gap_bridged`` as well.
 
         Notes
         -----

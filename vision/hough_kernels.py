@@ -6,10 +6,12 @@ their supporting pixels, merge pieces across tiles, extend the ends and fit the 
 module only runs it without Python overhead; the parameters and their effect are in
 ``docs/vision-lines.md``.
 
-:func:`_tile_segments` and :func:`_merge_segments` are long on purpose: their loops share many
-per-tile and per-segment arrays, and splitting them into smaller compiled helpers would pass those
-arrays on every call (each array argument is reference-counted per call, which is what made a
-helper-per-step design of the renderer's kernel slow; see ``drivers/sim/render_kernel.py``).
+:func:`_tile_segments` (about 140 lines) and :func:`_merge_segments` (about 120) stay long on
+purpose: their inner loops share a dozen per-tile and per-segment arrays, and helpers split out of
+them would take those arrays as arguments on every call, per peak or per segment pair; an array
+argument costs a reference-count update per call, which made a helper-per-step version of the
+renderer's kernel spend most of its time in them (``drivers/sim/render_kernel.py``). Not
+re-measured here: the two loops were moved unchanged.
 """
 
 from __future__ import annotations
