@@ -1,4 +1,4 @@
-"""``robotctl teleop`` on a real pseudo-terminal, for the teleop tests (against a test server or robotd --sim)."""
+"""robotctl on a real pseudo-terminal, for the teleop and watch tests (against a test server or robotd --sim)."""
 
 from __future__ import annotations
 
@@ -12,13 +12,15 @@ import time
 
 
 class Pty:
-    """``robotctl teleop`` on a new pty (its controlling terminal); the output is drained by a thread."""
+    """``robotctl ARGS`` on a new pty (its controlling terminal); the output is drained by a thread.
 
-    def __init__(self, endpoint: str, *teleop_args: str) -> None:
+    ``Pty.teleop(endpoint, ...)`` is ``robotctl --endpoint ENDPOINT teleop --repeat-delay-s 0.5 ...``.
+    """
+
+    def __init__(self, *robotctl_args: str) -> None:
         pid, fd = pty.fork()
         if pid == 0:  # the child: nothing but exec
-            os.execv(sys.executable, [sys.executable, "-m", "robotd.tools.robotctl", "--endpoint", endpoint,
-                                      "teleop", "--repeat-delay-s", "0.5", *teleop_args])
+            os.execv(sys.executable, [sys.executable, "-m", "robotd.tools.robotctl", *robotctl_args])
         self.pid, self.fd = pid, fd
         self.output = bytearray()
         self.status: int | None = None
@@ -35,6 +37,10 @@ class Pty:
             if not data:
                 return
             self.output += data
+
+    @classmethod
+    def teleop(cls, endpoint: str, *teleop_args: str) -> Pty:
+        return cls("--endpoint", endpoint, "teleop", "--repeat-delay-s", "0.5", *teleop_args)
 
     def raw(self) -> bool:
         return not termios.tcgetattr(self.fd)[3] & termios.ECHO

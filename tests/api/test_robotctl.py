@@ -11,7 +11,8 @@ import threading
 import pytest
 import yaml
 import zmq.auth
-from polling import WAIT_S
+from api.teleop_pty import Pty
+from polling import WAIT_S, wait_until
 
 from robotd import wire
 from robotd.wire import RequestError
@@ -164,27 +165,14 @@ def test_curve_keys_from_the_daemons_config(api_server, recorder, tmp_path, conf
 
 
 def test_watch_redraws_in_place_on_a_terminal(api_server):
-    import pty
-
     server = api_server({})
-    pid, fd = pty.fork()
-    if pid == 0:
-        os.execv(sys.executable, [sys.executable, "-m", "robotd.tools.robotctl", "--pub-endpoint", server.pub,
-                                  "--endpoint", server.cmd, "watch", "--for-s", "1.5"])
-    output = bytearray()
-    while True:
-        try:
-            data = os.read(fd, 4096)
-        except OSError:
-            break
-        if not data:
-            break
-        output += data
-    _, status = os.waitpid(pid, 0)
-    os.close(fd)
-    assert os.waitstatus_to_exitcode(status) == 0
-    assert output.count(b"\x1b[H\x1b[J") >= 2 and f"robotd on {server.pub}".encode() in output
-    assert output.endswith(b"\x1b[?25h")  # the cursor is shown again
+    session = Pty("--pub-endpoint", server.pub, "--endpoint", server.cmd, "watch", "--for-s", "1.5")
+    try:
+        assert wait_until(session.exited) and session.status == 0
+        assert wait_until(lambda: bytes(session.output).endswith(b"\x1b[?25h"))  # the cursor is shown again
+    finally:
+        session.kill()
+    assert session.output.count(b"\x1b[H\x1b[J") >= 2 and f"robotd on {server.pub}".encode() in session.output
 
 
 def test_default_ipc_endpoints_need_no_flags(api_server, recorder, tmp_path, monkeypatch):

@@ -62,7 +62,7 @@ def test_status_velocity_stop_and_watch(robotd):
 
 def test_teleop_drives_the_simulated_robot_and_stops_on_release(robotd):
     assert wait_until(lambda: standing_still(robotd))
-    session = Pty(robotd.lines["api.cmd"], "--linear-mps", "0.3")
+    session = Pty.teleop(robotd.lines["api.cmd"], "--linear-mps", "0.3")
     try:
         assert wait_until(lambda: session.raw() and b"daemon: link up" in session.output), bytes(session.output)
         since_s = time.monotonic()

@@ -20,7 +20,7 @@ def teleop(api_server, recorder):
     def start(velocity_result=None):
         server = api_server({"velocity": recorder.handler(velocity_result or {"accepted": True}),
                              "status": recorder.handler({"summary": "idle, link up"})})
-        session = Pty(server.cmd)
+        session = Pty.teleop(server.cmd)
         started.append(session)
         assert wait_until(lambda: session.raw() and b"daemon: idle, link up" in session.output), bytes(session.output)
         return session

@@ -104,65 +104,70 @@ def test_handler_must_have_a_protocol_command():
         ApiServer(None, {"teleport": None})  # type: ignore[arg-type, dict-item]
 
 
-def test_flood_is_handled_in_bounded_batches_that_let_other_tasks_run(api_server):
-    """10 000 queued requests: between two batches the loop runs its other tasks (the encoder's)."""
-    ticks = [0]
-    seen_ticks: list[int] = []
+class LoopTurns:
+    """Counts the turns of a server's event loop (a task that ticks at every turn) and the turn in
+    which each request was handled: how many requests ran in a row without the loop's other work."""
 
-    async def ticker():
+    def __init__(self, server) -> None:
+        self.server = server
+        self.turn = 0
+        self.handled_in: list[int] = []
+        self._task = None
+
+    async def _tick(self) -> None:
         while True:
-            ticks[0] += 1
+            self.turn += 1
             await asyncio.sleep(0)
 
-    async def status(request):
-        seen_ticks.append(ticks[0])
-        return None
+    def __enter__(self) -> "LoopTurns":
+        self._task = self.server.call(lambda: asyncio.ensure_future(self._tick()))
+        return self
 
-    server = api_server({"status": status}, receive_hwm_messages=20_000, send_hwm_messages=20_000)
-    ticker_task = server.call(lambda: asyncio.ensure_future(ticker()))
-    n = 10_000
-    with ApiClient(server.cmd) as client:
-        body = wire.pack(wire.request_body(0, "status"))
+    def __exit__(self, *exc_info) -> None:
+        self.server.call(self._task.cancel)
+
+    def mark(self) -> None:
+        """Call from a handler."""
+        self.handled_in.append(self.turn)
+
+    def longest_run(self) -> int:
+        return max(self.handled_in.count(turn) for turn in set(self.handled_in))
+
+
+def send_and_count_replies(endpoint: str, cmd: str, n: int, timeout_s: float = WAIT_S) -> int:
+    """Send ``n`` requests at once from one DEALER, then read replies until ``n`` or a timeout."""
+    with ApiClient(endpoint) as client:
+        body = wire.pack(wire.request_body(0, cmd))
         for _ in range(n):
             client.send_raw(body)
         replies = 0
-        while replies < n and client.receive() is not None:
+        while replies < n and client.receive(timeout_s) is not None:
             replies += 1
-    server.call(ticker_task.cancel)
-    assert replies == n
-    runs = [seen_ticks.count(tick) for tick in set(seen_ticks)]
-    assert max(runs) <= REQUEST_BATCH  # never more requests in a row without the ticker running
+    return replies
+
+
+def test_flood_is_handled_in_bounded_batches_that_let_other_tasks_run(api_server):
+    """10 000 queued requests: between two batches the loop runs its other tasks (the encoder's)."""
+    async def status(request):
+        turns.mark()
+
+    server = api_server({"status": status}, receive_hwm_messages=20_000, send_hwm_messages=20_000)
+    with LoopTurns(server) as turns:
+        assert send_and_count_replies(server.cmd, "status", 10_000) == 10_000
+    assert turns.longest_run() <= REQUEST_BATCH  # never more requests in a row without the other task running
 
 
 def test_expensive_requests_end_a_batch_after_the_time_budget(api_server):
     """Handlers that each hold the loop for >= 1 ms: a wake-up starts no request after 2 ms (at most 3)."""
-    ticks = [0]
-    seen_ticks: list[int] = []
-
-    async def ticker():
-        while True:
-            ticks[0] += 1
-            await asyncio.sleep(0)
-
     async def status(request):
-        seen_ticks.append(ticks[0])
+        turns.mark()
         time.sleep(0.001)  # a handler that computes for a millisecond without yielding
-        return None
 
     assert REQUEST_BUDGET_S == 0.002
     server = api_server({"status": status})
-    ticker_task = server.call(lambda: asyncio.ensure_future(ticker()))
-    n = 200
-    with ApiClient(server.cmd) as client:
-        body = wire.pack(wire.request_body(0, "status"))
-        for _ in range(n):
-            client.send_raw(body)
-        replies = 0
-        while replies < n and client.receive() is not None:
-            replies += 1
-    server.call(ticker_task.cancel)
-    assert replies == n
-    assert max(seen_ticks.count(tick) for tick in set(seen_ticks)) <= 3
+    with LoopTurns(server) as turns:
+        assert send_and_count_replies(server.cmd, "status", 200) == 200
+    assert turns.longest_run() <= 3
 
 
 def test_reply_to_a_vanished_client_does_not_block_the_server(api_server):
@@ -244,14 +249,8 @@ def test_client_stalled_at_the_receive_mark_for_seconds_is_served_to_the_end(api
 
     server = api_server({"status": slow_status}, receive_hwm_messages=100)
     n = 1000  # 4 s of handling at least; within the client's own send mark (1000)
+    assert send_and_count_replies(server.cmd, "status", n, timeout_s=30) == n
     with ApiClient(server.cmd) as client:
-        body = wire.pack(wire.request_body(0, "status"))
-        for _ in range(n):
-            client.send_raw(body)
-        replies = 0
-        while replies < n and client.receive(timeout_s=30) is not None:
-            replies += 1
-        assert replies == n
         assert client.request("status")["ok"]
 
 
