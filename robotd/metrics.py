@@ -1,8 +1,11 @@
-"""Figures for the daemon's status: rates over the last second, latency percentiles, CPU share."""
+"""Figures for the daemon's status (rates, latency percentiles, CPU share), and thread priorities."""
 
 from __future__ import annotations
 
 import collections
+import logging
+import os
+import threading
 import time
 
 import numpy as np
@@ -62,3 +65,18 @@ class CpuShare:
         share = (cpu_s - self._cpu_s) / max(wall_s - self._wall_s, 1e-9)
         self._cpu_s, self._wall_s = cpu_s, wall_s
         return round(100.0 * share, 1)
+
+
+def lower_thread_priority(niceness: int) -> None:
+    """Raise the calling thread's nice value by ``niceness`` (Linux schedules threads one by one).
+
+    The vision and recorder threads call it, so that when the CPU is short the event loop and the
+    MCU link's threads (encoders, commands, the watchdog) run first. Lowering one's own priority
+    needs no privilege; where it fails (another OS) it is logged and skipped.
+    """
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + niceness)
+    except (AttributeError, OSError) as exc:
+        logging.getLogger(__name__).debug("cannot lower the priority of thread %s: %s",
+                                          threading.current_thread().name, exc)

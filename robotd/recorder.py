@@ -30,12 +30,16 @@ import robotd
 from robotd import records
 from robotd.config import LogSection
 from robotd.logfile import LogWriter
+from robotd.metrics import lower_thread_priority
 
 log = logging.getLogger(__name__)
 
 MAX_QUEUED_RECORDS = 200_000
 """Records waiting for the thread beyond which new ones are dropped (and counted): about 20 s of
 everything at 200 Hz encoders, far more than a healthy disk ever lets pile up."""
+
+RECORDER_NICENESS = 5
+"""The recorder's thread runs nicer than the loop (but before vision: its queue must not grow)."""
 
 _FILE_PATTERN = "robotd-*.log"
 
@@ -123,6 +127,7 @@ class Recorder:
 
     # ---- the thread ---------------------------------------------------------------------------
     def _run(self) -> None:
+        lower_thread_priority(RECORDER_NICENESS)
         interval_s = self.section.flush_interval_s
         while True:
             closing = self._closing.is_set()

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from robotd.localiser import measure
+from robotd.metrics import lower_thread_priority
 
 if TYPE_CHECKING:
     from robotd.drivers.camera.capture import Camera
@@ -28,6 +29,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+VISION_NICENESS = 10
+"""The vision thread runs this much nicer than the loop: short of CPU, encoders and commands go first."""
 FRAME_WAIT_S = 0.25
 """Longest the worker waits for a frame before looking at its stop flag again."""
 
@@ -96,6 +99,7 @@ class VisionWorker:
             self._thread = None
 
     def _run(self) -> None:
+        lower_thread_priority(VISION_NICENESS)
         try:
             self._measure_frames()
         except Exception:       # a bug here must show, and must not take the daemon down silently

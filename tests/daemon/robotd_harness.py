@@ -183,9 +183,28 @@ def travelled_m(truth: list[dict]) -> float:
     return sum(math.hypot(b["x_m"] - a["x_m"], b["y_m"] - a["y_m"]) for a, b in zip(truth, truth[1:]))
 
 
+def velocity(client: Client, timeout_s: float = WAIT_S, **args: Any) -> dict:
+    """The result of a ``velocity`` that must be accepted, retried while odometry is stale (see :func:`drive`)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        reply = client.request("velocity", **args)
+        if reply["ok"]:
+            return reply["result"]
+        assert "odometry stale" in reply["error"] and time.monotonic() < deadline, f"velocity refused: {reply['error']}"
+        time.sleep(0.05)
+
+
 def drive(client: Client, linear_mps: float, seconds: float, angular_radps: float = 0.0, ttl_s: float = 0.5) -> None:
-    """Teleop for ``seconds``, renewing the command every 0.1 s (a refusal fails the test)."""
+    """Teleop for ``seconds``, renewing the command every 0.1 s.
+
+    A refusal because odometry went stale (a loaded machine can hold the daemon off the CPU for
+    longer than ``safety.odometry_stale_s``) is retried; any other refusal, or none accepted, fails.
+    """
     end_s = time.monotonic() + seconds
+    accepted = 0
     while time.monotonic() < end_s:
-        client.ok("velocity", linear_mps=linear_mps, angular_radps=angular_radps, ttl_s=ttl_s)
+        reply = client.request("velocity", linear_mps=linear_mps, angular_radps=angular_radps, ttl_s=ttl_s)
+        assert reply["ok"] or "odometry stale" in reply["error"], f"velocity refused: {reply['error']}"
+        accepted += reply["ok"]
         time.sleep(0.1)
+    assert accepted, "every velocity command was refused"

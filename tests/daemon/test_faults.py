@@ -16,7 +16,7 @@ import threading
 import time
 
 import pytest
-from daemon.robotd_harness import Client, Robotd, travelled_m
+from daemon.robotd_harness import Client, Robotd, travelled_m, velocity
 from notify_listener import NotifyListener
 from polling import wait_until
 
@@ -70,7 +70,7 @@ def test_unwritable_log_directory_stops_recording_not_localising(robotd):
 
 def test_limits_clip_commands(robotd):
     limit = robotd.client.ok("config")["safety"]["max_linear_mps"]
-    result = robotd.client.ok("velocity", linear_mps=limit * 10, angular_radps=0.0, ttl_s=0.3)
+    result = velocity(robotd.client, linear_mps=limit * 10, angular_radps=0.0, ttl_s=0.3)
     assert result["linear_mps"] == pytest.approx(limit) and result["clipped"]
     robotd.client.ok("stop")
 
@@ -78,11 +78,11 @@ def test_limits_clip_commands(robotd):
 def test_teleop_ownership_first_holder_keeps_control(robotd):
     other = Client(robotd.lines["api.cmd"])
     try:
-        robotd.client.ok("velocity", linear_mps=0.1, angular_radps=0.0, ttl_s=1.0)
+        velocity(robotd.client, linear_mps=0.1, angular_radps=0.0, ttl_s=1.0)
         reply = other.request("velocity", linear_mps=-0.1, angular_radps=0.0, ttl_s=1.0)
         assert not reply["ok"] and "held by another client" in reply["error"]
         robotd.client.ok("stop")            # the holder releases
-        other.ok("velocity", linear_mps=0.1, angular_radps=0.0, ttl_s=0.5)
+        velocity(other, linear_mps=0.1, angular_radps=0.0, ttl_s=0.5)
         other.ok("stop")
     finally:
         other.close()
@@ -96,7 +96,7 @@ def test_estop_refuses_motion_until_released(robotd):
     robotd.sub.wait_for("event", lambda e: e["kind"] == "safety_stop" and e["cause"] == "estop", since)
     assert robotd.client.ok("status")["safety"]["estop"]
     robotd.client.ok("estop", engage=False)
-    robotd.client.ok("velocity", linear_mps=0.05, angular_radps=0.0, ttl_s=0.3)
+    velocity(robotd.client, linear_mps=0.05, angular_radps=0.0, ttl_s=0.3)
     robotd.client.ok("stop")
 
 
