@@ -64,9 +64,14 @@ def test_sigterm_stops_cleanly_with_the_log_closed(recorded_run):
     assert status["recording"]["recording"] and status["vision"]["odometry_only"] is False
     path = _only_log(logs)
     with LogReader(path) as reader:
-        topics = {record.topic for record in reader.records()}
+        everything = list(reader.records())
         assert not reader.damage, reader.damage
-    assert {"encoder", "pose", "odom", "vision", "frame", "command", "event"} <= topics
+    assert {"encoder", "pose", "odom", "vision", "frame", "command", "event"} <= {r.topic for r in everything}
+    # the wheels were commanded to zero at shutdown, and that stop was recorded with its cause
+    commands = [r.body for r in everything if r.topic == "command"]
+    assert (commands[-1]["left_mps"], commands[-1]["right_mps"]) == (0.0, 0.0)
+    stops = [r.body for r in everything if r.topic == "event" and r.body["kind"] == "safety_stop"]
+    assert stops[-1]["cause"] == "shutdown"
     info = subprocess.run([sys.executable, "-m", "robotd.tools.dump_cli", str(path), "info"],
                           capture_output=True, text=True)
     assert info.returncode == 0, info.stderr
