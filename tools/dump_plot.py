@@ -6,6 +6,7 @@ matplotlib is an optional extra (``pip install 'robotd[plot]'``); only :func:`pl
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -153,8 +154,13 @@ def plot_log(log: LogReader, output: Path, records: Iterable[Record] | None = No
     ax.grid(True, alpha=0.3)
     fig.suptitle(Path(log.path).name)
     fig.tight_layout()
+    image = io.BytesIO()
     try:
-        fig.savefig(output, dpi=100)    # the format follows the suffix (PNG, PDF, SVG, ...)
+        # the format follows the suffix (PNG, PDF, SVG, ...); rendered to memory and written here,
+        # because the image writer does not report a failed write (a full disk) itself
+        fig.savefig(image, dpi=100, format=Path(output).suffix.lstrip(".").lower() or "png")
     finally:
         plt.close(fig)
+    with open(output, "wb") as out:
+        out.write(image.getbuffer())
     return traj

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import yaml
 
-from robotd.logfile import MAGIC, LogReader, encode_frame
+from robotd.logfile import MAGIC, LogReader, LogWriter, encode_frame
 from robotd.simchild import default_config
 from robotd.simlog import SimSettings, write_run
 
@@ -176,11 +176,15 @@ def test_standard_output_on_a_full_disk_is_one_line(work):
 
 
 @pytest.mark.parametrize("module,args", [
-    ("dump_cli", ["run.log", "export"]),
+    ("dump_cli", ["long.log", "export"]),
     ("vision_cli", ["--camera", "camera.yaml"] + [f"run_frames/frame_{i:06d}.png" for i in range(4)] * 5),
 ])
 def test_a_closed_pipe_ends_the_tool_quietly(work, module, args):
-    """``robotd-vision ... | head -1``: the reader went away; the tool stops with status 0 and no message."""
+    """``robotd-vision ... | head -1``: the reader went away; the tool stops with status 0 and no message
+    (the export's output, megabytes, cannot all fit in the pipe before the reader closes it)."""
+    with LogWriter(work / "long.log", {}, flush_each_record=False) as log:
+        for i in range(30_000):
+            log.write("encoder", 0.001 * i, {"left_ticks": i, "right_ticks": i}, 0.001 * i)
     process = subprocess.Popen([sys.executable, "-m", f"robotd.tools.{module}", *args], cwd=work,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
