@@ -82,6 +82,31 @@ def _legend(ax, **options) -> None:
         ax.legend(loc="best", **options)
 
 
+def _error_panels(axes, traj: Trajectories) -> None:
+    """Lateral and yaw error over time (the values, without truth), with the fused 2-sigma band."""
+    have_truth = traj.t_truth_s.size > 0
+    for ax, column, scale, unit, name in ((axes[0, 1], 1, 1.0, "m", "lateral"),
+                                          (axes[1, 0], 2, math.degrees(1.0), "deg", "yaw")):
+        for t, poses, style, label in ((traj.t_pose_s, traj.pose[:, :3], "C0-", "fused"),
+                                       (traj.t_odom_s, traj.odom, "C3--", "odometry only")):
+            if not t.size:
+                continue
+            if have_truth:
+                errors = pose_errors(t, poses, traj.t_truth_s, traj.truth)
+                values = errors.y_m if column == 1 else errors.yaw_rad
+                ax.plot(errors.t_s, values * scale, style, lw=1, label=f"{label} error")
+            else:
+                values = poses[:, column] if column == 1 else wrap_angle(poses[:, 2])
+                ax.plot(t, values * scale, style, lw=1, label=label)
+        if traj.t_pose_s.size and have_truth:
+            band = 2.0 * traj.pose_std[:, column] * scale
+            ax.fill_between(traj.t_pose_s, -band, band, color="C0", alpha=0.15, label="fused 2 sigma")
+        ax.set(xlabel="t [s]", ylabel=f"{name} {'error ' if have_truth else ''}[{unit}]",
+               title=f"{name} {'error vs truth' if have_truth else ''}".strip())
+        _legend(ax)
+        ax.grid(True, alpha=0.3)
+
+
 def plot_log(log: LogReader, output: Path, records: Iterable[Record] | None = None) -> Trajectories:
     """Draw a 2x2 figure of the log's run into a PNG file; returns what was plotted
     (``skipped`` lists the malformed records left out).
@@ -121,26 +146,7 @@ def plot_log(log: LogReader, output: Path, records: Iterable[Record] | None = No
     _legend(ax)
     ax.grid(True, alpha=0.3)
 
-    for ax, column, scale, unit, name in ((axes[0, 1], 1, 1.0, "m", "lateral"),
-                                          (axes[1, 0], 2, math.degrees(1.0), "deg", "yaw")):
-        for t, poses, style, label in ((traj.t_pose_s, traj.pose[:, :3], "C0-", "fused"),
-                                       (traj.t_odom_s, traj.odom, "C3--", "odometry only")):
-            if not t.size:
-                continue
-            if have_truth:
-                errors = pose_errors(t, poses, traj.t_truth_s, traj.truth)
-                values = errors.y_m if column == 1 else errors.yaw_rad
-                ax.plot(errors.t_s, values * scale, style, lw=1, label=f"{label} error")
-            else:
-                values = poses[:, column] if column == 1 else wrap_angle(poses[:, 2])
-                ax.plot(t, values * scale, style, lw=1, label=label)
-        if traj.t_pose_s.size and have_truth:
-            band = 2.0 * traj.pose_std[:, column] * scale
-            ax.fill_between(traj.t_pose_s, -band, band, color="C0", alpha=0.15, label="fused 2 sigma")
-        ax.set(xlabel="t [s]", ylabel=f"{name} {'error ' if have_truth else ''}[{unit}]",
-               title=f"{name} {'error vs truth' if have_truth else ''}".strip())
-        _legend(ax)
-        ax.grid(True, alpha=0.3)
+    _error_panels(axes, traj)
 
     ax = axes[1, 1]
     true = truth_params(log.header) or {}
