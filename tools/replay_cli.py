@@ -539,6 +539,9 @@ def run(args: argparse.Namespace) -> None:
                              {"the --csv output": args.csv, "the -o output": args.output})
     source = open_jsonl(args.input) if args.input.suffix == ".jsonl" else open_native(args.input)
     config = resolve_config(args, source)
+    calibration = Path(config.camera.calibration.name)     # the file it was read from, if any
+    if calibration.is_file():
+        overlap.check_input(calibration, "the camera calibration the config names")
     with contextlib.ExitStack() as outputs:
         csv_out = outputs.enter_context(open_output(args.csv)) if args.csv else None
         log_out = None

@@ -136,6 +136,16 @@ def test_a_jsonl_frame_image_named_as_output_is_refused_and_nothing_is_written(w
     assert snapshot(work) == before
 
 
+def test_an_output_that_is_the_calibration_the_config_names_is_refused(work):
+    config = yaml.safe_load((work / "robot.yaml").read_text())
+    config["camera"]["calibration"] = "camera.yaml"
+    (work / "robot.yaml").write_text(yaml.safe_dump(config))
+    before = snapshot(work)
+    refused(tool("replay_cli", "run.log", "--config", "robot.yaml", "-o", "camera.yaml", cwd=work), 2,
+            "camera.yaml", "camera calibration")
+    assert snapshot(work) == before
+
+
 def test_outputs_appear_only_complete(work):
     """A replay writes into hidden temporary files and renames them at the end: afterwards there are
     exactly the outputs, and a replay that fails midway leaves none of them (previous test)."""
