@@ -114,7 +114,11 @@ def check_flags(args: argparse.Namespace) -> None:
         value = getattr(args, name)
         if value is not None and not low <= value <= high:
             raise CliError(f"--{name.replace('_', '-')} must be from {low:g} to {high:g}, got {value!r}")
-    problem = endpoint_problem(args.camera_endpoint)    # ZeroMQ would bind port 99999 as 34463
+    endpoint = args.camera_endpoint
+    # tcp: the daemon's rule (ZeroMQ would bind port 99999 as 34463); ipc: any path, relative ones
+    # too (the daemon wants absolute ones, the simulator is often run in a scratch directory)
+    problem = endpoint_problem(endpoint) if not endpoint.startswith("ipc://") else (
+        "names no path" if endpoint == "ipc://" else None)
     if problem is not None:
         raise CliError(f"--camera-endpoint {args.camera_endpoint}: {problem}")
     if args.mcu_link is not None:

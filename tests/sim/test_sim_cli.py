@@ -64,6 +64,7 @@ def refused(tmp_path: Path, *args: str) -> str:
     # ZeroMQ itself would bind port 99999 as 34463
     (["--no-camera", "--camera-endpoint", "tcp://127.0.0.1:99999"], "--camera-endpoint tcp://127.0.0.1:99999: must be"),
     (["--camera-endpoint", "bogus"], "--camera-endpoint bogus: must be tcp://HOST:PORT or ipc://PATH"),
+    (["--camera-endpoint", "ipc://"], "--camera-endpoint ipc://: names no path"),
     # each within its range, together more than the renderer is given
     (["--width-px", "8192", "--height-px", "6144"], "50.3 M sub-pixels to render, more than the 8.4 M"),
     (["--width-px", "1920", "--height-px", "1080", "--supersample", "4"], "33.2 M sub-pixels"),
