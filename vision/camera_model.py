@@ -168,6 +168,10 @@ class CameraModel:
             what = "an empty file" if data is None else type(data).__name__
             raise CalibrationError(f"{source}: expected a camera_info mapping, got {what}")
         _reject_near_misses(source, data)
+        if "image_width" not in data and any(isinstance(v, dict) and "intrinsics" in v for v in (data, *data.values())):
+            raise CalibrationError(f"{source}: a Kalibr camchain file (intrinsics, distortion_coeffs), not a ROS "
+                                   f"camera_info; write image_width, image_height, camera_matrix, distortion_model "
+                                   f"and distortion_coefficients")
         width, height = _image_side(source, data, "image_width"), _image_side(source, data, "image_height")
         K = _matrix(source, data, "camera_matrix", 3, 3).reshape(3, 3)
         if np.any(K[1:, 0] != 0.0) or K[2, 1] != 0.0 or K[2, 2] != 1.0:

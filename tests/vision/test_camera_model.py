@@ -278,3 +278,12 @@ def test_mutated_camera_infos_give_a_usable_camera_or_a_one_line_calibration_err
         assert np.all(np.isfinite(cam.project([[0.1, 0.1, 1.0]])))
         cam.scaled(320, 240)
     assert 500 < refused < 2000        # both outcomes are exercised
+
+
+def test_a_kalibr_camchain_is_named_as_such(tmp_path):
+    path = tmp_path / "camchain.yaml"
+    path.write_text("cam0:\n  camera_model: pinhole\n  intrinsics: [461.6, 460.2, 362.7, 246.0]\n"
+                    "  distortion_model: equidistant\n  distortion_coeffs: [0.003, -0.0006, 0.0004, -0.0001]\n"
+                    "  resolution: [752, 480]\n")
+    with pytest.raises(CalibrationError, match=r"camchain.yaml: a Kalibr camchain file .*not a ROS camera_info"):
+        CameraModel.from_camera_info(path)
