@@ -120,7 +120,8 @@ class _BoundedLoader(yaml.SafeLoader):
         return f"key '{path}'" if path else "the document"
 
     def compose_node(self, parent: Any, index: Any) -> Any:
-        alias = self.check_event(yaml.AliasEvent)
+        # an alias's own place in the file (its node is the anchored one, written earlier)
+        alias_mark = self.peek_event().start_mark if self.check_event(yaml.AliasEvent) else None
         label = "" if index is None else (f"[{index}]" if isinstance(index, int) else f".{index.value}")
         self._path.append(label)
         if len(self._path) > MAX_DEPTH:
@@ -128,12 +129,12 @@ class _BoundedLoader(yaml.SafeLoader):
                            f"{MAX_DEPTH} levels")
         try:
             node = super().compose_node(parent, index)
-            self._check(node, alias)
+            self._check(node, alias_mark)
         finally:
             self._path.pop()
         return node
 
-    def _check(self, node: Any, alias: bool) -> None:
+    def _check(self, node: Any, alias_mark: Any) -> None:
         if node.tag not in _PLAIN_TAGS:
             tag = node.tag.replace(_TAG, "!!")
             raise _Refused(f"{self._where()} ({_line(node)}) has the tag {tag}: only text, numbers, "
@@ -141,12 +142,12 @@ class _BoundedLoader(yaml.SafeLoader):
         if isinstance(node, yaml.ScalarNode):
             if node.tag == _TAG + "int":
                 self._check_int(node)
-            self._count(node, (1, len(node.value)))
-        elif alias:
+            self._count(alias_mark or node, (1, len(node.value)))
+        elif alias_mark is not None:
             if id(node) not in self._sizes:
-                raise _Refused(f"{self._where()} ({_line(node)}) is an alias of a collection it is "
+                raise _Refused(f"{self._where()} ({_line(alias_mark)}) is an alias of a collection it is "
                                f"inside (a recursive structure)")
-            self._count(node, self._sizes[id(node)])
+            self._count(alias_mark, self._sizes[id(node)])
         else:
             if isinstance(node, yaml.MappingNode):
                 self._check_keys(node)
@@ -163,7 +164,9 @@ class _BoundedLoader(yaml.SafeLoader):
             self._count(node, (1, 0))       # its children were counted as they were composed
 
     def _count(self, node: Any, size: tuple[int, int]) -> None:
-        """Add what a node (an alias: its whole expansion) adds to the document; refuse past the bounds."""
+        """Add what a node (an alias: its whole expansion) adds to the document; refuse past the bounds.
+
+        ``node`` is the node, or the mark of the alias, named in the message."""
         self._total = (self._total[0] + size[0], self._total[1] + size[1])
         if self._total[0] > MAX_NODES or self._total[1] > MAX_SCALAR_CHARS:
             where = f"{self._where()} ({_line(node)})" if "".join(self._path) else _line(node)
