@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from robotd.angles import wrap_angle_exact
 from robotd.vision.geometry import CameraMount
 
 from .render import CorridorRenderer, degrade
@@ -193,7 +194,7 @@ class SimCamera:
             # Rotation during the exposure sweeps the image sideways by about fx * dyaw.
             yaw_start = self._pose_at(t_capture_s - p.exposure_s / 2.0)[2]
             yaw_end = self._pose_at(t_capture_s + p.exposure_s / 2.0)[2]
-            blur_px = self.renderer.camera.fx * abs(math.remainder(yaw_end - yaw_start, 2.0 * math.pi))
+            blur_px = self.renderer.camera.fx * abs(wrap_angle_exact(yaw_end - yaw_start))
         # Below half a pixel a streak changes nothing visible; skip the filter.
         return degrade(image, self._rng, motion_blur_px=blur_px if blur_px >= 0.5 else 0.0,
                        noise_std=p.noise_std, jpeg_quality=p.jpeg_quality)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robotd.angles import wrap_angle_exact
 from robotd.drivers.samples import TICK_MODULUS
 
 
@@ -142,7 +143,7 @@ class DiffDrivePlant:
         heading_rad = self._yaw_rad + 0.5 * dyaw_rad   # midpoint heading: exact for a constant arc to 2nd order
         self._x_m += travel_m * math.cos(heading_rad)
         self._y_m += travel_m * math.sin(heading_rad)
-        self._yaw_rad = math.remainder(self._yaw_rad + dyaw_rad, 2.0 * math.pi)
+        self._yaw_rad = wrap_angle_exact(self._yaw_rad + dyaw_rad)
 
     def _chase(self, speed_mps: float, cmd_mps: float, dt_s: float) -> float:
         """One motor's speed after ``dt_s`` moving toward the (clipped) command at the accel limit."""

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robotd.angles import wrap_angle_exact
 from robotd.drivers.camera.image_codec import MAX_IMAGE_SIDE_PX
 from robotd.drivers.camera.source import DEFAULT_SIM_ENDPOINT
 from robotd.drivers.camera.stream import FramePublisher
@@ -196,7 +197,7 @@ class PoseHistory:
             (x0, y0, a0), (x1, y1, a1) = self._poses[i - 1], self._poses[i]
         w = (t_s - t0) / (t1 - t0)
         return (x0 + w * (x1 - x0), y0 + w * (y1 - y0),
-                math.remainder(a0 + w * math.remainder(a1 - a0, 2.0 * math.pi), 2.0 * math.pi))
+                wrap_angle_exact(a0 + w * wrap_angle_exact(a1 - a0)))
 
 
 class _RecordingPlant(DiffDrivePlant):
