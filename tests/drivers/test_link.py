@@ -3,10 +3,12 @@
 import asyncio
 import logging
 import math
+import os
 import select
 import socket
 import threading
 import time
+import tty
 
 import pytest
 import serial
@@ -19,7 +21,19 @@ from robotd.drivers.mcu.link import (
     asyncio_sink,
     ramp_toward,
 )
-from robotd.drivers.mcu.protocol import FLAG_ESTOP, FLAG_MOTOR_FAULT, FLAG_MOTOR_TIMEOUT
+from robotd.drivers.mcu.protocol import (
+    FLAG_ESTOP,
+    FLAG_MOTOR_FAULT,
+    FLAG_MOTOR_TIMEOUT,
+    FLAG_RESET_POWER_ON,
+    FLAG_RESET_WATCHDOG,
+    Decoder,
+    EncoderReport,
+    HostHello,
+    McuHello,
+    Status,
+    encode,
+)
 from robotd.drivers.samples import EncoderSample, tick_delta
 from robotd.drivers.sim.mcu import SimMcuConfig, SimulatedMcu
 from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
@@ -624,3 +638,59 @@ def test_bad_link_config_names_the_field():
         LinkConfig(stale_after_periods=0)
     with pytest.raises(ValueError, match="stale_after_s"):
         LinkConfig(stale_after_s=float("inf"))
+
+
+class ScriptedMcu:
+    """The MCU end of a real pty, played by the test frame by frame (for sequences the simulated
+    firmware cannot produce, such as a reset cause reappearing while the sequence runs on)."""
+
+    def __init__(self):
+        self.master_fd, slave_fd = os.openpty()
+        tty.setraw(slave_fd)
+        self.path = os.ttyname(slave_fd)
+        self._slave_fd = slave_fd            # kept open, so the master never reads EIO
+        self.decoder = Decoder()
+        self.seq = 0
+
+    def wait_for(self, cls):
+        deadline = time.monotonic() + WAIT_S
+        while time.monotonic() < deadline:
+            if select.select([self.master_fd], [], [], 0.05)[0]:
+                found = [m for m in self.decoder.feed(os.read(self.master_fd, 4096)) if isinstance(m, cls)]
+                if found:
+                    return found[-1]
+        raise AssertionError(f"the link never sent a {cls.__name__}")
+
+    def send(self, *messages):
+        os.write(self.master_fd, b"".join(encode(m) for m in messages))
+
+    def reports(self, count):
+        for _ in range(count):
+            self.send(EncoderReport(self.seq, 1000 + 5000 * self.seq, 0, 0))
+            self.seq += 1
+            time.sleep(0.005)
+
+    def close(self):
+        os.close(self.master_fd)
+        os.close(self._slave_fd)
+
+
+def test_a_reset_cause_reappearing_after_the_host_cleared_it_is_a_reboot(rec):
+    mcu = ScriptedMcu()
+    try:
+        with McuLink(mcu.path, on_sample=rec.on_sample, on_event=rec.on_event) as mcu_link:
+            hello = mcu.wait_for(HostHello)
+            mcu.send(McuHello(1, 1, 1, 0, 0, hello.cmd_timeout_ms, 5000, 7, FLAG_RESET_POWER_ON),
+                     Status(0, FLAG_MOTOR_TIMEOUT, 0, 0))          # reset cause cleared by the HostHello
+            rec.wait_state(LinkState.UP)
+            mcu.reports(10)
+            mcu.send(Status(60_000, FLAG_MOTOR_TIMEOUT | FLAG_RESET_WATCHDOG, 0, 0))
+            event = rec.wait_event("mcu_reset")
+            assert "reset cause again (reset_watchdog)" in event.message
+            mcu.wait_for(HostHello)                                # the link reconfigures the MCU
+            mcu.send(Status(65_000, FLAG_MOTOR_TIMEOUT | FLAG_RESET_WATCHDOG, 0, 0))   # before it took it
+            mcu.reports(5)
+            rec.wait_for(lambda: len(rec.samples) == 15, "all 15 samples")
+            assert mcu_link.counters["mcu_resets"] == 1                # the stale Status is no second one
+    finally:
+        mcu.close()
