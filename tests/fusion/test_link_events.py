@@ -158,3 +158,20 @@ def test_batch_path_sees_the_link_event():
     np.testing.assert_array_equal(run.state[-1], per_sample.estimate.state)
     np.testing.assert_array_equal(run.cov[-1], per_sample.estimate.cov)
     assert batched.counters == per_sample.counters == {"encoder_accepted": 200, "encoder_reanchored": 1}
+
+
+def test_batch_path_bridges_a_gap_as_the_per_sample_path_does():
+    per_sample, batched = Estimator(FusionConfig()), Estimator(FusionConfig())
+    times = np.concatenate([0.001 * np.arange(1, 101), 2.1 + 0.001 * np.arange(100)])
+    ticks = np.concatenate([3 * np.arange(100), 6300 + 3 * np.arange(100)]).astype(np.int64)
+    for estimator in (per_sample, batched):
+        for i in range(100):
+            estimator.add_encoder(float(times[i]), int(ticks[i]), int(ticks[i]))
+        estimator.resume_after_gap()
+    for i in range(100, 200):
+        per_sample.add_encoder(float(times[i]), int(ticks[i]), int(ticks[i]))
+    run = batched.add_encoders(times[100:], ticks[100:], ticks[100:])
+    assert run.accepted.all()
+    np.testing.assert_array_equal(run.state[-1], per_sample.estimate.state)
+    np.testing.assert_array_equal(run.cov[-1], per_sample.estimate.cov)
+    assert batched.counters == per_sample.counters == {"encoder_accepted": 200, "encoder_gap_bridged": 1}
