@@ -19,7 +19,7 @@ from pathlib import Path
 
 from robotd.errors import RobotdError
 
-STARTUP_TIMEOUT_S = 120.0
+STARTUP_TIMEOUT_S = 300.0
 """Longest the simulator may take to print ``ready`` (its renderer compiles on a cold cache)."""
 
 _PR_SET_PDEATHSIG = 1

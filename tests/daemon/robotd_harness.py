@@ -20,7 +20,7 @@ from typing import Any
 import msgpack
 import zmq
 
-START_TIMEOUT_S = 300.0
+START_TIMEOUT_S = 600.0
 """A cold numba cache compiles the vision and renderer kernels first (minutes on a loaded machine)."""
 WAIT_S = 30.0
 
