@@ -217,6 +217,8 @@ def test_emergency_stop_latches_until_released(sim, host):
 
 def test_every_emergency_stop_is_answered_with_a_status_and_any_non_zero_value_engages(sim, host):
     open_session(sim, host)
+    step_with(sim, host, 1, Heartbeat(99))             # read everything sent so far
+    host.collect(lambda m: isinstance(m, Status) and m.heartbeat_seq == 99)
     for engaged in (7, 1, 1, 0):
         before = len(host.of(Status))
         step_with(sim, host, 1, EmergencyStop(engaged))
@@ -396,9 +398,9 @@ def test_an_unknown_message_type_from_the_host_is_a_bad_frame(sim, host):
 def test_a_reset_clears_the_emergency_stop_latch_and_holds_the_motors_until_a_command(sim, host):
     open_session(sim, host)
     step_with(sim, host, 1, EmergencyStop(1))
-    assert sim.flags & FLAG_ESTOP
+    host.collect(lambda m: isinstance(m, Status) and m.flags & FLAG_ESTOP)
     host.received.clear()
     sim.reset("watchdog")
-    status = host.collect(lambda m: isinstance(m, Status))
+    status = host.collect(lambda m: isinstance(m, Status) and m.flags & FLAG_RESET_WATCHDOG)     # the boot Status
     assert not status.flags & FLAG_ESTOP
     assert status.flags & FLAG_MOTOR_TIMEOUT and status.flags & FLAG_RESET_WATCHDOG
