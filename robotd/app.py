@@ -45,6 +45,8 @@ STARTUP_TIMEOUT_S = 30.0
 """READY without a link that is up and a camera that delivers after this long (degraded STATUS)."""
 ODOMETRY_ONLY_AFTER_S = 2.0
 """Status says "odometry only" when no visual update was applied for this long."""
+WARM_UP_EXTEND_S = 30.0
+"""While vision warms up, systemd's start timeout is pushed this far (plus the READY wait) ahead, every half of it."""
 SINK_MAX_ITEMS = 2000
 """Encoder samples waiting for the loop beyond which the link's sink drops them (10 s at 200 Hz)."""
 SHUTDOWN_ZERO_S = 0.2
@@ -113,9 +115,7 @@ class Daemon:
         self.camera = factory.build_camera(self.config, self._camera_status_from_thread(loop),
                                            source=self.camera_source)
         self.vision = VisionWorker(loop, self.camera, pipeline, self._take_frame, self._on_vision)
-        self.notifier.status("warming up vision (compiling kernels)")
-        self.notifier.extend_timeout(STARTUP_TIMEOUT_S + 120.0)
-        warm_s = await loop.run_in_executor(None, self.vision.warm_up)
+        warm_s = await self._warm_up(loop)
         log.info("vision warmed up in %.1f s", warm_s)
         self.link.start()
         self.camera.start()
@@ -128,6 +128,17 @@ class Daemon:
         await self.stopping.wait()
         await self._shutdown(tasks)
         return 0
+
+    async def _warm_up(self, loop: asyncio.AbstractEventLoop) -> float:
+        """Measure the warm-up image off the loop; while it compiles (minutes on a slow CPU with a
+        cold cache), keep systemd's start timeout ahead of it."""
+        self.notifier.status("warming up vision (compiling or loading kernels)")
+        warming = loop.run_in_executor(None, self.vision.warm_up)
+        while True:
+            self.notifier.extend_timeout(WARM_UP_EXTEND_S + STARTUP_TIMEOUT_S)
+            done, _ = await asyncio.wait({warming}, timeout=WARM_UP_EXTEND_S / 2.0)
+            if done:
+                return warming.result()
 
     def _start_recorder(self, loop: asyncio.AbstractEventLoop) -> None:
         if self.config.log.directory is None:

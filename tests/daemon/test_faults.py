@@ -48,7 +48,9 @@ def _link_up(robotd: Robotd) -> bool:
 
 
 def test_ready_status_and_poses(robotd, listener):
-    listener.wait_for("READY", "1")
+    ready = listener.wait_for("READY", "1")
+    extended = listener.wait_for("EXTEND_TIMEOUT_USEC")       # kept the start timeout ahead of the warm-up
+    assert extended.t_s <= ready.t_s and extended.pid == robotd.process.pid
     status = robotd.client.ok("status")
     assert status["ready"] and status["link"]["state"] == "up"
     pose = robotd.sub.wait_for("pose")
