@@ -27,11 +27,16 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from robotd.config import ConfigError, RobotConfig, load_config
 from robotd.errors import RobotdError
+
+if TYPE_CHECKING:
+    from robotd.simchild import SimChild
 
 log = logging.getLogger("robotd")
 
@@ -45,7 +50,7 @@ class _JournalFormatter(logging.Formatter):
         return f"<{_PRIORITIES.get(record.levelno, 6)}>{record.name}: {super().format(record)}"
 
 
-def setup_logging(level: str, environ: dict[str, str] | os._Environ = os.environ) -> None:
+def setup_logging(level: str, environ: Mapping[str, str] = os.environ) -> None:
     """stderr logging at ``level``; journald-friendly when ``JOURNAL_STREAM`` is set."""
     handler = logging.StreamHandler(sys.stderr)
     if environ.get("JOURNAL_STREAM"):
@@ -80,7 +85,7 @@ def check_config(path: Path) -> int:
     return 0
 
 
-def _forward_stdin(loop: asyncio.AbstractEventLoop, inject) -> None:
+def _forward_stdin(loop: asyncio.AbstractEventLoop, inject: Callable[[str], None]) -> None:
     """``--sim``: each stdin line is a simulator fault, or ``stall:SECONDS`` for the daemon's loop."""
     for line in sys.stdin:
         text = line.strip()
@@ -95,7 +100,8 @@ def _forward_stdin(loop: asyncio.AbstractEventLoop, inject) -> None:
             inject(text)
 
 
-async def _serve(config: RobotConfig, mcu_url: str, camera_source: str, sim, truth: str | None) -> int:
+async def _serve(config: RobotConfig, mcu_url: str, camera_source: str, sim: SimChild | None,
+                 truth: str | None) -> int:
     from robotd.app import Daemon
     from robotd.sdnotify import Notifier
 
