@@ -199,9 +199,11 @@ class Safety:
         moving = self._teleop is not None or self._wheels_mps != (0.0, 0.0)
         self._teleop = None
         self._wheels_mps = (0.0, 0.0)
+        if not moving and cause in (StopCause.LINK_DOWN, StopCause.ODOMETRY_STALE):
+            return      # nothing stopped: status shows the problem while it lasts, the link's events say the rest
         self._stop_cause, self._stop_detail = cause, detail
         self.counters["stops"] += 1
-        # every stop is an event; one that found the robot at rest says so
+        # every stop is an event; a requested one that found the robot at rest says so
         self._events.append(StopEvent(now_s, cause, detail if moving else f"{detail} (robot was at rest)"))
 
 

@@ -69,7 +69,22 @@ def test_link_and_odometry_problems_stop_and_refuse_until_cleared():
         safety.velocity(A, 0.2, 0.0, 1.0, now_s=0.5)
     safety.set_health(0.6, None, None)
     safety.velocity(A, 0.2, 0.0, 1.0, now_s=0.7)
+    safety.tick(0.8)
+    safety.set_health(0.9, None, "odometry stale: no encoder sample for 0.30 s")
+    assert safety.tick(0.9) == (0.0, 0.0)
     assert _causes(safety) == [StopCause.LINK_DOWN, StopCause.ODOMETRY_STALE]
+    assert safety.status(1.0)["stopped_because"].startswith("odometry stale")
+
+
+def test_a_problem_while_at_rest_is_shown_but_stops_nothing():
+    safety = Safety(SECTION, wheel_base_m=0.3)
+    safety.set_health(0.0, "MCU link connecting", None)
+    assert safety.tick(0.0) == (0.0, 0.0)
+    assert _causes(safety) == []
+    status = safety.status(0.1)
+    assert status["stopped_because"] == "MCU link connecting" and status["stop_cause"] is None
+    safety.set_health(0.2, None, None)
+    assert safety.status(0.3)["stopped_because"] == "not commanded yet"
 
 
 def test_estop_refuses_until_released_and_release_does_not_move():
