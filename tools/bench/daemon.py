@@ -1,7 +1,8 @@
 """Benchmark of the daemon against ``robotd --sim``: pose latency, CPU, flood, teleop kill, SIGKILL.
 
 One ``robotd --sim`` (200 Hz encoders, 30 fps 640x480 frames from the simulator child, recording
-into a temporary directory) is measured in four phases, each against the targets of issue 9:
+into a temporary directory) is measured, from ``--settle-s`` after its ``ready``, in four phases,
+each against the targets of issue 9:
 
 1. **latency and CPU**: a local subscriber takes every ``pose`` for ``--duration-s`` and computes,
    per pose, ``time.monotonic()`` at receipt minus the pose's ``t_s`` (the newest encoder sample it
@@ -572,6 +573,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m robotd.tools.bench.daemon", description=__doc__.split("\n")[0])
     scripts = Path(sys.executable).parent
     parser.add_argument("--duration-s", type=float, default=60.0, help="latency window, each phase (default %(default)s)")
+    parser.add_argument("--settle-s", type=float, default=10.0,
+                        help="wait after 'ready' before measuring (default %(default)s)")
     parser.add_argument("--trials", type=int, default=20, help="teleop kills (default %(default)s)")
     parser.add_argument("--ttl-s", type=float, default=0.5, help="teleop velocity TTL (default %(default)s)")
     parser.add_argument("--linear-mps", type=float, default=0.2, help="teleop speed (default %(default)s)")
@@ -608,6 +611,7 @@ def run(args: argparse.Namespace, work_dir: Path) -> dict[str, Any]:
 def _run_phases(args: argparse.Namespace, phases: set[str], daemon: Daemon, log_dir: Path, dump_command: list[str],
                 context: zmq.Context, results: dict[str, Any]) -> None:
     """The chosen phases in order, their figures into ``results``."""
+    time.sleep(args.settle_s)   # past the start-up transients (first frames, caches, log file)
     if "latency" in phases:
         print(f"daemon: phase 1, pose latency and CPU for {args.duration_s:g} s", file=sys.stderr)
         results["latency"] = measure_latency(daemon, args.duration_s, context)
