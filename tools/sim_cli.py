@@ -102,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seeds world, slip, noise (default 0)")
     parser.add_argument("--no-camera", action="store_true", help="simulate the MCU only")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND[:ARG][@S]",
-                        help="schedule a fault, e.g. 'unplug:1.5@10' or 'no-frames:2@5' (repeatable)")
+                        help="schedule a fault, e.g. 'unplug:1.5@10', 'no-frames:2@5' or 'vision-outliers:3@5' "
+                        "(frames rendered 10 deg off in yaw for 3 s) (repeatable)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     return parser
 

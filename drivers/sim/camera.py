@@ -9,7 +9,8 @@ camera drops frames rather than stamping them late.
 
 Faults on demand (:class:`CameraFaults`): dropped frames, a frozen camera that repeats its last
 frame (same image, sequence number and stamp, as a wedged driver re-delivers one buffer) or stops
-delivering altogether, and wrong-sized frames.
+delivering altogether, wrong-sized frames, and a camera that lies: frames rendered from a false
+pose (:meth:`CameraFaults.lie`), which vision measures as a well-formed but wrong estimate.
 """
 
 from __future__ import annotations
@@ -35,6 +36,11 @@ Pose = tuple[float, float, float]   # x_m, y_m, yaw_rad
 # Longest a frame waits for the plant to step past its exposure; the firmware steps every few ms,
 # so only a starved process waits this long.
 _POSE_WAIT_MAX_S = 1.0
+OUTLIER_YAW_RAD = math.radians(10.0)
+"""How far a lying camera is turned: the vanishing point moves ~90 px in a 640 px image, far outside
+the yaw the filter predicts for a robot whose heading it tracks, yet the corridor stays in view, so
+vision still measures a well-formed pose. (A camera shifted sideways by 0.3 m instead was mostly
+refused by vision itself, "no lateral estimate", and never reached the filter's test.)"""
 
 
 @dataclass(frozen=True)
@@ -87,6 +93,7 @@ class CameraFaults:
         self._wrong_size_frames = 0
         self._frozen_mode: str | None = None
         self._frozen_until_s = math.inf
+        self._lie_s = (math.inf, -math.inf)    # (from, until): exposures in it are rendered off
 
     def drop(self, frames: int) -> None:
         """Do not deliver the next ``frames`` frames."""
@@ -108,11 +115,25 @@ class CameraFaults:
             self._frozen_mode = mode
             self._frozen_until_s = now_s + duration_s
 
+    def lie(self, duration_s: float, now_s: float | None = None) -> None:
+        """Render the frames exposed in the next ``duration_s`` from a false pose (see :meth:`yaw_error_rad`)."""
+        now_s = time.monotonic() if now_s is None else now_s
+        with self._lock:
+            self._lie_s = (now_s, now_s + duration_s)
+
+    def yaw_error_rad(self, now_s: float) -> float:
+        """Radians to add to the true yaw of a frame exposed at ``now_s``: :data:`OUTLIER_YAW_RAD`
+        if it was exposed while the camera lies, else 0."""
+        with self._lock:
+            from_s, until_s = self._lie_s
+        return OUTLIER_YAW_RAD if from_s <= now_s < until_s else 0.0
+
     def clear(self) -> None:
         """End every fault now."""
         with self._lock:
             self._drop_frames = self._wrong_size_frames = 0
             self._frozen_mode = None
+            self._lie_s = (math.inf, -math.inf)
 
     def take(self, now_s: float) -> str:
         """The fault for the frame due now: ``ok``, ``drop``, ``repeat``, ``stop`` or ``wrong_size``."""
@@ -185,9 +206,13 @@ class SimCamera:
             self._counters[key] += 1
 
     def image_at(self, t_capture_s: float) -> np.ndarray:
-        """The degraded image exposed around ``t_capture_s``, shape (H, W) uint8."""
+        """The degraded image exposed around ``t_capture_s``, shape (H, W) uint8 (from a false pose
+        while the camera lies, :meth:`CameraFaults.lie`)."""
         p = self.params
         x_m, y_m, yaw_rad = self._pose_at(t_capture_s)
+        yaw_error_rad = self.faults.yaw_error_rad(t_capture_s)
+        if yaw_error_rad:       # only then: a truthful frame keeps its yaw bit for bit (-0.0 + 0.0 is 0.0)
+            yaw_rad += yaw_error_rad
         image = self.renderer.render(x_m, y_m, yaw_rad, self.mount, p.exposure_gain)
         blur_px = 0.0
         if p.exposure_s > 0:

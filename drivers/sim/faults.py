@@ -19,12 +19,15 @@ kind                  ARG (default; accepted range)      effect
 ``freeze``            seconds (1.0; <= 3600)             camera repeats its last frame
 ``no-frames``         seconds (1.0; <= 3600)             camera delivers nothing
 ``wrong-size``        frames (5; 1-1000000)              frames at half width and height
+``vision-outliers``   seconds (2.0; <= 3600)             frames rendered 10 deg off in yaw
 ====================  =================================  =========================================
 
 Every number must be finite and in its range, and ``@AT_S`` at most :data:`MAX_AT_S`: a fault the
 simulator cannot carry out is refused when it is parsed or scheduled (:class:`FaultSpecError`),
 not when its time comes. A clock jump is bounded by half the wrap of the MCU's 32-bit microsecond
-clock (2**31 us): a longer one reads, modulo the wrap, as a jump the other way.
+clock (2**31 us): a longer one reads, modulo the wrap, as a jump the other way. ``vision-outliers``
+renders the frames exposed in the next ARG seconds from the true pose turned by
+:data:`~drivers.sim.camera.OUTLIER_YAW_RAD` (10 deg), then truthfully again.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ FAULT_KINDS: dict[str, tuple[type, int | float | str | None]] = {
     "freeze": (float, 1.0),
     "no-frames": (float, 1.0),
     "wrong-size": (int, 5),
+    "vision-outliers": (float, 2.0),
 }
 # kind -> (lowest, highest) accepted numeric ARG, both included
 _ARG_RANGES: dict[str, tuple[float, float]] = {
@@ -61,8 +65,9 @@ _ARG_RANGES: dict[str, tuple[float, float]] = {
     "freeze": (0.001, 3600.0),
     "no-frames": (0.001, 3600.0),
     "wrong-size": (1, 1_000_000),
+    "vision-outliers": (0.001, 3600.0),
 }
-CAMERA_FAULTS = frozenset({"drop", "freeze", "no-frames", "wrong-size"})
+CAMERA_FAULTS = frozenset({"drop", "freeze", "no-frames", "wrong-size", "vision-outliers"})
 """The kinds that need the simulated camera."""
 MAX_AT_S = 1e6
 """Latest time a fault may be scheduled at, seconds after start (11.6 days)."""
@@ -149,5 +154,4 @@ def check_fault(fault: Fault, spec: str | None = None) -> Fault:
             raise FaultSpecError(f"{where}: argument must be a finite number from {low:g} to {high:g}, got {arg!r}")
     if at_s is not None and not (math.isfinite(at_s) and 0 <= at_s <= MAX_AT_S):
         raise FaultSpecError(f"{where}: time must be 0 .. {MAX_AT_S:g} seconds after start, got {at_s!r}")
-    return Fault(kind, arg, at_s)
     return Fault(kind, arg, at_s)

@@ -414,6 +414,8 @@ class Simulator:
             self.camera.faults.freeze("stop", number)
         elif kind == "wrong-size":
             self.camera.faults.wrong_size(int(number))
+        elif kind == "vision-outliers":
+            self.camera.faults.lie(number)
         else:
             raise FaultSpecError(f"fault {fault}: unknown kind")
         self.faults_applied.append(str(fault))

@@ -16,7 +16,7 @@ import threading
 import time
 
 import pytest
-from daemon.robotd_harness import Client, Robotd, travelled_m, velocity
+from daemon.robotd_harness import Client, Collector, Robotd, travelled_m, velocity
 from notify_listener import NotifyListener
 from polling import wait_until
 
@@ -201,6 +201,57 @@ def test_event_loop_stall_stops_watchdog_pings(robotd, listener):
     assert wait_until(lambda: listener.poll() is not None and any(
         m.t_s > resumed_after for m in listener.messages("WATCHDOG")), 30)
     assert all(m.pid == robotd.process.pid for m in listener.messages("WATCHDOG"))
+
+
+OUTLIER_BURST_S = 4.0
+BURST_MARGIN_S = 0.5               # the event is stamped just after the camera starts lying
+LATERAL_BOUND_M = 0.03             # the fused pose stays with the truth, the robot at rest ...
+YAW_BOUND_RAD = math.radians(1.0)   # ... and does not turn with the lying camera (10 deg)
+
+
+def _truth_near(truth: list[dict], t_s: float) -> dict:
+    """The truth sample nearest in time to ``t_s`` (the robot is at rest: no interpolation needed)."""
+    return min(truth, key=lambda sample: abs(sample["t_s"] - t_s))
+
+
+def _start_outlier_burst(robotd: Robotd) -> tuple[float, float]:
+    """Inject ``vision-outliers`` once vision is accepted; (when the camera started lying, when the test did)."""
+    events = Collector(robotd.lines["truth"], (b"event", b"truth"))
+    try:
+        events.wait_for("truth")           # subscribed: the fault's event will not be missed
+        robotd.sub.wait_for("vision", lambda v: v["accepted"], time.monotonic(), timeout_s=60)
+        since = time.monotonic()
+        robotd.inject(f"vision-outliers:{OUTLIER_BURST_S:g}")
+        return events.wait_for("event", lambda e: e["kind"] == "vision-outliers", since)["t_s"], since
+    finally:
+        events.close()
+
+
+def test_vision_outlier_burst_rejected_pose_holds(robotd):
+    """A camera that renders from a pose 10 deg off in yaw for a while: the Bayesian test rejects
+    what vision measures from it (published with the reason), the fused pose stays with the truth,
+    and vision is accepted again once the camera tells the truth."""
+    robotd.client.ok("stop")
+    assert wait_until(lambda: _truth_still(robotd), 30)
+    accept_probability = robotd.client.ok("config")["fusion"]["vision_accept_probability"]
+    begin_s, since = _start_outlier_burst(robotd)
+    end_s = begin_s + OUTLIER_BURST_S
+    after = robotd.sub.wait_for("vision", lambda v: v["accepted"] and v["t_capture_s"] > end_s, since, timeout_s=60)
+    during = [v for v in robotd.sub.of("vision", since) if begin_s < v["t_capture_s"] < end_s - BURST_MARGIN_S]
+    outliers = [v for v in during if v["reason"] == "outlier"]
+    assert during and not any(v["accepted"] for v in during), [(v["accepted"], v["reason"]) for v in during]
+    assert all(v["reason"] for v in during)
+    assert len(outliers) >= 3, f"{len(outliers)} of {len(during)} rejected by the test: {[v['reason'] for v in during]}"
+    assert all(v["ok"] and v["probability"] is not None and v["probability"] < accept_probability for v in outliers)
+    truth = robotd.truth.of("truth", since - 1.0)
+    poses = [p for p in robotd.sub.of("pose", since) if begin_s <= p["t_s"] <= after["t_capture_s"]]
+    assert poses, "no fused pose during the burst"
+    lateral_m = max(abs(p["y_m"] - _truth_near(truth, p["t_s"])["y_m"]) for p in poses)
+    yaw_rad = max(abs(math.remainder(p["yaw_rad"] - _truth_near(truth, p["t_s"])["yaw_rad"], math.tau))
+                  for p in poses)
+    print(f"vision outlier burst: {len(outliers)} of {len(during)} rejected as outliers, "
+          f"fused pose off the truth by at most {lateral_m * 100:.2f} cm, {math.degrees(yaw_rad):.2f} deg")
+    assert lateral_m < LATERAL_BOUND_M and yaw_rad < YAW_BOUND_RAD
 
 
 class _Driver:

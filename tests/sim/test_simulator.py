@@ -14,7 +14,7 @@ from polling import wait_until
 from robotd.drivers.camera.capture import CameraState, CaptureSettings
 from robotd.drivers.camera.source import open_camera
 from robotd.drivers.mcu.link import LinkConfig, LinkState, McuLink
-from robotd.drivers.sim.camera import SimCamera, SimCameraParams
+from robotd.drivers.sim.camera import OUTLIER_YAW_RAD, SimCamera, SimCameraParams
 from robotd.drivers.sim.faults import Fault, FaultSpecError, parse_fault
 from robotd.drivers.sim.render import CorridorRenderer
 from robotd.drivers.sim.simulator import PoseHistory, Simulator, SimulatorConfig, default_camera_model
@@ -40,6 +40,8 @@ def test_fault_specs_parse_with_defaults_and_times():
     assert parse_fault("mcu-reset:brownout@2.5") == Fault("mcu-reset", "brownout", 2.5)
     assert parse_fault("protocol-version:2.1") == Fault("protocol-version", "2.1", None)
     assert str(parse_fault("no-frames:2@3")) == "no-frames:2.0@3"
+    assert parse_fault("vision-outliers") == Fault("vision-outliers", 2.0, None)
+    assert parse_fault("vision-outliers:0.5@7") == Fault("vision-outliers", 0.5, 7.0)
 
 
 @pytest.mark.parametrize("spec, message", [
@@ -59,6 +61,12 @@ def test_fault_specs_parse_with_defaults_and_times():
     ("freeze:inf", "finite"),
     ("protocol-version:999.0", "each 0-255"),
     ("drop:5@1e300", "time must be 0 .. 1e"),
+    ("vision-outliers:nan", "finite"),
+    ("vision-outliers:inf", "finite"),
+    ("vision-outliers:0", "from 0.001 to 3600"),
+    ("vision-outliers:-1", "from 0.001 to 3600"),
+    ("vision-outliers:3601", "from 0.001 to 3600"),
+    ("vision-outliers:long", "'long' is not a number"),
 ])
 def test_bad_fault_specs_say_why(spec, message):
     with pytest.raises(FaultSpecError, match=message) as info:
@@ -164,6 +172,19 @@ def test_sim_camera_faults_drop_freeze_stop_wrong_size(renderer):
     gaps = sum(b - a - 1 for a, b in zip(seqs, seqs[1:]))
     counters = camera.counters
     assert gaps >= counters["dropped"] + counters["withheld"]
+
+
+def test_lying_sim_camera_renders_turned_for_its_burst_only(renderer):
+    params = SimCameraParams(exposure_s=0.0, noise_std=0.0)
+    camera = SimCamera(renderer, MOUNT, lambda t: (1.0, 0.2, 0.05), lambda *a: None, params)
+    camera.faults.lie(2.0, now_s=100.0)
+    truthful, turned = (renderer.render(1.0, 0.2, 0.05 + error, MOUNT) for error in (0.0, OUTLIER_YAW_RAD))
+    assert OUTLIER_YAW_RAD == pytest.approx(math.radians(10.0))
+    for t_s, expected in ((99.9, truthful), (100.0, turned), (101.9, turned), (102.0, truthful)):
+        np.testing.assert_array_equal(camera.image_at(t_s), expected, err_msg=f"exposed at {t_s} s")
+    camera.faults.lie(2.0, now_s=200.0)
+    camera.faults.clear()
+    np.testing.assert_array_equal(camera.image_at(201.0), truthful)
 
 
 def test_sim_camera_motion_blur_follows_the_rotation(renderer):
