@@ -23,7 +23,7 @@ from robotd.drivers.mcu.link import LinkEvent, LinkEventKind, LinkState, asyncio
 from robotd.drivers.samples import EncoderSample
 from robotd.fusion.estimator import EncoderRun
 from robotd.localiser import SET_POSE_KEYS, Localiser
-from robotd.messages import pose_bodies, vision_message
+from robotd.messages import decision_reason, pose_bodies, vision_message
 from robotd.metrics import CpuShare, Latency, Rates
 from robotd.recorder import Recorder
 from robotd.safety import MotionRefused, Safety
@@ -277,7 +277,7 @@ class Daemon:
             self._last_vision_applied_s = now_s
         else:
             self._counters["vision_rejected"] += 1
-            reason = decision.reason if decision is not None else (measurement.error or "no fix").split(":")[0]
+            reason = decision_reason(measurement, decision).split(":")[0]   # counted by kind, not detail
             self._vision_reasons[reason] = self._vision_reasons.get(reason, 0) + 1
         if self.recorder is not None:
             self.recorder.record("vision", now_s, records.vision_body(measurement, decision), measurement.t_capture_s)

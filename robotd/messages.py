@@ -38,12 +38,16 @@ def pose_bodies(run: EncoderRun, every_n: int, offset: int) -> list[tuple[dict, 
     return out
 
 
+def decision_reason(measurement: VisionMeasurement, decision: VisionDecision | None) -> str:
+    """Why a measurement was accepted or not: the filter's reason, else vision's own error."""
+    if decision is not None:
+        return decision.reason
+    return measurement.error or "no fix"
+
+
 def vision_message(measurement: VisionMeasurement, decision: VisionDecision | None, t_s: float) -> dict:
     """The ``vision`` body: the measurement, the filter's decision and reason, the test's figure, timings."""
-    if decision is not None:
-        reason = decision.reason
-    else:
-        reason = measurement.error or "no fix"
+    reason = decision_reason(measurement, decision)
     cov = None if measurement.cov is None else [[_plain(v) for v in row] for row in measurement.cov.tolist()]
     return {"t_s": t_s, "t_capture_s": measurement.t_capture_s, "ok": bool(measurement.ok),
             "accepted": bool(decision is not None and decision.accepted), "reason": reason,
