@@ -15,7 +15,6 @@ self-contained.
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -27,7 +26,7 @@ import numpy as np
 from robotd import wire
 from robotd.drivers.camera.source import SourceError, parse_source
 from robotd.drivers.mcu.link import LinkConfig
-from robotd.errors import RobotdError
+from robotd.errors import RobotdError, close_match
 from robotd.fusion.estimator import FusionConfig
 from robotd.vision.camera_model import MAX_IMAGE_SIDE_PX, MIN_IMAGE_SIDE_PX, CalibrationError, CameraModel, read_camera_info
 from robotd.vision.geometry import CameraMount, Corridor
@@ -526,8 +525,8 @@ def config_from_dict(data: Any, source: str = "config", base_dir: str | Path | N
 def _reject_unknown(source: str, prefix: str, given: dict, known: dict) -> None:
     for name in given:
         if name not in known:
-            close = difflib.get_close_matches(str(name), [str(k) for k in known], n=1)
-            hint = f" (did you mean {prefix}{close[0]}?)" if close else f" (known: {', '.join(known)})"
+            close = close_match(name, known)
+            hint = f" (did you mean {prefix}{close}?)" if close else f" (known: {', '.join(known)})"
             raise ConfigError(f"{source}: unknown key {prefix}{name}{hint}")
 
 

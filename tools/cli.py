@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import difflib
 import math
 import os
 import re
@@ -41,7 +40,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import IO, NoReturn
 
-from robotd.errors import RobotdError
+from robotd.errors import RobotdError, close_match
 
 EXIT_OK = 0
 EXIT_FAILURE = 1
@@ -79,8 +78,8 @@ def finite_float(text: str) -> float:
 
 def did_you_mean(word: str, choices: Iterable[str]) -> str:
     """`` (did you mean 'encoder'?)`` for a misspelt name, or an empty string."""
-    close = difflib.get_close_matches(word, list(choices), n=1)
-    return f" (did you mean '{close[0]}'?)" if close else ""
+    close = close_match(word, choices)
+    return f" (did you mean '{close}'?)" if close else ""
 
 
 def _quiet_stdout() -> None:

@@ -21,7 +21,6 @@ Pixel convention (OpenCV): pixel (0, 0) is the centre of the top-left pixel; u g
 
 from __future__ import annotations
 
-import difflib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from robotd.errors import RobotdError
+from robotd.errors import RobotdError, close_match
 from robotd.yamlfile import YamlFileError, load_yaml
 
 
@@ -180,8 +179,8 @@ class CameraModel:
         model = data.get("distortion_model")
         model = "plumb_bob" if model is None else model     # ROS's default for files without it
         if not isinstance(model, str) or model not in DISTORTION_TERMS:
-            close = difflib.get_close_matches(str(model), list(DISTORTION_TERMS), n=1)
-            hint = f" (did you mean {close[0]}?)" if close else ""
+            close = close_match(model, DISTORTION_TERMS)
+            hint = f" (did you mean {close}?)" if close else ""
             raise CalibrationError(f"{source}: key 'distortion_model' is {_short(model)}{hint}; supported: "
                                    f"{', '.join(DISTORTION_TERMS)}")
         dist = _coefficients(source, data, model)
@@ -299,10 +298,10 @@ def _reject_near_misses(source: str, data: dict) -> None:
     for key in data:
         if key in CAMERA_INFO_KEYS:
             continue
-        close = difflib.get_close_matches(str(key), CAMERA_INFO_KEYS, n=1, cutoff=0.8)
-        if close and close[0] not in data:
+        close = close_match(key, CAMERA_INFO_KEYS, cutoff=0.8)
+        if close and close not in data:
             raise CalibrationError(f"{source}: unknown key '{_short(key, 40)[1:-1]}' (did you mean "
-                                   f"'{close[0]}'?)")
+                                   f"'{close}'?)")
 
 
 def _image_side(source: str, data: dict, key: str) -> int:
