@@ -20,6 +20,9 @@ robot:
   # Fastest a wheel can turn, m/s. Default 1.0 (at most 10). Encoder increments faster than 1.5x this are
   # rejected as glitches; too low rejects real motion, too high lets counter glitches through.
   max_wheel_speed_mps: 1.0
+  # The robot's overall width, m. Default 0.36 (0.02..5). Goals closer to a wall than half of it
+  # plus navigation.wall_margin_m are refused; too small lets the robot scrape the walls.
+  width_m: 0.36
 
 camera:
   # ROS camera_info YAML of the camera, a path relative to this file. Required. A calibration of
@@ -63,6 +66,12 @@ corridor:
   width_m: 2.0
   # Floor-to-ceiling height, m. Required, 0.3..100. Used by the ceiling corners; off biases them.
   height_m: 2.6
+  # Where the corridor ends, m along x: its end walls. Default null (open ends); give both or
+  # neither, at least 1 m apart. Goals beyond them (less the robot's half width and the margin)
+  # are refused; the simulator builds and renders the end walls.
+  start_x_m: null
+  # (the far end wall: see start_x_m above)
+  end_x_m: null
 
 initial_pose:
   # Start position along the corridor, m (x_m), and from the centreline, left positive, m (y_m).
@@ -155,6 +164,10 @@ vision:
   canny_low: 40.0
   # Upper Canny threshold (edges above it seed the hysteresis). Default 100.
   canny_high: 100.0
+  # false: no camera is opened and no vision kernel compiled; the daemon runs on odometry alone
+  # (safety.max_blind_distance_m then stops every goal after that distance unless it is null).
+  # Default true.
+  enabled: true
 
 api:
   # Where the daemon publishes (PUB: pose, odom, vision, status, event) and takes requests
@@ -210,7 +223,7 @@ log:
 safety:
   # Teleop commands are clipped to these speeds: linear, m/s (default 0.5) ...
   max_linear_mps: 0.5
-  # ... and angular, rad/s (default 1.5).
+  # ... and angular, rad/s (default 1.5). Goals drive within these too.
   max_angular_radps: 1.5
   # Wheel speeds change by at most this much per second, m/s^2. Default 0.5. A stop (any
   # cause) commands zero at once; the MCU link's own ramp still bounds the deceleration.
@@ -221,3 +234,32 @@ safety:
   # The systemd watchdog is pinged only while the event loop ticks and (with the link up) encoder
   # samples are handled within this bound, s. Default 0.5.
   health_bound_s: 0.5
+  # During a goal the robot stops and the goal fails when the fused lateral standard deviation
+  # grows beyond this, m (default 0.10) ...
+  max_lateral_std_m: 0.10
+  # ... or the yaw standard deviation beyond this, deg (default 5.0) ...
+  max_yaw_std_deg: 5.0
+  # ... or the robot has driven this far, m, since the last accepted image (default 3.0; null:
+  # no limit, for odometry-only runs). Odometry drifts without vision; too large drives blind.
+  max_blind_distance_m: 3.0
+
+navigation:
+  # Forward speed of follow and go_to goals, m/s. Default 0.4; at most safety.max_linear_mps.
+  # A follow goal may ask for less with speed_mps.
+  cruise_mps: 0.4
+  # Peak turn rate of turns in place, rad/s. Default 1.0; at most safety.max_angular_radps.
+  turn_radps: 1.0
+  # Angular acceleration of turns in place, rad/s^2. Default 2.0. Too high slips the wheels.
+  angular_accel_radps2: 2.0
+  # Goals are refused closer than robot.width_m / 2 plus this to a wall, m. Default 0.10.
+  wall_margin_m: 0.10
+  # A goal position is reached within this distance, m. Default 0.02.
+  position_tolerance_m: 0.02
+  # A goal heading is reached within this angle, deg. Default 1.0.
+  yaw_tolerance_deg: 1.0
+  # goal_progress events are published this often during a goal, Hz. Default 2.
+  progress_rate_hz: 2.0
+  # This many vision results rejected in a row and the robot counts as not localised: goals are
+  # refused (and a running one fails) until a result is accepted or set_pose is sent. Default 15
+  # (half a second at 30 frames/s).
+  max_vision_rejections: 15

@@ -43,11 +43,13 @@ _REQUIRED = object()
 
 @dataclass(frozen=True)
 class _Key:
-    """One key: its type ("float", "int", "str", "any"), default, and a check returning a complaint."""
+    """One key: its type ("float", "int", "str", "bool", "any"), default, and a check returning a
+    complaint; ``nullable``: null is accepted (it turns the feature off) although the default is not."""
 
     kind: str
     default: Any = _REQUIRED
     check: Callable[[Any], str | None] | None = None
+    nullable: bool = False
 
 
 def _positive(value) -> str | None:
@@ -128,6 +130,7 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "wheel_base_m": _Key("float", check=_within(0.02, 5.0)),
         "ticks_per_rev": _Key("int", check=_within(1, 2**24)),
         "max_wheel_speed_mps": _Key("float", 1.0, _up_to(10.0)),
+        "width_m": _Key("float", 0.36, _within(0.02, 5.0)),
     },
     "camera": {
         "calibration": _Key("any"),
@@ -145,6 +148,10 @@ SCHEMA: dict[str, dict[str, _Key]] = {
     "corridor": {
         "width_m": _Key("float", check=_within(0.3, 100.0)),
         "height_m": _Key("float", check=_within(0.3, 100.0)),
+        # the end walls, if the corridor has them (navigation refuses goals beyond them; the
+        # simulator builds and renders them)
+        "start_x_m": _Key("float", None, _within(-1e6, 1e6)),
+        "end_x_m": _Key("float", None, _within(-1e6, 1e6)),
     },
     "initial_pose": {
         "x_m": _Key("float", check=_within(-1e6, 1e6)),
@@ -183,6 +190,8 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "n_theta": _Key("int", 64, _within(8, 1024)),
         "canny_low": _Key("float", 40.0, _up_to(_MAX_CANNY)),
         "canny_high": _Key("float", 100.0, _up_to(_MAX_CANNY)),
+        # false: no camera is opened and no kernel compiled; the robot runs on odometry alone
+        "enabled": _Key("bool", True),
     },
     # the daemon's recording (robotd.recorder); no directory: nothing is recorded
     "log": {
@@ -201,6 +210,21 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "max_accel_mps2": _Key("float", 0.5, _within(0.001, 50.0)),
         "odometry_stale_s": _Key("float", 0.25, _within(0.01, 5.0)),
         "health_bound_s": _Key("float", 0.5, _within(0.05, 10.0)),
+        # during a goal: the robot stops and the goal fails beyond these (robotd.navigation)
+        "max_lateral_std_m": _Key("float", 0.10, _within(0.001, 100.0)),
+        "max_yaw_std_deg": _Key("float", 5.0, _within(0.01, 180.0)),
+        "max_blind_distance_m": _Key("float", 3.0, _within(0.01, 1e6), nullable=True),
+    },
+    # goals and missions (robotd.navigation, docs/navigation.md)
+    "navigation": {
+        "cruise_mps": _Key("float", 0.4, _within(0.01, 10.0)),
+        "turn_radps": _Key("float", 1.0, _within(0.01, 50.0)),
+        "angular_accel_radps2": _Key("float", 2.0, _within(0.01, 100.0)),
+        "wall_margin_m": _Key("float", 0.10, _within(0.0, 10.0)),
+        "position_tolerance_m": _Key("float", 0.02, _within(0.001, 10.0)),
+        "yaw_tolerance_deg": _Key("float", 1.0, _within(0.01, 90.0)),
+        "progress_rate_hz": _Key("float", 2.0, _within(0.1, 50.0)),
+        "max_vision_rejections": _Key("int", 15, _within(1, 1_000_000)),
     },
     # the ZeroMQ API (robotd.server, docs/api.md); null endpoints: ipc:// in the runtime directory
     "api": {
@@ -227,6 +251,7 @@ class RobotSection:
     wheel_base_m: float
     ticks_per_rev: int
     max_wheel_speed_mps: float
+    width_m: float
 
 
 @dataclass(frozen=True)
@@ -306,6 +331,7 @@ class VisionSection:
     n_theta: int
     canny_low: float
     canny_high: float
+    enabled: bool
 
     def hough_params(self):
         """These settings as ``vision.hough.HoughParams`` (its other fields at their defaults)."""
@@ -401,6 +427,25 @@ class SafetySection:
     max_accel_mps2: float
     odometry_stale_s: float
     health_bound_s: float
+    max_lateral_std_m: float
+    max_yaw_std_deg: float
+    max_blind_distance_m: float | None
+
+
+@dataclass(frozen=True)
+class NavigationSection:
+    """How goals are driven (robotd.navigation): speeds, tolerances, the wall margin, and where the
+    corridor ends (``x_range_m``: the ``corridor.start_x_m``/``end_x_m`` pair, None without end walls)."""
+
+    cruise_mps: float
+    turn_radps: float
+    angular_accel_radps2: float
+    wall_margin_m: float
+    position_tolerance_m: float
+    yaw_tolerance_deg: float
+    progress_rate_hz: float
+    max_vision_rejections: int
+    x_range_m: tuple[float, float] | None
 
 
 @dataclass(frozen=True)
@@ -423,6 +468,7 @@ class RobotConfig:
     log: LogSection
     safety: SafetySection
     api: ApiSection
+    navigation: NavigationSection
     source: str
     _normalised: dict = field(repr=False)
 
@@ -493,7 +539,9 @@ def config_from_dict(data: Any, source: str = "config", base_dir: str | Path | N
                            for name, key in keys.items()}
 
     robot = RobotSection(**values["robot"])
-    corridor = Corridor(**values["corridor"])
+    ends = values["corridor"].copy()
+    x_range_m = _corridor_ends(source, ends.pop("start_x_m"), ends.pop("end_x_m"))
+    corridor = Corridor(**ends)
     camera, calibration_dict = _camera(source, base, values["camera"], corridor)
     pose = values["initial_pose"]
     initial_pose = InitialPose(pose["x_m"], pose["y_m"], math.radians(pose["yaw_deg"]), pose["x_std_m"],
@@ -517,9 +565,32 @@ def config_from_dict(data: Any, source: str = "config", base_dir: str | Path | N
     log = LogSection(**values["log"])
     if log.directory is not None and not Path(log.directory).is_absolute():
         log = replace(log, directory=str(base / log.directory))
+    navigation = NavigationSection(**values["navigation"], x_range_m=x_range_m)
+    if not navigation.cruise_mps <= values["safety"]["max_linear_mps"]:
+        raise ConfigError(f"{source}: navigation.cruise_mps must be <= safety.max_linear_mps "
+                          f"({values['safety']['max_linear_mps']:g}), got {navigation.cruise_mps:g}")
+    if not navigation.turn_radps <= values["safety"]["max_angular_radps"]:
+        raise ConfigError(f"{source}: navigation.turn_radps must be <= safety.max_angular_radps "
+                          f"({values['safety']['max_angular_radps']:g}), got {navigation.turn_radps:g}")
+    if x_range_m is not None and not x_range_m[0] <= initial_pose.x_m <= x_range_m[1]:
+        raise ConfigError(f"{source}: initial_pose.x_m must be between corridor.start_x_m and corridor.end_x_m "
+                          f"({x_range_m[0]:g}..{x_range_m[1]:g}), got {initial_pose.x_m:g}")
     return RobotConfig(robot, camera, corridor, initial_pose, fusion, mcu,
-                       vision, log, SafetySection(**values["safety"]), _api(source, base, values["api"]), source,
-                       normalised)
+                       vision, log, SafetySection(**values["safety"]), _api(source, base, values["api"]),
+                       navigation, source, normalised)
+
+
+def _corridor_ends(source: str, start_x_m: float | None, end_x_m: float | None) -> tuple[float, float] | None:
+    """The end walls' x (both or neither), at least a metre apart."""
+    if start_x_m is None and end_x_m is None:
+        return None
+    if start_x_m is None or end_x_m is None:
+        given, missing = ("start_x_m", "end_x_m") if end_x_m is None else ("end_x_m", "start_x_m")
+        raise ConfigError(f"{source}: corridor.{given} is set but corridor.{missing} is not (give both end walls or neither)")
+    if not end_x_m - start_x_m >= 1.0:
+        raise ConfigError(f"{source}: corridor.end_x_m must be at least 1 m beyond corridor.start_x_m, "
+                          f"got {start_x_m:g} and {end_x_m:g}")
+    return (start_x_m, end_x_m)
 
 
 def _reject_unknown(source: str, prefix: str, given: dict, known: dict) -> None:
@@ -536,7 +607,7 @@ def _value(source: str, where: str, given: dict, name: str, key: _Key) -> Any:
             raise ConfigError(f"{source}: {where} is required")
         return key.default
     value = given[name]
-    if value is None and key.default is None:
+    if value is None and (key.default is None or key.nullable):
         return None  # an optional key written out as null, as the example file does
     if key.kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -549,6 +620,8 @@ def _value(source: str, where: str, given: dict, name: str, key: _Key) -> Any:
             raise ConfigError(f"{source}: {where} must be an integer, got {value!r:.60}")
     elif key.kind == "str" and not isinstance(value, str):
         raise ConfigError(f"{source}: {where} must be a string, got {value!r:.60}")
+    elif key.kind == "bool" and not isinstance(value, bool):
+        raise ConfigError(f"{source}: {where} must be true or false, got {value!r:.60}")
     # (a null for a key whose default is not null is checked like any value: exposure: null)
     complaint = key.check(value) if key.check is not None else None
     if complaint is not None:

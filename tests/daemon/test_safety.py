@@ -8,7 +8,7 @@ from robotd.config import SafetySection
 from robotd.safety import MotionRefused, Safety, StopCause
 
 SECTION = SafetySection(max_linear_mps=0.5, max_angular_radps=1.0, max_accel_mps2=1.0, odometry_stale_s=0.25,
-                        health_bound_s=0.5)
+                        health_bound_s=0.5, max_lateral_std_m=0.1, max_yaw_std_deg=5.0, max_blind_distance_m=3.0)
 A, B = b"client-a", b"client-b"
 
 

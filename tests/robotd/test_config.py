@@ -134,8 +134,8 @@ def test_unknown_keys_are_errors_with_a_suggestion():
     with pytest.raises(ConfigError, match=r"unknown key robot.wheel_bse_m \(did you mean robot.wheel_base_m\?\)"):
         config_from_dict(data, "mini.yaml")
     data = example_data()
-    data["navigation"] = {}
-    with pytest.raises(ConfigError, match="mini.yaml: unknown key navigation"):
+    data["steering"] = {}
+    with pytest.raises(ConfigError, match="mini.yaml: unknown key steering"):
         config_from_dict(data, "mini.yaml")
 
 
@@ -273,3 +273,31 @@ def test_mutated_configs_load_and_run_or_give_a_one_line_config_error():
         assert config_from_dict(config.to_dict(), "header").to_dict() == config.to_dict()
         loaded += 1
     assert 20 < loaded < 800
+
+
+@pytest.mark.parametrize("edit,message", [
+    ({"corridor": {"start_x_m": -1.0}}, r"corridor.start_x_m is set but corridor.end_x_m is not"),
+    ({"corridor": {"start_x_m": 2.0, "end_x_m": 2.5}}, r"corridor.end_x_m must be at least 1 m beyond"),
+    ({"corridor": {"start_x_m": 1.0, "end_x_m": 9.0}}, r"initial_pose.x_m must be between"),
+    ({"navigation": {"cruise_mps": 0.8}}, r"navigation.cruise_mps must be <= safety.max_linear_mps \(0.5\)"),
+    ({"navigation": {"turn_radps": 2.0}}, r"navigation.turn_radps must be <= safety.max_angular_radps"),
+    ({"vision": {"enabled": "yes"}}, r"vision.enabled must be true or false"),
+    ({"safety": {"max_blind_distance_m": -1.0}}, r"safety.max_blind_distance_m must be within"),
+])
+def test_navigation_keys_are_checked_against_each_other(edit, message):
+    data = example_data()
+    for section, values in edit.items():
+        data.setdefault(section, {}).update(values)
+    with pytest.raises(ConfigError, match="mini.yaml: " + message):
+        config_from_dict(data, "mini.yaml")
+
+
+def test_corridor_ends_and_a_blind_distance_of_null():
+    data = example_data()
+    data["corridor"].update(start_x_m=-1.0, end_x_m=12.0)
+    data.setdefault("safety", {})["max_blind_distance_m"] = None
+    config = config_from_dict(data, "mini.yaml")
+    assert config.navigation.x_range_m == (-1.0, 12.0)
+    assert config.safety.max_blind_distance_m is None
+    assert config.corridor.width_m == data["corridor"]["width_m"]
+    assert config_from_dict(config.to_dict(), "header").navigation.x_range_m == (-1.0, 12.0)
