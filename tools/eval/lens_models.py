@@ -7,8 +7,10 @@ For a wide plumb_bob lens, a wide 8-term rational_polynomial lens and a ~120 deg
 mappings, renders N seeded poses (lateral -0.5..0.5 m, yaw -20..20 deg, along the first 35 m of a
 2.0 x 2.5 m corridor; camera 0.32 m high, pitched 4 deg down) through the renderer's own copy of
 the model and measures each frame. Prints, per lens: the share of frames accepted, and the median
-and maximum |yaw error| and |lateral error| of the accepted ones. Seeded: the same arguments print
-the same figures.
+and maximum |yaw error| and |lateral error| of the accepted ones; then whether the reported
+covariance covers those errors: the NEES of [yaw, lateral] (2 when honest), the |z| statistics of
+the yaw and the lateral position (error over reported std) and the confidently wrong frames
+(:mod:`robotd.tools.eval.consistency`). Seeded: the same arguments print the same figures.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 
 from robotd.drivers.sim.render import CorridorRenderer
 from robotd.drivers.sim.world import CorridorWorld
+from robotd.tools.eval.consistency import confidently_wrong, z_stats
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.vision.pipeline import VisionPipeline
@@ -47,24 +50,33 @@ def camera(name: str) -> CameraModel:
 
 
 def evaluate(name: str, poses: int, seed: int) -> str:
-    """One line of figures for one lens."""
+    """The figures of one lens: one line of accuracy, then NEES, yaw and lateral |z|, confidently wrong."""
     rng = np.random.default_rng(seed)
     lens = camera(name)
     renderer = CorridorRenderer(CorridorWorld.generate(CORRIDOR, length_m=60.0, seed=seed), lens)
     pipeline = VisionPipeline(lens, MOUNT, CORRIDOR, expected_pitch_rad=MOUNT.pitch_rad)
-    yaw_errors, lateral_errors = [], []
+    yaw_errors, lateral_errors, yaw_z, lateral_z, nees, yaw_std = [], [], [], [], [], []
     for _ in range(poses):
         x_m, y_m = float(rng.uniform(2.0, 35.0)), float(rng.uniform(-0.5, 0.5))
         yaw_rad = math.radians(float(rng.uniform(-20.0, 20.0)))
         measurement = pipeline.measure(renderer.render(x_m, y_m, yaw_rad, MOUNT))
         if measurement.ok and measurement.lateral_m is not None:
-            yaw_errors.append(abs(math.degrees(measurement.yaw_rad - yaw_rad)))
-            lateral_errors.append(abs(measurement.lateral_m - y_m))
+            error = np.array([measurement.yaw_rad - yaw_rad, measurement.lateral_m - y_m])
+            cov = measurement.cov
+            yaw_errors.append(abs(math.degrees(error[0])))
+            lateral_errors.append(abs(error[1]))
+            yaw_z.append(error[0] / math.sqrt(cov[0, 0]))
+            lateral_z.append(error[1] / math.sqrt(cov[1, 1]))
+            nees.append(float(error @ np.linalg.solve(cov, error)))
+            yaw_std.append(math.sqrt(cov[0, 0]))
     if not yaw_errors:
         return f"{name:20s} accepted 0/{poses}"
+    wrong = int(confidently_wrong(np.radians(yaw_errors), yaw_std).sum())
     return (f"{name:20s} accepted {len(yaw_errors)}/{poses}  |yaw error| median {statistics.median(yaw_errors):.3f} "
             f"max {max(yaw_errors):.3f} deg  |lateral error| median {100 * statistics.median(lateral_errors):.2f} "
-            f"max {100 * max(lateral_errors):.2f} cm")
+            f"max {100 * max(lateral_errors):.2f} cm\n"
+            f"{'':20s} NEES {statistics.fmean(nees):.2f}  confidently wrong {wrong}\n"
+            f"{'':20s} yaw z {z_stats(yaw_z).row()}\n{'':20s} lateral z {z_stats(lateral_z).row()}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,7 +12,12 @@ camera height 0.2..0.5 m, pitch -3..8 deg, anywhere along the first 35 m of a 60
 Prints, per group: frames, acceptance rate, median |yaw error|, median |lateral error|, the share of
 all frames that are accepted and within 1 deg and 5 cm, the number of accepted frames off by more
 than 3 deg or 15 cm (must be 0), and the mean normalised squared error of the accepted frames
-(NEES; 2 for an honest 2x2 covariance). Seeded: the same arguments print the same figures.
+(NEES; 2 for an honest 2x2 covariance). A second table says whether the reported uncertainty
+covers the error, per group (also lens x condition and condition x prior): NEES, the |z|
+statistics of the yaw and of the lateral position (error over reported std: median, shares beyond
+3 and 5 sigma, maximum), and the confidently wrong frames (accepted, off by > 2 deg in yaw,
+reported yaw std < 0.5 deg; :mod:`robotd.tools.eval.consistency`). Seeded: the same arguments
+print the same figures.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from robotd.drivers.sim.calibration import camera_info
 from robotd.drivers.sim.render import CorridorRenderer, degrade
 from robotd.drivers.sim.world import CorridorWorld
 from robotd.tools.cli import ErrorKinds
+from robotd.tools.eval.consistency import ZStats, confidently_wrong, z_stats
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.vision.pipeline import Prior, VisionMeasurement, VisionPipeline
@@ -81,6 +87,18 @@ class Result:
     measurement: VisionMeasurement
     yaw_error_deg: float
     lateral_error_m: float
+
+    @property
+    def yaw_z(self) -> float:
+        return math.radians(self.yaw_error_deg) / math.sqrt(self.measurement.cov[0, 0])
+
+    @property
+    def lateral_z(self) -> float:
+        return self.lateral_error_m / math.sqrt(self.measurement.cov[1, 1])
+
+    @property
+    def confidently_wrong(self) -> bool:
+        return bool(confidently_wrong([math.radians(self.yaw_error_deg)], [math.sqrt(self.measurement.cov[0, 0])])[0])
 
 
 def errors(measurement: VisionMeasurement, pose: Pose) -> tuple[float, float]:
@@ -140,6 +158,9 @@ class Summary:
     gross_accepted: int        # accepted but off by > 3 deg or > 15 cm
     mean_nees: float
     median_total_s: float
+    yaw_z: ZStats
+    lateral_z: ZStats
+    confidently_wrong: int     # accepted, off by > 2 deg, reported yaw std < 0.5 deg
 
     @property
     def acceptance(self) -> float:
@@ -158,7 +179,9 @@ def summarise(results: list[Result]) -> Summary:
         median_lateral_m=statistics.median(lateral) if lateral else math.nan,
         good_share=good / len(results) if results else math.nan, gross_accepted=gross,
         mean_nees=statistics.fmean(nees(r) for r in accepted) if accepted else math.nan,
-        median_total_s=statistics.median(r.measurement.timings_s["total"] for r in results) if results else math.nan)
+        median_total_s=statistics.median(r.measurement.timings_s["total"] for r in results) if results else math.nan,
+        yaw_z=z_stats([r.yaw_z for r in accepted]), lateral_z=z_stats([r.lateral_z for r in accepted]),
+        confidently_wrong=sum(r.confidently_wrong for r in accepted))
 
 
 def format_row(name: str, summary: Summary) -> str:
@@ -167,13 +190,26 @@ def format_row(name: str, summary: Summary) -> str:
             f"{summary.mean_nees:>6.2f} {1000 * summary.median_total_s:>7.1f}")
 
 
+def groups(results: list[Result]) -> dict[str, list[Result]]:
+    """Named subsets: all; by condition, prior, size, lens; lens x condition; condition x prior."""
+    named = {"all": results}
+    for keys in (("condition",), ("prior",), ("size",), ("lens",), ("lens", "condition"), ("condition", "prior")):
+        for values in sorted({tuple(r.group[k] for k in keys) for r in results}):
+            name = "  " + " ".join(f"{k}={v}" for k, v in zip(keys, values))
+            named[name] = [r for r in results if tuple(r.group[k] for k in keys) == values]
+    return named
+
+
 def report(results: list[Result]) -> Summary:
     print(f"{'group':<28} {'frames':>6} {'accepted':>8} {'|yaw| deg':>9} {'|lat| cm':>9} {'1deg+5cm':>9} "
           f"{'gross':>6} {'NEES':>6} {'ms':>7}")
-    print(format_row("all", summarise(results)))
-    for key in ("condition", "prior", "size", "lens"):
-        for value in sorted({r.group[key] for r in results}):
-            print(format_row(f"  {key}={value}", summarise([r for r in results if r.group[key] == value])))
+    summaries = {name: summarise(subset) for name, subset in groups(results).items()}
+    for name, summary in summaries.items():
+        print(format_row(name, summary))
+    print(f"\n{'group':<40} {'NEES':>5}  yaw z / lateral z (error over reported std)  confidently wrong")
+    for name, summary in summaries.items():
+        print(f"{name:<40} {summary.mean_nees:5.2f}  yaw {summary.yaw_z.row()}  wrong {summary.confidently_wrong}\n"
+              f"{'':<40} {'':5}  lat {summary.lateral_z.row()}")
     failures = ErrorKinds(examples=1, whole=True)
     for r in results:
         if not r.measurement.ok:
@@ -182,11 +218,17 @@ def report(results: list[Result]) -> Summary:
         print("rejections (by kind, with the first messages of each):")
         for reason, count in sorted(failures.items(), key=lambda item: -item[1]):
             print(f"  {count:>5}  {reason}")
-    overall = summarise(results)
+    overall = summaries["all"]
+    barrel = [s for name, s in summaries.items() if "lens=barrel" in name]
     targets = [("median |yaw error| <= 0.1 deg", overall.median_yaw_deg <= 0.1),
                ("median |lateral error| <= 2 cm", overall.median_lateral_m <= 0.02),
-               (">= 95% of frames within 1 deg and 5 cm", overall.good_share >= 0.95),
-               ("no accepted frame off by > 3 deg or 15 cm", overall.gross_accepted == 0)]
+               (">= 97% of clean frames with a tracking prior within 1 deg and 5 cm",
+                summaries["  condition=clean prior=tracking prior"].good_share >= 0.97),
+               (">= 90% of degraded frames without a prior within 1 deg and 5 cm",
+                summaries["  condition=degraded prior=no prior"].good_share >= 0.90),
+               ("no accepted frame off by > 3 deg or 15 cm", overall.gross_accepted == 0),
+               ("no confidently wrong frame (off > 2 deg, yaw std < 0.5 deg)", overall.confidently_wrong == 0),
+               ("NEES of the barrel-lens groups within [0.5, 2.0]", all(0.5 <= s.mean_nees <= 2.0 for s in barrel))]
     for name, met in targets:
         print(f"target {'met   ' if met else 'MISSED'} {name}")
     return overall

@@ -10,7 +10,15 @@ Figures printed:
   * all images: median error to the nearest ground-truth direction and share within 3 deg;
   * forward images (a ground-truth direction within 25 deg of the optical axis): share whose VP is
     that direction within 2 deg;
-  * corridor-like images: share (and list) within 2 deg of the corridor direction.
+  * corridor-like images: share (and list) within 2 deg of the corridor direction;
+  * whether the reported yaw uncertainty covers the real error (robotd's pipeline only): for each
+    accepted image, z = (yaw of the VP - yaw of the matched true direction) / reported yaw std,
+    with 0.1 deg added in quadrature for the hand-labelled ground truth; the yaw of a direction d
+    is its horizontal angle atan2(d_x, hypot(d_y, d_z)), the yaw the pipeline reports for its VP,
+    and the matched true direction is the one nearest the VP. Median |z|, shares beyond 3 and 5
+    sigma and the maximum, for all images and for the two halves of the list (even and odd
+    positions in images.json: tune on one, check on the other), and the confidently wrong images
+    (off by > 2 deg, reported std < 0.5 deg: :mod:`robotd.tools.eval.consistency`).
 
 Usage::
 
@@ -30,14 +38,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from robotd.tools.eval.consistency import confidently_wrong, z_stats
 from robotd.vision.camera_model import CalibrationError, CameraModel
 from robotd.vision.hough import detect_segments
 from robotd.vision.vanishing import VanishingPoint, find_vanishing_point
 
-DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "yud-train"
+# tools/eval/vp_real.py -> the folder beside the repository
+DEFAULT_DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "yud-train"
 FORWARD_LIMIT_DEG = 25.0
 NEAREST_TARGET_DEG = 3.0
 FORWARD_TARGET_DEG = 2.0
+# the ground truth's own uncertainty (hand-labelled lines), added to the reported yaw std for z
+HAND_LABEL_STD_RAD = math.radians(0.1)
 
 
 @dataclass(frozen=True)
@@ -49,10 +61,27 @@ class Scene:
 
 
 @dataclass(frozen=True)
+class Detection:
+    point_px: np.ndarray | None  # VP, undistorted pixels (None: no VP)
+    yaw_std_rad: float = math.nan  # reported yaw std of an accepted measurement (nan: not accepted)
+
+
+@dataclass(frozen=True)
 class Score:
     nearest_deg: float           # to the nearest ground-truth direction (inf: no VP)
     forward_deg: float           # to the ground-truth direction nearest the optical axis
     seconds: float
+    yaw_error_rad: float = math.nan   # horizontal angle to the nearest true direction (nan: no VP)
+    yaw_std_rad: float = math.nan     # reported, accepted measurements only
+
+    @property
+    def accepted(self) -> bool:
+        return math.isfinite(self.yaw_std_rad)
+
+    @property
+    def yaw_z(self) -> float:
+        """Yaw error over the reported std (hand-label std in quadrature); nan when not accepted."""
+        return self.yaw_error_rad / math.hypot(self.yaw_std_rad, HAND_LABEL_STD_RAD)
 
 
 def load_scenes(data_dir: Path) -> tuple[CameraModel, list[Scene]]:
@@ -88,30 +117,49 @@ def forward_index(directions: np.ndarray) -> int:
     return int(np.argmax(np.abs(directions[:, 2])))
 
 
-def score(camera: CameraModel, scene: Scene, point_px: np.ndarray | None, seconds: float) -> Score:
-    errors = angular_errors_deg(camera, point_px, scene.directions)
-    return Score(float(errors.min()), float(errors[forward_index(scene.directions)]), seconds)
+def horizontal_angle_rad(direction: np.ndarray) -> float:
+    """Yaw of an optical-frame direction: atan2(d_x, hypot(d_y, d_z)), what the pipeline reports for its VP."""
+    return math.atan2(float(direction[0]), math.hypot(float(direction[1]), float(direction[2])))
+
+
+def yaw_error_rad(camera: CameraModel, point_px: np.ndarray | None, directions: np.ndarray) -> float:
+    """Horizontal angle of the VP minus that of the nearest true direction (sign aligned), radians."""
+    if point_px is None or not np.all(np.isfinite(point_px)):
+        return math.nan
+    ray = np.linalg.solve(camera.K, np.array([point_px[0], point_px[1], 1.0]))
+    ray /= np.linalg.norm(ray)
+    match = directions[int(np.argmax(np.abs(directions @ ray)))]
+    match = match * math.copysign(1.0, float(match @ ray))
+    return horizontal_angle_rad(ray) - horizontal_angle_rad(match)
+
+
+def score(camera: CameraModel, scene: Scene, found: Detection, seconds: float) -> Score:
+    errors = angular_errors_deg(camera, found.point_px, scene.directions)
+    return Score(float(errors.min()), float(errors[forward_index(scene.directions)]), seconds,
+                 yaw_error_rad(camera, found.point_px, scene.directions), found.yaw_std_rad)
 
 
 # --- robotd ------------------------------------------------------------------------------------
 
 def robotd_vp(camera: CameraModel, direct: bool):
-    """A function image -> VP (undistorted pixels) or None, as robotd reports it."""
+    """A function image -> :class:`Detection` as robotd reports it (``direct``: VP only, no acceptance)."""
     if direct:
-        def detect(image: np.ndarray) -> np.ndarray | None:
+        def detect(image: np.ndarray) -> Detection:
             segments = detect_segments(image)
             ideal = camera.undistort_points(segments.endpoints_px.reshape(-1, 2)).reshape(-1, 4)
             lengths = np.hypot(ideal[:, 2] - ideal[:, 0], ideal[:, 3] - ideal[:, 1])
             weights = segments.support * lengths**2 / np.maximum(segments.residual_px, 0.3) ** 2
             found = find_vanishing_point(ideal, weights / max(weights.max(initial=0.0), 1e-300), camera)
-            return found.point_px if isinstance(found, VanishingPoint) else None
+            return Detection(found.point_px if isinstance(found, VanishingPoint) else None)
         return detect
     from robotd.vision.pipeline import VisionPipeline
 
     pipeline = VisionPipeline(camera, None, None)
 
-    def measure(image: np.ndarray) -> np.ndarray | None:
-        return pipeline.measure(image).vp_px
+    def measure(image: np.ndarray) -> Detection:
+        measurement = pipeline.measure(image)
+        std = math.sqrt(measurement.cov[0, 0]) if measurement.ok and measurement.cov is not None else math.nan
+        return Detection(measurement.vp_px, std)
     return measure
 
 
@@ -137,7 +185,10 @@ class LsdRansacReference:
         self.min_inliers = min_inliers
         self.seed = seed
 
-    def __call__(self, image: np.ndarray) -> np.ndarray | None:
+    def __call__(self, image: np.ndarray) -> Detection:
+        return Detection(self._point(image))
+
+    def _point(self, image: np.ndarray) -> np.ndarray | None:
         found = self.detector.detect(image)[0]
         if found is None:
             return None
@@ -206,15 +257,32 @@ def summarise(scenes: list[Scene], scores: list[Score]) -> dict[str, float]:
         "corridor_images": int(corridor_mask.sum()),
         "corridor_within_2deg": float(np.mean(forward[corridor_mask] <= FORWARD_TARGET_DEG)) if corridor_mask.any() else math.nan,
         "ms_per_image": 1e3 * float(np.mean([s.seconds for s in scores])),
+        "accepted": sum(s.accepted for s in scores),
+        "confidently_wrong": int(confidently_wrong([s.yaw_error_rad for s in scores if s.accepted],
+                                                   [s.yaw_std_rad for s in scores if s.accepted]).sum()),
     }
+
+
+def uncertainty_report(scenes: list[Scene], scores: list[Score]) -> list[str]:
+    """Lines: yaw |z| statistics of the accepted images, all and per half, and the confidently wrong ones."""
+    lines = []
+    for name, keep in (("all", lambda k: True), ("even half", lambda k: k % 2 == 0), ("odd half", lambda k: k % 2 == 1)):
+        chosen = [s for k, s in enumerate(scores) if keep(k)]
+        stats = z_stats([s.yaw_z for s in chosen if s.accepted])
+        lines.append(f"yaw z, {name:9s} (accepted {stats.count}/{len(chosen)}): {stats.row()}")
+    wrong = [f"{sc.name} ({math.degrees(s.yaw_error_rad):+.2f} deg, std {math.degrees(s.yaw_std_rad):.2f})"
+             for sc, s in zip(scenes, scores)
+             if s.accepted and confidently_wrong([s.yaw_error_rad], [s.yaw_std_rad])[0]]
+    lines.append("confidently wrong (accepted, off > 2 deg, std < 0.5 deg): " + (", ".join(wrong) if wrong else "none"))
+    return lines
 
 
 def evaluate(camera: CameraModel, scenes: list[Scene], detector) -> list[Score]:
     scores = []
     for scene in scenes:
         start = time.perf_counter()
-        point = detector(scene.image)
-        scores.append(score(camera, scene, point, time.perf_counter() - start))
+        found = detector(scene.image)
+        scores.append(score(camera, scene, found, time.perf_counter() - start))
     return scores
 
 
@@ -237,9 +305,11 @@ def main(argv: list[str] | None = None) -> int:
     ours = evaluate(camera, scenes, ours_detector)
     reference = evaluate(camera, scenes, LsdRansacReference(camera))
     if args.verbose:
-        print(f"{'image':10s} {'corridor':8s} {'robotd near/fwd deg':>20s} {'LSD+RANSAC near/fwd deg':>26s}")
+        print(f"{'image':10s} {'corridor':8s} {'robotd near/fwd deg':>20s} {'yaw err/std deg':>16s}"
+              f" {'LSD+RANSAC near/fwd deg':>26s}")
         for scene, a, b in zip(scenes, ours, reference):
             print(f"{scene.name:10s} {str(scene.corridor_like):8s} {a.nearest_deg:9.2f} {a.forward_deg:9.2f}"
+                  f" {math.degrees(a.yaw_error_rad):+7.2f} {math.degrees(a.yaw_std_rad):7.3f}"
                   f" {b.nearest_deg:12.2f} {b.forward_deg:12.2f}")
     summary_ours, summary_ref = summarise(scenes, ours), summarise(scenes, reference)
     label = "robotd (hough+vanishing)" if args.direct else "robotd (VisionPipeline)"
@@ -255,6 +325,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{title:28s} {fmt.format(summary_ours[key]):>26s} {fmt.format(summary_ref[key]):>22s}")
     missed = [sc.name for sc, s in zip(scenes, ours) if sc.corridor_like and s.forward_deg > FORWARD_TARGET_DEG]
     print("corridor-like images off by more than 2 deg:", ", ".join(missed) if missed else "none")
+    if not args.direct:
+        print("\n".join(uncertainty_report(scenes, ours)))
     return 0
 
 
