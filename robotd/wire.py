@@ -5,7 +5,9 @@ definition; ``docs/api.md`` specifies the messages with a worked example of each
 
 - A request is one msgpack frame ``{"v": 1, "id": ID, "cmd": STR, "args": MAP}``;
   :func:`parse_request` checks the envelope and, for every command in :data:`COMMANDS`, the argument
-  names, types, finiteness and ranges, raising :class:`WireError` naming the field at fault.
+  names, types, finiteness and ranges, raising :class:`WireError` naming the field at fault. A
+  command with free-form arguments (``goal``: one task or a mission) gets its map unchecked, and its
+  handler validates it (``robotd.navigation.parse_goal``).
 - A reply is ``{"v": 1, "id": ID, "ok": true, "result": ...}`` (:func:`reply_ok`) or
   ``{"v": 1, "id": ID, "ok": false, "error": STR}`` (:func:`reply_error`).
 - Published bodies are maps with ``"v"``, ``"t_s"`` (host monotonic s) and ``"seq"``.
@@ -36,6 +38,9 @@ PROTOCOL_VERSION = 1
 
 MAX_ID_CHARS = 256
 """Longest request id (string or bytes) accepted, so that an error reply stays small."""
+
+MAX_STRING_CHARS = 64
+"""Longest string argument (a goal id) accepted."""
 
 
 class WireError(RobotdError):
@@ -112,10 +117,11 @@ def unpack(data: bytes) -> Any:
 # ---------------------------------------------------------------------------- commands
 @dataclass(frozen=True)
 class Arg:
-    """One command argument: a name with its unit, a kind (``float`` or ``bool``) and a range.
+    """One command argument: a name with its unit, a kind (``float``, ``bool`` or ``string``) and a range.
 
     ``float`` accepts msgpack integers and floats (not booleans) and requires a finite value;
-    ``check`` returns a complaint such as ``"must be > 0 and <= 1"`` or None.
+    ``string`` a str of 1 to :data:`MAX_STRING_CHARS` characters; ``check`` returns a complaint such
+    as ``"must be > 0 and <= 1"`` or None.
     """
 
     name: str
@@ -132,7 +138,10 @@ def _positive(value: float) -> str | None:
     return None if value > 0 else "must be > 0"
 
 
-COMMANDS: dict[str, tuple[Arg, ...]] = {
+FREE_FORM = None
+"""The spec of a command whose ``args`` map its handler checks (``goal``: the task or mission)."""
+
+COMMANDS: dict[str, tuple[Arg, ...] | None] = {
     "status": (),
     "config": (),
     "stop": (),
@@ -141,8 +150,11 @@ COMMANDS: dict[str, tuple[Arg, ...]] = {
     "set_pose": (Arg("x_m", "float"), Arg("y_m", "float"), Arg("yaw_rad", "float"),
                  Arg("x_std_m", "float", False, _positive), Arg("y_std_m", "float", False, _positive),
                  Arg("yaw_std_rad", "float", False, _positive)),
+    "goal": FREE_FORM,
+    "cancel": (Arg("goal_id", "string", False),),
 }
-"""Every command with its arguments. A command the server has no handler for is refused."""
+"""Every command with its arguments (:data:`FREE_FORM`: a map the handler checks). A command the
+server has no handler for is refused."""
 
 
 @dataclass(frozen=True)
@@ -200,9 +212,11 @@ def parse_request(frame: bytes, client: bytes) -> Request:
     args = body.get("args", {})
     if not isinstance(args, dict):
         raise WireError(f"args must be a map, got {_kind(args)}", request_id=request_id)
-    spec = COMMANDS.get(cmd)
-    if spec is None:
+    if cmd not in COMMANDS:
         raise WireError(f"unknown command {cmd!r:.40} (commands: {', '.join(COMMANDS)})", "unknown_command", request_id)
+    spec = COMMANDS[cmd]
+    if spec is None:        # FREE_FORM: the handler checks the map
+        return Request(request_id, cmd, args, client)
     return Request(request_id, cmd, check_args(cmd, args, spec, request_id), client)
 
 
@@ -236,6 +250,9 @@ def check_args(cmd: str, args: Mapping, spec: tuple[Arg, ...], request_id: Any =
 def _complaint(arg: Arg, value: Any) -> str | None:
     if arg.kind == "bool":
         return None if isinstance(value, bool) else "must be true or false"
+    if arg.kind == "string":
+        ok = isinstance(value, str) and 0 < len(value) <= MAX_STRING_CHARS
+        return None if ok else f"must be a string of 1 to {MAX_STRING_CHARS} characters"
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return "must be a number"
     if not math.isfinite(value):

@@ -71,6 +71,11 @@ def test_good_request_is_checked_and_converted():
     (request("estop", {"engage": 1}), "args", "estop: args.engage must be true or false"),
     (request("set_pose", {"x_m": 0, "y_m": 0, "yaw_rad": 0, "x_std_m": -1}), "args", "args.x_std_m must be > 0"),
     (request("stop", {"now": True}), "args", "stop: unknown argument args.now (arguments: none)"),
+    (request("cancel", {"goal_id": 7}), "args", "cancel: args.goal_id must be a string of 1 to 64 characters"),
+    (request("cancel", {"goal_id": ""}), "args", "cancel: args.goal_id must be a string"),
+    (request("cancel", {"goal_id": "g" * 65}), "args", "cancel: args.goal_id must be a string"),
+    (request("cancel", {"id": "g1"}), "args", "cancel: unknown argument args.id (arguments: goal_id)"),
+    (request("goal", [{"task": "wait"}]), "envelope", "args must be a map"),
 ])
 def test_bad_requests_name_the_field(data, reason, words):
     with pytest.raises(WireError) as caught:
@@ -87,6 +92,14 @@ def test_request_id_is_a_small_scalar(bad_id, words):
     with pytest.raises(WireError, match=words) as caught:
         wire.parse_request(request(id=bad_id), b"c")
     assert caught.value.request_id is None
+
+
+def test_goal_args_pass_unchecked_to_the_handler_and_cancel_takes_an_optional_id():
+    """The wire checks only the envelope of ``goal`` (robotd.navigation.parse_goal checks the task)."""
+    mission = {"mission": [{"task": "follow", "lateral_m": 0.3, "to_x_m": "far"}, {"task": "fly"}]}
+    assert wire.parse_request(request("goal", mission), b"c").args == mission
+    assert wire.parse_request(request("cancel", {}), b"c").args == {}
+    assert wire.parse_request(request("cancel", {"goal_id": "g3"}), b"c").args == {"goal_id": "g3"}
 
 
 def test_replies_and_request_bodies():
@@ -155,6 +168,9 @@ def test_any_request_shaped_map_gives_a_checked_request_or_a_wire_error(body):
         request = wire.parse_request(msgpack.packb(body, use_bin_type=True), b"c")
     except WireError as exc:
         assert str(exc)
+        return
+    if wire.COMMANDS[request.cmd] is wire.FREE_FORM:
+        assert isinstance(request.args, dict)
         return
     spec = {arg.name: arg for arg in wire.COMMANDS[request.cmd]}
     assert set(request.args) <= set(spec)
