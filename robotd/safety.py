@@ -1,23 +1,28 @@
-"""Command arbitration and the daemon's own stops: teleop ownership, TTL, limits, stop causes.
+"""Command arbitration and the daemon's own stops: teleop ownership, goals, TTL, limits, stop causes.
 
-Pure logic on the event loop's thread (no I/O): the app feeds it requests and the link's health,
-calls :meth:`Safety.tick` at a fixed rate and sends the wheel speeds it returns to
-``McuLink.set_velocity``.
+Pure logic on the event loop's thread (no I/O): the app feeds it requests, the navigator's
+commands and the link's health, calls :meth:`Safety.tick` at a fixed rate and sends the wheel
+speeds it returns to ``McuLink.set_velocity``.
 
 Rules (docs/daemon.md has them for users):
 
+* **Sources**: the wheels follow teleop (``velocity``) when a client holds it, else the running
+  goal's command (:meth:`Safety.start_goal`, :meth:`Safety.goal_command`: the navigator's output),
+  else zero. A goal is refused while a client holds teleop; a ``velocity`` accepted while a goal
+  runs ends the goal's source (teleop preempts a goal; the app tells the navigator).
 * **Ownership**: the first client whose ``velocity`` is accepted holds teleop until its TTL lapses
   or it sends ``stop``; another client's ``velocity`` meanwhile is refused. ``stop`` from any
   client is always honoured and releases the holder.
 * **TTL**: a ``velocity`` holds for its ``ttl_s`` (<= 1 s); when it lapses unrenewed the wheels
   are commanded to zero at the next tick (``teleop_ttl_lapsed``).
-* **Refusals**: motion is refused while the e-stop is engaged, the MCU link is not up or odometry
-  is stale; those causes also stop a robot in motion, and a client must command again after
-  they clear.
-* **Limits**: every command is clipped to ``safety.max_linear_mps`` and ``max_angular_radps``;
-  wheel speeds then change by at most ``max_accel_mps2`` per second. A stop (any cause) commands
-  zero at once; the link's own ramp (and the firmware's command timeout, the last line of
-  defence) still apply below this.
+* **Refusals**: motion (teleop or a goal) is refused while the e-stop is engaged, the MCU link is
+  not up or odometry is stale; those causes also stop a robot in motion, and end a running goal
+  (every stop does: the app fails the goal with the stop's cause), and a client must command again
+  after they clear.
+* **Limits**: every command (teleop or goal) is clipped to ``safety.max_linear_mps`` and
+  ``max_angular_radps``; wheel speeds then change by at most ``max_accel_mps2`` per second. A stop
+  (any cause) commands zero at once; the link's own ramp (and the firmware's command timeout, the
+  last line of defence) still apply below this.
 """
 
 from __future__ import annotations
@@ -43,6 +48,10 @@ class StopCause(str, enum.Enum):  # noqa: UP042 (the value is what status and ev
     STOP = "stop"
     ESTOP = "estop"
     SHUTDOWN = "shutdown"
+    # a goal's localisation became unsafe to drive on (robotd.navigation.guard's causes)
+    NOT_LOCALISED = "not_localised"
+    LOCALISATION_UNCERTAIN = "localisation_uncertain"
+    VISION_ABSENT = "vision_absent"
 
 
 @dataclass
@@ -77,6 +86,7 @@ class Safety:
         self.section = section
         self._half_base_m = wheel_base_m / 2.0
         self._teleop: _Teleop | None = None
+        self._goal: tuple[float, float] | None = None    # the running goal's (linear, angular) command
         self._estop = False
         self._blocker: tuple[StopCause, str] | None = None     # link down / odometry stale, and why
         self._shutdown = False
@@ -85,7 +95,8 @@ class Safety:
         self._stop_cause: StopCause | None = None
         self._stop_detail = "not commanded yet"
         self._events: list[StopEvent] = []
-        self.counters: dict[str, int] = {"velocity_accepted": 0, "velocity_refused": 0, "stops": 0}
+        self.counters: dict[str, int] = {"velocity_accepted": 0, "velocity_refused": 0, "stops": 0,
+                                         "goals_started": 0}
 
     # ---- requests (from API handlers) --------------------------------------------------------
     def velocity(self, client: bytes, linear_mps: float, angular_radps: float, ttl_s: float, now_s: float) -> dict:
@@ -100,6 +111,7 @@ class Safety:
         linear = _clip(linear_mps, self.section.max_linear_mps)
         angular = _clip(angular_radps, self.section.max_angular_radps)
         self._teleop = _Teleop(client, linear, angular, now_s + ttl_s)
+        self._goal = None           # teleop preempts a goal
         self.counters["velocity_accepted"] += 1
         return {"linear_mps": linear, "angular_radps": angular, "expires_in_s": ttl_s,
                 "clipped": (linear, angular) != (linear_mps, angular_radps)}
@@ -123,6 +135,45 @@ class Safety:
             return (f"teleop is held by another client for {holder.expires_s - now_s:.2f} s more "
                     "(until its TTL lapses or it sends stop)")
         return None
+
+    def goal_refusal(self, now_s: float) -> str | None:
+        """Why a goal cannot start now (e-stop, link, odometry, shutdown, a client holds teleop), or None."""
+        blocked = self._blocked()
+        if blocked is not None:
+            return blocked
+        holder = self._teleop
+        if holder is not None and now_s < holder.expires_s:
+            return (f"teleop is held by client {holder.client.hex()} for {holder.expires_s - now_s:.2f} s more "
+                    "(until its TTL lapses or it sends stop)")
+        return None
+
+    def start_goal(self) -> None:
+        """A goal takes the wheels (after :meth:`goal_refusal` said None); it commands zero until
+        :meth:`goal_command`. A teleop hold whose TTL has lapsed is released without a stop: the
+        goal drives on from the wheel speeds it finds."""
+        self._teleop = None
+        self._goal = (0.0, 0.0)
+        self.counters["goals_started"] += 1
+
+    def goal_command(self, linear_mps: float, angular_radps: float) -> None:
+        """The running goal's command (the navigator's output), clipped to the limits; ignored
+        when no goal holds the wheels (it was stopped or preempted)."""
+        if self._goal is not None:
+            self._goal = (_clip(linear_mps, self.section.max_linear_mps),
+                          _clip(angular_radps, self.section.max_angular_radps))
+
+    def end_goal(self) -> None:
+        """The goal is over (reached, cancelled): the wheels go to zero at the next tick."""
+        self._goal = None
+
+    def stop_goal(self, now_s: float, cause: StopCause, detail: str) -> None:
+        """Stop at once because driving the goal on is not safe (its localisation): a stop event."""
+        self._stop(now_s, cause, detail)
+
+    @property
+    def goal_running(self) -> bool:
+        """A goal holds the wheels."""
+        return self._goal is not None
 
     def stop(self, now_s: float, detail: str = "stop requested") -> None:
         """Stop at once and release teleop (honoured from any client)."""
@@ -161,12 +212,12 @@ class Safety:
             self._stop(now_s, StopCause.TTL_LAPSED,
                        f"teleop command not renewed within its TTL (client {holder.client.hex()})")
             holder = None
-        if holder is None:
-            target = (0.0, 0.0)
-            self._wheels_mps = target       # a stop is immediate: the link's ramp bounds it physically
+        command = (holder.linear_mps, holder.angular_radps) if holder is not None else self._goal
+        if command is None:
+            self._wheels_mps = (0.0, 0.0)   # a stop is immediate: the link's ramp bounds it physically
         else:
-            target = (holder.linear_mps - holder.angular_radps * self._half_base_m,
-                      holder.linear_mps + holder.angular_radps * self._half_base_m)
+            linear_mps, angular_radps = command
+            target = (linear_mps - angular_radps * self._half_base_m, linear_mps + angular_radps * self._half_base_m)
             dt_s = 0.0 if self._last_tick_s is None else max(0.0, now_s - self._last_tick_s)
             step = self.section.max_accel_mps2 * dt_s
             self._wheels_mps = (_toward(self._wheels_mps[0], target[0], step),
@@ -185,6 +236,9 @@ class Safety:
         if holder is not None and now_s < holder.expires_s:
             doing = "teleop"
             why = ""
+        elif self._goal is not None:
+            doing = "goal"
+            why = ""
         else:
             doing = "stopped"
             why = self._blocker[1] if self._blocker is not None else (
@@ -196,8 +250,9 @@ class Safety:
                 "wheels_mps": list(self._wheels_mps), "counters": dict(self.counters)}
 
     def _stop(self, now_s: float, cause: StopCause, detail: str) -> None:
-        moving = self._teleop is not None or self._wheels_mps != (0.0, 0.0)
+        moving = self._teleop is not None or self._goal is not None or self._wheels_mps != (0.0, 0.0)
         self._teleop = None
+        self._goal = None
         self._wheels_mps = (0.0, 0.0)
         if not moving and cause in (StopCause.LINK_DOWN, StopCause.ODOMETRY_STALE):
             return      # nothing stopped: status shows the problem while it lasts, the link's events say the rest

@@ -107,3 +107,53 @@ def test_shutdown_stops_for_good():
     assert safety.tick(0.1) == (0.0, 0.0)
     with pytest.raises(MotionRefused, match="shutting down"):
         safety.velocity(A, 0.2, 0.0, 1.0, now_s=0.2)
+
+
+def test_goal_commands_reach_the_wheels_through_the_limits_and_ramp():
+    safety = _safety()
+    assert safety.goal_refusal(0.0) is None
+    safety.start_goal()
+    assert safety.tick(0.05) == (0.0, 0.0)                  # zero until the navigator commands
+    safety.goal_command(3.0, 0.0)                           # clipped to 0.5 m/s, then ramped at 1 m/s^2
+    left, right = safety.tick(0.15)
+    assert left == pytest.approx(0.1) and right == pytest.approx(0.1)
+    assert safety.tick(2.0) == pytest.approx((0.5, 0.5))
+    assert safety.status(2.0)["doing"] == "goal"
+    safety.end_goal()                                       # reached: zero at once, no stop event
+    assert safety.tick(2.1) == (0.0, 0.0)
+    safety.goal_command(0.3, 0.0)                           # a late command of a finished goal moves nothing
+    assert safety.tick(2.2) == (0.0, 0.0)
+    assert _causes(safety) == [] and safety.counters["goals_started"] == 1
+
+
+def test_goal_refused_while_blocked_or_teleop_held_and_teleop_preempts_it():
+    safety = _safety()
+    safety.velocity(A, 0.2, 0.0, 0.5, now_s=0.0)
+    assert "teleop is held by client" in safety.goal_refusal(0.1)
+    assert safety.goal_refusal(0.6) is None                 # its TTL lapsed: the goal takes over without a stop
+    safety.start_goal()
+    safety.goal_command(0.2, 0.0)
+    assert safety.tick(0.7) != (0.0, 0.0) and _causes(safety) == []
+    safety.velocity(B, 0.0, 0.5, 0.5, now_s=0.8)            # teleop preempts the goal
+    assert not safety.goal_running and safety.status(0.8)["doing"] == "teleop"
+    safety.estop(True, 0.9)
+    assert "e-stop engaged" in safety.goal_refusal(1.0)
+    safety.estop(False, 1.0)
+    safety.set_health(1.1, "MCU link down: unplugged", None)
+    assert "unplugged" in safety.goal_refusal(1.2)
+
+
+@pytest.mark.parametrize("stop", [
+    lambda s: s.set_health(1.0, "MCU link down: unplugged", None),
+    lambda s: s.set_health(1.0, None, "odometry stale: no encoder sample for 0.30 s"),
+    lambda s: s.stop(1.0), lambda s: s.estop(True, 1.0), lambda s: s.shutdown(1.0),
+    lambda s: s.stop_goal(1.0, StopCause.VISION_ABSENT, "3.1 m driven without an accepted image")])
+def test_every_stop_ends_a_goal_with_an_event_even_at_rest(stop):
+    safety = _safety()
+    safety.start_goal()                                     # e.g. waiting: commanding zero, still a goal
+    safety.tick(0.5)
+    stop(safety)
+    assert not safety.goal_running and safety.tick(1.0) == (0.0, 0.0)
+    assert len(_causes(safety)) == 1
+    safety.goal_command(0.3, 0.0)                           # nothing moves until a new goal
+    assert safety.tick(1.5) == (0.0, 0.0)
