@@ -31,182 +31,20 @@ endpoint, or a CURVE key it does not accept); 130 interrupted.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import math
 import os
 import sys
-import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import zmq
 import zmq.auth
 
-from robotd import wire
+from robotd.client import DEFAULT_TIMEOUT_S, Client, NoReply, Refused, SetupError, settings
 from robotd.tools.cli import EXIT_FAILURE, ArgumentParser, CliError, finite_float, run_main
 
 PROG = "robotctl"
 EXIT_NO_DAEMON = 4
-DEFAULT_TIMEOUT_S = 3.0
-
-
-# ---------------------------------------------------------------------------- settings
-@dataclass(frozen=True)
-class Settings:
-    """Where the daemon is and how to authenticate (CURVE keys are raw 32-byte or z85 keys)."""
-
-    cmd_endpoint: str
-    pub_endpoint: str
-    server_key: bytes | None = None
-    client_keys: tuple[bytes, bytes] | None = None
-    timeout_s: float = DEFAULT_TIMEOUT_S
-
-
-def connect_endpoint(endpoint: str) -> str:
-    """The address to connect to for a bind address: ``tcp://*:P`` / ``0.0.0.0`` -> 127.0.0.1, ``[::]`` -> ``[::1]``."""
-    if endpoint.startswith("tcp://"):
-        host, _, port = endpoint[len("tcp://"):].rpartition(":")
-        host = {"*": "127.0.0.1", "0.0.0.0": "127.0.0.1", "[::]": "[::1]"}.get(host, host)
-        return f"tcp://{host}:{port}"
-    return endpoint
-
-
-def _public_key(path: str, what: str) -> bytes:
-    try:
-        public, _ = zmq.auth.load_certificate(path)
-    except (OSError, ValueError) as exc:
-        raise CliError(f"{what} {path}: cannot read a public key: {exc}") from None
-    return public
-
-
-def _key_pair(path: str) -> tuple[bytes, bytes]:
-    try:
-        public, secret = zmq.auth.load_certificate(path)
-    except (OSError, ValueError) as exc:
-        raise CliError(f"--key {path}: cannot read the key: {exc}") from None
-    if secret is None:
-        raise CliError(f"--key {path}: holds no secret key (give NAME.key_secret, not NAME.key)")
-    return public, secret
-
-
-def settings_from_args(args: argparse.Namespace) -> Settings:
-    """Command-line flags over the ``api`` section of ``--config`` over this machine's defaults."""
-    cmd_endpoint = pub_endpoint = server_key_file = None
-    if args.config is not None:
-        from robotd.config import load_config  # loads numpy and the vision models: only when asked for
-
-        api = load_config(args.config).api
-        cmd_endpoint, pub_endpoint = api.cmd_endpoint, api.pub_endpoint
-        if api.curve_secret_key_file is not None:
-            secret = api.curve_secret_key_file
-            public_file = secret[:-len("_secret")] if secret.endswith("_secret") else secret
-            server_key_file = public_file if Path(public_file).exists() else secret
-    cmd_endpoint = args.endpoint or cmd_endpoint or wire.client_default_endpoint("cmd")
-    pub_endpoint = args.pub_endpoint or pub_endpoint or wire.client_default_endpoint("pub")
-    for flag, endpoint in (("--endpoint", cmd_endpoint), ("--pub-endpoint", pub_endpoint)):
-        problem = wire.endpoint_problem(endpoint)
-        if problem is not None:
-            raise CliError(f"{flag} {endpoint} {problem}")
-    server_key = None
-    if args.server_key is not None:
-        server_key = _public_key(args.server_key, "--server-key")
-    elif server_key_file is not None:
-        server_key = _public_key(server_key_file, "the server key of api.curve_secret_key_file (or give --server-key)")
-    client_keys = _key_pair(args.key) if args.key is not None else None
-    if server_key is not None and client_keys is None:
-        raise CliError("the daemon uses CURVE: give this client's key with --key NAME.key_secret "
-                       "(robotctl keygen DIR writes one)")
-    return Settings(connect_endpoint(cmd_endpoint), connect_endpoint(pub_endpoint), server_key, client_keys,
-                    args.timeout_s)
-
-
-def _require_socket_file(endpoint: str) -> None:
-    """Fail fast for an ipc:// endpoint whose socket file does not exist (no daemon there)."""
-    if endpoint.startswith("ipc:///") and not Path(endpoint[len("ipc://"):]).exists():
-        raise CliError(f"no robotd socket at {endpoint[len('ipc://'):]} (is robotd running? "
-                       "--endpoint or --config say where it is)", EXIT_NO_DAEMON)
-
-
-def _secure(socket: zmq.Socket, settings: Settings) -> None:
-    """CURVE keys when the daemon uses CURVE; IPv6 for a ``tcp://[...]`` endpoint."""
-    socket.ipv6 = True
-    if settings.server_key is not None and settings.client_keys is not None:
-        socket.curve_serverkey = settings.server_key
-        socket.curve_publickey, socket.curve_secretkey = settings.client_keys
-
-
-# ---------------------------------------------------------------------------- requests
-class Client:
-    """A DEALER to the daemon: ``request`` waits for the reply with a deadline; ``send`` does not."""
-
-    def __init__(self, settings: Settings, context: zmq.Context | None = None) -> None:
-        _require_socket_file(settings.cmd_endpoint)
-        self.settings = settings
-        self.socket = (context or zmq.Context.instance()).socket(zmq.DEALER)
-        self.socket.linger = 500  # a last stop command still leaves when robotctl exits at once
-        _secure(self.socket, settings)
-        self.socket.connect(settings.cmd_endpoint)
-        self._ids = itertools.count(1)
-
-    def send(self, cmd: str, args: dict | None = None) -> int:
-        """Send a request without waiting; its id."""
-        request_id = next(self._ids)
-        self.socket.send(wire.pack(wire.request_body(request_id, cmd, args)), flags=zmq.NOBLOCK)
-        return request_id
-
-    def receive_now(self) -> dict | None:
-        """A reply that has arrived, or None."""
-        try:
-            frames = self.socket.recv_multipart(flags=zmq.NOBLOCK)
-        except zmq.Again:
-            return None
-        try:
-            reply = wire.unpack(frames[-1])
-        except wire.WireError:
-            return None
-        return reply if isinstance(reply, dict) else None
-
-    def request(self, cmd: str, args: dict | None = None) -> Any:
-        """The result of one request.
-
-        Raises
-        ------
-        CliError
-            Status 1 with the daemon's error when it refused; status 4 without a reply in time.
-        """
-        request_id = self.send(cmd, args)
-        deadline = time.monotonic() + self.settings.timeout_s
-        while (left_s := deadline - time.monotonic()) > 0:
-            if not self.socket.poll(max(1, int(left_s * 1000))):
-                break
-            reply = self.receive_now()
-            if reply is not None and reply.get("id") == request_id:
-                if reply.get("ok"):
-                    return reply.get("result")
-                raise CliError(f"{cmd} refused: {reply.get('error')}", EXIT_FAILURE)
-        raise CliError(self.no_reply_message(), EXIT_NO_DAEMON)
-
-    def no_reply_message(self) -> str:
-        hint = ("is robotd running, and is this client's key in its api.curve_allow_dir?"
-                if self.settings.server_key is not None else "is robotd running?")
-        return f"no reply from {self.settings.cmd_endpoint} within {self.settings.timeout_s:g} s ({hint})"
-
-    def close(self, linger_s: float | None = None) -> None:
-        self.socket.close(linger=None if linger_s is None else int(linger_s * 1000))
-
-
-def subscriber(settings: Settings, topics: tuple[str, ...]) -> zmq.Socket:
-    """A SUB socket on the daemon's published messages of ``topics``."""
-    _require_socket_file(settings.pub_endpoint)
-    socket: zmq.Socket = zmq.Context.instance().socket(zmq.SUB)
-    socket.linger = 0
-    _secure(socket, settings)
-    for topic in topics:
-        socket.subscribe(topic.encode())
-    socket.connect(settings.pub_endpoint)
-    return socket
 
 
 # ---------------------------------------------------------------------------- simple commands
@@ -357,14 +195,26 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def run(args: argparse.Namespace) -> int:
+    """The command; the client library's errors become robotctl's exit statuses (module doc)."""
+    try:
+        return _run(args)
+    except SetupError as exc:
+        raise CliError(str(exc)) from None
+    except Refused as exc:
+        raise CliError(str(exc), EXIT_FAILURE) from None
+    except NoReply as exc:
+        raise CliError(str(exc), EXIT_NO_DAEMON) from None
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.command == "keygen":
         return cmd_keygen(args)
-    settings = settings_from_args(args)
+    where = settings(args.config, args.endpoint, args.pub_endpoint, args.server_key, args.key, args.timeout_s)
     if args.command == "watch":
         from robotd.tools.robotctl_watch import watch
 
-        return watch(settings, args.for_s)
-    client = Client(settings)
+        return watch(where, args.for_s)
+    client = Client(where)
     try:
         if args.command == "teleop":
             from robotd.tools.robotctl_teleop import teleop

@@ -23,8 +23,9 @@ from typing import Any
 
 import zmq
 
+from robotd.client import Client
 from robotd.tools.cli import EXIT_USAGE, CliError
-from robotd.tools.robotctl import Client, compact
+from robotd.tools.robotctl import compact
 from robotd.tools.teleop_keys import TeleopSettings, TeleopState, Velocity, decode_keys, motion, step
 
 TICK_S = 0.02

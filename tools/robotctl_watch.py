@@ -15,7 +15,8 @@ from typing import Any
 import zmq
 
 from robotd import wire
-from robotd.tools.robotctl import Settings, compact, subscriber
+from robotd.client import Settings, subscriber
+from robotd.tools.robotctl import compact
 
 TOPICS = ("pose", "odom", "vision", "status", "event")
 RATE_WINDOW_S = 2.0

@@ -7,7 +7,7 @@ then the robot is stopped. While held, the command is renewed every ``renew_s`` 
 time-to-live ``ttl_s``, so the daemon stops the robot by itself when robotctl dies.
 
 Everything here is a pure function of its inputs (:func:`step`, :func:`decode_keys`), which the
-tests drive directly; ``tools/robotctl.py`` does the terminal and the socket.
+tests drive directly; ``tools/robotctl_teleop.py`` does the terminal and the socket.
 """
 
 from __future__ import annotations
