@@ -26,13 +26,14 @@ and, with corners on two rays, a camera height solved freely from them that agre
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .camera_model import CameraModel
-from .corridor_kernels import grow_hypotheses, solve_rows
+from .corridor_kernels import candidate_geometry, floor_seam_ends, grow_hypotheses, hypothesis_seeds, rank_hypotheses, seams_outside, solve_rows
 from .geometry import CORNERS, CameraMount, Corridor, rotation_corridor_from_camera, yaw_pitch_from_vanishing_point
 from .line_classes import THROUGH_VP, TRANSVERSE
 
@@ -227,11 +228,25 @@ class _Candidates:
         return np.hypot(abs(height_m - baseboard_m) * self.cot_std, floor_m)
 
 
+@functools.lru_cache(maxsize=16)
+def _inverse_k(k_bytes: bytes) -> np.ndarray:
+    """K^-1 of a calibration (given as ``K.tobytes()``): computed once, not on every ray."""
+    inverse = np.linalg.inv(np.frombuffer(k_bytes, dtype=np.float64).reshape(3, 3))
+    inverse.flags.writeable = False
+    return inverse
+
+
+def _to_cross_section(camera: CameraModel, vp_px: np.ndarray) -> tuple[float, np.ndarray]:
+    """Camera yaw and the y and z rows of R K^-1, shape (2, 3): pixel [u, v, 1] -> (r_y, r_z)."""
+    yaw, pitch = yaw_pitch_from_vanishing_point(camera, float(vp_px[0]), float(vp_px[1]))
+    k_inverse = _inverse_k(np.ascontiguousarray(camera.K, dtype=np.float64).tobytes())
+    return yaw, (rotation_corridor_from_camera(yaw, pitch) @ k_inverse)[1:3]
+
+
 def _cross_section_rays(camera: CameraModel, vp_px: np.ndarray, points_px: np.ndarray) -> tuple[float, np.ndarray]:
     """Camera yaw and the (r_y, r_z) cross-section directions of rays through ``points_px``, shape (M, 2)."""
-    yaw, pitch = yaw_pitch_from_vanishing_point(camera, float(vp_px[0]), float(vp_px[1]))
     # only the y and z rows of R K^-1 [u, v, 1]
-    to_corridor = (rotation_corridor_from_camera(yaw, pitch) @ np.linalg.inv(camera.K))[1:3]
+    yaw, to_corridor = _to_cross_section(camera, vp_px)
     rays = points_px @ to_corridor[:, :2].T + to_corridor[:, 2]
     return yaw, rays
 
@@ -239,29 +254,14 @@ def _cross_section_rays(camera: CameraModel, vp_px: np.ndarray, points_px: np.nd
 def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, classes: np.ndarray,
                 vp_px: np.ndarray, camera: CameraModel, corridor: Corridor, params: MatchParams) -> _Candidates:
     index = np.flatnonzero(classes == THROUGH_VP)
-    lines = lines_px[index]
-    mid = (lines[:, :2] + lines[:, 2:]) / 2
-    towards = mid - vp_px
-    distance = np.linalg.norm(towards, axis=1)
-    keep = distance > 1.0
-    index, lines, mid, towards, distance = index[keep], lines[keep], mid[keep], towards[keep], distance[keep]
-    normal = np.column_stack([-towards[:, 1], towards[:, 0]]) / distance[:, None]
-    length = np.hypot(lines[:, 2] - lines[:, 0], lines[:, 3] - lines[:, 1])
-    noise_px = np.maximum(residual_px[index], params.pixel_noise_floor_px)
-    samples = np.maximum(support[index] / params.support_correlation, 2.0)
-    # angle about the VP of a line fitted through it: sigma / (sqrt(n) * rms distance from the VP)
-    angle_std = noise_px / (np.sqrt(samples) * np.sqrt(distance**2 + length**2 / 12))
-    offset_std = angle_std * distance
-    _, rays = _cross_section_rays(camera, vp_px, mid)
-    elevation = np.arctan2(np.abs(rays[:, 1]), np.abs(rays[:, 0]))
-    keep = elevation >= params.min_elevation_rad
-    index, mid, normal, offset_std, rays = index[keep], mid[keep], normal[keep], offset_std[keep], rays[keep]
-    corner = _QUADRANT_CORNER[(rays[:, 1] > 0).astype(np.int64), (rays[:, 0] <= 0).astype(np.int64)]
-    corner_yz = np.array([corridor.corner(name) for name in CORNER_NAMES]).reshape(-1, 2)[corner]
-    cot = rays[:, 0] / rays[:, 1]
-    _, shifted = _cross_section_rays(camera, vp_px, mid + normal * offset_std[:, None])
-    cot_std = np.abs(shifted[:, 0] / shifted[:, 1] - cot)
-    return _Candidates(index, corner, corner_yz[:, 0], corner_yz[:, 1], mid, cot, cot_std, corridor.width_m / 2)
+    _, to_corridor = _to_cross_section(camera, vp_px)
+    keep, mid, quadrant, cot, cot_std = candidate_geometry(
+        np.ascontiguousarray(lines_px[index]), np.ascontiguousarray(support[index]),
+        np.ascontiguousarray(residual_px[index]), float(vp_px[0]), float(vp_px[1]), np.ascontiguousarray(to_corridor),
+        params.pixel_noise_floor_px, params.support_correlation, params.min_elevation_rad)
+    corner = _QUADRANT_CORNER[quadrant[:, 0], quadrant[:, 1]]
+    wall_y, corner_z = np.array([corridor.corner(name) for name in CORNER_NAMES]).T
+    return _Candidates(index[keep], corner, wall_y[corner], corner_z[corner], mid, cot, cot_std, corridor.width_m / 2)
 
 
 #: corner index by quadrant of the cross-section ray: [ray_z > 0 (ceiling)][ray_y <= 0 (right wall)]
@@ -280,10 +280,6 @@ class _Hypothesis:
     score: float
     relies_on_prior: bool = False
 
-    @property
-    def key(self) -> bytes:
-        return self.corners.tobytes() + self.baseboards.tobytes()
-
 
 def _lateral_gains(candidates: _Candidates, corners: np.ndarray, baseboards: np.ndarray, weights: np.ndarray,
                    baseboard_m: float | None) -> np.ndarray:
@@ -297,31 +293,6 @@ def _lateral_gains(candidates: _Candidates, corners: np.ndarray, baseboards: np.
         return w / np.sum(w)
     A = np.column_stack([np.ones(int(used.sum())), np.where(baseboards[used], candidates.cot[used], 0.0)])
     return (np.linalg.inv(A.T @ (A * w[:, None])) @ (A * w[:, None]).T)[0]
-
-
-def _seeds(candidates: _Candidates, height_m: float, params: MatchParams) -> list[tuple[float, float | None]]:
-    """Starting points (camera y, baseboard height or None), best-measured first.
-
-    Each candidate taken as its corner; each left/right pair of lower lines taken as baseboard tops.
-    """
-    order = np.argsort(candidates.cot_std)
-    corner_y = candidates.corner_camera_y(height_m)
-    seeds: list[tuple[float, float | None]] = [(float(corner_y[i]), None) for i in order]
-    lower = order[candidates.lower[order]]
-    left = lower[candidates.wall_y_m[lower] > 0][: params.max_baseboard_seeds_per_side]
-    right = lower[candidates.wall_y_m[lower] < 0][: params.max_baseboard_seeds_per_side]
-    low, high = params.baseboard_height_range_m
-    for i in left:
-        for j in right:
-            det = candidates.cot[j] - candidates.cot[i]
-            if abs(det) < 1e-9:
-                continue
-            rhs_i = candidates.wall_y_m[i] + height_m * candidates.cot[i]
-            rhs_j = candidates.wall_y_m[j] + height_m * candidates.cot[j]
-            baseboard = (rhs_j - rhs_i) / det
-            if low <= baseboard <= min(high, height_m - low):
-                seeds.append((float(rhs_i - candidates.cot[i] * baseboard), float(baseboard)))
-    return seeds
 
 
 @dataclass(frozen=True)
@@ -340,20 +311,11 @@ class _FloorSeams:
     @classmethod
     def from_lines(cls, lines_px: np.ndarray, camera: CameraModel, vp_px: np.ndarray, height_m: float,
                    corridor: Corridor, params: MatchParams) -> _FloorSeams | None:
-        if len(lines_px) == 0:
+        _, to_corridor = _to_cross_section(camera, vp_px)
+        offset, tolerance = floor_seam_ends(np.ascontiguousarray(lines_px), np.ascontiguousarray(to_corridor), height_m,
+                                            params.seam_end_error_px, params.seam_tolerance_m)
+        if len(offset) == 0:
             return None
-        ends = lines_px.reshape(-1, 2, 2)
-        # each end pulled a few pixels towards the other end: how much a pixel error moves it
-        step = ends[:, ::-1] - ends
-        step *= params.seam_end_error_px / np.maximum(np.linalg.norm(step, axis=2, keepdims=True), 1e-9)
-        _, rays = _cross_section_rays(camera, vp_px, ends.reshape(-1, 2))
-        _, moved = _cross_section_rays(camera, vp_px, (ends + step).reshape(-1, 2))
-        below = np.all((rays[:, 1] < 0).reshape(-1, 2) & (moved[:, 1] < 0).reshape(-1, 2), axis=1)
-        if not below.any():
-            return None
-        offset = (-height_m * rays[:, 0] / rays[:, 1]).reshape(-1, 2)[below]
-        offset_moved = (-height_m * moved[:, 0] / moved[:, 1]).reshape(-1, 2)[below]
-        tolerance = params.seam_tolerance_m + np.abs(offset - offset_moved)
         return cls(offset, tolerance, corridor.width_m / 2, params.max_recess_m)
 
     def touch_both_walls(self, camera_y_m: float) -> bool:
@@ -366,53 +328,41 @@ class _FloorSeams:
         right = np.abs(floor_y + self.half_width_m) <= self.tolerance_m
         return bool(left.any() and right.any())
 
-    def outside(self, camera_y_m: float) -> int:
-        """Number of segments with an end beyond a wall, farther than a doorway recess, if the camera
-        were at ``camera_y_m``."""
-        beyond = np.abs(camera_y_m + self.offset_m) > self.half_width_m + self.max_recess_m + self.tolerance_m
-        return int(np.count_nonzero(np.any(beyond, axis=1)))
+    def outside(self, camera_y_m: np.ndarray) -> np.ndarray:
+        """Per camera y (H,): the number of segments with an end beyond a wall, farther than a
+        doorway recess, if the camera were there, shape (H,) int."""
+        return seams_outside(np.ascontiguousarray(camera_y_m, dtype=np.float64), self.offset_m, self.tolerance_m,
+                             self.half_width_m + self.max_recess_m)
 
 
 def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: tuple[float, float] | None,
                      params: MatchParams, floor_seams: _FloorSeams | None = None) -> _Hypothesis | NoCornerFit:
-    seeds: dict[tuple[int, int], tuple[float, float]] = {}
-    for camera_y, baseboard in _seeds(candidates, height_m, params):
-        # pieces of one broken line start the same hypothesis: grow it once. (Skipping seeds that
-        # an earlier hypothesis explains is not safe: growth depends on the start, and a missed
-        # rival hides an ambiguity.)
-        start = (round(camera_y / params.seed_resolution_m),
-                 -1 if baseboard is None else round(baseboard / params.seed_resolution_m))
-        seeds.setdefault(start, (camera_y, math.nan if baseboard is None else baseboard))
-    seed_y, seed_b = np.array(list(seeds.values()), dtype=np.float64).reshape(-1, 2).T
-    prior_mean, prior_std = prior_camera_y if prior_camera_y is not None else (math.nan, math.nan)
     low, high = params.baseboard_height_range_m
+    seed_y, seed_b = hypothesis_seeds(np.argsort(candidates.cot_std), candidates.wall_y_m, candidates.corner_z_m,
+                                      candidates.cot, height_m, params.max_baseboard_seeds_per_side, low, high,
+                                      params.seed_resolution_m)
+    prior_mean, prior_std = prior_camera_y if prior_camera_y is not None else (math.nan, math.nan)
     valid, corners, boards, camera_y, baseboard, chi2, n_corners, _, score = grow_hypotheses(
-        np.ascontiguousarray(seed_y), np.ascontiguousarray(seed_b), candidates.wall_y_m, candidates.corner_z_m,
+        seed_y, seed_b, candidates.wall_y_m, candidates.corner_z_m,
         candidates.corner, candidates.cot, candidates.cot_std, height_m, params.lateral_floor_m, params.gate_sigmas,
         low, high, params.corner_score, params.baseboard_side_score, params.segment_score,
         params.max_segments_per_line, prior_mean, prior_std)
-    hypotheses: dict[bytes, _Hypothesis] = {}
-    for k in np.flatnonzero(valid):
-        grown = _Hypothesis(corners[k], boards[k], float(camera_y[k]),
-                            None if math.isnan(baseboard[k]) else float(baseboard[k]), float(chi2[k]),
-                            int(n_corners[k]), float(score[k]))
-        hypotheses.setdefault(grown.key, grown)
-    # the camera is on a robot: it cannot be in (or within a body's width of) a wall
-    limit = candidates.half_width_m - params.min_wall_clearance_m
-    hypotheses = {key: h for key, h in hypotheses.items() if abs(h.camera_y_m) < limit}
-    if not hypotheses:
-        return NoCornerFit("no consistent corner lines")
     if floor_seams is not None:
-        hypotheses = {key: replace(h, score=h.score - params.seam_outside_score * floor_seams.outside(h.camera_y_m))
-                      for key, h in hypotheses.items()}
-    ranked = sorted(hypotheses.values(), key=lambda h: h.score, reverse=True)
-    best = ranked[0]
+        score = score - params.seam_outside_score * floor_seams.outside(camera_y)
+    ranked = rank_hypotheses(valid, corners, boards, camera_y, score,
+                             candidates.half_width_m - params.min_wall_clearance_m)
+    if len(ranked) == 0:
+        return NoCornerFit("no consistent corner lines")
+    top = ranked[0]
+    best = _Hypothesis(corners[top], boards[top], float(camera_y[top]),
+                       None if math.isnan(baseboard[top]) else float(baseboard[top]), float(chi2[top]),
+                       int(n_corners[top]), float(score[top]))
     # only well-measured lines check anything: a short, far segment fits any hypothesis
     corner_std = candidates.corner_std(height_m, params.lateral_floor_m)
     board_std = candidates.baseboard_std(height_m, best.baseboard_m or 0.0, params.lateral_floor_m)
     strong = (best.corners & (corner_std <= params.check_std_m)) | (best.baseboards & (board_std <= params.check_std_m))
-    strong_corners = len(np.unique(candidates.corner[strong & best.corners]))
-    strong_sides = len(np.unique(candidates.wall_y_m[strong & best.baseboards]))
+    strong_corners = len(set(candidates.corner[strong & best.corners].tolist()))
+    strong_sides = len(set(candidates.wall_y_m[strong & best.baseboards].tolist()))
     elements = strong_corners + strong_sides
     # a baseboard top on one wall only just fixes the baseboard's height: it says nothing about y
     walls = set(candidates.wall_y_m[strong & (best.corners if strong_sides < 2 else strong)].tolist())
@@ -433,18 +383,19 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
         gate = params.prior_gate_sigmas * math.hypot(prior_std, spread)
         verified = gate <= params.max_unchecked_error_m and abs(best.camera_y_m - prior_mean) <= gate
         best = replace(best, relies_on_prior=verified)
-    if not verified and floor_seams is not None and floor_seams.outside(best.camera_y_m) == 0:
+    if not verified and floor_seams is not None and floor_seams.outside(np.array([best.camera_y_m]))[0] == 0:
         verified = floor_seams.touch_both_walls(best.camera_y_m)
     if not verified:
         # a loose prior does not make one line trustworthy: with one line, an impostor or a VP a
         # few degrees off (the line's own direction cannot tell) goes unnoticed
         return NoCornerFit(f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
                            "wall(s) agree well enough: too few to check each other")
-    for rival in ranked[1:]:
-        if (rival.score >= best.score - params.ambiguity_score
-                and abs(rival.camera_y_m - best.camera_y_m) > params.ambiguity_distance_m):
-            return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
-                               f"{rival.camera_y_m:+.2f} m fit almost equally well")
+    rivals = ranked[1:]
+    rivals = rivals[(score[rivals] >= best.score - params.ambiguity_score)
+                    & (np.abs(camera_y[rivals] - best.camera_y_m) > params.ambiguity_distance_m)]
+    if len(rivals):
+        return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
+                           f"{float(camera_y[rivals[0]]):+.2f} m fit almost equally well")
     return best
 
 
@@ -454,7 +405,7 @@ def _height_from_corners(candidates: _Candidates, corners: np.ndarray, weights: 
 
     A corner row y_c - cot z_c = y_w - cot z_w is linear in (y_c, z_c).
     """
-    if len(np.unique(candidates.corner[corners])) < 2:
+    if len(set(candidates.corner[corners].tolist())) < 2:
         return None
     cot = candidates.cot[corners]
     rhs = candidates.wall_y_m[corners] - cot * candidates.corner_z_m[corners]

@@ -232,3 +232,238 @@ def grow_hypotheses(seed_camera_y, seed_baseboard, wall_y, corner_z, corner_inde
         out_y[s], out_b[s], out_chi2[s] = camera_y, baseboard, chi2
         out_nc[s], out_ns[s], out_score[s] = n_corners, n_sides, score
     return valid, out_corners, out_boards, out_y, out_b, out_chi2, out_nc, out_ns, out_score
+
+
+@_kernel
+def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, noise_floor_px, support_correlation,
+                       min_elevation_rad):
+    """Cross-section geometry of the through-VP segments that can say something about lateral position.
+
+    Parameters
+    ----------
+    lines : ndarray, shape (M, 4)
+        The through-VP segments' undistorted end points, pixels.
+    support, residual : ndarray, shape (M,)
+        Their supporting pixels and RMS fit residual (pixels).
+    vp_x, vp_y : float
+        The vanishing point, pixels.
+    to_corridor : ndarray, shape (2, 3)
+        The y and z rows of R K^-1 (a pixel [u, v, 1] to its cross-section ray (r_y, r_z)).
+    noise_floor_px, support_correlation, min_elevation_rad
+        As :class:`vision.corridor.MatchParams`.
+
+    Returns
+    -------
+    keep (K,) int indices into ``lines`` of the segments kept (midpoint more than 1 px from the VP,
+    ray at least ``min_elevation_rad`` from the horizon); for those: midpoints (K, 2), the ray's
+    quadrant (K, 2) int (r_z > 0: ceiling; r_y <= 0: right wall), cot = r_y / r_z (K,) and its
+    standard deviation (K,) from the segment's angle error about the VP.
+    """
+    n = lines.shape[0]
+    keep = np.empty(n, np.int64)
+    mid = np.empty((n, 2))
+    quadrant = np.empty((n, 2), np.int64)
+    cot = np.empty(n)
+    cot_std = np.empty(n)
+    a00, a01, a02 = to_corridor[0, 0], to_corridor[0, 1], to_corridor[0, 2]
+    a10, a11, a12 = to_corridor[1, 0], to_corridor[1, 1], to_corridor[1, 2]
+    k = 0
+    for i in range(n):
+        mx = (lines[i, 0] + lines[i, 2]) / 2
+        my = (lines[i, 1] + lines[i, 3]) / 2
+        tx = mx - vp_x
+        ty = my - vp_y
+        distance = math.sqrt(tx * tx + ty * ty)
+        if not distance > 1.0:
+            continue
+        ray_y = mx * a00 + my * a01 + a02
+        ray_z = mx * a10 + my * a11 + a12
+        if not math.atan2(abs(ray_z), abs(ray_y)) >= min_elevation_rad:
+            continue
+        length = math.hypot(lines[i, 2] - lines[i, 0], lines[i, 3] - lines[i, 1])
+        noise_px = max(residual[i], noise_floor_px)
+        samples = max(support[i] / support_correlation, 2.0)
+        # angle about the VP of a line fitted through it: sigma / (sqrt(n) * rms distance from the VP)
+        angle_std = noise_px / (math.sqrt(samples) * math.sqrt(distance * distance + length * length / 12))
+        offset_std = angle_std * distance
+        # the midpoint moved across the line by that offset: how much the ray's cot moves
+        sx = mx + -ty / distance * offset_std
+        sy = my + tx / distance * offset_std
+        shifted_y = sx * a00 + sy * a01 + a02
+        shifted_z = sx * a10 + sy * a11 + a12
+        keep[k] = i
+        mid[k, 0] = mx
+        mid[k, 1] = my
+        quadrant[k, 0] = 1 if ray_z > 0 else 0
+        quadrant[k, 1] = 1 if ray_y <= 0 else 0
+        cot[k] = ray_y / ray_z
+        cot_std[k] = abs(shifted_y / shifted_z - cot[k])
+        k += 1
+    return keep[:k], mid[:k], quadrant[:k], cot[:k], cot_std[:k]
+
+
+@_kernel
+def hypothesis_seeds(order, wall_y, corner_z, cot, height_m, max_per_side, low_m, high_m, resolution_m):
+    """Starting points of :func:`grow_hypotheses`: camera y and baseboard height (nan: none), shape (S,) each.
+
+    Each candidate taken as its corner (in ``order``, best-measured first), then each left/right
+    pair of lower lines (the first ``max_per_side`` of each side in ``order``) taken as the tops of
+    a baseboard whose height, solved from the pair, is in [low_m, min(high_m, height_m - low_m)].
+    Seeds that round to the same (camera y, baseboard height) on a ``resolution_m`` grid start one
+    hypothesis (pieces of one broken line): only the first is kept. (Skipping seeds that an earlier
+    hypothesis explains is not safe: growth depends on the start, and a missed rival hides an
+    ambiguity.)
+    """
+    n = len(order)
+    seed_y = np.empty(n + max_per_side * max_per_side)
+    seed_b = np.empty(n + max_per_side * max_per_side)
+    for k in range(n):
+        i = order[k]
+        seed_y[k] = wall_y[i] - (corner_z[i] - height_m) * cot[i]
+        seed_b[k] = math.nan
+    left = np.empty(max_per_side, np.int64)
+    right = np.empty(max_per_side, np.int64)
+    n_left = n_right = 0
+    for k in range(n):
+        i = order[k]
+        if corner_z[i] != 0.0:
+            continue
+        if wall_y[i] > 0:
+            if n_left < max_per_side:
+                left[n_left] = i
+                n_left += 1
+        elif wall_y[i] < 0 and n_right < max_per_side:
+            right[n_right] = i
+            n_right += 1
+    count = n
+    top = min(high_m, height_m - low_m)
+    for a in range(n_left):
+        i = left[a]
+        for b in range(n_right):
+            j = right[b]
+            det = cot[j] - cot[i]
+            if abs(det) < 1e-9:
+                continue
+            rhs_i = wall_y[i] + height_m * cot[i]
+            rhs_j = wall_y[j] + height_m * cot[j]
+            baseboard = (rhs_j - rhs_i) / det
+            if low_m <= baseboard <= top:
+                seed_y[count] = rhs_i - cot[i] * baseboard
+                seed_b[count] = baseboard
+                count += 1
+    key_y = np.empty(count, np.int64)
+    key_b = np.empty(count, np.int64)
+    kept = 0
+    for s in range(count):
+        ky = round(seed_y[s] / resolution_m)
+        kb = -1 if math.isnan(seed_b[s]) else round(seed_b[s] / resolution_m)
+        duplicate = False
+        for t in range(kept):
+            if key_y[t] == ky and key_b[t] == kb:
+                duplicate = True
+                break
+        if duplicate:
+            continue
+        key_y[kept] = ky
+        key_b[kept] = kb
+        seed_y[kept] = seed_y[s]
+        seed_b[kept] = seed_b[s]
+        kept += 1
+    return seed_y[:kept], seed_b[:kept]
+
+
+@_kernel
+def seams_outside(camera_y_m, offset_m, tolerance_m, limit_m):
+    """Per camera y (H,): how many transverse floor segments (offsets and tolerances (K, 2)) have
+    an end farther than ``limit_m`` plus its tolerance from the corridor's centre line."""
+    out = np.zeros(len(camera_y_m), np.int64)
+    for h in range(len(camera_y_m)):
+        for k in range(offset_m.shape[0]):
+            for e in range(2):
+                if abs(camera_y_m[h] + offset_m[k, e]) > limit_m + tolerance_m[k, e]:
+                    out[h] += 1
+                    break
+    return out
+
+
+@_kernel
+def rank_hypotheses(valid, corners, boards, camera_y, score, wall_limit_m):
+    """Distinct grown hypotheses that keep the camera off the walls, best score first.
+
+    A hypothesis is its set of corner and baseboard members; of several seeds that grew into the
+    same set the first counts. Ties in score keep seed order. Returns indices into the seeds.
+    """
+    n_seeds, n = corners.shape
+    ranked = np.empty(n_seeds, np.int64)
+    count = 0
+    for s in range(n_seeds):
+        if not valid[s]:
+            continue
+        duplicate = False
+        for t in range(s):
+            if not valid[t]:
+                continue
+            same = True
+            for i in range(n):
+                if corners[s, i] != corners[t, i] or boards[s, i] != boards[t, i]:
+                    same = False
+                    break
+            if same:
+                duplicate = True
+                break
+        # the camera is on a robot: it cannot be in (or within a body's width of) a wall
+        if duplicate or not abs(camera_y[s]) < wall_limit_m:
+            continue
+        # insertion by descending score, after every equal score (a stable sort)
+        j = count
+        while j > 0 and score[ranked[j - 1]] < score[s]:
+            ranked[j] = ranked[j - 1]
+            j -= 1
+        ranked[j] = s
+        count += 1
+    return ranked[:count]
+
+
+@_kernel
+def floor_seam_ends(lines, to_corridor, height_m, end_error_px, tolerance_m):
+    """Floor offsets of the ends of transverse segments that lie below the horizon.
+
+    Parameters
+    ----------
+    lines : ndarray, shape (K, 4)
+        Transverse segments' undistorted end points, pixels.
+    to_corridor : ndarray, shape (2, 3)
+        The y and z rows of R K^-1.
+    height_m, end_error_px, tolerance_m
+        Camera height; the pixel error of an end (each end is moved that far towards the other to
+        see how far its floor position moves); the least tolerance, metres.
+
+    Returns
+    -------
+    offset (J, 2): floor y of each end relative to the camera's y, of the J segments whose ends
+    (and the moved ends) are all below the horizon; tolerance (J, 2): ``tolerance_m`` plus how far
+    the moved end lands from it.
+    """
+    n = lines.shape[0]
+    offset = np.empty((n, 2))
+    tolerance = np.empty((n, 2))
+    a00, a01, a02 = to_corridor[0, 0], to_corridor[0, 1], to_corridor[0, 2]
+    a10, a11, a12 = to_corridor[1, 0], to_corridor[1, 1], to_corridor[1, 2]
+    count = 0
+    for i in range(n):
+        below = True
+        for e in range(2):
+            x, y = lines[i, 2 * e], lines[i, 2 * e + 1]
+            step_x, step_y = lines[i, 2 - 2 * e] - x, lines[i, 3 - 2 * e] - y
+            scale = end_error_px / max(math.sqrt(step_x * step_x + step_y * step_y), 1e-9)
+            moved_x, moved_y = x + step_x * scale, y + step_y * scale
+            ray_y = x * a00 + y * a01 + a02
+            ray_z = x * a10 + y * a11 + a12
+            moved_ray_y = moved_x * a00 + moved_y * a01 + a02
+            moved_ray_z = moved_x * a10 + moved_y * a11 + a12
+            below = below and ray_z < 0 and moved_ray_z < 0
+            offset[count, e] = -height_m * ray_y / ray_z
+            tolerance[count, e] = tolerance_m + abs(offset[count, e] - -height_m * moved_ray_y / moved_ray_z)
+        if below:
+            count += 1
+    return offset[:count], tolerance[:count]
