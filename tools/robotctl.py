@@ -9,6 +9,14 @@
     robotctl estop on|off                 engage or release the e-stop
     robotctl set-pose X Y YAW_DEG         reset the pose estimate (m, m, deg; --std-m, --yaw-std-deg)
     robotctl config                       the daemon's effective configuration (JSON)
+    robotctl goal follow --lateral-m L --to-x-m X [--speed-mps V]
+                                          hold y = L (m, left positive) up to x = X, then stop
+    robotctl goal go-to --x-m X --y-m Y [--yaw-deg A]
+    robotctl goal turn-to --yaw-deg A     turn in place to a heading (deg, counter-clockwise from +x)
+    robotctl goal turn-around             face the other way along the corridor
+    robotctl goal wait --duration-s T     stand still
+    robotctl mission FILE.yaml            the steps of a mission file (docs/missions/corridor-and-back.yaml)
+    robotctl cancel [GOAL_ID]             cancel the running goal
     robotctl keygen DIR [--name NAME]     write a CURVE key pair NAME.key / NAME.key_secret
 
 Where the daemon is: ``--endpoint`` (requests) and ``--pub-endpoint`` (published messages), or the
@@ -21,6 +29,12 @@ teleop: a key held drives (up/w forward, down/s back, left/a and right/d turn), 
 time-to-live while the terminal repeats the key; no repeat within the hold window (release), space
 or k stop; + and - change the speed; q, Ctrl-C, Ctrl-D, a hang-up of the terminal or SIGTERM stop
 the robot and quit. The terminal is restored on every exit.
+
+goal and mission wait for the goal's end and show its progress (a live line on a terminal, one line
+per event otherwise); ``--no-wait`` prints the goal id once accepted. Ctrl-C while waiting cancels
+the goal. Headings are degrees on the command line and in mission files, radians on the wire. Exit
+status 0 reached; 1 failed, cancelled or preempted (the cause is printed); 2 rejected (by robotctl
+or by the daemon); 130 interrupted (the goal cancelled).
 
 Every request has a timeout (``--timeout-s``, default 3): robotctl never hangs on a daemon that is
 not running. Exit status: 0 done; 1 the daemon refused the request (its error is printed);
@@ -42,6 +56,8 @@ import zmq.auth
 
 from robotd.client import DEFAULT_TIMEOUT_S, Client, NoReply, Refused, SetupError, settings
 from robotd.tools.cli import EXIT_FAILURE, ArgumentParser, CliError, finite_float, run_main
+from robotd.tools.robotctl_goal import add_commands as add_goal_commands
+from robotd.tools.robotctl_goal import cmd_cancel, goal_from_args, run_goal
 
 PROG = "robotctl"
 EXIT_NO_DAEMON = 4
@@ -157,8 +173,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     flags = _connection_flags(True)
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def command(name: str, help: str) -> argparse.ArgumentParser:
-        return commands.add_parser(name, help=help, parents=[flags])
+    def command(name: str, help: str, parsers: Any = commands, parents: tuple | list = (), connection: bool = True,
+                **kwargs: Any) -> argparse.ArgumentParser:
+        return parsers.add_parser(name, help=help, parents=[*([flags] if connection else []), *parents], **kwargs)
 
     status = command("status", help="the daemon's status")
     status.add_argument("--json", action="store_true", help="the status reply as JSON")
@@ -185,6 +202,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     set_pose.add_argument("--std-m", type=finite_float, help="standard deviation of x and y, m")
     set_pose.add_argument("--yaw-std-deg", type=finite_float, help="standard deviation of the yaw, deg")
     command("config", help="the daemon's effective configuration")
+    add_goal_commands(command)
     keygen = command("keygen", help="write a CURVE key pair")
     keygen.add_argument("directory", metavar="DIR")
     keygen.add_argument("--name", default="client", help="file name of the pair (default client)")
@@ -214,12 +232,17 @@ def _run(args: argparse.Namespace) -> int:
         from robotd.tools.robotctl_watch import watch
 
         return watch(where, args.for_s)
+    goal = goal_from_args(args) if args.command in ("goal", "mission") else None  # bad input: before connecting
     client = Client(where)
     try:
         if args.command == "teleop":
             from robotd.tools.robotctl_teleop import teleop
 
             return teleop(client, args)
+        if goal is not None:
+            return run_goal(client, where, goal, args.no_wait)
+        if args.command == "cancel":
+            return cmd_cancel(client, args.goal_id)
         return cmd_status(client, args) if args.command == "status" else cmd_simple(client, args)
     finally:
         client.close()
