@@ -6,11 +6,18 @@ Prints where to connect (one ``key: value`` line each, the keys as in the robot 
     mcu.pty: /dev/pts/3
     camera.source: sim:tcp://127.0.0.1:5560
     truth: tcp://127.0.0.1:5560
+    truth_params: {"k_r": 0.98, "k_l": 1.02, "k_b": 1.03}
     ready
+
+(``truth_params``: the true / nominal right and left wheel radii and wheel base, JSON, what a
+recording of the run keeps as the estimator's true odometry parameters.)
 
 then runs until SIGINT or SIGTERM (exit 0). Faults: ``--fault KIND[:ARG][@SECONDS]`` (repeatable)
 schedules them; while running, a line ``KIND[:ARG]`` on stdin injects one at once (see
-:mod:`drivers.sim.faults` for the kinds and the accepted ranges).
+:mod:`drivers.sim.faults` for the kinds and the accepted ranges). ``--start-pose X_M,Y_M,YAW_DEG``
+puts the robot elsewhere than the config's ``initial_pose`` (a pose whose footprint crosses a wall
+is refused); the config's ``robot.width_m`` is the footprint's diameter and its
+``corridor.start_x_m``/``end_x_m`` the end walls (see :mod:`drivers.sim.simulator`).
 
 Every flag is checked before anything is created (:data:`FLAG_RANGES`; a bad one is one line on
 stderr and exit status 2, as is a fault that cannot be carried out or a bad config); ``0`` is a
@@ -24,6 +31,7 @@ it. Whatever way the simulator stops (a signal, a failed start-up, a thread that
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import signal
@@ -38,7 +46,7 @@ from robotd.drivers.sim.camera import SimCameraParams
 from robotd.drivers.sim.faults import FAULT_KINDS, parse_fault
 from robotd.drivers.sim.mcu import SimMcuConfig
 from robotd.drivers.sim.plant import PlantParams
-from robotd.drivers.sim.simulator import Simulator, SimulatorConfig, default_camera_model
+from robotd.drivers.sim.simulator import Simulator, SimulatorConfig, StartOutsideCorridor, default_camera_model
 from robotd.tools.cli import EXIT_FAILURE, EXIT_OK, ArgumentParser, CliError, finite_float, regular_input, run_main
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
@@ -100,12 +108,29 @@ def build_parser() -> argparse.ArgumentParser:
                         help="true / nominal wheel base (default %(default)s)")
     parser.add_argument("--slip-std", type=finite_float, default=0.002, help="fractional wheel slip per step")
     parser.add_argument("--seed", type=int, default=0, help="seeds world, slip, noise (default 0)")
+    parser.add_argument("--start-pose", type=start_pose, metavar="X_M,Y_M,YAW_DEG",
+                        help="where the robot starts (default: initial_pose of --config, else 0,0,0); "
+                        "a negative first number needs the = form: --start-pose=-1,0,0")
     parser.add_argument("--no-camera", action="store_true", help="simulate the MCU only")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND[:ARG][@S]",
                         help="schedule a fault, e.g. 'unplug:1.5@10', 'no-frames:2@5' or 'vision-outliers:3@5' "
                         "(frames rendered 10 deg off in yaw for 3 s) (repeatable)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     return parser
+
+
+def start_pose(text: str) -> tuple[float, float, float]:
+    """argparse ``type`` of ``--start-pose``: ``X_M,Y_M,YAW_DEG`` -> (x_m, y_m, yaw_rad)."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected X_M,Y_M,YAW_DEG (three numbers), got {text!r}")
+    values = []
+    for name, part in zip(("X_M", "Y_M", "YAW_DEG"), parts):
+        try:
+            values.append(finite_float(part.strip()))
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentTypeError(f"{name} of {text!r}: {exc}") from None
+    return values[0], values[1], math.radians(values[2])
 
 
 def check_flags(args: argparse.Namespace) -> None:
@@ -138,11 +163,13 @@ class _Robot:
     wheel_base_m: float = 0.30
     ticks_per_rev: int = 2048
     max_wheel_speed_mps: float = 1.0
+    width_m: float = 0.36
     camera_model: CameraModel = field(default_factory=default_camera_model)
     mount: CameraMount = CameraMount(height_m=0.30, pitch_rad=math.radians(3.0))
     corridor: Corridor = Corridor(2.0, 2.6)
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     fps: float = 30.0
+    x_range_m: tuple[float, float] | None = None
 
 
 def _robot(args: argparse.Namespace) -> _Robot:
@@ -168,8 +195,9 @@ def _robot(args: argparse.Namespace) -> _Robot:
         config = config_from_dict(data, source=f"{args.config} with {flags}", base_dir=args.config.parent)
     pose = config.initial_pose
     return _Robot(config.robot.wheel_radius_m, config.robot.wheel_base_m, config.robot.ticks_per_rev,
-                  config.robot.max_wheel_speed_mps, config.camera.calibration, config.camera.mount,
-                  config.corridor, (pose.x_m, pose.y_m, pose.yaw_rad), config.camera.fps)
+                  config.robot.max_wheel_speed_mps, config.robot.width_m, config.camera.calibration,
+                  config.camera.mount, config.corridor, (pose.x_m, pose.y_m, pose.yaw_rad), config.camera.fps,
+                  config.navigation.x_range_m)
 
 
 def build_config(args: argparse.Namespace) -> SimulatorConfig:
@@ -188,13 +216,23 @@ def build_config(args: argparse.Namespace) -> SimulatorConfig:
         camera = SimCameraParams(fps=fps, latency_s=args.latency_ms / 1000.0,
                                  noise_std=args.noise_std, exposure_s=min(0.010, 0.5 / fps),
                                  jpeg_quality=args.jpeg_quality)
+        pose = robot.initial_pose if args.start_pose is None else args.start_pose
         return SimulatorConfig(plant=plant, mcu=mcu, camera_model=robot.camera_model, mount=robot.mount,
-                               corridor=robot.corridor, camera=camera, supersample=args.supersample,
-                               initial_pose=robot.initial_pose,
+                               corridor=robot.corridor, x_range_m=robot.x_range_m,
+                               footprint_radius_m=robot.width_m / 2.0, camera=camera,
+                               supersample=args.supersample, initial_pose=pose,
                                camera_endpoint=args.camera_endpoint, mcu_path=args.mcu_link,
                                seed=args.seed, camera_enabled=not args.no_camera)
+    except StartOutsideCorridor as exc:
+        where = ("--start-pose" if args.start_pose is not None
+                 else f"initial_pose of {args.config}" if args.config is not None else "the default start pose")
+        raise CliError(f"{where}: {exc}") from None
     except ValueError as exc:
         raise CliError(str(exc)) from None
+
+def truth_params(args: argparse.Namespace) -> dict[str, float]:
+    """The true odometry parameters as the estimator defines them (true / nominal): k_r, k_l, k_b."""
+    return {"k_r": args.right_radius_scale, "k_l": args.left_radius_scale, "k_b": args.wheel_base_scale}
 
 
 def _read_stdin_faults(simulator: Simulator, stop: threading.Event) -> None:
@@ -238,6 +276,7 @@ def run(argv: list[str] | None) -> int:
         if config.camera_enabled:
             print(f"camera.source: sim:{simulator.camera_endpoint}", flush=True)
         print(f"truth: {simulator.camera_endpoint}", flush=True)
+        print(f"truth_params: {json.dumps(truth_params(args))}", flush=True)
         print("ready", flush=True)
         threading.Thread(target=_read_stdin_faults, args=(simulator, stop), daemon=True).start()
         while not stop.wait(0.5):

@@ -6,6 +6,12 @@ stable symlink to the current pty, re-pointed on replug), and the camera source
 the faults it injects are published on the same socket (topics ``truth`` and ``event``, see
 :mod:`drivers.sim.truth`) for evaluation.
 
+The corridor has walls (:class:`~drivers.sim.plant.Walls`): the side walls, and end walls at
+``SimulatorConfig.x_range_m`` (the config's ``corridor.start_x_m``/``end_x_m``) or, without one, at
+the far ends of the rendered world (5 m behind x = 0 and ``world_length_m`` on). The robot's
+footprint, a disc of radius ``footprint_radius_m`` (half the config's ``robot.width_m``), stops
+at them; each contact is published as an event ``collision`` and counted in the truth.
+
 Threads: the MCU firmware steps the plant in real time on its own thread; the camera renders on
 another (the renderer releases the GIL); a third publishes truth and runs scheduled faults. A fault
 that fails when applied is logged with its specification and published as a ``fault-failed``
@@ -23,6 +29,7 @@ import tempfile
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -38,7 +45,7 @@ from robotd.vision.geometry import CameraMount, Corridor, camera_position
 from .camera import SimCamera, SimCameraParams
 from .faults import CAMERA_FAULTS, Fault, FaultSpecError, check_fault
 from .mcu import SimMcuConfig, SimulatedMcu
-from .plant import DiffDrivePlant, PlantParams
+from .plant import Contact, DiffDrivePlant, PlantParams, Walls
 from .render import CorridorRenderer
 from .truth import EVENT_TOPIC, TRUTH_TOPIC, TruthSample, encode_event, encode_truth
 from .world import CorridorWorld
@@ -69,6 +76,10 @@ supersample 2 fits. The renderer keeps about 60 bytes of ray tables per sub-pixe
 bound), built at start-up, and renders every frame in real time."""
 
 
+class StartOutsideCorridor(ValueError):
+    """The initial pose puts the robot's footprint through a wall (the message says which)."""
+
+
 @dataclass(frozen=True)
 class SimulatorConfig:
     """Everything the simulated robot is made of.
@@ -86,6 +97,14 @@ class SimulatorConfig:
         Camera position on the robot.
     corridor : Corridor
         Cross-section; the world adds doors, lights, baseboards along ``world_length_m``.
+    world_length_m : float
+        Length of the world from x = -5 m when ``x_range_m`` is None (an open corridor: its end
+        walls are far away).
+    x_range_m : (start_x_m, end_x_m) or None
+        End walls at these x (the world spans exactly this range), or None.
+    footprint_radius_m : float
+        Radius of the robot's footprint, a disc around the wheel-axle midpoint that the walls stop
+        (half of ``robot.width_m``); the camera must sit inside it.
     camera : SimCameraParams
         Frame rate, latency, exposure, noise.
     supersample : int
@@ -112,6 +131,8 @@ class SimulatorConfig:
     mount: CameraMount = CameraMount(height_m=0.30, pitch_rad=math.radians(3.0))
     corridor: Corridor = Corridor(width_m=2.0, height_m=2.6)
     world_length_m: float = 60.0
+    x_range_m: tuple[float, float] | None = None
+    footprint_radius_m: float = 0.18
     camera: SimCameraParams = SimCameraParams()
     supersample: int = 1
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -138,6 +159,37 @@ class SimulatorConfig:
             raise ValueError(f"seed must be >= 0, got {self.seed!r}")
         if not all(math.isfinite(value) for value in self.initial_pose):
             raise ValueError(f"initial pose must be finite, got {self.initial_pose!r}")
+        x_m, y_m, yaw_rad = self.initial_pose
+        if (problem := self.walls().problem(x_m, y_m)) is not None:
+            raise StartOutsideCorridor(f"start pose {x_m:g},{y_m:g},{math.degrees(yaw_rad):g} (x_m,y_m,yaw_deg) "
+                                       f"is outside the corridor: {problem}")
+        offset_m = math.hypot(self.mount.forward_m, self.mount.left_m)
+        if self.camera_enabled and not offset_m < self.footprint_radius_m:
+            raise ValueError(f"the camera mount ({offset_m:g} m from the wheel axle's midpoint) is outside the "
+                             f"robot's footprint (radius {self.footprint_radius_m:g} m): it would pass "
+                             f"through a wall the robot touches")
+
+    def world_extent_m(self) -> tuple[float, float]:
+        """(x_min_m, length_m) of the world: ``x_range_m``, else ``world_length_m`` from x = -5 m."""
+        if self.x_range_m is not None:
+            start_m, end_m = self.x_range_m
+            return start_m, end_m - start_m
+        return _OPEN_CORRIDOR_X_MIN_M, self.world_length_m
+
+    def walls(self) -> Walls:
+        """The walls the robot's footprint stops at: the side walls and the world's end walls.
+
+        Raises
+        ------
+        ValueError
+            A corridor too narrow or too short for the footprint.
+        """
+        x_min_m, length_m = self.world_extent_m()
+        return Walls(self.corridor.width_m / 2.0, x_min_m, x_min_m + length_m, self.footprint_radius_m)
+
+
+# Where the world starts when the config gives no corridor ends: 5 m behind the usual start at x = 0.
+_OPEN_CORRIDOR_X_MIN_M = -5.0
 
 
 log = logging.getLogger(__name__)
@@ -201,17 +253,23 @@ class PoseHistory:
 
 
 class _RecordingPlant(DiffDrivePlant):
-    """The plant, recording its pose with the host time after every step the firmware makes."""
+    """The plant, recording its pose with the host time after every step the firmware makes, and
+    handing each new contact with a wall to ``on_contact(t_host_s, contact)``."""
 
     def __init__(self, params: PlantParams, history: PoseHistory, pose: tuple[float, float, float],
-                 rng: np.random.Generator) -> None:
-        super().__init__(params, *pose, rng=rng)
+                 rng: np.random.Generator, walls: Walls,
+                 on_contact: Callable[[float, Contact], None]) -> None:
+        super().__init__(params, *pose, rng=rng, walls=walls)
         self._history = history
+        self._on_contact = on_contact
         history.append(time.monotonic(), self.pose)
 
     def step(self, dt_s: float, left_cmd_mps: float, right_cmd_mps: float) -> None:
         super().step(dt_s, left_cmd_mps, right_cmd_mps)
-        self._history.append(time.monotonic(), self.pose)
+        t_s = time.monotonic()
+        self._history.append(t_s, self.pose)
+        for contact in self.take_contacts():
+            self._on_contact(t_s, contact)
 
 
 class Simulator:
@@ -225,8 +283,6 @@ class Simulator:
         self.config = config
         self._history = PoseHistory(rate_hz=config.mcu.sample_rate_hz * 2.0)
         seeds = np.random.SeedSequence(config.seed).spawn(2)
-        self.plant = _RecordingPlant(config.plant, self._history, config.initial_pose,
-                                     np.random.default_rng(seeds[0]))
         self._publisher: FramePublisher | None = None
         self._publish_lock = threading.Lock()     # one ZeroMQ socket, used from three threads
         self._endpoint = ""
@@ -236,6 +292,8 @@ class Simulator:
         # The temporary directory of the device symlink is this object's, so that whatever fails
         # from here on (here, in start(), or at stop) removes it with the link.
         self._own_dir: Path | None = None
+        self.plant = _RecordingPlant(config.plant, self._history, config.initial_pose,
+                                     np.random.default_rng(seeds[0]), config.walls(), self._publish_contact)
         if config.mcu_path is None:
             self._own_dir = Path(tempfile.mkdtemp(prefix="robotd-sim-"))
         mcu_path = self._own_dir / "mcu" if self._own_dir is not None else Path(str(config.mcu_path))
@@ -248,7 +306,8 @@ class Simulator:
             self._publisher = FramePublisher(config.camera_endpoint)
             self._endpoint = self._publisher.endpoint
             if config.camera_enabled:
-                world = CorridorWorld.generate(config.corridor, config.world_length_m, seed=config.seed)
+                x_min_m, length_m = config.world_extent_m()
+                world = CorridorWorld.generate(config.corridor, length_m, seed=config.seed, x_min_m=x_min_m)
                 if not world.contains(camera_position(*config.initial_pose, config.mount)):
                     raise ValueError(f"initial pose {config.initial_pose} puts the camera outside the "
                                      f"{config.corridor.width_m} x {config.corridor.height_m} m corridor")
@@ -286,14 +345,15 @@ class Simulator:
         return self._history.at(t_s)
 
     def truth(self) -> TruthSample:
-        """The latest true pose of the plant, with the motor targets and speeds.
+        """The latest true pose of the plant, with the motor targets and speeds and the collisions so far.
 
         The motors are read first, so ``t_s`` is never older than the motor state it is sent with.
         """
         targets_mps = self.mcu.motor_targets_mps
         speeds_mps = self.mcu.plant.wheel_speeds_mps
+        collisions = self.plant.collisions
         t_s, (x_m, y_m, yaw_rad) = self.mcu.truth()
-        return TruthSample(t_s, x_m, y_m, yaw_rad, *targets_mps, *speeds_mps)
+        return TruthSample(t_s, x_m, y_m, yaw_rad, *targets_mps, *speeds_mps, collisions=collisions)
 
     # --- lifecycle -----------------------------------------------------------------------------
     def start(self) -> Simulator:
@@ -439,6 +499,13 @@ class Simulator:
 
     def _publish_event(self, kind: str, detail: str) -> None:
         self._send(EVENT_TOPIC, encode_event(time.monotonic(), kind, detail))
+
+    def _publish_contact(self, t_s: float, contact: Contact) -> None:
+        """The ``collision`` event of a new contact with a wall (on the firmware's thread)."""
+        log.warning("collision with the %s", contact.describe())
+        fields = {"wall": contact.wall, "x_m": contact.x_m, "y_m": contact.y_m,
+                  "collisions": self.plant.collisions}
+        self._send(EVENT_TOPIC, encode_event(t_s, "collision", contact.describe(), fields))
 
     def _send(self, topic: bytes, body: bytes) -> None:
         with self._publish_lock:

@@ -4,14 +4,18 @@ The simulator publishes these beside its frames (:mod:`drivers.camera.stream`), 
 PUB socket, as two-part messages ``[topic, msgpack body]``:
 
 ``truth``  ``{"v": 1, "t_s": float, "x_m": float, "y_m": float, "yaw_rad": float, "left_cmd_mps":
-float, "right_cmd_mps": float, "left_mps": float, "right_mps": float}`` — the plant's true pose at
-host monotonic time ``t_s``, the wheel speeds the firmware drives toward (zero once it stopped the
-motors: command timeout, e-stop, fault) and the motors' actual speeds, both in the firmware's
-nominal surface speed; for evaluation only (e.g. how soon the wheels stop when a teleop client
-dies, ``tools/bench/daemon.py``).
+float, "right_cmd_mps": float, "left_mps": float, "right_mps": float, "collisions": int}`` — the
+plant's true pose at host monotonic time ``t_s``, the wheel speeds the firmware drives toward (zero
+once it stopped the motors: command timeout, e-stop, fault) and the motors' actual speeds, both in
+the firmware's nominal surface speed, and how many times the robot has hit a wall so far; for
+evaluation only (e.g. how soon the wheels stop when a teleop client dies,
+``tools/bench/daemon.py``). Bodies from before walls (no ``collisions``) decode with 0.
 
 ``event``  ``{"v": 1, "t_s": float, "kind": str, "detail": str}`` — a fault the simulator injected
-(``kind`` as in :mod:`drivers.sim.faults`, ``detail`` the whole specification) or ``replug``.
+(``kind`` as in :mod:`drivers.sim.faults`, ``detail`` the whole specification), ``replug``, or
+``collision``: the robot's footprint met a wall, once per contact, with ``detail`` a readable line
+and the extra keys ``wall`` ("left", "right", "start" or "end"), ``x_m``, ``y_m`` (where the
+robot's centre stopped) and ``collisions`` (the count including this one).
 
 A camera never subscribes to them; evaluation tools and tests do, with :class:`TruthSubscriber`.
 """
@@ -42,6 +46,7 @@ class TruthSample:
     right_cmd_mps: float
     left_mps: float
     right_mps: float
+    collisions: int = 0
 
 
 def encode_truth(truth: TruthSample) -> bytes:
@@ -49,12 +54,12 @@ def encode_truth(truth: TruthSample) -> bytes:
     return msgpack.packb({"v": WIRE_VERSION, "t_s": truth.t_s, "x_m": truth.x_m, "y_m": truth.y_m,
                           "yaw_rad": truth.yaw_rad, "left_cmd_mps": truth.left_cmd_mps,
                           "right_cmd_mps": truth.right_cmd_mps, "left_mps": truth.left_mps,
-                          "right_mps": truth.right_mps})
+                          "right_mps": truth.right_mps, "collisions": truth.collisions})
 
 
-def encode_event(t_s: float, kind: str, detail: str = "") -> bytes:
-    """msgpack body of an ``event`` message."""
-    return msgpack.packb({"v": WIRE_VERSION, "t_s": t_s, "kind": kind, "detail": detail})
+def encode_event(t_s: float, kind: str, detail: str = "", fields: dict | None = None) -> bytes:
+    """msgpack body of an ``event`` message; ``fields`` (plain values) are added to the body."""
+    return msgpack.packb({**(fields or {}), "v": WIRE_VERSION, "t_s": t_s, "kind": kind, "detail": detail})
 
 
 def decode_truth(payload: bytes) -> TruthSample:
@@ -64,7 +69,9 @@ def decode_truth(payload: bytes) -> TruthSample:
     except (ValueError, msgpack.UnpackException) as exc:
         raise ValueError(f"truth message is not msgpack ({exc})") from None
     try:
-        return TruthSample(*(float(body[name]) for name in TruthSample.__dataclass_fields__))
+        return TruthSample(float(body["t_s"]), float(body["x_m"]), float(body["y_m"]), float(body["yaw_rad"]),
+                           float(body["left_cmd_mps"]), float(body["right_cmd_mps"]), float(body["left_mps"]),
+                           float(body["right_mps"]), int(body.get("collisions", 0)))
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"truth message lacks or mangles field {exc}") from None
 

@@ -17,7 +17,13 @@ from robotd.drivers.mcu.link import LinkConfig, LinkState, McuLink
 from robotd.drivers.sim.camera import OUTLIER_YAW_RAD, SimCamera, SimCameraParams
 from robotd.drivers.sim.faults import Fault, FaultSpecError, parse_fault
 from robotd.drivers.sim.render import CorridorRenderer
-from robotd.drivers.sim.simulator import PoseHistory, Simulator, SimulatorConfig, default_camera_model
+from robotd.drivers.sim.simulator import (
+    PoseHistory,
+    Simulator,
+    SimulatorConfig,
+    StartOutsideCorridor,
+    default_camera_model,
+)
 from robotd.drivers.sim.truth import TruthSubscriber
 from robotd.drivers.sim.world import CorridorWorld
 from robotd.vision.geometry import CameraMount, Corridor
@@ -319,7 +325,16 @@ def test_sim_cli_reports_a_bad_config_key_without_traceback(tmp_path, capsys):
 
 
 def test_simulator_refuses_a_start_outside_the_corridor():
-    config = SimulatorConfig(camera_model=SMALL, initial_pose=(0.0, 1.5, 0.0),
+    with pytest.raises(StartOutsideCorridor, match=r"start pose 0,1.5,0 .* the robot's footprint \(a disc of "
+                       r"radius 0.18 m\) would cross the left wall at y = 1 m: y_m must be <= 0.82"):
+        SimulatorConfig(camera_model=SMALL, initial_pose=(0.0, 1.5, 0.0))
+    with pytest.raises(StartOutsideCorridor, match=r"end wall at x = 8 m: x_m must be <= 7.75, got 7.9"):
+        SimulatorConfig(camera_model=SMALL, initial_pose=(7.9, 0.0, 0.0), x_range_m=(-1.0, 8.0),
+                        footprint_radius_m=0.25)
+    with pytest.raises(ValueError, match=r"camera mount \(0.2 m from the wheel axle's midpoint\) is outside the "
+                       r"robot's footprint \(radius 0.18 m\)"):
+        SimulatorConfig(camera_model=SMALL, mount=CameraMount(0.3, 0.0, forward_m=0.2))
+    config = SimulatorConfig(camera_model=SMALL, mount=CameraMount(height_m=2.7, pitch_rad=0.0),
                              camera_endpoint="tcp://127.0.0.1:*")
     with pytest.raises(ValueError, match=r"puts the camera outside the 2.0 x 2.6 m corridor"):
         Simulator(config)
