@@ -168,7 +168,9 @@ def _connection_flags(under_command: bool) -> ArgumentParser:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = ArgumentParser(prog=PROG, description="Talk to a running robotd (docs/api.md).",
                             parents=[_connection_flags(False)],
-                            epilog="Exit status: 0 done, 1 refused by the daemon, 2 bad arguments or files, "
+                            epilog="goal and mission wait for the goal's end; Ctrl-C while waiting cancels the goal. "
+                                   "Exit status: 0 done (the goal reached), 1 refused by the daemon (the goal failed, "
+                                   "was cancelled or preempted), 2 bad arguments or files (the goal rejected), "
                                    "4 no reply from the daemon, 130 interrupted.")
     flags = _connection_flags(True)
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

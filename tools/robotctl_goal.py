@@ -339,7 +339,7 @@ def add_commands(add: Callable[..., argparse.ArgumentParser]) -> None:
     waiting = argparse.ArgumentParser(add_help=False)
     waiting.add_argument("--no-wait", action="store_true", help="print the goal id once accepted and exit 0")
     goal = add("goal", help="drive one task (follow, go-to, turn-to, turn-around, wait)", connection=False,
-               description="Send one navigation task and wait for its end. " + WAIT_HELP)
+               description="Send one navigation task. " + WAIT_HELP)
     tasks = goal.add_subparsers(dest="task", required=True, metavar="TASK")
     helps = {"follow": "hold the lateral offset LATERAL_M (m, left of the centreline positive) up to x = TO_X_M",
              "go_to": "drive to (X_M, Y_M), then turn to YAW_DEG if given",
