@@ -14,9 +14,9 @@ speed (convergence length ``L``), critically damped, which is what a corridor ca
 a curvature bias learned over distance: wheels whose radii differ make a straight command drive an
 arc of constant curvature (independent of speed), which a proportional law could only hold with a
 standing lateral error (3.5 cm for radii off by +-2 %); the bias takes it away and is kept from one
-drive to the next. ``sat`` bounds the approach angle to the line (asin(k_y c_sat / k_e) = 26 deg in
-steady approach) so a large offset is joined at a shallow angle instead of by steering at a wall,
-and the bias only learns inside that band. ``k_min`` keeps the heading held while the robot creeps
+drive to the next, and learns only near the line. ``sat`` bounds the approach angle to the line
+(asin(k_y c_sat / k_e) = 26 deg in steady approach) so a large offset is joined at a shallow angle
+instead of by steering at a wall. ``k_min`` keeps the heading held while the robot creeps
 at the end of a drive, where k_e v would let it drift.
 """
 
@@ -56,8 +56,11 @@ class FollowerGains:
     min_heading_gain_per_s : float
         ``k_min``: the heading gain's floor at low speed, 1/s.
     lateral_saturation_m : float
-        ``c_sat``: the lateral error beyond which the term stops growing and the bias stops
-        learning, metres.
+        ``c_sat``: the lateral error beyond which the term stops growing, metres.
+    learning_band_m : float
+        The bias learns only while the robot is within this of the line: there the linear analysis
+        holds, while during a lane change the integral would wind up and overshoot the lane
+        (measured: 1.7 instead of 3.7 cm joining a lane 0.4 m away with the wheels off +-2 %).
     max_curvature_bias_per_m : float
         Largest |b|, 1/m (wheel radii off by +-2 % on a 0.3 m base need 0.13).
     """
@@ -65,6 +68,7 @@ class FollowerGains:
     convergence_m: float = 0.5
     min_heading_gain_per_s: float = 1.0
     lateral_saturation_m: float = 0.15
+    learning_band_m: float = 0.05
     max_curvature_bias_per_m: float = 0.5
 
 
@@ -101,7 +105,7 @@ class LineFollower:
         g = self.gains
         _, cross_m, heading_error_rad = line.errors(*pose)
         length_m = g.convergence_m
-        if abs(cross_m) < g.lateral_saturation_m:
+        if abs(cross_m) < g.learning_band_m:
             bias = self.curvature_bias_per_m - cross_m * max(0.0, driven_m) / length_m ** 3
             limit = g.max_curvature_bias_per_m
             self.curvature_bias_per_m = min(max(bias, -limit), limit)

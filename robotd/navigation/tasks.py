@@ -182,7 +182,7 @@ def _parse_task(item: Any, where: str, limits: GoalLimits) -> Task:
     required, optional, build = _PARSERS[name]
     _refuse_unknown(item, ("task", *required, *optional), prefix)
     for key in required:
-        if key not in item:
+        if item.get(key) is None:      # null is "not given": fine for an optional key only
             raise GoalRejected(f"{prefix}.{key} is missing ({name} needs {', '.join(required)})")
     values = {key: _number(item[key], f"{prefix}.{key}") for key in (*required, *optional)
               if key in item and item[key] is not None}

@@ -1,0 +1,140 @@
+"""A closed loop for the navigator's tests: the simulator's differential-drive plant, its true pose
+plus noise as the "fused pose", the navigator's commands turned into wheel speeds with the nominal
+wheel base (as the daemon's Safety does), one loop period of command latency.
+
+The plant's wheels are off their nominal values (radii +2 % / -2 %, wheel base +3 %), so a command
+does not do exactly what it asks: the follower must correct from the pose it is given.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robotd.angles import wrap_angle
+from robotd.drivers.sim.plant import DiffDrivePlant, PlantParams
+from robotd.navigation.navigator import GoalEvent, Navigator, NavParams
+
+NOMINAL_BASE_M = 0.30
+PERIOD_S = 0.005                      # the daemon's update rate, ~200 Hz
+VISION_PERIOD_S = 1.0 / 15.0
+VISION_DELAY_S = 0.08                 # an image is accepted this long after its exposure
+BLUR_RADPS = 0.2
+PARAMS = NavParams(cruise_mps=0.4, turn_radps=1.0, max_linear_mps=0.5, max_angular_radps=1.5, max_accel_mps2=0.5,
+                   angular_accel_radps2=2.0, position_tolerance_m=0.02, yaw_tolerance_rad=math.radians(1.0),
+                   progress_rate_hz=2.0)
+COV = np.diag([0.05 ** 2, 0.004 ** 2, math.radians(0.2) ** 2])
+
+
+def plant_params() -> PlantParams:
+    """The wheels off nominal: right +2 %, left -2 %, base +3 %."""
+    return PlantParams(nominal_wheel_radius_m=0.05, left_wheel_radius_m=0.05 * 0.98, right_wheel_radius_m=0.05 * 1.02,
+                       wheel_base_m=NOMINAL_BASE_M * 1.03)
+
+
+@dataclass
+class Run:
+    """What a closed-loop run recorded, one row per update."""
+
+    t_s: list[float] = field(default_factory=list)
+    truth: list[tuple[float, float, float]] = field(default_factory=list)
+    commands: list[tuple[float, float] | None] = field(default_factory=list)
+    events: list[GoalEvent] = field(default_factory=list)
+
+    def kinds(self) -> list[str]:
+        return [event.kind for event in self.events]
+
+    def final(self) -> GoalEvent:
+        return next(e for e in reversed(self.events) if e.kind not in ("goal_accepted", "goal_progress"))
+
+
+class Loop:
+    """The navigator, the plant and the noise, stepped together.
+
+    Parameters
+    ----------
+    start : tuple of float
+        True start pose (x_m, y_m, yaw_rad).
+    params : NavParams
+        The navigator's parameters.
+    seed : int
+        Noise seed.
+    position_noise_m, yaw_noise_rad : float
+        Standard deviations of the fused pose's error about the truth.
+    vision : bool
+        Images arrive (``last_vision_t_s`` advances); False: it stays at -inf.
+    odometry_yaw_error : float
+        The fused yaw drifts from the truth by this fraction of every true yaw change (a wheel-base
+        error), until an image is accepted; images exposed while the robot turns faster than
+        ``BLUR_RADPS`` give no fix (motion blur), so a turn ends on odometry and the image after it
+        corrects the fused yaw.
+    """
+
+    def __init__(self, start=(0.0, 0.0, 0.0), params: NavParams = PARAMS, seed: int = 0,
+                 position_noise_m: float = 0.002, yaw_noise_rad: float = math.radians(0.1), vision: bool = True,
+                 odometry_yaw_error: float = 0.0) -> None:
+        self.plant = DiffDrivePlant(plant_params(), *start)
+        self.navigator = Navigator(params)
+        self.rng = np.random.default_rng(seed)
+        self.position_noise_m = position_noise_m
+        self.yaw_noise_rad = yaw_noise_rad
+        self.vision = vision
+        self.odometry_yaw_error = odometry_yaw_error
+        self.yaw_bias_rad = 0.0
+        self._accepted_t_s = -math.inf
+        self.t_s = 0.0
+        self.run = Run()
+        self._wheels = (0.0, 0.0)
+        self._exposure_rates: dict[float, float] = {}
+
+    def fused(self) -> tuple[float, float, float]:
+        x, y, yaw = self.plant.pose
+        nx, ny = self.rng.normal(0.0, self.position_noise_m, 2)
+        return x + nx, y + ny, yaw + self.yaw_bias_rad + self.rng.normal(0.0, self.yaw_noise_rad)
+
+    def _vision(self, yaw_rate_radps: float) -> None:
+        """The newest image processed by now: accepted unless blurred by a fast turn."""
+        if not self.vision or self.t_s < VISION_DELAY_S:
+            return
+        exposed_s = math.floor((self.t_s - VISION_DELAY_S) / VISION_PERIOD_S) * VISION_PERIOD_S
+        if exposed_s > self._accepted_t_s and abs(self._exposure_rates.get(exposed_s, 0.0)) < BLUR_RADPS:
+            self._accepted_t_s = exposed_s
+            self.yaw_bias_rad = 0.0
+        self._exposure_rates.setdefault(math.floor(self.t_s / VISION_PERIOD_S) * VISION_PERIOD_S, yaw_rate_radps)
+
+    def step(self) -> tuple[float, float] | None:
+        """One period: the plant moves on the last wheel command, then the navigator updates."""
+        yaw_before = self.plant.pose[2]
+        self.plant.step(PERIOD_S, *self._wheels)
+        self.t_s += PERIOD_S
+        yaw_step = wrap_angle(self.plant.pose[2] - yaw_before)
+        self.yaw_bias_rad += self.odometry_yaw_error * yaw_step
+        self._vision(yaw_step / PERIOD_S)
+        command = self.navigator.update(self.t_s, self.fused(), COV, self._accepted_t_s)
+        linear, angular = command if command is not None else (0.0, 0.0)
+        half = NOMINAL_BASE_M / 2.0
+        self._wheels = (linear - angular * half, linear + angular * half)
+        self.run.t_s.append(self.t_s)
+        self.run.truth.append(self.plant.pose)
+        self.run.commands.append(command)
+        self.run.events += self.navigator.take_events()
+        return command
+
+    def start(self, goal_id: str, tasks) -> None:
+        self.navigator.start(goal_id, tuple(tasks), self.t_s)
+        self.run.events += self.navigator.take_events()
+
+    def until_done(self, max_s: float = 300.0) -> Run:
+        """Step until no goal runs (or ``max_s`` of simulated time: a test failure, not a hang)."""
+        end_s = self.t_s + max_s
+        while self.navigator.active and self.t_s < end_s:
+            self.step()
+        assert not self.navigator.active, f"goal still running after {max_s} s: {self.navigator.status()}"
+        return self.run
+
+    def for_seconds(self, duration_s: float) -> None:
+        end_s = self.t_s + duration_s
+        while self.t_s < end_s:
+            self.step()
