@@ -3,6 +3,8 @@ no temporary directory or pty symlink left behind, a truth thread that survives 
 
 from __future__ import annotations
 
+import json
+import math
 import os
 import signal
 import socket
@@ -188,3 +190,58 @@ def test_a_fault_that_fails_is_reported_and_a_dead_thread_is_not_quiet(caplog):
         simulator.fail_truth = True
         assert wait_until(lambda: simulator.failure is not None)
         assert "RuntimeError: plant state lost" in simulator.failure
+
+
+# --- where the robot starts, and what it is really like -------------------------------------------------
+def walled_config(tmp_path: Path, **initial_pose) -> Path:
+    """The example config with end walls at x = -1 and 8 m, a 0.4 m wide robot in a 2 m corridor."""
+    path = write_config(tmp_path / "robot.yaml")
+    config = yaml.safe_load(path.read_text())
+    config["robot"]["width_m"] = 0.4
+    config["corridor"].update(width_m=2.0, start_x_m=-1.0, end_x_m=8.0)
+    config["initial_pose"].update(initial_pose)
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
+def test_start_pose_places_the_robot_and_truth_params_come_before_ready(tmp_path):
+    config = walled_config(tmp_path)
+    process = sim(tmp_path, "--no-camera", "--config", str(config), "--start-pose", "6.5,-0.3,90",
+                  "--right-radius-scale", "0.97", "--left-radius-scale", "1.01", "--wheel-base-scale", "1.04")
+    try:
+        info = read_ready(process)       # every line before 'ready'
+        truth = TruthSubscriber(info["truth"])
+        try:
+            first = truth.receive(30.0)
+        finally:
+            truth.close()
+        process.send_signal(signal.SIGTERM)
+        _, err = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 0, err
+    assert json.loads(info["truth_params"]) == {"k_r": 0.97, "k_l": 1.01, "k_b": 1.04}
+    assert list(info) == ["mcu.url", "mcu.pty", "truth", "truth_params"]   # the old lines kept
+    assert first is not None and first.collisions == 0
+    assert (first.x_m, first.y_m, first.yaw_rad) == pytest.approx((6.5, -0.3, math.pi / 2), abs=1e-3)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--start-pose", "0,0.9,0"], "--start-pose: start pose 0,0.9,0 (x_m,y_m,yaw_deg) is outside the corridor: "
+     "the robot's footprint (a disc of radius 0.2 m) would cross the left wall at y = 1 m: y_m must be <= 0.8"),
+    (["--start-pose", "7.9,0,180"], "cross the end wall at x = 8 m: x_m must be <= 7.8, got 7.9"),
+    (["--start-pose=-0.9,0,0"], "cross the start wall at x = -1 m: x_m must be >= -0.8, got -0.9"),
+    (["--start-pose", "1,2"], "argument --start-pose: expected X_M,Y_M,YAW_DEG (three numbers), got '1,2'"),
+    (["--start-pose", "1,nan,0"], "argument --start-pose: Y_M of '1,nan,0': must be a finite number"),
+    (["--start-pose", "1,0,deg"], "argument --start-pose: YAW_DEG of '1,0,deg': invalid number: 'deg'"),
+])
+def test_a_start_pose_outside_the_corridor_or_malformed_is_one_clear_error(tmp_path, args, message):
+    assert message in refused(tmp_path, "--no-camera", "--config", str(walled_config(tmp_path)), *args)
+
+
+def test_a_config_start_through_a_wall_names_the_config(tmp_path):
+    config = walled_config(tmp_path, y_m=-0.85)      # inside the corridor, but the robot is 0.4 m wide
+    line = refused(tmp_path, "--no-camera", "--config", str(config))
+    assert f"initial_pose of {config}: start pose 0,-0.85,0" in line and "right wall at y = -1 m" in line

@@ -4,6 +4,7 @@ encoders count only what the robot did), one contact per touch, and the robot ca
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -194,3 +195,58 @@ def test_truth_bodies_carry_the_collision_count_and_old_bodies_still_decode():
     assert decode_truth(msgpack.packb(old)) == TruthSample(1.5, 2.0, 0.82, 1.2, 0.3, 0.3, 0.0, 0.0, collisions=0)
     with pytest.raises(ValueError, match="lacks or mangles field 'x_m'"):
         decode_truth(msgpack.packb({k: v for k, v in old.items() if k != "x_m"}))
+
+
+# --- the running simulator: real pty, real link, real sockets -------------------------------------------
+WAIT_S = 15.0   # generous: two shared cores
+
+
+def test_the_simulator_stops_the_robot_at_a_wall_and_publishes_one_collision_event():
+    import msgpack
+    from polling import wait_until
+
+    from robotd.drivers.camera.stream import subscribe
+    from robotd.drivers.mcu.link import LinkConfig, LinkState, McuLink
+    from robotd.drivers.sim.simulator import Simulator, SimulatorConfig
+    from robotd.drivers.sim.truth import EVENT_TOPIC, TRUTH_TOPIC, decode_truth
+
+    config = SimulatorConfig(camera_enabled=False, initial_pose=(1.0, 0.6, math.pi / 2), x_range_m=(-1.0, 8.0),
+                             camera_endpoint="tcp://127.0.0.1:*")
+    with Simulator(config) as sim:
+        socket = subscribe(sim.camera_endpoint, (TRUTH_TOPIC, EVENT_TOPIC), hwm_messages=10_000)
+        events: list[dict] = []
+        truths = []
+
+        def receive() -> None:
+            while socket.poll(0):
+                topic, body = socket.recv_multipart()
+                if topic == EVENT_TOPIC:
+                    events.append(msgpack.unpackb(body))
+                else:
+                    truths.append(decode_truth(body))
+
+        try:
+            assert wait_until(lambda: receive() or truths, WAIT_S)      # subscribed before driving
+            with McuLink(sim.mcu_path, LinkConfig(backoff_max_s=0.2)) as link:
+                assert wait_until(lambda: link.state is LinkState.UP, WAIT_S), link.reason
+                link.set_velocity(0.2, 0.2)
+                assert wait_until(lambda: receive() or events, WAIT_S)
+                pushed_from_s = time.monotonic()
+                # keep pushing against the wall for a while: still the one contact
+                assert wait_until(lambda: receive() or (truths[-1].t_s > pushed_from_s + 1.0), WAIT_S)
+                pushing = truths[-1]
+                link.set_velocity(-0.2, -0.2)
+                assert wait_until(lambda: receive() or truths[-1].y_m < 0.6, WAIT_S)
+                link.set_velocity(0.0, 0.0)
+        finally:
+            receive()
+            socket.close(linger=0)
+    assert [event["kind"] for event in events] == ["collision"]
+    event = events[0]
+    assert event["wall"] == "left" and event["collisions"] == 1
+    assert event["y_m"] == pytest.approx(0.82, abs=1e-12) and event["x_m"] == pytest.approx(1.0, abs=0.01)
+    assert event["detail"].startswith("left wall: robot stopped at x=1.0")
+    assert pushing.y_m == pytest.approx(0.82, abs=1e-12) and pushing.collisions == 1
+    assert (pushing.left_cmd_mps, pushing.right_cmd_mps) == pytest.approx((0.2, 0.2))
+    assert (pushing.left_mps, pushing.right_mps) == pytest.approx((0.0, 0.0), abs=1e-9)   # stalled
+    assert all(t.y_m <= 0.82 + 1e-12 for t in truths) and truths[-1].collisions == 1
