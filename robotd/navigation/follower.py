@@ -115,3 +115,14 @@ class LineFollower:
         curvature = self.curvature_bias_per_m - 3.0 * lateral / length_m ** 2
         angular = linear_mps * curvature + heading_gain * math.sin(heading_error_rad)
         return linear_mps, min(max(angular, -self.max_angular_radps), self.max_angular_radps)
+
+    def back_up(self, line: Line, pose: tuple[float, float, float], speed_mps: float) -> tuple[float, float]:
+        """(linear_mps, angular_radps) reversing along the line at ``speed_mps`` (>= 0) with the heading held.
+
+        Only for the few centimetres back to a stop point passed: the lateral error is not
+        corrected (reversing, the lateral loop's sign flips; over such distances it cannot grow).
+        """
+        _, _, heading_error_rad = line.errors(*pose)
+        angular = self.gains.min_heading_gain_per_s * math.sin(heading_error_rad)
+        return (-speed_mps * max(0.0, math.cos(heading_error_rad)),
+                min(max(angular, -self.max_angular_radps), self.max_angular_radps))

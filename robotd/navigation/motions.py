@@ -17,6 +17,8 @@ from robotd.navigation.follower import Line, LineFollower
 from robotd.navigation.profile import Profile
 
 Pose = tuple[float, float, float]
+BACK_UP_MPS = 0.1
+"""Top speed when a drive backs up to a stop point it passed: short distances, no lateral control."""
 
 
 @dataclass
@@ -77,15 +79,21 @@ class Drive:
         self._along_m: float | None = None
 
     def step(self, inputs: Inputs) -> Step:
-        """Steer along the line at the profile's speed; done at rest within the profile's stop distance."""
+        """Steer along the line at the profile's speed; done at rest within the profile's stop distance
+        of the stop point (on either side: past it, the robot backs up to it)."""
         along_m, self.cross_m, _ = self.line.errors(*inputs.pose)
         driven_m = 0.0 if self._along_m is None else along_m - self._along_m
         self._along_m = along_m
-        self.to_go = self.stop_along_m - along_m
-        speed = self.profile.speed(self.to_go)
-        if speed == 0.0:
-            return Step(0.0, 0.0, done=inputs.at_rest)
-        return Step(*self.follower.command(self.line, inputs.pose, speed, driven_m))
+        to_go_m = self.stop_along_m - along_m
+        self.to_go = abs(to_go_m)
+        speed = self.profile.speed(to_go_m)
+        if speed > 0.0:
+            return Step(*self.follower.command(self.line, inputs.pose, speed, driven_m))
+        # past the stop point (a goal that started at speed, a preempted one): back up to it slowly
+        back_mps = min(self.profile.speed(-to_go_m), BACK_UP_MPS)
+        if back_mps > 0.0:
+            return Step(*self.follower.back_up(self.line, inputs.pose, back_mps))
+        return Step(0.0, 0.0, done=inputs.at_rest)
 
 
 class Turn:

@@ -138,3 +138,44 @@ class Loop:
         end_s = self.t_s + duration_s
         while self.t_s < end_s:
             self.step()
+
+
+def demo_figures(seed: int) -> dict:
+    """The demo mission (follow y=0 to 8, turn_around, follow y=0.4 to 1, turn_around) in this loop,
+    wheels off nominal and the fused yaw drifting 3 % of each turn until the image after it: each
+    task's final error against the truth, lateral RMS on the lanes once joined, the worst overshoot
+    of a stop point, the largest command accelerations."""
+    from robotd.navigation.tasks import Follow, TurnAround
+
+    mission = (Follow(0.0, 8.0), TurnAround(), Follow(0.4, 1.0), TurnAround())
+    loop = Loop(seed=seed, odometry_yaw_error=0.03)
+    loop.start("demo", mission)
+    run = loop.until_done()
+    truth, t = np.array(run.truth), np.array(run.t_s)
+    ends = run.final().fields["task_ends"]
+    end_rows = [int(np.searchsorted(t, end["t_s"])) for end in ends]
+    errors = []
+    for task, row in zip(mission, end_rows, strict=True):
+        x, y, yaw = truth[row]
+        if isinstance(task, Follow):
+            errors.append((abs(x - task.to_x_m), abs(y - task.lateral_m)))
+        else:
+            errors.append((abs(float(wrap_angle(yaw - (math.pi if row == end_rows[1] else 0.0)))),))
+    out_lane = (t <= end_rows[0] * PERIOD_S) & (truth[:, 0] > 0.5)
+    back_lane = (t > t[end_rows[1]]) & (t <= t[end_rows[2]]) & (truth[:, 0] < 6.0)
+    commands = np.array([(0.0, 0.0) if c is None else c for c in run.commands])
+    rates = np.abs(np.diff(commands, axis=0)).max(axis=0) / PERIOD_S
+    return {"out_along_m": errors[0][0], "out_lateral_m": errors[0][1], "turn1_deg": math.degrees(errors[1][0]),
+            "back_along_m": errors[2][0], "back_lateral_m": errors[2][1], "turn2_deg": math.degrees(errors[3][0]),
+            "rms_out_m": float(np.sqrt(np.mean(truth[out_lane, 1] ** 2))),
+            "rms_back_m": float(np.sqrt(np.mean((truth[back_lane, 1] - 0.4) ** 2))),
+            "overshoot_m": max(0.0, truth[: end_rows[0], 0].max() - 8.0, 1.0 - truth[end_rows[1]: end_rows[2], 0].min()),
+            "max_accel_mps2": rates[0], "max_angular_accel_radps2": rates[1], "time_s": t[-1]}
+
+
+if __name__ == "__main__":
+    # figures of docs/navigation.md: cd tests && ../.venv/bin/python -m navigation.closed_loop
+    rows = [demo_figures(seed) for seed in range(5)]
+    for key in rows[0]:
+        values = [row[key] for row in rows]
+        print(f"{key:26s} " + " ".join(f"{value:8.4f}" for value in values) + f"   max {max(values):.4f}")

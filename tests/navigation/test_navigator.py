@@ -213,3 +213,19 @@ def test_a_follow_already_at_its_x_and_a_zero_wait_are_reached_at_once():
     assert kinds == ["goal_accepted", "goal_reached"]
     with pytest.raises(ValueError):
         navigator.start("g", (), 0.0)
+
+
+def test_a_goal_started_at_speed_too_close_to_stop_backs_up_to_its_point_within_the_limits():
+    loop = Loop(seed=11)
+    loop.start("g1", [Follow(0.0, 8.0)])
+    while loop.plant.pose[0] < 4.9:
+        loop.step()
+    loop.start("g2", [Follow(0.0, 5.0)])         # 0.1 m ahead at 0.4 m/s: braking needs 0.16 m
+    run = loop.until_done()
+    assert run.kinds()[-1] == "goal_reached" and run.final().goal_id == "g2"
+    xy = truth(run)
+    assert xy[:, 0].max() > 5.0 + TOL_M           # it did pass the point ...
+    assert abs(xy[-1, 0] - 5.0) <= TOL_M + 0.005  # ... and came back to it
+    commands = np.array([(0.0, 0.0) if c is None else c for c in run.commands])
+    rates = np.abs(np.diff(commands, axis=0)) / PERIOD_S
+    assert rates[:, 0].max() <= PARAMS.max_accel_mps2 * (1 + 1e-9)   # across the preemption too
