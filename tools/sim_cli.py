@@ -37,6 +37,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -279,7 +280,10 @@ def run(argv: list[str] | None) -> int:
         print(f"truth_params: {json.dumps(truth_params(args))}", flush=True)
         print("ready", flush=True)
         threading.Thread(target=_read_stdin_faults, args=(simulator, stop), daemon=True).start()
-        while not stop.wait(0.5):
+        # not stop.wait(): a signal handled while wait() holds the Event's lock would deadlock in
+        # the handler's stop.set() (seen: a SIGTERM at a daemon's SIGKILL left robotd-sim running)
+        while not stop.is_set():
+            time.sleep(0.1)
             if simulator.failure is not None:
                 raise CliError(simulator.failure, status=EXIT_FAILURE)
     finally:
