@@ -1,11 +1,14 @@
-"""The daemon: one asyncio loop owns the Estimator, the safety arbiter and the API.
+"""The daemon: one asyncio loop owns the Estimator, the navigator, the safety arbiter and the API.
 
 Threads feed the loop and never wait on it: the MCU link's reader (encoder samples and link events
 through ``asyncio_sink``), the camera's capture thread, the vision worker (one thread, newest frame
 wins), the recorder's writer. On the loop, nothing waits on vision, the disk or a subscriber:
-encoder samples are fused and published as they arrive, commands are answered from memory, the
-safety tick runs at :data:`TICK_HZ`. Start-up order: recorder, API, vision warm-up (kernels compile
-or load), link and camera, READY; shutdown reverses it after commanding the wheels to zero.
+encoder samples are fused and published as they arrive, and each batch's newest fused pose drives
+the running goal (the localisation guard first, then the navigator, whose command goes to the
+safety arbiter as the goal source); commands are answered from memory, the safety tick runs at
+:data:`TICK_HZ`. Start-up order: recorder, API, vision warm-up (kernels compile or load; none of
+it with ``vision.enabled`` false), link and camera, READY; shutdown reverses it after commanding
+the wheels to zero.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import secrets
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
@@ -23,17 +27,21 @@ from robotd.drivers.mcu.link import LinkEvent, LinkEventKind, LinkState, asyncio
 from robotd.drivers.samples import EncoderSample
 from robotd.fusion.estimator import EncoderRun
 from robotd.localiser import SET_POSE_KEYS, Localiser
-from robotd.messages import decision_reason, pose_bodies, vision_message
+from robotd.messages import decision_reason, guard_vision, pose_bodies, vision_message
 from robotd.metrics import CpuShare, Latency, Rates
+from robotd.navigation.guard import LocalisationGuard
+from robotd.navigation.navigator import Navigator, NavParams
+from robotd.navigation.tasks import GoalLimits, GoalRejected, parse_goal
 from robotd.recorder import Recorder
-from robotd.safety import MotionRefused, Safety
+from robotd.safety import MotionRefused, Safety, StopCause
 from robotd.sdnotify import Notifier
 from robotd.server import ApiServer
+from robotd.simchild import SimTruth, follow_truth
 from robotd.vision_worker import VisionWorker
 from robotd.wire import Request, RequestError
 
 if TYPE_CHECKING:
-    from robotd.drivers.camera.capture import CameraStatus
+    from robotd.drivers.camera.capture import Camera, CameraStatus
     from robotd.drivers.samples import Frame
     from robotd.vision.pipeline import Prior, VisionMeasurement
 
@@ -67,16 +75,28 @@ class Daemon:
         sd_notify (a no-op outside systemd).
     print_line : callable (str) -> None
         Where the ``key: value`` and ``ready`` lines go (stdout).
+    truth : SimTruth, optional
+        Under ``--sim``: the simulator's truth stream (recorded, its events published) and true
+        odometry scales (in the recording's header).
     """
 
     def __init__(self, config: RobotConfig, mcu_url: str, camera_source: str, *, sim: bool,
-                 notifier: Notifier, print_line: Callable[[str], None]) -> None:
+                 notifier: Notifier, print_line: Callable[[str], None], truth: SimTruth | None = None) -> None:
         self.config = config
         self.mcu_url, self.camera_source, self.sim = mcu_url, camera_source, sim
+        self.truth = truth
         self.notifier = notifier
         self.print_line = print_line
         self.localiser: Localiser = factory.build_localiser(config)
         self.safety = Safety(config.safety, config.robot.wheel_base_m)
+        self.goal_limits = GoalLimits.from_config(config)
+        self.navigator = Navigator(NavParams.from_config(config))
+        self.guard = LocalisationGuard(config.safety.max_lateral_std_m, math.radians(config.safety.max_yaw_std_deg),
+                                       config.safety.max_blind_distance_m, config.navigation.max_vision_rejections,
+                                       config.vision.enabled)
+        self._last_accepted_exposure_s = -math.inf      # of the newest image the filter accepted
+        self.camera: Camera | None = None
+        self.vision: VisionWorker | None = None
         self.recorder: Recorder | None = None
         self.recording_error: str | None = None
         self.server = ApiServer(config.api, self._handlers(), sim=sim)
@@ -107,19 +127,26 @@ class Daemon:
         self.print_line(f"api.pub: {pub}")
         self.print_line(f"api.cmd: {cmd}")
         tasks = [asyncio.create_task(self.server.serve(), name="api")]
-        pipeline = factory.build_pipeline(self.config)
+        if self.truth is not None:
+            tasks.append(asyncio.create_task(follow_truth(self.truth.endpoint, self._record_truth, self.event),
+                                             name="truth"))
         # one sink for samples and events keeps them in the link's order (a reset before the samples after it)
         items: asyncio.Queue[EncoderSample | LinkEvent] = asyncio.Queue()
         self._sink = asyncio_sink(loop, items, max_items=SINK_MAX_ITEMS)
         self.link = factory.build_link(self.config, self._sink, self._sink, url=self.mcu_url)
-        self.camera = factory.build_camera(self.config, self._camera_status_from_thread(loop),
-                                           source=self.camera_source)
-        self.vision = VisionWorker(loop, self.camera, pipeline, self._take_frame, self._on_vision)
-        warm_s = await self._warm_up(loop)
-        log.info("vision warmed up in %.1f s", warm_s)
+        if self.config.vision.enabled:
+            pipeline = factory.build_pipeline(self.config)
+            self.camera = factory.build_camera(self.config, self._camera_status_from_thread(loop),
+                                               source=self.camera_source)
+            self.vision = VisionWorker(loop, self.camera, pipeline, self._take_frame, self._on_vision)
+            warm_s = await self._warm_up(loop, self.vision)
+            log.info("vision warmed up in %.1f s", warm_s)
+        else:
+            log.info("vision off (vision.enabled false): no camera, odometry only")
         self.link.start()
-        self.camera.start()
-        self.vision.start()
+        if self.camera is not None and self.vision is not None:
+            self.camera.start()
+            self.vision.start()
         tasks += [asyncio.create_task(self._link_task(items), name="link"),
                   asyncio.create_task(self._tick_task(), name="safety"),
                   asyncio.create_task(self._status_task(), name="status"),
@@ -129,11 +156,11 @@ class Daemon:
         await self._shutdown(tasks)
         return 0
 
-    async def _warm_up(self, loop: asyncio.AbstractEventLoop) -> float:
+    async def _warm_up(self, loop: asyncio.AbstractEventLoop, vision: VisionWorker) -> float:
         """Measure the warm-up image off the loop; while it compiles (minutes on a slow CPU with a
         cold cache), keep systemd's start timeout ahead of it."""
         self.notifier.status("warming up vision (compiling or loading kernels)")
-        warming = loop.run_in_executor(None, self.vision.warm_up)
+        warming = loop.run_in_executor(None, vision.warm_up)
         while True:
             self.notifier.extend_timeout(WARM_UP_EXTEND_S + STARTUP_TIMEOUT_S)
             done, _ = await asyncio.wait({warming}, timeout=WARM_UP_EXTEND_S / 2.0)
@@ -146,7 +173,13 @@ class Daemon:
 
         def failed(reason: str) -> None:     # on the recorder's thread
             loop.call_soon_threadsafe(self._recording_failed, reason)
-        self.recorder = Recorder(self.config.log, self.config.to_dict(), failed).start()
+        params = None if self.truth is None else self.truth.params
+        metadata = {} if params is None else {"truth_params": params}
+        self.recorder = Recorder(self.config.log, self.config.to_dict(), failed, metadata).start()
+
+    def _record_truth(self, topic: str, t_host_s: float, body: dict, t_sensor_s: float) -> None:
+        if self.recorder is not None:
+            self.recorder.record(topic, t_host_s, body, t_sensor_s)
 
     def _recording_failed(self, reason: str) -> None:
         self.recording_error = reason
@@ -156,8 +189,8 @@ class Daemon:
         """READY=1 when the link is up and the camera delivered, or after the start-up timeout (degraded)."""
         deadline_s = time.monotonic() + STARTUP_TIMEOUT_S
         while time.monotonic() < deadline_s:
-            if (self.link.state is LinkState.UP and self._counters["frames_taken"] > 0
-                    and self._counters["encoder_samples"] > 0):
+            if (self.link.state is LinkState.UP and self._counters["encoder_samples"] > 0
+                    and (self.camera is None or self._counters["frames_taken"] > 0)):
                 break
             await asyncio.sleep(0.05)
         await asyncio.sleep(2.0 / TICK_HZ)       # a safety tick has seen the link up
@@ -183,8 +216,9 @@ class Daemon:
         log.info("stopped")
 
     def _stop_threads(self) -> None:
-        self.vision.stop()
-        self.camera.stop()
+        if self.vision is not None and self.camera is not None:
+            self.vision.stop()
+            self.camera.stop()
         self.link.close()
         if self.recorder is not None:
             self.recorder.close()
@@ -226,6 +260,37 @@ class Daemon:
         self._counters["poses"] += len(run)
         if self.recorder is not None:
             self._record_samples(self.recorder, batch, run, now_s)
+        if len(run):
+            self._drive_goal(run, now_s)
+
+    # ---- goals ------------------------------------------------------------------------------------
+    def _drive_goal(self, run: EncoderRun, now_s: float) -> None:
+        """The guard, then the navigator, on the run's newest fused pose; the command to Safety.
+
+        The guard sees every pose (it accumulates the distance driven blind); a problem while a goal
+        drives stops the robot and fails the goal with that cause (through the stop's event).
+        """
+        x_m, y_m, yaw_rad = run.state[-1, :3].tolist()
+        cov3 = run.cov[-1, :3, :3]
+        self.guard.on_pose(x_m, y_m, cov3)
+        if not self.navigator.active:
+            return
+        problem = self.guard.problem()
+        if problem is not None:
+            self.safety.stop_goal(now_s, StopCause(problem[0]), problem[1])
+            self._send_wheels(self.safety.tick(now_s), now_s)
+            self._publish_stop_events()
+            return
+        command = self.navigator.update(now_s, (x_m, y_m, yaw_rad), cov3, self._last_accepted_exposure_s)
+        if command is not None and self.navigator.active:
+            self.safety.goal_command(*command)
+        else:           # reached, or failed by the navigator itself (stalled): the wheels go to zero
+            self.safety.end_goal()
+        self._publish_goal_events()
+
+    def _publish_goal_events(self) -> None:
+        for goal_event in self.navigator.take_events():
+            self.event(goal_event.kind, goal_event.detail, goal_id=goal_event.goal_id, **goal_event.fields)
 
     @staticmethod
     def _record_samples(recorder: Recorder, batch: list[EncoderSample], run: EncoderRun, now_s: float) -> None:
@@ -272,9 +337,11 @@ class Daemon:
         decision = self.localiser.apply_measurement(measurement)
         self._counters["vision_results"] += 1
         self._rates.add("vision")
+        self.guard.on_vision(guard_vision(decision))
         if decision is not None and decision.accepted:
             self._counters["vision_accepted"] += 1
             self._last_vision_applied_s = now_s
+            self._last_accepted_exposure_s = max(self._last_accepted_exposure_s, measurement.t_capture_s)
         else:
             self._counters["vision_rejected"] += 1
             reason = decision_reason(measurement, decision).split(":")[0]   # counted by kind, not detail
@@ -314,13 +381,17 @@ class Daemon:
             self.recorder.record("command", now_s, records.command_body(*wheels, self._command_seq))
 
     def _publish_stop_events(self) -> None:
+        """Each stop as an event; a stop ends the running goal: it fails with the stop's cause."""
         for stop in self.safety.take_events():
             self.event("safety_stop", stop.detail, cause=stop.cause.value)
+            self.navigator.fail(stop.t_s, stop.cause.value, stop.detail)
+        self._publish_goal_events()
 
     def event(self, kind: str, detail: str, **fields: Any) -> None:
         """Publish an ``event`` and record it (stop causes, link and camera changes, errors)."""
         now_s = time.monotonic()
-        log.info("event %s: %s", kind, detail)
+        # progress comes at 1-2 Hz for as long as a goal runs: the journal gets it at debug level
+        log.log(logging.DEBUG if kind == "goal_progress" else logging.INFO, "event %s: %s", kind, detail)
         self.server.publish("event", {"t_s": now_s, "kind": kind, "detail": detail, **fields})
         if self.recorder is not None:
             self.recorder.record("event", now_s, records.event_body(kind, detail, **fields))
@@ -356,11 +427,20 @@ class Daemon:
     def summary(self) -> str:
         """One line for systemd's STATUS= and the journal."""
         link = self.link.state.value
-        camera = "unknown" if self._camera_status is None else self._camera_status.state.value
-        odometry_only = time.monotonic() - self._last_vision_applied_s > ODOMETRY_ONLY_AFTER_S
+        if self.camera is None:
+            sensing = "vision off (odometry only)"
+        else:
+            camera = "unknown" if self._camera_status is None else self._camera_status.state.value
+            odometry_only = time.monotonic() - self._last_vision_applied_s > ODOMETRY_ONLY_AFTER_S
+            sensing = f"camera {camera}, {'odometry only' if odometry_only else 'fusing vision'}"
         state = self.safety.status(time.monotonic())
-        return (f"link {link}, camera {camera}, {'odometry only' if odometry_only else 'fusing vision'}, "
-                f"{state['doing']}" + (f" ({state['stopped_because']})" if state["stopped_because"] else "")
+        doing = state["doing"]
+        goal = self.navigator.status()
+        if doing == "goal" and goal["state"] == "running":
+            doing = (f"driving goal {goal['goal_id']} (task {goal['task_index'] + 1}/{goal['tasks']}: "
+                     f"{goal['task']['task']})")
+        return (f"link {link}, {sensing}, {doing}"
+                + (f" ({state['stopped_because']})" if state["stopped_because"] else "")
                 + (f"; recording stopped: {self.recording_error}" if self.recording_error else ""))
 
     def status(self) -> dict:
@@ -372,15 +452,19 @@ class Daemon:
             "summary": self.summary(),
             "link": {"state": self.link.state.value, "reason": self.link.reason, "counters": self.link.counters},
             "camera": {"state": None if camera is None else camera.state.value,
-                       "reason": None if camera is None else camera.reason, "counters": self.camera.counters},
-            "vision": {"odometry_only": now_s - self._last_vision_applied_s > ODOMETRY_ONLY_AFTER_S,
+                       "reason": ("vision.enabled is false" if self.camera is None else None) if camera is None
+                       else camera.reason, "counters": {} if self.camera is None else self.camera.counters},
+            "vision": {"enabled": self.vision is not None,
+                       "odometry_only": now_s - self._last_vision_applied_s > ODOMETRY_ONLY_AFTER_S,
                        "last_applied_age_s": _age(now_s, self._last_vision_applied_s),
-                       "rejected_by_reason": dict(self._vision_reasons), "measured": self.vision.measured},
+                       "rejected_by_reason": dict(self._vision_reasons),
+                       "measured": 0 if self.vision is None else self.vision.measured},
             **self._period_figures,
             "latency": self._latency.percentiles_ms(),
             "estimator": self.localiser.estimator.counters,
             "counters": {**self._counters, "sink_drops": self._sink.dropped},
             "safety": self.safety.status(now_s),
+            "goal": self.navigator.status(),
             "recording": None if self.recorder is None else self.recorder.status(),
             "api": self.server.counters(),
         }
@@ -388,19 +472,63 @@ class Daemon:
     # ---- requests ---------------------------------------------------------------------------
     def _handlers(self) -> dict[str, Callable[[Request], Any]]:
         return {"status": self._status_request, "velocity": self._velocity, "stop": self._stop,
-                "estop": self._estop, "set_pose": self._set_pose, "config": self._config}
+                "estop": self._estop, "set_pose": self._set_pose, "config": self._config,
+                "goal": self._goal, "cancel": self._cancel}
 
     async def _status_request(self, request: Request) -> dict:
         return self.status()
 
+    def _refuse(self, cmd: str, reason: str) -> RequestError:
+        """A motion command refused: the event, and the error for the reply (raise it)."""
+        self.event("command_rejected", reason, cmd=cmd)
+        return RequestError(reason)
+
     async def _velocity(self, request: Request) -> dict:
         args = request.args
+        now_s = time.monotonic()
         try:
-            return self.safety.velocity(request.client, args["linear_mps"], args["angular_radps"], args["ttl_s"],
-                                        time.monotonic())
+            result = self.safety.velocity(request.client, args["linear_mps"], args["angular_radps"], args["ttl_s"], now_s)
         except MotionRefused as exc:
-            self.event("command_rejected", str(exc), cmd="velocity")
-            raise RequestError(str(exc)) from None
+            raise self._refuse("velocity", str(exc)) from None
+        if self.navigator.preempt(now_s, f"teleop client {request.client.hex()}"):     # teleop wins
+            self._publish_goal_events()
+        return result
+
+    async def _goal(self, request: Request) -> dict:
+        """Start a goal (one task or a mission) unless it cannot be done now; it preempts a running one."""
+        now_s = time.monotonic()
+        try:
+            tasks = parse_goal(request.args, self.goal_limits)
+        except GoalRejected as exc:
+            raise self._refuse("goal", str(exc)) from None
+        refusal = self.safety.goal_refusal(now_s)
+        problem = self.guard.problem() if refusal is None else None
+        if problem is not None:
+            refusal = f"not localised: {problem[1]} ({problem[0]})"
+        if refusal is not None:
+            raise self._refuse("goal", refusal)
+        goal_id = secrets.token_hex(3)
+        self.navigator.start(goal_id, tasks, now_s)
+        self.safety.start_goal()
+        self._publish_goal_events()
+        return {"goal_id": goal_id, "tasks": len(tasks)}
+
+    async def _cancel(self, request: Request) -> dict:
+        """Cancel the running goal (``goal_id``, when given, must name it); the wheels go to zero."""
+        now_s = time.monotonic()
+        goal = self.navigator.status()
+        running = goal["goal_id"] if goal["state"] == "running" else None
+        wanted = request.args.get("goal_id")
+        if running is None or (wanted is not None and wanted != running):
+            last = goal.get("last") or {}
+            ended = f" (goal {last['goal_id']} ended: {last['outcome']})" if last.get("goal_id") else ""
+            raise RequestError(f"goal {wanted} is not running (the running goal is {running})" if running is not None
+                               else f"no goal is running{ended}")
+        self.navigator.cancel(now_s, f"cancelled by client {request.client.hex()}")
+        self.safety.end_goal()
+        self._send_wheels(self.safety.tick(now_s), now_s)
+        self._publish_goal_events()
+        return {"goal_id": running, "cancelled": True}
 
     async def _stop(self, request: Request) -> dict:
         now_s = time.monotonic()
@@ -426,6 +554,7 @@ class Daemon:
         pose = {key: float(args.get(key, getattr(fusion, key))) for key in SET_POSE_KEYS}
         self.event("set_pose", f"pose set by client {request.client.hex()}", **pose)   # recorded before it acts
         self.localiser.apply_event("set_pose", pose)
+        self.guard.reset()          # not localised until an image of the new filter is accepted
         return pose
 
     async def _config(self, request: Request) -> dict:

@@ -1,7 +1,7 @@
 """``robotd``: the daemon's command line.
 
     robotd --config ROBOT.yaml                       on a robot
-    robotd --sim [--config ROBOT.yaml] [--fault KIND[:ARG][@S] ...]
+    robotd --sim [--config ROBOT.yaml] [--fault KIND[:ARG][@S] ...] [--sim-args "ROBOTD-SIM ARGS"]
     robotd --check-config ROBOT.yaml                 validate and exit (0 good, 2 bad)
 
 Options: ``--log-level debug|info|warning|error`` (default info), ``--log-dir DIR`` (records there
@@ -10,7 +10,9 @@ line carries its syslog priority as ``<N>`` and no timestamp of its own (the jou
 
 ``--sim`` starts ``robotd-sim`` as a child (dies with the daemon), runs the real drivers against
 its pty and camera stream, binds the API on free loopback ports and prints ``api.pub: ...``,
-``api.cmd: ...``, ``truth: ...`` and then ``ready``. Lines typed on its stdin go to the simulator
+``api.cmd: ...``, ``truth: ...`` and then ``ready``. ``--sim-args`` is split like a shell line and
+appended to the simulator's arguments (``--sim-args "--seed 3 --start-pose 0,0.6,0"``); with
+``vision.enabled: false`` the simulator runs without its camera. Lines typed on its stdin go to the simulator
 as faults (``unplug:1``, ``mcu-reset``, ``no-frames:2``, ...); ``stall:SECONDS`` instead blocks the
 daemon's own event loop that long (a test of the watchdog). SIGTERM/SIGINT: wheels commanded to
 zero, log flushed and closed, sockets closed, exit 0.
@@ -22,6 +24,7 @@ import argparse
 import asyncio
 import logging
 import os
+import shlex
 import signal
 import sys
 import tempfile
@@ -36,7 +39,7 @@ from robotd.config import ConfigError, RobotConfig, load_config
 from robotd.errors import RobotdError
 
 if TYPE_CHECKING:
-    from robotd.simchild import SimChild
+    from robotd.simchild import SimChild, SimTruth
 
 log = logging.getLogger("robotd")
 
@@ -67,6 +70,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--sim", action="store_true", help="run against a simulated robot (robotd-sim as a child)")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND[:ARG][@S]",
                         help="with --sim: schedule a simulator fault (repeatable)")
+    parser.add_argument("--sim-args", default="", metavar="ARGS",
+                        help="with --sim: further robotd-sim arguments, split like a shell line "
+                        "(e.g. \"--seed 3 --start-pose 0,0.6,0\")")
     parser.add_argument("--check-config", type=Path, metavar="FILE", help="validate FILE and exit")
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
     parser.add_argument("--log-dir", type=Path, help="record into this directory (overrides log.directory)")
@@ -101,16 +107,17 @@ def _forward_stdin(loop: asyncio.AbstractEventLoop, inject: Callable[[str], None
 
 
 async def _serve(config: RobotConfig, mcu_url: str, camera_source: str, sim: SimChild | None,
-                 truth: str | None) -> int:
+                 truth: SimTruth | None) -> int:
     from robotd.app import Daemon
     from robotd.sdnotify import Notifier
 
     def print_line(text: str) -> None:
         print(text, flush=True)
         if truth is not None and text.startswith("api.cmd:"):
-            print(f"truth: {truth}", flush=True)
+            print(f"truth: {truth.endpoint}", flush=True)
 
-    daemon = Daemon(config, mcu_url, camera_source, sim=sim is not None, notifier=Notifier(), print_line=print_line)
+    daemon = Daemon(config, mcu_url, camera_source, sim=sim is not None, notifier=Notifier(), print_line=print_line,
+                    truth=truth)
     loop = asyncio.get_running_loop()
     for signum in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(signum, daemon.stopping.set)
@@ -130,20 +137,25 @@ def run(args: argparse.Namespace) -> int:
     if not args.sim:
         if args.config is None:
             raise ConfigError("--config ROBOT.yaml is required (or --sim for a simulated robot)")
-        if args.fault:
-            raise ConfigError("--fault needs --sim")
+        if args.fault or args.sim_args:
+            raise ConfigError(f"{'--fault' if args.fault else '--sim-args'} needs --sim")
         config = _with_log_dir(load_config(args.config), args.log_dir)
         return asyncio.run(_serve(config, config.mcu.url, config.camera.source, None, None))
-    from robotd.simchild import SimChild, write_default_config
+    from robotd.simchild import SimChild, SimTruth, parse_truth_params, write_default_config
 
+    try:
+        sim_args = shlex.split(args.sim_args)
+    except ValueError as exc:
+        raise ConfigError(f"--sim-args {args.sim_args!r}: {exc}") from None
     with tempfile.TemporaryDirectory(prefix="robotd-sim-config-") as tmp:
         path = args.config if args.config is not None else write_default_config(Path(tmp))
         config = _with_log_dir(load_config(path), args.log_dir)
-        sim = SimChild(path, args.fault)       # before any thread: it forks
+        sim = SimChild(path, args.fault, sim_args, camera=config.vision.enabled)       # before any thread: it forks
         try:
             lines = sim.wait_ready()
+            truth = SimTruth(lines["truth"], parse_truth_params(lines.get("truth_params"))) if "truth" in lines else None
             return asyncio.run(_serve(config, lines["mcu.url"], lines.get("camera.source", config.camera.source),
-                                      sim, lines.get("truth")))
+                                      sim, truth))
         finally:
             sim.terminate()
 

@@ -45,6 +45,17 @@ def decision_reason(measurement: VisionMeasurement, decision: VisionDecision | N
     return measurement.error or "no fix"
 
 
+def guard_vision(decision: VisionDecision | None) -> bool | None:
+    """What a vision result tells the localisation guard: True accepted, False rejected by the
+    filter's gate (an outlier), None no usable fix (vision found none, or the filter could not test
+    it: too old, no encoder yet, ...)."""
+    if decision is None:
+        return None
+    if decision.accepted:
+        return True
+    return False if decision.reason == "outlier" else None
+
+
 def vision_message(measurement: VisionMeasurement, decision: VisionDecision | None, t_s: float) -> dict:
     """The ``vision`` body: the measurement, the filter's decision and reason, the test's figure, timings."""
     reason = decision_reason(measurement, decision)

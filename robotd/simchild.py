@@ -1,23 +1,40 @@
-"""``robotd --sim``: the simulator as a child process that dies with the daemon.
+"""``robotd --sim``: the simulator as a child process that dies with the daemon, and its truth.
 
 The child is ``python -m robotd.tools.sim_cli --config FILE --camera-endpoint tcp://127.0.0.1:*``
-(plus ``--fault`` flags). It gets ``PR_SET_PDEATHSIG`` = SIGTERM (Linux), so it stops when the
-daemon dies, even by SIGKILL: no orphan. Its ``key: value`` lines up to ``ready`` say where its MCU
-pty and camera stream are. The child's stdin stays with the daemon: :meth:`SimChild.inject` writes
-a fault line to it (``robotd-sim`` injects faults typed on stdin).
+(plus ``--fault`` flags, ``--no-camera`` when vision is off, and the words of ``--sim-args``). It
+gets ``PR_SET_PDEATHSIG`` = SIGTERM (Linux), so it stops when the daemon dies, even by SIGKILL: no
+orphan. Its ``key: value`` lines up to ``ready`` say where its MCU pty, camera stream and truth are,
+and (``truth_params:``, JSON) the true odometry scales. The child's stdin stays with the daemon:
+:meth:`SimChild.inject` writes a fault line to it (``robotd-sim`` injects faults typed on stdin).
+
+:func:`follow_truth` is the daemon's side of the truth stream: each truth sample becomes a ``truth``
+record (as ``make_sim_log`` writes them) and each simulator event an event ``sim_KIND``
+(``sim_collision`` when the robot touched a wall), so a ``--sim`` recording compares with the truth.
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import json
+import logging
 import signal
 import subprocess
 import sys
 import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
+import msgpack
+import zmq
+import zmq.asyncio
+
+from robotd import records
 from robotd.errors import RobotdError
+from robotd.truth import truth_params
+
+log = logging.getLogger(__name__)
 
 STARTUP_TIMEOUT_S = 300.0
 """Longest the simulator may take to print ``ready`` (its renderer compiles on a cold cache)."""
@@ -58,6 +75,15 @@ def write_default_config(directory: Path) -> Path:
     return path
 
 
+@dataclass(frozen=True)
+class SimTruth:
+    """Where the simulator publishes its truth (the ``truth:`` line) and its true odometry scales
+    (the ``truth_params:`` line; None when it printed none)."""
+
+    endpoint: str
+    params: dict | None
+
+
 class SimError(RobotdError):
     """The simulator did not start; the message has its last words."""
 
@@ -77,13 +103,21 @@ class SimChild:
         Robot config the simulator takes its nominal robot, camera and corridor from.
     faults : list of str
         ``--fault`` specifications passed on.
+    extra_args : sequence of str
+        Further ``robotd-sim`` arguments (the words of ``robotd --sim-args``), appended last.
+    camera : bool
+        False: ``--no-camera`` (vision is off; no frame is rendered).
     """
 
-    def __init__(self, config_path: Path, faults: list[str]) -> None:
+    def __init__(self, config_path: Path, faults: list[str], extra_args: Sequence[str] = (), *,
+                 camera: bool = True) -> None:
         argv = [sys.executable, "-m", "robotd.tools.sim_cli", "--config", str(config_path),
                 "--camera-endpoint", "tcp://127.0.0.1:*"]
         for fault in faults:
             argv += ["--fault", fault]
+        if not camera:
+            argv.append("--no-camera")
+        argv += list(extra_args)
         self.process = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                                         preexec_fn=_die_with_parent if sys.platform == "linux" else None)
         self.lines: dict[str, str] = {}
@@ -103,7 +137,9 @@ class SimChild:
                 if sep:
                     self.lines[key] = value
             else:
-                raise SimError(f"robotd-sim exited with status {self.process.wait()} before it was ready")
+                status = self.process.wait()
+                hint = " (its error is above)" if status == 2 else ""
+                raise SimError(f"robotd-sim exited with status {status} before it was ready{hint}")
         finally:
             timer.cancel()
         threading.Thread(target=self._drain, name="sim-stdout", daemon=True).start()
@@ -140,3 +176,59 @@ class SimChild:
                 self.process.stdin.close()
             except BrokenPipeError:
                 pass
+
+
+def parse_truth_params(text: str | None) -> dict | None:
+    """The simulator's ``truth_params:`` line (JSON ``{"k_r": R, "k_l": L, "k_b": B}``) as a map of
+    finite numbers; None when the line is absent or is not such a map (logged: the recording then
+    has no true scales, nothing else changes)."""
+    if text is None:
+        return None
+    try:
+        params = truth_params({"truth_params": json.loads(text)})
+    except ValueError:
+        params = None
+    if params is None:
+        log.warning("robotd-sim's truth_params line is not a map of finite numbers: %.80s", text)
+    return params
+
+
+async def follow_truth(endpoint: str, record: Callable[[str, float, dict, float], None],
+                       on_event: Callable[..., None]) -> None:
+    """Receive the simulator's truth stream until cancelled (run it as a task on the daemon's loop).
+
+    Parameters
+    ----------
+    endpoint : str
+        The simulator's ``truth:`` endpoint.
+    record : callable (topic, t_host_s, body, t_sensor_s) -> None
+        Gets each truth sample as a ``truth`` record at its simulation time.
+    on_event : callable (kind, detail, **fields) -> None
+        Gets each simulator event as ``sim_KIND`` (dashes as underscores), e.g. ``sim_collision``,
+        with the event's further fields (a collision's position and count).
+    """
+    context = zmq.asyncio.Context.instance()
+    socket = context.socket(zmq.SUB)
+    socket.setsockopt(zmq.LINGER, 0)
+    socket.setsockopt(zmq.RCVHWM, 10_000)
+    for topic in (b"truth", b"event"):
+        socket.setsockopt(zmq.SUBSCRIBE, topic)
+    socket.connect(endpoint)
+    warned = False
+    try:
+        while True:
+            parts = await socket.recv_multipart()
+            try:
+                topic, body = parts[0], msgpack.unpackb(parts[-1], raw=False)
+                if topic == b"truth":
+                    t_s = float(body["t_s"])
+                    record("truth", t_s, records.planar_pose_body(body["x_m"], body["y_m"], body["yaw_rad"]), t_s)
+                elif topic == b"event":
+                    fields = {key: value for key, value in body.items() if key not in ("v", "t_s", "kind", "detail")}
+                    on_event("sim_" + str(body["kind"]).replace("-", "_"), str(body.get("detail", "")), **fields)
+            except (KeyError, TypeError, ValueError, IndexError) as exc:    # the simulator is ours: a bug, said once
+                if not warned:
+                    log.warning("simulator message on %s not understood: %s", endpoint, exc)
+                    warned = True
+    finally:
+        socket.close(linger=0)

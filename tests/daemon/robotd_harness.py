@@ -183,6 +183,41 @@ def travelled_m(truth: list[dict]) -> float:
     return sum(math.hypot(b["x_m"] - a["x_m"], b["y_m"] - a["y_m"]) for a, b in zip(truth, truth[1:]))
 
 
+def truth_still(robotd: Robotd, window_s: float = 0.5, tolerance_m: float = 1e-4) -> bool:
+    """The simulated robot has not moved over the last ``window_s`` (the wheels are at zero)."""
+    recent = robotd.truth.of("truth", time.monotonic() - window_s)
+    return len(recent) >= 5 and travelled_m(recent) < tolerance_m
+
+
+def truth_moving(robotd: Robotd, window_s: float = 0.3, at_least_m: float = 0.01) -> bool:
+    """The simulated robot moved at least ``at_least_m`` over the last ``window_s``."""
+    return travelled_m(robotd.truth.of("truth", time.monotonic() - window_s)) >= at_least_m
+
+
+def goal_event(robotd: Robotd, goal_id: str, kinds: tuple[str, ...], since_s: float = -math.inf,
+               timeout_s: float = 60.0) -> dict:
+    """The first ``event`` of goal ``goal_id`` with a kind in ``kinds`` (AssertionError if none comes)."""
+    return robotd.sub.wait_for("event", lambda e: e.get("goal_id") == goal_id and e["kind"] in kinds, since_s,
+                               timeout_s)
+
+
+def start_goal(robotd: Robotd, timeout_s: float = WAIT_S, **args: Any) -> str:
+    """The goal id of a ``goal`` that must be accepted, retried while odometry is stale (see :func:`drive`)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        reply = robotd.client.request("goal", **args)
+        if reply["ok"]:
+            return reply["result"]["goal_id"]
+        assert "odometry stale" in reply["error"] and time.monotonic() < deadline, f"goal {args} refused: {reply['error']}"
+        time.sleep(0.05)
+
+
+def latest(robotd: Robotd, topic: str = "pose") -> dict:
+    """The newest ``topic`` body received (waiting for the first)."""
+    robotd.sub.wait_for(topic)
+    return robotd.sub.of(topic)[-1]
+
+
 def velocity(client: Client, timeout_s: float = WAIT_S, **args: Any) -> dict:
     """The result of a ``velocity`` that must be accepted, retried while odometry is stale (see :func:`drive`)."""
     deadline = time.monotonic() + timeout_s

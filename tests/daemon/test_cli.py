@@ -18,7 +18,7 @@ def _robotd(*args: str) -> subprocess.CompletedProcess:
 
 def test_check_config_accepts_a_good_file_and_names_the_key_of_a_bad_one(tmp_path):
     good = tmp_path / "good.yaml"
-    good.write_text(yaml.safe_dump({**default_config(640, 480), "safety": {"max_linear_mps": 0.3}}))
+    good.write_text(yaml.safe_dump({**default_config(640, 480), "safety": {"max_linear_mps": 0.45}}))
     result = _robotd("--check-config", str(good))
     assert result.returncode == 0 and result.stdout.strip() == f"{good}: ok"
     bad = tmp_path / "bad.yaml"

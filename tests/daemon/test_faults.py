@@ -16,7 +16,7 @@ import threading
 import time
 
 import pytest
-from daemon.robotd_harness import Client, Collector, Robotd, travelled_m, velocity
+from daemon.robotd_harness import Client, Collector, Robotd, travelled_m, truth_still, velocity
 from notify_listener import NotifyListener
 from polling import wait_until
 
@@ -117,12 +117,6 @@ _TELEOP_CLIENT = textwrap.dedent("""
 """)
 
 
-def _truth_still(robotd: Robotd, window_s: float = 0.5, tolerance_m: float = 1e-4) -> bool:
-    """The simulated robot has not moved over the last ``window_s`` (the wheels are at zero)."""
-    recent = robotd.truth.of("truth", time.monotonic() - window_s)
-    return len(recent) >= 5 and travelled_m(recent) < tolerance_m
-
-
 def test_teleop_client_killed_wheels_stop(robotd):
     client = subprocess.Popen([sys.executable, "-c", _TELEOP_CLIENT, robotd.lines["api.cmd"]],
                               stdout=subprocess.PIPE, text=True)
@@ -135,7 +129,7 @@ def test_teleop_client_killed_wheels_stop(robotd):
         client.kill()
         client.wait()
     robotd.sub.wait_for("event", lambda e: e["kind"] == "safety_stop" and e["cause"] == "teleop_ttl_lapsed", since)
-    assert wait_until(lambda: _truth_still(robotd), 30), "the simulated robot kept moving"
+    assert wait_until(lambda: truth_still(robotd), 30), "the simulated robot kept moving"
     assert robotd.client.ok("status")["safety"]["doing"] == "stopped"
 
 
@@ -163,7 +157,7 @@ def test_mcu_unplug_replug_while_driving(robotd):
     # the replug is not a reboot: the travel over the gap was integrated, not dropped
     assert robotd.client.ok("status")["estimator"].get("encoder_gap_bridged", 0) >= 1
     robotd.client.ok("stop")
-    assert wait_until(lambda: _truth_still(robotd), 30)
+    assert wait_until(lambda: truth_still(robotd), 30)
 
 
 def test_mcu_reset_reanchors(robotd):
@@ -232,7 +226,7 @@ def test_vision_outlier_burst_rejected_pose_holds(robotd):
     what vision measures from it (published with the reason), the fused pose stays with the truth,
     and vision is accepted again once the camera tells the truth."""
     robotd.client.ok("stop")
-    assert wait_until(lambda: _truth_still(robotd), 30)
+    assert wait_until(lambda: truth_still(robotd), 30)
     accept_probability = robotd.client.ok("config")["fusion"]["vision_accept_probability"]
     begin_s, since = _start_outlier_burst(robotd)
     end_s = begin_s + OUTLIER_BURST_S
