@@ -12,9 +12,9 @@ d3c/ds3 + k_e d2c/ds2 + k_y dc/ds + k_i c = 0: with k_e = 3 / L, k_y = 3 / L**2,
 three poles sit at -1 / L, so the robot joins and holds the line over the same *distance* at every
 speed (convergence length ``L``), critically damped, which is what a corridor cares about. ``b`` is
 a curvature bias learned over distance: wheels whose radii differ make a straight command drive an
-arc of constant curvature (independent of speed), which a proportional law could only hold with a
-standing lateral error (3.5 cm for radii off by +-2 %); the bias takes it away and is kept from one
-drive to the next, and learns only near the line. ``sat`` bounds the approach angle to the line
+arc of constant curvature kappa (independent of speed), which a proportional law could only hold
+with a standing lateral error kappa / k_y; the bias takes it away and is kept from one drive to the
+next, and learns only near the line. ``sat`` bounds the approach angle to the line
 (asin(k_y c_sat / k_e) = 26 deg in steady approach) so a large offset is joined at a shallow angle
 instead of by steering at a wall. ``k_min`` keeps the heading held while the robot creeps
 at the end of a drive, where k_e v would let it drift.
@@ -60,7 +60,7 @@ class FollowerGains:
     learning_band_m : float
         The bias learns only while the robot is within this of the line: there the linear analysis
         holds, while during a lane change the integral would wind up and overshoot the lane
-        (measured: 1.7 instead of 3.7 cm joining a lane 0.4 m away with the wheels off +-2 %).
+        (docs/navigation.md: 1.7 instead of 3.8 cm joining a lane 0.4 m away, wheels off +-2 %).
     max_curvature_bias_per_m : float
         Largest |b|, 1/m (wheel radii off by +-2 % on a 0.3 m base need 0.13).
     """

@@ -173,9 +173,28 @@ def demo_figures(seed: int) -> dict:
             "max_accel_mps2": rates[0], "max_angular_accel_radps2": rates[1], "time_s": t[-1]}
 
 
+def lane_change_overshoot_m(seed: int, learning_band_m: float) -> float:
+    """How far a fresh robot (curvature bias not learnt yet) overshoots a lane 0.4 m to its side,
+    with the follower's bias learning within ``learning_band_m`` of the line."""
+    import dataclasses
+
+    from robotd.navigation.follower import FollowerGains
+    from robotd.navigation.tasks import Follow
+
+    params = dataclasses.replace(PARAMS, gains=FollowerGains(learning_band_m=learning_band_m))
+    loop = Loop(start=(5.0, 0.0, math.pi), params=params, seed=seed)
+    loop.start("lane", [Follow(-0.4, 0.0)])
+    run = loop.until_done()
+    return max(0.0, -0.4 - float(np.array(run.truth)[:, 1].min()))
+
+
 if __name__ == "__main__":
     # figures of docs/navigation.md: cd tests && ../.venv/bin/python -m navigation.closed_loop
     rows = [demo_figures(seed) for seed in range(5)]
     for key in rows[0]:
         values = [row[key] for row in rows]
         print(f"{key:26s} " + " ".join(f"{value:8.4f}" for value in values) + f"   max {max(values):.4f}")
+    for band_m in (0.05, 0.15):
+        values = [lane_change_overshoot_m(seed, band_m) for seed in range(5)]
+        print(f"lane change overshoot, learning band {band_m:.2f} m: " + " ".join(f"{v:.4f}" for v in values)
+              + f"   max {max(values):.4f} m")
