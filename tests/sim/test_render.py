@@ -328,3 +328,66 @@ def test_frames_rendered_through_each_lens_model_measure_the_known_pose(model, K
         assert math.degrees(measurement.yaw_rad) == pytest.approx(yaw_deg, abs=0.5)
         assert math.degrees(measurement.pitch_rad) == pytest.approx(4.0, abs=0.3)
         assert measurement.lateral_m == pytest.approx(y_m, abs=0.03)
+
+
+# --- end walls ----------------------------------------------------------------------------------------
+def project_point(camera, pose, mount, point_m) -> np.ndarray:
+    """Distorted pixel (u, v) of a corridor-frame point seen from ``pose``."""
+    centre = camera_position(*pose, mount)
+    cam = (np.asarray(point_m, float) - centre) @ rotation_corridor_from_camera(pose[2], mount.pitch_rad)
+    return camera.project(cam.reshape(1, 3))[0]
+
+
+def test_an_end_wall_closes_the_corridor_where_the_camera_model_projects_it():
+    """Facing an end wall 8 m away (the whole of it in this narrow view): its edges with the floor, the ceiling and both side walls are
+    where they project, and outside it the picture is the open corridor's."""
+    surfaces = Surfaces(end_wall_albedo=0.5)
+    walled = CorridorWorld(CORRIDOR, length_m=11.0, x_min_m=-1.0, surfaces=surfaces)
+    pose = (2.0, 0.1, 0.0)
+    image = CorridorRenderer(walled, PINHOLE, 2).render(*pose, MOUNT)
+    open_image = CorridorRenderer(plain_world(end_wall_albedo=0.5), PINHOLE, 2).render(*pose, MOUNT)
+    y_c = camera_position(*pose, MOUNT)[1]
+    u_floor, v_floor = project_point(PINHOLE, pose, MOUNT, (10.0, y_c, 0.0))
+    _, v_ceiling = project_point(PINHOLE, pose, MOUNT, (10.0, y_c, CORRIDOR.height_m))
+    u_left, v_mid = project_point(PINHOLE, pose, MOUNT, (10.0, 1.0, 1.0))
+    u_right, _ = project_point(PINHOLE, pose, MOUNT, (10.0, -1.0, 1.0))
+    assert v_ceiling + 40 < v_floor and u_left + 60 < u_right       # a wall of some size in view
+    # 0.1 px: the steps are 38-90 grey levels, so 8-bit rounding alone moves them by a few hundredths
+    for u in (int(u_floor) - 10, int(u_floor), int(u_floor) + 10):
+        column = image[:, u]
+        assert step_column(column, v_floor) == pytest.approx(v_floor, abs=0.1)     # horizontal
+        assert step_column(column, v_ceiling) == pytest.approx(v_ceiling, abs=0.1)
+    for v in (int(v_mid) - 5, int(v_mid), int(v_mid) + 5):
+        assert step_column(image[v], u_left) == pytest.approx(u_left, abs=0.1)      # vertical corners
+        assert step_column(image[v], u_right) == pytest.approx(u_right, abs=0.1)
+    # the wall's own paint inside, the open corridor's picture well outside it
+    inside = image[int(v_ceiling) + 3:int(v_floor) - 2, int(u_left) + 3:int(u_right) - 2]
+    assert np.all(np.abs(inside.astype(int) - round(255 * 0.5)) <= 1)
+    assert np.abs(open_image[int(v_ceiling) + 3:int(v_floor) - 2, int(u_left) + 3:int(u_right) - 2]
+                  .astype(int) - round(255 * 0.5)).mean() > 20
+    outside = np.ones(image.shape, bool)
+    outside[int(v_ceiling) - 2:int(v_floor) + 3, int(u_left) - 2:int(u_right) + 3] = False
+    np.testing.assert_array_equal(image[outside], open_image[outside])
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_vision_measures_the_pose_facing_an_end_wall_3_to_6_m_away(seed):
+    """The end wall's edges across the image are not taken for corridor lines: yaw and lateral offset
+    stay right (facing either end wall; yaw is measured modulo 180 deg, the offset as seen facing)."""
+    from robotd.drivers.sim.simulator import default_camera_model
+    from robotd.vision.pipeline import VisionPipeline
+
+    camera = default_camera_model(640, 480)
+    mount = CameraMount(height_m=0.30, pitch_rad=math.radians(3.0))
+    corridor = Corridor(2.0, 2.6)
+    world = CorridorWorld.generate(corridor, length_m=11.0, seed=seed, x_min_m=-1.0)
+    renderer = CorridorRenderer(world, camera)
+    pipeline = VisionPipeline(camera, mount, corridor, expected_pitch_rad=mount.pitch_rad)
+    # (x_m, y_m, yaw_deg, expected yaw_deg, expected lateral_m): end wall at x = 10, start wall at x = -1
+    for x_m, y_m, yaw_deg, yaw_seen_deg, lateral_seen_m in (
+            (4.0, 0.0, 0.0, 0.0, 0.0), (5.0, 0.3, 5.0, 5.0, 0.3), (6.0, -0.4, -8.0, -8.0, -0.4),
+            (7.0, 0.2, 3.0, 3.0, 0.2), (2.0, -0.3, 175.0, -5.0, 0.3), (3.0, 0.25, 180.0, 0.0, -0.25)):
+        measurement = pipeline.measure(renderer.render(x_m, y_m, math.radians(yaw_deg), mount))
+        assert measurement.ok, (x_m, y_m, yaw_deg, measurement.error)
+        assert math.degrees(measurement.yaw_rad) == pytest.approx(yaw_seen_deg, abs=0.3)
+        assert measurement.lateral_m == pytest.approx(lateral_seen_m, abs=0.02)

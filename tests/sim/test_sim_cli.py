@@ -245,3 +245,23 @@ def test_a_config_start_through_a_wall_names_the_config(tmp_path):
     config = walled_config(tmp_path, y_m=-0.85)      # inside the corridor, but the robot is 0.4 m wide
     line = refused(tmp_path, "--no-camera", "--config", str(config))
     assert f"initial_pose of {config}: start pose 0,-0.85,0" in line and "right wall at y = -1 m" in line
+
+
+def test_the_simulated_world_ends_at_the_configs_end_walls_and_is_open_without_them(tmp_path):
+    from robotd.drivers.sim.plant import Walls
+    from robotd.drivers.sim.simulator import default_camera_model
+    from robotd.tools.sim_cli import build_config, build_parser
+
+    config = build_config(build_parser().parse_args(["--config", str(walled_config(tmp_path))]))
+    assert config.x_range_m == (-1.0, 8.0) and config.footprint_radius_m == 0.2
+    assert config.walls() == Walls(1.0, -1.0, 8.0, 0.2)
+    small = default_camera_model(64, 48)
+    for x_range_m, extent_m in (((-1.0, 8.0), (-1.0, 8.0)), (None, (-5.0, 55.0))):
+        sim = Simulator(SimulatorConfig(camera_model=small, x_range_m=x_range_m, camera_endpoint="tcp://127.0.0.1:*"))
+        try:
+            assert sim.camera is not None
+            world = sim.camera.renderer.world
+            assert (world.x_min_m, world.x_max_m) == extent_m
+            assert (sim.plant.walls.x_min_m, sim.plant.walls.x_max_m) == extent_m
+        finally:
+            sim.close()

@@ -250,3 +250,4 @@ def test_the_simulator_stops_the_robot_at_a_wall_and_publishes_one_collision_eve
     assert (pushing.left_cmd_mps, pushing.right_cmd_mps) == pytest.approx((0.2, 0.2))
     assert (pushing.left_mps, pushing.right_mps) == pytest.approx((0.0, 0.0), abs=1e-9)   # stalled
     assert all(t.y_m <= 0.82 + 1e-12 for t in truths) and truths[-1].collisions == 1
+
