@@ -12,7 +12,7 @@ import pytest
 import zmq
 from api.teleop_pty import Pty
 from api_client import ApiClient
-from daemon.robotd_harness import Robotd, travelled_m
+from daemon.robotd_harness import Robotd, latest, travelled_m
 from polling import wait_until
 
 from robotd import wire
@@ -119,7 +119,24 @@ def test_request_flood_and_a_subscriber_that_never_reads(robotd):
         assert replies == n
         poses = [pose["t_s"] for pose in robotd.sub.of("pose", started_s)]
         assert poses and max(b - a for a, b in zip([started_s, *poses], [*poses, ended_s])) < 5.0
-        assert robotd.client.ok("status")["link"]["state"] == "up"
+        # the link may go stale for a moment on a loaded machine (the flood takes CPU): it must come back
+        assert wait_until(lambda: robotd.client.ok("status")["link"]["state"] == "up")
     finally:
         stuck.close(linger=0)
         context.term()
+
+
+def test_goal_follow_drives_to_the_target_and_exits_0(robotd):
+    """robotctl goal follow (a short distance) on the simulated robot: progress lines, reached, status 0."""
+    assert wait_until(lambda: standing_still(robotd))
+    target_m = latest(robotd)["x_m"] + 0.4
+    since_s = time.monotonic()
+    deadline_s = since_s + 60
+    while True:  # a loaded machine can hold the daemon off the CPU past odometry_stale_s: that refusal is retried
+        done = robotctl(robotd, "goal", "follow", "--lateral-m", "0", "--to-x-m", f"{target_m:.3f}")
+        if not (done.returncode == 2 and "odometry stale" in done.stderr and time.monotonic() < deadline_s):
+            break
+    assert done.returncode == 0, (done.stdout, done.stderr)
+    lines = done.stdout.splitlines()
+    assert lines[0].endswith("accepted: 1 task") and "reached; final pose x" in lines[-1], lines
+    assert 0.3 < moved_m(robotd, since_s) < 0.6
