@@ -391,3 +391,27 @@ def test_vision_measures_the_pose_facing_an_end_wall_3_to_6_m_away(seed):
         assert measurement.ok, (x_m, y_m, yaw_deg, measurement.error)
         assert math.degrees(measurement.yaw_rad) == pytest.approx(yaw_seen_deg, abs=0.3)
         assert measurement.lateral_m == pytest.approx(lateral_seen_m, abs=0.02)
+
+
+def test_close_to_an_end_wall_vision_gives_a_right_fix_or_none():
+    """0.5-2.5 m from the end wall the corridor lines in view are short: the pipeline may give no
+    fix, but never a wrong one (a wrong one would steer a robot that is about to turn)."""
+    from robotd.drivers.sim.simulator import default_camera_model
+    from robotd.vision.pipeline import VisionPipeline
+
+    camera = default_camera_model(640, 480)
+    mount = CameraMount(height_m=0.30, pitch_rad=math.radians(3.0))
+    corridor = Corridor(2.0, 2.6)
+    pipeline = VisionPipeline(camera, mount, corridor, expected_pitch_rad=mount.pitch_rad)
+    fixes = 0
+    for seed in (1, 4):
+        renderer = CorridorRenderer(CorridorWorld.generate(corridor, length_m=11.0, seed=seed, x_min_m=-1.0),
+                                    camera)
+        for x_m in (7.5, 8.0, 8.5, 9.0, 9.5):
+            for y_m, yaw_deg in ((0.0, 0.0), (0.3, 5.0), (-0.2, 20.0)):
+                measurement = pipeline.measure(renderer.render(x_m, y_m, math.radians(yaw_deg), mount))
+                if measurement.ok:
+                    fixes += 1
+                    assert math.degrees(measurement.yaw_rad) == pytest.approx(yaw_deg, abs=1.0)
+                    assert measurement.lateral_m == pytest.approx(y_m, abs=0.05)
+    assert 0 < fixes < 30, fixes        # some fixes to check, and not every frame gives one
