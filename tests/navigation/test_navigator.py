@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 import pytest
-from navigation.closed_loop import COV, PARAMS, PERIOD_S, Loop, Run
+from navigation.closed_loop import COV, PARAMS, PERIOD_S, EstimatorLoop, Loop, Run
 
 from robotd.angles import wrap_angle
 from robotd.navigation.navigator import EVENT_KINDS, Navigator
@@ -229,3 +229,23 @@ def test_a_goal_started_at_speed_too_close_to_stop_backs_up_to_its_point_within_
     commands = np.array([(0.0, 0.0) if c is None else c for c in run.commands])
     rates = np.abs(np.diff(commands, axis=0)) / PERIOD_S
     assert rates[:, 0].max() <= PARAMS.max_accel_mps2 * (1 + 1e-9)   # across the preemption too
+
+
+def test_the_demo_mission_on_the_estimators_fused_pose():
+    # x is odometry's here (vision gives y and yaw only): the along error is the filter's common
+    # scale error times the distance, not the navigator's; lateral and heading are vision's
+    loop = EstimatorLoop(seed=12)
+    loop.start("demo", DEMO)
+    run = loop.until_done()
+    final = run.final()
+    assert final.kind == "goal_reached"
+    xy, t = truth(run), np.array(run.t_s)
+    for index, (task, end) in enumerate(zip(DEMO, final.fields["task_ends"], strict=True)):
+        x, y, yaw = xy[int(np.searchsorted(t, end["t_s"]))]
+        if isinstance(task, Follow):
+            assert abs(y - task.lateral_m) <= 0.03, index
+            assert abs(x - task.to_x_m) <= 0.03 * 8.0, index
+            assert abs(end["x_m"] - task.to_x_m) <= TOL_M, index       # the goal is met on the fused x
+        else:
+            assert yaw_error(yaw, 0.0 if index == 3 else math.pi) <= math.radians(2.0), index
+    assert np.abs(xy[:, 1]).max() < 0.72
