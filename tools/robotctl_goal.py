@@ -189,7 +189,10 @@ def load_mission(path: str) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------- showing progress
 def _num(value: Any, spec: str, scale: float = 1.0) -> str:
-    return format(value * scale, spec) if isinstance(value, int | float) and not isinstance(value, bool) else "-"
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return "-"
+    text = format(value * scale, spec)
+    return format(0.0, spec) if float(text) == 0 else text  # a tiny negative is not "-0.000"
 
 
 def pose_text(event: dict) -> str:
@@ -217,8 +220,14 @@ def event_text(event: dict) -> str:
     if kind == "accepted":
         return f"{head} accepted: {count} task{'s' if count != 1 else ''}"
     if kind == "progress":
-        return (f"{head} {step}: {_num(event.get('distance_to_go_m'), '.2f')} m to go, lateral error "
-                f"{_num(event.get('lateral_error_m'), '+.3f')} m, {_num(event.get('elapsed_s'), '.1f')} s")
+        parts = []
+        if name in ("follow", "go_to"):
+            parts += [f"{_num(event.get('distance_to_go_m'), '.2f')} m to go",
+                      f"lateral error {_num(event.get('lateral_error_m'), '+.3f')} m"]
+        if "yaw_to_go_rad" in event:
+            parts.append(f"{_num(event.get('yaw_to_go_rad'), '+.1f', 180 / math.pi)} deg to turn")
+        parts.append(f"{_num(event.get('elapsed_s'), '.1f')} s")
+        return f"{head} {step}: {', '.join(parts)}"
     cause = f" ({event['cause']})" if event.get("cause") else ""
     by = f" by {event['by']}" if event.get("by") else ""
     pose = pose_text(event)

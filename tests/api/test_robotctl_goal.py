@@ -288,3 +288,13 @@ def test_progress_is_a_live_line_on_a_terminal(scripted):
     output = bytes(session.output).decode()
     assert "\rgoal g1 accepted: 1 task\x1b[K\rgoal g1 task 1/1 follow: 3.25 m to go" in output
     assert "\x1b[K\r\ngoal g1 reached; final pose" in output  # the live line closed before the result
+
+
+def test_progress_of_a_turn_shows_the_angle_to_turn_not_a_distance():
+    from robotd.tools.robotctl_goal import event_text
+
+    event = {"kind": "goal_progress", "goal_id": "g2", "task_index": 1, "tasks": 4, "task": {"task": "turn_around"},
+             "distance_to_go_m": 0.0, "lateral_error_m": -1e-6, "elapsed_s": 24.0, "yaw_to_go_rad": -math.pi / 4}
+    assert event_text(event) == "goal g2 task 2/4 turn_around: -45.0 deg to turn, 24.0 s"
+    follow = {**{key: value for key, value in event.items() if key != "yaw_to_go_rad"}, "task": {"task": "follow"}}
+    assert event_text(follow) == "goal g2 task 2/4 follow: 0.00 m to go, lateral error +0.000 m, 24.0 s"
