@@ -1,5 +1,6 @@
-"""Figures of a run: trajectory of truth vs fused vs odometry-only, lateral and yaw error over time,
-and the odometry parameter estimates (errors against the truth from :mod:`robotd.truth`).
+"""Figures of a run: trajectory of truth vs fused vs odometry-only (with the goals marked when the
+log holds goal events), lateral and yaw error over time, and the odometry parameter estimates
+(errors against the truth from :mod:`robotd.truth`).
 
 matplotlib is an optional extra (``pip install 'robotd[plot]'``); only :func:`plot_log` needs it.
 """
@@ -9,14 +10,13 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from robotd.angles import wrap_angle
 from robotd.logfile import LogReader, Record
-from robotd.records import RecordError, parse_planar_pose, parse_pose
+from robotd.mission_log import COLLISION_KIND, Trajectories, event_pose, goal_ends, read_trajectories, task_position
 from robotd.tools.cli import EXIT_MISSING_EXTRA, CliError
 from robotd.truth import pose_errors, truth_params
 
@@ -26,55 +26,6 @@ class MissingExtra(CliError):
 
     def __init__(self, message: str) -> None:
         super().__init__(message, status=EXIT_MISSING_EXTRA)
-
-
-@dataclass(frozen=True)
-class Trajectories:
-    """What a log holds for plotting: each array has one row per record of its topic."""
-
-    t_truth_s: np.ndarray          # (M,)
-    truth: np.ndarray              # (M, 3) x_m, y_m, yaw_rad
-    t_pose_s: np.ndarray           # (N,)
-    pose: np.ndarray               # (N, 6) x_m, y_m, yaw_rad, k_r, k_l, k_b
-    pose_std: np.ndarray           # (N, 3) standard deviations of x, y, yaw
-    t_odom_s: np.ndarray           # (K,)
-    odom: np.ndarray               # (K, 3)
-    skipped: tuple[str, ...] = ()  # why each malformed record was left out ("record seq 7 at offset 123: ...")
-
-
-def _time(record) -> float:
-    return record.t_host_s if record.t_sensor_s is None else record.t_sensor_s
-
-
-def read_trajectories(log: LogReader, records: Iterable[Record] | None = None) -> Trajectories:
-    """Collect truth, fused and odometry-only poses from a log (``records``: the log's, e.g. with a
-    progress bar); damaged records are skipped by the reader, malformed bodies here (and listed)."""
-    rows: dict[str, list] = {"truth": [], "pose": [], "odom": []}
-    times: dict[str, list] = {"truth": [], "pose": [], "odom": []}
-    stds = []
-    skipped = []
-    for record in log.records(topics=rows.keys()) if records is None else records:
-        if record.topic not in rows:
-            continue
-        try:
-            if record.topic == "pose":
-                state, cov = parse_pose(record.body)
-                std = np.sqrt(np.maximum(np.diag(cov)[:3], 0.0))
-                rows["pose"].append(state)
-                stds.append(std)
-            else:
-                rows[record.topic].append(parse_planar_pose(record.body, record.topic))
-        except RecordError as exc:
-            skipped.append(f"record seq {record.seq} at offset {record.offset}: {exc}")
-            continue
-        times[record.topic].append(_time(record))
-
-    def array(topic: str, width: int) -> np.ndarray:
-        return np.asarray(rows[topic], float).reshape(-1, width)
-
-    return Trajectories(np.asarray(times["truth"]), array("truth", 3), np.asarray(times["pose"]),
-                        array("pose", 6), np.asarray(stds, float).reshape(-1, 3),
-                        np.asarray(times["odom"]), array("odom", 3), tuple(skipped))
 
 
 def _legend(ax, **options) -> None:
@@ -107,12 +58,45 @@ def _error_panels(axes, traj: Trajectories) -> None:
         ax.grid(True, alpha=0.3)
 
 
+def _mark_goals(axes, traj: Trajectories) -> None:
+    """The goals on the trajectory panel (each goal's target position where its task names one,
+    its end at the fused pose it reported, numbered, green when reached) and their end times and
+    the simulator's collisions as vertical lines on the error panels."""
+    ax = axes[0, 0]
+    labels = set()
+
+    def once(label: str) -> str | None:
+        if label in labels:
+            return None
+        labels.add(label)
+        return label
+
+    for number, event in goal_ends(traj.events):
+        target = task_position(event.body.get("task"))
+        if target is not None:
+            ax.plot(*target, "x", color="C2", ms=10, mew=2, label=once("goal target"))
+        pose = event_pose(event.body)
+        reached = event.kind == "goal_reached"
+        if pose is not None:
+            ax.plot(pose[0], pose[1], "o", mfc="none", mew=1.5, ms=9, color="C2" if reached else "C3",
+                    label=once("goal reached (fused)" if reached else "goal not reached (fused)"))
+            ax.annotate(str(number), pose[:2], textcoords="offset points", xytext=(6, 6), fontsize="small")
+        for panel in (axes[0, 1], axes[1, 0]):
+            panel.axvline(event.t_s, color="0.5", ls=":", lw=1)
+    for event in traj.events:
+        if event.kind == COLLISION_KIND and traj.t_truth_s.size:
+            x_m, y_m = (np.interp(event.t_s, traj.t_truth_s, traj.truth[:, k]) for k in (0, 1))
+            ax.plot(x_m, y_m, "*", color="C3", ms=14, label=once("collision"))
+            for panel in (axes[0, 1], axes[1, 0]):
+                panel.axvline(event.t_s, color="C3", ls="-", lw=1)
+
+
 def plot_log(log: LogReader, output: Path, records: Iterable[Record] | None = None) -> Trajectories:
     """Draw a 2x2 figure of the log's run into a PNG file; returns what was plotted
     (``skipped`` lists the malformed records left out).
 
-    Panels: x-y trajectory (truth, fused, odometry-only); lateral error over time (or lateral
-    position without truth) with the fused 2-sigma band; yaw error over time (or yaw); the
+    Panels: x-y trajectory (truth, fused, odometry-only; goals and collisions marked); lateral
+    error over time (or lateral position without truth) with the fused 2-sigma band; yaw error over time (or yaw); the
     parameter estimates k_r, k_l, k_b (and their true values when the header's ``truth_params``
     has them).
 
@@ -142,11 +126,11 @@ def plot_log(log: LogReader, output: Path, records: Iterable[Record] | None = No
         ax.plot(traj.pose[:, 0], traj.pose[:, 1], "C0-", lw=1, label="fused")
     if traj.t_odom_s.size:
         ax.plot(traj.odom[:, 0], traj.odom[:, 1], "C3--", lw=1, label="odometry only")
-    ax.set(xlabel="x [m]", ylabel="y [m] (left +)", title="trajectory")
-    _legend(ax)
-    ax.grid(True, alpha=0.3)
-
     _error_panels(axes, traj)
+    _mark_goals(axes, traj)
+    ax.set(xlabel="x [m]", ylabel="y [m] (left +)", title="trajectory")
+    _legend(ax, fontsize="small")
+    ax.grid(True, alpha=0.3)
 
     ax = axes[1, 1]
     true = truth_params(log.header) or {}

@@ -1,0 +1,272 @@
+"""A mission driven through the API of a real ``robotd --sim``, as a client drives it.
+
+:func:`trial_config` is the simulated robot's config (vision on, or off: odometry alone);
+:class:`Trial` starts ``robotd --sim`` with it (the real drivers over the pty, the simulated
+camera, recording into a directory), and :func:`run_mission` sends the mission's goals one after
+the other through :mod:`robotd.client`, each when the previous one ended, so that the recorded
+log holds each goal's end (:mod:`robotd.mission_summary` judges them from the log). The demo
+(``./run demo``) and the navigation benchmark run two trials at once, vision on and off.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from robotd.client import Client, GoalTimeout, Refused, goal_subscriber, settings, wait_for_goal
+from robotd.errors import RobotdError
+from robotd.mission_summary import goal_targets
+from robotd.simchild import default_config
+
+DEMO_MISSION: tuple[dict[str, Any], ...] = (
+    {"task": "follow", "lateral_m": 0.0, "to_x_m": 8.0},
+    {"task": "turn_around"},
+    {"task": "follow", "lateral_m": 0.4, "to_x_m": 1.0},
+    {"task": "turn_around"},
+)
+"""Follow the centreline to 8 m, turn around, come back at 0.4 m left of it to 1 m, turn around."""
+CRUISE_MPS = 0.5
+"""The demo's cruise speed: ``safety.max_linear_mps`` (0.5), to keep the mission short."""
+READY_TIMEOUT_S = 600.0
+"""A cold numba cache compiles the vision and renderer kernels first (minutes on a loaded machine)."""
+LOCALISE_TIMEOUT_S = 60.0
+"""How long a goal refused because the robot is not localised yet is sent again."""
+STALL_S = 6.0
+"""A follow or go_to whose distance to go has not shrunk by :data:`STALL_PROGRESS_M` for this long
+is cancelled (a robot against a wall, with odometry that cannot see why)."""
+STALL_PROGRESS_M = 0.01
+
+
+class TrialError(RobotdError):
+    """A trial could not run (the daemon did not start or stopped); the message has its last words."""
+
+
+def trial_config(vision: bool, cruise_mps: float = CRUISE_MPS) -> dict[str, Any]:
+    """The simulated robot's config (``robotd-sim``'s nominal robot, camera and corridor) for a mission.
+
+    ``vision=False``: no camera, odometry alone (``vision.enabled: false``), with no limit on the
+    distance driven blind and standard-deviation limits so wide that the guard never stops it.
+    """
+    config = default_config(640, 480)
+    config["navigation"] = {"cruise_mps": cruise_mps}
+    config["safety"] = {"max_linear_mps": max(cruise_mps, 0.5)}
+    if not vision:
+        config["vision"] = {"enabled": False}
+        config["safety"].update(max_blind_distance_m=None, max_lateral_std_m=100.0, max_yaw_std_deg=180.0)
+    return config
+
+
+@dataclass
+class Trial:
+    """One ``robotd --sim`` process with its config, log directory and endpoints.
+
+    Parameters
+    ----------
+    name : str
+        A short label (``vision on``), also the name of its directory under ``work_dir``.
+    config : dict
+        The robot config (:func:`trial_config`), written to ``DIRECTORY/robot.yaml``.
+    work_dir : Path
+        Where its directory goes: ``robot.yaml``, ``robotd.stderr``, ``logs/``.
+    sim_args : str
+        ``robotd --sim-args`` (e.g. ``"--seed 3"``); empty: none.
+    """
+
+    name: str
+    config: dict[str, Any]
+    work_dir: Path
+    sim_args: str = ""
+    endpoints: dict[str, str] = field(default_factory=dict)
+    process: subprocess.Popen | None = None
+
+    @property
+    def directory(self) -> Path:
+        return self.work_dir / self.name.replace(" ", "-")
+
+    @property
+    def log_dir(self) -> Path:
+        return self.directory / "logs"
+
+    @property
+    def stderr_path(self) -> Path:
+        return self.directory / "robotd.stderr"
+
+    def start(self) -> None:
+        """Start ``robotd --sim`` (returns at once; :meth:`wait_ready` waits for it)."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        config_path = self.directory / "robot.yaml"
+        config_path.write_text(yaml.safe_dump(self.config, sort_keys=False))
+        argv = [sys.executable, "-m", "robotd.cli", "--sim", "--config", str(config_path),
+                "--log-dir", str(self.log_dir), "--log-level", "warning"]
+        if self.sim_args:
+            argv += ["--sim-args", self.sim_args]
+        with open(self.stderr_path, "w") as stderr:
+            self.process = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=stderr,
+                                            text=True)
+        self._lines: queue.Queue[str | None] = queue.Queue()
+        threading.Thread(target=self._read_stdout, name=f"{self.name} stdout", daemon=True).start()
+
+    def _read_stdout(self) -> None:
+        assert self.process is not None and self.process.stdout is not None
+        for line in self.process.stdout:
+            self._lines.put(line.rstrip("\n"))
+        self._lines.put(None)
+
+    def stderr_tail(self, lines: int = 15) -> str:
+        return "\n".join(self.stderr_path.read_text(errors="replace").splitlines()[-lines:])
+
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        """Wait for ``ready`` and the ``api.cmd`` / ``api.pub`` lines; TrialError if it exits or hangs."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                line = self._lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                raise TrialError(f"{self.name}: robotd --sim not ready within {timeout_s:g} s:\n{self.stderr_tail()}") from None
+            if line is None:
+                assert self.process is not None
+                raise TrialError(f"{self.name}: robotd --sim exited with status {self.process.wait()} before it was "
+                                 f"ready:\n{self.stderr_tail()}")
+            if line == "ready":
+                break
+            key, sep, value = line.partition(": ")
+            if sep:
+                self.endpoints[key] = value
+        if not {"api.cmd", "api.pub"} <= self.endpoints.keys():
+            raise TrialError(f"{self.name}: robotd --sim printed no api.cmd / api.pub before ready")
+
+    def stop(self, timeout_s: float = 60.0) -> int | None:
+        """SIGTERM (wheels to zero, log flushed and closed), then wait; its exit status."""
+        if self.process is None:
+            return None
+        if self.process.poll() is None:
+            self.process.terminate()
+        try:
+            return self.process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            return self.process.wait()
+
+    def log_files(self) -> list[Path]:
+        """The logs it recorded, oldest first (one unless it rotated)."""
+        return sorted(self.log_dir.glob("robotd-*.log"))
+
+
+@dataclass
+class GoalRun:
+    """What the client saw of one goal: its id and final event (``kind`` ``goal_reached`` ...)."""
+
+    goal: dict[str, Any]
+    goal_id: str
+    final: dict[str, Any]
+    note: str | None = None       # why the client cancelled it (stalled, took too long)
+
+    @property
+    def reached(self) -> bool:
+        return self.final.get("kind") == "goal_reached"
+
+
+class _Watch:
+    """A goal's progress events, and whether its distance to go stopped shrinking."""
+
+    def __init__(self, on_event: Callable[[dict], None] | None) -> None:
+        self.on_event = on_event
+        self.best_m = math.inf
+        self.improved_s = time.monotonic()
+
+    def __call__(self, body: dict) -> None:
+        to_go = body.get("distance_to_go_m")
+        if isinstance(to_go, (int, float)) and to_go < self.best_m - STALL_PROGRESS_M:
+            self.best_m, self.improved_s = float(to_go), time.monotonic()
+        if self.on_event is not None:
+            self.on_event(body)
+
+    def stalled(self) -> bool:
+        return time.monotonic() - self.improved_s > STALL_S
+
+
+def goal_timeout_s(goal: dict[str, Any], start: tuple[float, float, float], cruise_mps: float) -> float:
+    """How long the client lets a goal run: three times the drive at cruise speed, plus 30 s."""
+    target = goal_targets([goal], start)[-1]
+    distance_m = 0.0
+    if target.x_m is not None and target.y_m is not None:
+        distance_m = math.hypot(target.x_m - start[0], target.y_m - start[1])
+    return 30.0 + 3.0 * distance_m / cruise_mps + float(goal.get("duration_s", 0.0))
+
+
+def _send_goal(client: Client, goal: dict[str, Any]) -> str:
+    """The goal's id; a goal refused because the robot is not localised yet is sent again."""
+    deadline = time.monotonic() + LOCALISE_TIMEOUT_S
+    while True:
+        try:
+            return str(client.request("goal", goal)["goal_id"])
+        except Refused as exc:
+            if "not localised" not in exc.reason or time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+def _drive_goal(trial: Trial, client: Client, sub, goal: dict[str, Any], timeout_s: float,
+                on_event: Callable[[dict], None] | None) -> GoalRun:
+    """Send one goal and wait for its end, watching for a stall, the deadline and the daemon's exit."""
+    goal_id = _send_goal(client, goal)
+    watch = _Watch(on_event)
+    watched = goal.get("task") in ("follow", "go_to")
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return GoalRun(goal, goal_id, wait_for_goal(sub, goal_id, timeout_s=1.0, on_event=watch))
+        except GoalTimeout:
+            pass
+        if trial.process is not None and trial.process.poll() is not None:
+            raise TrialError(f"{trial.name}: robotd --sim exited with status {trial.process.returncode} during goal "
+                             f"{goal_id}:\n{trial.stderr_tail()}")
+        note = (f"no progress for {STALL_S:g} s" if watched and watch.stalled()
+                else f"not ended within {timeout_s:.0f} s" if time.monotonic() > deadline else None)
+        if note is not None:
+            client.request("cancel", {"goal_id": goal_id})
+            return GoalRun(goal, goal_id, wait_for_goal(sub, goal_id, timeout_s=30.0, on_event=watch), note)
+
+
+def run_mission(trial: Trial, goals: Sequence[dict[str, Any]], cruise_mps: float = CRUISE_MPS,
+                on_event: Callable[[int, dict], None] | None = None, stop_on_failure: bool = True) -> list[GoalRun]:
+    """Send each goal through the API of a ready ``trial`` and wait for its end.
+
+    ``on_event(number, body)`` sees every event of goal ``number`` (1, 2, ...). A goal that stalls
+    (:data:`STALL_S`) or outlasts :func:`goal_timeout_s` is cancelled; after a goal that was not
+    reached the mission ends when ``stop_on_failure``.
+
+    Raises
+    ------
+    robotd.client.ClientError
+        A goal refused (other than "not localised" at the start), or the daemon went silent.
+    """
+    where = settings(endpoint=trial.endpoints["api.cmd"], pub_endpoint=trial.endpoints["api.pub"], timeout_s=10.0)
+    client = Client(where)
+    sub = goal_subscriber(where)
+    initial = trial.config["initial_pose"]
+    start = (float(initial["x_m"]), float(initial["y_m"]), math.radians(float(initial["yaw_deg"])))
+    runs: list[GoalRun] = []
+    try:
+        for number, goal in enumerate(goals, 1):
+            callback = None if on_event is None else (lambda body, n=number: on_event(n, body))
+            run = _drive_goal(trial, client, sub, goal, goal_timeout_s(goal, start, cruise_mps), callback)
+            runs.append(run)
+            if not run.reached and stop_on_failure:
+                break
+            target = goal_targets([goal], start)[-1]
+            start = tuple(s if t is None else t for s, t in zip(start, (target.x_m, target.y_m, target.yaw_rad)))
+    finally:
+        sub.close()
+        client.close()
+    return runs
