@@ -12,8 +12,8 @@ starts at:
 * ``turn_to`` / ``turn_around``: one turn (turn_around: to pi when |yaw| < pi/2, else to 0);
 * ``wait``: hold still.
 
-Every command goes through one rate limiter (the safety section's linear acceleration and the
-navigation section's angular acceleration), and the daemon's Safety still clips what reaches the
+Every command goes through one rate limiter (the safety section's linear acceleration, per axis
+and per wheel, and the navigation section's angular acceleration), and the daemon's Safety still clips what reaches the
 wheels. The daemon's guard (:mod:`robotd.navigation.guard`) and Safety stops end a goal through
 :meth:`Navigator.fail`; teleop through :meth:`Navigator.preempt`.
 """
@@ -80,6 +80,7 @@ class NavParams:
     yaw_tolerance_rad: float
     progress_rate_hz: float
     vision_enabled: bool = True
+    wheel_base_m: float | None = None
     gains: FollowerGains = FollowerGains()
     plan_accel_fraction: float = 0.6
     settle_still_s: float = 0.15
@@ -95,7 +96,7 @@ class NavParams:
                    max_angular_radps=safety.max_angular_radps, max_accel_mps2=safety.max_accel_mps2,
                    angular_accel_radps2=nav.angular_accel_radps2, position_tolerance_m=nav.position_tolerance_m,
                    yaw_tolerance_rad=math.radians(nav.yaw_tolerance_deg), progress_rate_hz=nav.progress_rate_hz,
-                   vision_enabled=config.vision.enabled)
+                   vision_enabled=config.vision.enabled, wheel_base_m=config.robot.wheel_base_m)
 
 
 @dataclass(frozen=True)
@@ -143,7 +144,7 @@ class Navigator:
         self._turn_profile = Profile(cruise=min(p.turn_radps, p.max_angular_radps),
                                      accel=fraction * p.angular_accel_radps2,
                                      stop=0.3 * p.yaw_tolerance_rad, creep=0.05)
-        self._limiter = RateLimiter(p.max_accel_mps2, p.angular_accel_radps2)
+        self._limiter = RateLimiter(p.max_accel_mps2, p.angular_accel_radps2, p.wheel_base_m)
         self._goal: _Goal | None = None
         self._events: list[GoalEvent] = []
         self._pose: Pose | None = None

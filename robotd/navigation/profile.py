@@ -53,11 +53,17 @@ class RateLimiter:
     ----------
     max_linear_accel_mps2, max_angular_accel_radps2 : float
         Largest rates of change of the commanded linear and angular speed.
+    wheel_base_m : float or None
+        With it, each wheel's surface speed (linear -+ angular x base / 2) also changes by at most
+        ``max_linear_accel_mps2``: the daemon's Safety ramps the wheels with that limit, so a command
+        within it reaches the wheels as commanded (None: no per-wheel limit).
     """
 
-    def __init__(self, max_linear_accel_mps2: float, max_angular_accel_radps2: float) -> None:
+    def __init__(self, max_linear_accel_mps2: float, max_angular_accel_radps2: float,
+                 wheel_base_m: float | None = None) -> None:
         self.max_linear_accel_mps2 = max_linear_accel_mps2
         self.max_angular_accel_radps2 = max_angular_accel_radps2
+        self.half_base_m = None if wheel_base_m is None else wheel_base_m / 2.0
         self.linear_mps = 0.0
         self.angular_radps = 0.0
         self._t_s: float | None = None
@@ -69,11 +75,19 @@ class RateLimiter:
         self._t_s = t_s
 
     def step(self, t_s: float, linear_mps: float, angular_radps: float) -> tuple[float, float]:
-        """The command at ``t_s``: the target, each axis moved from the last command by at most its limit."""
+        """The command at ``t_s``: the target, each axis moved from the last command by at most its
+        limit, both changes scaled down together when a wheel would change faster than allowed."""
         dt_s = 0.0 if self._t_s is None else max(0.0, t_s - self._t_s)
         self._t_s = t_s
-        self.linear_mps = _toward(self.linear_mps, linear_mps, self.max_linear_accel_mps2 * dt_s)
-        self.angular_radps = _toward(self.angular_radps, angular_radps, self.max_angular_accel_radps2 * dt_s)
+        linear_step = _toward(self.linear_mps, linear_mps, self.max_linear_accel_mps2 * dt_s) - self.linear_mps
+        angular_step = _toward(self.angular_radps, angular_radps, self.max_angular_accel_radps2 * dt_s) - self.angular_radps
+        if self.half_base_m is not None:
+            wheel_step = abs(linear_step) + abs(angular_step) * self.half_base_m    # the faster-changing wheel
+            allowed = self.max_linear_accel_mps2 * dt_s
+            if wheel_step > allowed:
+                linear_step, angular_step = linear_step * allowed / wheel_step, angular_step * allowed / wheel_step
+        self.linear_mps += linear_step
+        self.angular_radps += angular_step
         return self.linear_mps, self.angular_radps
 
 

@@ -24,7 +24,7 @@ VISION_DELAY_S = 0.08                 # an image is accepted this long after its
 BLUR_RADPS = 0.2
 PARAMS = NavParams(cruise_mps=0.4, turn_radps=1.0, max_linear_mps=0.5, max_angular_radps=1.5, max_accel_mps2=0.5,
                    angular_accel_radps2=2.0, position_tolerance_m=0.02, yaw_tolerance_rad=math.radians(1.0),
-                   progress_rate_hz=2.0)
+                   progress_rate_hz=2.0, wheel_base_m=NOMINAL_BASE_M)
 COV = np.diag([0.05 ** 2, 0.004 ** 2, math.radians(0.2) ** 2])
 
 

@@ -139,6 +139,10 @@ def test_commands_stay_within_the_speed_and_acceleration_limits():
     rates = np.abs(np.diff(commands, axis=0)) / PERIOD_S
     assert rates[:, 0].max() <= PARAMS.max_accel_mps2 * (1 + 1e-9)
     assert rates[:, 1].max() <= PARAMS.angular_accel_radps2 * (1 + 1e-9)
+    # and each wheel within the ramp the daemon's Safety applies, so the wheels get what is commanded
+    half = PARAMS.wheel_base_m / 2.0
+    wheels = np.stack([commands[:, 0] - commands[:, 1] * half, commands[:, 0] + commands[:, 1] * half], axis=1)
+    assert np.abs(np.diff(wheels, axis=0)).max() / PERIOD_S <= PARAMS.max_accel_mps2 * (1 + 1e-9)
     assert commands[-1].tolist() == [0.0, 0.0]
 
 
