@@ -6,9 +6,10 @@ Used by ``robotctl`` and by any program that drives the robot (the demo)::
 
     where = settings(endpoint="tcp://127.0.0.1:7001", pub_endpoint="tcp://127.0.0.1:7000")
     sub = goal_subscriber(where)                  # before the goal, so none of its events is missed
-    client = Client(where)
-    goal_id = client.request("goal", {"task": "follow", "lateral_m": 0.0, "to_x_m": 8.0})["goal_id"]
+    with Client(where) as client:
+        goal_id = client.request("goal", {"task": "follow", "lateral_m": 0.0, "to_x_m": 8.0})["goal_id"]
     final = wait_for_goal(sub, goal_id, timeout_s=120.0, on_event=print)
+    sub.close()
     print(final["kind"])                          # goal_reached, goal_failed, goal_cancelled or goal_preempted
 
 Every wait has a deadline: nothing here hangs on a daemon that is not running or went silent. The
@@ -239,6 +240,12 @@ class Client:
 
     def close(self, linger_s: float | None = None) -> None:
         self.socket.close(linger=None if linger_s is None else int(linger_s * 1000))
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
 
 
 # ---------------------------------------------------------------------------- published messages
