@@ -120,7 +120,6 @@ class _Goal:
     start_t_s: float
     index: int = 0
     motions: list[Motion] | None = None     # the current task's motions, built when it starts
-    task_start_pose: Pose | None = None
     next_progress_t_s: float = 0.0
     best_to_go: float = math.inf
     progress_t_s: float = 0.0
@@ -229,7 +228,6 @@ class Navigator:
         while True:
             if goal.motions is None:
                 goal.motions = self._plan(goal.tasks[goal.index], inputs.pose)
-                goal.task_start_pose = inputs.pose
                 goal.best_to_go, goal.progress_t_s = math.inf, inputs.t_s
             if goal.motions:
                 step = goal.motions[0].step(inputs)
