@@ -226,6 +226,43 @@ class CameraModel:
         out = out.reshape(-1, 2)
         return out if self.skew_px == 0.0 else out * (self.fx, self.fy) + (self.cx, self.cy)
 
+    def undistort_segments(self, endpoints_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Undistort straight segments fitted in the distorted image, removing the fit's bow bias.
+
+        A straight scene line is a curve in a distorted image; a segment fitted to it is the total
+        least-squares chord of that curve, which lies 2/3 of the curve's sagitta away from the
+        curve's ends (the mean of a parabola over its span). Undistorting the chord's end points
+        therefore leaves them off the ideal line, both to the same side, by 2/3 of the bow that the
+        undistorted chord shows at its midpoint. This measures that bow (the undistorted midpoint's
+        offset from the chord through the undistorted ends) and moves the ends by 2/3 of it.
+
+        Parameters
+        ----------
+        endpoints_px : array_like, shape (N, 4)
+            x1, y1, x2, y2 of each segment in the input image, pixels.
+
+        Returns
+        -------
+        ideal_px : ndarray, shape (N, 4)
+            End points on the ideal (pinhole, K) image, bow removed.
+        bow_px : ndarray, shape (N,)
+            Signed sagitta of each segment's curve, ideal pixels (0 without distortion); the
+            segment's own fit residual holds 0.30 |bow| of it (the RMS of a parabola about its
+            least-squares line is sqrt(4/45) of its sagitta).
+        """
+        ends = np.asarray(endpoints_px, dtype=np.float64).reshape(-1, 4)
+        if not self.has_distortion and self.skew_px == 0.0:
+            return ends.copy(), np.zeros(len(ends))
+        middle = (ends[:, :2] + ends[:, 2:]) / 2
+        points = self.undistort_points(np.concatenate([ends.reshape(-1, 2), middle]))
+        ideal = points[: 2 * len(ends)].reshape(-1, 4)
+        chord = ideal[:, 2:] - ideal[:, :2]
+        normal = np.column_stack([-chord[:, 1], chord[:, 0]]) / np.maximum(np.hypot(chord[:, 0], chord[:, 1]),
+                                                                           1e-12)[:, None]
+        bow = np.sum((points[2 * len(ends):] - (ideal[:, :2] + ideal[:, 2:]) / 2) * normal, axis=1)
+        shift = (2.0 / 3.0) * bow[:, None] * normal
+        return ideal + np.hstack([shift, shift]), bow
+
     def normalized_rays(self, points_px: np.ndarray) -> np.ndarray:
         """Unit-less normalised coordinates (x/z, y/z) of distorted image points, shape (N, 2)."""
         ideal = self.undistort_points(points_px)

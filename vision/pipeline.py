@@ -28,7 +28,11 @@ from .corridor import CORNER_NAMES, MatchParams, NoCornerFit, fit_corners
 from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
 from .hough import HoughParams, detect_segments
 from .line_classes import BASEBOARD, CORNER_CODES, THROUGH_VP, ClassifyParams, classify_lines
+from .uncertainty import DEFAULT_UNCERTAINTY, UncertaintyParams, bow_vp_shift_px, vp_cov_terms, vp_covariance_px2, yaw_var_from_vp
 from .vanishing import NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior, find_vanishing_point
+
+#: RMS of a parabola's points about its least-squares line, per unit of sagitta: sqrt(4/45)
+BOW_RMS = math.sqrt(4.0 / 45.0)
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,10 @@ class VisionMeasurement:
         Why the frame is not ok.
     timings_s : dict of str to float
         Stage times, seconds: "edges", "lines", "vp", "matching", "total".
+    yaw_var_terms : dict of str to float
+        When ok: the yaw variance (rad^2) each term of the VP covariance gives ("lines", "lens bow",
+        "principal point", "focal length"; :mod:`vision.uncertainty`). They sum to ``cov[0, 0]``
+        unless the corner fit scaled its covariance up by its chi^2 / dof.
     """
 
     t_capture_s: float
@@ -94,6 +102,7 @@ class VisionMeasurement:
     line_classes: np.ndarray
     error: str | None
     timings_s: dict[str, float] = field(default_factory=dict)
+    yaw_var_terms: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -160,19 +169,6 @@ def _vp_cov_from_yaw_pitch(camera: CameraModel, yaw_rad: float, pitch_rad: float
     return jacobian @ np.diag([var_yaw, var_pitch]) @ jacobian.T
 
 
-def _yaw_var_from_vp(camera: CameraModel, vp_px: np.ndarray, vp_cov_px2: np.ndarray) -> float:
-    """Variance of the yaw computed from a VP with covariance ``vp_cov_px2``, rad^2."""
-    step_px = 0.5
-    gradient = np.empty(2)
-    for axis in range(2):
-        delta = np.zeros(2)
-        delta[axis] = step_px
-        plus = yaw_pitch_from_vanishing_point(camera, *(vp_px + delta))[0]
-        minus = yaw_pitch_from_vanishing_point(camera, *(vp_px - delta))[0]
-        gradient[axis] = (plus - minus) / (2 * step_px)
-    return float(gradient @ vp_cov_px2 @ gradient)
-
-
 def segment_weights(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray,
                     noise_floor_px: float) -> np.ndarray:
     """Relative inverse angular variance of each segment, N L^2 / sigma^2, scaled to max 1, shape (N,)."""
@@ -180,37 +176,6 @@ def segment_weights(lines_px: np.ndarray, support: np.ndarray, residual_px: np.n
     weights = support * length**2 / np.maximum(residual_px, noise_floor_px) ** 2
     top = float(np.max(weights)) if len(weights) else 0.0
     return weights / top if top > 0 else weights
-
-
-def vp_covariance_px2(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
-                      noise_floor_px: float, support_correlation: float) -> np.ndarray:
-    """Covariance of a VP from the segments that run through it, pixels^2, shape (2, 2).
-
-    Each segment's own line passes the VP at a distance with variance
-    sigma^2 / n + D^2 * 12 sigma^2 / (n L^2) (offset and angle of its fit; n effective samples,
-    D distance from its midpoint to the VP, L its length); the information matrix sums
-    n_i n_i^T over those variances, and the result is scaled by chi^2 / dof when the lines scatter
-    more than that. Lines all from one direction leave it large along that direction, which a
-    search's own covariance has been seen to miss. Returns inf entries when fewer than 3 lines or a
-    singular geometry.
-    """
-    if len(lines_px) < 3:
-        return np.full((2, 2), np.inf)
-    direction = lines_px[:, 2:] - lines_px[:, :2]
-    length = np.maximum(np.linalg.norm(direction, axis=1), 1e-9)
-    normal = np.column_stack([-direction[:, 1], direction[:, 0]]) / length[:, None]
-    mid = (lines_px[:, :2] + lines_px[:, 2:]) / 2
-    distance = np.linalg.norm(mid - vp_px, axis=1)
-    noise = np.maximum(residual_px, noise_floor_px)
-    samples = np.maximum(support / support_correlation, 2.0)
-    variance = noise**2 / samples * (1.0 + 12.0 * distance**2 / length**2)
-    information = (normal / variance[:, None]).T @ normal
-    if np.linalg.cond(information) > 1e12:
-        return np.full((2, 2), np.inf)
-    miss = np.sum(normal * (vp_px - mid), axis=1)
-    chi2 = float(np.sum(miss**2 / variance))
-    dof = len(lines_px) - 2
-    return np.linalg.inv(information) * max(1.0, chi2 / dof)
 
 
 class VisionPipeline:
@@ -226,6 +191,9 @@ class VisionPipeline:
         Corridor cross-section; needed (with ``mount``) for the lateral position.
     hough, vanishing, classify, match, limits
         Parameters of each stage.
+    uncertainty : UncertaintyParams
+        The VP error terms the lines cannot show (calibration, lens bow; :mod:`vision.uncertainty`),
+        added to the VP covariance used for the pose.
     expected_pitch_rad : float or None
         The camera's calibrated pitch (usually ``mount.pitch_rad``): the VP's pitch must agree with
         it, and it predicts the VP from a prior. None when unknown: the VP alone gives the pitch.
@@ -234,7 +202,8 @@ class VisionPipeline:
     def __init__(self, camera: CameraModel, mount: CameraMount | None, corridor: Corridor | None,
                  hough: HoughParams = HoughParams(), vanishing: VanishingParams = VanishingParams(),
                  classify: ClassifyParams = ClassifyParams(), match: MatchParams = MatchParams(),
-                 limits: AcceptanceLimits = AcceptanceLimits(), expected_pitch_rad: float | None = None) -> None:
+                 limits: AcceptanceLimits = AcceptanceLimits(), expected_pitch_rad: float | None = None,
+                 uncertainty: UncertaintyParams = DEFAULT_UNCERTAINTY) -> None:
         self.camera = camera
         self.mount = mount
         self.corridor = corridor
@@ -244,6 +213,7 @@ class VisionPipeline:
         self.match = match
         self.limits = limits
         self.expected_pitch_rad = expected_pitch_rad
+        self.uncertainty = uncertainty
 
     def measure(self, image: np.ndarray, prior: Prior | None = None,
                 t_capture_s: float = float("nan")) -> VisionMeasurement:
@@ -292,8 +262,10 @@ class VisionPipeline:
             return failure(f"featureless image: {len(lines_px)} line segment(s) found, "
                            f"need {self.limits.min_segments}", lines_px, classes)
         support = np.asarray(segments.support, dtype=np.float64)
-        residual = np.asarray(segments.residual_px, dtype=np.float64)
-        ideal = self.camera.undistort_points(lines_px.reshape(-1, 2)).reshape(-1, 4)
+        ideal, bow = self.camera.undistort_segments(lines_px)
+        # the bow of a curved edge is in the fit residual, but the end points no longer carry it
+        residual = np.sqrt(np.maximum(np.asarray(segments.residual_px, dtype=np.float64) ** 2 - (BOW_RMS * bow) ** 2,
+                                      0.0))
 
         stage = time.perf_counter()
         found, orientation_error = self._vanishing_step(ideal, support, residual, prior)
@@ -304,22 +276,23 @@ class VisionPipeline:
         yaw, pitch = yaw_pitch_from_vanishing_point(self.camera, float(vp[0]), float(vp[1]))
 
         stage = time.perf_counter()
-        classes, vp_cov = self._classify_step(ideal, support, residual, vp, np.asarray(found.cov_px2, dtype=np.float64),
-                                              yaw, pitch)
+        classes, vp_terms = self._classify_step(ideal, support, residual, bow, vp,
+                                                np.asarray(found.cov_px2, dtype=np.float64), yaw, pitch)
         result = orientation_error
-        if result is None and not np.all(np.isfinite(vp_cov)):
+        if result is None and not np.all(np.isfinite(vp_terms["lines"])):
             result = "vanishing point not pinned down: fewer than 3 corridor lines, or all along one direction"
         lateral: float | None = None
         corners: tuple[str, ...] = ()
         cov: np.ndarray | None = None
         if result is None:
-            result, lateral, corners, cov = self._pose_step(ideal, support, residual, classes, vp, vp_cov, yaw, prior)
+            result, lateral, corners, cov = self._pose_step(ideal, support, residual, classes, vp, vp_terms, yaw, prior)
         timings["matching"] = time.perf_counter() - stage
         if result is not None:
             return failure(result, lines_px, classes, yaw, pitch, vp)
         timings["total"] = time.perf_counter() - start
+        yaw_terms = {name: yaw_var_from_vp(self.camera, vp, term) for name, term in vp_terms.items()}
         return VisionMeasurement(t_capture_s, True, yaw, pitch, lateral, cov, vp, corners, lines_px, classes,
-                                 None, timings)
+                                 None, timings, yaw_terms)
 
     def _vanishing_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, prior: Prior | None
                         ) -> tuple[VanishingPoint | NoVanishingPoint, str | None]:
@@ -340,29 +313,35 @@ class VisionPipeline:
                     found, orientation_error = retry, None
         return found, orientation_error
 
-    def _classify_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, vp: np.ndarray,
-                       vp_cov: np.ndarray, yaw: float, pitch: float) -> tuple[np.ndarray, np.ndarray]:
-        """Line classes (N,) int8, and the VP covariance (2, 2): the search's, or the one from the
-        lines through the VP when that is larger or not finite."""
+    def _classify_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, bow: np.ndarray,
+                       vp: np.ndarray, vp_cov: np.ndarray, yaw: float, pitch: float
+                       ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Line classes (N,) int8, and the VP covariance terms for the pose (:func:`vision.uncertainty.vp_cov_terms`).
+
+        The lines' term is the search's covariance, or the one from the lines through the VP when
+        that is larger or not finite; the line classes use it alone.
+        """
         classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
         through = classes == THROUGH_VP
-        own_cov = vp_covariance_px2(ideal[through], support[through], residual[through], vp,
-                                    self.match.pixel_noise_floor_px, self.match.support_correlation)
+        floor_px, correlation = self.match.pixel_noise_floor_px, self.match.support_correlation
+        own_cov = vp_covariance_px2(ideal[through], support[through], residual[through], vp, floor_px, correlation)
         if not np.all(np.isfinite(own_cov)) or np.trace(own_cov) > np.trace(vp_cov):
             vp_cov = own_cov
-        return classes, vp_cov
+        shift = bow_vp_shift_px(ideal[through], support[through], residual[through], vp, bow[through], floor_px,
+                                correlation)
+        return classes, vp_cov_terms(self.camera, vp, vp_cov, shift, self.uncertainty)
 
     def _pose_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, classes: np.ndarray,
-                   vp: np.ndarray, vp_cov: np.ndarray, yaw: float, prior: Prior | None
+                   vp: np.ndarray, vp_terms: dict[str, np.ndarray], yaw: float, prior: Prior | None
                    ) -> tuple[str | None, float | None, tuple[str, ...], np.ndarray | None]:
         """(error or None, lateral_m, corners, [yaw, lateral] covariance) from a VP that passed its checks.
 
         With corridor and mount, the corner lines give the lateral position (``classes`` is
         updated in place with the corners and baseboards matched); without, yaw alone.
         """
-        pose_vp_cov = vp_cov + np.eye(2) * self.match.calibration_std_px**2
+        pose_vp_cov = np.sum(list(vp_terms.values()), axis=0)
         if self.mount is None or self.corridor is None:
-            cov = np.diag([_yaw_var_from_vp(self.camera, vp, pose_vp_cov), math.inf])
+            cov = np.diag([yaw_var_from_vp(self.camera, vp, pose_vp_cov), math.inf])
             return self._check_covariance(cov), None, (), cov
         prior_lateral = None if prior is None else (prior.lateral_m, math.sqrt(max(prior.cov[1, 1], 0.0)))
         fit = fit_corners(ideal, support, residual, classes, vp, pose_vp_cov, self.camera, self.mount,

@@ -40,6 +40,7 @@ from robotd.tools.eval.consistency import ZStats, confidently_wrong, z_stats
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.vision.pipeline import Prior, VisionMeasurement, VisionPipeline
+from robotd.vision.uncertainty import EXACT_CALIBRATION
 
 CORRIDORS = (Corridor(2.0, 2.5), Corridor(1.6, 2.4), Corridor(2.6, 3.0))
 HFOV_DEG = (55.0, 75.0)
@@ -126,7 +127,9 @@ def run(poses_per_setting: int, seed: int, log=print) -> list[Result]:
         renderer = CorridorRenderer(world, camera)
         for _ in range(poses_per_setting):
             pose = random_pose(rng, corridor)
-            pipeline = VisionPipeline(camera, pose.mount, corridor, expected_pitch_rad=pose.mount.pitch_rad)
+            # the renderer uses this very calibration: exactly known (vision.uncertainty)
+            pipeline = VisionPipeline(camera, pose.mount, corridor, expected_pitch_rad=pose.mount.pitch_rad,
+                                      uncertainty=EXACT_CALIBRATION)
             exposure = float(rng.uniform(0.6, 1.4))
             clean = renderer.render(pose.x_m, pose.y_m, pose.yaw_rad, pose.mount)
             dirty = degraded(renderer.render(pose.x_m, pose.y_m, pose.yaw_rad, pose.mount, exposure), rng)

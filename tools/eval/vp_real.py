@@ -32,7 +32,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -64,6 +64,7 @@ class Scene:
 class Detection:
     point_px: np.ndarray | None  # VP, undistorted pixels (None: no VP)
     yaw_std_rad: float = math.nan  # reported yaw std of an accepted measurement (nan: not accepted)
+    yaw_var_terms: dict[str, float] = field(default_factory=dict)   # its sources (VisionMeasurement)
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ class Score:
     seconds: float
     yaw_error_rad: float = math.nan   # horizontal angle to the nearest true direction (nan: no VP)
     yaw_std_rad: float = math.nan     # reported, accepted measurements only
+    yaw_var_terms: dict[str, float] = field(default_factory=dict)
 
     @property
     def accepted(self) -> bool:
@@ -136,7 +138,7 @@ def yaw_error_rad(camera: CameraModel, point_px: np.ndarray | None, directions: 
 def score(camera: CameraModel, scene: Scene, found: Detection, seconds: float) -> Score:
     errors = angular_errors_deg(camera, found.point_px, scene.directions)
     return Score(float(errors.min()), float(errors[forward_index(scene.directions)]), seconds,
-                 yaw_error_rad(camera, found.point_px, scene.directions), found.yaw_std_rad)
+                 yaw_error_rad(camera, found.point_px, scene.directions), found.yaw_std_rad, found.yaw_var_terms)
 
 
 # --- robotd ------------------------------------------------------------------------------------
@@ -159,7 +161,7 @@ def robotd_vp(camera: CameraModel, direct: bool):
     def measure(image: np.ndarray) -> Detection:
         measurement = pipeline.measure(image)
         std = math.sqrt(measurement.cov[0, 0]) if measurement.ok and measurement.cov is not None else math.nan
-        return Detection(measurement.vp_px, std)
+        return Detection(measurement.vp_px, std, measurement.yaw_var_terms)
     return measure
 
 
@@ -270,6 +272,11 @@ def uncertainty_report(scenes: list[Scene], scores: list[Score]) -> list[str]:
         chosen = [s for k, s in enumerate(scores) if keep(k)]
         stats = z_stats([s.yaw_z for s in chosen if s.accepted])
         lines.append(f"yaw z, {name:9s} (accepted {stats.count}/{len(chosen)}): {stats.row()}")
+    accepted = [s for s in scores if s.accepted]
+    if accepted:
+        shares = {name: float(np.median([s.yaw_var_terms[name] / sum(s.yaw_var_terms.values()) for s in accepted]))
+                  for name in accepted[0].yaw_var_terms}
+        lines.append("median share of the yaw variance: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in shares.items()))
     wrong = [f"{sc.name} ({math.degrees(s.yaw_error_rad):+.2f} deg, std {math.degrees(s.yaw_std_rad):.2f})"
              for sc, s in zip(scenes, scores)
              if s.accepted and confidently_wrong([s.yaw_error_rad], [s.yaw_std_rad])[0]]
