@@ -49,10 +49,6 @@ class MatchParams:
     pixel_noise_floor_px : float
         Smallest edge-position noise assumed for a segment, pixels (the Hough residual of a
         rendered edge can be near zero while its position still has aliasing error).
-    calibration_std_px : float
-        Uncertainty of the calibration (principal point, residual lens distortion), pixels: it moves
-        the VP relative to the camera's axes like a VP error, so it is added to the VP's covariance
-        for the pose (not for the line classes, which it does not move).
     support_correlation : float
         Neighbouring supporting pixels are not independent; the effective number of samples of a
         segment is ``support / support_correlation``.
@@ -122,7 +118,6 @@ class MatchParams:
     """
 
     pixel_noise_floor_px: float = 0.5
-    calibration_std_px: float = 0.4
     support_correlation: float = 4.0
     lateral_floor_m: float = 0.015
     gate_sigmas: float = 3.0
