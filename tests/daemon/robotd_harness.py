@@ -189,9 +189,11 @@ def truth_still(robotd: Robotd, window_s: float = 0.5, tolerance_m: float = 1e-4
     return len(recent) >= 5 and travelled_m(recent) < tolerance_m
 
 
-def truth_moving(robotd: Robotd, window_s: float = 0.3, at_least_m: float = 0.01) -> bool:
-    """The simulated robot moved at least ``at_least_m`` over the last ``window_s``."""
-    return travelled_m(robotd.truth.of("truth", time.monotonic() - window_s)) >= at_least_m
+def truth_moving(robotd: Robotd, window_s: float = 0.3, at_least_m: float = 0.01, at_least_rad: float = 0.03) -> bool:
+    """The simulated robot drove at least ``at_least_m`` or turned ``at_least_rad`` over the last ``window_s``."""
+    recent = robotd.truth.of("truth", time.monotonic() - window_s)
+    turned_rad = sum(abs(math.remainder(b["yaw_rad"] - a["yaw_rad"], math.tau)) for a, b in zip(recent, recent[1:]))
+    return travelled_m(recent) >= at_least_m or turned_rad >= at_least_rad
 
 
 def goal_event(robotd: Robotd, goal_id: str, kinds: tuple[str, ...], since_s: float = -math.inf,
@@ -213,9 +215,10 @@ def start_goal(robotd: Robotd, timeout_s: float = WAIT_S, **args: Any) -> str:
 
 
 def latest(robotd: Robotd, topic: str = "pose") -> dict:
-    """The newest ``topic`` body received (waiting for the first)."""
-    robotd.sub.wait_for(topic)
-    return robotd.sub.of(topic)[-1]
+    """The newest ``topic`` body received (waiting for the first); ``truth`` from the simulator."""
+    collector = robotd.truth if topic == "truth" else robotd.sub
+    collector.wait_for(topic)
+    return collector.of(topic)[-1]
 
 
 def velocity(client: Client, timeout_s: float = WAIT_S, **args: Any) -> dict:
