@@ -1,7 +1,8 @@
 """``robotctl watch``: the daemon's published pose, rates, status and events in the terminal.
 
 On a terminal the view is redrawn in place five times a second; otherwise (a pipe, a log file) one
-line per second and one per event are printed, so ``robotctl watch | grep stop`` works.
+line per second and one per event are printed, so ``robotctl watch | grep stop`` works. A goal's
+progress (two events a second) is a line of its own on the screen, not one of the events.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import zmq
 from robotd import wire
 from robotd.client import Settings, subscriber
 from robotd.tools.robotctl import compact
+from robotd.tools.robotctl_goal import event_text
 
 TOPICS = ("pose", "odom", "vision", "status", "event")
 RATE_WINDOW_S = 2.0
@@ -34,6 +36,7 @@ class WatchView:
         self.latest: dict[str, dict] = {}
         self.arrivals: dict[str, deque[float]] = {topic: deque() for topic in TOPICS}
         self.events: deque[str] = deque(maxlen=6)
+        self.goal_progress: dict | None = None
 
     def add(self, topic: str, body: Any, now_s: float) -> str | None:
         """Take one message; an event's line for the plain output, else None."""
@@ -44,7 +47,12 @@ class WatchView:
         arrivals.append(now_s)
         while arrivals and arrivals[0] < now_s - RATE_WINDOW_S:
             arrivals.popleft()
+        if topic == "event" and body.get("kind") == "goal_progress":
+            self.goal_progress = body  # 2 per second: its own line on the screen, not the event list
+            return None
         if topic == "event":
+            if body.get("goal_id") is not None and body.get("kind") != "goal_accepted":
+                self.goal_progress = None  # the goal ended
             line = f"event {body.get('kind')}: {body.get('detail')}"
             self.events.append(line)
             return line
@@ -86,6 +94,8 @@ class WatchView:
         for key in ("doing", "stopped_because", "owner"):
             if key in safety:
                 lines.append(f"  {key}: {compact(safety[key])}")
+        if self.goal_progress is not None:
+            lines.append(f"  {event_text(self.goal_progress)}")
         for key in ("rates", "latency", "cpu_percent"):
             if key in status:
                 lines.append(f"  {key}: {compact(status[key])}")

@@ -185,3 +185,18 @@ def test_default_ipc_endpoints_need_no_flags(api_server, recorder, tmp_path, mon
     done = robotctl("stop")  # the child inherits XDG_RUNTIME_DIR and finds the same socket
     assert done.returncode == 0, done.stderr
     assert [request.cmd for request in recorder.requests] == ["stop"]
+
+
+def test_watch_shows_a_goals_progress_on_its_own_line_not_as_events():
+    from robotd.tools.robotctl_watch import WatchView
+
+    view = WatchView()
+    progress = {"t_s": 1.0, "kind": "goal_progress", "detail": "progress", "goal_id": "g1", "task_index": 0,
+                "tasks": 2, "task": {"task": "follow"}, "distance_to_go_m": 2.5, "lateral_error_m": 0.01,
+                "elapsed_s": 3.0}
+    assert view.add("event", progress, 1.0) is None  # not printed once per event when piped
+    screen = view.screen(1.0, "tcp://127.0.0.1:1")
+    assert "  goal g1 task 1/2 follow: 2.50 m to go, lateral error +0.010 m, 3.0 s" in screen
+    assert view.add("event", {"t_s": 2.0, "kind": "goal_reached", "detail": "reached", "goal_id": "g1"}, 2.0)
+    screen = view.screen(2.0, "tcp://127.0.0.1:1")
+    assert "  event goal_reached: reached" in screen and not any("m to go" in line for line in screen)
