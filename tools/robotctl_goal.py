@@ -28,6 +28,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import re
 import sys
 from collections.abc import Callable
@@ -247,6 +248,12 @@ class Progress:
             return  # the final event is robotctl's result, printed by its caller
         line = event_text(event)
         if self.terminal:
+            try:
+                columns = os.get_terminal_size(sys.stdout.fileno()).columns
+            except OSError:
+                columns = 0  # not known (0 too: a pty nobody sized)
+            if columns > 1:
+                line = line[:columns - 1]  # a wrapped line would not redraw in place
             sys.stdout.write(f"\r{line}\x1b[K")
             self.live = True
         else:
