@@ -125,7 +125,7 @@ def _step(item: Any, number: int, source: str) -> dict[str, Any]:
         raise GoalRejected(f"{where} must be a map with 'task' (or a task name alone), "
                            f"got {type(item).__name__}")
     name = item.get("task")
-    if name not in TASKS:
+    if not isinstance(name, str) or name not in TASKS:
         hint = close_match(name, TASKS)
         said = f"; did you mean '{hint}'?" if hint else ""
         what = f"unknown task {name!r}" if "task" in item else "has no 'task'"

@@ -113,6 +113,8 @@ MISSION_ERRORS = [
     ("mission:\n  - {task: follow, lateral_m: 0, to_x_m: 2, speed_mps: -0.1}\n", "step 1 (follow): 'speed_mps'",
      "must be > 0"),
     ("mission:\n  - {task: turn_to, yaw_deg: 400}\n", "step 1 (turn_to): 'yaw_deg' = 400", "+-360 deg"),
+    ("mission:\n  - {task: [follow], lateral_m: 0}\n", "step 1: unknown task ['follow']", "tasks: follow, go_to"),
+    ("mission:\n  - 3\n", "step 1 must be a map with 'task'", "got int"),
     ("mission: []\n", "'mission' must be a non-empty list", ""),
     ("mission:\n  - turn_around\nspeed: 3\n", "unknown key 'speed'", ""),
     ("mission: [\n", "not valid YAML", "line"),
