@@ -76,11 +76,13 @@ def format_summary(summary: MissionSummary, checks: Sequence[Check]) -> str:
     return "\n".join(lines)
 
 
-def describe_stop(summary: MissionSummary) -> str:
-    """Where a run ended against the goal it was on: the first goal not reached, else the last goal."""
-    if not summary.goals:
-        return "no goal ended"
-    goal = next((g for g in summary.goals if not g.reached), summary.goals[-1])
+def stop_goal(summary: MissionSummary) -> GoalResult | None:
+    """Where a run ended: its first goal not reached, else its last goal (None: no goal ended)."""
+    return next((g for g in summary.goals if not g.reached), summary.goals[-1] if summary.goals else None)
+
+
+def describe_goal(goal: GoalResult) -> str:
+    """A goal's end in one line: outcome, the true pose, the target and the errors."""
     x_m, y_m, yaw_rad = goal.true_pose
     target = goal.target
     wanted = ", ".join(f"{name} {value}" for name, value in (
@@ -90,5 +92,4 @@ def describe_stop(summary: MissionSummary) -> str:
     outcome = goal.outcome if goal.cause is None else f"{goal.outcome} ({goal.cause})"
     return (f"goal {goal.number} ({task_label(goal.task)}) {outcome}: truly at x {x_m:.2f} m, y {y_m:+.2f} m, "
             f"yaw {math.degrees(yaw_rad):.1f} deg; wanted {wanted}: along {_signed(goal.along_m, 100, 'cm', 1)}, "
-            f"lateral {_signed(goal.lateral_m, 100, 'cm', 1)}, heading {_signed(goal.heading_deg, 1, 'deg', 1)}; "
-            f"{len(summary.collisions)} collision(s)")
+            f"lateral {_signed(goal.lateral_m, 100, 'cm', 1)}, heading {_signed(goal.heading_deg, 1, 'deg', 1)}")

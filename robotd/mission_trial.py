@@ -45,6 +45,7 @@ STALL_S = 6.0
 """A follow or go_to whose distance to go has not shrunk by :data:`STALL_PROGRESS_M` for this long
 is cancelled (a robot against a wall, with odometry that cannot see why)."""
 STALL_PROGRESS_M = 0.01
+ODOMETRY_STALE_S = 1.0
 
 
 class TrialError(RobotdError):
@@ -59,7 +60,9 @@ def trial_config(vision: bool, cruise_mps: float = CRUISE_MPS) -> dict[str, Any]
     """
     config = default_config(640, 480)
     config["navigation"] = {"cruise_mps": cruise_mps}
-    config["safety"] = {"max_linear_mps": max(cruise_mps, 0.5)}
+    # odometry_stale_s 1 s instead of 0.25: on a shared two-core machine at load 15 the daemon
+    # was held off the CPU for 0.5 s, a safety stop that failed the goal (measured in the demo)
+    config["safety"] = {"max_linear_mps": max(cruise_mps, 0.5), "odometry_stale_s": ODOMETRY_STALE_S}
     if not vision:
         config["vision"] = {"enabled": False}
         config["safety"].update(max_blind_distance_m=None, max_lateral_std_m=100.0, max_yaw_std_deg=180.0)

@@ -1,113 +1,197 @@
-"""The Quick-start demo: a simulated robot drives a corridor mission; robotd localises it.
+"""The Quick-start demo: ``robotd --sim`` drives a corridor mission sent through its ZeroMQ API.
 
-    ./run demo [--out DIR] [--duration-s 60]
+    ./run demo [--out DIR]
 
-It chains the project's own tools, exactly as a user would run them one by one: each step is the
-tool's command (``python -m robotd.tools.NAME``) in a child process, so the demo uses nothing of the
-tools but their command lines, and a failing step stops it with that tool's own message.
+Two daemons run at once, each ``robotd --sim`` (the real MCU driver over the simulator's pty, the
+simulated camera, recording on; wheel radii off by +-2 % and the wheel base by 3 %, robotd-sim's
+defaults), each driven by a client through the API (:mod:`robotd.mission_trial`): follow the
+centreline to 8 m, turn around, come back 0.4 m left of it to 1 m, turn around.
 
-1. ``tools.make_sim_log``: the simulated plant (wheel radii and wheel base off their nominal values)
-   drives lane changes and turn-arounds while the simulated camera renders the corridor; encoder
-   samples, frames (JPEG, as a USB camera's MJPG stream delivers them, stamped with their exposure
-   time and arriving after a processing latency) and the ground truth go into a robotd log.
-2. ``robotd-replay``: vision on every frame and the EKF over the whole stream, as the daemon runs
-   them; prints fused vs odometry-only errors against the truth.
-3. ``robotd-dump plot``: the trajectory, lateral and yaw errors and the parameter estimates.
-4. ``robotd-vision --overlay``: a few of the frames, measured one by one, with overlay pictures.
+- **vision on**: the daemon as shipped (camera, vision, the EKF estimating the wheel parameters);
+- **vision off**: ``vision.enabled: false``, no limit on blind distance, wide uncertainty limits:
+  odometry alone, with the nominal wheel parameters.
+
+Progress is shown while they drive; at the end, from each recorded log
+(:mod:`robotd.mission_summary`): each goal's final error against the truth, fused vs
+odometry-only RMS, estimated vs true wheel parameters, vision acceptance, pose latency, the
+issue's targets; where the vision-off robot stopped; plots (``robotd-dump plot``, goals marked);
+the commands to replay a log (``robotd-replay``) and export it to MCAP.
 """
 
 from __future__ import annotations
 
-import json
-import math
+import shutil
 import subprocess
 import sys
+import threading
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
-import numpy as np
+from robotd.mission_report import describe_goal, format_summary, stop_goal, task_label
+from robotd.mission_summary import MissionSummary, summarise, target_checks
+from robotd.mission_trial import CRUISE_MPS, DEMO_MISSION, GoalRun, Trial, run_mission, trial_config
+from robotd.tools.cli import ArgumentParser, CliError, run_main
 
-from robotd.logfile import LogReader
-from robotd.tools.cli import ArgumentParser, CliError, finite_float, run_main
-
-OVERLAY_START_S = 20.0
-"""Frames from here (or from half-way through a shorter mission) on, for 0.4 s, are measured one by
-one with robotd-vision: at 20 s the default mission is in a lane change."""
-OVERLAY_LENGTH_S = 0.4
-
-
-def step(number: int, text: str) -> None:
-    print(f"\n[{number}/4] {text}", file=sys.stderr, flush=True)
+PLAIN_PROGRESS_S = 4.0
+"""Without a terminal, a progress line per run at most this often."""
 
 
-def run_tool(name: str, module: str, argv: list[str], stdout_path: Path | None = None) -> None:
-    """Run ``python -m robotd.tools.MODULE ARGV`` (standard output into ``stdout_path`` if given);
-    SystemExit when it fails (its own message is already on stderr)."""
-    command = [sys.executable, "-m", f"robotd.tools.{module}", *argv]
-    if stdout_path is None:
-        status = subprocess.run(command).returncode
+class Progress:
+    """Prints what the runs do: one line per goal event that matters; progress as a live line on a
+    terminal (both runs side by side), else a plain line per run every :data:`PLAIN_PROGRESS_S`."""
+
+    def __init__(self, stream: TextIO, t0_s: float) -> None:
+        self.stream, self.t0_s = stream, t0_s
+        self.live = stream.isatty()
+        self._lock = threading.Lock()
+        self._latest: dict[str, str] = {}
+        self._printed_s: dict[str, float] = {}
+
+    def line(self, text: str) -> None:
+        with self._lock:
+            clear = "\r\x1b[K" if self.live and self._latest else ""
+            print(f"{clear}[{time.monotonic() - self.t0_s:5.1f} s] {text}", file=self.stream, flush=True)
+            self._redraw()
+
+    def _redraw(self) -> None:
+        if self.live and self._latest:
+            print("\r\x1b[K" + " | ".join(self._latest.values()), end="", file=self.stream, flush=True)
+
+    def goal_event(self, label: str, number: int, body: dict) -> None:
+        kind = body.get("kind")
+        task = task_label(body["task"]) if isinstance(body.get("task"), dict) else "?"
+        where = f"goal {number}/{len(DEMO_MISSION)} {task}"
+        if kind == "goal_progress":
+            self._progress(label, where, body)
+            return
+        self._latest.pop(label, None)
+        if kind == "goal_accepted":
+            self.line(f"{label}: {where}: accepted")
+        else:
+            pose = ", ".join(f"{body[k]:+.2f}" for k in ("x_m", "y_m") if isinstance(body.get(k), float))
+            cause = f" ({body['cause']})" if body.get("cause") else ""
+            self.line(f"{label}: {where}: {str(kind).removeprefix('goal_')}{cause} at fused ({pose})")
+
+    def _progress(self, label: str, where: str, body: dict) -> None:
+        to_go = body.get("distance_to_go_m")
+        yaw_to_go = body.get("yaw_to_go_rad")
+        lateral = body.get("lateral_error_m")
+        parts = [f"{label}: {where}"]
+        if isinstance(yaw_to_go, float):
+            parts.append(f"{abs(yaw_to_go) * 57.29578:.0f} deg to turn")
+        elif isinstance(to_go, float):
+            parts.append(f"{to_go:.2f} m to go")
+        if isinstance(lateral, float):
+            parts.append(f"lateral {lateral * 100:+.1f} cm")
+        text = ", ".join(parts)
+        if self.live:
+            with self._lock:
+                self._latest[label] = text
+                self._redraw()
+        elif time.monotonic() - self._printed_s.get(label, 0.0) >= PLAIN_PROGRESS_S:
+            self._printed_s[label] = time.monotonic()
+            self.line(text)
+
+
+@dataclass
+class Run:
+    """One trial as the demo drives it, and what came of it."""
+
+    trial: Trial
+    runs: list[GoalRun] = field(default_factory=list)
+    error: BaseException | None = None
+    plot: subprocess.Popen | None = None
+
+    @property
+    def label(self) -> str:
+        return self.trial.name
+
+    @property
+    def png(self) -> Path:
+        return self.trial.work_dir / f"{self.trial.directory.name}.png"
+
+    def log(self) -> Path:
+        logs = self.trial.log_files()
+        if not logs:
+            raise CliError(f"{self.label}: robotd recorded no log in {self.trial.log_dir}")
+        return logs[0]
+
+
+def drive(run: Run, progress: Progress) -> None:
+    """A trial thread: wait for the daemon, drive the mission, stop the daemon, start its plot."""
+    try:
+        run.trial.wait_ready()
+        progress.line(f"{run.label}: robotd --sim ready (api.cmd {run.trial.endpoints['api.cmd']})")
+        run.runs = run_mission(run.trial, DEMO_MISSION, CRUISE_MPS,
+                               on_event=lambda number, body: progress.goal_event(run.label, number, body))
+        for goal_run in run.runs:
+            if goal_run.note:
+                progress.line(f"{run.label}: goal {goal_run.goal_id} cancelled by the client: {goal_run.note}")
+    except Exception as exc:     # reported by the main thread, after the other run ended
+        run.error = exc
+    finally:
+        run.trial.stop()
+    if run.error is None:
+        run.plot = subprocess.Popen([sys.executable, "-m", "robotd.tools.dump_cli", str(run.log()), "plot",
+                                     "-o", str(run.png)], stdout=subprocess.DEVNULL)
+
+
+def report(on: Run, off: Run, on_summary: MissionSummary, off_summary: MissionSummary, out: Path) -> None:
+    """The summary, the contrast with vision off, and where everything is."""
+    print(f"\n=== vision on: {on.log()}", file=sys.stderr)
+    print(format_summary(on_summary, target_checks(on_summary)), file=sys.stderr)
+    print(f"\n=== vision off (odometry alone, nominal wheel parameters): {off.log()}", file=sys.stderr)
+    stopped = stop_goal(off_summary)
+    if stopped is None:
+        print("no goal ended", file=sys.stderr)
     else:
-        with open(stdout_path, "w") as out:
-            status = subprocess.run(command, stdout=out).returncode
-    if status:
-        raise SystemExit(f"demo: {name} failed with status {status}")
-
-
-def print_vision_vs_truth(mission: Path, frames_jsonl: Path, vision_jsonl: Path) -> None:
-    """One line per frame: robotd-vision's yaw and lateral position beside the simulator's truth."""
-    with LogReader(mission) as log:
-        truth = np.array([(r.t_sensor_s, r.body["y_m"], r.body["yaw_rad"]) for r in log.records(["truth"])])
-    capture_s = {Path(item["body"]["path"]).name: item["t_sensor_s"]
-                 for item in map(json.loads, frames_jsonl.read_text().splitlines())}
-    print(f"{'frame':>22} {'t_capture':>9} {'yaw_deg':>8} {'truth':>7} {'lateral_m':>9} {'truth':>7}  corners",
-          file=sys.stderr)
-    for result in map(json.loads, vision_jsonl.read_text().splitlines()):
-        name = Path(result["image"]).name
-        t_s = capture_s[name]
-        y_true, yaw_true = (np.interp(t_s, truth[:, 0], truth[:, k]) for k in (1, 2))
-        yaw = f"{result['yaw_deg']:8.2f}" if result["ok"] else f"{'-':>8}"
-        lateral = f"{result['lateral_m']:9.3f}" if result["lateral_m"] is not None else f"{'-':>9}"
-        print(f"{name:>22} {t_s:9.3f} {yaw} {math.degrees(yaw_true):7.2f} {lateral} {y_true:7.3f}  "
-              f"{len(result['corners'])} {result['error'] or ''}", file=sys.stderr)
+        print(f"where it stopped: {describe_goal(stopped)}; collisions: "
+              f"{'; '.join(off_summary.collisions) or 'none'}", file=sys.stderr)
+        same = next((g for g in on_summary.goals if g.number == stopped.number), None)
+        if same is not None:
+            print(f"the same goal with vision on: {describe_goal(same)}", file=sys.stderr)
+    print(f"its odometry vs truth: lateral RMS {off_summary.odometry['rms_lateral_m'] * 100:.1f} cm, "
+          f"yaw RMS {off_summary.odometry['rms_yaw_deg']:.1f} deg over {off_summary.driven_m:.2f} m", file=sys.stderr)
+    log = on.log()
+    print(f"\nplots: {on.png} {off.png}\nreplay the log through vision and the EKF: .venv/bin/robotd-replay {log}"
+          f"\nexport it for Foxglove: .venv/bin/robotd-dump {log} mcap -o {out / 'mission.mcap'}"
+          f"\ninspect it: .venv/bin/robotd-dump {log} info", file=sys.stderr)
 
 
 def run(argv: list[str] | None) -> None:
-    """Run the four steps."""
     parser = ArgumentParser(prog="./run demo", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("demo-output"), help="where to write everything")
-    parser.add_argument("--duration-s", type=finite_float, default=60.0, help="length of the mission")
     args = parser.parse_args(argv)
-    if not args.duration_s >= 2 * OVERLAY_LENGTH_S:
-        raise CliError(f"--duration-s must be at least {2 * OVERLAY_LENGTH_S} s")
-    out = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    mission, replayed = out / "mission.log", out / "replayed.log"
-    config, frames_dir = out / "robot.yaml", out / "frames"
-
-    step(1, f"simulating a {args.duration_s:g} s corridor mission and rendering its camera -> {mission}")
-    run_tool("make_sim_log", "make_sim_log",
-             [str(mission), "--duration-s", str(args.duration_s), "--frame-encoding", "jpeg",
-              "--config-out", str(config)])
-
-    step(2, f"replaying it through vision and the EKF (robotd-replay) -> {out / 'poses.csv'}")
-    run_tool("robotd-replay", "replay_cli",
-             [str(mission), "--csv", str(out / "poses.csv"), "-o", str(replayed)])
-
-    step(3, f"plotting truth, fused and odometry-only (robotd-dump plot) -> {out / 'trajectory.png'}")
-    run_tool("robotd-dump plot", "dump_cli", [str(replayed), "plot", "-o", str(out / "trajectory.png")])
-
-    step(4, f"single frames through robotd-vision with overlays -> {out / 'overlays'}")
-    start_s = min(OVERLAY_START_S, args.duration_s / 2)
-    end_s = start_s + OVERLAY_LENGTH_S
-    run_tool("robotd-dump export", "dump_cli",
-             [str(mission), "export", "--topics", "frame", "--start-s", str(start_s), "--end-s", str(end_s),
-              "--frames-dir", str(frames_dir), "-o", str(out / "frames.jsonl")])
-    images = sorted(str(p) for p in frames_dir.glob("*.png"))
-    run_tool("robotd-vision", "vision_cli", images + ["--config", str(config), "--overlay", str(out / "overlays")],
-             stdout_path=out / "vision.jsonl")
-    print_vision_vs_truth(mission, out / "frames.jsonl", out / "vision.jsonl")
-
-    print(f"\ndemo: done. Open {out / 'trajectory.png'} and {out / 'overlays'}/; "
-          f"inspect the log with: .venv/bin/robotd-dump {replayed} info", file=sys.stderr)
+    t0_s = time.monotonic()
+    out: Path = args.out
+    on, off = (Run(Trial(name, trial_config(vision), out)) for name, vision in (("vision on", True), ("vision off", False)))
+    for r in (on, off):
+        shutil.rmtree(r.trial.directory, ignore_errors=True)     # no stale log of an earlier run
+    progress = Progress(sys.stderr, t0_s)
+    progress.line("starting two robotd --sim daemons, vision on and off (a first run compiles the vision "
+                  "and renderer kernels: a minute or more on two cores; later runs start in seconds)")
+    threads = []
+    try:
+        for r in (on, off):
+            r.trial.start()
+            threads.append(threading.Thread(target=drive, args=(r, progress), name=r.label, daemon=True))
+            threads[-1].start()
+        for thread in threads:
+            thread.join()
+    finally:
+        for r in (on, off):
+            r.trial.stop()
+    for r in (on, off):
+        if r.error is not None:
+            raise CliError(f"{r.label}: {r.error}")
+    summaries = summarise(on.log()), summarise(off.log())
+    for r in (on, off):
+        if r.plot is not None and r.plot.wait():
+            print(f"demo: robotd-dump plot of {r.log()} failed with status {r.plot.returncode}", file=sys.stderr)
+    report(on, off, *summaries, out)
+    print(f"\ndemo: done in {time.monotonic() - t0_s:.0f} s", file=sys.stderr)
 
 
 def main(argv: list[str] | None = None) -> int:
