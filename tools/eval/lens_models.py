@@ -50,35 +50,43 @@ def camera(name: str) -> CameraModel:
                                                               "data": coefficients}}, source=name)
 
 
-def evaluate(name: str, poses: int, seed: int) -> str:
-    """The figures of one lens: one line of accuracy, then NEES, yaw and lateral |z|, confidently wrong."""
+def measure_lens(name: str, poses: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Errors [yaw_rad, lateral_m] (K, 2) and covariances (K, 2, 2) of the accepted frames of one lens."""
     rng = np.random.default_rng(seed)
     lens = camera(name)
     renderer = CorridorRenderer(CorridorWorld.generate(CORRIDOR, length_m=60.0, seed=seed), lens)
     # the renderer uses this very calibration: exactly known (vision.uncertainty)
     pipeline = VisionPipeline(lens, MOUNT, CORRIDOR, expected_pitch_rad=MOUNT.pitch_rad, uncertainty=EXACT_CALIBRATION)
-    yaw_errors, lateral_errors, yaw_z, lateral_z, nees, yaw_std = [], [], [], [], [], []
+    errors, covs = [], []
     for _ in range(poses):
         x_m, y_m = float(rng.uniform(2.0, 35.0)), float(rng.uniform(-0.5, 0.5))
         yaw_rad = math.radians(float(rng.uniform(-20.0, 20.0)))
         measurement = pipeline.measure(renderer.render(x_m, y_m, yaw_rad, MOUNT))
-        if measurement.ok and measurement.lateral_m is not None:
-            error = np.array([measurement.yaw_rad - yaw_rad, measurement.lateral_m - y_m])
-            cov = measurement.cov
-            yaw_errors.append(abs(math.degrees(error[0])))
-            lateral_errors.append(abs(error[1]))
-            yaw_z.append(error[0] / math.sqrt(cov[0, 0]))
-            lateral_z.append(error[1] / math.sqrt(cov[1, 1]))
-            nees.append(float(error @ np.linalg.solve(cov, error)))
-            yaw_std.append(math.sqrt(cov[0, 0]))
-    if not yaw_errors:
+        if measurement.ok and measurement.lateral_m is not None and measurement.cov is not None:
+            errors.append([measurement.yaw_rad - yaw_rad, measurement.lateral_m - y_m])
+            covs.append(measurement.cov)
+    return np.array(errors).reshape(-1, 2), np.array(covs).reshape(-1, 2, 2)
+
+
+def mean_nees(errors: np.ndarray, covs: np.ndarray) -> float:
+    """Mean of e^T C^-1 e over the frames (2 for an honest 2x2 covariance)."""
+    return float(np.mean([e @ np.linalg.solve(c, e) for e, c in zip(errors, covs)])) if len(errors) else math.nan
+
+
+def evaluate(name: str, poses: int, seed: int) -> str:
+    """The figures of one lens: one line of accuracy, then NEES, yaw and lateral |z|, confidently wrong."""
+    errors, covs = measure_lens(name, poses, seed)
+    if not len(errors):
         return f"{name:20s} accepted 0/{poses}"
-    wrong = int(confidently_wrong(np.radians(yaw_errors), yaw_std).sum())
-    return (f"{name:20s} accepted {len(yaw_errors)}/{poses}  |yaw error| median {statistics.median(yaw_errors):.3f} "
-            f"max {max(yaw_errors):.3f} deg  |lateral error| median {100 * statistics.median(lateral_errors):.2f} "
-            f"max {100 * max(lateral_errors):.2f} cm\n"
-            f"{'':20s} NEES {statistics.fmean(nees):.2f}  confidently wrong {wrong}\n"
-            f"{'':20s} yaw z {z_stats(yaw_z).row()}\n{'':20s} lateral z {z_stats(lateral_z).row()}")
+    yaw_deg, lateral_m = np.degrees(np.abs(errors[:, 0])), np.abs(errors[:, 1])
+    std = np.sqrt(np.stack([covs[:, 0, 0], covs[:, 1, 1]], axis=1))
+    wrong = int(confidently_wrong(errors[:, 0], std[:, 0]).sum())
+    return (f"{name:20s} accepted {len(errors)}/{poses}  |yaw error| median {statistics.median(yaw_deg):.3f} "
+            f"max {yaw_deg.max():.3f} deg  |lateral error| median {100 * statistics.median(lateral_m):.2f} "
+            f"max {100 * lateral_m.max():.2f} cm\n"
+            f"{'':20s} NEES {mean_nees(errors, covs):.2f}  confidently wrong {wrong}\n"
+            f"{'':20s} yaw z {z_stats(errors[:, 0] / std[:, 0]).row()}\n"
+            f"{'':20s} lateral z {z_stats(errors[:, 1] / std[:, 1]).row()}")
 
 
 def main(argv: list[str] | None = None) -> int:

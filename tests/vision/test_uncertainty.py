@@ -1,0 +1,105 @@
+"""The reported uncertainty covers the real error (vision/uncertainty.py, issue 11): the lens-bow
+correction, the covariance terms, and the figures on real photographs and renders.
+
+"Confidently wrong" (an accepted yaw off by > 2 deg that reports a std below 0.5 deg) is the
+failure a filter cannot survive: it is checked on the York Urban photographs (skipped without
+../shared) and on rendered lenses."""
+
+import math
+
+import numpy as np
+import pytest
+
+from robotd.tools.eval.consistency import confidently_wrong, z_stats
+from robotd.tools.eval.lens_models import camera as lens_camera
+from robotd.tools.eval.lens_models import mean_nees, measure_lens
+from robotd.tools.eval.vp_real import evaluate, load_scenes, robotd_vp
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.uncertainty import UncertaintyParams, vp_cov_terms, yaw_var_from_vp
+
+
+def _fitted_segment(camera: CameraModel, start_px, end_px) -> tuple[np.ndarray, np.ndarray]:
+    """A straight ideal line imaged through the lens, fitted as a straight segment in the distorted
+    image as the Hough stage does (TLS over dense points, ends projected onto the fit); and the
+    ideal line's unit normal and a point on it."""
+    t = np.linspace(0.0, 1.0, 400)[:, None]
+    ideal = np.asarray(start_px, float) + t * (np.asarray(end_px, float) - np.asarray(start_px, float))
+    rays = np.column_stack([ideal, np.ones(len(ideal))]) @ np.linalg.inv(camera.K).T
+    distorted = camera.project(rays)
+    mean = distorted.mean(axis=0)
+    direction = np.linalg.svd(distorted - mean)[2][0]
+    along = (distorted - mean) @ direction
+    segment = np.concatenate([mean + along.min() * direction, mean + along.max() * direction])
+    line = np.asarray(end_px, float) - np.asarray(start_px, float)
+    normal = np.array([-line[1], line[0]]) / np.linalg.norm(line)
+    return segment, np.concatenate([normal, np.asarray(start_px, float)])
+
+
+@pytest.mark.parametrize("lens", ["plumb_bob", "equidistant"])
+def test_bow_correction_puts_the_ends_of_a_curved_edge_on_the_ideal_line(lens):
+    camera = lens_camera(lens)
+    segment, (nx, ny, px, py) = _fitted_segment(camera, (60.0, 400.0), (260.0, 440.0))   # near a corner
+    plain = camera.undistort_points(segment.reshape(2, 2))
+    corrected, bow = camera.undistort_segments(segment[None, :])
+
+    def offsets(points):
+        return np.abs((points - (px, py)) @ (nx, ny))
+    assert offsets(plain).max() > 0.5                       # the straight fit's ends are off the line...
+    assert offsets(corrected.reshape(2, 2)).max() < 0.15    # ...the bow correction puts them back
+    assert abs(bow[0]) > 0.5
+
+
+def test_without_distortion_segments_are_unchanged_and_have_no_bow():
+    camera = CameraModel(640, 480, np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]), np.zeros(5))
+    ends = np.array([[10.0, 20.0, 300.0, 200.0], [400.0, 100.0, 600.0, 110.0]])
+    corrected, bow = camera.undistort_segments(ends)
+    np.testing.assert_array_equal(corrected, ends)
+    np.testing.assert_array_equal(bow, 0.0)
+
+
+def test_focal_length_term_is_e_sin_cos_of_the_yaw():
+    camera = CameraModel(640, 480, np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]), np.zeros(5))
+    params = UncertaintyParams(calibration_std_px=0.0, focal_length_rel_std=0.02)
+    for yaw_deg in (0.0, 20.0, 45.0):
+        vp = np.array([320.0 + 500.0 * math.tan(math.radians(yaw_deg)), 240.0])
+        terms = vp_cov_terms(camera, vp, np.zeros((2, 2)), np.zeros(2), params)
+        std = math.sqrt(yaw_var_from_vp(camera, vp, terms["focal length"]))
+        expected = 0.02 * math.sin(math.radians(yaw_deg)) * math.cos(math.radians(yaw_deg))
+        assert std == pytest.approx(expected, rel=1e-3, abs=1e-12)
+
+
+def test_confidently_wrong_is_a_large_error_with_a_small_std():
+    errors = np.radians([2.5, 2.5, 1.0, -3.0])
+    stds = np.radians([0.3, 0.6, 0.1, 0.49])
+    np.testing.assert_array_equal(confidently_wrong(errors, stds), [True, False, False, True])
+
+
+def _half_stats(scores, parity):
+    return z_stats([s.yaw_z for k, s in enumerate(scores) if k % 2 == parity and s.accepted])
+
+
+def test_real_photographs_yaw_uncertainty_covers_the_error_on_both_halves(yud_dir):
+    """Issue 11's targets on each half of the York Urban training images (the focal term's size
+    came from these images: each half checks the other's slope)."""
+    camera, scenes = load_scenes(yud_dir)
+    scores = evaluate(camera, scenes, robotd_vp(camera, direct=False))
+    for parity in (0, 1):
+        stats = _half_stats(scores, parity)
+        assert stats.count >= 20                               # most images still accepted
+        assert 0.4 <= stats.median_abs <= 1.2, stats
+        assert stats.beyond_3 <= 0.10, stats
+        assert stats.max_abs <= 6.0, stats
+    accepted = [s for s in scores if s.accepted]
+    assert not confidently_wrong([s.yaw_error_rad for s in accepted], [s.yaw_std_rad for s in accepted]).any()
+    # every accepted image's variance is the sum of its named terms
+    for s in accepted:
+        assert sum(s.yaw_var_terms.values()) == pytest.approx(s.yaw_std_rad**2, rel=1e-9)
+
+
+@pytest.mark.parametrize("lens", ["plumb_bob", "equidistant"])
+def test_rendered_wide_lenses_are_not_overconfident(lens):
+    """Without the lens-bow term these lenses gave a NEES of 2.5 and 4.4 (overconfident yaw)."""
+    errors, covs = measure_lens(lens, poses=16, seed=1)
+    assert len(errors) >= 12
+    assert mean_nees(errors, covs) <= 2.0
+    assert not confidently_wrong(errors[:, 0], np.sqrt(covs[:, 0, 0])).any()
