@@ -152,6 +152,12 @@ fusion:
   # Yaw extent of the outlier hypothesis, deg (its lateral extent is corridor.width_m). Default
   # 180 (vision measures yaw modulo 180 deg).
   outlier_yaw_range_deg: 180.0
+  # Factor on each vision covariance, in the test and the update: the per-frame error variance over
+  # the variance vision reports. Default 1 (>= 1). docs/fusion.md, "Realistic vision".
+  vision_covariance_scale: 1.0
+  # Further factor in the update only, for errors correlated from frame to frame (the same scene in
+  # view): 1 + 2 share phi / (1 - phi), phi = exp(-1 / (fps x tau)). Default 1 (>= 1).
+  vision_update_scale: 1.0
 
 vision:
   # Side of the segmented Hough transform's tiles, px. Default 32 (8..128). Smaller follows short edges,

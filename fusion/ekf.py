@@ -49,12 +49,16 @@ class GateParams:
     yaw_range_rad, lateral_range_m : float
         Extent of the outlier hypothesis in each measured component; the validation volume V is
         their product (only the yaw range for a yaw-only measurement).
+    update_covariance_scale : float
+        Factor (>= 1) on R in the update only, not in the test: a frame is tested against its own
+        error, but weighed by the information it adds to a stream whose errors are correlated.
     """
 
     valid_probability: float = 0.9
     accept_probability: float = 0.5
     yaw_range_rad: float = math.pi
     lateral_range_m: float = 2.0
+    update_covariance_scale: float = 1.0
 
     def volume(self, with_lateral: bool) -> float:
         """V for a [yaw, lateral] measurement, or a yaw-only one."""
@@ -166,10 +170,10 @@ def validity_probability(innovation, S, valid_probability, outlier_volume):
 
 @_njit
 def _gated_update(state, cov, z, R, valid_probability, accept_probability, volume_with_lateral,
-                  volume_yaw_only, innovation):
+                  volume_yaw_only, innovation, update_scale):
     """The compiled body of :func:`gated_update`; writes ``innovation`` (2,), returns
     (accepted, probability, facing_back). H has one nonzero per row (yaw; +-y), so H P H^T and
-    P H^T are entries and columns of P."""
+    P H^T are entries and columns of P. The test uses R, the update ``update_scale`` x R."""
     back = math.cos(state[YAW]) < 0.0
     sign = -1.0 if back else 1.0
     innovation[0] = wrap(z[0] - (wrap(state[YAW] - math.pi) if back else state[YAW]))
@@ -186,6 +190,11 @@ def _gated_update(state, cov, z, R, valid_probability, accept_probability, volum
                                        volume_with_lateral if n == 2 else volume_yaw_only)
     if not probability > accept_probability:
         return False, probability, back
+    if update_scale != 1.0:
+        R = R * update_scale
+        for a in range(n):
+            for b in range(n):
+                S[a, b] = signs[a] * signs[b] * cov[columns[a], columns[b]] + R[a, b]
     # K = P H^T S^-1, row by row (S symmetric)
     K = np.zeros((STATE_SIZE, 2))
     for i in range(STATE_SIZE):
@@ -240,5 +249,5 @@ def gated_update(state: np.ndarray, cov: np.ndarray, z: np.ndarray, R: np.ndarra
     innovation = np.empty(2)
     accepted, probability, back = _gated_update(
         state, cov, z, R, gate.valid_probability, gate.accept_probability, gate.volume(True),
-        gate.volume(False), innovation)
+        gate.volume(False), innovation, gate.update_covariance_scale)
     return UpdateResult(accepted, probability, innovation, back)

@@ -72,6 +72,15 @@ class FusionConfig:
         Posterior probability of validity above which a visual estimate is applied.
     outlier_yaw_range_rad, outlier_lateral_range_m : float
         Extent of the outlier hypothesis (validation volume = their product).
+    vision_covariance_scale : float
+        Factor (>= 1) on every visual measurement's covariance before the test and the update: what
+        the errors of a stream of frames carry beyond the covariance vision reports for one frame
+        (an error held over the frames that see the same scene, a heavy tail); 1 trusts it as
+        independent per frame. docs/fusion.md, "Realistic vision", says how to choose it.
+    vision_update_scale : float
+        A further factor (>= 1) on it in the update only, not in the Bayesian test: each frame is
+        tested against its own error, but weighed by what it adds to a stream of frames whose errors
+        are correlated (docs/fusion.md, "Realistic vision"); 1 for independent errors.
     """
 
     wheel_radius_m: float = 0.05
@@ -97,6 +106,8 @@ class FusionConfig:
     vision_accept_probability: float = 0.5
     outlier_yaw_range_rad: float = math.pi
     outlier_lateral_range_m: float = 2.0
+    vision_covariance_scale: float = 1.0
+    vision_update_scale: float = 1.0
 
     def __post_init__(self) -> None:
         for field in fields(self):
@@ -113,6 +124,9 @@ class FusionConfig:
         for name in ("wheel_noise_m2_per_m", "wheel_scale_walk_per_m", "wheel_base_walk_per_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"FusionConfig.{name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("vision_covariance_scale", "vision_update_scale"):
+            if not getattr(self, name) >= 1.0:
+                raise ValueError(f"FusionConfig.{name} must be >= 1, got {getattr(self, name)!r}")
         for name in ("vision_valid_probability", "vision_accept_probability"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"FusionConfig.{name} must be in (0, 1), got {getattr(self, name)!r}")
@@ -223,7 +237,8 @@ class Estimator:
         self._limits = EncoderLimits.from_wheel(config.tick_modulus, config.max_encoder_gap_s,
                                                 config.max_wheel_speed_mps, self._metres_per_tick)
         gate = GateParams(config.vision_valid_probability, config.vision_accept_probability,
-                          config.outlier_yaw_range_rad, config.outlier_lateral_range_m)
+                          config.outlier_yaw_range_rad, config.outlier_lateral_range_m,
+                          config.vision_update_scale)
         self._history = History(self._consts, gate, config.history_s, config.max_history_samples)
         self._initial_state, self._initial_cov = config.initial_state()
         self._odom = self._initial_state[:3].copy()
@@ -537,7 +552,7 @@ class Estimator:
         if t > self._history.newest_time_s + self._config.max_encoder_gap_s:
             # an image cannot be exposed after the encoders went quiet: the clocks disagree
             return self._reject_vision(t, "in_the_future", nan2)
-        event = VisionEvent(t, z, R, self._arrivals)
+        event = VisionEvent(t, z, R * self._config.vision_covariance_scale, self._arrivals)
         self._arrivals += 1
         revised = self._history.insert(event)
         result = event.decision

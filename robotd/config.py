@@ -183,6 +183,8 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "vision_valid_probability": _Key("float", _DEFAULTS.vision_valid_probability, _probability),
         "vision_accept_probability": _Key("float", _DEFAULTS.vision_accept_probability, _probability),
         "outlier_yaw_range_deg": _Key("float", math.degrees(_DEFAULTS.outlier_yaw_range_rad), _up_to(360.0)),
+        "vision_covariance_scale": _Key("float", _DEFAULTS.vision_covariance_scale, _within(1.0, 1e6)),
+        "vision_update_scale": _Key("float", _DEFAULTS.vision_update_scale, _within(1.0, 1e6)),
     },
     "vision": {
         # HoughParams' own limits (vision.hough): 4..128 px tiles, 4..1024 angle bins
@@ -687,6 +689,7 @@ def _fusion(robot: RobotSection, pose: InitialPose, corridor: Corridor, values: 
         vision_valid_probability=values["vision_valid_probability"],
         vision_accept_probability=values["vision_accept_probability"],
         outlier_yaw_range_rad=math.radians(values["outlier_yaw_range_deg"]),
+        vision_covariance_scale=values["vision_covariance_scale"], vision_update_scale=values["vision_update_scale"],
         # an outlier's lateral position is anywhere across the corridor
         outlier_lateral_range_m=corridor.width_m)
 

@@ -131,3 +131,31 @@ def test_parameters_are_learned_from_heading_corrections():
             estimator.add_vision(t - 0.0005, true_yaw, 0.0, R_VISION)
     k_r, k_l = estimator.estimate.state[3:5]
     assert k_r / k_l == pytest.approx(1.02, abs=0.002)
+
+
+def test_vision_scales_weigh_the_update_but_the_test_sees_the_frame():
+    """vision_covariance_scale acts on test and update, vision_update_scale on the update alone."""
+    def one_update(**scales):
+        estimator = Estimator(FusionConfig(y_std_m=0.05, **scales))
+        estimator.add_encoder(0.0, 0, 0)
+        estimator.add_encoder(0.01, 0, 0)
+        decision = estimator.add_vision(0.005, 0.0, 0.08, R_VISION)
+        return decision, estimator.estimate.cov[1, 1]
+
+    plain, plain_var = one_update()
+    tested_alike, update_only_var = one_update(vision_update_scale=16.0)
+    scaled, scaled_var = one_update(vision_covariance_scale=16.0)
+    # the test: the same probability with the update-only scale, a different one with R scaled
+    assert tested_alike.probability == plain.probability
+    assert scaled.probability != plain.probability
+    # the update: both scales weigh the frame as R x 16 does (1 / P = 1 / P0 + 1 / R for the lateral)
+    expected = 1.0 / (1.0 / 0.05**2 + 1.0 / (16.0 * 0.015**2))
+    assert update_only_var == pytest.approx(expected, rel=1e-9)
+    assert scaled_var == pytest.approx(expected, rel=1e-9)
+    assert plain_var == pytest.approx(1.0 / (1.0 / 0.05**2 + 1.0 / 0.015**2), rel=1e-9)
+
+
+@pytest.mark.parametrize("name", ["vision_covariance_scale", "vision_update_scale"])
+def test_vision_scales_below_one_are_refused(name):
+    with pytest.raises(ValueError, match=name):
+        FusionConfig(**{name: 0.5})
