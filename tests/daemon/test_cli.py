@@ -84,3 +84,26 @@ def test_on_a_robot_without_its_devices_it_serves_and_says_why(tmp_path):
         process.terminate()
         code = process.wait(120)
     assert code == 0
+
+
+def test_sim_args_need_sim_and_a_shell_like_line(tmp_path):
+    result = _robotd("--sim-args", "--seed 3", "--config", "nowhere.yaml")
+    assert result.returncode == 2 and "--sim-args needs --sim" in result.stderr and result.stderr.count("\n") == 1
+    result = _robotd("--sim", "--sim-args", "--seed '3")
+    assert result.returncode == 2 and "--sim-args" in result.stderr and "quotation" in result.stderr
+
+
+def test_a_sim_argument_robotd_sim_refuses_fails_the_start_with_its_reason(tmp_path):
+    result = _robotd("--sim", "--sim-args", "--seed -1")
+    assert result.returncode == 1
+    assert "--seed must be from 0" in result.stderr           # robotd-sim's own line
+    assert "robotd-sim exited with status 2 before it was ready" in result.stderr
+
+
+def test_truth_params_line_is_trusted_only_as_a_map_of_finite_numbers():
+    from robotd.simchild import parse_truth_params
+
+    assert parse_truth_params('{"k_r": 0.98, "k_l": 1.02, "k_b": 1.03}') == {"k_r": 0.98, "k_l": 1.02, "k_b": 1.03}
+    assert parse_truth_params(None) is None                   # a simulator that prints none
+    for bad in ('{"k_r": NaN}', "[1, 2]", "{not json", '{"k_r": "big"}'):
+        assert parse_truth_params(bad) is None

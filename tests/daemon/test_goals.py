@@ -167,6 +167,34 @@ def test_stop_fails_a_running_goal_with_cause_stop(robotd):
     _stopped(robotd)
 
 
+def test_a_wall_contact_under_teleop_is_published_as_sim_collision(robotd):
+    """Teleop is not held off the walls (a person drives): the simulator stops the robot at the wall
+    and the daemon publishes its collision event (and records it)."""
+    since = time.monotonic()
+    start_yaw = latest(robotd, "truth")["yaw_rad"]
+    assert wait_until(lambda: _turn_left(robotd, start_yaw), 60)
+    robotd.client.ok("stop")
+    deadline = time.monotonic() + 60
+    while not [e for e in robotd.sub.of("event", since) if e["kind"] == "sim_collision"]:
+        assert time.monotonic() < deadline, "no sim_collision event"
+        velocity(robotd.client, linear_mps=0.3, angular_radps=0.0, ttl_s=0.5)
+        time.sleep(0.1)
+    robotd.client.ok("stop")
+    collision = next(e for e in robotd.sub.of("event", since) if e["kind"] == "sim_collision")
+    assert collision["detail"] and collision["collisions"] >= 1 and collision["y_m"] > 0.5
+    _stopped(robotd)
+
+
+def _turn_left(robotd: Robotd, start_yaw_rad: float) -> bool:
+    """One teleop step of a quarter turn to the left; True once it is done."""
+    turned = math.remainder(latest(robotd, "truth")["yaw_rad"] - start_yaw_rad, math.tau)
+    if turned >= math.pi / 2 - 0.1:
+        return True
+    velocity(robotd.client, linear_mps=0.0, angular_radps=0.8, ttl_s=0.5)
+    time.sleep(0.05)
+    return False
+
+
 def test_the_recording_holds_goal_events_truth_and_truth_params(robotd):
     """Last in this module: it stops the daemon to read its complete recording."""
     assert robotd.stop() == 0
@@ -181,5 +209,5 @@ def test_the_recording_holds_goal_events_truth_and_truth_params(robotd):
     assert set(header.get("truth_params", {})) == {"k_r", "k_l", "k_b"}
     assert truth > 100
     assert {"goal_accepted", "goal_progress", "goal_reached", "goal_preempted", "goal_cancelled", "goal_failed",
-            "command_rejected"} <= set(kinds)
+            "command_rejected", "sim_collision"} <= set(kinds)
     msgpack.packb(header)      # the header stays plain msgpack
