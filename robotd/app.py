@@ -186,7 +186,8 @@ class Daemon:
         self.event("recording_stopped", reason)
 
     async def _ready_task(self) -> None:
-        """READY=1 when the link is up and the camera delivered, or after the start-up timeout (degraded)."""
+        """READY=1 when the link is up and the camera (with vision on) delivered, or after the start-up
+        timeout (degraded)."""
         deadline_s = time.monotonic() + STARTUP_TIMEOUT_S
         while time.monotonic() < deadline_s:
             if (self.link.state is LinkState.UP and self._counters["encoder_samples"] > 0
@@ -447,13 +448,14 @@ class Daemon:
         """The ``status`` body (published at ``api.status_rate_hz`` and answered to ``status``)."""
         now_s = time.monotonic()
         camera = self._camera_status
+        camera_reason = camera.reason if camera is not None else (
+            "vision.enabled is false" if self.camera is None else None)
         return {
             "t_s": now_s, "ready": self.ready, "uptime_s": round(now_s - self._started_s, 3),
             "summary": self.summary(),
             "link": {"state": self.link.state.value, "reason": self.link.reason, "counters": self.link.counters},
-            "camera": {"state": None if camera is None else camera.state.value,
-                       "reason": ("vision.enabled is false" if self.camera is None else None) if camera is None
-                       else camera.reason, "counters": {} if self.camera is None else self.camera.counters},
+            "camera": {"state": None if camera is None else camera.state.value, "reason": camera_reason,
+                       "counters": {} if self.camera is None else self.camera.counters},
             "vision": {"enabled": self.vision is not None,
                        "odometry_only": now_s - self._last_vision_applied_s > ODOMETRY_ONLY_AFTER_S,
                        "last_applied_age_s": _age(now_s, self._last_vision_applied_s),
