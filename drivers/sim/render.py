@@ -24,7 +24,7 @@ from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, camera_position, rotation_corridor_from_camera
 
 from . import render_kernel as rk
-from .world import LEFT_WALL, CorridorWorld
+from .world import LEFT_WALL, START_WALL, CorridorWorld
 
 # Size of the cells that index wall rectangles and lights along the corridor, and how far beyond
 # its own extent each item is listed: a pixel whose footprint reaches an item from a neighbouring
@@ -184,6 +184,10 @@ def _scene_vector(world: CorridorWorld) -> np.ndarray:
     sc[rk.SC_CELL] = _CELL_M
     sc[rk.SC_N_CELLS] = _n_cells(world)
     sc[rk.SC_POOL_STEP] = _POOL_STEP_M
+    for door in world.end_doors:
+        base = rk.SC_START_DOOR if door.end == START_WALL else rk.SC_END_DOOR
+        sc[base:base + rk.ED_SIZE] = (door.y_min_m, door.y_max_m, door.height_m, door.frame_width_m,
+                                      door.leaf_albedo, door.frame_albedo)
     return sc
 
 

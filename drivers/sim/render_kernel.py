@@ -61,7 +61,18 @@ SC_FALLOFF_DISTANCE = 26
 SC_CELL = 27
 SC_N_CELLS = 28
 SC_POOL_STEP = 29
-SC_SIZE = 30
+SC_START_DOOR = 30   # the door of the end wall at x_min (ED_* fields from here; ED_TOP 0: none)
+SC_END_DOOR = 36     # the door of the end wall at x_max
+SC_SIZE = 42
+
+# --- fields of an end wall's door, offsets from SC_START_DOOR / SC_END_DOOR --------------------------
+ED_Y0 = 0
+ED_Y1 = 1
+ED_TOP = 2
+ED_FRAME = 3
+ED_LEAF_ALBEDO = 4
+ED_FRAME_ALBEDO = 5
+ED_SIZE = 6
 
 # --- wall rectangle table columns (one row per rectangle, in drawing order) --------------------------
 WR_SIDE = 0          # +1 left wall, -1 right wall
@@ -86,6 +97,8 @@ LT_SIZE = 5
 FLOOR, CEILING, LEFT, RIGHT, END_NEAR, END_FAR = 0, 1, 2, 3, 4, 5
 _NO_SURFACE = -1
 _BIG = 1e30
+# z below the floor: a door's lower edge is the floor corner, anti-aliased between the planes already
+_BELOW_FLOOR_M = -1.0e6
 
 
 @_kernel
@@ -192,6 +205,23 @@ def _wall_albedo(z, zu, zv, base, texture, sc):
         c = _coverage(sc[SC_BASEBOARD_HEIGHT] - z, -zu, -zv)
         albedo += (sc[SC_BASEBOARD_ALBEDO] - albedo) * c
     return albedo
+
+
+@_kernel
+def _end_door_albedo(albedo, y, z, yu, yv, zu, zv, door, sc):
+    """An end wall's door (its frame, then its leaf) painted over the wall's ``albedo`` at (y, z);
+    ``door`` is SC_START_DOOR or SC_END_DOOR."""
+    top = sc[door + ED_TOP]
+    if top <= 0.0:
+        return albedo
+    y0 = sc[door + ED_Y0]
+    y1 = sc[door + ED_Y1]
+    frame = sc[door + ED_FRAME]
+    if frame > 0.0:
+        cover = _interval(y, y0 - frame, y1 + frame, yu, yv) * _interval(z, _BELOW_FLOOR_M, top + frame, zu, zv)
+        albedo += (sc[door + ED_FRAME_ALBEDO] - albedo) * cover
+    cover = _interval(y, y0, y1, yu, yv) * _interval(z, _BELOW_FLOOR_M, top, zu, zv)
+    return albedo + (sc[door + ED_LEAF_ALBEDO] - albedo) * cover
 
 
 @_kernel
@@ -463,6 +493,8 @@ def render_into(out, rays_x, rays_y, supersample, rotation, centre, scale, sc, w
                             value = albedo * _irradiance(pool, sc[SC_WALL_GAIN], range_m, sc)
                         else:
                             albedo = _wall_albedo(p[2], pu[2], pv[2], sc[SC_END_ALBEDO], texture, sc)
+                            door = SC_START_DOOR if surface == END_NEAR else SC_END_DOOR
+                            albedo = _end_door_albedo(albedo, p[1], p[2], pu[1], pv[1], pu[2], pv[2], door, sc)
                             value = albedo * _irradiance(pool, sc[SC_WALL_GAIN], range_m, sc)
                         total += weight * value
             value = total * norm + 0.5

@@ -8,8 +8,9 @@ Brightness is described by albedos (0 = black, 1 = white) lit by a simple illumi
 (:class:`Lighting`); ceiling light fittings are emissive. The renderer (:mod:`drivers.sim.render`)
 turns a world into images; :meth:`CorridorWorld.generate` builds a seeded, detailed world with the
 features a vision pipeline has to cope with: doors (flush or recessed, with frames whose tops run to
-the vanishing point), baseboards just inside the floor corners, floor tile seams, ceiling panels and
-light fittings, posters and notice boards, surface texture and lighting that falls off with distance.
+the vanishing point), closed doors in the end walls, baseboards just inside the floor corners, floor
+tile seams, ceiling panels and light fittings, posters and notice boards, surface texture and
+lighting that falls off with distance.
 """
 
 from __future__ import annotations
@@ -23,6 +24,8 @@ from robotd.vision.geometry import Corridor
 
 LEFT_WALL = 1
 RIGHT_WALL = -1
+START_WALL = -1      # the end wall at x_min_m
+END_WALL = 1         # the end wall at x_max_m
 
 
 @dataclass(frozen=True)
@@ -57,6 +60,33 @@ class Door:
     leaf_albedo: float = 0.45
     frame_albedo: float = 0.3
     handle_albedo: float = 0.15
+
+
+@dataclass(frozen=True)
+class EndDoor:
+    """A flush door painted on an end wall (a closed door at the corridor's end).
+
+    Attributes
+    ----------
+    end : int
+        ``START_WALL`` (-1, the end wall at ``x_min_m``) or ``END_WALL`` (+1, at ``x_max_m``).
+    y_min_m, y_max_m : float
+        Extent of the leaf across the corridor.
+    height_m : float
+        Top of the leaf above the floor.
+    frame_width_m : float
+        Width of the frame around the leaf; 0 for none.
+    leaf_albedo, frame_albedo : float
+        Brightness of the leaf and of the frame.
+    """
+
+    end: int
+    y_min_m: float
+    y_max_m: float
+    height_m: float
+    frame_width_m: float = 0.06
+    leaf_albedo: float = 0.45
+    frame_albedo: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -172,6 +202,8 @@ class CorridorWorld:
         x of the end wall behind the usual start (the other is at ``x_min_m + length_m``).
     doors, posters, lights : tuple
         Details, see :class:`Door`, :class:`Poster`, :class:`CeilingLight`.
+    end_doors : tuple of EndDoor
+        Doors on the end walls, at most one each.
     surfaces : Surfaces
     lighting : Lighting
     seed : int
@@ -184,6 +216,7 @@ class CorridorWorld:
     doors: tuple[Door, ...] = ()
     posters: tuple[Poster, ...] = ()
     lights: tuple[CeilingLight, ...] = ()
+    end_doors: tuple[EndDoor, ...] = ()
     surfaces: Surfaces = field(default_factory=Surfaces)
     lighting: Lighting = field(default_factory=Lighting)
     seed: int = -1
@@ -198,6 +231,14 @@ class CorridorWorld:
         for item in items:
             if item.side not in (LEFT_WALL, RIGHT_WALL):
                 raise ValueError(f"{item!r}: side must be LEFT_WALL (+1) or RIGHT_WALL (-1)")
+        ends = [door.end for door in self.end_doors]
+        for door in self.end_doors:
+            if door.end not in (START_WALL, END_WALL) or ends.count(door.end) > 1:
+                raise ValueError(f"{door!r}: end must be START_WALL (-1) or END_WALL (+1), one door each")
+            if not (-width / 2 < door.y_min_m - door.frame_width_m and door.y_max_m + door.frame_width_m < width / 2
+                    and door.y_min_m < door.y_max_m and 0 < door.height_m < height - door.frame_width_m):
+                raise ValueError(f"{door!r}: the door and its frame must lie inside the end wall "
+                                 f"(|y| < {width / 2:g} m, z < {height:g} m)")
         for group in (self.surfaces, self.lighting):
             for entry in fields(group):
                 value = getattr(group, entry.name)
@@ -247,6 +288,7 @@ class CorridorWorld:
             doors.extend(side_doors)
             posters.extend(_random_posters(rng, side, corridor, x_min_m, x_max_m, side_doors))
         lights = _random_lights(rng, corridor, x_min_m, x_max_m)
+        end_doors = _random_end_doors(np.random.default_rng([seed, _END_DOOR_STREAM]), corridor, surfaces)
         lighting = Lighting(ambient=float(rng.uniform(0.45, 0.7)),
                             light_reach_m=float(rng.uniform(1.2, 2.0)),
                             floor_gain=1.0,
@@ -255,7 +297,7 @@ class CorridorWorld:
                             falloff_depth=float(rng.uniform(0.25, 0.5)),
                             falloff_distance_m=float(rng.uniform(10.0, 25.0)))
         return cls(corridor=corridor, length_m=length_m, x_min_m=x_min_m, doors=tuple(doors),
-                   posters=tuple(posters), lights=tuple(lights), surfaces=surfaces,
+                   posters=tuple(posters), lights=tuple(lights), end_doors=end_doors, surfaces=surfaces,
                    lighting=lighting, seed=seed)
 
 
@@ -264,6 +306,9 @@ class CorridorWorld:
 _MIN_CORNER_CONTRAST = 0.15
 # Below this opening height a generated corridor gets no doors.
 _MIN_DOOR_HEIGHT_M = 1.5
+# The end walls' doors draw from their own random stream, so that adding them left every other
+# detail of a seed's world as it was.
+_END_DOOR_STREAM = 0xE9D
 
 
 def _random_surfaces(rng: np.random.Generator) -> Surfaces:
@@ -333,6 +378,24 @@ def _random_doors(rng: np.random.Generator, side: int, corridor: Corridor, x_min
         ))
         x += width + 2 * frame + float(rng.uniform(1.5, 8.0))
     return doors
+
+
+def _random_end_doors(rng: np.random.Generator, corridor: Corridor, surfaces: Surfaces) -> tuple[EndDoor, ...]:
+    """A closed door in each end wall of a wide and high enough corridor, one time in two each."""
+    top_m = min(2.1, corridor.height_m - 0.25)
+    doors = []
+    for end in (START_WALL, END_WALL):
+        width = float(rng.uniform(0.8, 1.0))
+        frame = float(rng.uniform(0.04, 0.08))
+        room_m = corridor.width_m / 2 - width / 2 - frame - 0.1      # 10 cm of wall beside the frame
+        if rng.random() < 0.5 or room_m < 0 or top_m < _MIN_DOOR_HEIGHT_M:
+            continue
+        centre = float(rng.uniform(-room_m, room_m))
+        doors.append(EndDoor(end=end, y_min_m=centre - width / 2, y_max_m=centre + width / 2,
+                             height_m=float(rng.uniform(top_m - 0.1, top_m)), frame_width_m=frame,
+                             leaf_albedo=_distinct_albedo(rng, surfaces.end_wall_albedo, 0.2, 0.7),
+                             frame_albedo=_distinct_albedo(rng, surfaces.end_wall_albedo, 0.1, 0.95)))
+    return tuple(doors)
 
 
 def _random_posters(rng: np.random.Generator, side: int, corridor: Corridor, x_min_m: float,
