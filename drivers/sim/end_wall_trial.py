@@ -65,7 +65,7 @@ def facing_end_wall(seed: int, distances_m: tuple[float, ...], poses: tuple[tupl
     for distance_m in distances_m:
         for y_m, yaw_deg in poses:
             m = pipeline.measure(renderer.render(END_WALL_X_M - distance_m, y_m, math.radians(yaw_deg), MOUNT))
-            if m.ok:
+            if m.ok and m.lateral_m is not None:       # an ok measurement always has its offset
                 fixes.append(Fix(distance_m, y_m, yaw_deg, True, math.degrees(m.yaw_rad) - yaw_deg,
                                  m.lateral_m - y_m, ""))
             else:
