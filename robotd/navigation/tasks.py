@@ -173,7 +173,7 @@ def _parse_task(item: Any, where: str, limits: GoalLimits) -> Task:
     if "task" not in item:
         raise GoalRejected(f"{where or 'goal'} has no 'task' (tasks: {', '.join(_PARSERS)})")
     name = item["task"]
-    if name not in _PARSERS:
+    if not isinstance(name, str) or name not in _PARSERS:
         hint = close_match(name, _PARSERS)
         said = f", did you mean '{hint}'?" if hint else ""
         at = f"{where}: " if where else ""

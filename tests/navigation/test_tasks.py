@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from robotd.config import config_from_dict
 from robotd.navigation.tasks import (
@@ -139,3 +141,24 @@ def test_speeds_waits_and_headings_beyond_their_limits():
     assert rejected({"task": "wait", "duration_s": -1}).startswith("wait.duration_s = -1 must be within")
     assert rejected({"task": "turn_to", "yaw_rad": 180}) == "turn_to.yaw_rad = 180 is beyond +-2 pi: headings are radians on the wire"
     assert rejected({"task": "go_to", "x_m": 0, "y_m": 0, "yaw_rad": -90}).startswith("go_to.yaw_rad = -90 is beyond")
+
+
+_SCALARS = st.one_of(st.none(), st.booleans(), st.integers(-10**20, 10**20), st.floats(allow_nan=True), st.text(max_size=12))
+_KEYS = st.sampled_from(["task", "mission", "lateral_m", "to_x_m", "speed_mps", "x_m", "y_m", "yaw_rad",
+                         "duration_s", "follow", ""]) | st.text(max_size=8) | st.integers(-3, 3)
+_VALUES = st.recursive(_SCALARS | st.sampled_from(["follow", "go_to", "turn_to", "turn_around", "wait"]),
+                       lambda inner: st.lists(inner, max_size=4) | st.dictionaries(_KEYS, inner, max_size=5),
+                       max_leaves=20)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(_KEYS, _VALUES, max_size=5))
+def test_any_wire_data_is_parsed_or_refused_with_goal_rejected_never_another_error(args):
+    try:
+        tasks = parse_goal(args, LIMITS)
+    except GoalRejected as exc:
+        assert str(exc)
+        return
+    assert 1 <= len(tasks) <= MAX_TASKS
+    for task in tasks:   # what is accepted is finite and goes back to the wire unchanged
+        assert parse_goal(task_to_wire(task), LIMITS) == (task,)
