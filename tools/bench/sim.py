@@ -10,7 +10,7 @@
 
 The process is pinned to one CPU (``os.sched_setaffinity``) and OpenCV to one thread.
 
-    python tools/bench_sim.py [--width-px 640 --height-px 480 --seconds 5 --fps 30]
+    python -m robotd.tools.bench.sim [--width-px 640 --height-px 480 --seconds 5 --fps 30]
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ def pin_to_one_core() -> str:
 def throughput(config: SimulatorConfig, seconds: float) -> tuple[float, float]:
     """(frames/s, encoder samples/s received) with the MCU firmware streaming at 200 Hz to a link
     that reads it, all in this process."""
-    renderer = CorridorRenderer(CorridorWorld.generate(config.corridor, config.world_length_m, seed=0),
+    x_min_m, length_m = config.world_extent_m()
+    renderer = CorridorRenderer(CorridorWorld.generate(config.corridor, length_m, seed=0, x_min_m=x_min_m),
                                 config.camera_model, config.supersample)
     plant = DiffDrivePlant(config.plant)
     t0_s = time.monotonic()
