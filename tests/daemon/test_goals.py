@@ -71,6 +71,21 @@ def test_follow_goal_is_accepted_shown_in_status_and_reached(robotd):
     assert status["safety"]["doing"] == "stopped"
 
 
+def test_a_mission_runs_its_tasks_in_turn(robotd):
+    start = latest(robotd, "truth")
+    since = time.monotonic()
+    goal_id = start_goal(robotd, mission=[{"task": "turn_around"}, {"task": "wait", "duration_s": 0.2},
+                                          {"task": "turn_around"}])
+    reached = goal_event(robotd, goal_id, FINAL, since, timeout_s=120)
+    assert reached["kind"] == "goal_reached" and reached["tasks"] == 3, reached
+    assert [end["task_index"] for end in reached["task_ends"]] == [0, 1, 2]
+    assert abs(math.remainder(reached["task_ends"][0]["yaw_rad"] - start["yaw_rad"] - math.pi, math.tau)) < 0.1
+    _stopped(robotd)
+    end = latest(robotd, "truth")            # facing the way it started, where it started
+    assert abs(math.remainder(end["yaw_rad"] - start["yaw_rad"], math.tau)) < 0.15
+    assert math.hypot(end["x_m"] - start["x_m"], end["y_m"] - start["y_m"]) < 0.05
+
+
 def _no_goal_and_no_motion(robotd: Robotd, since: float) -> None:
     """Since ``since``: no goal was accepted, the wheels were never commanded, the robot stayed put."""
     assert not [e for e in robotd.sub.of("event", since) if e["kind"] == "goal_accepted"]
