@@ -273,3 +273,63 @@ def run_mission(trial: Trial, goals: Sequence[dict[str, Any]], cruise_mps: float
         sub.close()
         client.close()
     return runs
+
+
+@dataclass
+class TrialRun:
+    """A trial's mission: the goals it drove, or why it could not (``error``)."""
+
+    trial: Trial
+    runs: list[GoalRun] = field(default_factory=list)
+    error: Exception | None = None
+
+    def log(self) -> Path:
+        """The trial's recorded log (the first, if it rotated); TrialError when there is none."""
+        logs = self.trial.log_files()
+        if not logs:
+            raise TrialError(f"{self.trial.name}: robotd recorded no log in {self.trial.log_dir}")
+        return logs[0]
+
+
+def _drive(result: TrialRun, goals: Sequence[dict[str, Any]], cruise_mps: float,
+           on_event: Callable[[str, int, dict], None] | None, on_ready: Callable[[Trial], None] | None,
+           on_done: Callable[[TrialRun], None] | None) -> None:
+    """One trial's thread: wait for its daemon, drive the mission, stop the daemon."""
+    trial = result.trial
+    try:
+        trial.wait_ready()
+        if on_ready is not None:
+            on_ready(trial)
+        callback = None if on_event is None else (lambda number, body: on_event(trial.name, number, body))
+        result.runs = run_mission(trial, goals, cruise_mps, callback)
+    except Exception as exc:     # the caller reports it, after the other trials ended
+        result.error = exc
+    finally:
+        trial.stop()
+    if on_done is not None:
+        on_done(result)
+
+
+def run_trials(trials: Sequence[Trial], goals: Sequence[dict[str, Any]], cruise_mps: float = CRUISE_MPS,
+               on_event: Callable[[str, int, dict], None] | None = None, on_ready: Callable[[Trial], None] | None = None,
+               on_done: Callable[[TrialRun], None] | None = None) -> list[TrialRun]:
+    """Start every trial's daemon at once and drive the same mission on each (a thread per trial);
+    every daemon is stopped when this returns or raises (KeyboardInterrupt included).
+
+    ``on_event(name, number, body)``: each goal event; ``on_ready(trial)``: its daemon is ready;
+    ``on_done(result)``: its daemon stopped (called on its thread).
+    """
+    results = [TrialRun(trial) for trial in trials]
+    threads = []
+    try:
+        for result in results:
+            result.trial.start()
+            threads.append(threading.Thread(target=_drive, args=(result, goals, cruise_mps, on_event, on_ready, on_done),
+                                            name=result.trial.name, daemon=True))
+            threads[-1].start()
+        for thread in threads:
+            thread.join()
+    finally:
+        for result in results:
+            result.trial.stop()
+    return results

@@ -25,13 +25,12 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
 from robotd.mission_report import describe_goal, format_summary, stop_goal, task_label
 from robotd.mission_summary import MissionSummary, summarise, target_checks
-from robotd.mission_trial import CRUISE_MPS, DEMO_MISSION, GoalRun, Trial, run_mission, trial_config
+from robotd.mission_trial import CRUISE_MPS, DEMO_MISSION, Trial, TrialRun, run_trials, trial_config
 from robotd.tools.cli import ArgumentParser, CliError, run_main
 
 PLAIN_PROGRESS_S = 4.0
@@ -95,50 +94,26 @@ class Progress:
             self.line(text)
 
 
-@dataclass
-class Run:
-    """One trial as the demo drives it, and what came of it."""
-
-    trial: Trial
-    runs: list[GoalRun] = field(default_factory=list)
-    error: BaseException | None = None
-    plot: subprocess.Popen | None = None
-
-    @property
-    def label(self) -> str:
-        return self.trial.name
-
-    @property
-    def png(self) -> Path:
-        return self.trial.work_dir / f"{self.trial.directory.name}.png"
-
-    def log(self) -> Path:
-        logs = self.trial.log_files()
-        if not logs:
-            raise CliError(f"{self.label}: robotd recorded no log in {self.trial.log_dir}")
-        return logs[0]
+def png_of(trial: Trial) -> Path:
+    """Where the demo writes a trial's plot."""
+    return trial.work_dir / f"{trial.directory.name}.png"
 
 
-def drive(run: Run, progress: Progress) -> None:
-    """A trial thread: wait for the daemon, drive the mission, stop the daemon, start its plot."""
-    try:
-        run.trial.wait_ready()
-        progress.line(f"{run.label}: robotd --sim ready (api.cmd {run.trial.endpoints['api.cmd']})")
-        run.runs = run_mission(run.trial, DEMO_MISSION, CRUISE_MPS,
-                               on_event=lambda number, body: progress.goal_event(run.label, number, body))
-        for goal_run in run.runs:
-            if goal_run.note:
-                progress.line(f"{run.label}: goal {goal_run.goal_id} cancelled by the client: {goal_run.note}")
-    except Exception as exc:     # reported by the main thread, after the other run ended
-        run.error = exc
-    finally:
-        run.trial.stop()
-    if run.error is None:
-        run.plot = subprocess.Popen([sys.executable, "-m", "robotd.tools.dump_cli", str(run.log()), "plot",
-                                     "-o", str(run.png)], stdout=subprocess.DEVNULL)
+def start_plot(result: TrialRun, plots: dict[str, subprocess.Popen]) -> None:
+    """``robotd-dump LOG plot`` of a trial whose daemon stopped, while the other one still drives."""
+    if result.error is None:
+        plots[result.trial.name] = subprocess.Popen(
+            [sys.executable, "-m", "robotd.tools.dump_cli", str(result.log()), "plot", "-o", str(png_of(result.trial))],
+            stdout=subprocess.DEVNULL)
 
 
-def report(on: Run, off: Run, on_summary: MissionSummary, off_summary: MissionSummary, out: Path) -> None:
+def print_notes(result: TrialRun, progress: Progress) -> None:
+    for goal_run in result.runs:
+        if goal_run.note:
+            progress.line(f"{result.trial.name}: goal {goal_run.goal_id} cancelled by the client: {goal_run.note}")
+
+
+def report(on: TrialRun, off: TrialRun, on_summary: MissionSummary, off_summary: MissionSummary, out: Path) -> None:
     """The summary, the contrast with vision off, and where everything is."""
     print(f"\n=== vision on: {on.log()}", file=sys.stderr)
     print(format_summary(on_summary, target_checks(on_summary)), file=sys.stderr)
@@ -155,7 +130,7 @@ def report(on: Run, off: Run, on_summary: MissionSummary, off_summary: MissionSu
     print(f"its odometry vs truth: lateral RMS {off_summary.odometry['rms_lateral_m'] * 100:.1f} cm, "
           f"yaw RMS {off_summary.odometry['rms_yaw_deg']:.1f} deg over {off_summary.driven_m:.2f} m", file=sys.stderr)
     log = on.log()
-    print(f"\nplots: {on.png} {off.png}\nreplay the log through vision and the EKF: .venv/bin/robotd-replay {log}"
+    print(f"\nplots: {png_of(on.trial)} {png_of(off.trial)}\nreplay the log through vision and the EKF: .venv/bin/robotd-replay {log}"
           f"\nexport it for Foxglove: .venv/bin/robotd-dump {log} mcap -o {out / 'mission.mcap'}"
           f"\ninspect it: .venv/bin/robotd-dump {log} info", file=sys.stderr)
 
@@ -165,32 +140,30 @@ def run(argv: list[str] | None) -> None:
     parser.add_argument("--out", type=Path, default=Path("demo-output"), help="where to write everything")
     args = parser.parse_args(argv)
     t0_s = time.monotonic()
-    out: Path = args.out
-    on, off = (Run(Trial(name, trial_config(vision), out)) for name, vision in (("vision on", True), ("vision off", False)))
-    for r in (on, off):
-        shutil.rmtree(r.trial.directory, ignore_errors=True)     # no stale log of an earlier run
+    trials = [Trial(name, trial_config(vision), args.out) for name, vision in (("vision on", True), ("vision off", False))]
+    for trial in trials:
+        shutil.rmtree(trial.directory, ignore_errors=True)     # no stale log of an earlier run
     progress = Progress(sys.stderr, t0_s)
     progress.line("starting two robotd --sim daemons, vision on and off (a first run compiles the vision "
                   "and renderer kernels: a minute or more on two cores; later runs start in seconds)")
-    threads = []
-    try:
-        for r in (on, off):
-            r.trial.start()
-            threads.append(threading.Thread(target=drive, args=(r, progress), name=r.label, daemon=True))
-            threads[-1].start()
-        for thread in threads:
-            thread.join()
-    finally:
-        for r in (on, off):
-            r.trial.stop()
-    for r in (on, off):
-        if r.error is not None:
-            raise CliError(f"{r.label}: {r.error}")
+    plots: dict[str, subprocess.Popen] = {}
+
+    def done(result: TrialRun) -> None:
+        print_notes(result, progress)
+        start_plot(result, plots)
+
+    results = run_trials(trials, DEMO_MISSION, CRUISE_MPS, on_event=progress.goal_event, on_done=done,
+                         on_ready=lambda trial: progress.line(f"{trial.name}: robotd --sim ready "
+                                                              f"(api.cmd {trial.endpoints['api.cmd']})"))
+    for result in results:
+        if result.error is not None:
+            raise CliError(f"{result.trial.name}: {result.error}")
+    on, off = results
     summaries = summarise(on.log()), summarise(off.log())
-    for r in (on, off):
-        if r.plot is not None and r.plot.wait():
-            print(f"demo: robotd-dump plot of {r.log()} failed with status {r.plot.returncode}", file=sys.stderr)
-    report(on, off, *summaries, out)
+    for name, plot in plots.items():
+        if plot.wait():
+            print(f"demo: robotd-dump plot of the {name} log failed with status {plot.returncode}", file=sys.stderr)
+    report(on, off, *summaries, args.out)
     print(f"\ndemo: done in {time.monotonic() - t0_s:.0f} s", file=sys.stderr)
 
 
