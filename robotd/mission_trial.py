@@ -254,7 +254,8 @@ def run_mission(trial: Trial, goals: Sequence[dict[str, Any]], cruise_mps: float
     robotd.client.ClientError
         A goal refused (other than "not localised" at the start), or the daemon went silent.
     """
-    where = settings(endpoint=trial.endpoints["api.cmd"], pub_endpoint=trial.endpoints["api.pub"], timeout_s=10.0)
+    # 30 s per request: on a two-core machine at load 16 a goal request went unanswered for 10 s
+    where = settings(endpoint=trial.endpoints["api.cmd"], pub_endpoint=trial.endpoints["api.pub"], timeout_s=30.0)
     client = Client(where)
     sub = goal_subscriber(where)
     initial = trial.config["initial_pose"]
