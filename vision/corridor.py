@@ -53,8 +53,12 @@ class MatchParams:
         Neighbouring supporting pixels are not independent; the effective number of samples of a
         segment is ``support / support_correlation``.
     lateral_floor_m : float
-        Model error added in quadrature to each candidate's lateral estimate, metres
-        (edge bias, the corridor's true width against its nominal one).
+        Model error added in quadrature to each candidate's lateral estimate when matching (its
+        weight and gate), metres (edge bias, the corridor's true width against its nominal one).
+    lateral_model_std_m : float
+        The same model error in the reported covariance, per line (it averages over lines like
+        independent noise), metres: the real corridor's cross-section and corner edges against
+        the nominal ones. 0 for a rendered corridor, whose cross-section is exact.
     gate_sigmas : float
         A candidate agrees with a hypothesis within this many standard deviations.
     min_elevation_rad : float
@@ -120,6 +124,7 @@ class MatchParams:
     pixel_noise_floor_px: float = 0.5
     support_correlation: float = 4.0
     lateral_floor_m: float = 0.015
+    lateral_model_std_m: float = 0.015
     gate_sigmas: float = 3.0
     min_elevation_rad: float = math.radians(2.0)
     corner_score: float = 10.0
@@ -448,7 +453,7 @@ def _lateral_with_covariance(candidates: _Candidates, best: _Hypothesis, weights
     row_height = np.where(best.baseboards, best.baseboard_m or 0.0, candidates.corner_z_m)[used]
     line_std = np.abs(height - row_height) * candidates.cot_std[used]
     # the per-line model floor averages down like independent noise
-    cov[1, 1] += float(np.sum(gains**2 * (line_std**2 + params.lateral_floor_m**2)))
+    cov[1, 1] += float(np.sum(gains**2 * (line_std**2 + params.lateral_model_std_m**2)))
     dof = int(used.sum()) - (2 if best.baseboard_m is not None else 1)
     if dof > 0 and best.chi2 > dof:
         cov = cov * (best.chi2 / dof)  # scatter larger than modelled: trust the scatter
