@@ -302,15 +302,23 @@ def best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses,
     remaining_after = np.zeros(votes.size + 1)
     for q in range(votes.size - 1, -1, -1):
         remaining_after[q] = remaining_after[q + 1] + lengths[votes[q]]
-    # per voting segment, contiguous: n x m (the score's triple product), m, squared limit
-    vote_cross = np.empty((votes.size, 3))
-    vote_ray = np.empty((votes.size, 3))
-    vote_limit2 = np.empty(votes.size)
-    for q in range(votes.size):
+    # per voting segment, one array per component (the scoring loop then runs in SIMD lanes):
+    # n x m (the score's triple product), m, squared limit, length
+    n_votes = votes.size
+    vote_cross = np.empty((3, n_votes))
+    vote_ray = np.empty((3, n_votes))
+    vote_limit2 = np.empty(n_votes)
+    vote_length = np.empty(n_votes)
+    cross = np.empty(3)
+    for q in range(n_votes):
         line = votes[q]
-        _cross(normals[line], mid_rays[line], vote_cross[q])
-        vote_ray[q, :] = mid_rays[line]
+        _cross(normals[line], mid_rays[line], cross)
+        for r in range(3):
+            vote_cross[r, q] = cross[r]
+            vote_ray[r, q] = mid_rays[line, r]
         vote_limit2[q] = _limit2(lengths[line], sin_inlier, inlier_px)
+        vote_length[q] = lengths[line]
+    fits = np.empty(_SCORE_BLOCK)
     best_score = -1.0
     best = np.full((3, 3), np.nan)
     frame = np.empty((3, 3), np.float64)
@@ -329,20 +337,49 @@ def best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses,
             continue
         _cross_unit(frame[0], frame[1], frame[2])
         score = 0.0
-        for q in range(votes.size):
-            if score + remaining_after[q] <= best_score:
+        stopped = False
+        # blocks of votes: each block's agreements in SIMD lanes, then summed in vote order with
+        # the early stop checked per vote (the same sums and stop as one vote at a time)
+        for start in range(0, n_votes, _SCORE_BLOCK):
+            end = min(start + _SCORE_BLOCK, n_votes)
+            if score + remaining_after[start] <= best_score:
                 break  # even if every remaining segment agreed, this frame could not win
-            best_fit = 0.0
-            for a in range(3):
-                fit = _agreement(vote_cross[q], vote_ray[q], vote_limit2[q], frame[a])
-                best_fit = max(best_fit, fit)
-            score += best_fit * lengths[votes[q]]
+            _block_agreement(vote_cross, vote_ray, vote_limit2, frame, start, end, fits)
+            for q in range(start, end):
+                if score + remaining_after[q] <= best_score:
+                    stopped = True
+                    break
+                score += fits[q - start] * vote_length[q]
+            if stopped:
+                break
         if score > best_score:
             best_score = score
             best[:, :] = frame
             needed = expected_hits / _hit_probability(normals, mid_rays, lengths, seeds, best,
                                                       total, sin_inlier, inlier_px)
     return best
+
+
+#: votes scored per SIMD block in :func:`best_manhattan_frame`
+_SCORE_BLOCK = 16
+
+
+@njit_cached(error_model="numpy")   # a masked-out lane may divide by zero; no exception check in the loop
+def _block_agreement(cross, ray, limit2, frame, start, end, out):
+    """out[q - start] = max over the frame's three directions of :func:`_agreement` of vote q,
+    for q in [start, end) (the same arithmetic, written branch-free so that it vectorises)."""
+    for q in range(start, end):
+        best_fit = 0.0
+        for a in range(3):
+            along = ray[0, q] * frame[a, 0] + ray[1, q] * frame[a, 1] + ray[2, q] * frame[a, 2]
+            norm2 = 1.0 - along * along
+            dot = cross[0, q] * frame[a, 0] + cross[1, q] * frame[a, 1] + cross[2, q] * frame[a, 2]
+            sine2 = max(0.0, 1.0 - dot * dot / norm2)
+            fit = 1.0 - sine2 / limit2[q]
+            if norm2 < 1e-18 or sine2 >= limit2[q]:
+                fit = 0.0
+            best_fit = max(best_fit, fit)
+        out[q - start] = best_fit
 
 
 @njit_cached
