@@ -148,7 +148,7 @@ def task_position(task: Any) -> tuple[float, float] | None:
 
 def event_pose(body: dict[str, Any]) -> tuple[float, float, float] | None:
     """The fused pose (x_m, y_m, yaw_rad) an end event carries, or None."""
-    values = [body.get(key) for key in ("x_m", "y_m", "yaw_rad")]
-    if not all(_finite(value) for value in values):
+    x_m, y_m, yaw_rad = (body.get(key) for key in ("x_m", "y_m", "yaw_rad"))
+    if not (_finite(x_m) and _finite(y_m) and _finite(yaw_rad)):
         return None
-    return float(values[0]), float(values[1]), float(values[2])
+    return float(x_m), float(y_m), float(yaw_rad)  # type: ignore[arg-type]  # _finite checked them

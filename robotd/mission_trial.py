@@ -269,7 +269,8 @@ def run_mission(trial: Trial, goals: Sequence[dict[str, Any]], cruise_mps: float
             if not run.reached and stop_on_failure:
                 break
             target = goal_targets([goal], start)[-1]
-            start = tuple(s if t is None else t for s, t in zip(start, (target.x_m, target.y_m, target.yaw_rad)))
+            start = (start[0] if target.x_m is None else target.x_m, start[1] if target.y_m is None else target.y_m,
+                     start[2] if target.yaw_rad is None else target.yaw_rad)
     finally:
         sub.close()
         client.close()
