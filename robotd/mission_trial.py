@@ -295,11 +295,15 @@ class TrialRun:
 
 def _drive(result: TrialRun, goals: Sequence[dict[str, Any]], cruise_mps: float,
            on_event: Callable[[str, int, dict], None] | None, on_ready: Callable[[Trial], None] | None,
-           on_done: Callable[[TrialRun], None] | None) -> None:
-    """One trial's thread: wait for its daemon, drive the mission, stop the daemon."""
+           on_done: Callable[[TrialRun], None] | None, started: threading.Event) -> None:
+    """One trial's thread: wait for its daemon (``started`` set then, ready or not), drive the
+    mission, stop the daemon."""
     trial = result.trial
     try:
-        trial.wait_ready()
+        try:
+            trial.wait_ready()
+        finally:
+            started.set()
         if on_ready is not None:
             on_ready(trial)
         callback = None if on_event is None else (lambda number, body: on_event(trial.name, number, body))
@@ -314,20 +318,28 @@ def _drive(result: TrialRun, goals: Sequence[dict[str, Any]], cruise_mps: float,
 
 def run_trials(trials: Sequence[Trial], goals: Sequence[dict[str, Any]], cruise_mps: float = CRUISE_MPS,
                on_event: Callable[[str, int, dict], None] | None = None, on_ready: Callable[[Trial], None] | None = None,
-               on_done: Callable[[TrialRun], None] | None = None) -> list[TrialRun]:
-    """Start every trial's daemon at once and drive the same mission on each (a thread per trial);
-    every daemon is stopped when this returns or raises (KeyboardInterrupt included).
+               on_done: Callable[[TrialRun], None] | None = None, staggered: bool = False) -> list[TrialRun]:
+    """Drive the same mission on every trial at the same time, a thread per trial; every daemon
+    is stopped when this returns or raises (KeyboardInterrupt included).
+
+    ``staggered``: each daemon starts when the one before it is ready, not at once; they still
+    drive at the same time. The first then compiles the kernels they share (the estimator's) on
+    a cold numba cache and the next loads them, so on two cores the first one's compile (its
+    vision and its simulator's renderer) does not share the CPU with a third compiling process.
 
     ``on_event(name, number, body)``: each goal event; ``on_ready(trial)``: its daemon is ready;
     ``on_done(result)``: its daemon stopped (called on its thread).
     """
     results = [TrialRun(trial) for trial in trials]
+    started = [threading.Event() for _ in results]
     threads = []
     try:
-        for result in results:
+        for k, result in enumerate(results):
+            if staggered and k:
+                started[k - 1].wait()
             result.trial.start()
-            threads.append(threading.Thread(target=_drive, args=(result, goals, cruise_mps, on_event, on_ready, on_done),
-                                            name=result.trial.name, daemon=True))
+            threads.append(threading.Thread(target=_drive, name=result.trial.name, daemon=True, args=(
+                result, goals, cruise_mps, on_event, on_ready, on_done, started[k])))
             threads[-1].start()
         for thread in threads:
             thread.join()

@@ -2,10 +2,12 @@
 
     ./run demo [--out DIR]
 
-Two daemons run at once, each ``robotd --sim`` (the real MCU driver over the simulator's pty, the
+Two daemons drive at the same time, each ``robotd --sim`` (the real MCU driver over the simulator's pty, the
 simulated camera, recording on; wheel radii off by +-2 % and the wheel base by 3 %, robotd-sim's
 defaults), each driven by a client through the API (:mod:`robotd.mission_trial`): follow the
-centreline to 8 m, turn around, come back 0.4 m left of it to 1 m, turn around.
+centreline to 8 m, turn around, come back 0.4 m left of it to 1 m, turn around. The vision-off
+daemon starts when the vision-on one is ready (on a cold numba cache it then loads the
+estimator's kernels the first one compiled).
 
 - **vision on**: the daemon as shipped (camera, vision, the EKF estimating the wheel parameters);
 - **vision off**: ``vision.enabled: false``, no limit on blind distance, wide uncertainty limits:
@@ -144,15 +146,16 @@ def run(argv: list[str] | None) -> None:
     for trial in trials:
         shutil.rmtree(trial.directory, ignore_errors=True)     # no stale log of an earlier run
     progress = Progress(sys.stderr, t0_s)
-    progress.line("starting two robotd --sim daemons, vision on and off (a first run compiles the vision "
-                  "and renderer kernels: a minute or more on two cores; later runs start in seconds)")
+    progress.line("starting robotd --sim with vision on, then with vision off when the first is ready (a first "
+                  "run compiles the vision, renderer and estimator kernels: a minute or more on two cores; later "
+                  "runs start in seconds)")
     plots: dict[str, subprocess.Popen] = {}
 
     def done(result: TrialRun) -> None:
         print_notes(result, progress)
         start_plot(result, plots)
 
-    results = run_trials(trials, DEMO_MISSION, CRUISE_MPS, on_event=progress.goal_event, on_done=done,
+    results = run_trials(trials, DEMO_MISSION, CRUISE_MPS, on_event=progress.goal_event, on_done=done, staggered=True,
                          on_ready=lambda trial: progress.line(f"{trial.name}: robotd --sim ready "
                                                               f"(api.cmd {trial.endpoints['api.cmd']})"))
     for result in results:

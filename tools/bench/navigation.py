@@ -2,7 +2,7 @@
 
     .venv/bin/python -m robotd.tools.bench.navigation [--seeds 0,1,2,3,4] [--keep DIR] [--json OUT]
 
-For each seed, two ``robotd --sim --sim-args "--seed N"`` run the demo's mission at once
+For each seed, two ``robotd --sim --sim-args "--seed N"`` run the demo's mission at the same time
 (:mod:`robotd.mission_trial`: follow the centreline to 8 m, turn around, back 0.4 m left of it to
 1 m, turn around; cruise 0.5 m/s): one as shipped (vision on), one on odometry alone (vision off).
 The simulator's wheel radii are off by +-2 % and its wheel base by 3 % (robotd-sim's defaults);
@@ -63,7 +63,7 @@ def run_seed(seed: int, work_dir: Path) -> SeedResult:
     """The mission with vision on and off at once, for one simulator seed."""
     trials = [Trial(name, trial_config(vision), work_dir / f"seed-{seed}", sim_args=f"--seed {seed}")
               for name, vision in (("vision on", True), ("vision off", False))]
-    results = run_trials(trials, DEMO_MISSION, CRUISE_MPS)
+    results = run_trials(trials, DEMO_MISSION, CRUISE_MPS, staggered=True)
     for result in results:
         if result.error is not None:
             raise TrialError(f"seed {seed}, {result.trial.name}: {result.error}")
