@@ -18,16 +18,21 @@ from robotd.navigation.profile import Profile
 
 Pose = tuple[float, float, float]
 BACK_UP_MPS = 0.1
+VIEW_AXIS_RAD = math.radians(20.0)
+"""A heading within this of the corridor axis (either way) has the vanishing point in view of any
+usual camera, so vision must give a fix there; across the corridor it may see only a wall."""
 """Top speed when a drive backs up to a stop point it passed: short distances, no lateral control."""
 
 
 @dataclass
 class Step:
-    """What a motion wants now: the target command and whether it has finished."""
+    """What a motion wants now: the target command, whether it has finished, or why it cannot
+    go on (``failure``: the detail of a ``not_localised`` goal failure)."""
 
     linear_mps: float
     angular_radps: float
     done: bool = False
+    failure: str | None = None
 
 
 @dataclass(frozen=True)
@@ -115,8 +120,10 @@ class Turn:
         How long after the turn's command reached zero the robot counts as still: the settle
         phase waits for an image exposed after that.
     settle_timeout_s : float
-        Longest wait for such an image; then the motion ends on the heading it has (the guard's
-        blind-distance rule covers a camera that stopped).
+        Longest wait for such an image. Then, if the target is within :data:`VIEW_AXIS_RAD` of the
+        corridor axis (where vision must see the vanishing point), the heading cannot be trusted
+        (odometry lost part of the turn, or the camera stopped): the motion fails. Across the
+        corridor, where the camera may see only a wall, it ends on the heading it has.
     max_corrections : int
         Most re-turns after a settle.
     """
@@ -132,6 +139,7 @@ class Turn:
         self.still_s = still_s
         self.settle_timeout_s = settle_timeout_s
         self.max_corrections = max_corrections
+        self.expect_fix = vision_enabled and abs(math.sin(self.target_rad)) < math.sin(VIEW_AXIS_RAD)
         self.corrections = 0
         self.to_go = math.inf
         self.state = "turning"            # turning -> stopping -> settling -> (turning again) -> done
@@ -158,6 +166,11 @@ class Turn:
             seen = inputs.last_vision_t_s >= self._rest_t_s + self.still_s
             if not seen and waited_s < self.settle_timeout_s:
                 return Step(0.0, 0.0)
+            if not seen and self.expect_fix:
+                return Step(0.0, 0.0, failure=(
+                    f"no camera image accepted within {self.settle_timeout_s:g} s after turning to "
+                    f"{math.degrees(self.target_rad):.1f} deg, along the corridor where vision must see it: "
+                    "the heading after the turn is not confirmed"))
         elif waited_s < self.still_s:
             return Step(0.0, 0.0)
         # correct when the settled heading is off by more than half the tolerance: margin for noise

@@ -224,13 +224,16 @@ class Navigator:
 
     def _advance(self, goal: _Goal, inputs: Inputs) -> tuple[float, float] | None:
         """The target command of the current motion, moving on through finished motions and tasks;
-        None when the goal was reached with this update."""
+        None when the goal ended with this update (reached, or failed by a motion)."""
         while True:
             if goal.motions is None:
                 goal.motions = self._plan(goal.tasks[goal.index], inputs.pose)
                 goal.best_to_go, goal.progress_t_s = math.inf, inputs.t_s
             if goal.motions:
                 step = goal.motions[0].step(inputs)
+                if step.failure is not None:
+                    self.fail(inputs.t_s, "not_localised", step.failure)
+                    return None
                 if not step.done:
                     return step.linear_mps, step.angular_radps
                 goal.motions.pop(0)

@@ -253,3 +253,16 @@ def test_the_demo_mission_on_the_estimators_fused_pose():
         else:
             assert yaw_error(yaw, 0.0 if index == 3 else math.pi) <= math.radians(2.0), index
     assert np.abs(xy[:, 1]).max() < 0.72
+
+
+def test_a_turn_along_the_corridor_that_no_image_confirms_fails_not_localised():
+    # facing along the corridor the camera must see the vanishing point: no accepted image after
+    # the turn means the heading is not what the filter believes (odometry lost part of the turn)
+    loop = Loop(seed=13, vision=False)
+    loop.start("g", [TurnAround(), Follow(0.0, -3.0)])
+    run = loop.until_done()
+    final = run.final()
+    assert final.kind == "goal_failed" and final.fields["cause"] == "not_localised"
+    assert "not confirmed" in final.detail and final.fields["task_index"] == 0
+    assert abs(loop.plant.pose[0]) < 0.01             # the follow never started
+    assert run.commands[-1] in ((0.0, 0.0), None)
