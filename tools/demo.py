@@ -50,15 +50,18 @@ class Progress:
         self._latest: dict[str, str] = {}
         self._printed_s: dict[str, float] = {}
 
-    def line(self, text: str) -> None:
+    def line(self, text: str, ended: str | None = None) -> None:
+        """Print ``text`` as a line of its own; ``ended``: that run's live progress is over."""
         with self._lock:
             clear = "\r\x1b[K" if self.live and self._latest else ""
+            self._latest.pop(ended or "", None)
             print(f"{clear}[{time.monotonic() - self.t0_s:5.1f} s] {text}", file=self.stream, flush=True)
             self._redraw()
 
     def _redraw(self) -> None:
         if self.live and self._latest:
-            print("\r\x1b[K" + " | ".join(self._latest.values()), end="", file=self.stream, flush=True)
+            width = shutil.get_terminal_size().columns - 1     # a wrapped line would not redraw in place
+            print("\r\x1b[K" + " | ".join(self._latest.values())[:width], end="", file=self.stream, flush=True)
 
     def goal_event(self, label: str, number: int, body: dict) -> None:
         kind = body.get("kind")
@@ -67,13 +70,12 @@ class Progress:
         if kind == "goal_progress":
             self._progress(label, where, body)
             return
-        self._latest.pop(label, None)
         if kind == "goal_accepted":
-            self.line(f"{label}: {where}: accepted")
+            self.line(f"{label}: {where}: accepted", ended=label)
         else:
             pose = ", ".join(f"{body[k]:+.2f}" for k in ("x_m", "y_m") if isinstance(body.get(k), float))
             cause = f" ({body['cause']})" if body.get("cause") else ""
-            self.line(f"{label}: {where}: {str(kind).removeprefix('goal_')}{cause} at fused ({pose})")
+            self.line(f"{label}: {where}: {str(kind).removeprefix('goal_')}{cause} at fused ({pose})", ended=label)
 
     def _progress(self, label: str, where: str, body: dict) -> None:
         to_go = body.get("distance_to_go_m")
