@@ -16,6 +16,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robotd.vision.camera_model import CameraModel
+from robotd.vision.corridor import MatchParams
+from robotd.vision.geometry import CameraMount, Corridor
+from robotd.vision.pipeline import VisionPipeline
+from robotd.vision.uncertainty import EXACT_CALIBRATION
+
 WRONG_YAW_RAD = math.radians(2.0)
 CONFIDENT_YAW_STD_RAD = math.radians(0.5)
 
@@ -63,3 +69,11 @@ def confidently_wrong(yaw_error_rad: np.ndarray | list[float], yaw_std_rad: np.n
     error = np.abs(np.asarray(yaw_error_rad, dtype=np.float64))
     std = np.asarray(yaw_std_rad, dtype=np.float64)
     return (error > WRONG_YAW_RAD) & (std < CONFIDENT_YAW_STD_RAD)
+
+
+def rendered_pipeline(camera: CameraModel, mount: CameraMount, corridor: Corridor) -> VisionPipeline:
+    """The pipeline for frames rendered through ``camera`` in ``corridor``: told that the setup is
+    exact (the renderer uses this very calibration, and the corridor's cross-section is the
+    nominal one), so the covariance holds only the image's own error terms (:mod:`vision.uncertainty`)."""
+    return VisionPipeline(camera, mount, corridor, match=MatchParams(lateral_model_std_m=0.0),
+                          uncertainty=EXACT_CALIBRATION, expected_pitch_rad=mount.pitch_rad)

@@ -23,11 +23,9 @@ import numpy as np
 
 from robotd.drivers.sim.render import CorridorRenderer
 from robotd.drivers.sim.world import CorridorWorld
-from robotd.tools.eval.consistency import confidently_wrong, z_stats
+from robotd.tools.eval.consistency import confidently_wrong, rendered_pipeline, z_stats
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
-from robotd.vision.pipeline import VisionPipeline
-from robotd.vision.uncertainty import EXACT_CALIBRATION
 
 CORRIDOR = Corridor(width_m=2.0, height_m=2.5)
 MOUNT = CameraMount(height_m=0.32, pitch_rad=math.radians(4.0), forward_m=0.12, left_m=-0.02)
@@ -55,8 +53,7 @@ def measure_lens(name: str, poses: int, seed: int) -> tuple[np.ndarray, np.ndarr
     rng = np.random.default_rng(seed)
     lens = camera(name)
     renderer = CorridorRenderer(CorridorWorld.generate(CORRIDOR, length_m=60.0, seed=seed), lens)
-    # the renderer uses this very calibration: exactly known (vision.uncertainty)
-    pipeline = VisionPipeline(lens, MOUNT, CORRIDOR, expected_pitch_rad=MOUNT.pitch_rad, uncertainty=EXACT_CALIBRATION)
+    pipeline = rendered_pipeline(lens, MOUNT, CORRIDOR)
     errors, covs = [], []
     for _ in range(poses):
         x_m, y_m = float(rng.uniform(2.0, 35.0)), float(rng.uniform(-0.5, 0.5))

@@ -36,11 +36,10 @@ from robotd.drivers.sim.calibration import camera_info
 from robotd.drivers.sim.render import CorridorRenderer, degrade
 from robotd.drivers.sim.world import CorridorWorld
 from robotd.tools.cli import ErrorKinds
-from robotd.tools.eval.consistency import ZStats, confidently_wrong, z_stats
+from robotd.tools.eval.consistency import ZStats, confidently_wrong, rendered_pipeline, z_stats
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
-from robotd.vision.pipeline import Prior, VisionMeasurement, VisionPipeline
-from robotd.vision.uncertainty import EXACT_CALIBRATION
+from robotd.vision.pipeline import Prior, VisionMeasurement
 
 CORRIDORS = (Corridor(2.0, 2.5), Corridor(1.6, 2.4), Corridor(2.6, 3.0))
 HFOV_DEG = (55.0, 75.0)
@@ -127,9 +126,7 @@ def run(poses_per_setting: int, seed: int, log=print) -> list[Result]:
         renderer = CorridorRenderer(world, camera)
         for _ in range(poses_per_setting):
             pose = random_pose(rng, corridor)
-            # the renderer uses this very calibration: exactly known (vision.uncertainty)
-            pipeline = VisionPipeline(camera, pose.mount, corridor, expected_pitch_rad=pose.mount.pitch_rad,
-                                      uncertainty=EXACT_CALIBRATION)
+            pipeline = rendered_pipeline(camera, pose.mount, corridor)
             exposure = float(rng.uniform(0.6, 1.4))
             clean = renderer.render(pose.x_m, pose.y_m, pose.yaw_rad, pose.mount)
             dirty = degraded(renderer.render(pose.x_m, pose.y_m, pose.yaw_rad, pose.mount, exposure), rng)

@@ -18,7 +18,10 @@ Figures printed:
     and the matched true direction is the one nearest the VP. Median |z|, shares beyond 3 and 5
     sigma and the maximum, for all images and for the two halves of the list (even and odd
     positions in images.json: tune on one, check on the other), and the confidently wrong images
-    (off by > 2 deg, reported std < 0.5 deg: :mod:`robotd.tools.eval.consistency`).
+    (off by > 2 deg, reported std < 0.5 deg: :mod:`robotd.tools.eval.consistency`); per half, the
+    least-squares slope e of yaw error = e sin(yaw) cos(yaw), the focal-length error the errors
+    imply (``--focal-rel-std`` sets the one the pipeline assumes: give it one half's slope and read
+    the other half's |z|); the median share of each term of the yaw variance.
 
 Usage::
 
@@ -32,7 +35,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -41,6 +44,7 @@ import numpy as np
 from robotd.tools.eval.consistency import confidently_wrong, z_stats
 from robotd.vision.camera_model import CalibrationError, CameraModel
 from robotd.vision.hough import detect_segments
+from robotd.vision.uncertainty import DEFAULT_UNCERTAINTY, UncertaintyParams
 from robotd.vision.vanishing import VanishingPoint, find_vanishing_point
 
 # tools/eval/vp_real.py -> the folder beside the repository
@@ -73,6 +77,7 @@ class Score:
     forward_deg: float           # to the ground-truth direction nearest the optical axis
     seconds: float
     yaw_error_rad: float = math.nan   # horizontal angle to the nearest true direction (nan: no VP)
+    true_yaw_rad: float = math.nan    # horizontal angle of that true direction
     yaw_std_rad: float = math.nan     # reported, accepted measurements only
     yaw_var_terms: dict[str, float] = field(default_factory=dict)
 
@@ -124,31 +129,43 @@ def horizontal_angle_rad(direction: np.ndarray) -> float:
     return math.atan2(float(direction[0]), math.hypot(float(direction[1]), float(direction[2])))
 
 
-def yaw_error_rad(camera: CameraModel, point_px: np.ndarray | None, directions: np.ndarray) -> float:
-    """Horizontal angle of the VP minus that of the nearest true direction (sign aligned), radians."""
+def matched_yaws_rad(camera: CameraModel, point_px: np.ndarray | None, directions: np.ndarray
+                     ) -> tuple[float, float]:
+    """Horizontal angles of the VP and of the true direction nearest it (sign aligned), radians (nan: no VP)."""
     if point_px is None or not np.all(np.isfinite(point_px)):
-        return math.nan
+        return math.nan, math.nan
     ray = np.linalg.solve(camera.K, np.array([point_px[0], point_px[1], 1.0]))
     ray /= np.linalg.norm(ray)
     match = directions[int(np.argmax(np.abs(directions @ ray)))]
     match = match * math.copysign(1.0, float(match @ ray))
-    return horizontal_angle_rad(ray) - horizontal_angle_rad(match)
+    return horizontal_angle_rad(ray), horizontal_angle_rad(match)
+
+
+def focal_scale_slope(scores: list[Score]) -> float:
+    """Least-squares e of yaw error = e sin(yaw) cos(yaw) over the scores with a VP: the relative
+    focal-length error the errors imply (vision.uncertainty)."""
+    pairs = np.array([(s.true_yaw_rad, s.yaw_error_rad) for s in scores if math.isfinite(s.yaw_error_rad)])
+    if not len(pairs):
+        return math.nan
+    x = np.sin(pairs[:, 0]) * np.cos(pairs[:, 0])
+    return float(np.sum(x * pairs[:, 1]) / np.sum(x * x))
 
 
 def score(camera: CameraModel, scene: Scene, found: Detection, seconds: float) -> Score:
     errors = angular_errors_deg(camera, found.point_px, scene.directions)
+    vp_yaw, true_yaw = matched_yaws_rad(camera, found.point_px, scene.directions)
     return Score(float(errors.min()), float(errors[forward_index(scene.directions)]), seconds,
-                 yaw_error_rad(camera, found.point_px, scene.directions), found.yaw_std_rad, found.yaw_var_terms)
+                 vp_yaw - true_yaw, true_yaw, found.yaw_std_rad, found.yaw_var_terms)
 
 
 # --- robotd ------------------------------------------------------------------------------------
 
-def robotd_vp(camera: CameraModel, direct: bool):
+def robotd_vp(camera: CameraModel, direct: bool, uncertainty: UncertaintyParams = DEFAULT_UNCERTAINTY):
     """A function image -> :class:`Detection` as robotd reports it (``direct``: VP only, no acceptance)."""
     if direct:
         def detect(image: np.ndarray) -> Detection:
             segments = detect_segments(image)
-            ideal = camera.undistort_points(segments.endpoints_px.reshape(-1, 2)).reshape(-1, 4)
+            ideal, _ = camera.undistort_segments(segments.endpoints_px)
             lengths = np.hypot(ideal[:, 2] - ideal[:, 0], ideal[:, 3] - ideal[:, 1])
             weights = segments.support * lengths**2 / np.maximum(segments.residual_px, 0.3) ** 2
             found = find_vanishing_point(ideal, weights / max(weights.max(initial=0.0), 1e-300), camera)
@@ -156,7 +173,7 @@ def robotd_vp(camera: CameraModel, direct: bool):
         return detect
     from robotd.vision.pipeline import VisionPipeline
 
-    pipeline = VisionPipeline(camera, None, None)
+    pipeline = VisionPipeline(camera, None, None, uncertainty=uncertainty)
 
     def measure(image: np.ndarray) -> Detection:
         measurement = pipeline.measure(image)
@@ -271,7 +288,8 @@ def uncertainty_report(scenes: list[Scene], scores: list[Score]) -> list[str]:
     for name, keep in (("all", lambda k: True), ("even half", lambda k: k % 2 == 0), ("odd half", lambda k: k % 2 == 1)):
         chosen = [s for k, s in enumerate(scores) if keep(k)]
         stats = z_stats([s.yaw_z for s in chosen if s.accepted])
-        lines.append(f"yaw z, {name:9s} (accepted {stats.count}/{len(chosen)}): {stats.row()}")
+        lines.append(f"yaw z, {name:9s} (accepted {stats.count}/{len(chosen)}): {stats.row()}  "
+                     f"focal-scale slope {100 * focal_scale_slope(chosen):+.2f} %")
     accepted = [s for s in scores if s.accepted]
     if accepted:
         shares = {name: float(np.median([s.yaw_var_terms[name] / sum(s.yaw_var_terms.values()) for s in accepted]))
@@ -300,6 +318,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--direct", action="store_true",
                         help="call vision.hough + vision.vanishing directly instead of the full pipeline")
     parser.add_argument("--verbose", action="store_true", help="print every image's errors")
+    parser.add_argument("--focal-rel-std", type=float, default=DEFAULT_UNCERTAINTY.focal_length_rel_std,
+                        help="relative focal-length std the pipeline assumes (default %(default)g): "
+                             "e.g. one half's slope, to check it on the other")
     args = parser.parse_args(argv)
     cv2.setNumThreads(1)
     try:
@@ -307,7 +328,10 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, CalibrationError, KeyError, ValueError) as exc:
         print(f"eval_vp_real: cannot load {args.data}: {exc}", file=sys.stderr)
         return 2
-    ours_detector = robotd_vp(camera, args.direct)
+    if not 0.0 <= args.focal_rel_std < 1.0:
+        parser.error("--focal-rel-std must be in [0, 1)")
+    uncertainty = replace(DEFAULT_UNCERTAINTY, focal_length_rel_std=args.focal_rel_std)
+    ours_detector = robotd_vp(camera, args.direct, uncertainty)
     ours_detector(scenes[0].image)  # compile / load the numba kernels outside the timing
     ours = evaluate(camera, scenes, ours_detector)
     reference = evaluate(camera, scenes, LsdRansacReference(camera))
