@@ -291,8 +291,11 @@ def _lateral_gains(candidates: _Candidates, corners: np.ndarray, baseboards: np.
     w = weights[used]
     if baseboard_m is None or not baseboards.any():
         return w / np.sum(w)
-    A = np.column_stack([np.ones(int(used.sum())), np.where(baseboards[used], candidates.cot[used], 0.0)])
-    return (np.linalg.inv(A.T @ (A * w[:, None])) @ (A * w[:, None]).T)[0]
+    # rows [1, c] (c = cot for a baseboard top, 0 for a corner): the first row of (A^T W A)^-1 A^T W,
+    # with the 2x2 inverse written out
+    c = np.where(baseboards[used], candidates.cot[used], 0.0)
+    a11, a12, a22 = float(np.sum(w)), float(np.sum(w * c)), float(np.sum(w * c * c))
+    return w * (a22 - a12 * c) / (a11 * a22 - a12 * a12)
 
 
 @dataclass(frozen=True)

@@ -43,7 +43,7 @@ from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.vision.hough import HoughParams
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]   # tools/bench/vision.py -> the repository
 DEFAULT_DATA = REPO_ROOT.parent / "shared" / "data" / "yud-train"
 STAGES = ("edges", "lines", "vp", "matching", "total")
 
