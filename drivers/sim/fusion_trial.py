@@ -29,6 +29,31 @@ VISION_YAW_STD_RAD = math.radians(0.3)
 VISION_LATERAL_STD_M = 0.015
 OUTLIER_FRACTION = 0.05
 
+# The realistic vision error (issue 11), in units of the reported standard deviations: each frame
+# shows, with probability sqrt(REALISTIC_CORRELATED_SHARE), the error of the scene in view, which
+# is renewed (the scene has changed) with probability 1 - exp(-dt / REALISTIC_CORRELATION_S) between
+# frames dt apart, and otherwise an error of its own (sensor noise, a line in that frame alone).
+# Every error is a scaled Student-t draw, so each frame's error has exactly that marginal and the
+# autocorrelation at lag dt is share x exp(-dt / tau). ``python -m robotd.tools.eval.vision_correlation``
+# measures both: the Student-t fitted to the York Urban figures of the pipeline's yaw error over its
+# reported std (median |z| 1.35, 27 % beyond 3, 8 % beyond 5, max 9.6; the fit: median 1.50, 22 %,
+# 8.4 %, 1.6 % beyond 9.6), applied to the lateral position alike, and the share and tau on rendered
+# runs (vision against the truth; 320x240 at 15 fps: share 0.27-0.28, tau 1.6-2.0 s, 0.6-0.8 m of travel).
+# The reported yaw std is York Urban's median error (0.29 deg, README) over the fit's median |z|.
+REALISTIC_T_DOF = 3.0
+REALISTIC_T_SCALE = 1.96
+REALISTIC_CORRELATED_SHARE = 0.28
+REALISTIC_CORRELATION_S = 1.8
+REALISTIC_YAW_STD_RAD = math.radians(0.2)
+# The Bayesian test's Mahalanobis limit for a converged filter fed that vision with the Student-t's
+# scale (d^2 < 2 ln(p0 / (1 - p0) / (2 pi V sqrt|S|)) with p0 0.9, V = pi x 2 m, sqrt|S| ~ 0.0068 rad
+# x 0.029 m): errors beyond it are rejected as gross.
+GATE_LIMIT_Z = 3.75
+VISION_MODELS = ("independent", "realistic")
+# a measurement off by more than this is a gross error (the vision issue's threshold): the test
+# should reject it
+GROSS_YAW_RAD, GROSS_LATERAL_M = math.radians(3.0), 0.15
+
 # Parameter "settled" thresholds (relative errors that must hold from then to the end).
 SETTLE_BASE = 0.01
 SETTLE_RATIO = 0.002
@@ -46,6 +71,9 @@ class RunSpec:
     vision_delay_s: float = 0.06      # image processing time: several encoder periods
     slip_std: float = 0.005           # fractional slip of each wheel per plant step
     shipped_tuning: bool = False      # FusionConfig's default noise and priors instead of matched ones
+    vision_model: str = "independent"  # one of VISION_MODELS
+    vision_covariance_scale: float = 1.0    # FusionConfig.vision_covariance_scale of the filter
+    vision_update_scale: float = 1.0        # FusionConfig.vision_update_scale of the filter
 
 
 @dataclass
@@ -56,6 +84,7 @@ class RunResult:
     true_scales: tuple[float, float, float]        # k_r, k_l, k_b the filter should find
     lateral_rms_m: float
     yaw_rms_rad: float
+    yaw_rms_steady_rad: float                      # the same outside the first 5 s and the turn-around
     odom_lateral_rms_m: float
     odom_yaw_rms_rad: float
     odom_final_lateral_m: float
@@ -64,12 +93,81 @@ class RunResult:
     settle_s: dict[str, float]                     # time each parameter settles (nan: never)
     nees: np.ndarray                               # (T,) full-state NEES at the evaluation times
     normalised_sq: np.ndarray                      # (6,) mean of error_i^2 / P_ii over time
+    gross_rejected: int                            # measurements off by > 3 deg or 15 cm, rejected
+    gross_accepted: int                            # ... and accepted by the test
     counters: dict[str, int] = field(default_factory=dict)
 
 
-def vision_measurement(pose: tuple[float, float, float], rng: np.random.Generator
-                       ) -> tuple[float, float] | None:
-    """(yaw_rad, lateral_m) as vision reports it for a true pose, an outlier, or None if blind."""
+def student_t_density(t: np.ndarray, dof: float) -> np.ndarray:
+    """The density of a Student-t variable with ``dof`` degrees of freedom at ``t``."""
+    norm = math.gamma((dof + 1.0) / 2.0) / (math.sqrt(dof * math.pi) * math.gamma(dof / 2.0))
+    return norm * (1.0 + t**2 / dof) ** (-(dof + 1.0) / 2.0)
+
+
+class SceneError:
+    """The realistic model's normalised vision error [yaw, lateral] (see REALISTIC_CORRELATED_SHARE)."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+        self.t_s = -math.inf
+        self.scene = np.zeros(2)
+
+    def _draw(self) -> np.ndarray:
+        return REALISTIC_T_SCALE * self.rng.standard_t(REALISTIC_T_DOF, size=2)
+
+    def at(self, t_s: float) -> np.ndarray:
+        """The error (2,) of a frame exposed at ``t_s`` (times in increasing order)."""
+        if self.rng.random() >= math.exp(-(t_s - self.t_s) / REALISTIC_CORRELATION_S):
+            self.scene = self._draw()
+        self.t_s = t_s
+        if self.rng.random() < math.sqrt(REALISTIC_CORRELATED_SHARE):
+            return self.scene
+        return self._draw()
+
+    @staticmethod
+    def variance() -> float:
+        """E[z^2] of one frame's error (the Student-t's variance)."""
+        return REALISTIC_T_SCALE**2 * REALISTIC_T_DOF / (REALISTIC_T_DOF - 2.0)
+
+    @staticmethod
+    def accepted_variance(limit_z: float = GATE_LIMIT_Z) -> float:
+        """E[z^2 | |z| < limit_z x REALISTIC_T_SCALE]: the variance of the errors the test lets through
+        when it sees each frame with the Student-t's scale (its tail beyond is rejected as gross)."""
+        t = np.linspace(0.0, limit_z, 100_001)
+        density = student_t_density(t, REALISTIC_T_DOF)
+        return REALISTIC_T_SCALE**2 * float(np.trapezoid(t**2 * density, t) / np.trapezoid(density, t))
+
+
+def realistic_filter_scales(vision_rate_hz: float) -> tuple[float, float]:
+    """(vision_covariance_scale, vision_update_scale) of a filter that knows the realistic model.
+
+    The test sees each frame with the Student-t's scale (REALISTIC_T_SCALE^2 x R), so the tail
+    beyond GATE_LIMIT_Z of it is rejected; the update weighs what passes by its variance
+    (:meth:`SceneError.accepted_variance`) times what the correlation costs a stream at this rate
+    (:func:`stream_covariance_scale`).
+    """
+    covariance_scale = REALISTIC_T_SCALE**2
+    return covariance_scale, stream_covariance_scale(vision_rate_hz, SceneError.accepted_variance() / covariance_scale)
+
+
+def stream_covariance_scale(vision_rate_hz: float, error_variance: float = 1.0,
+                            correlated_share: float = REALISTIC_CORRELATED_SHARE,
+                            correlation_s: float = REALISTIC_CORRELATION_S) -> float:
+    """The ``FusionConfig.vision_covariance_scale`` for a stream of frames whose normalised errors
+    have variance ``error_variance`` and autocorrelation share x phi^k at k frames (phi =
+    exp(-1 / (rate x tau))): the variance of a long average of such frames over that of
+    independent unit-variance ones, error_variance x (1 + 2 share phi / (1 - phi))."""
+    phi = math.exp(-1.0 / (vision_rate_hz * correlation_s))
+    return error_variance * (1.0 + 2.0 * correlated_share * phi / (1.0 - phi))
+
+
+def vision_measurement(pose: tuple[float, float, float], rng: np.random.Generator,
+                       scene: SceneError | None = None, t_s: float = 0.0) -> tuple[float, float] | None:
+    """(yaw_rad, lateral_m) as vision reports it for a true pose, an outlier, or None if blind.
+
+    Without ``scene`` the noise is independent Gaussian with the reported std devs; with it, the
+    scene's error at ``t_s`` times the realistic model's std devs (:func:`reported_covariance`).
+    """
     _, y, yaw = pose
     if abs(math.sin(yaw)) > math.sin(CAMERA_HALF_FOV_RAD):
         return None
@@ -79,8 +177,30 @@ def vision_measurement(pose: tuple[float, float, float], rng: np.random.Generato
     facing_back = math.cos(yaw) < 0
     yaw_meas = wrap_angle(yaw - math.pi) if facing_back else yaw
     lateral = -y if facing_back else y
+    if scene is not None:
+        z = scene.at(t_s)
+        return yaw_meas + z[0] * REALISTIC_YAW_STD_RAD, lateral + z[1] * VISION_LATERAL_STD_M
     return (yaw_meas + rng.normal(0.0, VISION_YAW_STD_RAD),
             lateral + rng.normal(0.0, VISION_LATERAL_STD_M))
+
+
+def reported_covariance(vision_model: str) -> np.ndarray:
+    """The covariance (2, 2) that simulated vision reports with each measurement."""
+    yaw_std = REALISTIC_YAW_STD_RAD if vision_model == "realistic" else VISION_YAW_STD_RAD
+    return np.diag([yaw_std**2, VISION_LATERAL_STD_M**2])
+
+
+def is_gross(pose: tuple[float, float, float], measured: tuple[float, float]) -> bool:
+    """Whether a simulated measurement is off the truth by more than GROSS_YAW_RAD or GROSS_LATERAL_M."""
+    _, y, yaw = pose
+    back = math.cos(yaw) < 0
+    yaw_error = wrap_angle(measured[0] - (wrap_angle(yaw - math.pi) if back else yaw))
+    return abs(yaw_error) > GROSS_YAW_RAD or abs(measured[1] - (-y if back else y)) > GROSS_LATERAL_M
+
+
+def turn_start_s(spec: RunSpec) -> float:
+    """When the run's turn-around in place begins (it takes about 4 s at the mission's speed)."""
+    return 0.5 * spec.duration_s - 3.0
 
 
 def settle_time(times: np.ndarray, relative_error: np.ndarray, threshold: float) -> float:
@@ -101,6 +221,7 @@ class _Trial:
     plant: DiffDrivePlant
     estimator: Estimator
     rng: np.random.Generator
+    scene: SceneError | None        # the realistic vision error, None for independent errors
 
 
 def _set_up(spec: RunSpec) -> _Trial:
@@ -119,16 +240,22 @@ def _set_up(spec: RunSpec) -> _Trial:
     # draws the truth (scale errors of 2 %, a base error of 3 %, the start pose from the initial
     # std devs), so NEES tests consistency; its odometry noise matches the plant's slip per metre
     # (slip_std^2 x travel per plant step).
+    if spec.vision_model not in VISION_MODELS:
+        raise ValueError(f"RunSpec.vision_model must be one of {VISION_MODELS}, got {spec.vision_model!r}")
     if spec.shipped_tuning:
         config = FusionConfig(wheel_radius_m=NOMINAL_RADIUS_M, wheel_base_m=NOMINAL_BASE_M,
-                              ticks_per_rev=TICKS_PER_REV)
+                              ticks_per_rev=TICKS_PER_REV, vision_covariance_scale=spec.vision_covariance_scale,
+                              vision_update_scale=spec.vision_update_scale)
     else:
         config = FusionConfig(wheel_radius_m=NOMINAL_RADIUS_M, wheel_base_m=NOMINAL_BASE_M,
                               ticks_per_rev=TICKS_PER_REV, wheel_scale_std=0.02, wheel_base_scale_std=0.03,
-                              wheel_noise_m2_per_m=spec.slip_std**2 * CRUISE_MPS * dt_s)
+                              wheel_noise_m2_per_m=spec.slip_std**2 * CRUISE_MPS * dt_s,
+                              vision_covariance_scale=spec.vision_covariance_scale,
+                              vision_update_scale=spec.vision_update_scale)
     x, y, yaw = rng.normal(0.0, [config.x_std_m, config.y_std_m, config.yaw_std_rad])
     plant = DiffDrivePlant(params, float(x), float(y), float(yaw), rng=np.random.default_rng(spec.seed + 1000))
-    return _Trial(np.array([scale_r, scale_l, scale_b]), plant, Estimator(config), rng)
+    scene = SceneError(np.random.default_rng([spec.seed, 3])) if spec.vision_model == "realistic" else None
+    return _Trial(np.array([scale_r, scale_l, scale_b]), plant, Estimator(config), rng, scene)
 
 
 @dataclass
@@ -141,6 +268,7 @@ class _Trace:
     nees: list[float] = field(default_factory=list)
     normalised_sq: list[np.ndarray] = field(default_factory=list)
     params: list[np.ndarray] = field(default_factory=list)          # (3,) k_r, k_l, k_b
+    gross: list[int] = field(default_factory=lambda: [0, 0])        # gross errors [rejected, accepted]
 
     def score(self, t_s: float, trial: _Trial) -> None:
         estimate = trial.estimator.estimate
@@ -160,14 +288,14 @@ def _drive(spec: RunSpec, trial: _Trial) -> _Trace:
     """Step the plant once per encoder sample, feed encoders and delayed vision, score at 10 Hz."""
     dt_s = 1.0 / spec.encoder_rate_hz
     plant, estimator, rng = trial.plant, trial.estimator, trial.rng
-    R = np.diag([VISION_YAW_STD_RAD**2, VISION_LATERAL_STD_M**2])
+    R = reported_covariance(spec.vision_model)
     steps_per_frame = max(1, round(spec.encoder_rate_hz / spec.vision_rate_hz))
     delay_steps = round(spec.vision_delay_s / dt_s)
     jitter_steps = round(0.02 / dt_s) + 1              # up to 20 ms more processing time
     eval_every = max(1, round(0.1 / dt_s))             # score at 10 Hz
-    turn_at_s = 0.5 * spec.duration_s - 3.0
+    turn_at_s = turn_start_s(spec)
     turned = False
-    pending: list[tuple[int, float, float, float]] = []     # (arrival step, t_capture, yaw, lateral)
+    pending: list[tuple[int, float, float, float, bool]] = []   # (arrival step, t_capture, yaw, lateral, gross)
     trace = _Trace()
     left, right = plant.ticks
     estimator.add_encoder(0.0, left, right)
@@ -179,14 +307,16 @@ def _drive(spec: RunSpec, trial: _Trial) -> _Trace:
         plant.step(dt_s, left_cmd, right_cmd)
         # a frame exposed now, with a jittered processing time
         if step % steps_per_frame == 0:
-            measured = vision_measurement(plant.pose, rng)
+            measured = vision_measurement(plant.pose, rng, trial.scene, t)
             if measured is not None:
                 arrival = step + delay_steps + int(rng.integers(0, jitter_steps))
-                pending.append((arrival, t, measured[0], measured[1]))
+                pending.append((arrival, t, measured[0], measured[1], is_gross(plant.pose, measured)))
         left, right = plant.ticks
         estimator.add_encoder(t, left, right)
         for item in [p for p in pending if p[0] <= step]:
-            estimator.add_vision(item[1], item[2], item[3], R)
+            decision = estimator.add_vision(item[1], item[2], item[3], R)
+            if item[4]:
+                trace.gross[decision.accepted] += 1
             pending.remove(item)
         if step % eval_every == 0:
             trace.score(t, trial)
@@ -203,10 +333,13 @@ def simulate(spec: RunSpec) -> RunResult:
     base_rel = params[:, 2] / scale_b - 1.0
     ratio_rel = (params[:, 0] / params[:, 1]) / (scale_r / scale_l) - 1.0
     common_rel = (params[:, 0] + params[:, 1]) / (scale_r + scale_l) - 1.0
+    # outside the start (the first images correct a 2 deg prior) and the turn-around with the 8 s after
+    steady = (times >= 5.0) & ~((times >= turn_start_s(spec)) & (times < turn_start_s(spec) + 8.0))
     return RunResult(
         spec=spec, true_scales=(float(scale_r), float(scale_l), float(scale_b)),
         lateral_rms_m=float(np.sqrt(np.mean(errors[:, 1] ** 2))),
         yaw_rms_rad=float(np.sqrt(np.mean(errors[:, 2] ** 2))),
+        yaw_rms_steady_rad=float(np.sqrt(np.mean(errors[steady, 2] ** 2))),
         odom_lateral_rms_m=float(np.sqrt(np.mean(odom_errors[:, 0] ** 2))),
         odom_yaw_rms_rad=float(np.sqrt(np.mean(odom_errors[:, 1] ** 2))),
         odom_final_lateral_m=float(abs(odom_errors[-1, 0])),
@@ -215,6 +348,7 @@ def simulate(spec: RunSpec) -> RunResult:
                   "k_r/k_l": settle_time(times, ratio_rel, SETTLE_RATIO),
                   "(k_r+k_l)/2": settle_time(times, common_rel, SETTLE_COMMON)},
         nees=np.array(trace.nees), normalised_sq=np.mean(trace.normalised_sq, axis=0),
+        gross_rejected=trace.gross[0], gross_accepted=trace.gross[1],
         counters=trial.estimator.counters)
 
 

@@ -3,10 +3,24 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
-from robotd.drivers.sim.fusion_trial import RunSpec, chi2_quantile, nees_summary, simulate
+from robotd.drivers.sim.fusion_trial import (
+    REALISTIC_CORRELATED_SHARE,
+    REALISTIC_CORRELATION_S,
+    REALISTIC_T_DOF,
+    REALISTIC_T_SCALE,
+    RunSpec,
+    SceneError,
+    chi2_quantile,
+    nees_summary,
+    realistic_filter_scales,
+    simulate,
+    stream_covariance_scale,
+)
+from robotd.tools.eval import vision_correlation
 
 
 def test_chi2_quantile_approximation():
@@ -31,3 +45,67 @@ def test_fused_estimate_meets_targets_where_odometry_drifts():
     mean_nees, low, high, inside = nees_summary(results)
     assert low <= mean_nees <= high
     assert inside >= 0.7
+
+
+def test_scene_error_has_the_fitted_tail_and_the_measured_correlation():
+    # the realistic vision error: Student-t marginal (York Urban's tail) and share x exp(-dt / tau)
+    scene = SceneError(np.random.default_rng(0))
+    frame_s = 1.0 / 15.0
+    z = np.array([scene.at(k * frame_s)[0] for k in range(60_000)])
+    abs_z = np.abs(z)
+    assert 1.35 <= np.median(abs_z) <= 1.65          # the fit's median |z| is 1.50 (a Gaussian 0.67)
+    assert 0.19 <= np.mean(abs_z > 3.0) <= 0.26       # 22 % beyond 3
+    assert 0.06 <= np.mean(abs_z > 5.0) <= 0.11       # 8 % beyond 5
+    centred = z - z.mean()
+    for lag in (1, 15, 45):
+        rho = np.mean(centred[:-lag] * centred[lag:]) / np.var(z)
+        expected = REALISTIC_CORRELATED_SHARE * math.exp(-lag * frame_s / REALISTIC_CORRELATION_S)
+        assert abs(rho - expected) < 0.06
+
+
+def test_stream_scales_keep_the_filter_from_overconfidence_on_realistic_vision():
+    # trusting each frame's reported covariance on realistic vision makes the filter overconfident;
+    # the per-frame variance and the stream factor (update only) bring it back (the nine-run
+    # average of tools/eval/fusion.py --compare is in its band; two runs vary too much for that)
+    base = [RunSpec(seed=1, encoder_rate_hz=500.0, vision_rate_hz=15.0, vision_model="realistic"),
+            RunSpec(seed=5, encoder_rate_hz=200.0, vision_rate_hz=30.0, vision_model="realistic")]
+    as_is = [simulate(spec) for spec in base]
+    assert nees_summary(as_is)[0] > 3 * nees_summary(as_is)[2]
+    assert max(r.normalised_sq[1] for r in as_is) > 5.0            # the lateral position
+    scaled = [simulate(replace(spec, vision_covariance_scale=realistic_filter_scales(spec.vision_rate_hz)[0],
+                               vision_update_scale=realistic_filter_scales(spec.vision_rate_hz)[1]))
+              for spec in base]
+    assert nees_summary(scaled)[0] <= nees_summary(scaled)[2]
+    for r in scaled:
+        assert r.normalised_sq[1] < 2.0 and r.normalised_sq[2] < 2.0     # lateral, yaw
+        assert r.lateral_rms_m <= 0.03 and abs(r.base_error) <= 0.03
+        assert r.gross_accepted <= 0.05 * r.gross_rejected        # the test copes with the heavy tail
+
+
+def test_stream_covariance_scale_is_the_variance_of_a_correlated_average():
+    # independent frames (no correlated share) need no scale; a fully correlated stream ~ 2 tau rate
+    assert stream_covariance_scale(15.0, 2.0, correlated_share=0.0) == 2.0
+    assert abs(stream_covariance_scale(15.0, 1.0, 1.0, 2.0) / (2 * 2.0 * 15.0) - 1.0) < 0.01
+    # what the test lets through has less variance than the whole Student-t, more than its scale
+    assert REALISTIC_T_SCALE**2 < SceneError.accepted_variance() < SceneError.variance()
+
+
+def test_correlation_fit_recovers_the_scene_model():
+    # tools/eval/vision_correlation's estimators, on the realistic model's own errors
+    scene = SceneError(np.random.default_rng(1))
+    frame_s = 1.0 / 15.0
+    errors = [np.array([scene.at(k * frame_s)[1] for k in range(30_000)])]
+    rho = {lag: vision_correlation.autocorrelation(errors, lag) for lag in vision_correlation.LAGS_FRAMES}
+    share, tau_s = vision_correlation.fit_correlated_share(rho, frame_s)
+    assert abs(share - REALISTIC_CORRELATED_SHARE) < 0.08
+    assert 0.6 * REALISTIC_CORRELATION_S < tau_s < 1.6 * REALISTIC_CORRELATION_S
+    # the Student-t the model uses is the fit of the York Urban figures
+    (dof, scale), _ = vision_correlation.fit_student_t(*vision_correlation.YUD_FIGURES)
+    assert (dof, round(scale, 2)) == (REALISTIC_T_DOF, REALISTIC_T_SCALE)
+
+
+def test_correlation_tool_measures_rendered_frames(capsys):
+    assert vision_correlation.main(["--seeds", "1", "--duration-s", "3", "--fps", "10"]) == 0
+    out = capsys.readouterr().out
+    assert "yaw: " in out and "lateral: " in out and "autocorrelation by lag" in out
+    assert "fitted by z = 1.96 x Student-t with 3 dof" in out

@@ -14,6 +14,16 @@ Printed per run and over all runs: fused lateral and yaw RMS against odometry al
 wheel-base estimate's error, when each parameter settles, and the normalised estimation error
 squared (NEES) of the full state against its 95 % bounds.
 
+``--vision realistic`` replaces the independent Gaussian vision errors by the realistic model of
+:class:`robotd.drivers.sim.fusion_trial.SceneError` (heavy-tailed, held while the same scene stays in
+view; parameters measured by ``python -m robotd.tools.eval.vision_correlation``); ``--filter`` says
+how the filter treats them: ``as-is`` trusts the reported covariance frame by frame, ``stream``
+sets ``vision_covariance_scale`` and ``vision_update_scale`` for that model
+(:func:`robotd.drivers.sim.fusion_trial.realistic_filter_scales`: the test sees each frame with
+the error's Student-t scale, the update weighs it by the variance of what passes times what the
+correlation costs a stream of frames at the run's rate). ``--compare`` prints one summary
+row for each of: independent, realistic as-is, realistic stream.
+
 The runs cycle through encoder rates of 1000, 500 and 200 Hz (the plant steps once per encoder
 sample) and vision rates of 15, 10 and 30 Hz. By default the filter's noise and priors match the
 simulation, so NEES tests consistency; ``--shipped-tuning`` runs it with ``FusionConfig``'s
@@ -22,6 +32,7 @@ defaults instead, as a user would start.
 Usage::
 
     python -m robotd.tools.eval.fusion [--seeds 9] [--duration-s 60] [--encoder-rate-hz 1000] [--shipped-tuning]
+        [--vision independent|realistic] [--filter as-is|stream] [--compare]
 """
 
 from __future__ import annotations
@@ -29,8 +40,18 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from dataclasses import replace
 
-from robotd.drivers.sim.fusion_trial import RunResult, RunSpec, nees_summary, simulate
+from robotd.drivers.sim.fusion_trial import (
+    VISION_MODELS,
+    RunResult,
+    RunSpec,
+    nees_summary,
+    realistic_filter_scales,
+    simulate,
+)
+
+FILTER_MODES = ("as-is", "stream")
 
 
 def print_report(results: list[RunResult], out=sys.stdout) -> None:
@@ -55,6 +76,8 @@ def print_report(results: list[RunResult], out=sys.stdout) -> None:
           f"{math.degrees(yaw):.3f} deg (target <= 0.3), odometry-only lateral RMS >= "
           f"{100 * min(r.odom_lateral_rms_m for r in results):.1f} cm, worst final wheel-base error "
           f"{100 * base:.3f} % (target <= 1)", file=out)
+    print(f"worst yaw RMS outside the first 5 s and the turn-around (and 8 s after it) "
+          f"{math.degrees(max(r.yaw_rms_steady_rad for r in results)):.3f} deg", file=out)
     print(f"NEES (6 dof) averaged over runs and time {mean_nees:.2f}; 95 % bounds of the run average "
           f"[{low:.2f}, {high:.2f}]; run average inside the bounds {100 * inside:.0f} % of the time",
           file=out)
@@ -73,6 +96,42 @@ def default_specs(seeds: int, duration_s: float, encoder_rate_hz: float | None,
             for seed in range(seeds)]
 
 
+def with_vision(specs: list[RunSpec], vision_model: str, filter_mode: str) -> list[RunSpec]:
+    """The runs with that vision error model and the filter's vision scales for it."""
+    out = []
+    for spec in specs:
+        covariance, update = 1.0, 1.0
+        if filter_mode == "stream" and vision_model == "realistic":
+            covariance, update = realistic_filter_scales(spec.vision_rate_hz)
+        out.append(replace(spec, vision_model=vision_model, vision_covariance_scale=covariance,
+                           vision_update_scale=update))
+    return out
+
+
+def summary_row(label: str, results: list[RunResult], out=None) -> None:
+    """One line: NEES with its band and time inside, worst lateral / yaw RMS, worst wheel-base error."""
+    mean_nees, low, high, inside = nees_summary(results)
+    rejected = sum(r.counters.get("vision_rejected_outlier", 0) for r in results)
+    gross = sum(r.gross_accepted for r in results), sum(r.gross_accepted + r.gross_rejected for r in results)
+    scales = sorted({round(r.spec.vision_update_scale, 1) for r in results})
+    print(f"{label:<24} {mean_nees:>6.2f} [{low:.2f}, {high:.2f}] {100 * inside:>5.0f} % "
+          f"{100 * max(r.lateral_rms_m for r in results):>9.2f} {math.degrees(max(r.yaw_rms_rad for r in results)):>9.3f} "
+          f"{math.degrees(max(r.yaw_rms_steady_rad for r in results)):>10.3f} "
+          f"{100 * max(abs(r.base_error) for r in results):>8.2f} {rejected:>8} {f'{gross[0]}/{gross[1]}':>10}  "
+          f"{results[0].spec.vision_covariance_scale:.1f} x {'/'.join(f'{s:g}' for s in scales)}", file=out)
+
+
+def compare(specs: list[RunSpec], out=None) -> None:
+    """The summary rows of independent vision, realistic vision as-is and with the stream scales."""
+    print(f"{'vision / filter':<24} {'NEES':>6} {'95 % band':>14} {'inside':>7} {'lat_cm':>9} {'yaw_deg':>9} {'yaw_steady':>10} "
+          f"{'base_%':>8} {'rejected':>8} {'gross_acc':>10}  covariance x update scale", file=out)
+    for model, mode in (("independent", "as-is"), ("realistic", "as-is"), ("realistic", "stream")):
+        summary_row(f"{model} / {mode}", [simulate(s) for s in with_vision(specs, model, mode)], out)
+    print("worst runs: lateral RMS target <= 2 cm, yaw RMS <= 0.3 deg, wheel-base error <= 1 %; yaw_steady: "
+          "yaw RMS outside the first 5 s and the turn-around (and 8 s after it); gross_acc: measurements off by "
+          "> 3 deg or 15 cm accepted / all such", file=out)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seeds", type=int, default=9, help="number of runs (default 9)")
@@ -82,13 +141,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--shipped-tuning", action="store_true",
                         help="run the filter with FusionConfig's default noise and priors (as a user "
                              "would) instead of ones matched to the simulation")
+    parser.add_argument("--vision", choices=VISION_MODELS, default="independent",
+                        help="vision error model (default independent)")
+    parser.add_argument("--filter", choices=FILTER_MODES, default="as-is",
+                        help="as-is: trust the reported covariance; stream: scale it for the realistic model")
+    parser.add_argument("--compare", action="store_true",
+                        help="one summary row each for independent, realistic as-is and realistic stream")
     args = parser.parse_args(argv)
     if args.seeds < 1 or not args.duration_s >= 20.0:
         parser.error("--seeds must be >= 1 and --duration-s >= 20 (the run needs room for a turn-around)")
     if args.encoder_rate_hz is not None and not 1.0 <= args.encoder_rate_hz <= 1000.0:
         parser.error("--encoder-rate-hz must be between 1 and 1000")
     specs = default_specs(args.seeds, args.duration_s, args.encoder_rate_hz, args.shipped_tuning)
-    results = [simulate(spec) for spec in specs]
+    if args.compare:
+        compare(specs)
+        return 0
+    results = [simulate(spec) for spec in with_vision(specs, args.vision, args.filter)]
     print_report(results)
     return 0
 
