@@ -97,8 +97,8 @@ class Localiser:
 
     def apply_event(self, kind: str, body: dict) -> None:
         """What an ``event`` does to the filter, live and in replay (the daemon records each event
-        where it applied it): ``mcu_reset`` re-anchors odometry (ticks restarted), ``link_up`` lets
-        the next sample bridge the gap (the MCU kept counting), ``set_pose`` restarts the filter at
+        where it applied it): ``mcu_reset`` re-anchors odometry (ticks restarted), ``link_up`` and
+        ``samples_lost`` let the next sample bridge the gap (the MCU kept counting), ``set_pose`` restarts the filter at
         the recorded pose; other events change nothing.
 
         Raises
@@ -109,7 +109,7 @@ class Localiser:
         if kind == "mcu_reset":
             self.estimator.reanchor_encoders()
             self._reset_pending = True
-        elif kind == "link_up" and not self._reset_pending:
+        elif kind in ("link_up", "samples_lost") and not self._reset_pending:
             self.estimator.resume_after_gap()
         elif kind == "set_pose":
             x_m, y_m, yaw_rad, x_std_m, y_std_m, yaw_std_rad = (float(records.field(body, key, "event"))

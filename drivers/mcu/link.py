@@ -67,7 +67,7 @@ from robotd.drivers.mcu.protocol import (
     Status,
     VelocityCommand,
 )
-from robotd.drivers.mcu.sequence import Order, ReportOrder
+from robotd.drivers.mcu.sequence import MCU_CLOCK_MODULUS, Order, ReportOrder
 from robotd.drivers.samples import EncoderSample
 from robotd.errors import RobotdError
 
@@ -102,6 +102,7 @@ class LinkEventKind(enum.StrEnum):
     CLOCK_JUMP = "clock_jump"          # MCU timestamps jumped; ticks continuous; clock mapping restarted
     MCU_STATUS = "mcu_status"          # the MCU's Status flags changed
     PROTOCOL_ERROR = "protocol_error"  # unknown message type or wrong body size: version skew
+    SAMPLES_LOST = "samples_lost"      # reports lost over more MCU time than the stale allowance; ticks continuous
 
 
 @dataclass(frozen=True)
@@ -633,6 +634,7 @@ class McuLink:
         elif gap:
             with self._lock:
                 self._counters["samples_lost"] += gap
+            self._announce_long_gap(gap, report, received_s)
         self._order.accept(report.seq, report.mcu_time_us)
         with self._lock:
             self._counters["samples"] += 1
@@ -642,6 +644,21 @@ class McuLink:
         if self._on_sample is not None:
             self._call(self._on_sample, EncoderSample(mapped.host_s, report.left_ticks, report.right_ticks,
                                                       report.seq, report.mcu_time_us, received_s))
+
+    def _announce_long_gap(self, gap: int, report: EncoderReport, received_s: float) -> None:
+        """A SAMPLES_LOST event before the report after a gap longer than the stale allowance.
+
+        The reports were lost on the way (a full transmit buffer while this host stalled, a
+        congested bridge) while the link never saw a silence long enough to call it STALE, so no
+        ``link_up`` tells odometry to bridge the gap. The tick counters ran on: the increment to this
+        report is the wheels' real travel, which the filter must integrate instead of refusing the
+        long step as a clock glitch (a turn in place would lose its angle).
+        """
+        step_s = ((report.mcu_time_us - self._order.newest_time_us) % MCU_CLOCK_MODULUS) / 1e6
+        if step_s > self._stale_after_s:
+            self._emit(LinkEventKind.SAMPLES_LOST, received_s,
+                       f"{gap} encoder report(s) lost over {step_s:.3f} s of MCU time (seq {self._order.newest_seq} -> "
+                       f"{report.seq}): odometry bridges the gap")
 
     def _on_status(self, status: Status, received_s: float) -> None:
         if status.flags & RESET_FLAGS:

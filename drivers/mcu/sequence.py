@@ -70,6 +70,11 @@ class ReportOrder:
         """The seq of the newest accepted report, None before the first."""
         return self._newest_seq
 
+    @property
+    def newest_time_us(self) -> int:
+        """The MCU timestamp of the newest accepted report, microseconds (0 before the first)."""
+        return self._newest_time_us
+
     def classify(self, seq: int, mcu_time_us: int) -> tuple[Order, int | None]:
         """(order, gap) of a report; gap = reports skipped before it (None for the first one).
 

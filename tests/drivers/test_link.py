@@ -694,3 +694,73 @@ def test_a_reset_cause_reappearing_after_the_host_cleared_it_is_a_reboot(rec):
             assert mcu_link.counters["mcu_resets"] == 1                # the stale Status is no second one
     finally:
         mcu.close()
+
+
+def test_reports_lost_over_longer_than_the_stale_allowance_are_announced_before_the_next_sample(rec):
+    # a stalled host lets the MCU's transmit buffer overflow: reports vanish, and when the host runs
+    # again the next report comes with the ticks that ran on; the event tells odometry to bridge
+    # the gap (whether or not the link saw the silence as stale: a stalled host does not)
+    mcu = ScriptedMcu()
+    order = []
+    rec_event, rec_sample = rec.on_event, rec.on_sample
+
+    def on_event(event):
+        order.append(("event", event.kind))
+        rec_event(event)
+
+    def on_sample(sample):
+        order.append(("sample", sample.seq))
+        rec_sample(sample)
+    try:
+        with McuLink(mcu.path, on_sample=on_sample, on_event=on_event) as mcu_link:
+            hello = mcu.wait_for(HostHello)
+            mcu.send(McuHello(1, 1, 1, 0, 0, hello.cmd_timeout_ms, 5000, 7, 0))
+            rec.wait_state(LinkState.UP)
+            mcu.reports(10)
+            mcu.seq += 2                     # 15 ms of reports lost: within the allowance, only counted
+            mcu.reports(5)
+            mcu.seq += 200                   # 1 s of reports lost
+            time.sleep(1.0)                  # (the host's clock runs on with the MCU's)
+            mcu.reports(5)
+            rec.wait_for(lambda: len(rec.samples) == 20, "all 20 samples")
+            assert mcu_link.counters["samples_lost"] == 202
+    finally:
+        mcu.close()
+    lost = [i for i, item in enumerate(order) if item == ("event", LinkEventKind.SAMPLES_LOST)]
+    assert len(lost) == 1
+    assert next(item for item in order[lost[0]:] if item[0] == "sample") == ("sample", 217)   # before the gap's end
+    event = next(e for e in rec.events if e.kind == LinkEventKind.SAMPLES_LOST)
+    assert "200 encoder report(s) lost over 1.005 s" in event.message
+
+
+def test_a_turn_whose_reports_were_lost_keeps_its_angle_through_the_localiser():
+    # the daemon and robotd-replay apply a samples_lost event through Localiser.apply_event
+    from robotd.fusion.estimator import Estimator, FusionConfig
+    from robotd.localiser import Localiser
+
+    config = FusionConfig()
+    m_per_tick = 2 * math.pi * config.wheel_radius_m / config.ticks_per_rev
+    per_sample = 6                              # 200 Hz: each wheel 0.18 m/s, opposite ways
+    yaw_per_sample = 2 * per_sample * m_per_tick / config.wheel_base_m
+
+    base = 1_000_000                            # tick counters are unsigned: the left one counts down from here
+
+    def turn(localiser, t0_s, ticks0, n, gap_samples=0, event=None):
+        t_s = [t0_s + 0.005 * (i + 1 + (gap_samples if i else 0)) for i in range(n)]
+        ticks = [ticks0 + per_sample * (i + 1 + (gap_samples if i else 0)) for i in range(n)]
+        if event:
+            localiser.add_encoders(t_s[:1], [base - ticks[0]], [base + ticks[0]])    # the sample before the gap
+            localiser.apply_event(event, {})
+            t_s, ticks = t_s[1:], ticks[1:]
+        localiser.add_encoders(t_s, [base - k for k in ticks], [base + k for k in ticks])
+        return localiser.estimator.estimate.state[2]
+
+    turned = {}
+    for event in ("link_stale", "samples_lost"):          # an event that changes nothing, and the one that bridges
+        localiser = Localiser(Estimator(config))
+        localiser.add_encoders([0.0], [base], [base])
+        assert turn(localiser, 0.0, 0, 100) == pytest.approx(100 * yaw_per_sample, rel=1e-6)
+        turned[event] = turn(localiser, 0.5, 600, 100, gap_samples=160, event=event)     # 0.8 s lost
+    true_yaw = math.remainder(360 * yaw_per_sample, 2 * math.pi)
+    assert turned["samples_lost"] == pytest.approx(true_yaw, abs=1e-6)
+    assert abs(math.remainder(true_yaw - turned["link_stale"], 2 * math.pi)) > 150 * yaw_per_sample   # the angle lost
