@@ -40,7 +40,10 @@ CRUISE_MPS = 0.5
 READY_TIMEOUT_S = 600.0
 """A cold numba cache compiles the vision and renderer kernels first (minutes on a loaded machine)."""
 LOCALISE_TIMEOUT_S = 60.0
-"""How long a goal refused because the robot is not localised yet is sent again."""
+"""How long a goal refused for a passing reason is sent again."""
+PASSING_REFUSALS = ("not localised", "odometry stale", "MCU link")
+"""Refusals that pass: no image accepted yet after the start, or the daemon held off the CPU for
+longer than ``safety.odometry_stale_s`` (a goal was refused so at load 16 on two cores)."""
 STALL_S = 6.0
 """A follow or go_to whose distance to go has not shrunk by :data:`STALL_PROGRESS_M` for this long
 is cancelled (a robot against a wall, with odometry that cannot see why)."""
@@ -208,13 +211,13 @@ def goal_timeout_s(goal: dict[str, Any], start: tuple[float, float, float], crui
 
 
 def _send_goal(client: Client, goal: dict[str, Any]) -> str:
-    """The goal's id; a goal refused because the robot is not localised yet is sent again."""
+    """The goal's id; a goal refused for a passing reason (:data:`PASSING_REFUSALS`) is sent again."""
     deadline = time.monotonic() + LOCALISE_TIMEOUT_S
     while True:
         try:
             return str(client.request("goal", goal)["goal_id"])
         except Refused as exc:
-            if "not localised" not in exc.reason or time.monotonic() > deadline:
+            if not any(reason in exc.reason for reason in PASSING_REFUSALS) or time.monotonic() > deadline:
                 raise
             time.sleep(0.2)
 
