@@ -58,7 +58,7 @@ class MatchParams:
     lateral_model_std_m : float
         The same model error in the reported covariance, per line (it averages over lines like
         independent noise), metres: the real corridor's cross-section and corner edges against
-        the nominal ones. 0 for a rendered corridor, whose cross-section is exact.
+        the nominal ones; also what keeps the [yaw, lateral] covariance from being nearly singular.
     gate_sigmas : float
         A candidate agrees with a hypothesis within this many standard deviations.
     min_elevation_rad : float
