@@ -26,8 +26,8 @@ is the sum of these terms, pixels^2:
   (`python -m robotd.tools.eval.vp_real`; each value keeps the other half within the targets); a
   cheap camera's calibration is rarely better. The lines' rays in the corner fit scale with f
   too; that effect on the lateral position (e times the distance to the wall, about 1.5 cm) is
-  inside the corner fit's per-line model floor (:class:`vision.corridor.MatchParams`
-  ``lateral_floor_m``) and not added again.
+  inside the corner fit's per-line model error (:class:`vision.corridor.MatchParams`
+  ``lateral_model_std_m``) and not added again.
 
 The last two describe how well the calibration is known, not the image: a simulated camera's
 calibration is exact (:data:`EXACT_CALIBRATION`).

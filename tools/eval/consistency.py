@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from robotd.vision.camera_model import CameraModel
-from robotd.vision.corridor import MatchParams
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.vision.pipeline import VisionPipeline
 from robotd.vision.uncertainty import EXACT_CALIBRATION
@@ -72,8 +71,9 @@ def confidently_wrong(yaw_error_rad: np.ndarray | list[float], yaw_std_rad: np.n
 
 
 def rendered_pipeline(camera: CameraModel, mount: CameraMount, corridor: Corridor) -> VisionPipeline:
-    """The pipeline for frames rendered through ``camera`` in ``corridor``: told that the setup is
-    exact (the renderer uses this very calibration, and the corridor's cross-section is the
-    nominal one), so the covariance holds only the image's own error terms (:mod:`vision.uncertainty`)."""
-    return VisionPipeline(camera, mount, corridor, match=MatchParams(lateral_model_std_m=0.0),
-                          uncertainty=EXACT_CALIBRATION, expected_pitch_rad=mount.pitch_rad)
+    """The pipeline for frames rendered through ``camera``: told that the calibration is exact (the
+    renderer uses this very one), so the VP covariance holds only the image's own error terms
+    (:mod:`vision.uncertainty`). The corner fit's per-line model error stays: without it the
+    [yaw, lateral] covariance of some rendered frames is nearly singular (correlation -0.975) while
+    their errors are not along it (NEES 214 on one frame of ``vision_synthetic --quick``)."""
+    return VisionPipeline(camera, mount, corridor, uncertainty=EXACT_CALIBRATION, expected_pitch_rad=mount.pitch_rad)

@@ -185,9 +185,18 @@ def summarise(results: list[Result]) -> Summary:
 
 
 def format_row(name: str, summary: Summary) -> str:
-    return (f"{name:<28} {summary.frames:>6} {100 * summary.acceptance:>7.1f}% {summary.median_yaw_deg:>9.3f} "
+    return (f"{name:<40} {summary.frames:>6} {100 * summary.acceptance:>7.1f}% {summary.median_yaw_deg:>9.3f} "
             f"{100 * summary.median_lateral_m:>9.2f} {100 * summary.good_share:>8.1f}% {summary.gross_accepted:>6} "
             f"{summary.mean_nees:>6.2f} {1000 * summary.median_total_s:>7.1f}")
+
+
+def variance_shares(results: list[Result]) -> str:
+    """Median share of each term in the accepted frames' VP yaw variance (VisionMeasurement.yaw_var_terms)."""
+    terms = [r.measurement.yaw_var_terms for r in results if r.measurement.ok and r.measurement.yaw_var_terms]
+    if not terms:
+        return "none accepted"
+    return ", ".join(f"{name} {100 * statistics.median(t[name] / sum(t.values()) for t in terms):.0f}%"
+                     for name in terms[0])
 
 
 def groups(results: list[Result]) -> dict[str, list[Result]]:
@@ -201,7 +210,7 @@ def groups(results: list[Result]) -> dict[str, list[Result]]:
 
 
 def report(results: list[Result]) -> Summary:
-    print(f"{'group':<28} {'frames':>6} {'accepted':>8} {'|yaw| deg':>9} {'|lat| cm':>9} {'1deg+5cm':>9} "
+    print(f"{'group':<40} {'frames':>6} {'accepted':>8} {'|yaw| deg':>9} {'|lat| cm':>9} {'1deg+5cm':>9} "
           f"{'gross':>6} {'NEES':>6} {'ms':>7}")
     summaries = {name: summarise(subset) for name, subset in groups(results).items()}
     for name, summary in summaries.items():
@@ -210,6 +219,8 @@ def report(results: list[Result]) -> Summary:
     for name, summary in summaries.items():
         print(f"{name:<40} {summary.mean_nees:5.2f}  yaw {summary.yaw_z.row()}  wrong {summary.confidently_wrong}\n"
               f"{'':<40} {'':5}  lat {summary.lateral_z.row()}")
+    for lens in sorted({r.group["lens"] for r in results}):
+        print(f"median share of the yaw variance, lens={lens}: {variance_shares([r for r in results if r.group['lens'] == lens])}")
     failures = ErrorKinds(examples=1, whole=True)
     for r in results:
         if not r.measurement.ok:
