@@ -13,6 +13,7 @@ import pytest
 from robotd.tools.eval.consistency import confidently_wrong, z_stats
 from robotd.tools.eval.lens_models import camera as lens_camera
 from robotd.tools.eval.lens_models import mean_nees, measure_lens
+from robotd.tools.eval.vision_synthetic import run, summarise
 from robotd.tools.eval.vp_real import evaluate, load_scenes, robotd_vp
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.uncertainty import UncertaintyParams, vp_cov_terms, yaw_var_from_vp
@@ -103,3 +104,13 @@ def test_rendered_wide_lenses_are_not_overconfident(lens):
     assert len(errors) >= 12
     assert mean_nees(errors, covs) <= 2.0
     assert not confidently_wrong(errors[:, 0], np.sqrt(covs[:, 0, 0])).any()
+
+
+def test_rendered_corridors_are_never_confidently_wrong():
+    """One pose per setting of eval.vision_synthetic (144 measurements: both lenses, both sizes,
+    clean and degraded, three kinds of prior)."""
+    results = run(poses_per_setting=1, seed=1, log=lambda *args, **kwargs: None)
+    summary = summarise(results)
+    assert summary.accepted >= 100
+    assert summary.confidently_wrong == 0
+    assert summary.gross_accepted == 0
