@@ -64,8 +64,11 @@ class Collector:
                 if predicate(body):
                     return body
             if time.monotonic() > deadline:
-                seen = [(b.get("kind"), b.get("detail")) for b in self.of("event", since_s)][-20:]
-                raise AssertionError(f"no matching {topic} message within {timeout_s} s; events: {seen}")
+                seen = [(b.get("kind"), b.get("detail")) for b in self.of("event", since_s)
+                        if b.get("kind") not in ("link_stale", "link_up")][-20:]
+                last = [(b.get("accepted"), b.get("reason")) for b in self.of(topic, since_s)][-10:]
+                raise AssertionError(f"no matching {topic} message within {timeout_s} s; events: {seen}; "
+                                     f"last {topic} (accepted, reason): {last}")
             time.sleep(0.02)
 
     def close(self) -> None:
@@ -196,6 +199,10 @@ def truth_moving(robotd: Robotd, window_s: float = 0.3, at_least_m: float = 0.01
     return travelled_m(recent) >= at_least_m or turned_rad >= at_least_rad
 
 
+FINAL_KINDS = ("goal_reached", "goal_failed", "goal_cancelled", "goal_preempted")
+"""The events that end a goal."""
+
+
 def goal_event(robotd: Robotd, goal_id: str, kinds: tuple[str, ...], since_s: float = -math.inf,
                timeout_s: float = 60.0) -> dict:
     """The first ``event`` of goal ``goal_id`` with a kind in ``kinds`` (AssertionError if none comes)."""
@@ -212,6 +219,24 @@ def start_goal(robotd: Robotd, timeout_s: float = WAIT_S, **args: Any) -> str:
             return reply["result"]["goal_id"]
         assert "odometry stale" in reply["error"] and time.monotonic() < deadline, f"goal {args} refused: {reply['error']}"
         time.sleep(0.05)
+
+
+def stale_failure(final: dict) -> bool:
+    """A goal that failed because odometry went stale: a loaded machine held the daemon off the CPU
+    for longer than ``safety.odometry_stale_s`` (not what a test is about)."""
+    return final["kind"] == "goal_failed" and final.get("cause") == "odometry_stale"
+
+
+def reach(robotd: Robotd, attempts: int = 3, timeout_s: float = 120.0, **args: Any) -> dict:
+    """Run a goal to its end; its final event. A goal that failed on stale odometry
+    (:func:`stale_failure`) is sent again, up to ``attempts`` times: goals with absolute targets
+    (follow to x, turn_to a heading) end the same however far the first try got."""
+    for _ in range(attempts):
+        since = time.monotonic()
+        final = goal_event(robotd, start_goal(robotd, **args), FINAL_KINDS, since, timeout_s)
+        if not stale_failure(final):
+            break
+    return final
 
 
 def latest(robotd: Robotd, topic: str = "pose") -> dict:

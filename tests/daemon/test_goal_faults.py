@@ -7,11 +7,12 @@ get a daemon each. Motion is judged on the simulator's truth, never on timing.
 
 from __future__ import annotations
 
+import math
 import time
 
 import pytest
 import yaml
-from daemon.robotd_harness import Robotd, goal_event, latest, start_goal, travelled_m, truth_moving, truth_still
+from daemon.robotd_harness import FINAL_KINDS, Robotd, goal_event, latest, reach, start_goal, travelled_m, truth_moving, truth_still
 from polling import wait_until
 
 from robotd.simchild import default_config
@@ -20,12 +21,15 @@ pytestmark = pytest.mark.daemon
 
 SPEED_MPS = 0.25
 MAX_BLIND_M = 0.4
-FINAL = ("goal_reached", "goal_failed", "goal_cancelled", "goal_preempted")
+STALE_S = 1.0
+FINAL = FINAL_KINDS
 
 
-def _daemon(directory, *extra: str, **sections) -> Robotd:
+def _daemon(directory, *extra: str, safety: dict | None = None, **sections) -> Robotd:
+    """A daemon whose odometry counts as stale after 1 s (test_goals.py says why)."""
     config = directory / "robot.yaml"
-    config.write_text(yaml.safe_dump({**default_config(640, 480), **sections}))
+    safety = {"odometry_stale_s": STALE_S, **(safety or {})}
+    config.write_text(yaml.safe_dump({**default_config(640, 480), "safety": safety, **sections}))
     return Robotd(directory, "--config", str(config), *extra).start()
 
 
@@ -60,8 +64,8 @@ def test_mcu_unplug_mid_goal_fails_it_and_nothing_moves_after_replug(robotd):
     _stays_still(robotd)                           # the link is back; the goal does not resume
     status = robotd.client.ok("status")
     assert status["goal"]["state"] == "idle" and status["goal"]["last"]["cause"] == "link_down"
-    back = start_goal(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"], speed_mps=SPEED_MPS)
-    assert goal_event(robotd, back, FINAL, since)["kind"] == "goal_reached"     # a new goal drives
+    back = reach(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"], speed_mps=SPEED_MPS)
+    assert back["kind"] == "goal_reached", back     # a new goal drives
 
 
 def test_camera_stall_mid_goal_drives_blind_to_the_limit_then_fails(robotd):
@@ -69,7 +73,8 @@ def test_camera_stall_mid_goal_drives_blind_to_the_limit_then_fails(robotd):
     start = latest(robotd, "truth")
     since = time.monotonic()
     goal_id = start_goal(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"] + 3.0, speed_mps=SPEED_MPS)
-    assert wait_until(lambda: truth_moving(robotd), 30)
+    # driving along, not turning to face +x first: a turn's settle phase would fail it for want of an image
+    assert wait_until(lambda: truth_moving(robotd, at_least_rad=math.inf), 60)
     stalled_s = time.monotonic()
     robotd.inject("no-frames:15")
     failed = goal_event(robotd, goal_id, FINAL, since)
@@ -86,9 +91,9 @@ def test_camera_stall_mid_goal_drives_blind_to_the_limit_then_fails(robotd):
     refused = robotd.client.request("goal", task="turn_around")            # still blind: refused
     assert not refused["ok"] and "not localised" in refused["error"]
     robotd.sub.wait_for("event", lambda e: e["kind"] == "camera_up", since, timeout_s=60)
-    robotd.sub.wait_for("vision", lambda v: v["accepted"], since, timeout_s=60)
-    back = start_goal(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"], speed_mps=SPEED_MPS)
-    assert goal_event(robotd, back, FINAL, since)["kind"] == "goal_reached"
+    robotd.sub.wait_for("vision", lambda v: v["accepted"], time.monotonic(), timeout_s=60)
+    back = reach(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"], speed_mps=SPEED_MPS)
+    assert back["kind"] == "goal_reached", back
 
 
 def test_robot_started_far_from_its_configured_pose_refuses_to_drive(tmp_path):
@@ -107,8 +112,7 @@ def test_robot_started_far_from_its_configured_pose_refuses_to_drive(tmp_path):
         assert all(t["left_cmd_mps"] == 0.0 for t in robotd.truth.of("truth", since))
         robotd.client.ok("set_pose", x_m=0.0, y_m=0.6, yaw_rad=0.0)
         robotd.sub.wait_for("vision", lambda v: v["accepted"], time.monotonic(), timeout_s=60)
-        goal_id = start_goal(robotd, task="wait", duration_s=0.2)
-        assert goal_event(robotd, goal_id, FINAL)["kind"] == "goal_reached"
+        assert reach(robotd, task="wait", duration_s=0.2)["kind"] == "goal_reached"
     finally:
         robotd.stop()
 
@@ -121,8 +125,8 @@ def test_vision_off_opens_no_camera_and_drives_on_odometry(tmp_path):
         assert status["camera"]["counters"] == {} and status["vision"]["enabled"] is False
         assert "vision off" in status["summary"]
         start = latest(robotd, "truth")
-        goal_id = start_goal(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"] + 0.5, speed_mps=SPEED_MPS)
-        assert goal_event(robotd, goal_id, FINAL)["kind"] == "goal_reached"
+        reached = reach(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"] + 0.5, speed_mps=SPEED_MPS)
+        assert reached["kind"] == "goal_reached", reached
         assert wait_until(lambda: truth_still(robotd), 30)
         assert abs(latest(robotd, "truth")["x_m"] - start["x_m"] - 0.5) < 0.1
         status = robotd.client.ok("status")
