@@ -38,7 +38,8 @@ OUTLIER_FRACTION = 0.05
 # measures both: the Student-t fitted to the York Urban figures of the pipeline's yaw error over its
 # reported std (median |z| 1.35, 27 % beyond 3, 8 % beyond 5, max 9.6; the fit: median 1.50, 22 %,
 # 8.4 %, 1.6 % beyond 9.6), applied to the lateral position alike, and the share and tau on rendered
-# runs (vision against the truth; 320x240 at 15 fps: share 0.27-0.28, tau 1.6-2.0 s, 0.6-0.8 m of travel).
+# runs (vision against the truth; 320x240 at 15 fps: share 0.27-0.30, tau 1.1-2.0 s; 640x480 at 30 fps:
+# tau 0.2-0.8 s, with the pipeline of two times; tau 1.8 s is taken, near the longest: conservative).
 # The reported yaw std is York Urban's median error (0.29 deg, README) over the fit's median |z|.
 REALISTIC_T_DOF = 3.0
 REALISTIC_T_SCALE = 1.96
