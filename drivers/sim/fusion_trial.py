@@ -75,6 +75,7 @@ class RunSpec:
     vision_model: str = "independent"  # one of VISION_MODELS
     vision_covariance_scale: float = 1.0    # FusionConfig.vision_covariance_scale of the filter
     vision_update_scale: float = 1.0        # FusionConfig.vision_update_scale of the filter
+    vision_correlation_s: float = REALISTIC_CORRELATION_S   # tau of the realistic model
 
 
 @dataclass
@@ -108,8 +109,8 @@ def student_t_density(t: np.ndarray, dof: float) -> np.ndarray:
 class SceneError:
     """The realistic model's normalised vision error [yaw, lateral] (see REALISTIC_CORRELATED_SHARE)."""
 
-    def __init__(self, rng: np.random.Generator):
-        self.rng = rng
+    def __init__(self, rng: np.random.Generator, correlation_s: float = REALISTIC_CORRELATION_S):
+        self.rng, self.correlation_s = rng, correlation_s
         self.t_s = -math.inf
         self.scene = np.zeros(2)
 
@@ -118,7 +119,7 @@ class SceneError:
 
     def at(self, t_s: float) -> np.ndarray:
         """The error (2,) of a frame exposed at ``t_s`` (times in increasing order)."""
-        if self.rng.random() >= math.exp(-(t_s - self.t_s) / REALISTIC_CORRELATION_S):
+        if self.rng.random() >= math.exp(-(t_s - self.t_s) / self.correlation_s):
             self.scene = self._draw()
         self.t_s = t_s
         if self.rng.random() < math.sqrt(REALISTIC_CORRELATED_SHARE):
@@ -139,7 +140,8 @@ class SceneError:
         return REALISTIC_T_SCALE**2 * float(np.trapezoid(t**2 * density, t) / np.trapezoid(density, t))
 
 
-def realistic_filter_scales(vision_rate_hz: float) -> tuple[float, float]:
+def realistic_filter_scales(vision_rate_hz: float, correlation_s: float = REALISTIC_CORRELATION_S
+                            ) -> tuple[float, float]:
     """(vision_covariance_scale, vision_update_scale) of a filter that knows the realistic model.
 
     The test sees each frame with the Student-t's scale (REALISTIC_T_SCALE^2 x R), so the tail
@@ -148,7 +150,8 @@ def realistic_filter_scales(vision_rate_hz: float) -> tuple[float, float]:
     (:func:`stream_covariance_scale`).
     """
     covariance_scale = REALISTIC_T_SCALE**2
-    return covariance_scale, stream_covariance_scale(vision_rate_hz, SceneError.accepted_variance() / covariance_scale)
+    return covariance_scale, stream_covariance_scale(vision_rate_hz, SceneError.accepted_variance() / covariance_scale,
+                                                     correlation_s=correlation_s)
 
 
 def stream_covariance_scale(vision_rate_hz: float, error_variance: float = 1.0,
@@ -255,7 +258,8 @@ def _set_up(spec: RunSpec) -> _Trial:
                               vision_update_scale=spec.vision_update_scale)
     x, y, yaw = rng.normal(0.0, [config.x_std_m, config.y_std_m, config.yaw_std_rad])
     plant = DiffDrivePlant(params, float(x), float(y), float(yaw), rng=np.random.default_rng(spec.seed + 1000))
-    scene = SceneError(np.random.default_rng([spec.seed, 3])) if spec.vision_model == "realistic" else None
+    scene = (SceneError(np.random.default_rng([spec.seed, 3]), spec.vision_correlation_s)
+             if spec.vision_model == "realistic" else None)
     return _Trial(np.array([scale_r, scale_l, scale_b]), plant, Estimator(config), rng, scene)
 
 

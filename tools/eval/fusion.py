@@ -32,7 +32,7 @@ defaults instead, as a user would start.
 Usage::
 
     python -m robotd.tools.eval.fusion [--seeds 9] [--duration-s 60] [--encoder-rate-hz 1000] [--shipped-tuning]
-        [--vision independent|realistic] [--filter as-is|stream] [--compare]
+        [--vision independent|realistic] [--filter as-is|stream] [--correlation-s 1.8] [--compare]
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ import sys
 from dataclasses import replace
 
 from robotd.drivers.sim.fusion_trial import (
+    REALISTIC_CORRELATION_S,
     VISION_MODELS,
     RunResult,
     RunSpec,
@@ -96,15 +97,16 @@ def default_specs(seeds: int, duration_s: float, encoder_rate_hz: float | None,
             for seed in range(seeds)]
 
 
-def with_vision(specs: list[RunSpec], vision_model: str, filter_mode: str) -> list[RunSpec]:
-    """The runs with that vision error model and the filter's vision scales for it."""
+def with_vision(specs: list[RunSpec], vision_model: str, filter_mode: str,
+                correlation_s: float = REALISTIC_CORRELATION_S) -> list[RunSpec]:
+    """The runs with that vision error model (and its correlation time) and the filter's scales for it."""
     out = []
     for spec in specs:
         covariance, update = 1.0, 1.0
         if filter_mode == "stream" and vision_model == "realistic":
-            covariance, update = realistic_filter_scales(spec.vision_rate_hz)
+            covariance, update = realistic_filter_scales(spec.vision_rate_hz, correlation_s)
         out.append(replace(spec, vision_model=vision_model, vision_covariance_scale=covariance,
-                           vision_update_scale=update))
+                           vision_update_scale=update, vision_correlation_s=correlation_s))
     return out
 
 
@@ -121,12 +123,12 @@ def summary_row(label: str, results: list[RunResult], out=None) -> None:
           f"{results[0].spec.vision_covariance_scale:.1f} x {'/'.join(f'{s:g}' for s in scales)}", file=out)
 
 
-def compare(specs: list[RunSpec], out=None) -> None:
+def compare(specs: list[RunSpec], correlation_s: float = REALISTIC_CORRELATION_S, out=None) -> None:
     """The summary rows of independent vision, realistic vision as-is and with the stream scales."""
     print(f"{'vision / filter':<24} {'NEES':>6} {'95 % band':>14} {'inside':>7} {'lat_cm':>9} {'yaw_deg':>9} {'yaw_steady':>10} "
           f"{'base_%':>8} {'rejected':>8} {'gross_acc':>10}  covariance x update scale", file=out)
     for model, mode in (("independent", "as-is"), ("realistic", "as-is"), ("realistic", "stream")):
-        summary_row(f"{model} / {mode}", [simulate(s) for s in with_vision(specs, model, mode)], out)
+        summary_row(f"{model} / {mode}", [simulate(s) for s in with_vision(specs, model, mode, correlation_s)], out)
     print("worst runs: lateral RMS target <= 2 cm, yaw RMS <= 0.3 deg, wheel-base error <= 1 %; yaw_steady: "
           "yaw RMS outside the first 5 s and the turn-around (and 8 s after it); gross_acc: measurements off by "
           "> 3 deg or 15 cm accepted / all such", file=out)
@@ -145,18 +147,22 @@ def main(argv: list[str] | None = None) -> int:
                         help="vision error model (default independent)")
     parser.add_argument("--filter", choices=FILTER_MODES, default="as-is",
                         help="as-is: trust the reported covariance; stream: scale it for the realistic model")
+    parser.add_argument("--correlation-s", type=float, default=REALISTIC_CORRELATION_S,
+                        help=f"correlation time of the realistic model's scene error (default {REALISTIC_CORRELATION_S})")
     parser.add_argument("--compare", action="store_true",
                         help="one summary row each for independent, realistic as-is and realistic stream")
     args = parser.parse_args(argv)
     if args.seeds < 1 or not args.duration_s >= 20.0:
         parser.error("--seeds must be >= 1 and --duration-s >= 20 (the run needs room for a turn-around)")
+    if not 0.01 <= args.correlation_s <= 100.0:
+        parser.error("--correlation-s must be between 0.01 and 100")
     if args.encoder_rate_hz is not None and not 1.0 <= args.encoder_rate_hz <= 1000.0:
         parser.error("--encoder-rate-hz must be between 1 and 1000")
     specs = default_specs(args.seeds, args.duration_s, args.encoder_rate_hz, args.shipped_tuning)
     if args.compare:
-        compare(specs)
+        compare(specs, args.correlation_s)
         return 0
-    results = [simulate(spec) for spec in with_vision(specs, args.vision, args.filter)]
+    results = [simulate(spec) for spec in with_vision(specs, args.vision, args.filter, args.correlation_s)]
     print_report(results)
     return 0
 
