@@ -70,6 +70,7 @@ def test_mcu_unplug_mid_goal_fails_it_and_nothing_moves_after_replug(robotd):
 
 def test_camera_stall_mid_goal_drives_blind_to_the_limit_then_fails(robotd):
     robotd.sub.wait_for("vision", lambda v: v["accepted"], time.monotonic(), timeout_s=60)
+    assert wait_until(lambda: truth_still(robotd), 30)       # the last goal's roll-out is over
     start = latest(robotd, "truth")
     since = time.monotonic()
     goal_id = start_goal(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"] + 3.0, speed_mps=SPEED_MPS)
@@ -97,9 +98,10 @@ def test_camera_stall_mid_goal_drives_blind_to_the_limit_then_fails(robotd):
 
 
 def test_robot_started_far_from_its_configured_pose_refuses_to_drive(tmp_path):
-    """Configured at y = 0, started at y = 0.6 m: vision disagrees with the filter, every image is
-    rejected, and a goal is refused as not localised (rather than driving on a pose 0.6 m off,
-    towards a wall). A set_pose to where the robot is lets it drive."""
+    """Configured at y = 0, started at y = 0.6 m: vision's results disagree with the filter's prior
+    (no trusted fix, or an outlier), none is accepted, and a goal is refused as not localised
+    (rather than driving on a pose 0.6 m off, towards a wall). A set_pose to where the robot is
+    lets it drive."""
     robotd = _daemon(tmp_path, "--sim-args", "--start-pose 0,0.6,0")
     try:
         since = time.monotonic()
@@ -107,7 +109,11 @@ def test_robot_started_far_from_its_configured_pose_refuses_to_drive(tmp_path):
         assert wait_until(lambda: len(robotd.sub.of("vision", since)) >= 20, 120)
         reply = robotd.client.request("goal", task="follow", lateral_m=0.0, to_x_m=2.0)
         assert not reply["ok"] and "not localised" in reply["error"], reply
-        assert not [v for v in robotd.sub.of("vision", since) if v["accepted"]]
+        results = robotd.sub.of("vision", since)
+        assert not [v for v in results if v["accepted"]]
+        reasons = sorted({v["reason"].split(":")[0] for v in results})
+        print(f"started 0.6 m off its configured pose: 0 of {len(results)} vision results accepted "
+              f"(reasons: {', '.join(reasons)}); goal refused: {reply['error']}")
         assert wait_until(lambda: truth_still(robotd), 30)
         assert all(t["left_cmd_mps"] == 0.0 for t in robotd.truth.of("truth", since))
         robotd.client.ok("set_pose", x_m=0.0, y_m=0.6, yaw_rad=0.0)
