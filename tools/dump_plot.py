@@ -20,9 +20,9 @@ from robotd.mission_log import COLLISION_KIND, Trajectories, event_pose, goal_en
 from robotd.tools.cli import EXIT_MISSING_EXTRA, CliError
 from robotd.truth import pose_errors, truth_params
 
-T_LABEL = "t [s] from the first pose or truth"
-"""Time axes start at the log's first pose, odometry or truth record (a daemon's log is stamped
-with the host's monotonic clock)."""
+T_LABEL = "t [s] from the first pose"
+"""Time axes start at the log's first pose (else odometry, else truth) record: a daemon's log is
+stamped with the host's monotonic clock."""
 MERGE_LABELS_M = 0.15
 """Goals that ended this close to each other share one label ("1, 2")."""
 
@@ -139,7 +139,8 @@ def plot_log(log: LogReader, output: Path, records: Iterable[Record] | None = No
         ax.plot(traj.pose[:, 0], traj.pose[:, 1], "C0-", lw=1, label="fused")
     if traj.t_odom_s.size:
         ax.plot(traj.odom[:, 0], traj.odom[:, 1], "C3--", lw=1, label="odometry only")
-    t0_s = min(float(t[0]) for t in (traj.t_truth_s, traj.t_pose_s, traj.t_odom_s) if t.size)
+    # the first pose's time (a --sim recording holds the truth from before the vision warm-up on)
+    t0_s = next(float(t[0]) for t in (traj.t_pose_s, traj.t_odom_s, traj.t_truth_s) if t.size)
     _error_panels(axes, traj, t0_s)
     _mark_goals(axes, traj, t0_s)
     ax.set(xlabel="x [m]", ylabel="y [m] (left +)", title="trajectory")
