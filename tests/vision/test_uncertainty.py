@@ -10,13 +10,17 @@ import math
 import numpy as np
 import pytest
 
+from robotd.drivers.sim.render import CorridorRenderer
+from robotd.drivers.sim.world import CorridorWorld
 from robotd.tools.eval.consistency import confidently_wrong, z_stats
 from robotd.tools.eval.lens_models import camera as lens_camera
 from robotd.tools.eval.lens_models import mean_nees, measure_lens
 from robotd.tools.eval.vision_synthetic import run, summarise
 from robotd.tools.eval.vp_real import evaluate, load_scenes, robotd_vp
 from robotd.vision.camera_model import CameraModel
-from robotd.vision.uncertainty import UncertaintyParams, vp_cov_terms, yaw_var_from_vp
+from robotd.vision.geometry import CameraMount, Corridor
+from robotd.vision.pipeline import VisionPipeline
+from robotd.vision.uncertainty import EXACT_CALIBRATION, UncertaintyParams, vp_cov_terms, yaw_var_from_vp
 
 
 def _fitted_segment(camera: CameraModel, start_px, end_px) -> tuple[np.ndarray, np.ndarray]:
@@ -114,3 +118,25 @@ def test_rendered_corridors_are_never_confidently_wrong():
     assert summary.accepted >= 100
     assert summary.confidently_wrong == 0
     assert summary.gross_accepted == 0
+
+
+def test_yaw_variance_is_the_sum_of_its_terms_and_the_calibration_adds_the_focal_term():
+    """Yaw only (no mount): cov[0, 0] is exactly the sum of the named terms; on a barrel lens the
+    lens-bow term is there, and a real camera's focal term grows with the yaw (none for an exact
+    calibration)."""
+    camera = lens_camera("plumb_bob")
+    mount = CameraMount(height_m=0.32, pitch_rad=math.radians(4.0))
+    renderer = CorridorRenderer(CorridorWorld.generate(Corridor(2.0, 2.5), length_m=60.0, seed=1), camera)
+    focal_std = []
+    for yaw_deg in (0.0, 20.0):
+        image = renderer.render(10.0, 0.1, math.radians(yaw_deg), mount)
+        real = VisionPipeline(camera, None, None).measure(image)
+        exact = VisionPipeline(camera, None, None, uncertainty=EXACT_CALIBRATION).measure(image)
+        for measurement in (real, exact):
+            assert measurement.ok, measurement.error
+            assert sum(measurement.yaw_var_terms.values()) == pytest.approx(measurement.cov[0, 0], rel=1e-9)
+        assert exact.yaw_var_terms["focal length"] == 0.0 and exact.yaw_var_terms["principal point"] == 0.0
+        assert real.yaw_var_terms["lens bow"] > 0.0
+        focal_std.append(math.sqrt(real.yaw_var_terms["focal length"]))
+    assert focal_std[0] < math.radians(0.01)
+    assert focal_std[1] == pytest.approx(0.015 * math.sin(math.radians(20)) * math.cos(math.radians(20)), rel=0.05)
