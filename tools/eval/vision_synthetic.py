@@ -89,16 +89,22 @@ class Result:
     lateral_error_m: float
 
     @property
+    def std(self) -> tuple[float, float]:
+        """Reported (yaw_rad, lateral_m) standard deviations; nan when the frame gave no covariance."""
+        cov = self.measurement.cov
+        return (math.nan, math.nan) if cov is None else (math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1]))
+
+    @property
     def yaw_z(self) -> float:
-        return math.radians(self.yaw_error_deg) / math.sqrt(self.measurement.cov[0, 0])
+        return math.radians(self.yaw_error_deg) / self.std[0]
 
     @property
     def lateral_z(self) -> float:
-        return self.lateral_error_m / math.sqrt(self.measurement.cov[1, 1])
+        return self.lateral_error_m / self.std[1]
 
     @property
     def confidently_wrong(self) -> bool:
-        return bool(confidently_wrong([math.radians(self.yaw_error_deg)], [math.sqrt(self.measurement.cov[0, 0])])[0])
+        return bool(confidently_wrong([math.radians(self.yaw_error_deg)], [self.std[0]])[0])
 
 
 def errors(measurement: VisionMeasurement, pose: Pose) -> tuple[float, float]:
