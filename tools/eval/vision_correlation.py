@@ -106,9 +106,12 @@ class _MeasuringSink:
             return
         s.yaw_error_rad.append(wrap_angle(m.yaw_rad - true_yaw))
         s.yaw_std_rad.append(math.sqrt(m.cov[0, 0]))
-        lateral_ok = m.lateral_m is not None and math.isfinite(m.cov[1, 1])
-        s.lateral_error_m.append(m.lateral_m - true_lateral if lateral_ok else nan)
-        s.lateral_std_m.append(math.sqrt(m.cov[1, 1]) if lateral_ok else nan)
+        if m.lateral_m is not None and math.isfinite(m.cov[1, 1]):
+            s.lateral_error_m.append(m.lateral_m - true_lateral)
+            s.lateral_std_m.append(math.sqrt(m.cov[1, 1]))
+        else:
+            s.lateral_error_m.append(nan)
+            s.lateral_std_m.append(nan)
 
 
 def measure_run(settings: SimSettings, prior: str, jpeg_quality: int | None) -> _Series:
