@@ -138,7 +138,11 @@ def test_plot_marks_the_goals_and_the_collision(mission_log, tmp_path):
 def test_a_short_follow_through_a_real_robotd_sim(tmp_path):
     from robotd.mission_trial import Trial, run_mission, trial_config
 
-    trial = Trial("vision on", trial_config(True), tmp_path)
+    config = trial_config(True)
+    # this checks the plumbing, not the localisation guard: a starved daemon on a loaded machine
+    # (few vision results for seconds) must not fail the goal as localisation_uncertain here
+    config["safety"].update(max_yaw_std_deg=30.0, max_lateral_std_m=0.5)
+    trial = Trial("vision on", config, tmp_path)
     trial.start()
     try:
         trial.wait_ready()
