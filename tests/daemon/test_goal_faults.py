@@ -1,8 +1,10 @@
 """Faults during goals, against running ``robotd --sim`` daemons (real drivers, pty, ZeroMQ).
 
-One daemon (with a small ``safety.max_blind_distance_m``) takes the MCU unplug and the camera stall
-in the middle of a goal; a robot started far from its configured pose and a robot with vision off
-get a daemon each. Motion is judged on the simulator's truth, never on timing.
+One daemon (with a small ``safety.max_blind_distance_m``) takes the MCU unplug, the camera stall
+and a burst of vision outliers in the middle of a goal; a robot started far from its configured pose and a robot with vision off
+get a daemon each. Motion is judged on the simulator's truth, never on timing. Every goal here
+drives on along +x (no turn-around: a turn's settle phase needs an accepted image, which is not
+what these tests are about).
 """
 
 from __future__ import annotations
@@ -64,8 +66,8 @@ def test_mcu_unplug_mid_goal_fails_it_and_nothing_moves_after_replug(robotd):
     _stays_still(robotd)                           # the link is back; the goal does not resume
     status = robotd.client.ok("status")
     assert status["goal"]["state"] == "idle" and status["goal"]["last"]["cause"] == "link_down"
-    back = reach(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"], speed_mps=SPEED_MPS)
-    assert back["kind"] == "goal_reached", back     # a new goal drives
+    on = reach(robotd, task="follow", lateral_m=0.0, to_x_m=latest(robotd, "truth")["x_m"] + 0.5, speed_mps=SPEED_MPS)
+    assert on["kind"] == "goal_reached", on     # a new goal drives
 
 
 def test_camera_stall_mid_goal_drives_blind_to_the_limit_then_fails(robotd):
@@ -93,8 +95,28 @@ def test_camera_stall_mid_goal_drives_blind_to_the_limit_then_fails(robotd):
     assert not refused["ok"] and "not localised" in refused["error"]
     robotd.sub.wait_for("event", lambda e: e["kind"] == "camera_up", since, timeout_s=60)
     robotd.sub.wait_for("vision", lambda v: v["accepted"], time.monotonic(), timeout_s=60)
-    back = reach(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"], speed_mps=SPEED_MPS)
-    assert back["kind"] == "goal_reached", back
+    on = reach(robotd, task="follow", lateral_m=0.0, to_x_m=latest(robotd, "truth")["x_m"] + 0.5, speed_mps=SPEED_MPS)
+    assert on["kind"] == "goal_reached", on
+
+
+def test_vision_outliers_mid_goal_stop_the_robot_as_not_localised(robotd):
+    """The camera renders from a pose 10 deg off for a while: the filter's gate rejects what vision
+    measures, and after ``navigation.max_vision_rejections`` in a row the goal stops (the pose and
+    the camera disagree: driving on could be driving into a wall)."""
+    robotd.sub.wait_for("vision", lambda v: v["accepted"], time.monotonic(), timeout_s=60)
+    assert wait_until(lambda: truth_still(robotd), 30)
+    start = latest(robotd, "truth")
+    since = time.monotonic()
+    goal_id = start_goal(robotd, task="follow", lateral_m=0.0, to_x_m=start["x_m"] + 3.0, speed_mps=SPEED_MPS)
+    assert wait_until(lambda: truth_moving(robotd, at_least_rad=math.inf), 60)
+    robotd.inject("vision-outliers:4")
+    failed = goal_event(robotd, goal_id, FINAL, since)
+    assert failed["kind"] == "goal_failed" and failed["cause"] == "not_localised", failed
+    assert "rejected by the filter's gate" in failed["detail"]
+    _stays_still(robotd)
+    robotd.sub.wait_for("vision", lambda v: v["accepted"], time.monotonic(), timeout_s=60)
+    on = reach(robotd, task="follow", lateral_m=0.0, to_x_m=latest(robotd, "truth")["x_m"] + 0.5, speed_mps=SPEED_MPS)
+    assert on["kind"] == "goal_reached", on
 
 
 def test_robot_started_far_from_its_configured_pose_refuses_to_drive(tmp_path):
