@@ -39,8 +39,9 @@ CRUISE_MPS = 0.5
 """The demo's cruise speed: ``safety.max_linear_mps`` (0.5), to keep the mission short."""
 READY_TIMEOUT_S = 600.0
 """A cold numba cache compiles the vision and renderer kernels first (minutes on a loaded machine)."""
-LOCALISE_TIMEOUT_S = 60.0
-"""How long a goal refused for a passing reason is sent again."""
+LOCALISE_TIMEOUT_S = 180.0
+"""How long a goal refused for a passing reason is sent again: on a cold numba cache the corner
+kernels compile on the first real frame, after ``ready`` (58 s at load 12 on two cores)."""
 PASSING_REFUSALS = ("not localised", "odometry stale", "MCU link")
 """Refusals that pass: no image accepted yet after the start, or the daemon held off the CPU for
 longer than ``safety.odometry_stale_s`` (a goal was refused so at load 16 on two cores)."""
@@ -211,7 +212,8 @@ def goal_timeout_s(goal: dict[str, Any], start: tuple[float, float, float], crui
 
 
 def _send_goal(client: Client, goal: dict[str, Any]) -> str:
-    """The goal's id; a goal refused for a passing reason (:data:`PASSING_REFUSALS`) is sent again."""
+    """The goal's id; a goal refused for a passing reason (:data:`PASSING_REFUSALS`) is sent again
+    for up to :data:`LOCALISE_TIMEOUT_S`."""
     deadline = time.monotonic() + LOCALISE_TIMEOUT_S
     while True:
         try:
