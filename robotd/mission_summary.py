@@ -37,6 +37,9 @@ MAX_ALONG_SHARE = 0.01
 """Final along-corridor error as a share of the distance driven since the mission started."""
 MAX_TRACKING_RMS_M = 0.03
 ON_LINE_M = 0.03
+MAX_TRUTH_GAP_S = 0.1
+"""A goal whose end lies further past the log's last truth sample than this is not judged on it:
+the truth stream's tail did not reach the recording before the daemon stopped."""
 """A follow's tracking RMS counts from the first truth sample this close to its line on: the
 approach to a new offset (a lane change) is not tracking."""
 
@@ -101,6 +104,7 @@ class GoalResult:
     fused_heading_deg: float | None
     driven_m: float
     tracking_rms_m: float | None
+    truth_gap_s: float = 0.0     # how far the goal's end lies past the last truth sample (0: truth covers it)
 
     @property
     def reached(self) -> bool:
@@ -194,7 +198,8 @@ def _judge_goals(traj: Trajectories) -> list[GoalResult]:
             None if fused is None else fused[1] - true[1],
             None if fused is None else math.degrees(float(wrap_angle(fused[2] - true[2]))),
             _path_length_m(traj.truth[driven]),
-            _tracking_rms_m(traj, tasks[-1], t_start_s, end.t_s) if len(tasks) == 1 else None))
+            _tracking_rms_m(traj, tasks[-1], t_start_s, end.t_s) if len(tasks) == 1 else None,
+            max(0.0, end.t_s - float(traj.t_truth_s[-1]))))
         previous_target = (target.x_m, target.y_m, target.yaw_rad)
     return results
 
@@ -272,4 +277,6 @@ def target_checks(summary: MissionSummary) -> list[Check]:
         Check("lateral tracking RMS while following, worst", fig(tracking, 100.0, "cm", 2),
               f"<= {MAX_TRACKING_RMS_M * 100:g} cm", tracking is not None and tracking <= MAX_TRACKING_RMS_M),
         Check("collisions", str(len(summary.collisions)), "0", not summary.collisions),
+        Check("truth recorded past each goal's end", f"{max((g.truth_gap_s for g in goals), default=0.0):.2f} s short",
+              f"<= {MAX_TRUTH_GAP_S:g} s", all(g.truth_gap_s <= MAX_TRUTH_GAP_S for g in goals)),
     ]

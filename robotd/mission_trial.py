@@ -49,6 +49,9 @@ STALL_S = 6.0
 """A follow or go_to whose distance to go has not shrunk by :data:`STALL_PROGRESS_M` for this long
 is cancelled (a robot against a wall, with odometry that cannot see why)."""
 STALL_PROGRESS_M = 0.01
+TRUTH_TAIL_S = 2.0
+"""After the mission the daemon runs this much longer, so that the simulator's truth of the last
+goal's end reaches the recording (the last truth record was 1.3 s short of it at load 10)."""
 ODOMETRY_STALE_S = 1.0
 
 
@@ -279,6 +282,7 @@ def run_mission(trial: Trial, goals: Sequence[dict[str, Any]], cruise_mps: float
     finally:
         sub.close()
         client.close()
+    time.sleep(TRUTH_TAIL_S)
     return runs
 
 

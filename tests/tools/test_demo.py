@@ -94,6 +94,7 @@ def test_each_goal_is_judged_against_the_truth_at_its_end(mission_log):
     assert turn.along_m == pytest.approx(END_X_M - 4.0, abs=1e-12)
     assert turn.heading_deg == pytest.approx(-math.degrees(0.01), abs=1e-9)
     assert turn.tracking_rms_m is None and turn.driven_m == pytest.approx(END_X_M, abs=1e-9)
+    assert follow.truth_gap_s == turn.truth_gap_s == 0.0      # the truth goes on past both ends
 
 
 def test_mission_figures_over_the_time_it_ran(mission_log):
