@@ -200,3 +200,25 @@ def test_a_line_straight_below_the_camera_drops_out_of_the_compiled_growth():
         height, 0.015, 3.0, 0.04, 0.2, 10.0, 0.7, 1.0, 3, math.nan, math.nan)
     assert valid[0] and camera_y[0] == pytest.approx(0.1)
     assert corners[0].tolist() == [True, True, False] and not boards[0].any() and math.isnan(baseboard[0])
+
+
+def test_seeds_on_one_grid_cell_and_repeated_hypotheses_count_once_best_score_first():
+    from robotd.vision.corridor_kernels import hypothesis_seeds, rank_hypotheses
+
+    # candidates 0 and 1 give camera y 0.1000 and 0.1001 (one 5 mm cell): one seed, the first
+    wall_y = np.array([1.0, 1.0, -1.0])
+    corner_z = np.array([0.0, 0.0, 0.0])
+    height = 0.3
+    cot = (np.array([0.1, 0.1001, -0.4]) - wall_y) / height   # a floor corner row: y_c = y_w + h cot
+    seed_y, seed_b = hypothesis_seeds(np.arange(3), wall_y, corner_z, cot, height, 8, 0.04, 0.20, 0.005)
+    # (the left/right pairs solve to a baseboard 10 cm below the floor: no baseboard seed)
+    assert np.allclose(seed_y, [0.1, -0.4]) and np.all(np.isnan(seed_b))
+    # hypotheses: 0 and 2 have the same members (2 is a repeat), 3 is in the wall, 1 and 4 tie
+    corners = np.array([[1, 0], [0, 1], [1, 0], [1, 1], [1, 1]], dtype=bool)
+    boards = np.zeros_like(corners)
+    boards[4, 0] = True
+    valid = np.array([True, True, True, True, True])
+    camera_y = np.array([0.0, 0.1, 0.0, 0.95, -0.2])
+    score = np.array([5.0, 7.0, 9.0, 20.0, 7.0])
+    ranked = rank_hypotheses(valid, corners, boards, camera_y, score, 0.9)
+    assert ranked.tolist() == [1, 4, 0]

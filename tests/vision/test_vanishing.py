@@ -240,3 +240,37 @@ def test_adaptive_stop_of_the_search_gives_the_exhaustive_answer():
     assert isinstance(adaptive, VanishingPoint) and isinstance(exhaustive, VanishingPoint)
     assert np.linalg.norm(adaptive.point_px - exhaustive.point_px) < 0.05
     assert np.linalg.norm(adaptive.point_px - forward_vp) < 2.0
+
+
+def test_block_scoring_agrees_exactly_with_the_one_vote_agreement():
+    # the search scores votes in SIMD blocks; the values must be those of the scalar agreement,
+    # bit for bit, or the chosen frame could change with the block size
+    from robotd.vision.vanishing_kernels import _agreement, _block_agreement, _cross, _limit2
+
+    rng = np.random.default_rng(5)
+    lines = np.vstack([lines_through((900.0, 200.0), 30, rng, 0.3), lines_through((300.0, 5000.0), 30, rng, 0.3),
+                       rng.uniform([0, 0, 0, 0], [639, 479, 639, 479], (40, 4))])
+    found = find_vanishing_point(lines, np.ones(len(lines)), CAMERA)
+    assert isinstance(found, VanishingPoint)
+    from robotd.vision.vanishing import _lines_geometry
+
+    geometry = _lines_geometry(lines, CAMERA)
+    n = len(lines)
+    cross, ray = np.empty((3, n)), np.ascontiguousarray(geometry.mid_rays.T)
+    limit2 = np.array([_limit2(length, math.sin(math.radians(2.0)), 2.0) for length in geometry.lengths_px])
+    for q in range(n):
+        out = np.empty(3)
+        _cross(geometry.normals[q], geometry.mid_rays[q], out)
+        cross[:, q] = out
+    # a frame with the found direction, so that some votes agree (partly) and most do not
+    d1 = np.linalg.solve(CAMERA.K, [*found.point_px, 1.0])
+    d1 /= np.linalg.norm(d1)
+    d2 = np.cross(d1, [1.0, 0.0, 0.0])
+    d2 /= np.linalg.norm(d2)
+    frame = np.array([d1, d2, np.cross(d1, d2)])
+    block = np.empty(n)
+    _block_agreement(cross, ray, limit2, frame, 0, n, block)
+    scalar = np.array([max(0.0, *(_agreement(cross[:, q].copy(), geometry.mid_rays[q], limit2[q], frame[a])
+                                  for a in range(3))) for q in range(n)])
+    assert np.count_nonzero(scalar) >= 20 and np.count_nonzero(scalar == 0.0) >= 20
+    assert np.array_equal(block, scalar)
