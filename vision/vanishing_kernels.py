@@ -252,6 +252,12 @@ def best_pair_direction(normals, mid_rays, lengths, seeds, votes, K, prior_px, p
     best = np.full(3, np.nan)
     best_score = 0.0
     direction = np.empty(3)
+    # :func:`consistency`'s terms per voting segment, once (not allocated per pair and vote)
+    vote_cross = np.empty((votes.size, 3))
+    vote_limit2 = np.empty(votes.size)
+    for q in range(votes.size):
+        _cross(normals[votes[q]], mid_rays[votes[q]], vote_cross[q])
+        vote_limit2[q] = _limit2(lengths[votes[q]], sin_inlier, inlier_px)
     for a in range(seeds.size):
         for b in range(a + 1, seeds.size):
             if not _cross_unit(normals[seeds[a]], normals[seeds[b]], direction):
@@ -269,8 +275,7 @@ def best_pair_direction(normals, mid_rays, lengths, seeds, votes, K, prior_px, p
             score = 0.0
             for q in range(votes.size):
                 line = votes[q]
-                score += lengths[line] * consistency(normals[line], mid_rays[line], lengths[line],
-                                                     direction, sin_inlier, inlier_px)
+                score += lengths[line] * _agreement(vote_cross[q], mid_rays[line], vote_limit2[q], direction)
             if score > best_score:
                 best_score = score
                 best[:] = direction
@@ -387,13 +392,15 @@ def _hit_probability(normals, mid_rays, lengths, seeds, frame, total_length, sin
     """Chance that a length-weighted draw of three seeds gives two consistent with one direction
     of ``frame`` and the third with another (a hypothesis close to ``frame``); at least 1e-9."""
     share = np.zeros(3)
+    cross = np.empty(3)   # :func:`consistency`'s terms, once per seed and without its allocation
     for k in range(seeds.size):
         line = seeds[k]
         best_fit = 0.0
         best_axis = -1
+        _cross(normals[line], mid_rays[line], cross)
+        limit2 = _limit2(lengths[line], sin_inlier, inlier_px)
         for a in range(3):
-            fit = consistency(normals[line], mid_rays[line], lengths[line], frame[a], sin_inlier,
-                              inlier_px)
+            fit = _agreement(cross, mid_rays[line], limit2, frame[a])
             if fit > best_fit:
                 best_fit = fit
                 best_axis = a
