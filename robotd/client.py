@@ -261,21 +261,25 @@ def subscriber(settings: Settings, topics: tuple[str, ...]) -> zmq.Socket:
     return socket
 
 
+def decode_published(frames: list[bytes]) -> tuple[str, Any] | None:
+    """(topic, body) of one published message, or None for one that is not [topic, msgpack body]."""
+    if len(frames) != 2:
+        return None
+    try:
+        return frames[0].decode(errors="replace"), wire.unpack(frames[1])
+    except wire.WireError:
+        return None
+
+
 def receive(socket: zmq.Socket, timeout_s: float) -> tuple[str, dict] | None:
     """The next published (topic, body) within ``timeout_s``, or None; undecodable messages are skipped."""
     deadline = time.monotonic() + timeout_s
     while (left_s := deadline - time.monotonic()) > 0:
         if not socket.poll(max(1, int(left_s * 1000))):
             return None
-        frames = socket.recv_multipart()
-        if len(frames) != 2:
-            continue
-        try:
-            body = wire.unpack(frames[1])
-        except wire.WireError:
-            continue
-        if isinstance(body, dict):
-            return frames[0].decode(errors="replace"), body
+        message = decode_published(socket.recv_multipart())
+        if message is not None and isinstance(message[1], dict):
+            return message
     return None
 
 

@@ -15,8 +15,7 @@ from typing import Any
 
 import zmq
 
-from robotd import wire
-from robotd.client import Settings, subscriber
+from robotd.client import Settings, decode_published, subscriber
 from robotd.tools.robotctl import compact
 from robotd.tools.robotctl_goal import event_text
 
@@ -130,13 +129,10 @@ def _drain(socket: zmq.Socket, view: WatchView, plain: bool) -> None:
             frames = socket.recv_multipart(flags=zmq.NOBLOCK)
         except zmq.Again:
             return
-        if len(frames) != 2:
+        message = decode_published(frames)
+        if message is None:
             continue
-        try:
-            body = wire.unpack(frames[1])
-        except wire.WireError:
-            continue
-        line = view.add(frames[0].decode(errors="replace"), body, time.monotonic())
+        line = view.add(*message, time.monotonic())
         if plain and line is not None:
             print(line, flush=True)
 
