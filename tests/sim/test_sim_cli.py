@@ -3,6 +3,7 @@ no temporary directory or pty symlink left behind, a truth thread that survives 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -131,9 +132,34 @@ def read_ready(process: subprocess.Popen) -> dict[str, str]:
     return info
 
 
-def test_a_refused_fault_while_running_leaves_truth_and_later_faults_going(tmp_path):
-    process = sim(tmp_path, "--no-camera", "--fault", "clock-jump:100@0.5", stdin=subprocess.PIPE)
+@contextlib.contextmanager
+def running(process: subprocess.Popen):
+    """The simulator process, killed on the way out if a failed assertion left it running."""
     try:
+        yield process
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def terminate(process: subprocess.Popen) -> str:
+    """SIGTERM, as systemd or a shell stops it; the standard error of the exited process."""
+    process.send_signal(signal.SIGTERM)
+    return process.communicate(timeout=60)[1]
+
+
+def receive_truth(endpoint: str, count: int) -> list:
+    """The next ``count`` truth samples published on ``endpoint`` (None for one that did not come in 30 s)."""
+    truth = TruthSubscriber(endpoint)
+    try:
+        return [truth.receive(30.0) for _ in range(count)]
+    finally:
+        truth.close()
+
+
+def test_a_refused_fault_while_running_leaves_truth_and_later_faults_going(tmp_path):
+    with running(sim(tmp_path, "--no-camera", "--fault", "clock-jump:100@0.5", stdin=subprocess.PIPE)) as process:
         info = read_ready(process)
         link, pty = Path(info["mcu.url"]), info["mcu.pty"]
         assert link.is_symlink() and os.readlink(link) == pty
@@ -142,20 +168,10 @@ def test_a_refused_fault_while_running_leaves_truth_and_later_faults_going(tmp_p
         process.stdin.write("garbage:10\n")
         process.stdin.flush()
         assert process.stdout.readline().strip() == "fault: garbage:10", "the fault after the refused one ran"
-        truth = TruthSubscriber(info["truth"])
-        try:
-            first = truth.receive(30.0)
-            later = [truth.receive(30.0) for _ in range(5)]
-        finally:
-            truth.close()
+        first, *later = receive_truth(info["truth"], 6)
         assert first is not None and all(s is not None and s.t_s > first.t_s for s in later), \
             "the truth thread still publishes"
-        process.send_signal(signal.SIGTERM)
-        out, err = process.communicate(timeout=60)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
+        err = terminate(process)
     assert process.returncode == 0, err
     assert "fault 'clock-jump:1e308': argument must be a finite number" in err and "Traceback" not in err
     assert not link.exists() and not link.is_symlink() and not link.parent.exists(), "link and directory removed"
@@ -206,21 +222,12 @@ def walled_config(tmp_path: Path, **initial_pose) -> Path:
 
 def test_start_pose_places_the_robot_and_truth_params_come_before_ready(tmp_path):
     config = walled_config(tmp_path)
-    process = sim(tmp_path, "--no-camera", "--config", str(config), "--start-pose", "6.5,-0.3,90",
-                  "--right-radius-scale", "0.97", "--left-radius-scale", "1.01", "--wheel-base-scale", "1.04")
-    try:
+    with running(sim(tmp_path, "--no-camera", "--config", str(config), "--start-pose", "6.5,-0.3,90",
+                     "--right-radius-scale", "0.97", "--left-radius-scale", "1.01",
+                     "--wheel-base-scale", "1.04")) as process:
         info = read_ready(process)       # every line before 'ready'
-        truth = TruthSubscriber(info["truth"])
-        try:
-            first = truth.receive(30.0)
-        finally:
-            truth.close()
-        process.send_signal(signal.SIGTERM)
-        _, err = process.communicate(timeout=60)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
+        (first,) = receive_truth(info["truth"], 1)
+        err = terminate(process)
     assert process.returncode == 0, err
     assert json.loads(info["truth_params"]) == {"k_r": 0.97, "k_l": 1.01, "k_b": 1.04}
     assert list(info) == ["mcu.url", "mcu.pty", "truth", "truth_params"]   # the old lines kept
