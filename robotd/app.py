@@ -205,8 +205,7 @@ class Daemon:
         now_s = time.monotonic()
         self.notifier.stopping()
         self.safety.shutdown(now_s)
-        self._send_wheels(self.safety.tick(now_s), now_s)
-        self._publish_stop_events()
+        self._command_now(now_s)
         await asyncio.sleep(SHUTDOWN_ZERO_S)      # the link's ticker sends the zero command meanwhile
         for task in tasks:
             task.cancel()
@@ -279,8 +278,7 @@ class Daemon:
         problem = self.guard.problem()
         if problem is not None:
             self.safety.stop_goal(now_s, StopCause(problem[0]), problem[1])
-            self._send_wheels(self.safety.tick(now_s), now_s)
-            self._publish_stop_events()
+            self._command_now(now_s)
             return
         command = self.navigator.update(now_s, (x_m, y_m, yaw_rad), cov3, self._last_accepted_exposure_s)
         if command is not None and self.navigator.active:
@@ -368,8 +366,7 @@ class Daemon:
                 odometry_problem = ("odometry stale: " + (f"no encoder sample for {quiet_s:.2f} s" if math.isfinite(quiet_s)
                                                           else "no encoder sample yet"))
             self.safety.set_health(now_s, link_problem, odometry_problem)
-            self._send_wheels(self.safety.tick(now_s), now_s)
-            self._publish_stop_events()
+            self._command_now(now_s)
             await asyncio.sleep(period_s)
 
     def _send_wheels(self, wheels: tuple[float, float], now_s: float) -> None:
@@ -380,6 +377,11 @@ class Daemon:
         self._command_seq += 1
         if self.recorder is not None:
             self.recorder.record("command", now_s, records.command_body(*wheels, self._command_seq))
+
+    def _command_now(self, now_s: float) -> None:
+        """Send the wheels what Safety commands now, and publish the stops (and goal ends) that made."""
+        self._send_wheels(self.safety.tick(now_s), now_s)
+        self._publish_stop_events()
 
     def _publish_stop_events(self) -> None:
         """Each stop as an event; a stop ends the running goal: it fails with the stop's cause."""
@@ -528,15 +530,13 @@ class Daemon:
                                else f"no goal is running{ended}")
         self.navigator.cancel(now_s, f"cancelled by client {request.client.hex()}")
         self.safety.end_goal()
-        self._send_wheels(self.safety.tick(now_s), now_s)
-        self._publish_goal_events()
+        self._command_now(now_s)
         return {"goal_id": running, "cancelled": True}
 
     async def _stop(self, request: Request) -> dict:
         now_s = time.monotonic()
         self.safety.stop(now_s, f"stop requested by client {request.client.hex()}")
-        self._send_wheels(self.safety.tick(now_s), now_s)
-        self._publish_stop_events()
+        self._command_now(now_s)
         return {"stopped": True}
 
     async def _estop(self, request: Request) -> dict:
@@ -544,8 +544,7 @@ class Daemon:
         engage = request.args["engage"]
         self.safety.estop(engage, now_s)
         self.link.emergency_stop(engage)
-        self._send_wheels(self.safety.tick(now_s), now_s)
-        self._publish_stop_events()
+        self._command_now(now_s)
         if not engage:
             self.event("estop_released", f"e-stop released by client {request.client.hex()}")
         return {"estop": engage}
