@@ -28,6 +28,7 @@ import numpy as np
 from robotd.angles import wrap_angle
 from robotd.logfile import LogReader
 from robotd.mission_log import COLLISION_KIND, GOAL_EVENT_KINDS, Trajectories, event_pose, goal_ends, read_trajectories
+from robotd.navigation.tasks import follow_heading_rad, turn_around_heading_rad
 from robotd.truth import pose_errors, truth_params
 
 # The navigation issue's targets (issue 10, "Targets")
@@ -65,7 +66,7 @@ def goal_targets(tasks: Sequence[dict[str, Any]], start: tuple[float, float, flo
         kind = task.get("task")
         if kind == "follow":
             to_x_m = float(task["to_x_m"])
-            yaw_rad = 0.0 if x_m is None or to_x_m >= x_m else math.pi
+            yaw_rad = 0.0 if x_m is None or to_x_m == x_m else follow_heading_rad(x_m, to_x_m)
             x_m, y_m = to_x_m, float(task["lateral_m"])
         elif kind == "go_to":
             x_m, y_m = float(task["x_m"]), float(task["y_m"])
@@ -73,7 +74,7 @@ def goal_targets(tasks: Sequence[dict[str, Any]], start: tuple[float, float, flo
         elif kind == "turn_to":
             yaw_rad = float(task["yaw_rad"])
         elif kind == "turn_around":
-            yaw_rad = None if yaw_rad is None else float(wrap_angle(yaw_rad + math.pi))
+            yaw_rad = None if yaw_rad is None else float(wrap_angle(turn_around_heading_rad(yaw_rad)))
         targets.append(Target(x_m, y_m, yaw_rad))
     return targets
 

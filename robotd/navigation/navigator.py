@@ -30,7 +30,18 @@ from robotd.angles import wrap_angle
 from robotd.navigation.follower import FollowerGains, Line, LineFollower
 from robotd.navigation.motions import Drive, Hold, Inputs, Motion, Pose, Turn
 from robotd.navigation.profile import Profile, RateLimiter
-from robotd.navigation.tasks import Follow, GoTo, Task, TurnAround, TurnTo, Wait, task_name, task_to_wire
+from robotd.navigation.tasks import (
+    Follow,
+    GoTo,
+    Task,
+    TurnAround,
+    TurnTo,
+    Wait,
+    follow_heading_rad,
+    task_name,
+    task_to_wire,
+    turn_around_heading_rad,
+)
 
 if TYPE_CHECKING:
     from robotd.config import RobotConfig
@@ -259,7 +270,7 @@ class Navigator:
         if isinstance(task, Follow):
             if abs(task.to_x_m - x_m) <= tol:
                 return []
-            heading = 0.0 if task.to_x_m > x_m else math.pi
+            heading = follow_heading_rad(x_m, task.to_x_m)
             line = Line(0.0, task.lateral_m, heading)
             return [*self._face(heading, yaw_rad, math.radians(45.0)),
                     Drive(line, line.errors(task.to_x_m, task.lateral_m, heading)[0], self._follower,
@@ -277,7 +288,7 @@ class Navigator:
         if isinstance(task, TurnTo):
             return [self._turn(task.yaw_rad)]
         if isinstance(task, TurnAround):
-            return [self._turn(math.pi if abs(float(wrap_angle(yaw_rad))) < math.pi / 2 else 0.0)]
+            return [self._turn(turn_around_heading_rad(yaw_rad))]
         assert isinstance(task, Wait)
         return [Hold(task.duration_s)]
 

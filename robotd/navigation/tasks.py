@@ -74,6 +74,16 @@ class Wait:
     duration_s: float
 
 
+def follow_heading_rad(x_m: float, to_x_m: float) -> float:
+    """The heading a follow from ``x_m`` to ``to_x_m`` drives: 0 towards +x, pi towards -x."""
+    return 0.0 if to_x_m > x_m else math.pi
+
+
+def turn_around_heading_rad(yaw_rad: float) -> float:
+    """The heading a turn_around from ``yaw_rad`` ends on: the other way along the corridor axis."""
+    return math.pi if abs(math.remainder(yaw_rad, 2.0 * math.pi)) < math.pi / 2 else 0.0
+
+
 Task = Follow | GoTo | TurnTo | TurnAround | Wait
 
 TASK_NAMES: dict[type, str] = {Follow: "follow", GoTo: "go_to", TurnTo: "turn_to", TurnAround: "turn_around", Wait: "wait"}
