@@ -108,8 +108,7 @@ def checked_goal(goal: dict[str, Any], where: Callable[[str], str]) -> dict[str,
     try:
         tasks = parse_goal(goal, STRUCTURE_ONLY)
     except GoalRejected as exc:
-        # the speed limit is the daemon's (safety.max_linear_mps): not known here
-        raise GoalRejected(where(str(exc).replace(" and <= inf (safety.max_linear_mps)", ""))) from None
+        raise GoalRejected(where(str(exc))) from None
     if "mission" in goal:
         return {"mission": [task_to_wire(task) for task in tasks]}
     return task_to_wire(tasks[0])

@@ -248,8 +248,9 @@ def _follow(values: dict[str, float], prefix: str, limits: GoalLimits) -> Task:
     _check_x(values["to_x_m"], f"{prefix}.to_x_m", limits)
     speed = values.get("speed_mps")
     if speed is not None and not 0.0 < speed <= limits.max_speed_mps:
-        raise GoalRejected(f"{prefix}.speed_mps = {speed:g} must be > 0 and <= {limits.max_speed_mps:g} "
-                           "(safety.max_linear_mps)")
+        # an infinite limit: the caller checks structure only (robotctl), the daemon knows the limit
+        bound = "" if math.isinf(limits.max_speed_mps) else f" and <= {limits.max_speed_mps:g} (safety.max_linear_mps)"
+        raise GoalRejected(f"{prefix}.speed_mps = {speed:g} must be > 0{bound}")
     return Follow(values["lateral_m"], values["to_x_m"], speed)
 
 
