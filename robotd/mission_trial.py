@@ -11,7 +11,6 @@ log holds each goal's end (:mod:`robotd.mission_summary` judges them from the lo
 from __future__ import annotations
 
 import math
-import queue
 import subprocess
 import sys
 import threading
@@ -24,6 +23,7 @@ from typing import Any
 import yaml
 
 from robotd.client import Client, GoalTimeout, Refused, goal_subscriber, settings, wait_for_goal
+from robotd.daemon_child import DaemonChild, DaemonNotReady
 from robotd.errors import RobotdError
 from robotd.mission_summary import goal_targets
 from robotd.simchild import default_config
@@ -97,7 +97,7 @@ class Trial:
     work_dir: Path
     sim_args: str = ""
     endpoints: dict[str, str] = field(default_factory=dict)
-    process: subprocess.Popen | None = None
+    child: DaemonChild | None = None
 
     @property
     def directory(self) -> Path:
@@ -120,52 +120,27 @@ class Trial:
                 "--log-dir", str(self.log_dir), "--log-level", "warning"]
         if self.sim_args:
             argv += ["--sim-args", self.sim_args]
-        with open(self.stderr_path, "w") as stderr:
-            self.process = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=stderr,
-                                            text=True)
-        self._lines: queue.Queue[str | None] = queue.Queue()
-        threading.Thread(target=self._read_stdout, name=f"{self.name} stdout", daemon=True).start()
+        self.child = DaemonChild(argv, self.stderr_path)
 
-    def _read_stdout(self) -> None:
-        assert self.process is not None and self.process.stdout is not None
-        for line in self.process.stdout:
-            self._lines.put(line.rstrip("\n"))
-        self._lines.put(None)
+    @property
+    def process(self) -> subprocess.Popen | None:
+        """The daemon's process once started."""
+        return None if self.child is None else self.child.process
 
     def stderr_tail(self, lines: int = 15) -> str:
-        return "\n".join(self.stderr_path.read_text(errors="replace").splitlines()[-lines:])
+        return "" if self.child is None else self.child.stderr_tail(lines)
 
     def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
         """Wait for ``ready`` and the ``api.cmd`` / ``api.pub`` lines; TrialError if it exits or hangs."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                line = self._lines.get(timeout=max(0.0, deadline - time.monotonic()))
-            except queue.Empty:
-                raise TrialError(f"{self.name}: robotd --sim not ready within {timeout_s:g} s:\n{self.stderr_tail()}") from None
-            if line is None:
-                assert self.process is not None
-                raise TrialError(f"{self.name}: robotd --sim exited with status {self.process.wait()} before it was "
-                                 f"ready:\n{self.stderr_tail()}")
-            if line == "ready":
-                break
-            key, sep, value = line.partition(": ")
-            if sep:
-                self.endpoints[key] = value
-        if not {"api.cmd", "api.pub"} <= self.endpoints.keys():
-            raise TrialError(f"{self.name}: robotd --sim printed no api.cmd / api.pub before ready")
+        assert self.child is not None, "start() first"
+        try:
+            self.endpoints = self.child.wait_ready(timeout_s)
+        except DaemonNotReady as exc:
+            raise TrialError(f"{self.name}: {exc}") from None
 
     def stop(self, timeout_s: float = 60.0) -> int | None:
         """SIGTERM (wheels to zero, log flushed and closed), then wait; its exit status."""
-        if self.process is None:
-            return None
-        if self.process.poll() is None:
-            self.process.terminate()
-        try:
-            return self.process.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            return self.process.wait()
+        return None if self.child is None else self.child.stop(timeout_s)
 
     def log_files(self) -> list[Path]:
         """The logs it recorded, oldest first (one unless it rotated)."""

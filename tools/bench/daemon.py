@@ -39,7 +39,6 @@ import json
 import math
 import multiprocessing
 import os
-import queue
 import shutil
 import signal
 import subprocess
@@ -56,6 +55,8 @@ import msgpack
 import numpy as np
 import zmq
 
+from robotd.daemon_child import DaemonChild, DaemonNotReady
+
 READY_TIMEOUT_S = 300.0        # a cold numba cache compiles the kernels first
 REQUEST_TIMEOUT_S = 5.0
 _CLOCK_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
@@ -67,14 +68,8 @@ class BenchError(Exception):
 
 
 # --------------------------------------------------------------------------- the daemon process
-@dataclass
-class Daemon:
+class Daemon(DaemonChild):
     """A running ``robotd --sim`` and the endpoints it printed."""
-
-    process: subprocess.Popen
-    endpoints: dict[str, str]
-    stderr_path: Path
-    lines: queue.Queue = field(default_factory=queue.Queue)
 
     @property
     def pub(self) -> str:
@@ -95,19 +90,6 @@ class Daemon:
     def children(self) -> list[int]:
         """Process ids whose parent is the daemon."""
         return child_pids(self.process.pid)
-
-    def stderr_tail(self, lines: int = 20) -> str:
-        text = self.stderr_path.read_text(errors="replace").splitlines()
-        return "\n".join(text[-lines:])
-
-    def stop(self) -> None:
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
 
 
 def process_cpu_s(pid: int) -> float:
@@ -130,38 +112,13 @@ def child_pids(pid: int) -> list[int]:
 
 def start_daemon(command: list[str], log_dir: Path, work_dir: Path) -> Daemon:
     """Start ``COMMAND --sim --log-dir LOG_DIR`` and wait for its endpoints and ``ready``."""
-    stderr_path = work_dir / "robotd.stderr"
-    process = subprocess.Popen([*command, "--sim", "--log-dir", str(log_dir)], stdout=subprocess.PIPE,
-                               stderr=stderr_path.open("w"), stdin=subprocess.DEVNULL, text=True)
-    daemon = Daemon(process, {}, stderr_path)
-    threading.Thread(target=_read_lines, args=(process, daemon.lines), daemon=True).start()
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while True:
-        try:
-            line = daemon.lines.get(timeout=max(0.0, deadline - time.monotonic()))
-        except queue.Empty:
-            daemon.stop()
-            raise BenchError(f"robotd --sim printed no 'ready' within {READY_TIMEOUT_S:g} s:\n{daemon.stderr_tail()}") from None
-        if line is None:
-            raise BenchError(f"robotd --sim exited with {process.wait()} before 'ready':\n{daemon.stderr_tail()}")
-        if line == "ready":
-            break
-        key, sep, value = line.partition(": ")
-        if sep:
-            daemon.endpoints[key] = value
-    missing = {"api.pub", "api.cmd", "truth"} - daemon.endpoints.keys()
-    if missing:
+    daemon = Daemon([*command, "--sim", "--log-dir", str(log_dir)], work_dir / "robotd.stderr")
+    try:
+        daemon.wait_ready(READY_TIMEOUT_S, required=("api.pub", "api.cmd", "truth"))
+    except DaemonNotReady as exc:
         daemon.stop()
-        raise BenchError(f"robotd --sim did not print {sorted(missing)} before 'ready'")
+        raise BenchError(str(exc)) from None
     return daemon
-
-
-def _read_lines(process: subprocess.Popen, lines: queue.Queue) -> None:
-    """Every stdout line of the daemon into ``lines`` (it must never block on a full pipe); None at EOF."""
-    assert process.stdout is not None
-    for line in process.stdout:
-        lines.put(line.rstrip("\n"))
-    lines.put(None)
 
 
 # --------------------------------------------------------------------------- phase 1 and 2: latency
