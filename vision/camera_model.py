@@ -21,6 +21,7 @@ Pixel convention (OpenCV): pixel (0, 0) is the centre of the top-left pixel; u g
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -135,6 +136,11 @@ class CameraModel:
     @property
     def cy(self) -> float:
         return float(self.K[1, 2])
+
+    @functools.cached_property
+    def K_inv(self) -> np.ndarray:
+        """K^-1, shape (3, 3): an ideal pixel [u, v, 1] to its ray; computed once per camera."""
+        return np.linalg.inv(self.K)
 
     @property
     def camera_matrix(self) -> np.ndarray:

@@ -472,3 +472,191 @@ def _agreement(normal_x_ray, mid_ray, limit2, direction):
     if sine2 >= limit2:
         return 0.0
     return 1.0 - sine2 / limit2
+
+
+#: status codes of :func:`search_kernel` and :func:`prior_kernel` (the messages are in :mod:`vision.vanishing`)
+FOUND = 0
+FEW_SEEDS = 1          # fewer than 2 segments long enough to search with (count: how many)
+NO_DIRECTION = 2       # every direction of the best frame was undefined
+FEW_INLIERS = 3        # count: how many lines agreed (fewer than min_lines)
+PARALLEL = 4           # the lines are parallel in the image (direction's z ~ 0)
+AT_INFINITY = 5        # the fitted direction projects to a non-finite pixel
+
+
+@njit_cached
+def prepare_lines(lines, weights, K_inv):
+    """The usable segments and their geometry, in one pass.
+
+    A segment is usable when its end points and weight are finite, its weight positive and its
+    length above 1e-6 px. Returns (usable (N,) bool, weights with 0 for the unusable, end points
+    (N, 4) with each unusable segment replaced by the unit segment (0, 0)-(1, 0) so that every
+    array stays finite, then :func:`geometry_kernel`'s midpoints, lengths, normals, mid_rays).
+    """
+    n = lines.shape[0]
+    usable = np.empty(n, np.bool_)
+    clean = np.empty(n)
+    ends = np.empty((n, 4))
+    for i in range(n):
+        ok = math.isfinite(weights[i]) and weights[i] > 0.0
+        for c in range(4):
+            ok = ok and math.isfinite(lines[i, c])
+        ok = ok and math.hypot(lines[i, 2] - lines[i, 0], lines[i, 3] - lines[i, 1]) > 1e-6
+        usable[i] = ok
+        clean[i] = weights[i] if ok else 0.0
+        for c in range(4):
+            ends[i, c] = lines[i, c] if ok else (1.0 if c == 2 else 0.0)
+    midpoints, lengths, normals, mid_rays = geometry_kernel(ends, K_inv)
+    return usable, clean, ends, midpoints, lengths, normals, mid_rays
+
+
+@njit_cached
+def _fit_candidates(normals, mid_rays, midpoints, ends, lengths, weights, K, candidates, guess,
+                    max_residual_px, min_lines, shift_coef):
+    """:func:`eliminate` over the candidates of positive weight from the unit ``guess``:
+    (status, inlier count, unit direction with z >= 0, inlier indices)."""
+    keep_weighted = np.empty(candidates.size, np.bool_)
+    for k in range(candidates.size):
+        keep_weighted[k] = weights[candidates[k]] > 0.0
+    weighted = candidates[keep_weighted]
+    norm = math.sqrt(guess[0] * guess[0] + guess[1] * guess[1] + guess[2] * guess[2])
+    direction, active = eliminate(normals, mid_rays, midpoints, ends, lengths, weights, K, weighted,
+                                  guess / norm, max_residual_px, min_lines, shift_coef)
+    index = weighted[active]
+    if index.size < min_lines:
+        return FEW_INLIERS, index.size, direction, index
+    if direction[2] < 0.0:
+        direction = -direction
+    if direction[2] < 1e-9:
+        return PARALLEL, index.size, direction, index
+    return FOUND, index.size, direction, index
+
+
+@njit_cached
+def _usable_consistent(K, direction, midpoints, ends, lengths, usable, sin_angle, end_px):
+    """:func:`consistent_lines` among the usable segments."""
+    candidates = consistent_lines(K, direction, midpoints, ends, lengths, sin_angle, end_px)
+    keep = np.empty(candidates.size, np.bool_)
+    for k in range(candidates.size):
+        keep[k] = usable[candidates[k]]
+    return candidates[keep]
+
+
+@njit_cached
+def _point_and_covariance(normals, mid_rays, lengths, weights, K, direction, index, fx, fy,
+                          angle_noise_floor_rad):
+    """(status, VP pixels (2,), covariance (2, 2), sorted inlier indices) of a fitted direction."""
+    point = np.empty(2)
+    point[0] = (K[0, 0] * direction[0] + K[0, 1] * direction[1] + K[0, 2] * direction[2]) / direction[2]
+    point[1] = (K[1, 0] * direction[0] + K[1, 1] * direction[1] + K[1, 2] * direction[2]) / direction[2]
+    if not (math.isfinite(point[0]) and math.isfinite(point[1])):
+        return AT_INFINITY, point, np.full((2, 2), np.nan), index
+    cov = covariance_kernel(normals, mid_rays, lengths, weights, index, direction, fx, fy,
+                            angle_noise_floor_rad)
+    return FOUND, point, cov, np.sort(index)
+
+
+@njit_cached
+def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, K, min_length_px,
+                  max_votes, n_hypotheses, expected_hits, sin_inlier, gate_sin, inlier_px, seed,
+                  max_residual_px, min_lines, shift_coef, fx, fy, angle_noise_floor_rad):
+    """The whole-image search of :func:`vision.vanishing.find_vanishing_point` without a prior.
+
+    Seeds (usable, at least ``min_length_px`` long) and votes (the ``max_votes`` longest usable,
+    longest first) go to :func:`best_manhattan_frame`; each direction of its frame is gated
+    (``gate_sin``, ``inlier_px``) and fitted, then gated and fitted once more from the fitted
+    direction (the frame came from three segments only); of the directions found, the most
+    forward (largest z, the first on a tie) gives the VP and its covariance.
+
+    Returns (status, count, point (2,), cov (2, 2), inliers): on FOUND the VP; FEW_SEEDS with the
+    number of seeds; NO_DIRECTION, or the FEW_INLIERS / PARALLEL (with its count) of the first
+    direction that failed, when none was found; AT_INFINITY.
+    """
+    n = lengths.size
+    is_seed = np.empty(n, np.bool_)
+    for i in range(n):
+        is_seed[i] = usable[i] and lengths[i] >= min_length_px
+    seeds = np.flatnonzero(is_seed)
+    nothing = np.empty(0, np.int64)
+    if seeds.size < 2:
+        return FEW_SEEDS, seeds.size, np.full(2, np.nan), np.full((2, 2), np.nan), nothing
+    votes = np.flatnonzero(usable)
+    # the longest segments vote, longest first (the score bound then tightens fastest)
+    votes = votes[np.argsort(-lengths[votes], kind="mergesort")][:max_votes]
+    frame = best_manhattan_frame(normals, mid_rays, lengths, seeds, votes, n_hypotheses, expected_hits,
+                                 sin_inlier, inlier_px, seed)
+    failure, failure_count = NO_DIRECTION, 0
+    best_direction = np.full(3, np.nan)
+    best_index = nothing
+    for a in range(3):
+        if not (math.isfinite(frame[a, 0]) and math.isfinite(frame[a, 1]) and math.isfinite(frame[a, 2])):
+            continue
+        guess = frame[a].copy()
+        for _ in range(2):
+            candidates = _usable_consistent(K, guess, midpoints, ends, lengths, usable, gate_sin, inlier_px)
+            status, count, guess, index = _fit_candidates(normals, mid_rays, midpoints, ends, lengths, weights,
+                                                          K, candidates, guess, max_residual_px, min_lines,
+                                                          shift_coef)
+            if status != FOUND:
+                break
+        if status != FOUND:
+            if failure == NO_DIRECTION:
+                failure, failure_count = status, count
+        elif best_index.size == 0 or guess[2] > best_direction[2]:
+            best_direction, best_index = guess, index
+    if best_index.size == 0:
+        return failure, failure_count, np.full(2, np.nan), np.full((2, 2), np.nan), nothing
+    status, point, cov, inliers = _point_and_covariance(normals, mid_rays, lengths, weights, K, best_direction,
+                                                        best_index, fx, fy, angle_noise_floor_rad)
+    return status, inliers.size, point, cov, inliers
+
+
+@njit_cached
+def prior_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, K, prior_px, prior_cov,
+                 prior_gate_sin, prior_gate_sigmas, pair_lines, slack_info, sin_inlier, gate_sin, inlier_px,
+                 fallback_guess, max_residual_px, min_lines, shift_coef, fx, fy, angle_noise_floor_rad):
+    """The prior-gated search of :func:`vision.vanishing.find_vanishing_point`.
+
+    Lines are gated by how closely their extension passes the predicted point ``prior_px``
+    (angle ``prior_gate_sin`` from the midpoint, plus ``prior_gate_sigmas`` of the prior's
+    covariance across the line); :func:`best_pair_direction` over the ``pair_lines`` longest gated
+    lines (information ``slack_info``) gives the start, and the gated lines consistent with it the
+    candidates (all gated lines and ``fallback_guess`` when no pair qualifies); then the fit.
+
+    Returns (status, count, point (2,), cov (2, 2), inliers) as :func:`search_kernel`.
+    """
+    n = lengths.size
+    gated = np.empty(n, np.bool_)
+    for i in range(n):
+        scale = max(lengths[i], 1e-12)
+        dx = (ends[i, 2] - ends[i, 0]) / scale
+        dy = (ends[i, 3] - ends[i, 1]) / scale
+        tx = prior_px[0] - midpoints[i, 0]
+        ty = prior_px[1] - midpoints[i, 1]
+        distance_to_vp = max(math.sqrt(tx * tx + ty * ty), 0.5 * lengths[i])
+        # perpendicular distance of the predicted VP from the (infinite) line
+        miss_px = abs(dx * ty - dy * tx)
+        across2 = (-dy * (prior_cov[0, 0] * -dy + prior_cov[0, 1] * dx)
+                   + dx * (prior_cov[1, 0] * -dy + prior_cov[1, 1] * dx))
+        allowed = distance_to_vp * prior_gate_sin + prior_gate_sigmas * math.sqrt(max(across2, 0.0))
+        gated[i] = usable[i] and miss_px <= allowed
+    candidates = np.flatnonzero(gated)
+    # Start from the best-supported intersection of two gated lines that the prior allows, not
+    # from a fit to every gated line: with a wide prior the gate also admits lines of other
+    # directions, and a least-squares start among them can settle on a wrong cluster.
+    seeds = candidates[np.argsort(-lengths[candidates], kind="mergesort")][:pair_lines]
+    start = best_pair_direction(normals, mid_rays, lengths, seeds, candidates, K, prior_px, slack_info,
+                                prior_gate_sigmas**2, sin_inlier, inlier_px)
+    guess = fallback_guess
+    if math.isfinite(start[0]) and math.isfinite(start[1]) and math.isfinite(start[2]):
+        guess = start
+        agreeing = consistent_lines(K, start, midpoints, ends, lengths, gate_sin, inlier_px)
+        is_agreeing = np.zeros(n, np.bool_)
+        is_agreeing[agreeing] = True
+        candidates = candidates[is_agreeing[candidates]]
+    status, count, direction, index = _fit_candidates(normals, mid_rays, midpoints, ends, lengths, weights, K,
+                                                      candidates, guess, max_residual_px, min_lines, shift_coef)
+    if status != FOUND:
+        return status, count, np.full(2, np.nan), np.full((2, 2), np.nan), index
+    status, point, cov, inliers = _point_and_covariance(normals, mid_rays, lengths, weights, K, direction, index,
+                                                        fx, fy, angle_noise_floor_rad)
+    return status, inliers.size, point, cov, inliers

@@ -252,15 +252,15 @@ def test_block_scoring_agrees_exactly_with_the_one_vote_agreement():
                        rng.uniform([0, 0, 0, 0], [639, 479, 639, 479], (40, 4))])
     found = find_vanishing_point(lines, np.ones(len(lines)), CAMERA)
     assert isinstance(found, VanishingPoint)
-    from robotd.vision.vanishing import _lines_geometry
+    from robotd.vision.vanishing_kernels import geometry_kernel
 
-    geometry = _lines_geometry(lines, CAMERA)
+    _, lengths, normals, mid_rays = geometry_kernel(lines, CAMERA.K_inv)
     n = len(lines)
-    cross, ray = np.empty((3, n)), np.ascontiguousarray(geometry.mid_rays.T)
-    limit2 = np.array([_limit2(length, math.sin(math.radians(2.0)), 2.0) for length in geometry.lengths_px])
+    cross, ray = np.empty((3, n)), np.ascontiguousarray(mid_rays.T)
+    limit2 = np.array([_limit2(length, math.sin(math.radians(2.0)), 2.0) for length in lengths])
     for q in range(n):
         out = np.empty(3)
-        _cross(geometry.normals[q], geometry.mid_rays[q], out)
+        _cross(normals[q], mid_rays[q], out)
         cross[:, q] = out
     # a frame with the found direction, so that some votes agree (partly) and most do not
     d1 = np.linalg.solve(CAMERA.K, [*found.point_px, 1.0])
@@ -270,7 +270,7 @@ def test_block_scoring_agrees_exactly_with_the_one_vote_agreement():
     frame = np.array([d1, d2, np.cross(d1, d2)])
     block = np.empty(n)
     _block_agreement(cross, ray, limit2, frame, 0, n, block)
-    scalar = np.array([max(0.0, *(_agreement(cross[:, q].copy(), geometry.mid_rays[q], limit2[q], frame[a])
+    scalar = np.array([max(0.0, *(_agreement(cross[:, q].copy(), mid_rays[q], limit2[q], frame[a])
                                   for a in range(3))) for q in range(n)])
     assert np.count_nonzero(scalar) >= 20 and np.count_nonzero(scalar == 0.0) >= 20
     assert np.array_equal(block, scalar)
