@@ -312,11 +312,13 @@ class _FloorSeams:
     max_recess_m: float      # how far a floor line may reach into a doorway recess
 
     @classmethod
-    def from_lines(cls, lines_px: np.ndarray, camera: CameraModel, vp_px: np.ndarray, height_m: float,
-                   corridor: Corridor, params: MatchParams) -> _FloorSeams | None:
+    def from_lines(cls, lines_px: np.ndarray, camera: CameraModel, vp_px: np.ndarray, vp_cov_px2: np.ndarray,
+                   height_m: float, corridor: Corridor, params: MatchParams) -> _FloorSeams | None:
         _, to_corridor = _to_cross_section(camera, vp_px)
         offset, tolerance = floor_seam_ends(np.ascontiguousarray(lines_px), np.ascontiguousarray(to_corridor), height_m,
-                                            params.seam_end_error_px, params.seam_tolerance_m)
+                                            params.seam_end_error_px,
+                                            params.gate_sigmas * math.sqrt(max(float(vp_cov_px2[1, 1]), 0.0)),
+                                            params.seam_tolerance_m)
         if len(offset) == 0:
             return None
         return cls(offset, tolerance, corridor.width_m / 2, params.max_recess_m)
@@ -356,10 +358,30 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
                              candidates.half_width_m - params.min_wall_clearance_m)
     if len(ranked) == 0:
         return NoCornerFit("no consistent corner lines")
-    top = ranked[0]
-    best = _Hypothesis(corners[top], boards[top], float(camera_y[top]),
-                       None if math.isnan(baseboard[top]) else float(baseboard[top]), float(chi2[top]),
-                       int(n_corners[top]), float(score[top]))
+    hypotheses = [_Hypothesis(corners[k], boards[k], float(camera_y[k]),
+                              None if math.isnan(baseboard[k]) else float(baseboard[k]), float(chi2[k]),
+                              int(n_corners[k]), float(score[k])) for k in ranked]
+    best, elements, verdict = _verify(candidates, hypotheses[0], height_m, prior_camera_y, params, floor_seams)
+    if verdict is not None:
+        return NoCornerFit(verdict)
+    for rival in hypotheses[1:]:
+        if rival.score < best.score - params.ambiguity_score or \
+                abs(rival.camera_y_m - best.camera_y_m) <= params.ambiguity_distance_m:
+            continue
+        # a rival with fewer elements whose lines do not check each other does not make the frame
+        # ambiguous: any one line fits some corner
+        _, rival_elements, rival_verdict = _verify(candidates, rival, height_m, prior_camera_y, params, floor_seams)
+        if rival_verdict is None or rival_elements >= elements:
+            return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
+                               f"{rival.camera_y_m:+.2f} m fit almost equally well")
+    return best
+
+
+def _verify(candidates: _Candidates, best: _Hypothesis, height_m: float, prior_camera_y: tuple[float, float] | None,
+            params: MatchParams, floor_seams: _FloorSeams | None) -> tuple[_Hypothesis, int, str | None]:
+    """Whether a hypothesis's lines check each other: (the hypothesis, marked if it rests on the prior;
+    the number of distinct corners and baseboard sides its well-measured lines show; None, or why it
+    cannot be trusted)."""
     # only well-measured lines check anything: a short, far segment fits any hypothesis
     corner_std = candidates.corner_std(height_m, params.lateral_floor_m)
     board_std = candidates.baseboard_std(height_m, best.baseboard_m or 0.0, params.lateral_floor_m)
@@ -391,15 +413,9 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     if not verified:
         # a loose prior does not make one line trustworthy: with one line, an impostor or a VP a
         # few degrees off (the line's own direction cannot tell) goes unnoticed
-        return NoCornerFit(f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
-                           "wall(s) agree well enough: too few to check each other")
-    rivals = ranked[1:]
-    rivals = rivals[(score[rivals] >= best.score - params.ambiguity_score)
-                    & (np.abs(camera_y[rivals] - best.camera_y_m) > params.ambiguity_distance_m)]
-    if len(rivals):
-        return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
-                           f"{float(camera_y[rivals[0]]):+.2f} m fit almost equally well")
-    return best
+        return best, elements, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
+                      "wall(s) agree well enough: too few to check each other")
+    return best, elements, None
 
 
 def _height_from_corners(candidates: _Candidates, corners: np.ndarray, weights: np.ndarray
@@ -508,7 +524,8 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     if prior_lateral is not None:
         offset = mount.forward_m * math.sin(yaw_guess) + mount.left_m * math.cos(yaw_guess)
         prior_camera_y = (prior_lateral[0] + offset, prior_lateral[1])
-    floor_seams = _FloorSeams.from_lines(lines_px[classes == TRANSVERSE], camera, vp_px, height, corridor, params)
+    floor_seams = _FloorSeams.from_lines(lines_px[classes == TRANSVERSE], camera, vp_px, vp_cov_px2, height, corridor,
+                                         params)
     best = _best_hypothesis(candidates, height, prior_camera_y, params, floor_seams)
     if isinstance(best, NoCornerFit):
         return best

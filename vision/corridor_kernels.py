@@ -99,6 +99,27 @@ def _sides(wall_y, members):
 
 
 @_kernel
+def _crossed(wall_y, lower, corners, boards):
+    """Whether one wall shows only its floor corner and the other only its baseboard top.
+
+    A baseboard is one band of one material along both walls, so whichever of its edges shows
+    (its top against the wall, its foot against the floor) shows on both walls alike.
+    """
+    corner_left = corner_right = board_left = board_right = False
+    for i in range(len(wall_y)):
+        if boards[i] or (corners[i] and lower[i]):
+            left = wall_y[i] > 0
+            if boards[i]:
+                board_left |= left
+                board_right |= not left
+            else:
+                corner_left |= left
+                corner_right |= not left
+    return (corner_left and not board_left and board_right and not corner_right) or \
+        (corner_right and not board_right and board_left and not corner_left)
+
+
+@_kernel
 def grow_hypotheses(seed_camera_y, seed_baseboard, wall_y, corner_z, corner_index, cot, cot_std, height_m,
                     floor_m, gate_sigmas, low_m, high_m, corner_score, side_score, segment_score,
                     max_segments_per_line, prior_mean_m, prior_std_m):
@@ -169,6 +190,10 @@ def grow_hypotheses(seed_camera_y, seed_baseboard, wall_y, corner_z, corner_inde
             if any_board and not any_corner and _sides(wall_y, boards) < 2:
                 boards[:] = False   # one baseboard alone cannot fix both its height and y_c
                 any_board = False
+            if any_board and _crossed(wall_y, lower, corners, boards):
+                boards[:] = False   # a baseboard showing its top on one wall and its foot on the other
+                any_board = False
+                without_baseboard = True
             if not any_corner and not any_board:
                 failed = True
                 break
@@ -425,7 +450,7 @@ def rank_hypotheses(valid, corners, boards, camera_y, score, wall_limit_m):
 
 
 @_kernel
-def floor_seam_ends(lines, to_corridor, height_m, end_error_px, tolerance_m):
+def floor_seam_ends(lines, to_corridor, height_m, end_error_px, horizon_error_px, tolerance_m):
     """Floor offsets of the ends of transverse segments that lie below the horizon.
 
     Parameters
@@ -434,9 +459,10 @@ def floor_seam_ends(lines, to_corridor, height_m, end_error_px, tolerance_m):
         Transverse segments' undistorted end points, pixels.
     to_corridor : ndarray, shape (2, 3)
         The y and z rows of R K^-1.
-    height_m, end_error_px, tolerance_m
+    height_m, end_error_px, horizon_error_px, tolerance_m
         Camera height; the pixel error of an end (each end is moved that far towards the other to
-        see how far its floor position moves); the least tolerance, metres.
+        see how far its floor position moves); the error of the horizon's height in the image (each
+        end is also raised that far: it moves a far end farther); the least tolerance, metres.
 
     Returns
     -------
@@ -461,9 +487,14 @@ def floor_seam_ends(lines, to_corridor, height_m, end_error_px, tolerance_m):
             ray_z = x * a10 + y * a11 + a12
             moved_ray_y = moved_x * a00 + moved_y * a01 + a02
             moved_ray_z = moved_x * a10 + moved_y * a11 + a12
-            below = below and ray_z < 0 and moved_ray_z < 0
+            # an error of the VP's height (the horizon's) moves a far end farther away (up: no roll);
+            # at the horizon that is unbounded and the segment says nothing
+            raised_ray_y = x * a00 + (y - horizon_error_px) * a01 + a02
+            raised_ray_z = x * a10 + (y - horizon_error_px) * a11 + a12
+            below = below and ray_z < 0 and moved_ray_z < 0 and raised_ray_z < 0
             offset[count, e] = -height_m * ray_y / ray_z
-            tolerance[count, e] = tolerance_m + abs(offset[count, e] - -height_m * moved_ray_y / moved_ray_z)
+            tolerance[count, e] = tolerance_m + max(abs(offset[count, e] - -height_m * moved_ray_y / moved_ray_z),
+                                                    abs(offset[count, e] - -height_m * raised_ray_y / raised_ray_z))
         if below:
             count += 1
     return offset[:count], tolerance[:count]
