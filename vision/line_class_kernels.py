@@ -35,6 +35,40 @@ def endpoint_deviation_px(x1, y1, x2, y2, px, py, pw):
 
 
 @_kernel
+def direction_points(K, rotation):
+    """Homogeneous vanishing points of the corridor x, z and y axes, shape (3, 3), rows of unit
+    norm: K R^T e for each axis e (``rotation`` R takes optical-frame vectors to the corridor frame,
+    so R^T e is row e of R)."""
+    points = np.empty((3, 3))
+    for k, axis in enumerate((0, 2, 1)):
+        norm2 = 0.0
+        for r in range(3):
+            points[k, r] = K[r, 0] * rotation[axis, 0] + K[r, 1] * rotation[axis, 1] + K[r, 2] * rotation[axis, 2]
+            norm2 += points[k, r] * points[k, r]
+        norm = math.sqrt(norm2)
+        for r in range(3):
+            points[k, r] /= norm
+    return points
+
+
+@_kernel
+def classify_kernel(lines_px, residual_px, K, rotation, vp_cov_px2, codes, other_code, tolerance_px,
+                    tolerance_sigmas):
+    """:func:`vision.line_classes.classify_lines` after its checks: the directions' vanishing points
+    (:func:`direction_points`), the corridor VP's largest standard deviation (nan when
+    ``vp_cov_px2`` holds nan or the VP is at infinity), then :func:`classify_segments`."""
+    points = direction_points(K, rotation)
+    vp_std = math.nan
+    if not math.isnan(vp_cov_px2[0, 0] + vp_cov_px2[0, 1] + vp_cov_px2[1, 1]) and abs(points[0, 2]) > 1e-12:
+        # largest eigenvalue of the symmetric 2 x 2 covariance, in closed form
+        middle = 0.5 * (vp_cov_px2[0, 0] + vp_cov_px2[1, 1])
+        radius = math.hypot(0.5 * (vp_cov_px2[0, 0] - vp_cov_px2[1, 1]), vp_cov_px2[0, 1])
+        vp_std = math.sqrt(max(middle + radius, 0.0))
+    return classify_segments(lines_px, residual_px, points, codes, other_code, vp_std, tolerance_px,
+                             tolerance_sigmas)
+
+
+@_kernel
 def classify_segments(lines_px, residual_px, points_h, codes, other_code, vp_std_px, tolerance_px,
                       tolerance_sigmas):
     """Class code per segment, shape (N,) int8.

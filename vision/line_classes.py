@@ -14,14 +14,13 @@ Class codes (``int8``, as in :attr:`vision.pipeline.VisionMeasurement.line_class
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .camera_model import CameraModel
 from .geometry import CORNERS, rotation_corridor_from_camera
-from .line_class_kernels import classify_segments
+from .line_class_kernels import classify_kernel, direction_points
 
 OTHER = 0
 THROUGH_VP = 1
@@ -55,10 +54,7 @@ def direction_vanishing_points(camera: CameraModel, yaw_rad: float, pitch_rad: f
 
     Rows are scaled to unit norm; a row with a zero third entry is a point at infinity.
     """
-    R = rotation_corridor_from_camera(yaw_rad, pitch_rad)
-    axes = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
-    points = (camera.K @ R.T @ axes.T).T
-    return points / np.linalg.norm(points, axis=1, keepdims=True)
+    return direction_points(camera.K, rotation_corridor_from_camera(yaw_rad, pitch_rad))
 
 
 def classify_lines(lines_px: np.ndarray, residual_px: np.ndarray, camera: CameraModel, yaw_rad: float,
@@ -86,9 +82,7 @@ def classify_lines(lines_px: np.ndarray, residual_px: np.ndarray, camera: Camera
     lines_px = np.asarray(lines_px, dtype=np.float64).reshape(-1, 4)
     if len(lines_px) == 0:
         return np.full(0, OTHER, dtype=np.int8)
-    points = direction_vanishing_points(camera, yaw_rad, pitch_rad)
-    vp_std = math.nan
-    if vp_cov_px2 is not None and abs(points[0, 2]) > 1e-12:
-        vp_std = math.sqrt(max(float(np.max(np.linalg.eigvalsh(vp_cov_px2))), 0.0))
-    return classify_segments(np.ascontiguousarray(lines_px), np.asarray(residual_px, dtype=np.float64), points,
-                             _DIRECTION_CODES, OTHER, vp_std, params.tolerance_px, params.tolerance_sigmas)
+    cov = np.full((2, 2), np.nan) if vp_cov_px2 is None else np.asarray(vp_cov_px2, dtype=np.float64)
+    return classify_kernel(np.ascontiguousarray(lines_px), np.asarray(residual_px, dtype=np.float64), camera.K,
+                           rotation_corridor_from_camera(yaw_rad, pitch_rad), cov, _DIRECTION_CODES, OTHER,
+                           params.tolerance_px, params.tolerance_sigmas)

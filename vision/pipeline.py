@@ -14,7 +14,9 @@ raises for a bad image.
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 import time
 from dataclasses import dataclass, field
 
@@ -28,6 +30,7 @@ from .corridor import CORNER_NAMES, MatchParams, NoCornerFit, fit_corners
 from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
 from .hough import HoughParams, detect_segments
 from .line_classes import BASEBOARD, CORNER_CODES, THROUGH_VP, ClassifyParams, classify_lines
+from .pipeline_kernels import segment_terms
 from .uncertainty import DEFAULT_UNCERTAINTY, UncertaintyParams, bow_vp_shift_px, vp_cov_terms, vp_covariance_px2, yaw_var_from_vp
 from .vanishing import NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior, find_vanishing_point
 
@@ -169,15 +172,6 @@ def _vp_cov_from_yaw_pitch(camera: CameraModel, yaw_rad: float, pitch_rad: float
     return jacobian @ np.diag([var_yaw, var_pitch]) @ jacobian.T
 
 
-def segment_weights(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray,
-                    noise_floor_px: float) -> np.ndarray:
-    """Relative inverse angular variance of each segment, N L^2 / sigma^2, scaled to max 1, shape (N,)."""
-    length = np.hypot(lines_px[:, 2] - lines_px[:, 0], lines_px[:, 3] - lines_px[:, 1])
-    weights = support * length**2 / np.maximum(residual_px, noise_floor_px) ** 2
-    top = float(np.max(weights)) if len(weights) else 0.0
-    return weights / top if top > 0 else weights
-
-
 class VisionPipeline:
     """Frame -> :class:`VisionMeasurement` for one calibrated camera.
 
@@ -263,12 +257,11 @@ class VisionPipeline:
                            f"need {self.limits.min_segments}", lines_px, classes)
         support = np.asarray(segments.support, dtype=np.float64)
         ideal, bow = self.camera.undistort_segments(lines_px)
-        # the bow of a curved edge is in the fit residual, but the end points no longer carry it
-        residual = np.sqrt(np.maximum(np.asarray(segments.residual_px, dtype=np.float64) ** 2 - (BOW_RMS * bow) ** 2,
-                                      0.0))
+        residual, weights = segment_terms(ideal, support, np.asarray(segments.residual_px, dtype=np.float64), bow,
+                                          BOW_RMS, self.match.pixel_noise_floor_px)
 
         stage = time.perf_counter()
-        found, orientation_error = self._vanishing_step(ideal, support, residual, prior)
+        found, orientation_error = self._vanishing_step(ideal, weights, prior)
         timings["vp"] = time.perf_counter() - stage
         if isinstance(found, NoVanishingPoint):
             return failure(f"no vanishing point: {found.reason}", lines_px, classes)
@@ -289,12 +282,12 @@ class VisionPipeline:
         timings["matching"] = time.perf_counter() - stage
         if result is not None:
             return failure(result, lines_px, classes, yaw, pitch, vp)
-        timings["total"] = time.perf_counter() - start
         yaw_terms = {name: yaw_var_from_vp(self.camera, vp, term) for name, term in vp_terms.items()}
+        timings["total"] = time.perf_counter() - start
         return VisionMeasurement(t_capture_s, True, yaw, pitch, lateral, cov, vp, corners, lines_px, classes,
                                  None, timings, yaw_terms)
 
-    def _vanishing_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, prior: Prior | None
+    def _vanishing_step(self, ideal: np.ndarray, weights: np.ndarray, prior: Prior | None
                         ) -> tuple[VanishingPoint | NoVanishingPoint, str | None]:
         """The corridor VP of the undistorted segments, and why it fails the orientation checks (or None).
 
@@ -302,7 +295,6 @@ class VisionPipeline:
         to lock onto a wrong cluster of lines. The prior (or the calibrated pitch) is only used
         to retry when the search's answer fails the orientation checks.
         """
-        weights = segment_weights(ideal, support, residual, self.match.pixel_noise_floor_px)
         found = find_vanishing_point(ideal, weights, self.camera, None, self.vanishing)
         orientation_error = self._orientation_error(found)
         if orientation_error is not None:
@@ -322,13 +314,13 @@ class VisionPipeline:
         that is larger or not finite; the line classes use it alone.
         """
         classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
-        through = classes == THROUGH_VP
+        through = np.flatnonzero(classes == THROUGH_VP)
+        lines, line_support, line_residual = ideal[through], support[through], residual[through]
         floor_px, correlation = self.match.pixel_noise_floor_px, self.match.support_correlation
-        own_cov = vp_covariance_px2(ideal[through], support[through], residual[through], vp, floor_px, correlation)
+        own_cov = vp_covariance_px2(lines, line_support, line_residual, vp, floor_px, correlation)
         if not np.all(np.isfinite(own_cov)) or np.trace(own_cov) > np.trace(vp_cov):
             vp_cov = own_cov
-        shift = bow_vp_shift_px(ideal[through], support[through], residual[through], vp, bow[through], floor_px,
-                                correlation)
+        shift = bow_vp_shift_px(lines, line_support, line_residual, vp, bow[through], floor_px, correlation)
         return classes, vp_cov_terms(self.camera, vp, vp_cov, shift, self.uncertainty)
 
     def _pose_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, classes: np.ndarray,
@@ -339,7 +331,7 @@ class VisionPipeline:
         With corridor and mount, the corner lines give the lateral position (``classes`` is
         updated in place with the corners and baseboards matched); without, yaw alone.
         """
-        pose_vp_cov = np.sum(list(vp_terms.values()), axis=0)
+        pose_vp_cov = functools.reduce(operator.add, vp_terms.values())
         if self.mount is None or self.corridor is None:
             cov = np.diag([yaw_var_from_vp(self.camera, vp, pose_vp_cov), math.inf])
             return self._check_covariance(cov), None, (), cov
