@@ -119,6 +119,10 @@ class MatchParams:
         Accept the two baseboard tops alone: the fit is exact (the baseboard height absorbs any
         error) and only the height's plausible range checks it. (A corner with one baseboard top
         is not accepted: the pair is nearly parallel in the image and hides a VP error.)
+    max_fitting_length_m : float
+        Longest stretch of corridor a door head, poster edge or ceiling light fitting covers, metres
+        (a door leaf and its frame ~1.1 m, fluorescent fittings 0.6-1.5 m): a segment above the
+        camera spanning no more is not taken for a ceiling corner.
     """
 
     pixel_noise_floor_px: float = 0.5
@@ -148,6 +152,7 @@ class MatchParams:
     segment_score: float = 1.0
     max_segments_per_line: int = 3
     accept_baseboard_pair: bool = True
+    max_fitting_length_m: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -236,11 +241,17 @@ def _inverse_k(k_bytes: bytes) -> np.ndarray:
     return inverse
 
 
-def _to_cross_section(camera: CameraModel, vp_px: np.ndarray) -> tuple[float, np.ndarray]:
-    """Camera yaw and the y and z rows of R K^-1, shape (2, 3): pixel [u, v, 1] -> (r_y, r_z)."""
+def _to_corridor(camera: CameraModel, vp_px: np.ndarray) -> tuple[float, np.ndarray]:
+    """Camera yaw and R K^-1, shape (3, 3): pixel [u, v, 1] -> ray (r_x, r_y, r_z) in the corridor frame."""
     yaw, pitch = yaw_pitch_from_vanishing_point(camera, float(vp_px[0]), float(vp_px[1]))
     k_inverse = _inverse_k(np.ascontiguousarray(camera.K, dtype=np.float64).tobytes())
-    return yaw, (rotation_corridor_from_camera(yaw, pitch) @ k_inverse)[1:3]
+    return yaw, rotation_corridor_from_camera(yaw, pitch) @ k_inverse
+
+
+def _to_cross_section(camera: CameraModel, vp_px: np.ndarray) -> tuple[float, np.ndarray]:
+    """Camera yaw and the y and z rows of R K^-1, shape (2, 3): pixel [u, v, 1] -> (r_y, r_z)."""
+    yaw, to_corridor = _to_corridor(camera, vp_px)
+    return yaw, to_corridor[1:3]
 
 
 def _cross_section_rays(camera: CameraModel, vp_px: np.ndarray, points_px: np.ndarray) -> tuple[float, np.ndarray]:
@@ -252,13 +263,19 @@ def _cross_section_rays(camera: CameraModel, vp_px: np.ndarray, points_px: np.nd
 
 
 def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, classes: np.ndarray,
-                vp_px: np.ndarray, camera: CameraModel, corridor: Corridor, params: MatchParams) -> _Candidates:
+                vp_px: np.ndarray, camera: CameraModel, corridor: Corridor, height_m: float, params: MatchParams
+                ) -> _Candidates:
     index = np.flatnonzero(classes == THROUGH_VP)
-    _, to_corridor = _to_cross_section(camera, vp_px)
-    keep, mid, quadrant, cot, cot_std = candidate_geometry(
+    _, to_corridor = _to_corridor(camera, vp_px)
+    keep, mid, quadrant, cot, cot_std, span = candidate_geometry(
         np.ascontiguousarray(lines_px[index]), np.ascontiguousarray(support[index]),
-        np.ascontiguousarray(residual_px[index]), float(vp_px[0]), float(vp_px[1]), np.ascontiguousarray(to_corridor),
-        params.pixel_noise_floor_px, params.support_correlation, params.min_elevation_rad)
+        np.ascontiguousarray(residual_px[index]), float(vp_px[0]), float(vp_px[1]), np.ascontiguousarray(to_corridor[1:3]),
+        np.ascontiguousarray(to_corridor[0]), params.pixel_noise_floor_px, params.support_correlation,
+        params.min_elevation_rad)
+    # Above the camera, a segment that spans no more of the corridor than a door head or a light
+    # fitting may be one: only longer ones can be ceiling corners (the corner runs the whole way).
+    fitting = (quadrant[:, 0] == 1) & (span * (corridor.height_m - height_m) <= params.max_fitting_length_m)
+    keep, mid, quadrant, cot, cot_std = keep[~fitting], mid[~fitting], quadrant[~fitting], cot[~fitting], cot_std[~fitting]
     corner = _QUADRANT_CORNER[quadrant[:, 0], quadrant[:, 1]]
     wall_y, corner_z = np.array([corridor.corner(name) for name in CORNER_NAMES]).T
     return _Candidates(index[keep], corner, wall_y[corner], corner_z[corner], mid, cot, cot_std, corridor.width_m / 2)
@@ -361,27 +378,30 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
     hypotheses = [_Hypothesis(corners[k], boards[k], float(camera_y[k]),
                               None if math.isnan(baseboard[k]) else float(baseboard[k]), float(chi2[k]),
                               int(n_corners[k]), float(score[k])) for k in ranked]
-    best, elements, verdict = _verify(candidates, hypotheses[0], height_m, prior_camera_y, params, floor_seams)
+    best, _, one_wall, verdict = _verify(candidates, hypotheses[0], height_m, prior_camera_y, params, floor_seams)
     if verdict is not None:
         return NoCornerFit(verdict)
     for rival in hypotheses[1:]:
         if rival.score < best.score - params.ambiguity_score or \
                 abs(rival.camera_y_m - best.camera_y_m) <= params.ambiguity_distance_m:
             continue
-        # a rival with fewer elements whose lines do not check each other does not make the frame
-        # ambiguous: any one line fits some corner
-        _, rival_elements, rival_verdict = _verify(candidates, rival, height_m, prior_camera_y, params, floor_seams)
-        if rival_verdict is None or rival_elements >= elements:
+        # a rival whose lines do not check each other fits by construction (as many unknowns as
+        # lines) and does not make the frame ambiguous, unless the best's own lines are on one wall:
+        # a floor seam taken for the corner and the true corner for the baseboard top also fit
+        if one_wall or _verify(candidates, rival, height_m, prior_camera_y, params, floor_seams)[3] is None:
             return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
                                f"{rival.camera_y_m:+.2f} m fit almost equally well")
     return best
 
 
 def _verify(candidates: _Candidates, best: _Hypothesis, height_m: float, prior_camera_y: tuple[float, float] | None,
-            params: MatchParams, floor_seams: _FloorSeams | None) -> tuple[_Hypothesis, int, str | None]:
-    """Whether a hypothesis's lines check each other: (the hypothesis, marked if it rests on the prior;
-    the number of distinct corners and baseboard sides its well-measured lines show; None, or why it
-    cannot be trusted)."""
+            params: MatchParams, floor_seams: _FloorSeams | None) -> tuple[_Hypothesis, int, bool, str | None]:
+    """Whether a hypothesis's lines check each other.
+
+    Returns the hypothesis (marked if it rests on the prior), the number of distinct corners and
+    baseboard sides its well-measured lines show, whether they are all on one wall, and None or why
+    it cannot be trusted.
+    """
     # only well-measured lines check anything: a short, far segment fits any hypothesis
     corner_std = candidates.corner_std(height_m, params.lateral_floor_m)
     board_std = candidates.baseboard_std(height_m, best.baseboard_m or 0.0, params.lateral_floor_m)
@@ -396,7 +416,12 @@ def _verify(candidates: _Candidates, best: _Hypothesis, height_m: float, prior_c
     # and ceiling corners (the camera then seems ~30% nearer or farther). A baseboard pair alone
     # fits exactly, but only heights in the baseboard range pass, which seams never reach.
     pair_alone = params.accept_baseboard_pair and strong_sides == 2 and best.n_corners == 0
-    verified = (len(walls) == 2 and dof >= 1) or pair_alone
+    # one wall's floor corner and the baseboard top above it: the corner gives y from the camera
+    # height, the top the baseboard's height, which must lie in its plausible range
+    floor_walls = set(candidates.wall_y_m[strong & best.corners & candidates.lower].tolist())
+    board_walls = set(candidates.wall_y_m[strong & best.baseboards].tolist())
+    corner_and_top = strong_sides == 1 and board_walls <= floor_walls
+    verified = (len(walls) == 2 and dof >= 1) or pair_alone or corner_and_top
     if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
         verified = True
     if not verified and prior_camera_y is not None and strong_corners >= 1:
@@ -413,9 +438,9 @@ def _verify(candidates: _Candidates, best: _Hypothesis, height_m: float, prior_c
     if not verified:
         # a loose prior does not make one line trustworthy: with one line, an impostor or a VP a
         # few degrees off (the line's own direction cannot tell) goes unnoticed
-        return best, elements, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
+        return best, elements, True, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
                       "wall(s) agree well enough: too few to check each other")
-    return best, elements, None
+    return best, elements, len(walls) < 2 and not pair_alone, None
 
 
 def _height_from_corners(candidates: _Candidates, corners: np.ndarray, weights: np.ndarray
@@ -515,7 +540,7 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     height = mount.height_m
     if not 0.0 < height < corridor.height_m:
         return NoCornerFit(f"camera height {height:.3f} m is not inside the corridor (0..{corridor.height_m} m)")
-    candidates = _candidates(lines_px, support, residual_px, classes, vp_px, camera, corridor, params)
+    candidates = _candidates(lines_px, support, residual_px, classes, vp_px, camera, corridor, height, params)
     if len(candidates.index) == 0:
         return NoCornerFit("no segments run to the vanishing point away from the horizon")
 

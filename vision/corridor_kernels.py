@@ -260,7 +260,7 @@ def grow_hypotheses(seed_camera_y, seed_baseboard, wall_y, corner_z, corner_inde
 
 
 @_kernel
-def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, noise_floor_px, support_correlation,
+def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, along, noise_floor_px, support_correlation,
                        min_elevation_rad):
     """Cross-section geometry of the through-VP segments that can say something about lateral position.
 
@@ -274,6 +274,8 @@ def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, noise_
         The vanishing point, pixels.
     to_corridor : ndarray, shape (2, 3)
         The y and z rows of R K^-1 (a pixel [u, v, 1] to its cross-section ray (r_y, r_z)).
+    along : ndarray, shape (3,)
+        The x row of R K^-1 (the ray's component along the corridor).
     noise_floor_px, support_correlation, min_elevation_rad
         As :class:`vision.corridor.MatchParams`.
 
@@ -282,7 +284,9 @@ def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, noise_
     keep (K,) int indices into ``lines`` of the segments kept (midpoint more than 1 px from the VP,
     ray at least ``min_elevation_rad`` from the horizon); for those: midpoints (K, 2), the ray's
     quadrant (K, 2) int (r_z > 0: ceiling; r_y <= 0: right wall), cot = r_y / r_z (K,) and its
-    standard deviation (K,) from the segment's angle error about the VP.
+    standard deviation (K,) from the segment's angle error about the VP; the span (K,) of its end
+    points along the corridor per metre of height difference to the camera, |r_x / r_z| end to end
+    (multiplied by |z_line - z_camera| it is the segment's length along the corridor, metres).
     """
     n = lines.shape[0]
     keep = np.empty(n, np.int64)
@@ -290,6 +294,7 @@ def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, noise_
     quadrant = np.empty((n, 2), np.int64)
     cot = np.empty(n)
     cot_std = np.empty(n)
+    span = np.empty(n)
     a00, a01, a02 = to_corridor[0, 0], to_corridor[0, 1], to_corridor[0, 2]
     a10, a11, a12 = to_corridor[1, 0], to_corridor[1, 1], to_corridor[1, 2]
     k = 0
@@ -323,8 +328,13 @@ def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, noise_
         quadrant[k, 1] = 1 if ray_y <= 0 else 0
         cot[k] = ray_y / ray_z
         cot_std[k] = abs(shifted_y / shifted_z - cot[k])
+        ends = np.empty(2)
+        for e in range(2):
+            x, y = lines[i, 2 * e], lines[i, 2 * e + 1]
+            ends[e] = (x * along[0] + y * along[1] + along[2]) / (x * a10 + y * a11 + a12)
+        span[k] = abs(ends[1] - ends[0])
         k += 1
-    return keep[:k], mid[:k], quadrant[:k], cot[:k], cot_std[:k]
+    return keep[:k], mid[:k], quadrant[:k], cot[:k], cot_std[:k], span[:k]
 
 
 @_kernel

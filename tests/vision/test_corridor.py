@@ -126,25 +126,30 @@ def test_one_corner_agreeing_with_a_tight_prior_is_accepted_as_resting_on_it():
     assert not fit(corridor_lines(yaw, mount, -0.2), yaw, mount, prior=(-0.17, 0.02)).relies_on_prior
 
 
-def test_corner_and_baseboard_top_of_one_wall_are_unchecked():
-    """Floor-left corner and the baseboard top above it fit exactly for any camera y: no check."""
+def test_corner_and_baseboard_top_of_one_wall_give_the_camera_y():
+    """Floor-left corner and the baseboard top above it: the corner gives y from the camera height,
+    the top a baseboard height in its range."""
     yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
     lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12)])
-    assert isinstance(fit(lines, yaw, mount), NoCornerFit)
-    assert isinstance(fit(lines, yaw, mount, prior=(-0.18, 0.05)), NoCornerFit)
-    relaxed = MatchParams(accept_two_with_prior=True)
-    residual, support = np.full(len(lines), 0.3), np.full(len(lines), 150.0)
-    classes = classify_lines(lines, residual, CAMERA, yaw, mount.pitch_rad, VP_COV)
-    result = fit_corners(lines, support, residual, classes, vanishing_point(CAMERA, yaw, mount.pitch_rad), VP_COV,
-                         CAMERA, mount, CORRIDOR, (-0.18, 0.05), relaxed)
+    result = fit(lines, yaw, mount)
     assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
     assert result.corners == ("floor_left",) and result.baseboard_lines.tolist() == [1]
+    assert result.baseboard_height_m == pytest.approx(0.12, abs=1e-6) and not result.relies_on_prior
+
+
+def test_a_floor_seam_beside_one_walls_corner_and_baseboard_makes_it_ambiguous():
+    """A seam on the floor, the corner and the baseboard top of one wall: seam = corner and corner =
+    baseboard top fit as well as the truth (the camera 23 cm nearer that wall)."""
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12), (0.4, 0.0)])
+    result = fit(lines, yaw, mount)
+    assert isinstance(result, NoCornerFit) and "ambiguous" in result.reason
 
 
 def test_corners_of_one_wall_alone_are_not_enough():
-    """A baseboard top and a poster edge can stand in for one wall's corners: the other wall must agree."""
+    """A baseboard top and a door head can stand in for one wall's floor and ceiling corners."""
     yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
-    one_wall = corridor_lines(yaw, mount, -0.2, corners=("floor_left", "ceiling_left"), impostors=[(1.0, 0.12)])
+    one_wall = corridor_lines(yaw, mount, -0.2, corners=("floor_left", "ceiling_left"), impostors=[])
     for prior in (None, (-0.18, 0.05)):
         assert isinstance(fit(one_wall, yaw, mount, prior=prior), NoCornerFit)
     both = corridor_lines(yaw, mount, -0.2, corners=("floor_left", "ceiling_left", "floor_right"),
@@ -178,10 +183,11 @@ def test_no_corridor_lines_is_a_reason_not_a_guess():
     assert isinstance(result, NoCornerFit) and "vanishing point" in result.reason
 
 
-def test_floor_seams_running_wall_to_wall_confirm_a_two_line_fit():
-    """A corner and a baseboard top alone are unchecked, unless floor seams end at both walls there."""
+def test_floor_seams_running_wall_to_wall_confirm_one_corner():
+    """One corner alone is unchecked, unless floor seams end at both walls there."""
     yaw, mount, robot_y = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0)), -0.2
-    lines = corridor_lines(yaw, mount, robot_y, corners=("floor_left",), impostors=[(1.0, 0.12)])
+    lines = corridor_lines(yaw, mount, robot_y, corners=("floor_left",), impostors=[])
+    assert isinstance(fit(lines, yaw, mount), NoCornerFit)
     seams = [project_segment([x, -1.0, 0.0], [x, 1.0, 0.0], yaw, mount, robot_y) for x in (4.0, 5.0)]
     result = fit(np.vstack([lines, seams]), yaw, mount)
     assert result.lateral_m == pytest.approx(robot_y, abs=1e-6)
