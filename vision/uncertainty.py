@@ -35,12 +35,12 @@ calibration is exact (:data:`EXACT_CALIBRATION`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .camera_model import CameraModel
-from .geometry import yaw_pitch_from_vanishing_point
 
 
 @dataclass(frozen=True)
@@ -82,47 +82,73 @@ def _through_lines(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     return normal, mid, noise**2 / samples * (1.0 + 12.0 * distance**2 / length**2)
 
 
-def vp_covariance_px2(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
-                      noise_floor_px: float, support_correlation: float) -> np.ndarray:
-    """Covariance of a VP from the segments that run through it, pixels^2, shape (2, 2).
+#: a 2x2 information matrix with a larger condition number is singular: the lines pin no point down
+MAX_CONDITION = 1e12
 
-    Each segment's own line passes the VP at a distance with variance
+
+def _inverse_2x2(information: np.ndarray) -> np.ndarray | None:
+    """Inverse of a symmetric positive semi-definite 2x2 matrix in closed form; None when its
+    condition number (ratio of its eigenvalues, as ``np.linalg.cond``) exceeds :data:`MAX_CONDITION`.
+    (A tenth of the time of ``np.linalg.cond`` + ``inv``, which each run an SVD or LU in LAPACK.)"""
+    a, b, c = float(information[0, 0]), float(information[0, 1]), float(information[1, 1])
+    half_sum, radius = (a + c) / 2, math.hypot((a - c) / 2, b)
+    largest, smallest = half_sum + radius, half_sum - radius
+    if not (smallest > 0 and largest <= MAX_CONDITION * smallest):
+        return None
+    det = a * c - b * b
+    return np.array([[c, -b], [-b, a]]) / det
+
+
+def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
+                   bow_px: np.ndarray, noise_floor_px: float, support_correlation: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """The lines' VP covariance (pixels^2, (2, 2)) and the VP shift of their bow correction (pixels, (2,)).
+
+    Covariance: each segment's own line passes the VP at a distance with variance
     sigma^2 / n + D^2 * 12 sigma^2 / (n L^2) (offset and angle of its fit; n effective samples,
     D distance from its midpoint to the VP, L its length); the information matrix sums
     n_i n_i^T over those variances, and the result is scaled by chi^2 / dof when the lines scatter
     more than that. Lines all from one direction leave it large along that direction, which a
-    search's own covariance has been seen to miss. Returns inf entries when fewer than 3 lines or a
+    search's own covariance has been seen to miss. Inf entries when fewer than 3 lines or a
     singular geometry.
+
+    Bow shift (linearised): each line was moved by 2/3 of its bow along its normal (``bow_px`` as
+    returned by :meth:`vision.camera_model.CameraModel.undistort_segments`); the VP of a weighted
+    least-squares intersection moves by (sum w n n^T)^-1 sum w n (offset). Zeros when fewer than 2
+    lines, a singular geometry or no bow.
+
+    Both from one weighted fit of the same lines (:func:`vp_covariance_px2` and
+    :func:`bow_vp_shift_px` are each one of the two).
     """
-    if len(lines_px) < 3:
-        return np.full((2, 2), np.inf)
+    no_cov, no_shift = np.full((2, 2), np.inf), np.zeros(2)
+    if len(lines_px) < 2:
+        return no_cov, no_shift
     normal, mid, variance = _through_lines(lines_px, support, residual_px, vp_px, noise_floor_px, support_correlation)
-    information = (normal / variance[:, None]).T @ normal
-    if np.linalg.cond(information) > 1e12:
-        return np.full((2, 2), np.inf)
+    inverse = _inverse_2x2((normal / variance[:, None]).T @ normal)
+    if inverse is None:
+        return no_cov, no_shift
+    shift = inverse @ (normal * ((2.0 / 3.0) * bow_px / variance)[:, None]).sum(axis=0) if np.any(bow_px) else no_shift
+    if len(lines_px) < 3:
+        return no_cov, shift
     miss = np.sum(normal * (vp_px - mid), axis=1)
     chi2 = float(np.sum(miss**2 / variance))
     dof = len(lines_px) - 2
-    return np.linalg.inv(information) * max(1.0, chi2 / dof)
+    return inverse * max(1.0, chi2 / dof), shift
+
+
+def vp_covariance_px2(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
+                      noise_floor_px: float, support_correlation: float) -> np.ndarray:
+    """Covariance of a VP from the segments that run through it, pixels^2, shape (2, 2)
+    (:func:`vp_lines_terms`' first result)."""
+    return vp_lines_terms(lines_px, support, residual_px, vp_px, np.zeros(len(lines_px)), noise_floor_px,
+                          support_correlation)[0]
 
 
 def bow_vp_shift_px(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
                     bow_px: np.ndarray, noise_floor_px: float, support_correlation: float) -> np.ndarray:
-    """How far the lens-bow correction moved the VP of these lines, pixels, shape (2,) (linearised).
-
-    Each line was moved by 2/3 of its bow along its normal (``bow_px`` as returned by
-    :meth:`vision.camera_model.CameraModel.undistort_segments`); the VP of a weighted
-    least-squares intersection moves by (sum w n n^T)^-1 sum w n (offset). Zeros when the
-    geometry is singular or there is no bow.
-    """
-    if len(lines_px) < 2 or not np.any(bow_px):
-        return np.zeros(2)
-    normal, _, variance = _through_lines(lines_px, support, residual_px, vp_px, noise_floor_px, support_correlation)
-    information = (normal / variance[:, None]).T @ normal
-    if np.linalg.cond(information) > 1e12:
-        return np.zeros(2)
-    offset = (2.0 / 3.0) * bow_px
-    return np.linalg.solve(information, (normal * (offset / variance)[:, None]).sum(axis=0))
+    """How far the lens-bow correction moved the VP of these lines, pixels, shape (2,)
+    (:func:`vp_lines_terms`' second result)."""
+    return vp_lines_terms(lines_px, support, residual_px, vp_px, bow_px, noise_floor_px, support_correlation)[1]
 
 
 def vp_cov_terms(camera: CameraModel, vp_px: np.ndarray, lines_cov_px2: np.ndarray, bow_shift_px: np.ndarray,
@@ -136,14 +162,20 @@ def vp_cov_terms(camera: CameraModel, vp_px: np.ndarray, lines_cov_px2: np.ndarr
             "focal length": params.focal_length_rel_std**2 * np.outer(radial, radial)}
 
 
-def yaw_var_from_vp(camera: CameraModel, vp_px: np.ndarray, vp_cov_px2: np.ndarray) -> float:
-    """Variance of the yaw computed from a VP with covariance ``vp_cov_px2``, rad^2."""
-    step_px = 0.5
-    gradient = np.empty(2)
-    for axis in range(2):
-        delta = np.zeros(2)
-        delta[axis] = step_px
-        plus = yaw_pitch_from_vanishing_point(camera, *(vp_px + delta))[0]
-        minus = yaw_pitch_from_vanishing_point(camera, *(vp_px - delta))[0]
-        gradient[axis] = (plus - minus) / (2 * step_px)
-    return float(gradient @ vp_cov_px2 @ gradient)
+def yaw_var_from_vp(camera: CameraModel, vp_px: np.ndarray, vp_cov_px2: np.ndarray) -> float | np.ndarray:
+    """Variance of the yaw computed from a VP with covariance ``vp_cov_px2``, rad^2.
+
+    ``vp_cov_px2`` is one covariance (2, 2) -> a float, or a stack (K, 2, 2) -> shape (K,). The
+    gradient of yaw = atan((u - cx) cos(pitch) / fx), pitch = -atan((v - cy) / fy)
+    (:func:`vision.geometry.yaw_pitch_from_vanishing_point`) is analytic: with g = (u - cx) / fx,
+    t = (v - cy) / fy and q = g / sqrt(1 + t^2) = tan(yaw), d yaw / du = 1 / ((1 + q^2) fx sqrt(1 + t^2))
+    and d yaw / dv = -g t / ((1 + q^2) fy (1 + t^2)^1.5).
+    """
+    g = (float(vp_px[0]) - camera.cx) / camera.fx
+    t = (float(vp_px[1]) - camera.cy) / camera.fy
+    root = math.sqrt(1.0 + t * t)
+    q = g / root
+    scale = 1.0 / (1.0 + q * q)
+    gradient = np.array([scale / (camera.fx * root), -scale * g * t / (camera.fy * root**3)])
+    variance = np.asarray(vp_cov_px2, dtype=np.float64) @ gradient @ gradient
+    return float(variance) if variance.ndim == 0 else variance

@@ -18,9 +18,9 @@ from robotd.tools.eval.lens_models import mean_nees, measure_lens
 from robotd.tools.eval.vision_synthetic import run, summarise
 from robotd.tools.eval.vp_real import evaluate, load_scenes, robotd_vp
 from robotd.vision.camera_model import CameraModel
-from robotd.vision.geometry import CameraMount, Corridor
+from robotd.vision.geometry import CameraMount, Corridor, yaw_pitch_from_vanishing_point
 from robotd.vision.pipeline import VisionPipeline
-from robotd.vision.uncertainty import EXACT_CALIBRATION, UncertaintyParams, vp_cov_terms, yaw_var_from_vp
+from robotd.vision.uncertainty import EXACT_CALIBRATION, UncertaintyParams, vp_cov_terms, vp_lines_terms, yaw_var_from_vp
 
 
 def _fitted_segment(camera: CameraModel, start_px, end_px) -> tuple[np.ndarray, np.ndarray]:
@@ -71,6 +71,44 @@ def test_focal_length_term_is_e_sin_cos_of_the_yaw():
         std = math.sqrt(yaw_var_from_vp(camera, vp, terms["focal length"]))
         expected = 0.02 * math.sin(math.radians(yaw_deg)) * math.cos(math.radians(yaw_deg))
         assert std == pytest.approx(expected, rel=1e-3, abs=1e-12)
+
+
+def test_yaw_variance_gradient_is_the_derivative_of_the_yaw_of_the_vp():
+    camera = CameraModel(640, 480, np.array([[500.0, 0, 322], [0, 510.0, 236], [0, 0, 1]]), np.zeros(5))
+    covs = np.array([[[4.0, 1.0], [1.0, 9.0]], [[0.25, -0.1], [-0.1, 1.0]]])
+    for vp in (np.array([700.0, 150.0]), np.array([100.0, 300.0]), np.array([322.0, 236.0])):
+        step = 1e-4
+        gradient = [(yaw_pitch_from_vanishing_point(camera, *(vp + d))[0]
+                     - yaw_pitch_from_vanishing_point(camera, *(vp - d))[0]) / (2 * step)
+                    for d in (np.array([step, 0.0]), np.array([0.0, step]))]
+        expected = [float(np.array(gradient) @ c @ np.array(gradient)) for c in covs]
+        assert yaw_var_from_vp(camera, vp, covs[0]) == pytest.approx(expected[0], rel=1e-7)
+        np.testing.assert_allclose(yaw_var_from_vp(camera, vp, covs), expected, rtol=1e-7)
+
+
+def test_lines_covariance_is_the_inverse_information_scaled_by_the_scatter():
+    """Four lines through (400, 200), two of them a pixel off: the closed-form 2x2 inverse and
+    condition test against numpy's, and the bow shift from the same fit."""
+    vp = np.array([400.0, 200.0])
+    ends = np.array([[0.0, 0.0], [0.0, 480.0], [100.0, 470.0], [640.0, 0.0]])
+    lines = np.column_stack([ends, vp + (ends - vp) * 0.3])
+    lines[1, 3] += 1.0
+    lines[3, 2] += 1.0
+    support, residual = np.array([100.0, 60.0, 80.0, 40.0]), np.array([0.3, 0.6, 0.5, 0.2])
+    bow = np.array([0.5, -0.2, 0.0, 1.0])
+    cov, shift = vp_lines_terms(lines, support, residual, vp, bow, 0.5, 4.0)
+    direction = lines[:, 2:] - lines[:, :2]
+    length = np.linalg.norm(direction, axis=1)
+    normal = np.column_stack([-direction[:, 1], direction[:, 0]]) / length[:, None]
+    mid = (lines[:, :2] + lines[:, 2:]) / 2
+    variance = np.maximum(residual, 0.5) ** 2 / (support / 4.0) * (1 + 12 * np.sum((mid - vp) ** 2, axis=1) / length**2)
+    information = (normal / variance[:, None]).T @ normal
+    chi2 = np.sum(np.sum(normal * (vp - mid), axis=1) ** 2 / variance)
+    assert chi2 / 2 > 1.0   # the two lines a pixel off make the scatter count
+    np.testing.assert_allclose(cov, np.linalg.inv(information) * chi2 / 2, rtol=1e-12)
+    np.testing.assert_allclose(shift, np.linalg.solve(information, normal.T @ (2 / 3 * bow / variance)), rtol=1e-12)
+    parallel = np.array([[0.0, 0.0, 100.0, 0.0], [0.0, 10.0, 100.0, 10.0], [0.0, 20.0, 100.0, 20.0]])
+    assert np.all(np.isinf(vp_lines_terms(parallel, support[:3], residual[:3], vp, bow[:3], 0.5, 4.0)[0]))
 
 
 def test_confidently_wrong_is_a_large_error_with_a_small_std():
