@@ -216,6 +216,9 @@ class _Candidates:
     cot: np.ndarray            # (M,) r_y / r_z of the cross-section ray
     cot_std: np.ndarray        # (M,) its standard deviation
     half_width_m: float        # half the corridor's width
+    # a through-VP segment reaches past the VP (its ends on both sides of it): no line along the
+    # corridor can (its image ends at the VP), so the VP may rest on a vertical or transverse edge
+    vp_straddled: bool
 
     @property
     def lower(self) -> np.ndarray:
@@ -278,7 +281,12 @@ def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     keep, mid, quadrant, cot, cot_std = keep[~fitting], mid[~fitting], quadrant[~fitting], cot[~fitting], cot_std[~fitting]
     corner = _QUADRANT_CORNER[quadrant[:, 0], quadrant[:, 1]]
     wall_y, corner_z = np.array([corridor.corner(name) for name in CORNER_NAMES]).T
-    return _Candidates(index[keep], corner, wall_y[corner], corner_z[corner], mid, cot, cot_std, corridor.width_m / 2)
+    ends = lines_px[index].reshape(-1, 2, 2) - vp_px
+    reach = np.linalg.norm(ends, axis=2)
+    straddled = np.any((np.sum(ends[:, 0] * ends[:, 1], axis=1) < 0)
+                       & (np.min(reach, axis=1) > params.seam_end_error_px))
+    return _Candidates(index[keep], corner, wall_y[corner], corner_z[corner], mid, cot, cot_std, corridor.width_m / 2,
+                       bool(straddled))
 
 
 #: corner index by quadrant of the cross-section ray: [ray_z > 0 (ceiling)][ray_y <= 0 (right wall)]
@@ -420,7 +428,8 @@ def _verify(candidates: _Candidates, best: _Hypothesis, height_m: float, prior_c
     # height, the top the baseboard's height, which must lie in its plausible range
     floor_walls = set(candidates.wall_y_m[strong & best.corners & candidates.lower].tolist())
     board_walls = set(candidates.wall_y_m[strong & best.baseboards].tolist())
-    corner_and_top = strong_sides == 1 and board_walls <= floor_walls
+    # (the two are nearly parallel in the image: they cannot show a VP error along them)
+    corner_and_top = strong_sides == 1 and board_walls <= floor_walls and not candidates.vp_straddled
     verified = (len(walls) == 2 and dof >= 1) or pair_alone or corner_and_top
     if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
         verified = True

@@ -1,6 +1,6 @@
 """Accuracy of the vision pipeline on corridors the project renders itself, against the known poses.
 
-    python -m robotd.tools.eval.vision_synthetic [--quick] [--poses N] [--seed S]
+    python -m robotd.tools.eval.vision_synthetic [--quick] [--poses N] [--seed S | --seeds A-B]
 
 Sweeps corridor cross-sections, focal lengths, 640x480 and 320x240, ideal and distorted lenses (the
 distortion given to the pipeline through a camera_info mapping), and for each rendered pose a
@@ -17,7 +17,8 @@ covers the error, per group (also lens x condition and condition x prior): NEES,
 statistics of the yaw and of the lateral position (error over reported std: median, shares beyond
 3 and 5 sigma, maximum), and the confidently wrong frames (accepted, off by > 2 deg in yaw,
 reported yaw std < 0.5 deg; :mod:`robotd.tools.eval.consistency`). Seeded: the same arguments
-print the same figures.
+print the same figures. ``--seeds 1-6`` runs several seeds, prints the tables over all of them and
+then the target figures seed by seed.
 """
 
 from __future__ import annotations
@@ -251,19 +252,51 @@ def report(results: list[Result]) -> Summary:
     return overall
 
 
+def parse_seeds(text: str) -> list[int]:
+    """Seeds from ``A-B`` (inclusive) or a comma-separated list; ValueError if neither."""
+    if "-" in text.strip("-"):
+        low, high = (int(part) for part in text.split("-", 1))
+        if high < low:
+            raise ValueError(f"empty seed range {text!r}")
+        return list(range(low, high + 1))
+    return [int(part) for part in text.split(",")]
+
+
+def per_seed_rows(results_by_seed: dict[int, list[Result]]) -> None:
+    """The target figures of each seed, one line each."""
+    print(f"{'seed':>4} {'clean+tracking':>15} {'degraded+no prior':>18} {'gross':>6} {'conf. wrong':>11} "
+          f"{'|yaw| deg':>9} {'|lat| cm':>8}")
+    for seed, results in results_by_seed.items():
+        named = groups(results)
+        clean = summarise(named["  condition=clean prior=tracking prior"])
+        degraded = summarise(named["  condition=degraded prior=no prior"])
+        overall = summarise(results)
+        print(f"{seed:>4} {100 * clean.good_share:>14.1f}% {100 * degraded.good_share:>17.1f}% {overall.gross_accepted:>6} "
+              f"{overall.confidently_wrong:>11} {overall.median_yaw_deg:>9.3f} {100 * overall.median_lateral_m:>8.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="one pose per setting (a smoke run)")
     parser.add_argument("--poses", type=int, default=6, help="poses per setting (default 6)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--seeds", help="several seeds, e.g. 1-6 or 1,3,5: tables over all, then per seed")
     args = parser.parse_args(argv)
     poses = 1 if args.quick else args.poses
     if poses < 1:
         parser.error("--poses must be >= 1")
+    try:
+        seeds = parse_seeds(args.seeds) if args.seeds else [args.seed]
+    except ValueError:
+        parser.error(f"--seeds must be A-B or a comma-separated list of integers, got {args.seeds!r}")
     start = time.perf_counter()
-    results = run(poses, args.seed)
+    results_by_seed = {seed: run(poses, seed) for seed in seeds}
+    results = [r for seed_results in results_by_seed.values() for r in seed_results]
     report(results)
-    print(f"{len(results)} measurements in {time.perf_counter() - start:.1f} s (seed {args.seed}, "
+    if len(seeds) > 1:
+        print()
+        per_seed_rows(results_by_seed)
+    print(f"{len(results)} measurements in {time.perf_counter() - start:.1f} s (seed(s) {', '.join(map(str, seeds))}, "
           f"{poses} pose(s) per setting)")
     return 0
 
