@@ -335,6 +335,7 @@ class _FloorSeams:
     tolerance_m: np.ndarray  # (K, 2) how far beyond the wall an end may seem to be (pixel error)
     half_width_m: float
     max_recess_m: float      # how far a floor line may reach into a doorway recess
+    ambiguity_distance_m: float  # MatchParams.ambiguity_distance_m
 
     @classmethod
     def from_lines(cls, lines_px: np.ndarray, camera: CameraModel, vp_px: np.ndarray, vp_cov_px2: np.ndarray,
@@ -346,7 +347,7 @@ class _FloorSeams:
                                             params.seam_tolerance_m)
         if len(offset) == 0:
             return None
-        return cls(offset, tolerance, corridor.width_m / 2, params.max_recess_m)
+        return cls(offset, tolerance, corridor.width_m / 2, params.max_recess_m, params.ambiguity_distance_m)
 
     def touch_both_walls(self, camera_y_m: float) -> bool:
         """Whether some segment ends at the left wall and some at the right, camera at ``camera_y_m``.
@@ -354,8 +355,11 @@ class _FloorSeams:
         Seams running wall to wall confirm the camera's y independently of the corner lines.
         """
         floor_y = camera_y_m + self.offset_m
-        left = np.abs(floor_y - self.half_width_m) <= self.tolerance_m
-        right = np.abs(floor_y + self.half_width_m) <= self.tolerance_m
+        # an end placed only to within more than the distance between rival hypotheses tells them
+        # apart from none (a far end's floor position grows with the horizon's error)
+        sharp = self.tolerance_m <= self.ambiguity_distance_m
+        left = sharp & (np.abs(floor_y - self.half_width_m) <= self.tolerance_m)
+        right = sharp & (np.abs(floor_y + self.half_width_m) <= self.tolerance_m)
         return bool(left.any() and right.any())
 
     def outside(self, camera_y_m: np.ndarray) -> np.ndarray:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from robotd.vision.camera_model import CameraModel
-from robotd.vision.corridor import MatchParams, NoCornerFit, fit_corners
+from robotd.vision.corridor import NoCornerFit, fit_corners
 from robotd.vision.geometry import (
     CORNERS,
     CameraMount,
@@ -188,11 +188,12 @@ def test_floor_seams_running_wall_to_wall_confirm_one_corner():
     yaw, mount, robot_y = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0)), -0.2
     lines = corridor_lines(yaw, mount, robot_y, corners=("floor_left",), impostors=[])
     assert isinstance(fit(lines, yaw, mount), NoCornerFit)
-    seams = [project_segment([x, -1.0, 0.0], [x, 1.0, 0.0], yaw, mount, robot_y) for x in (4.0, 5.0)]
+    # (3-4 m ahead their ends' floor positions are known to < 10 cm, what tells rivals apart)
+    seams = [project_segment([x, -1.0, 0.0], [x, 1.0, 0.0], yaw, mount, robot_y) for x in (3.0, 3.5)]
     result = fit(np.vstack([lines, seams]), yaw, mount)
     assert result.lateral_m == pytest.approx(robot_y, abs=1e-6)
     # seams that stop short of the walls confirm nothing
-    short = [project_segment([x, -0.6, 0.0], [x, 0.6, 0.0], yaw, mount, robot_y) for x in (4.0, 5.0)]
+    short = [project_segment([x, -0.6, 0.0], [x, 0.6, 0.0], yaw, mount, robot_y) for x in (3.0, 3.5)]
     assert isinstance(fit(np.vstack([lines, short]), yaw, mount), NoCornerFit)
 
 
