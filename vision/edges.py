@@ -31,6 +31,10 @@ class EdgePixels:
         Sub-pixel position in input-image pixels (pixel (0, 0) is the centre of the top-left pixel).
     direction_rad : ndarray, shape (K,), float64
         Gradient direction atan2(gy, gx) in (-pi, pi]: the edge normal, pointing from dark to bright.
+    unit_gradient : ndarray, shape (K, 2), float64
+        The gradient divided by its length, (cos, sin) of the exact gradient direction (which
+        ``direction_rad`` approximates to 1e-5 rad); the Hough's orientation and polarity tests use
+        it, and dividing costs a tenth of a cos and a sin per pixel.
     """
 
     col_px: np.ndarray
@@ -38,6 +42,7 @@ class EdgePixels:
     x_px: np.ndarray
     y_px: np.ndarray
     direction_rad: np.ndarray
+    unit_gradient: np.ndarray
 
     def __len__(self) -> int:
         return int(self.col_px.size)
@@ -65,13 +70,6 @@ def detect_edges(grey: np.ndarray, low_threshold: float, high_threshold: float) 
 
 
 @njit_cached
-def _magnitude(grad_x, grad_y, row, col):
-    gx = float(grad_x[row, col])
-    gy = float(grad_y[row, col])
-    return math.sqrt(gx * gx + gy * gy)
-
-
-@njit_cached
 def _fast_atan2(y, x):
     """atan2 to within 1e-5 rad (a minimax polynomial): directions only bin and gate, and the
     library call costs as much as the rest of the per-pixel work."""
@@ -94,47 +92,76 @@ def _fast_atan2(y, x):
 @njit_cached
 def _subpixel_edges(edge_map, grad_x, grad_y):
     height, width = edge_map.shape
+    # The edge map is mostly zero: test it eight bytes at a time, and list the edge pixels without
+    # a branch per byte; then one pass over the list. Every index is unsigned, so that numba emits
+    # no negative-index wrap-around per access (together about half the time of a loop over
+    # (row, col) doing both).
+    flat = edge_map.reshape(-1)
+    n_words = flat.size // 8
+    words = flat[:8 * n_words].view(np.uint64)
     count = 0
-    for row in range(height):
-        for col in range(width):
-            count += edge_map[row, col] != 0  # branch-free: vectorises
+    for w in range(n_words):
+        if words[w] != 0:
+            for b in range(8 * w, 8 * w + 8):
+                count += flat[b] != 0
+    for b in range(8 * n_words, flat.size):
+        count += flat[b] != 0
+    index = np.empty(count + 8, np.uint64)  # + 8: the branch-free fill writes past the last
+    i = 0
+    for w in range(n_words):
+        if words[w] != 0:
+            for b in range(8 * w, 8 * w + 8):
+                index[i] = b
+                i += flat[b] != 0
+    for b in range(8 * n_words, flat.size):
+        index[i] = b
+        i += flat[b] != 0
     cols = np.empty(count, np.int32)
     rows = np.empty(count, np.int32)
     x_px = np.empty(count, np.float64)
     y_px = np.empty(count, np.float64)
     direction = np.empty(count, np.float64)
-    i = 0
-    for row in range(height):
-        if i == count:
-            break
-        for col in range(width):
-            if not edge_map[row, col]:
+    unit_gradient = np.empty((count, 2), np.float64)
+    gx_flat = grad_x.reshape(-1)
+    gy_flat = grad_y.reshape(-1)
+    one = np.uint64(1)
+    row_step = np.uint64(width)
+    for i in range(count):
+        c = index[i]
+        row = c // row_step
+        col = c - row * row_step
+        cols[i] = col
+        rows[i] = row
+        gx = float(gx_flat[c])
+        gy = float(gy_flat[c])
+        direction[i] = _fast_atan2(gy, gx)
+        centre = math.sqrt(gx * gx + gy * gy)
+        # Canny keeps only pixels above its low threshold, so centre > 0 unless that is 0
+        unit_gradient[i, 0] = gx / centre if centre > 0.0 else 1.0
+        unit_gradient[i, 1] = gy / centre if centre > 0.0 else 0.0
+        x_px[i] = col
+        y_px[i] = row
+        horizontal = abs(gx) >= abs(gy)
+        if horizontal:
+            if col == 0 or col == width - 1:
                 continue
-            cols[i] = col
-            rows[i] = row
-            gx = float(grad_x[row, col])
-            gy = float(grad_y[row, col])
-            direction[i] = _fast_atan2(gy, gx)
-            x_px[i] = col
-            y_px[i] = row
-            i += 1
-            centre = math.sqrt(gx * gx + gy * gy)
-            if abs(gx) >= abs(gy):
-                if col == 0 or col == width - 1:
-                    continue
-                before = _magnitude(grad_x, grad_y, row, col - 1)
-                after = _magnitude(grad_x, grad_y, row, col + 1)
-            else:
-                if row == 0 or row == height - 1:
-                    continue
-                before = _magnitude(grad_x, grad_y, row - 1, col)
-                after = _magnitude(grad_x, grad_y, row + 1, col)
-            curvature = before - 2.0 * centre + after
-            if curvature >= 0.0:
-                continue  # not a maximum along this axis (hysteresis kept a shoulder): no shift
-            offset = min(0.5, max(-0.5, 0.5 * (before - after) / curvature))
-            if abs(gx) >= abs(gy):
-                x_px[i - 1] += offset
-            else:
-                y_px[i - 1] += offset
-    return cols, rows, x_px, y_px, direction
+            step = one
+        else:
+            if row == 0 or row == height - 1:
+                continue
+            step = row_step
+        bx = float(gx_flat[c - step])
+        by = float(gy_flat[c - step])
+        ax = float(gx_flat[c + step])
+        ay = float(gy_flat[c + step])
+        before = math.sqrt(bx * bx + by * by)
+        after = math.sqrt(ax * ax + ay * ay)
+        curvature = before - 2.0 * centre + after
+        if curvature >= 0.0:
+            continue  # not a maximum along this axis (hysteresis kept a shoulder): no shift
+        offset = min(0.5, max(-0.5, 0.5 * (before - after) / curvature))
+        if horizontal:
+            x_px[i] += offset
+        else:
+            y_px[i] += offset
+    return cols, rows, x_px, y_px, direction, unit_gradient

@@ -182,7 +182,7 @@ def detect_segments(grey: np.ndarray, params: HoughParams = HoughParams()) -> Se
         orientation_tolerance = math.pi / 2.0
     endpoints, support, residual = segment_kernel(
         edges.col_px, edges.row_px, edges.x_px, edges.y_px, edges.direction_rad,
-        width, height, params.tile_px, rho_lookup_table(params.tile_px, params.n_theta),
+        edges.unit_gradient, width, height, params.tile_px, rho_lookup_table(params.tile_px, params.n_theta),
         params.n_theta, window, params.peak_votes, orientation_tolerance, params.fit_band_px,
         params.merge_angle_rad, params.merge_gap_px, params.merge_rms_px, params.merge_max_px,
         params.min_length_px)

@@ -112,9 +112,9 @@ def _fit_tile_segment(chosen, n_chosen, xs, ys, unit_gradient, fit_band_px, seg_
 
 
 @njit_cached
-def segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_lut, n_theta,
-                   window, peak_votes, orientation_tol, fit_band_px, merge_angle, merge_gap_px,
-                   merge_rms_px, merge_max_px, min_length_px):
+def segment_kernel(cols, rows, xs, ys, directions, unit_gradient, width, height, tile_px, rho_lut,
+                   n_theta, window, peak_votes, orientation_tol, fit_band_px, merge_angle,
+                   merge_gap_px, merge_rms_px, merge_max_px, min_length_px):
     """Steps 2-5 of :mod:`vision.hough` on one image's edge pixels.
 
     Returns end points (N, 4), support (N,) and RMS residual (N,) of the final lines.
@@ -125,8 +125,8 @@ def segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_l
     tolerance_bins = min(int(orientation_tol / (math.pi / n_theta)) + 1, (n_theta - 1) // 2)
     # orientation agreement as |sin(angle difference)|: no angle folding in the inner loops
     sin_tol = math.sin(min(orientation_tol, 0.5 * math.pi))
-    unit_gradient, theta_bin, order, key_start = _bucket_pixels(cols, rows, directions, tile_px,
-                                                                n_tx, n_tiles, n_theta)
+    theta_bin, order, key_start = _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles,
+                                                 n_theta)
     removed = np.zeros(cols.size, np.bool_)
     seg_pixels, seg_first, seg_count, seg_tile, sums, grad_sum, tile_seg_start = _tile_segments(
         cols, rows, xs, ys, unit_gradient, theta_bin, order, key_start, removed, n_tx, n_tiles,
@@ -142,21 +142,17 @@ def segment_kernel(cols, rows, xs, ys, directions, width, height, tile_px, rho_l
 
 @njit_cached
 def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
-    """Unit gradient vector (N, 2) and normal-angle bin of each pixel, and the pixels sorted by
-    (tile, angle bin)."""
+    """Normal-angle bin of each pixel, and the pixels sorted by (tile, angle bin)."""
     n_pixels = cols.size
     bin_rad = math.pi / n_theta
     # Per pixel: normal angle in [0, pi) and its bin; bucket the pixels by (tile, angle bin) with
     # a counting sort, so that a tile's pixels are order[tile_start[tile]:tile_start[tile + 1]]
     # and those of one angle bin b in it order[key_start[tile * n_theta + b]:...+1].
-    unit_gradient = np.empty((n_pixels, 2), np.float64)
     theta_bin = np.empty(n_pixels, np.int64)
     key_of = np.empty(n_pixels, np.int64)
     key_start = np.zeros(n_tiles * n_theta + 1, np.int64)
     for p in range(n_pixels):
         a = directions[p]
-        unit_gradient[p, 0] = math.cos(a)
-        unit_gradient[p, 1] = math.sin(a)
         if a < 0.0:
             a += math.pi
         if a >= math.pi:
@@ -167,12 +163,12 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
         key_start[key_of[p] + 1] += 1
     for key in range(n_tiles * n_theta):
         key_start[key + 1] += key_start[key]
-    order = np.empty(n_pixels, np.int64)
+    order = np.empty(n_pixels, np.uint64)
     fill = key_start[:-1].copy()
     for p in range(n_pixels):
         order[fill[key_of[p]]] = p
         fill[key_of[p]] += 1
-    return unit_gradient, theta_bin, order, key_start
+    return theta_bin, order, key_start
 
 
 @njit_cached
@@ -190,12 +186,17 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
     tile_start = key_start[::n_theta]
     n_rho = int(rho_lut.max()) + 1
     acc = np.zeros((n_rho, n_theta), np.int32)
-    candidates = np.empty(n_pixels, np.int64)
-    chosen = np.empty(n_pixels, np.int64)
+    # The voting loops index flat views with unsigned offsets: numba then emits no negative-index
+    # wrap-around per access (about a tenth of the kernel's time).
+    acc_flat = acc.reshape(-1)
+    lut_flat = rho_lut.reshape(-1)
+    theta_stride = np.uint64(n_theta)
+    candidates = np.empty(n_pixels, np.uint64)
+    chosen = np.empty(n_pixels, np.uint64)
 
     # Tile segments: supporting pixel lists in one buffer, plus sums for the merge step.
     max_segments = n_pixels // 2 + 1
-    seg_pixels = np.empty(n_pixels, np.int64)
+    seg_pixels = np.empty(n_pixels, np.uint64)
     seg_first = np.empty(max_segments, np.int64)
     seg_count = np.empty(max_segments, np.int64)
     seg_tile = np.empty(max_segments, np.int64)
@@ -210,7 +211,7 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
     hot_rho = np.empty(max_peaks, np.int64)
     hot_theta = np.empty(max_peaks, np.int64)
     # wrapped_bin[b + window + dt] = (b + dt) mod n_theta: the voting window without a modulo
-    wrapped_bin = np.empty(n_theta + 2 * window, np.int64)
+    wrapped_bin = np.empty(n_theta + 2 * window, np.uint64)
     for j in range(n_theta + 2 * window):
         wrapped_bin[j] = (j - window + n_theta) % n_theta
     tile_seg_start = np.zeros(n_tiles + 1, np.int64)
@@ -226,13 +227,13 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
         n_hot = 0
         for k in range(first, last):
             p = order[k]
-            lx = cols[p] - origin_x
-            ly = rows[p] - origin_y
+            lut_row = np.uint64(((rows[p] - origin_y) * tile_px + cols[p] - origin_x) * n_theta)
             for j in range(theta_bin[p], theta_bin[p] + 2 * window + 1):
                 t = wrapped_bin[j]
-                r = rho_lut[ly, lx, t]
-                acc[r, t] += 1
-                if acc[r, t] == peak_votes:  # remember each cell once, when it reaches the threshold
+                r = np.uint64(lut_flat[lut_row + t])
+                cell = r * theta_stride + t
+                acc_flat[cell] += 1
+                if acc_flat[cell] == peak_votes:  # remember each cell once, when it reaches the threshold
                     hot_rho[n_hot] = r
                     hot_theta[n_hot] = t
                     n_hot += 1
@@ -262,11 +263,11 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
                 n_peaks += 1
         for k in range(first, last):
             p = order[k]
-            lx = cols[p] - origin_x
-            ly = rows[p] - origin_y
+            lut_row = np.uint64(((rows[p] - origin_y) * tile_px + cols[p] - origin_x) * n_theta)
             for j in range(theta_bin[p], theta_bin[p] + 2 * window + 1):
                 t = wrapped_bin[j]
-                acc[rho_lut[ly, lx, t], t] = 0  # leave the accumulator zero for the next tile
+                # leave the accumulator zero for the next tile
+                acc_flat[np.uint64(lut_flat[lut_row + t]) * theta_stride + t] = 0
         _sort_peaks_by_votes(peak_votes_of, peak_rho, peak_theta_bin, n_peaks)
         for q in range(n_peaks):
             best_r = peak_rho[q]
@@ -455,7 +456,7 @@ def _final_lines(xs, ys, unit_gradient, removed, order, key_start, seg_pixels, s
     endpoints = np.empty((n_segments, 4), np.float64)
     support = np.empty(n_segments, np.int32)
     residual = np.empty(n_segments, np.float64)
-    extension_index = np.empty(n_pixels, np.int64)
+    extension_index = np.empty(n_pixels, np.uint64)
     extension_along = np.empty(n_pixels, np.float64)
     n_lines = 0
     for root in range(n_segments):
