@@ -149,9 +149,9 @@ class CameraModel:
         K[0, 1] = self.skew_px
         return K
 
-    @property
+    @functools.cached_property
     def has_distortion(self) -> bool:
-        """Whether the lens differs from an ideal pinhole (an equidistant lens always does)."""
+        """Whether the lens differs from an ideal pinhole (an equidistant lens always does); computed once."""
         return self.distortion_model == "equidistant" or bool(np.any(self.dist != 0.0))
 
     @classmethod

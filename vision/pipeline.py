@@ -31,7 +31,7 @@ from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_van
 from .hough import HoughParams, detect_segments
 from .line_classes import BASEBOARD, CORNER_CODES, THROUGH_VP, ClassifyParams, classify_lines
 from .pipeline_kernels import segment_terms
-from .uncertainty import DEFAULT_UNCERTAINTY, UncertaintyParams, bow_vp_shift_px, vp_cov_terms, vp_covariance_px2, yaw_var_from_vp
+from .uncertainty import DEFAULT_UNCERTAINTY, UncertaintyParams, vp_cov_terms, vp_lines_terms, yaw_var_from_vp
 from .vanishing import NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior, find_vanishing_point
 
 #: RMS of a parabola's points about its least-squares line, per unit of sagitta: sqrt(4/45)
@@ -282,7 +282,7 @@ class VisionPipeline:
         timings["matching"] = time.perf_counter() - stage
         if result is not None:
             return failure(result, lines_px, classes, yaw, pitch, vp)
-        yaw_terms = {name: yaw_var_from_vp(self.camera, vp, term) for name, term in vp_terms.items()}
+        yaw_terms = dict(zip(vp_terms, map(float, yaw_var_from_vp(self.camera, vp, np.stack(list(vp_terms.values()))))))
         timings["total"] = time.perf_counter() - start
         return VisionMeasurement(t_capture_s, True, yaw, pitch, lateral, cov, vp, corners, lines_px, classes,
                                  None, timings, yaw_terms)
@@ -317,10 +317,9 @@ class VisionPipeline:
         through = np.flatnonzero(classes == THROUGH_VP)
         lines, line_support, line_residual = ideal[through], support[through], residual[through]
         floor_px, correlation = self.match.pixel_noise_floor_px, self.match.support_correlation
-        own_cov = vp_covariance_px2(lines, line_support, line_residual, vp, floor_px, correlation)
+        own_cov, shift = vp_lines_terms(lines, line_support, line_residual, vp, bow[through], floor_px, correlation)
         if not np.all(np.isfinite(own_cov)) or np.trace(own_cov) > np.trace(vp_cov):
             vp_cov = own_cov
-        shift = bow_vp_shift_px(lines, line_support, line_residual, vp, bow[through], floor_px, correlation)
         return classes, vp_cov_terms(self.camera, vp, vp_cov, shift, self.uncertainty)
 
     def _pose_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, classes: np.ndarray,

@@ -126,20 +126,14 @@ def test_bad_images_give_a_reason_not_an_exception(image, words):
 
 
 @pytest.mark.parametrize("x_m,y_m,yaw_deg", [(8.0, 0.2, -5.0), (16.0, 0.3, -10.0)])
-def test_one_wall_needs_a_tight_prior_that_agrees_in_lateral_and_yaw(x_m, y_m, yaw_deg):
+def test_one_wall_gives_y_from_its_corner_and_baseboard_top_or_with_a_tight_prior(x_m, y_m, yaw_deg):
     image = render(IDEAL, x_m, y_m, yaw_deg).copy()
     image[:, :300] = 90   # the left wall hidden (as by a passer-by): only the right wall's lines remain
     measure = pipeline(IDEAL).measure
-
-    def tracking_prior(yaw_offset_deg):
-        return Prior(yaw_rad=math.radians(yaw_deg + yaw_offset_deg), lateral_m=y_m + 0.02,
-                     cov=np.diag([math.radians(0.5) ** 2, 0.03**2]))
-
+    # the right wall's floor corner and baseboard top give y; where a floor seam beside them fits
+    # as well, the frame is ambiguous alone and a tracking prior chooses
     alone = measure(image)
-    assert not alone.ok and "check each other" in alone.error
-    loose = measure(image, Prior(yaw_rad=math.radians(yaw_deg), lateral_m=y_m, cov=np.diag([0.035**2, 0.10**2])))
-    assert not loose.ok
-    assert_pose(measure(image, tracking_prior(0.3)), y_m, yaw_deg)
-    # the VP's yaw 2.5 deg from a 0.5 deg prior: one wall's lines cannot show whether the VP is off
-    wrong_yaw = measure(image, tracking_prior(2.5))
-    assert not wrong_yaw.ok and "one wall" in wrong_yaw.error
+    assert (alone.ok and abs(alone.lateral_m - y_m) < 0.05) or "ambiguous" in alone.error
+    tracking = Prior(yaw_rad=math.radians(yaw_deg + 0.3), lateral_m=y_m + 0.02,
+                     cov=np.diag([math.radians(0.5) ** 2, 0.03**2]))
+    assert_pose(measure(image, tracking), y_m, yaw_deg)

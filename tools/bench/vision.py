@@ -11,7 +11,10 @@ HoughLinesP on the same frames.
 
 robotd's stages come from :class:`vision.pipeline.VisionPipeline` ``timings_s``: on corridor frames
 with a prior (the filter's prediction, here the true pose with 2 deg / 10 cm uncertainty: the
-daemon's normal case) and on the photographs without one (whole-image VP search).
+daemon's normal case) and on the photographs without one (whole-image VP search). "matching" holds
+the line classes and the VP covariance terms as well as the corner fit; "other" is what the total
+holds beyond the named stages (grey conversion, blank check, undistortion, segment weights, yaw
+variance terms), taken from the same run as each total.
 
 Also printed: numba's first-call compile time with a cold cache (a fresh ``NUMBA_CACHE_DIR`` in a
 subprocess) and the import + first call with that cache warm.
@@ -46,6 +49,9 @@ from robotd.vision.hough import HoughParams
 REPO_ROOT = Path(__file__).resolve().parents[2]   # tools/bench/vision.py -> the repository
 DEFAULT_DATA = REPO_ROOT.parent / "shared" / "data" / "yud-train"
 STAGES = ("edges", "lines", "vp", "matching", "total")
+#: what ``total`` holds beyond the named stages (grey conversion, blank check, undistortion, segment
+#: weights, the yaw variance terms, building the result), per run: total minus the named stages
+OTHER = "other (total - stages)"
 
 
 @dataclass(frozen=True)
@@ -108,21 +114,24 @@ def opencv_methods(hough: HoughParams) -> dict:
 def time_frames(frames: list[Frame], pipelines: list, repeats: int) -> tuple[dict, dict]:
     """Mean over frames of the fastest run: robotd stages and the OpenCV methods, seconds."""
     methods = opencv_methods(pipelines[0].hough)
-    ours: dict[str, list[float]] = {stage: [] for stage in STAGES}
+    ours: dict[str, list[float]] = {stage: [] for stage in (*STAGES, OTHER)}
     theirs: dict[str, list[float]] = {name: [] for name in methods}
     for frame, pipeline in zip(frames, pipelines):
-        best_ours = {stage: math.inf for stage in STAGES}
+        best_ours = {stage: math.inf for stage in (*STAGES, OTHER)}
         best_theirs = {name: math.inf for name in methods}
         for _ in range(repeats):
             result = pipeline.measure(frame.image, frame.prior)
             # per stage, the fastest run: a run the scheduler interrupted inflates only its stage
             for stage in STAGES:
                 best_ours[stage] = min(best_ours[stage], result.timings_s[stage])
+            # from the same run's times (the fastest stages of different runs do not add up)
+            named = sum(result.timings_s[stage] for stage in STAGES if stage != "total")
+            best_ours[OTHER] = min(best_ours[OTHER], result.timings_s["total"] - named)
             for name, method in methods.items():
                 start = time.perf_counter()
                 method(frame.image)
                 best_theirs[name] = min(best_theirs[name], time.perf_counter() - start)
-        for stage in STAGES:
+        for stage in best_ours:
             ours[stage].append(best_ours[stage])
         for name in methods:
             theirs[name].append(best_theirs[name])
@@ -134,7 +143,7 @@ def print_table(title: str, ours: dict, theirs: dict) -> None:
     reference = theirs["Canny+HoughLinesP"]
     print(f"\n{title}")
     print(f"  {'method / stage':34s} {'ms/frame':>9s} {'x Canny+HoughLinesP':>20s}")
-    rows = [(f"robotd {stage}", ours[stage]) for stage in STAGES]
+    rows = [(f"robotd {stage}", ours[stage]) for stage in (*STAGES[:-1], OTHER, STAGES[-1])]
     rows.insert(2, ("robotd line extraction (edges+lines)", ours["edges"] + ours["lines"]))
     rows += [(name, value) for name, value in theirs.items()]
     for name, seconds in rows:
