@@ -26,14 +26,22 @@ and, with corners on two rays, a camera height solved freely from them that agre
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .camera_model import CameraModel
-from .corridor_kernels import candidate_geometry, floor_seam_ends, grow_hypotheses, hypothesis_seeds, rank_hypotheses, seams_outside, solve_rows
+from .corridor_kernels import (
+    candidate_geometry,
+    floor_seam_ends,
+    grow_hypotheses,
+    hypothesis_seeds,
+    lateral_at_vps,
+    line_noise_variance,
+    rank_hypotheses,
+    seams_outside,
+)
 from .geometry import CORNERS, CameraMount, Corridor, rotation_corridor_from_camera, yaw_pitch_from_vanishing_point
 from .line_classes import THROUGH_VP, TRANSVERSE
 
@@ -236,62 +244,21 @@ class _Candidates:
         return np.hypot(abs(height_m - baseboard_m) * self.cot_std, floor_m)
 
 
-@functools.lru_cache(maxsize=16)
-def _inverse_k(k_bytes: bytes) -> np.ndarray:
-    """K^-1 of a calibration (given as ``K.tobytes()``): computed once, not on every ray."""
-    inverse = np.linalg.inv(np.frombuffer(k_bytes, dtype=np.float64).reshape(3, 3))
-    inverse.flags.writeable = False
-    return inverse
-
-
 def _to_corridor(camera: CameraModel, vp_px: np.ndarray) -> tuple[float, np.ndarray]:
     """Camera yaw and R K^-1, shape (3, 3): pixel [u, v, 1] -> ray (r_x, r_y, r_z) in the corridor frame."""
     yaw, pitch = yaw_pitch_from_vanishing_point(camera, float(vp_px[0]), float(vp_px[1]))
-    k_inverse = _inverse_k(np.ascontiguousarray(camera.K, dtype=np.float64).tobytes())
-    return yaw, rotation_corridor_from_camera(yaw, pitch) @ k_inverse
-
-
-def _to_cross_section(camera: CameraModel, vp_px: np.ndarray) -> tuple[float, np.ndarray]:
-    """Camera yaw and the y and z rows of R K^-1, shape (2, 3): pixel [u, v, 1] -> (r_y, r_z)."""
-    yaw, to_corridor = _to_corridor(camera, vp_px)
-    return yaw, to_corridor[1:3]
-
-
-def _cross_section_rays(camera: CameraModel, vp_px: np.ndarray, points_px: np.ndarray) -> tuple[float, np.ndarray]:
-    """Camera yaw and the (r_y, r_z) cross-section directions of rays through ``points_px``, shape (M, 2)."""
-    # only the y and z rows of R K^-1 [u, v, 1]
-    yaw, to_corridor = _to_cross_section(camera, vp_px)
-    rays = points_px @ to_corridor[:, :2].T + to_corridor[:, 2]
-    return yaw, rays
+    return yaw, rotation_corridor_from_camera(yaw, pitch) @ camera.K_inv
 
 
 def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, classes: np.ndarray,
-                vp_px: np.ndarray, camera: CameraModel, corridor: Corridor, height_m: float, params: MatchParams
+                vp_px: np.ndarray, to_corridor: np.ndarray, corridor: Corridor, height_m: float, params: MatchParams
                 ) -> _Candidates:
-    index = np.flatnonzero(classes == THROUGH_VP)
-    _, to_corridor = _to_corridor(camera, vp_px)
-    keep, mid, quadrant, cot, cot_std, span = candidate_geometry(
-        np.ascontiguousarray(lines_px[index]), np.ascontiguousarray(support[index]),
-        np.ascontiguousarray(residual_px[index]), float(vp_px[0]), float(vp_px[1]), np.ascontiguousarray(to_corridor[1:3]),
-        np.ascontiguousarray(to_corridor[0]), params.pixel_noise_floor_px, params.support_correlation,
-        params.min_elevation_rad)
-    # Above the camera, a segment that spans no more of the corridor than a door head or a light
-    # fitting may be one: only longer ones can be ceiling corners (the corner runs the whole way).
-    fitting = (quadrant[:, 0] == 1) & (span * (corridor.height_m - height_m) <= params.max_fitting_length_m)
-    keep, mid, quadrant, cot, cot_std = keep[~fitting], mid[~fitting], quadrant[~fitting], cot[~fitting], cot_std[~fitting]
-    corner = _QUADRANT_CORNER[quadrant[:, 0], quadrant[:, 1]]
-    wall_y, corner_z = np.array([corridor.corner(name) for name in CORNER_NAMES]).T
-    ends = lines_px[index].reshape(-1, 2, 2) - vp_px
-    reach = np.linalg.norm(ends, axis=2)
-    straddled = np.any((np.sum(ends[:, 0] * ends[:, 1], axis=1) < 0)
-                       & (np.min(reach, axis=1) > params.seam_end_error_px))
-    return _Candidates(index[keep], corner, wall_y[corner], corner_z[corner], mid, cot, cot_std, corridor.width_m / 2,
-                       bool(straddled))
-
-
-#: corner index by quadrant of the cross-section ray: [ray_z > 0 (ceiling)][ray_y <= 0 (right wall)]
-_QUADRANT_CORNER = np.array([[CORNER_NAMES.index(f"{level}_{side}") for side in ("left", "right")]
-                             for level in ("floor", "ceiling")], dtype=np.int64)
+    """The through-VP segments that can be corners or baseboard tops (``to_corridor``: R K^-1, (3, 3))."""
+    index, corner, wall_y, corner_z, mid, cot, cot_std, straddled = candidate_geometry(
+        lines_px, support, residual_px, np.ascontiguousarray(classes), THROUGH_VP, float(vp_px[0]), float(vp_px[1]),
+        to_corridor, corridor.width_m / 2, corridor.height_m, height_m, params.pixel_noise_floor_px,
+        params.support_correlation, params.min_elevation_rad, params.max_fitting_length_m, params.seam_end_error_px)
+    return _Candidates(index, corner, wall_y, corner_z, mid, cot, cot_std, corridor.width_m / 2, bool(straddled))
 
 
 @dataclass(frozen=True)
@@ -304,23 +271,6 @@ class _Hypothesis:
     n_corners: int
     score: float
     relies_on_prior: bool = False
-
-
-def _lateral_gains(candidates: _Candidates, corners: np.ndarray, baseboards: np.ndarray, weights: np.ndarray,
-                   baseboard_m: float | None) -> np.ndarray:
-    """d(camera y) / d(row's lateral estimate) of the fit of :func:`vision.corridor_kernels.solve_rows`, one per member row, shape (M,).
-
-    Member rows are ordered as the candidates; corner-only fits reduce to w_i / sum(w).
-    """
-    used = corners | baseboards
-    w = weights[used]
-    if baseboard_m is None or not baseboards.any():
-        return w / np.sum(w)
-    # rows [1, c] (c = cot for a baseboard top, 0 for a corner): the first row of (A^T W A)^-1 A^T W,
-    # with the 2x2 inverse written out
-    c = np.where(baseboards[used], candidates.cot[used], 0.0)
-    a11, a12, a22 = float(np.sum(w)), float(np.sum(w * c)), float(np.sum(w * c * c))
-    return w * (a22 - a12 * c) / (a11 * a22 - a12 * a12)
 
 
 @dataclass(frozen=True)
@@ -338,10 +288,10 @@ class _FloorSeams:
     ambiguity_distance_m: float  # MatchParams.ambiguity_distance_m
 
     @classmethod
-    def from_lines(cls, lines_px: np.ndarray, camera: CameraModel, vp_px: np.ndarray, vp_cov_px2: np.ndarray,
-                   height_m: float, corridor: Corridor, params: MatchParams) -> _FloorSeams | None:
-        _, to_corridor = _to_cross_section(camera, vp_px)
-        offset, tolerance = floor_seam_ends(np.ascontiguousarray(lines_px), np.ascontiguousarray(to_corridor), height_m,
+    def from_lines(cls, lines_px: np.ndarray, to_corridor: np.ndarray, vp_cov_px2: np.ndarray, height_m: float,
+                   corridor: Corridor, params: MatchParams) -> _FloorSeams | None:
+        """From the transverse segments ``lines_px`` (K, 4); ``to_corridor``: R K^-1, (3, 3)."""
+        offset, tolerance = floor_seam_ends(np.ascontiguousarray(lines_px), to_corridor[1:3], height_m,
                                             params.seam_end_error_px,
                                             params.gate_sigmas * math.sqrt(max(float(vp_cov_px2[1, 1]), 0.0)),
                                             params.seam_tolerance_m)
@@ -387,16 +337,18 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
                              candidates.half_width_m - params.min_wall_clearance_m)
     if len(ranked) == 0:
         return NoCornerFit("no consistent corner lines")
-    hypotheses = [_Hypothesis(corners[k], boards[k], float(camera_y[k]),
-                              None if math.isnan(baseboard[k]) else float(baseboard[k]), float(chi2[k]),
-                              int(n_corners[k]), float(score[k])) for k in ranked]
-    best, _, one_wall, verdict = _verify(candidates, hypotheses[0], height_m, prior_camera_y, params, floor_seams)
+
+    def hypothesis(k: int) -> _Hypothesis:
+        return _Hypothesis(corners[k], boards[k], float(camera_y[k]), None if math.isnan(baseboard[k]) else float(baseboard[k]),
+                           float(chi2[k]), int(n_corners[k]), float(score[k]))
+
+    best, _, one_wall, verdict = _verify(candidates, hypothesis(ranked[0]), height_m, prior_camera_y, params, floor_seams)
     if verdict is not None:
         return NoCornerFit(verdict)
-    for rival in hypotheses[1:]:
-        if rival.score < best.score - params.ambiguity_score or \
-                abs(rival.camera_y_m - best.camera_y_m) <= params.ambiguity_distance_m:
+    for k in ranked[1:]:
+        if score[k] < best.score - params.ambiguity_score or abs(camera_y[k] - best.camera_y_m) <= params.ambiguity_distance_m:
             continue
+        rival = hypothesis(k)
         # a rival whose lines do not check each other fits by construction (as many unknowns as
         # lines) and does not make the frame ambiguous, unless the best's own lines are on one wall:
         # a floor seam taken for the corner and the true corner for the baseboard top also fit
@@ -485,33 +437,22 @@ def _lateral_with_covariance(candidates: _Candidates, best: _Hypothesis, weights
     """
     height = mount.height_m
     used = best.corners | best.baseboards
-    mid = candidates.midpoint_px[used]
-
-    def measure(vp: np.ndarray) -> np.ndarray:
-        yaw, rays = _cross_section_rays(camera, vp, mid)
-        cot = candidates.cot.copy()
-        cot[used] = rays[:, 0] / rays[:, 1]
-        camera_y, _ = solve_rows(candidates.wall_y_m, candidates.corner_z_m, cot, best.corners, best.baseboards,
-                                 weights, height)
-        robot_y = camera_y - mount.forward_m * math.sin(yaw) - mount.left_m * math.cos(yaw)
-        return np.array([yaw, robot_y])
-
-    nominal = measure(vp_px)
-    # The VP moves yaw and every line at once: numerical Jacobian. Each line's own error moves
-    # only its row: first order through the least-squares gains.
-    jacobian = np.empty((2, 2))
-    for axis in range(2):
-        step = np.zeros(2)
-        step[axis] = 0.5
-        jacobian[:, axis] = (measure(vp_px + step) - measure(vp_px - step)) / (2 * step[axis])
+    # The VP moves yaw and every line at once: numerical Jacobian (central, half a pixel). Each
+    # line's own error moves only its row: first order through the least-squares gains.
+    step = 0.5
+    vps = vp_px + np.array([[0.0, 0.0], [step, 0.0], [-step, 0.0], [0.0, step], [0.0, -step]])
+    measured = lateral_at_vps(vps, camera.fx, camera.fy, camera.cx, camera.cy, camera.K_inv, candidates.midpoint_px,
+                              used, candidates.wall_y_m, candidates.corner_z_m, candidates.cot, best.corners,
+                              best.baseboards, weights, height, mount.forward_m, mount.left_m)
+    nominal = measured[0]
+    jacobian = np.column_stack([(measured[1] - measured[2]) / (2 * step), (measured[3] - measured[4]) / (2 * step)])
     cov = jacobian @ vp_cov_px2 @ jacobian.T
     cov = (cov + cov.T) / 2   # exactly symmetric (rounding leaves the off-diagonal entries a bit apart)
-    gains = _lateral_gains(candidates, best.corners, best.baseboards, weights, best.baseboard_m)
-    row_height = np.where(best.baseboards, best.baseboard_m or 0.0, candidates.corner_z_m)[used]
-    line_std = np.abs(height - row_height) * candidates.cot_std[used]
     # the per-line model floor averages down like independent noise
-    cov[1, 1] += float(np.sum(gains**2 * (line_std**2 + params.lateral_model_std_m**2)))
-    dof = int(used.sum()) - (2 if best.baseboard_m is not None else 1)
+    cov[1, 1] += line_noise_variance(candidates.cot, candidates.cot_std, candidates.corner_z_m, best.corners,
+                                     best.baseboards, weights, math.nan if best.baseboard_m is None else best.baseboard_m,
+                                     height, params.lateral_model_std_m)
+    dof = int(np.count_nonzero(used)) - (2 if best.baseboard_m is not None else 1)
     if dof > 0 and best.chi2 > dof:
         cov = cov * (best.chi2 / dof)  # scatter larger than modelled: trust the scatter
     return float(nominal[1]), cov
@@ -553,16 +494,16 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     height = mount.height_m
     if not 0.0 < height < corridor.height_m:
         return NoCornerFit(f"camera height {height:.3f} m is not inside the corridor (0..{corridor.height_m} m)")
-    candidates = _candidates(lines_px, support, residual_px, classes, vp_px, camera, corridor, height, params)
+    yaw, to_corridor = _to_corridor(camera, vp_px)
+    candidates = _candidates(lines_px, support, residual_px, classes, vp_px, to_corridor, corridor, height, params)
     if len(candidates.index) == 0:
         return NoCornerFit("no segments run to the vanishing point away from the horizon")
 
-    yaw_guess, _ = yaw_pitch_from_vanishing_point(camera, float(vp_px[0]), float(vp_px[1]))
     prior_camera_y = None
     if prior_lateral is not None:
-        offset = mount.forward_m * math.sin(yaw_guess) + mount.left_m * math.cos(yaw_guess)
+        offset = mount.forward_m * math.sin(yaw) + mount.left_m * math.cos(yaw)
         prior_camera_y = (prior_lateral[0] + offset, prior_lateral[1])
-    floor_seams = _FloorSeams.from_lines(lines_px[classes == TRANSVERSE], camera, vp_px, vp_cov_px2, height, corridor,
+    floor_seams = _FloorSeams.from_lines(lines_px[classes == TRANSVERSE], to_corridor, vp_cov_px2, height, corridor,
                                          params)
     best = _best_hypothesis(candidates, height, prior_camera_y, params, floor_seams)
     if isinstance(best, NoCornerFit):

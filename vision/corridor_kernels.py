@@ -260,45 +260,58 @@ def grow_hypotheses(seed_camera_y, seed_baseboard, wall_y, corner_z, corner_inde
 
 
 @_kernel
-def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, along, noise_floor_px, support_correlation,
-                       min_elevation_rad):
+def candidate_geometry(lines, support, residual, classes, through_vp, vp_x, vp_y, to_corridor, half_width_m,
+                       corridor_height_m, height_m, noise_floor_px, support_correlation, min_elevation_rad,
+                       max_fitting_length_m, end_error_px):
     """Cross-section geometry of the through-VP segments that can say something about lateral position.
 
     Parameters
     ----------
-    lines : ndarray, shape (M, 4)
-        The through-VP segments' undistorted end points, pixels.
-    support, residual : ndarray, shape (M,)
+    lines : ndarray, shape (N, 4)
+        All segments' undistorted end points, pixels.
+    support, residual : ndarray, shape (N,)
         Their supporting pixels and RMS fit residual (pixels).
+    classes : ndarray, shape (N,) int8; through_vp : int
+        Line classes and the code of the segments that run to the VP (the only candidates).
     vp_x, vp_y : float
         The vanishing point, pixels.
-    to_corridor : ndarray, shape (2, 3)
-        The y and z rows of R K^-1 (a pixel [u, v, 1] to its cross-section ray (r_y, r_z)).
-    along : ndarray, shape (3,)
-        The x row of R K^-1 (the ray's component along the corridor).
-    noise_floor_px, support_correlation, min_elevation_rad
-        As :class:`vision.corridor.MatchParams`.
+    to_corridor : ndarray, shape (3, 3)
+        R K^-1 (a pixel [u, v, 1] to its ray (r_x, r_y, r_z) in the corridor frame).
+    half_width_m, corridor_height_m, height_m
+        Corridor cross-section and camera height, metres.
+    noise_floor_px, support_correlation, min_elevation_rad, max_fitting_length_m, end_error_px
+        As :class:`vision.corridor.MatchParams` (``end_error_px``: ``seam_end_error_px``).
 
     Returns
     -------
-    keep (K,) int indices into ``lines`` of the segments kept (midpoint more than 1 px from the VP,
-    ray at least ``min_elevation_rad`` from the horizon); for those: midpoints (K, 2), the ray's
-    quadrant (K, 2) int (r_z > 0: ceiling; r_y <= 0: right wall), cot = r_y / r_z (K,) and its
-    standard deviation (K,) from the segment's angle error about the VP; the span (K,) of its end
-    points along the corridor per metre of height difference to the camera, |r_x / r_z| end to end
-    (multiplied by |z_line - z_camera| it is the segment's length along the corridor, metres).
+    index (K,) int indices into ``lines`` of the segments kept: midpoint more than 1 px from the VP,
+    ray at least ``min_elevation_rad`` from the horizon, and above the camera spanning more of the
+    corridor than ``max_fitting_length_m`` (a shorter one may be a door head or a light fitting; its
+    ends' rays reach the ceiling corner's height at x = (z - h) r_x / r_z). For those: corner index
+    (K,) into :data:`vision.geometry.CORNERS` order from the ray's quadrant, that corner's wall y
+    and z (K,), midpoints (K, 2), cot = r_y / r_z (K,) and its standard deviation (K,) from the
+    segment's angle error about the VP. Last, whether some through-VP segment reaches past the VP
+    (ends farther than ``end_error_px`` on both sides of it): a line along the corridor cannot.
     """
     n = lines.shape[0]
-    keep = np.empty(n, np.int64)
+    index = np.empty(n, np.int64)
+    corner = np.empty(n, np.int64)
+    wall_y = np.empty(n)
+    corner_z = np.empty(n)
     mid = np.empty((n, 2))
-    quadrant = np.empty((n, 2), np.int64)
     cot = np.empty(n)
     cot_std = np.empty(n)
-    span = np.empty(n)
-    a00, a01, a02 = to_corridor[0, 0], to_corridor[0, 1], to_corridor[0, 2]
-    a10, a11, a12 = to_corridor[1, 0], to_corridor[1, 1], to_corridor[1, 2]
+    straddled = False
+    a00, a01, a02 = to_corridor[1, 0], to_corridor[1, 1], to_corridor[1, 2]
+    a10, a11, a12 = to_corridor[2, 0], to_corridor[2, 1], to_corridor[2, 2]
     k = 0
     for i in range(n):
+        if classes[i] != through_vp:
+            continue
+        d1x, d1y = lines[i, 0] - vp_x, lines[i, 1] - vp_y
+        d2x, d2y = lines[i, 2] - vp_x, lines[i, 3] - vp_y
+        if d1x * d2x + d1y * d2y < 0 and min(math.hypot(d1x, d1y), math.hypot(d2x, d2y)) > end_error_px:
+            straddled = True
         mx = (lines[i, 0] + lines[i, 2]) / 2
         my = (lines[i, 1] + lines[i, 3]) / 2
         tx = mx - vp_x
@@ -310,6 +323,14 @@ def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, along,
         ray_z = mx * a10 + my * a11 + a12
         if not math.atan2(abs(ray_z), abs(ray_y)) >= min_elevation_rad:
             continue
+        if ray_z > 0:
+            span = 0.0
+            for e in range(2):
+                x, y = lines[i, 2 * e], lines[i, 2 * e + 1]
+                along = (x * to_corridor[0, 0] + y * to_corridor[0, 1] + to_corridor[0, 2]) / (x * a10 + y * a11 + a12)
+                span = along - span if e == 1 else along
+            if abs(span) * (corridor_height_m - height_m) <= max_fitting_length_m:
+                continue
         length = math.hypot(lines[i, 2] - lines[i, 0], lines[i, 3] - lines[i, 1])
         noise_px = max(residual[i], noise_floor_px)
         samples = max(support[i] / support_correlation, 2.0)
@@ -321,20 +342,18 @@ def candidate_geometry(lines, support, residual, vp_x, vp_y, to_corridor, along,
         sy = my + tx / distance * offset_std
         shifted_y = sx * a00 + sy * a01 + a02
         shifted_z = sx * a10 + sy * a11 + a12
-        keep[k] = i
+        # CORNERS order: floor_left, floor_right, ceiling_left, ceiling_right
+        ceiling, right = ray_z > 0, ray_y <= 0
+        index[k] = i
+        corner[k] = 2 * int(ceiling) + int(right)
+        wall_y[k] = -half_width_m if right else half_width_m
+        corner_z[k] = corridor_height_m if ceiling else 0.0
         mid[k, 0] = mx
         mid[k, 1] = my
-        quadrant[k, 0] = 1 if ray_z > 0 else 0
-        quadrant[k, 1] = 1 if ray_y <= 0 else 0
         cot[k] = ray_y / ray_z
         cot_std[k] = abs(shifted_y / shifted_z - cot[k])
-        ends = np.empty(2)
-        for e in range(2):
-            x, y = lines[i, 2 * e], lines[i, 2 * e + 1]
-            ends[e] = (x * along[0] + y * along[1] + along[2]) / (x * a10 + y * a11 + a12)
-        span[k] = abs(ends[1] - ends[0])
         k += 1
-    return keep[:k], mid[:k], quadrant[:k], cot[:k], cot_std[:k], span[:k]
+    return index[:k], corner[:k], wall_y[:k], corner_z[:k], mid[:k], cot[:k], cot_std[:k], straddled
 
 
 @_kernel
@@ -508,3 +527,78 @@ def floor_seam_ends(lines, to_corridor, height_m, end_error_px, horizon_error_px
         if below:
             count += 1
     return offset[:count], tolerance[:count]
+
+
+@_kernel
+def _yaw_and_cross_section(vp_x, vp_y, fx, fy, cx, cy, k_inverse):
+    """Yaw of a VP and the y and z rows of R K^-1 (2, 3), as :func:`vision.geometry.yaw_pitch_from_vanishing_point`
+    and :func:`vision.geometry.rotation_corridor_from_camera` give them."""
+    pitch = -math.atan((vp_y - cy) / fy)
+    yaw = math.atan((vp_x - cx) * math.cos(pitch) / fx)
+    c_yaw, s_yaw, c_pitch, s_pitch = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    # the y and z rows of R = yaw rotation @ level: [-cos(yaw), -sin(yaw) sin(pitch), sin(yaw) cos(pitch)]
+    # and [0, -cos(pitch), -sin(pitch)]
+    rotation = ((-c_yaw, -s_yaw * s_pitch, s_yaw * c_pitch), (0.0, -c_pitch, -s_pitch))
+    out = np.empty((2, 3))
+    for r in range(2):
+        for c in range(3):
+            out[r, c] = rotation[r][0] * k_inverse[0, c] + rotation[r][1] * k_inverse[1, c] + rotation[r][2] * k_inverse[2, c]
+    return yaw, out
+
+
+@_kernel
+def lateral_at_vps(vps, fx, fy, cx, cy, k_inverse, midpoint, used, wall_y, corner_z, cot, corners, boards, weights,
+                   height_m, forward_m, left_m):
+    """Yaw and robot y of a matched set of rows, re-measured with the VP at each of ``vps`` (P, 2), shape (P, 2).
+
+    The rows keep their membership and weights; only each used row's cot (its midpoint's ray, shape
+    (M, 2) midpoints, ``used`` (M,) bool) follows the VP. For the covariance's numerical Jacobian
+    wrt the VP: the VP moves the yaw and every line at once.
+    """
+    out = np.empty((vps.shape[0], 2))
+    moved = cot.copy()
+    for p in range(vps.shape[0]):
+        yaw, to_corridor = _yaw_and_cross_section(vps[p, 0], vps[p, 1], fx, fy, cx, cy, k_inverse)
+        for i in range(len(cot)):
+            if used[i]:
+                mx, my = midpoint[i, 0], midpoint[i, 1]
+                ray_y = mx * to_corridor[0, 0] + my * to_corridor[0, 1] + to_corridor[0, 2]
+                ray_z = mx * to_corridor[1, 0] + my * to_corridor[1, 1] + to_corridor[1, 2]
+                moved[i] = ray_y / ray_z
+        camera_y, _ = solve_rows(wall_y, corner_z, moved, corners, boards, weights, height_m)
+        out[p, 0] = yaw
+        out[p, 1] = camera_y - forward_m * math.sin(yaw) - left_m * math.cos(yaw)
+    return out
+
+
+@_kernel
+def line_noise_variance(cot, cot_std, corner_z, corners, boards, weights, baseboard_m, height_m, model_std_m):
+    """Variance of the solved camera y from each member row's own error, m^2.
+
+    Each row moves the solution by its gain (d camera y / d row's lateral estimate: the first row of
+    (A^T W A)^-1 A^T W for rows [1, c], c = cot for a baseboard top and 0 for a corner; w_i / sum(w)
+    without baseboard tops) times its error: its cot's (|h - z_row| cot_std) and the per-line model
+    error ``model_std_m``, independent from line to line. ``baseboard_m`` nan: no baseboard rows.
+    """
+    a11 = a12 = a22 = 0.0
+    for i in range(len(cot)):
+        if corners[i] or boards[i]:
+            c = cot[i] if boards[i] else 0.0
+            a11 += weights[i]
+            a12 += weights[i] * c
+            a22 += weights[i] * c * c
+    with_boards = not math.isnan(baseboard_m) and a12 != 0.0
+    det = a11 * a22 - a12 * a12
+    total = 0.0
+    for i in range(len(cot)):
+        if not (corners[i] or boards[i]):
+            continue
+        if with_boards:
+            c = cot[i] if boards[i] else 0.0
+            gain = weights[i] * (a22 - a12 * c) / det
+        else:
+            gain = weights[i] / a11
+        row_z = baseboard_m if boards[i] else corner_z[i]
+        line_std = abs(height_m - row_z) * cot_std[i]
+        total += gain * gain * (line_std * line_std + model_std_m * model_std_m)
+    return total
