@@ -128,9 +128,11 @@ class MatchParams:
         error) and only the height's plausible range checks it. (A corner with one baseboard top
         is not accepted: the pair is nearly parallel in the image and hides a VP error.)
     max_fitting_length_m : float
-        Longest stretch of corridor a door head, poster edge or ceiling light fitting covers, metres
-        (a door leaf and its frame ~1.1 m, fluorescent fittings 0.6-1.5 m): a segment above the
-        camera spanning no more is not taken for a ceiling corner.
+        Longest a door head, poster edge or ceiling light fitting can seem along the corridor when
+        taken for a ceiling corner, metres: a door leaf and its frame ~1.1 m, stretched by
+        (H - h) / (z - h) <= ~1.7 when its head at z ~2 m is put at the ceiling's height H;
+        fluorescent fittings 0.6-1.5 m. A segment above the camera spanning no more is not taken
+        for a ceiling corner (a corner runs the whole corridor).
     """
 
     pixel_noise_floor_px: float = 0.5
@@ -160,7 +162,7 @@ class MatchParams:
     segment_score: float = 1.0
     max_segments_per_line: int = 3
     accept_baseboard_pair: bool = True
-    max_fitting_length_m: float = 1.5
+    max_fitting_length_m: float = 2.0
 
 
 @dataclass(frozen=True)

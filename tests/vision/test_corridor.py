@@ -229,3 +229,70 @@ def test_seeds_on_one_grid_cell_and_repeated_hypotheses_count_once_best_score_fi
     score = np.array([5.0, 7.0, 9.0, 20.0, 7.0])
     ranked = rank_hypotheses(valid, corners, boards, camera_y, score, 0.9)
     assert ranked.tolist() == [1, 4, 0]
+
+
+def test_a_door_head_and_a_light_edge_agreeing_with_a_baseboard_top_are_not_corners():
+    """Seed 1 frame 771 of vision_synthetic, rebuilt from exact lines: a baseboard top on each wall,
+    a door head at 1.99 m and a light fitting's edge 0.45 m off the centre put the camera at y +0.85 m
+    as floor-right, ceiling-right and ceiling-left corners (the code before issue 11 accepted that,
+    80 cm off). Both are a metre long: no ceiling corner; the baseboard pair gives the truth."""
+    wide = Corridor(width_m=2.6, height_m=3.0)
+    yaw, mount, robot_y = math.radians(-21.5), CameraMount(height_m=0.28, pitch_rad=math.radians(-2.5)), 0.048
+
+    def along(y, z, x0, x1):
+        return project_segment([x0, y, z], [x1, y, z], yaw, mount, robot_y)
+
+    lines = np.array([along(1.3, 0.104, 4, 20), along(-1.3, 0.104, 4, 20), along(-1.3, 0.104, 22, 30),
+                      along(-1.3, 1.989, 6.0, 7.0), along(0.503, 3.0, 8.0, 9.2)])
+    result = fit(lines, yaw, mount, corridor=wide)
+    assert result.lateral_m == pytest.approx(robot_y, abs=1e-6)
+    assert result.corners == () and result.baseboard_lines.tolist() == [0, 1, 2]
+    assert result.baseboard_height_m == pytest.approx(0.104, abs=1e-6)
+
+
+def test_a_segment_reaching_past_the_vp_bars_a_one_wall_fit():
+    """A line along the corridor ends at the VP; a segment through it is a vertical or transverse
+    edge the VP may rest on, which one wall's near-parallel lines cannot show."""
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12)])
+    vp = vanishing_point(CAMERA, yaw, mount.pitch_rad)
+    through = np.array([[vp[0] + 0.2, vp[1] - 20.0, vp[0] - 0.2, vp[1] + 20.0]])
+    result = fit(np.vstack([lines, through]), yaw, mount)
+    assert isinstance(result, NoCornerFit) and "check each other" in result.reason
+
+
+def render_setting(seed, setting, x_m, y_m, yaw_deg, height_m, pitch_rad):
+    """A clean frame of ``vision_synthetic --seed seed`` (setting = (corridor index, hfov, size, lens)) and its pipeline."""
+    import itertools
+
+    import robotd.tools.eval.vision_synthetic as synthetic
+    from robotd.drivers.sim.calibration import camera_info
+    from robotd.drivers.sim.render import CorridorRenderer
+    from robotd.drivers.sim.world import CorridorWorld
+    from robotd.tools.eval.consistency import rendered_pipeline
+
+    settings = list(itertools.product(range(len(synthetic.CORRIDORS)), synthetic.HFOV_DEG, synthetic.RESOLUTIONS,
+                                      synthetic.LENSES))
+    corridor_index, hfov, (width, height), lens = setting
+    corridor = synthetic.CORRIDORS[corridor_index]
+    camera = CameraModel.from_dict(camera_info(width, height, hfov, synthetic.LENSES[lens]), source=lens)
+    world = CorridorWorld.generate(corridor, length_m=60.0, seed=seed * 1000 + settings.index(setting))
+    mount = CameraMount(height_m=height_m, pitch_rad=pitch_rad, forward_m=synthetic.MOUNT_FORWARD_M,
+                        left_m=synthetic.MOUNT_LEFT_M)
+    image = CorridorRenderer(world, camera).render(x_m, y_m, math.radians(yaw_deg), mount)
+    return image, rendered_pipeline(camera, mount, corridor)
+
+
+@pytest.mark.parametrize("seed,setting,pose,corners", [
+    # one wall's floor corner and baseboard top (before: "too few to check each other")
+    (1, (2, 55.0, (320, 240), "ideal"), (17.964, -0.1333, 23.092, 0.4812, 0.00215), ("floor_left",)),
+    # both floor corners, a floor seam beside one of them (before: "ambiguous corner lines")
+    (3, (1, 55.0, (640, 480), "barrel"), (26.541, 0.1012, 1.349, 0.3299, 0.01828), ("floor_left", "floor_right")),
+])
+def test_rendered_frames_the_old_matcher_refused_are_measured(seed, setting, pose, corners):
+    image, pipeline = render_setting(seed, setting, *pose)
+    measurement = pipeline.measure(image)
+    x_m, y_m, yaw_deg, *_ = pose
+    assert measurement.ok, measurement.error
+    assert measurement.corners == corners
+    assert abs(measurement.lateral_m - y_m) < 0.02 and abs(math.degrees(measurement.yaw_rad) - yaw_deg) < 0.5
