@@ -152,12 +152,23 @@ fusion:
   # Yaw extent of the outlier hypothesis, deg (its lateral extent is corridor.width_m). Default
   # 180 (vision measures yaw modulo 180 deg).
   outlier_yaw_range_deg: 180.0
-  # Factor on each vision covariance, in the test and the update: the per-frame error variance over
-  # the variance vision reports. Default 1 (>= 1). docs/fusion.md, "Realistic vision".
-  vision_covariance_scale: 1.0
-  # Further factor in the update only, for errors correlated from frame to frame (the same scene in
-  # view): 1 + 2 share phi / (1 - phi), phi = exp(-1 / (fps x tau)). Default 1 (>= 1).
+  # How the errors of vision on a real camera behave beyond the covariance it reports for one frame
+  # (docs/fusion.md, "Realistic vision"; the defaults are for the pipeline on a real camera, fitted to
+  # the York Urban photographs and the rendered runs' frame-to-frame correlation). Factor on each
+  # vision covariance, in the test and the update: a frame's error variance over the reported one.
+  # Default 2.2 (>= 1); 1 trusts the reported covariance.
+  vision_covariance_scale: 2.2
+  # Further factor in the update only (>= 1). Default 1 (the correlation is modelled by the two keys
+  # below); a filter without them (vision_correlated_share 0) may use 1 + 2 share phi / (1 - phi),
+  # phi = exp(-1 / (fps x tau)) instead.
   vision_update_scale: 1.0
+  # Share of that variance which is the error of the scene in view, held from frame to frame: the
+  # filter estimates it as a hidden error state, so frames of one scene count as one. Default 0.46
+  # (0..0.99); 0: every frame independent (the plain EKF).
+  vision_correlated_share: 0.46
+  # Wheel travel over which that scene error renews (correlation length), m. Default 0.45
+  # (0.01..100): the renders' 1.1 s at 0.4 m/s. At rest it is held.
+  vision_correlation_m: 0.45
 
 vision:
   # Side of the segmented Hough transform's tiles, px. Default 32 (8..128). Smaller follows short edges,

@@ -30,7 +30,7 @@ import numpy as np
 
 from robotd.vision.jit import njit_cached
 
-from .model import STATE_SIZE, YAW, Y
+from .model import B_YAW, FILTER_SIZE, STATE_SIZE, YAW, Y
 from .model import wrap_angle as wrap
 
 _njit = njit_cached()
@@ -52,6 +52,9 @@ class GateParams:
     update_covariance_scale : float
         Factor (>= 1) on R in the update only, not in the test: a frame is tested against its own
         error, but weighed by the information it adds to a stream whose errors are correlated.
+    scene_share : float
+        Share (in [0, 1)) of each frame's covariance R that is the scene's error, held over frames
+        (the filter's scene-error states); the rest is white. 0: independent errors.
     """
 
     valid_probability: float = 0.9
@@ -59,6 +62,7 @@ class GateParams:
     yaw_range_rad: float = math.pi
     lateral_range_m: float = 2.0
     update_covariance_scale: float = 1.0
+    scene_share: float = 0.0
 
     def volume(self, with_lateral: bool) -> float:
         """V for a [yaw, lateral] measurement, or a yaw-only one."""
@@ -169,11 +173,52 @@ def validity_probability(innovation, S, valid_probability, outlier_volume):
 
 
 @_njit
+def _scene_columns(R, n, share):
+    """Columns of H on the scene error (n, 2): sqrt(share) x the Cholesky factor of R (lower).
+
+    The scene error is unitless (unit stationary variance), so this turns it into the measured
+    units of this frame: ``share`` of the frame's covariance R is the scene's, held over frames.
+    """
+    M = np.zeros((n, 2))
+    root = math.sqrt(share)
+    l11 = math.sqrt(R[0, 0])
+    M[0, 0] = root * l11
+    if n == 2:
+        l21 = R[1, 0] / l11
+        M[1, 0] = root * l21
+        M[1, 1] = root * math.sqrt(R[1, 1] - l21 * l21)
+    return M
+
+
+@_njit
+def _innovation_covariance(cov, R_white, n, signs, M, share):
+    """S = H P H^T + R_white (n, n) for H = [e_yaw; +-e_y] on the pose and M on the scene error."""
+    columns = (YAW, Y)
+    S = np.empty((n, n))
+    for a in range(n):
+        for b in range(n):
+            S[a, b] = signs[a] * signs[b] * cov[columns[a], columns[b]] + R_white[a, b]
+    if share > 0.0:
+        for a in range(n):
+            for b in range(n):
+                acc = 0.0
+                for j in range(2):
+                    acc += signs[a] * cov[columns[a], B_YAW + j] * M[b, j]
+                    acc += M[a, j] * cov[B_YAW + j, columns[b]] * signs[b]
+                    for k in range(2):
+                        acc += M[a, j] * cov[B_YAW + j, B_YAW + k] * M[b, k]
+                S[a, b] += acc
+    return S
+
+
+@_njit
 def _gated_update(state, cov, z, R, valid_probability, accept_probability, volume_with_lateral,
-                  volume_yaw_only, innovation, update_scale):
+                  volume_yaw_only, innovation, update_scale, share):
     """The compiled body of :func:`gated_update`; writes ``innovation`` (2,), returns
-    (accepted, probability, facing_back). H has one nonzero per row (yaw; +-y), so H P H^T and
-    P H^T are entries and columns of P. The test uses R, the update ``update_scale`` x R."""
+    (accepted, probability, facing_back). H has one nonzero per row on the pose (yaw; +-y), so
+    H P H^T and P H^T are entries and columns of P, plus the scene-error columns M (share > 0).
+    The test uses R, the update ``update_scale`` x R; of each, ``share`` x R is the scene's."""
+    size = state.shape[0]
     back = math.cos(state[YAW]) < 0.0
     sign = -1.0 if back else 1.0
     innovation[0] = wrap(z[0] - (wrap(state[YAW] - math.pi) if back else state[YAW]))
@@ -181,52 +226,60 @@ def _gated_update(state, cov, z, R, valid_probability, accept_probability, volum
     n = 1 if math.isnan(z[1]) else 2
     columns = (YAW, Y)
     signs = (1.0, sign)
-    S = np.empty((n, n))
-    for a in range(n):
-        for b in range(n):
-            S[a, b] = signs[a] * signs[b] * cov[columns[a], columns[b]] + R[a, b]
+    M = _scene_columns(R, n, share)
+    if share > 0.0:       # the prediction includes the scene error the filter has learnt
+        for a in range(n):
+            innovation[a] -= M[a, 0] * state[B_YAW] + M[a, 1] * state[B_YAW + 1]
+    S = _innovation_covariance(cov, R * (1.0 - share) if share > 0.0 else R, n, signs, M, share)
     nu = innovation[:n]
     probability = validity_probability(nu, S, valid_probability,
                                        volume_with_lateral if n == 2 else volume_yaw_only)
     if not probability > accept_probability:
         return False, probability, back
-    if update_scale != 1.0:
-        R = R * update_scale
-        for a in range(n):
-            for b in range(n):
-                S[a, b] = signs[a] * signs[b] * cov[columns[a], columns[b]] + R[a, b]
+    if update_scale != 1.0 or share > 0.0:
+        R = R * (update_scale - share)      # the white part; the scene's share x R stays in M
+        S = _innovation_covariance(cov, R, n, signs, M, share)
     # K = P H^T S^-1, row by row (S symmetric)
-    K = np.zeros((STATE_SIZE, 2))
-    for i in range(STATE_SIZE):
+    K = np.zeros((size, 2))
+    for i in range(size):
         p0 = cov[i, YAW]
         p1 = sign * cov[i, Y] if n == 2 else 0.0
+        if share > 0.0:
+            for j in range(2):
+                p0 += cov[i, B_YAW + j] * M[0, j]
+                if n == 2:
+                    p1 += cov[i, B_YAW + j] * M[1, j]
         K[i, 0], K[i, 1], _ = _cholesky_solve(S, n, p0, p1)
-    for i in range(STATE_SIZE):
+    for i in range(size):
         state[i] += K[i, 0] * nu[0] + (K[i, 1] * nu[1] if n == 2 else 0.0)
     state[YAW] = wrap(state[YAW])
     # Joseph form: P = (I - K H) P (I - K H)^T + K R K^T
-    A = np.eye(STATE_SIZE)
-    for i in range(STATE_SIZE):
-        A[i, YAW] -= K[i, 0]
+    A = np.eye(size)
+    for i in range(size):
+        A[i, columns[0]] -= K[i, 0]
         if n == 2:
-            A[i, Y] -= sign * K[i, 1]
-    AP = np.zeros((STATE_SIZE, STATE_SIZE))       # loops: numba's matmul would need scipy's BLAS
-    for i in range(STATE_SIZE):
-        for k in range(STATE_SIZE):
-            for j in range(STATE_SIZE):
+            A[i, columns[1]] -= sign * K[i, 1]
+        if share > 0.0:
+            for j in range(2):
+                for a in range(n):
+                    A[i, B_YAW + j] -= K[i, a] * M[a, j]
+    AP = np.zeros((size, size))       # loops: numba's matmul would need scipy's BLAS
+    for i in range(size):
+        for k in range(size):
+            for j in range(size):
                 AP[i, j] += A[i, k] * cov[k, j]
-    new_cov = np.zeros((STATE_SIZE, STATE_SIZE))
-    for i in range(STATE_SIZE):
-        for j in range(STATE_SIZE):
+    new_cov = np.zeros((size, size))
+    for i in range(size):
+        for j in range(size):
             acc = 0.0
-            for k in range(STATE_SIZE):
+            for k in range(size):
                 acc += AP[i, k] * A[j, k]
             for a in range(n):
                 for b in range(n):
                     acc += K[i, a] * R[a, b] * K[j, b]
             new_cov[i, j] = acc
-    for i in range(STATE_SIZE):
-        for j in range(STATE_SIZE):
+    for i in range(size):
+        for j in range(size):
             cov[i, j] = 0.5 * (new_cov[i, j] + new_cov[j, i])
     return True, probability, back
 
@@ -237,8 +290,10 @@ def gated_update(state: np.ndarray, cov: np.ndarray, z: np.ndarray, R: np.ndarra
 
     Parameters
     ----------
-    state : ndarray, shape (6,)
-    cov : ndarray, shape (6, 6)
+    state : ndarray, shape (n,)
+        The filter's state (n = FILTER_SIZE), or the published one (n = STATE_SIZE) when
+        ``gate.scene_share`` is 0.
+    cov : ndarray, shape (n, n)
     z : ndarray, shape (2,)
         Measured ``[yaw_rad, lateral_m]`` (folded, as vision reports it); a NaN lateral makes it a
         yaw-only measurement.
@@ -246,8 +301,10 @@ def gated_update(state: np.ndarray, cov: np.ndarray, z: np.ndarray, R: np.ndarra
         Its covariance, symmetric positive definite (only ``R[0, 0]`` is used when yaw-only).
     gate : GateParams
     """
+    if gate.scene_share > 0.0 and state.shape[0] < FILTER_SIZE:
+        raise ValueError(f"a scene share needs the filter's {FILTER_SIZE}-element state, got {state.shape[0]}")
     innovation = np.empty(2)
     accepted, probability, back = _gated_update(
         state, cov, z, R, gate.valid_probability, gate.accept_probability, gate.volume(True),
-        gate.volume(False), innovation, gate.update_covariance_scale)
+        gate.volume(False), innovation, gate.update_covariance_scale, gate.scene_share)
     return UpdateResult(accepted, probability, innovation, back)

@@ -25,7 +25,7 @@ from robotd.angles import wrap_angle_exact
 from .ekf import GateParams, fold
 from .encoder_step import STEP_OK, STEP_REASONS, EncoderLimits, step_problem, tick_delta
 from .history import History, VisionEvent
-from .model import C_METRES_PER_TICK, STATE_SIZE, dead_reckon, motion_constants
+from .model import B_LATERAL, B_YAW, C_METRES_PER_TICK, FILTER_SIZE, STATE_SIZE, dead_reckon, motion_constants
 
 #: Over a link gap bridged by :meth:`Estimator.resume_after_gap` the wheel travel is known but not
 #: the path it took, so x and y get this standard deviation per metre of path on top of the model's
@@ -33,6 +33,20 @@ from .model import C_METRES_PER_TICK, STATE_SIZE, dead_reckon, motion_constants
 GAP_POSITION_STD_PER_M = 0.5
 
 _NUMBER_TYPES = (int, float, np.integer, np.floating)
+
+#: FusionConfig's vision-error fields for the pipeline on a real camera (the daemon's config
+#: defaults; docs/fusion.md, "Realistic vision", has the derivation). The error of a frame over
+#: its reported std is taken as York Urban's (``python -m robotd.tools.eval.vp_real``: median |z|
+#: 0.62-0.82 over the two halves, <= 8.3 % beyond 3, max 3.70), fitted by 1.07 x Student-t with 3
+#: dof; 30 % of its variance held while the same scene is in view, over tau = 1.1 s at 0.4 m/s
+#: (``python -m robotd.tools.eval.vision_correlation``, renders: share 0.26-0.37, tau 0.17-1.12 s).
+#: A Gaussian with the same second moments: the scene's part keeps the Student-t's whole variance
+#: (0.30 x 3.43 = 1.03: a scene's error is seen by every frame of it, the test cannot tell it from
+#: the pose), the frame's own part what the test lets through (0.70 x 1.72 = 1.20, the tail
+#: beyond ~3.75 scales rejected), so the covariance scale 1.03 + 1.20 = 2.2 and the scene's share
+#: 1.03 / 2.2 = 0.46; the correlation length 1.1 s x 0.4 m/s = 0.45 m.
+CAMERA_VISION_ERROR = {"vision_covariance_scale": 2.2, "vision_update_scale": 1.0,
+                       "vision_correlated_share": 0.46, "vision_correlation_m": 0.45}
 
 
 @dataclass(frozen=True)
@@ -80,7 +94,20 @@ class FusionConfig:
     vision_update_scale : float
         A further factor (>= 1) on it in the update only, not in the Bayesian test: each frame is
         tested against its own error, but weighed by what it adds to a stream of frames whose errors
-        are correlated (docs/fusion.md, "Realistic vision"); 1 for independent errors.
+        are correlated (docs/fusion.md, "Realistic vision"); 1 for independent errors and with the
+        scene-error states below (they model the correlation instead).
+    vision_correlated_share : float
+        Share, in [0, 1), of each frame's (scaled) covariance that is the error of the scene in view,
+        held from frame to frame: the filter then carries that error as two more states (a
+        first-order Gauss-Markov process, not published: :attr:`Estimate.state` stays 6 long), so a
+        run of frames showing one scene counts as one scene, not as independent frames. 0: every
+        frame's error independent (the plain EKF, bit for bit).
+    vision_correlation_m : float
+        Correlation length of that scene error, metres of wheel travel ((|ds_R| + |ds_L|) / 2: turning
+        in place changes the scene too; at rest it is held). Used when the share is > 0.
+
+    The library's defaults trust the reported covariance frame by frame; :data:`CAMERA_VISION_ERROR`
+    are the values for vision on a real camera, which the daemon's config uses by default.
     """
 
     wheel_radius_m: float = 0.05
@@ -108,6 +135,8 @@ class FusionConfig:
     outlier_lateral_range_m: float = 2.0
     vision_covariance_scale: float = 1.0
     vision_update_scale: float = 1.0
+    vision_correlated_share: float = 0.0
+    vision_correlation_m: float = 0.5
 
     def __post_init__(self) -> None:
         for field in fields(self):
@@ -117,7 +146,7 @@ class FusionConfig:
         positive = ("wheel_radius_m", "wheel_base_m", "ticks_per_rev", "tick_modulus",
                     "max_wheel_speed_mps", "max_encoder_gap_s", "x_std_m", "y_std_m", "yaw_std_rad",
                     "wheel_scale_std", "wheel_base_scale_std", "history_s", "max_history_samples",
-                    "outlier_yaw_range_rad", "outlier_lateral_range_m")
+                    "outlier_yaw_range_rad", "outlier_lateral_range_m", "vision_correlation_m")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"FusionConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -127,6 +156,8 @@ class FusionConfig:
         for name in ("vision_covariance_scale", "vision_update_scale"):
             if not getattr(self, name) >= 1.0:
                 raise ValueError(f"FusionConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+        if not 0.0 <= self.vision_correlated_share < 1.0:
+            raise ValueError(f"FusionConfig.vision_correlated_share must be in [0, 1), got {self.vision_correlated_share!r}")
         for name in ("vision_valid_probability", "vision_accept_probability"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"FusionConfig.{name} must be in (0, 1), got {getattr(self, name)!r}")
@@ -230,17 +261,25 @@ class Estimator:
 
     def __init__(self, config: FusionConfig):
         self._config = config
+        scene = config.vision_correlated_share > 0.0
         self._consts = motion_constants(config.wheel_radius_m, config.ticks_per_rev, config.wheel_base_m,
                                         config.wheel_noise_m2_per_m, config.wheel_scale_walk_per_m,
-                                        config.wheel_base_walk_per_m)
+                                        config.wheel_base_walk_per_m,
+                                        1.0 / config.vision_correlation_m if scene else 0.0)
         self._metres_per_tick = float(self._consts[C_METRES_PER_TICK])
         self._limits = EncoderLimits.from_wheel(config.tick_modulus, config.max_encoder_gap_s,
                                                 config.max_wheel_speed_mps, self._metres_per_tick)
         gate = GateParams(config.vision_valid_probability, config.vision_accept_probability,
                           config.outlier_yaw_range_rad, config.outlier_lateral_range_m,
-                          config.vision_update_scale)
+                          config.vision_update_scale, config.vision_correlated_share)
         self._history = History(self._consts, gate, config.history_s, config.max_history_samples)
         self._initial_state, self._initial_cov = config.initial_state()
+        # the filter's own start: the scene error unknown, at its stationary (unit) variance
+        self._filter_state = np.concatenate([self._initial_state, np.zeros(FILTER_SIZE - STATE_SIZE)])
+        self._filter_cov = np.zeros((FILTER_SIZE, FILTER_SIZE))
+        self._filter_cov[:STATE_SIZE, :STATE_SIZE] = self._initial_cov
+        if scene:
+            self._filter_cov[B_YAW, B_YAW] = self._filter_cov[B_LATERAL, B_LATERAL] = 1.0
         self._odom = self._initial_state[:3].copy()
         self._reference: tuple[float, int, int] | None = None   # last accepted (t_s, left, right)
         self._candidate: tuple[float, int, int] | None = None   # last rejected, for re-anchoring
@@ -292,7 +331,7 @@ class Estimator:
         if self._reference is None:
             self._reference = sample
             self._link_event = None
-            self._history.reset(t_s, self._initial_state, self._initial_cov)
+            self._history.reset(t_s, self._filter_state, self._filter_cov)
             self._counters["encoder_accepted"] += 1
             return self.estimate
         if self._link_event is not None and t_s > self._reference[0]:
@@ -632,4 +671,4 @@ def _usable_covariance(R: np.ndarray) -> bool:
     return len(values) == 1 or values[3] - values[2] ** 2 / values[0] > 0.0
 
 
-__all__ = ["EncoderRun", "Estimate", "Estimator", "FusionConfig", "STATE_SIZE", "VisionDecision"]
+__all__ = ["CAMERA_VISION_ERROR", "EncoderRun", "Estimate", "Estimator", "FusionConfig", "STATE_SIZE", "VisionDecision"]

@@ -26,7 +26,7 @@ import numpy as np
 
 from .ekf import GateParams, UpdateResult, gated_update
 from .encoder_step import EncoderLimits
-from .model import STATE_SIZE, X, Y, append_run, append_step, propagate
+from .model import FILTER_SIZE, STATE_SIZE, X, Y, append_run, append_step, propagate
 
 # Rows are dropped in batches once this many are past the time window, so the per-sample cost is
 # one float comparison; the history therefore spans between history_s and a batch more.
@@ -93,17 +93,17 @@ class History:
         capacity = 2 * self._max_rows + 2
         self._times = np.zeros(capacity)
         self._increments = np.zeros((capacity, 2))
-        self._states = np.zeros((capacity, STATE_SIZE))
-        self._covs = np.zeros((capacity, STATE_SIZE, STATE_SIZE))
+        self._states = np.zeros((capacity, FILTER_SIZE))
+        self._covs = np.zeros((capacity, FILTER_SIZE, FILTER_SIZE))
         self._lo = 0            # array index of the base row
         self._hi = 0            # one past the newest row
         self._offset = 0        # global row number of array index 0
         self._visions: list[VisionEvent] = []   # sorted by VisionEvent.key()
         # the base row's state before its own measurements (its predecessor row is gone)
-        self._base_state = np.zeros(STATE_SIZE)
-        self._base_cov = np.zeros((STATE_SIZE, STATE_SIZE))
-        self._scratch_states = np.zeros((2, STATE_SIZE))
-        self._scratch_covs = np.zeros((2, STATE_SIZE, STATE_SIZE))
+        self._base_state = np.zeros(FILTER_SIZE)
+        self._base_cov = np.zeros((FILTER_SIZE, FILTER_SIZE))
+        self._scratch_states = np.zeros((2, FILTER_SIZE))
+        self._scratch_covs = np.zeros((2, FILTER_SIZE, FILTER_SIZE))
         self._scratch_increments = np.zeros((2, 2))
         self._newest_time_s = float("nan")
         self._evict_after_s = float("inf")      # newest time beyond which a batch is due
@@ -124,23 +124,25 @@ class History:
 
     @property
     def state(self) -> np.ndarray:
-        """State after the newest row, shape (6,) (a view: copy before keeping it)."""
+        """The filter's state after the newest row, shape (FILTER_SIZE,) (a view: copy before keeping it)."""
         return self._states[self._hi - 1]
 
     @property
     def cov(self) -> np.ndarray:
-        """Covariance after the newest row, shape (6, 6) (a view)."""
+        """Its covariance, shape (FILTER_SIZE, FILTER_SIZE) (a view)."""
         return self._covs[self._hi - 1]
 
     def newest_copy(self) -> tuple[float, np.ndarray, np.ndarray]:
-        """Time, state (6,) and covariance (6, 6) after the newest row, as copies."""
+        """Time, published state (6,) and covariance (6, 6) after the newest row, as copies."""
         newest = self._hi - 1
-        return self._newest_time_s, self._states[newest].copy(), self._covs[newest].copy()
+        return (self._newest_time_s, self._states[newest, :STATE_SIZE].copy(),
+                self._covs[newest, :STATE_SIZE, :STATE_SIZE].copy())
 
     def snapshot_at(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """State and covariance after the last row at or before ``t_s`` (the base if older), views."""
+        """Published state (6,) and covariance (6, 6) after the last row at or before ``t_s`` (the
+        base if older), views."""
         index = max(self._index_at(t_s), self._lo)
-        return self._states[index], self._covs[index]
+        return self._states[index, :STATE_SIZE], self._covs[index, :STATE_SIZE, :STATE_SIZE]
 
     # ------------------------------------------------------------------ updates
     def reset(self, t_s: float, state: np.ndarray, cov: np.ndarray) -> None:
@@ -239,9 +241,10 @@ class History:
         self.reset(t_s, state.copy(), cov)
 
     def newest_rows(self, count: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Times (count,), states (count, 6) and covariances (count, 6, 6) of the newest rows, copies."""
+        """Times (count,), published states (count, 6) and covariances (count, 6, 6) of the newest rows, copies."""
         rows = slice(self._hi - count, self._hi)
-        return self._times[rows].copy(), self._states[rows].copy(), self._covs[rows].copy()
+        return (self._times[rows].copy(), self._states[rows, :STATE_SIZE].copy(),
+                self._covs[rows, :STATE_SIZE, :STATE_SIZE].copy())
 
     def insert(self, event: VisionEvent) -> list[VisionEvent]:
         """Attach a measurement at its capture time and re-apply everything after it.

@@ -2,7 +2,13 @@
 
 State ``x`` (shape (6,)): ``[x_m, y_m, yaw_rad, k_r, k_l, k_b]``; the pose of the wheel-axle
 midpoint in the corridor frame plus the right/left wheel scale factors and the wheel-base scale
-(all nominally 1). ``P`` (shape (6, 6)) is its covariance.
+(all nominally 1). ``P`` (shape (6, 6)) is its covariance. The filter carries two more, unpublished
+elements (``FILTER_SIZE`` 8): the scene error of vision ``[b_yaw, b_lateral]`` (:mod:`fusion.ekf`),
+unitless (in units of the frame's reported standard deviations), a first-order Gauss-Markov
+process over the distance the wheels travel: per encoder sample it decays by
+``phi = exp(-travel / L)`` (travel = (|ds_R| + |ds_L|) / 2, so turning in place changes the scene
+too) and gains ``1 - phi^2`` of variance, so its stationary variance is 1. The pose does not depend
+on it (its rows of F are those of the identity times phi).
 
 For one encoder sample with tick increments ``dL, dR`` and ``m = 2 pi r / N`` metres per tick:
 
@@ -38,17 +44,20 @@ from .encoder_step import STEP_OK
 
 STATE_SIZE = 6
 X, Y, YAW, K_R, K_L, K_B = range(STATE_SIZE)
+#: The filter's own state: the published six plus vision's scene error (yaw, lateral), unitless.
+FILTER_SIZE = 8
+B_YAW, B_LATERAL = STATE_SIZE, STATE_SIZE + 1
 
 # Layout of the constants vector the kernels take (see :func:`motion_constants`).
-C_METRES_PER_TICK, C_WHEEL_BASE_M, C_WHEEL_NOISE, C_SCALE_WALK, C_BASE_WALK = range(5)
+C_METRES_PER_TICK, C_WHEEL_BASE_M, C_WHEEL_NOISE, C_SCALE_WALK, C_BASE_WALK, C_SCENE_DECAY_PER_M = range(6)
 
 _njit = njit_cached()
 
 
 def motion_constants(wheel_radius_m: float, ticks_per_rev: int, wheel_base_m: float,
                      wheel_noise_m2_per_m: float, scale_walk_per_m: float,
-                     base_walk_per_m: float) -> np.ndarray:
-    """Pack the model's constants for the kernels, shape (5,).
+                     base_walk_per_m: float, scene_decay_per_m: float = 0.0) -> np.ndarray:
+    """Pack the model's constants for the kernels, shape (6,).
 
     Parameters
     ----------
@@ -56,9 +65,12 @@ def motion_constants(wheel_radius_m: float, ticks_per_rev: int, wheel_base_m: fl
     wheel_noise_m2_per_m : variance of each wheel's travel per metre that wheel travels (kappa), m^2/m.
     scale_walk_per_m : variance added to k_r and k_l per metre the robot travels, 1/m.
     base_walk_per_m : variance added to k_b per metre the robot travels, 1/m.
+    scene_decay_per_m : 1 / L of vision's scene error, 1/m; 0 leaves the scene-error states alone
+        (no correlated vision error modelled: they stay at zero with zero covariance).
     """
     return np.array([2.0 * math.pi * wheel_radius_m / ticks_per_rev, wheel_base_m,
-                     wheel_noise_m2_per_m, scale_walk_per_m, base_walk_per_m], dtype=np.float64)
+                     wheel_noise_m2_per_m, scale_walk_per_m, base_walk_per_m, scene_decay_per_m],
+                    dtype=np.float64)
 
 
 #: :func:`robotd.angles.wrap_angle` (the project's one angle wrap), compiled for the kernels.
@@ -84,8 +96,27 @@ def _move(pose, ds_l, ds_r, base):
 
 
 @_njit
+def _decay_scene(state, cov, exponent):
+    """The scene error's Gauss-Markov step over ``exponent`` = travel / L, in place (nothing at 0)."""
+    if exponent == 0.0:
+        return
+    phi = math.exp(-exponent)
+    for b in (B_YAW, B_LATERAL):
+        state[b] *= phi
+        for i in range(state.shape[0]):
+            cov[i, b] *= phi
+            cov[b, i] *= phi
+        cov[b, b] += 1.0 - phi * phi
+
+
+@_njit
 def _predict_one(state_in, cov_in, left_delta_ticks, right_delta_ticks, consts, state_out, cov_out):
-    """One encoder sample: state and covariance from ``*_in`` into ``*_out`` (may not alias)."""
+    """One encoder sample: state and covariance from ``*_in`` into ``*_out`` (may not alias).
+
+    The arrays are (n,) and (n, n): n is FILTER_SIZE in the filter, or STATE_SIZE without the
+    scene-error states (``consts[C_SCENE_DECAY_PER_M]`` must then be 0).
+    """
+    size = state_in.shape[0]
     m = consts[C_METRES_PER_TICK]
     k_r, k_l, k_b = state_in[K_R], state_in[K_L], state_in[K_B]
     a_r = m * right_delta_ticks        # d ds_R / d k_r
@@ -93,7 +124,7 @@ def _predict_one(state_in, cov_in, left_delta_ticks, right_delta_ticks, consts, 
     ds_r = k_r * a_r
     ds_l = k_l * a_l
     base = k_b * consts[C_WHEEL_BASE_M]
-    for i in range(STATE_SIZE):
+    for i in range(size):
         state_out[i] = state_in[i]
     ds, dyaw, c, s = _move(state_out, ds_l, ds_r, base)
 
@@ -111,16 +142,16 @@ def _predict_one(state_in, cov_in, left_delta_ticks, right_delta_ticks, consts, 
         e[2, col] = d_dyaw[j]
 
     # tmp = F P (only the pose rows change), then P' = tmp F^T (only the pose columns change).
-    for i in range(STATE_SIZE):
-        for k in range(STATE_SIZE):
+    for i in range(size):
+        for k in range(size):
             cov_out[i, k] = cov_in[i, k]
     for i in range(3):
-        for k in range(STATE_SIZE):
+        for k in range(size):
             acc = 0.0
             for j in range(YAW, STATE_SIZE):
                 acc += e[i, j] * cov_in[j, k]
             cov_out[i, k] += acc
-    for i in range(STATE_SIZE):
+    for i in range(size):
         row0 = 0.0
         row1 = 0.0
         row2 = 0.0
@@ -146,10 +177,11 @@ def _predict_one(state_in, cov_in, left_delta_ticks, right_delta_ticks, consts, 
     cov_out[K_R, K_R] += consts[C_SCALE_WALK] * travel
     cov_out[K_L, K_L] += consts[C_SCALE_WALK] * travel
     cov_out[K_B, K_B] += consts[C_BASE_WALK] * travel
+    _decay_scene(state_out, cov_out, 0.5 * (abs(ds_r) + abs(ds_l)) * consts[C_SCENE_DECAY_PER_M])
 
     # Keep P exactly symmetric so round-off never accumulates into an asymmetric matrix.
-    for i in range(STATE_SIZE):
-        for k in range(i + 1, STATE_SIZE):
+    for i in range(size):
+        for k in range(i + 1, size):
             avg = 0.5 * (cov_out[i, k] + cov_out[k, i])
             cov_out[i, k] = avg
             cov_out[k, i] = avg
@@ -161,15 +193,15 @@ def propagate(states, covs, increments, start, stop, consts):
 
     Parameters
     ----------
-    states : ndarray, shape (n, 6)
+    states : ndarray, shape (n, FILTER_SIZE) (or (n, STATE_SIZE), see :func:`_predict_one`)
         Row ``i`` becomes the state after sample ``i``, computed from row ``i - 1``.
-    covs : ndarray, shape (n, 6, 6)
+    covs : ndarray, shape (n, FILTER_SIZE, FILTER_SIZE)
         Likewise for the covariance.
     increments : ndarray, shape (n, 2)
         Tick increments (left, right) of each sample.
     start, stop : int
         Rows ``start .. stop - 1`` are recomputed; ``start >= 1``.
-    consts : ndarray, shape (5,)
+    consts : ndarray, shape (6,)
         From :func:`motion_constants`.
     """
     for i in range(start, stop):
@@ -227,7 +259,7 @@ def append_run(times, increments, states, covs, row, row_stop, row_last, t_in, l
         A sample later than this is the run's last (the history then evicts rows).
     tick_modulus, max_encoder_gap_s, max_ticks_per_s, slack_ticks
         The fields of :class:`fusion.encoder_step.EncoderLimits` (``tick_modulus`` below 2**53).
-    consts : ndarray, shape (5,)
+    consts : ndarray, shape (6,)
         From :func:`motion_constants`.
     odom : ndarray, shape (3,)
         Odometry-only pose, updated in place.

@@ -27,7 +27,7 @@ from robotd import wire
 from robotd.drivers.camera.source import SourceError, parse_source
 from robotd.drivers.mcu.link import LinkConfig
 from robotd.errors import RobotdError, close_match
-from robotd.fusion.estimator import FusionConfig
+from robotd.fusion.estimator import CAMERA_VISION_ERROR, FusionConfig
 from robotd.vision.camera_model import MAX_IMAGE_SIDE_PX, MIN_IMAGE_SIDE_PX, CalibrationError, CameraModel, read_camera_info
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.yamlfile import YamlFileError, check_plain, load_yaml
@@ -183,8 +183,12 @@ SCHEMA: dict[str, dict[str, _Key]] = {
         "vision_valid_probability": _Key("float", _DEFAULTS.vision_valid_probability, _probability),
         "vision_accept_probability": _Key("float", _DEFAULTS.vision_accept_probability, _probability),
         "outlier_yaw_range_deg": _Key("float", math.degrees(_DEFAULTS.outlier_yaw_range_rad), _up_to(360.0)),
-        "vision_covariance_scale": _Key("float", _DEFAULTS.vision_covariance_scale, _within(1.0, 1e6)),
-        "vision_update_scale": _Key("float", _DEFAULTS.vision_update_scale, _within(1.0, 1e6)),
+        # the defaults are for vision on a real camera (fusion.estimator.CAMERA_VISION_ERROR), not the
+        # library's frame-by-frame trust
+        "vision_covariance_scale": _Key("float", CAMERA_VISION_ERROR["vision_covariance_scale"], _within(1.0, 1e6)),
+        "vision_update_scale": _Key("float", CAMERA_VISION_ERROR["vision_update_scale"], _within(1.0, 1e6)),
+        "vision_correlated_share": _Key("float", CAMERA_VISION_ERROR["vision_correlated_share"], _within(0.0, 0.99)),
+        "vision_correlation_m": _Key("float", CAMERA_VISION_ERROR["vision_correlation_m"], _within(0.01, 100.0)),
     },
     "vision": {
         # HoughParams' own limits (vision.hough): 4..128 px tiles, 4..1024 angle bins
@@ -690,6 +694,7 @@ def _fusion(robot: RobotSection, pose: InitialPose, corridor: Corridor, values: 
         vision_accept_probability=values["vision_accept_probability"],
         outlier_yaw_range_rad=math.radians(values["outlier_yaw_range_deg"]),
         vision_covariance_scale=values["vision_covariance_scale"], vision_update_scale=values["vision_update_scale"],
+        vision_correlated_share=values["vision_correlated_share"], vision_correlation_m=values["vision_correlation_m"],
         # an outlier's lateral position is anywhere across the corridor
         outlier_lateral_range_m=corridor.width_m)
 

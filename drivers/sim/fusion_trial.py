@@ -34,21 +34,28 @@ OUTLIER_FRACTION = 0.05
 # is renewed (the scene has changed) with probability 1 - exp(-dt / REALISTIC_CORRELATION_S) between
 # frames dt apart, and otherwise an error of its own (sensor noise, a line in that frame alone).
 # Every error is a scaled Student-t draw, so each frame's error has exactly that marginal and the
-# autocorrelation at lag dt is share x exp(-dt / tau). ``python -m robotd.tools.eval.vision_correlation``
-# measures both: the Student-t fitted to the York Urban figures of the pipeline's yaw error over its
-# reported std (median |z| 1.35, 27 % beyond 3, 8 % beyond 5, max 9.6; the fit: median 1.50, 22 %,
-# 8.4 %, 1.6 % beyond 9.6), applied to the lateral position alike, and the share and tau on rendered
-# runs (vision against the truth; 320x240 at 15 fps: share 0.27-0.30, tau 1.1-2.0 s; 640x480 at 30 fps:
-# tau 0.2-0.8 s, with the pipeline of two times; tau 1.8 s is taken, near the longest: conservative).
-# The reported yaw std is York Urban's median error (0.29 deg, README) over the fit's median |z|.
+# autocorrelation at lag dt is share x exp(-dt / tau). Where the figures come from:
+# - the marginal: the pipeline's yaw error over its reported std on the York Urban shared half
+#   (``python -m robotd.tools.eval.vp_real``, no prior, 47 accepted of 51: median |z| 0.73, 6.4 %
+#   beyond 3, none beyond 5, max 3.70; even half 0.62 / 8.3 % / 3.70, odd half 0.82 / 4.3 % / 3.45).
+#   1.07 x Student-t with 3 dof takes the worse half's median (0.82) and gives 6.8 % beyond 3, 1.9 %
+#   beyond 5 and 4 % beyond the observed max (a heavier tail than the photographs show: conservative);
+#   variance 3.43. Applied to the lateral position alike, for want of real lateral figures (on the
+#   renders the lateral |z| is smaller than the yaw's: median 0.16 against 0.32).
+# - the correlation: rendered runs, vision against the truth (``python -m
+#   robotd.tools.eval.vision_correlation``): 320x240 at 15 fps share 0.27 (yaw) / 0.30 (lateral),
+#   tau 1.12 s; 640x480 at 30 fps share 0.37 / 0.26, tau 0.17-0.24 s. Share 0.30 and the longest tau,
+#   1.1 s, are taken (the longer, the less a stream of frames is worth: conservative).
+# - the scale: the reported yaw std is York Urban's median error (0.29 deg, ``eval.vp_real``) over
+#   the model's median |z| (0.82): 0.35 deg; the lateral std 1.5 cm, as for independent vision.
 REALISTIC_T_DOF = 3.0
-REALISTIC_T_SCALE = 1.96
-REALISTIC_CORRELATED_SHARE = 0.28
-REALISTIC_CORRELATION_S = 1.8
-REALISTIC_YAW_STD_RAD = math.radians(0.2)
-# The Bayesian test's Mahalanobis limit for a converged filter fed that vision with the Student-t's
-# scale (d^2 < 2 ln(p0 / (1 - p0) / (2 pi V sqrt|S|)) with p0 0.9, V = pi x 2 m, sqrt|S| ~ 0.0068 rad
-# x 0.029 m): errors beyond it are rejected as gross.
+REALISTIC_T_SCALE = 1.07
+REALISTIC_CORRELATED_SHARE = 0.30
+REALISTIC_CORRELATION_S = 1.1
+REALISTIC_YAW_STD_RAD = math.radians(0.35)
+# The Bayesian test's Mahalanobis limit for a converged filter fed that vision, in units of the
+# Student-t's scale (d^2 < 2 ln(p0 / (1 - p0) / (2 pi V sqrt|S|)) with p0 0.9, V = pi x 2 m and
+# sqrt|S| of a frame of it): errors beyond it are rejected.
 GATE_LIMIT_Z = 3.75
 VISION_MODELS = ("independent", "realistic")
 # a measurement off by more than this is a gross error (the vision issue's threshold): the test
@@ -76,6 +83,8 @@ class RunSpec:
     vision_covariance_scale: float = 1.0    # FusionConfig.vision_covariance_scale of the filter
     vision_update_scale: float = 1.0        # FusionConfig.vision_update_scale of the filter
     vision_correlation_s: float = REALISTIC_CORRELATION_S   # tau of the realistic model
+    vision_correlated_share: float = 0.0    # FusionConfig.vision_correlated_share of the filter
+    vision_correlation_m: float = 0.5       # FusionConfig.vision_correlation_m of the filter
 
 
 @dataclass
@@ -152,6 +161,22 @@ def realistic_filter_scales(vision_rate_hz: float, correlation_s: float = REALIS
     covariance_scale = REALISTIC_T_SCALE**2
     return covariance_scale, stream_covariance_scale(vision_rate_hz, SceneError.accepted_variance() / covariance_scale,
                                                      correlation_s=correlation_s)
+
+
+def scene_filter_config(limit_z: float = GATE_LIMIT_Z) -> dict[str, float]:
+    """FusionConfig's vision-error fields for a filter with scene-error states fed the realistic model.
+
+    A Gaussian with the model's second moments: the scene's part keeps the Student-t's whole
+    variance (share x variance: every frame of the scene shows the same error, so the test cannot
+    reject it as a tail), a frame's own part the variance of what the test lets through ((1 - share)
+    x :meth:`SceneError.accepted_variance`); the covariance scale is their sum, the filter's share
+    the scene's part of it, and the correlation length tau at the mission's cruise speed.
+    """
+    scene = REALISTIC_CORRELATED_SHARE * SceneError.variance()
+    own = (1.0 - REALISTIC_CORRELATED_SHARE) * SceneError.accepted_variance(limit_z)
+    return {"vision_covariance_scale": scene + own, "vision_update_scale": 1.0,
+            "vision_correlated_share": scene / (scene + own),
+            "vision_correlation_m": REALISTIC_CORRELATION_S * CRUISE_MPS}
 
 
 def stream_covariance_scale(vision_rate_hz: float, error_variance: float = 1.0,
@@ -249,13 +274,17 @@ def _set_up(spec: RunSpec) -> _Trial:
     if spec.shipped_tuning:
         config = FusionConfig(wheel_radius_m=NOMINAL_RADIUS_M, wheel_base_m=NOMINAL_BASE_M,
                               ticks_per_rev=TICKS_PER_REV, vision_covariance_scale=spec.vision_covariance_scale,
-                              vision_update_scale=spec.vision_update_scale)
+                              vision_update_scale=spec.vision_update_scale,
+                              vision_correlated_share=spec.vision_correlated_share,
+                              vision_correlation_m=spec.vision_correlation_m)
     else:
         config = FusionConfig(wheel_radius_m=NOMINAL_RADIUS_M, wheel_base_m=NOMINAL_BASE_M,
                               ticks_per_rev=TICKS_PER_REV, wheel_scale_std=0.02, wheel_base_scale_std=0.03,
                               wheel_noise_m2_per_m=spec.slip_std**2 * CRUISE_MPS * dt_s,
                               vision_covariance_scale=spec.vision_covariance_scale,
-                              vision_update_scale=spec.vision_update_scale)
+                              vision_update_scale=spec.vision_update_scale,
+                              vision_correlated_share=spec.vision_correlated_share,
+                              vision_correlation_m=spec.vision_correlation_m)
     x, y, yaw = rng.normal(0.0, [config.x_std_m, config.y_std_m, config.yaw_std_rad])
     plant = DiffDrivePlant(params, float(x), float(y), float(yaw), rng=np.random.default_rng(spec.seed + 1000))
     scene = (SceneError(np.random.default_rng([spec.seed, 3]), spec.vision_correlation_s)

@@ -17,9 +17,11 @@ from robotd.drivers.sim.fusion_trial import (
     chi2_quantile,
     nees_summary,
     realistic_filter_scales,
+    scene_filter_config,
     simulate,
     stream_covariance_scale,
 )
+from robotd.fusion.estimator import CAMERA_VISION_ERROR
 from robotd.tools.eval import vision_correlation
 
 
@@ -53,9 +55,9 @@ def test_scene_error_has_the_fitted_tail_and_the_measured_correlation():
     frame_s = 1.0 / 15.0
     z = np.array([scene.at(k * frame_s)[0] for k in range(60_000)])
     abs_z = np.abs(z)
-    assert 1.35 <= np.median(abs_z) <= 1.65          # the fit's median |z| is 1.50 (a Gaussian 0.67)
-    assert 0.19 <= np.mean(abs_z > 3.0) <= 0.26       # 22 % beyond 3
-    assert 0.06 <= np.mean(abs_z > 5.0) <= 0.11       # 8 % beyond 5
+    assert 0.78 <= np.median(abs_z) <= 0.86          # the fit's median |z| is 0.82 (a Gaussian 0.67)
+    assert 0.055 <= np.mean(abs_z > 3.0) <= 0.08      # 6.8 % beyond 3
+    assert 0.012 <= np.mean(abs_z > 5.0) <= 0.026     # 1.9 % beyond 5
     centred = z - z.mean()
     for lag in (1, 15, 45):
         rho = np.mean(centred[:-lag] * centred[lag:]) / np.var(z)
@@ -80,6 +82,27 @@ def test_stream_scales_keep_the_filter_from_overconfidence_on_realistic_vision()
         assert r.normalised_sq[1] < 2.0 and r.normalised_sq[2] < 2.0     # lateral, yaw
         assert r.lateral_rms_m <= 0.03 and abs(r.base_error) <= 0.03
         assert r.gross_accepted <= 0.05 * r.gross_rejected        # the test copes with the heavy tail
+
+
+def test_camera_defaults_keep_the_filter_consistent_on_realistic_vision():
+    # the daemon's default (scene-error states, CAMERA_VISION_ERROR) on the realistic model: not
+    # overconfident as the filter as-is is, and the lateral / yaw targets hold on these two runs
+    base = [RunSpec(seed=1, encoder_rate_hz=500.0, vision_rate_hz=15.0, vision_model="realistic"),
+            RunSpec(seed=5, encoder_rate_hz=200.0, vision_rate_hz=30.0, vision_model="realistic")]
+    camera = [simulate(replace(spec, **CAMERA_VISION_ERROR)) for spec in base]
+    mean_nees, low, high, _ = nees_summary(camera)
+    assert low <= mean_nees <= high
+    for r in camera:
+        assert r.lateral_rms_m <= 0.02 and r.yaw_rms_rad <= math.radians(0.3)
+        assert r.gross_accepted == 0
+
+
+def test_camera_defaults_are_the_moment_matched_realistic_model():
+    # CAMERA_VISION_ERROR is scene_filter_config() to two digits, so the daemon runs what the model derives
+    derived = scene_filter_config()
+    assert set(derived) == set(CAMERA_VISION_ERROR)
+    for key, value in CAMERA_VISION_ERROR.items():
+        assert abs(value - derived[key]) <= 0.03 * derived[key], key     # two digits
 
 
 def test_stream_covariance_scale_is_the_variance_of_a_correlated_average():
@@ -108,4 +131,4 @@ def test_correlation_tool_measures_rendered_frames(capsys):
     assert vision_correlation.main(["--seeds", "1", "--duration-s", "3", "--fps", "10"]) == 0
     out = capsys.readouterr().out
     assert "yaw: " in out and "lateral: " in out and "autocorrelation by lag" in out
-    assert "fitted by z = 1.96 x Student-t with 3 dof" in out
+    assert "fitted by z = 1.07 x Student-t with 3 dof" in out

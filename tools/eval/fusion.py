@@ -16,13 +16,16 @@ squared (NEES) of the full state against its 95 % bounds.
 
 ``--vision realistic`` replaces the independent Gaussian vision errors by the realistic model of
 :class:`robotd.drivers.sim.fusion_trial.SceneError` (heavy-tailed, held while the same scene stays in
-view; parameters measured by ``python -m robotd.tools.eval.vision_correlation``); ``--filter`` says
-how the filter treats them: ``as-is`` trusts the reported covariance frame by frame, ``stream``
-sets ``vision_covariance_scale`` and ``vision_update_scale`` for that model
+view; parameters from ``python -m robotd.tools.eval.vp_real`` and ``python -m
+robotd.tools.eval.vision_correlation``); ``--filter`` says how the filter treats vision: ``as-is``
+trusts the reported covariance frame by frame (FusionConfig's defaults); ``stream`` sets
+``vision_covariance_scale`` and ``vision_update_scale`` for that model
 (:func:`robotd.drivers.sim.fusion_trial.realistic_filter_scales`: the test sees each frame with
 the error's Student-t scale, the update weighs it by the variance of what passes times what the
-correlation costs a stream of frames at the run's rate). ``--compare`` prints one summary
-row for each of: independent, realistic as-is, realistic stream.
+correlation costs a stream of frames at the run's rate); ``camera`` runs the daemon's default
+config for a real camera (:data:`robotd.fusion.estimator.CAMERA_VISION_ERROR`: the scene's error as
+two hidden Gauss-Markov states, a covariance scale for the heavy tail). ``--compare`` prints one
+summary row for each of: independent as-is and camera, realistic as-is, stream and camera.
 
 The runs cycle through encoder rates of 1000, 500 and 200 Hz (the plant steps once per encoder
 sample) and vision rates of 15, 10 and 30 Hz. By default the filter's noise and priors match the
@@ -32,7 +35,7 @@ defaults instead, as a user would start.
 Usage::
 
     python -m robotd.tools.eval.fusion [--seeds 9] [--duration-s 60] [--encoder-rate-hz 1000] [--shipped-tuning]
-        [--vision independent|realistic] [--filter as-is|stream] [--correlation-s 1.8] [--compare]
+        [--vision independent|realistic] [--filter as-is|stream|camera] [--correlation-s 1.1] [--compare]
 """
 
 from __future__ import annotations
@@ -51,8 +54,9 @@ from robotd.drivers.sim.fusion_trial import (
     realistic_filter_scales,
     simulate,
 )
+from robotd.fusion.estimator import CAMERA_VISION_ERROR
 
-FILTER_MODES = ("as-is", "stream")
+FILTER_MODES = ("as-is", "stream", "camera")
 
 
 def print_report(results: list[RunResult], out=sys.stdout) -> None:
@@ -102,11 +106,13 @@ def with_vision(specs: list[RunSpec], vision_model: str, filter_mode: str,
     """The runs with that vision error model (and its correlation time) and the filter's scales for it."""
     out = []
     for spec in specs:
-        covariance, update = 1.0, 1.0
+        spec = replace(spec, vision_model=vision_model, vision_correlation_s=correlation_s)
         if filter_mode == "stream" and vision_model == "realistic":
             covariance, update = realistic_filter_scales(spec.vision_rate_hz, correlation_s)
-        out.append(replace(spec, vision_model=vision_model, vision_covariance_scale=covariance,
-                           vision_update_scale=update, vision_correlation_s=correlation_s))
+            spec = replace(spec, vision_covariance_scale=covariance, vision_update_scale=update)
+        elif filter_mode == "camera":
+            spec = replace(spec, **CAMERA_VISION_ERROR)
+        out.append(spec)
     return out
 
 
@@ -116,18 +122,21 @@ def summary_row(label: str, results: list[RunResult], out=None) -> None:
     rejected = sum(r.counters.get("vision_rejected_outlier", 0) for r in results)
     gross = sum(r.gross_accepted for r in results), sum(r.gross_accepted + r.gross_rejected for r in results)
     scales = sorted({round(r.spec.vision_update_scale, 1) for r in results})
+    scene = (f", scene share {results[0].spec.vision_correlated_share:g} over {results[0].spec.vision_correlation_m:g} m"
+             if results[0].spec.vision_correlated_share > 0 else "")
     print(f"{label:<24} {mean_nees:>6.2f} [{low:.2f}, {high:.2f}] {100 * inside:>5.0f} % "
           f"{100 * max(r.lateral_rms_m for r in results):>9.2f} {math.degrees(max(r.yaw_rms_rad for r in results)):>9.3f} "
           f"{math.degrees(max(r.yaw_rms_steady_rad for r in results)):>10.3f} "
           f"{100 * max(abs(r.base_error) for r in results):>8.2f} {rejected:>8} {f'{gross[0]}/{gross[1]}':>10}  "
-          f"{results[0].spec.vision_covariance_scale:.1f} x {'/'.join(f'{s:g}' for s in scales)}", file=out)
+          f"{results[0].spec.vision_covariance_scale:.1f} x {'/'.join(f'{s:g}' for s in scales)}{scene}", file=out)
 
 
 def compare(specs: list[RunSpec], correlation_s: float = REALISTIC_CORRELATION_S, out=None) -> None:
-    """The summary rows of independent vision, realistic vision as-is and with the stream scales."""
+    """The summary rows of independent vision (as-is, camera) and realistic vision (as-is, stream, camera)."""
     print(f"{'vision / filter':<24} {'NEES':>6} {'95 % band':>14} {'inside':>7} {'lat_cm':>9} {'yaw_deg':>9} {'yaw_steady':>10} "
           f"{'base_%':>8} {'rejected':>8} {'gross_acc':>10}  covariance x update scale", file=out)
-    for model, mode in (("independent", "as-is"), ("realistic", "as-is"), ("realistic", "stream")):
+    for model, mode in (("independent", "as-is"), ("independent", "camera"), ("realistic", "as-is"),
+                        ("realistic", "stream"), ("realistic", "camera")):
         summary_row(f"{model} / {mode}", [simulate(s) for s in with_vision(specs, model, mode, correlation_s)], out)
     print("worst runs: lateral RMS target <= 2 cm, yaw RMS <= 0.3 deg, wheel-base error <= 1 %; yaw_steady: "
           "yaw RMS outside the first 5 s and the turn-around (and 8 s after it); gross_acc: measurements off by "
@@ -146,11 +155,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--vision", choices=VISION_MODELS, default="independent",
                         help="vision error model (default independent)")
     parser.add_argument("--filter", choices=FILTER_MODES, default="as-is",
-                        help="as-is: trust the reported covariance; stream: scale it for the realistic model")
+                        help="as-is: trust the reported covariance; stream: scale it for the realistic model; "
+                             "camera: the daemon's default for a real camera (scene-error states)")
     parser.add_argument("--correlation-s", type=float, default=REALISTIC_CORRELATION_S,
                         help=f"correlation time of the realistic model's scene error (default {REALISTIC_CORRELATION_S})")
     parser.add_argument("--compare", action="store_true",
-                        help="one summary row each for independent, realistic as-is and realistic stream")
+                        help="one summary row each for independent as-is/camera, realistic as-is/stream/camera")
     args = parser.parse_args(argv)
     if args.seeds < 1 or not args.duration_s >= 20.0:
         parser.error("--seeds must be >= 1 and --duration-s >= 20 (the run needs room for a turn-around)")

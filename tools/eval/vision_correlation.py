@@ -43,9 +43,13 @@ LAGS_FRAMES = (1, 2, 3, 5, 7, 10, 15, 20, 30, 40, 60)
 # accepted frames off by more than this are gross errors (as tools/eval/vision_synthetic counts them):
 # counted, and left out of the correlation of the ordinary error
 GROSS_YAW_RAD, GROSS_LATERAL_M = math.radians(3.0), 0.15
-# York Urban, shared half, no prior (issue 11): median |z| of the yaw, shares beyond 3 and 5 sigma
-YUD_FIGURES = (1.35, 0.27, 0.08)
-YUD_MAX_Z = 9.6
+# York Urban, shared half, no prior (``python -m robotd.tools.eval.vp_real``): median |z| of the yaw
+# (the worse of the two halves, 0.82 against 0.62: a margin for other photographs) and the share
+# beyond 3 sigma (all 47 accepted images: 3 of them, 6.4 %; the halves' 2 and 1 are too few alone);
+# the largest |z| of the 47
+YUD_FIGURES = (0.82, 0.064)
+YUD_MAX_Z, YUD_IMAGES = 3.70, 47
+STUDENT_T_DOFS = (1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 30.0)
 TRACKING_PRIOR_STD = (math.radians(0.5), 0.03)
 
 
@@ -166,22 +170,16 @@ def student_t_beyond(x: np.ndarray, dof: float) -> np.ndarray:
     return 1.0 - np.interp(x, grid, inside)
 
 
-def fit_student_t(median_abs_z: float, beyond_3: float, beyond_5: float
-                  ) -> tuple[tuple[float, float], tuple[float, float, float]]:
-    """((dof, scale), (median |z|, beyond 3, beyond 5) of the fit): z = scale x T_dof closest
-    (relative squared errors) to a median |z| and the shares of |z| beyond 3 and beyond 5."""
+def fit_student_t(median_abs_z: float, beyond_3: float) -> tuple[tuple[float, float], tuple[float, float, float]]:
+    """((dof, scale), (median |z|, beyond 3, beyond 5) of the fit): z = scale x T_dof with the given
+    median |z| exactly, and of STUDENT_T_DOFS the dof whose share beyond 3 is closest to ``beyond_3``."""
+    probe = np.linspace(0.0, 20.0, 20_001)
     best = (math.inf, 0.0, 0.0, (0.0, 0.0, 0.0))
-    scales = np.linspace(0.5, 4.0, 351)
-    for dof in (1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 8.0, 10.0, 15.0, 30.0):
-        probe = np.linspace(0.0, 20.0, 20_001)
-        median_t = float(np.interp(0.5, 1.0 - student_t_beyond(probe, dof), probe))
-        at_3, at_5 = student_t_beyond(3.0 / scales, dof), student_t_beyond(5.0 / scales, dof)
-        cost = (((scales * median_t - median_abs_z) / median_abs_z) ** 2 + ((at_3 - beyond_3) / beyond_3) ** 2
-                + ((at_5 - beyond_5) / beyond_5) ** 2)
-        i = int(np.argmin(cost))
-        if cost[i] < best[0]:
-            best = (float(cost[i]), dof, float(scales[i]),
-                    (float(scales[i] * median_t), float(at_3[i]), float(at_5[i])))
+    for dof in STUDENT_T_DOFS:
+        scale = median_abs_z / float(np.interp(0.5, 1.0 - student_t_beyond(probe, dof), probe))
+        at_3, at_5 = (float(student_t_beyond(np.array(x / scale), dof)) for x in (3.0, 5.0))
+        if abs(at_3 - beyond_3) < best[0]:
+            best = (abs(at_3 - beyond_3), dof, round(scale, 2), (median_abs_z, at_3, at_5))
     return (best[1], best[2]), best[3]
 
 
@@ -238,10 +236,11 @@ def main(argv: list[str] | None = None) -> int:
                      [np.array(r.lateral_std_m) for r in runs], frame_s)
     (dof, scale), (median, beyond_3, beyond_5) = fit_student_t(*YUD_FIGURES)
     beyond_max = float(student_t_beyond(np.array(YUD_MAX_Z / scale), dof))
-    print(f"York Urban figures (issue 11: median |z| {YUD_FIGURES[0]}, beyond 3: {100 * YUD_FIGURES[1]:g} %, "
-          f"beyond 5: {100 * YUD_FIGURES[2]:g} %, max {YUD_MAX_Z}) fitted by z = {scale:.2f} x Student-t with "
+    print(f"York Urban figures (eval.vp_real: median |z| {YUD_FIGURES[0]} (worse half), beyond 3: "
+          f"{100 * YUD_FIGURES[1]:g} %, max {YUD_MAX_Z} of {YUD_IMAGES}) fitted by z = {scale:.2f} x Student-t with "
           f"{dof:g} dof: median {median:.2f}, beyond 3: {100 * beyond_3:.1f} %, beyond 5: {100 * beyond_5:.1f} %, "
-          f"beyond {YUD_MAX_Z}: {100 * beyond_max:.1f} %, variance {scale**2 * dof / (dof - 2.0) if dof > 2.0 else math.inf:.1f}")
+          f"beyond {YUD_MAX_Z}: {100 * beyond_max:.1f} % (none of {YUD_IMAGES} with probability "
+          f"{(1.0 - beyond_max) ** YUD_IMAGES:.2f}), variance {scale**2 * dof / (dof - 2.0) if dof > 2.0 else math.inf:.2f}")
     return 0
 
 
