@@ -3,7 +3,7 @@
 The measured yaw (and, through the VP, the lateral position) inherits the VP's covariance, which
 is the sum of these terms, pixels^2:
 
-* **lines**: the scatter of the segments through the VP (:func:`vp_covariance_px2`: edge noise
+* **lines**: the scatter of the segments through the VP (:func:`vp_lines_terms`: edge noise
   per supporting pixel, few or short lines, scaled up by chi^2 / dof when lines that almost pass
   the VP scatter more than that), or the search's own covariance when larger
   (:mod:`vision.vanishing`);
@@ -11,7 +11,7 @@ is the sum of these terms, pixels^2:
   are moved onto the ideal line by :meth:`vision.camera_model.CameraModel.undistort_segments`
   (2/3 of the bow, exact for a parabolic bow over uniform support). The rest of the bow's effect
   moves every line of a frame the same way, so it does not average out over lines: the VP shift
-  the correction made (:func:`bow_vp_shift_px`, linearised) times ``bow_correction_rel_std``. On
+  the correction made (:func:`vp_lines_terms`, linearised) times ``bow_correction_rel_std``. On
   the rendered lens models the yaw error left after the correction was +33 % (plumb_bob), -24 %
   (equidistant) and -2 % (rational_polynomial) of the yaw shift the correction made, hence 1/3;
   zero for a lens without distortion;
@@ -117,8 +117,7 @@ def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     least-squares intersection moves by (sum w n n^T)^-1 sum w n (offset). Zeros when fewer than 2
     lines, a singular geometry or no bow.
 
-    Both from one weighted fit of the same lines (:func:`vp_covariance_px2` and
-    :func:`bow_vp_shift_px` are each one of the two).
+    Both from one weighted fit of the same lines.
     """
     no_cov, no_shift = np.full((2, 2), np.inf), np.zeros(2)
     if len(lines_px) < 2:
@@ -134,21 +133,6 @@ def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     chi2 = float(np.sum(miss**2 / variance))
     dof = len(lines_px) - 2
     return inverse * max(1.0, chi2 / dof), shift
-
-
-def vp_covariance_px2(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
-                      noise_floor_px: float, support_correlation: float) -> np.ndarray:
-    """Covariance of a VP from the segments that run through it, pixels^2, shape (2, 2)
-    (:func:`vp_lines_terms`' first result)."""
-    return vp_lines_terms(lines_px, support, residual_px, vp_px, np.zeros(len(lines_px)), noise_floor_px,
-                          support_correlation)[0]
-
-
-def bow_vp_shift_px(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
-                    bow_px: np.ndarray, noise_floor_px: float, support_correlation: float) -> np.ndarray:
-    """How far the lens-bow correction moved the VP of these lines, pixels, shape (2,)
-    (:func:`vp_lines_terms`' second result)."""
-    return vp_lines_terms(lines_px, support, residual_px, vp_px, bow_px, noise_floor_px, support_correlation)[1]
 
 
 def vp_cov_terms(camera: CameraModel, vp_px: np.ndarray, lines_cov_px2: np.ndarray, bow_shift_px: np.ndarray,
