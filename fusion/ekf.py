@@ -19,6 +19,12 @@ when it exceeds the acceptance threshold. That is a Mahalanobis gate whose thres
 
 The update uses the Joseph form, ``P = (I - K H) P (I - K H)^T + K R K^T``, which keeps P
 symmetric positive definite under round-off.
+
+Correlated vision errors (``GateParams.scene_share`` s > 0): the filter's state then has the scene
+error ``b`` (:mod:`fusion.model`, unitless, stationary variance 1) and the measurement is
+``z = h(x) + M b + w`` with ``M = sqrt(s) chol(R)``: the scene's share of this frame's covariance,
+held over the frames that see it, and ``w`` the frame's own error, covariance ``(1 - s) R`` in the
+test and ``(update_scale - s) R`` in the update. H gains the columns M and the prediction ``M b``.
 """
 
 from __future__ import annotations
