@@ -16,12 +16,13 @@ Figures printed:
     with 0.1 deg added in quadrature for the hand-labelled ground truth; the yaw of a direction d
     is its horizontal angle atan2(d_x, hypot(d_y, d_z)), the yaw the pipeline reports for its VP,
     and the matched true direction is the one nearest the VP. Median |z|, shares beyond 3 and 5
-    sigma and the maximum, for all images and for the two halves of the list (even and odd
-    positions in images.json: tune on one, check on the other), and the confidently wrong images
+    sigma and the maximum, for all images, for the two halves of the list (even and odd
+    positions in images.json: tune on one, check on the other), for the forward and the sideways
+    images and for the corridor-like ones, and the confidently wrong images
     (off by > 2 deg, reported std < 0.5 deg: :mod:`robotd.tools.eval.consistency`); per half, the
     least-squares slope e of yaw error = e sin(yaw) cos(yaw), the focal-length error the errors
     imply (``--focal-rel-std`` sets the one the pipeline assumes: give it one half's slope and read
-    the other half's |z|); the median share of each term of the yaw variance.
+    the other half's |z|); per group, the median share of each term of the yaw variance.
 
 Usage::
 
@@ -122,6 +123,11 @@ def angular_errors_deg(camera: CameraModel, point_px: np.ndarray | None,
 def forward_index(directions: np.ndarray) -> int:
     """Index of the ground-truth direction nearest the optical axis."""
     return int(np.argmax(np.abs(directions[:, 2])))
+
+
+def is_forward(scene: Scene) -> bool:
+    """A ground-truth direction within :data:`FORWARD_LIMIT_DEG` of the optical axis."""
+    return bool(np.abs(scene.directions[:, 2]).max() >= math.cos(math.radians(FORWARD_LIMIT_DEG)))
 
 
 def horizontal_angle_rad(direction: np.ndarray) -> float:
@@ -263,8 +269,7 @@ class LsdRansacReference:
 
 def summarise(scenes: list[Scene], scores: list[Score]) -> dict[str, float]:
     nearest = np.array([s.nearest_deg for s in scores])
-    forward_mask = np.array([np.abs(sc.directions[:, 2]).max() >= math.cos(math.radians(FORWARD_LIMIT_DEG))
-                             for sc in scenes])
+    forward_mask = np.array([is_forward(sc) for sc in scenes])
     corridor_mask = np.array([sc.corridor_like for sc in scenes])
     forward = np.array([s.forward_deg for s in scores])
     return {
@@ -282,19 +287,32 @@ def summarise(scenes: list[Scene], scores: list[Score]) -> dict[str, float]:
     }
 
 
-def uncertainty_report(scenes: list[Scene], scores: list[Score]) -> list[str]:
-    """Lines: yaw |z| statistics of the accepted images, all and per half, and the confidently wrong ones."""
-    lines = []
-    for name, keep in (("all", lambda k: True), ("even half", lambda k: k % 2 == 0), ("odd half", lambda k: k % 2 == 1)):
-        chosen = [s for k, s in enumerate(scores) if keep(k)]
-        stats = z_stats([s.yaw_z for s in chosen if s.accepted])
-        lines.append(f"yaw z, {name:9s} (accepted {stats.count}/{len(chosen)}): {stats.row()}  "
-                     f"focal-scale slope {100 * focal_scale_slope(chosen):+.2f} %")
+#: the groups of images the uncertainty is reported for: (name, test of (position in images.json, scene))
+Z_GROUPS = (("all", lambda k, scene: True), ("even half", lambda k, scene: k % 2 == 0),
+            ("odd half", lambda k, scene: k % 2 == 1), ("forward", lambda k, scene: is_forward(scene)),
+            ("sideways", lambda k, scene: not is_forward(scene)), ("corridor", lambda k, scene: scene.corridor_like))
+
+
+def variance_shares(scores: list[Score]) -> str:
+    """Median share of each term in the accepted images' yaw variance ("none accepted" when none)."""
     accepted = [s for s in scores if s.accepted]
-    if accepted:
-        shares = {name: float(np.median([s.yaw_var_terms[name] / sum(s.yaw_var_terms.values()) for s in accepted]))
-                  for name in accepted[0].yaw_var_terms}
-        lines.append("median share of the yaw variance: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in shares.items()))
+    if not accepted:
+        return "none accepted"
+    return ", ".join(f"{name} {100 * float(np.median([s.yaw_var_terms[name] / sum(s.yaw_var_terms.values()) for s in accepted])):.0f}%"
+                     for name in accepted[0].yaw_var_terms)
+
+
+def uncertainty_report(scenes: list[Scene], scores: list[Score]) -> list[str]:
+    """Lines: per group of images (:data:`Z_GROUPS`), the yaw |z| statistics of the accepted ones, the
+    focal-scale slope and the median share of each term of the yaw variance; then the confidently
+    wrong images. (The photographs have no lateral ground truth: the lateral |z| is the renders'.)"""
+    lines = []
+    for name, keep in Z_GROUPS:
+        chosen = [s for k, (scene, s) in enumerate(zip(scenes, scores)) if keep(k, scene)]
+        stats = z_stats([s.yaw_z for s in chosen if s.accepted])
+        lines.append(f"yaw z, {name:9s} (accepted {stats.count:2d}/{len(chosen):2d}): {stats.row()}  "
+                     f"focal-scale slope {100 * focal_scale_slope(chosen):+.2f} %\n"
+                     f"{'':36s}median share of the yaw variance: {variance_shares(chosen)}")
     wrong = [f"{sc.name} ({math.degrees(s.yaw_error_rad):+.2f} deg, std {math.degrees(s.yaw_std_rad):.2f})"
              for sc, s in zip(scenes, scores)
              if s.accepted and confidently_wrong([s.yaw_error_rad], [s.yaw_std_rad])[0]]
