@@ -41,6 +41,7 @@ from .corridor_kernels import (
     line_noise_variance,
     rank_hypotheses,
     seams_outside,
+    solve_height,
 )
 from .geometry import CORNERS, CameraMount, Corridor, rotation_corridor_from_camera, yaw_pitch_from_vanishing_point
 from .line_classes import THROUGH_VP, TRANSVERSE
@@ -321,8 +322,11 @@ class _FloorSeams:
                              self.half_width_m + self.max_recess_m)
 
 
-def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: tuple[float, float] | None,
-                     params: MatchParams, floor_seams: _FloorSeams | None = None) -> _Hypothesis | NoCornerFit:
+def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: float,
+                     prior_camera_y: tuple[float, float] | None, params: MatchParams,
+                     floor_seams: _FloorSeams | None = None) -> _Hypothesis | NoCornerFit:
+    """The best-scoring hypothesis, if its lines check each other and no rival fits almost as well
+    elsewhere (``corner_std`` (M,): each candidate's camera-y std taken as its corner, metres)."""
     low, high = params.baseboard_height_range_m
     seed_y, seed_b = hypothesis_seeds(np.argsort(candidates.cot_std), candidates.wall_y_m, candidates.corner_z_m,
                                       candidates.cot, height_m, params.max_baseboard_seeds_per_side, low, high,
@@ -344,7 +348,8 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
         return _Hypothesis(corners[k], boards[k], float(camera_y[k]), None if math.isnan(baseboard[k]) else float(baseboard[k]),
                            float(chi2[k]), int(n_corners[k]), float(score[k]))
 
-    best, _, one_wall, verdict = _verify(candidates, hypothesis(ranked[0]), height_m, prior_camera_y, params, floor_seams)
+    best, _, one_wall, verdict = _verify(candidates, hypothesis(ranked[0]), corner_std, height_m, prior_camera_y, params,
+                                         floor_seams)
     if verdict is not None:
         return NoCornerFit(verdict)
     for k in ranked[1:]:
@@ -354,14 +359,15 @@ def _best_hypothesis(candidates: _Candidates, height_m: float, prior_camera_y: t
         # a rival whose lines do not check each other fits by construction (as many unknowns as
         # lines) and does not make the frame ambiguous, unless the best's own lines are on one wall:
         # a floor seam taken for the corner and the true corner for the baseboard top also fit
-        if one_wall or _verify(candidates, rival, height_m, prior_camera_y, params, floor_seams)[3] is None:
+        if one_wall or _verify(candidates, rival, corner_std, height_m, prior_camera_y, params, floor_seams)[3] is None:
             return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
                                f"{rival.camera_y_m:+.2f} m fit almost equally well")
     return best
 
 
-def _verify(candidates: _Candidates, best: _Hypothesis, height_m: float, prior_camera_y: tuple[float, float] | None,
-            params: MatchParams, floor_seams: _FloorSeams | None) -> tuple[_Hypothesis, int, bool, str | None]:
+def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, height_m: float,
+            prior_camera_y: tuple[float, float] | None, params: MatchParams, floor_seams: _FloorSeams | None
+            ) -> tuple[_Hypothesis, int, bool, str | None]:
     """Whether a hypothesis's lines check each other.
 
     Returns the hypothesis (marked if it rests on the prior), the number of distinct corners and
@@ -369,7 +375,6 @@ def _verify(candidates: _Candidates, best: _Hypothesis, height_m: float, prior_c
     it cannot be trusted.
     """
     # only well-measured lines check anything: a short, far segment fits any hypothesis
-    corner_std = candidates.corner_std(height_m, params.lateral_floor_m)
     board_std = candidates.baseboard_std(height_m, best.baseboard_m or 0.0, params.lateral_floor_m)
     strong = (best.corners & (corner_std <= params.check_std_m)) | (best.baseboards & (board_std <= params.check_std_m))
     strong_corners = len(set(candidates.corner[strong & best.corners].tolist()))
@@ -408,26 +413,6 @@ def _verify(candidates: _Candidates, best: _Hypothesis, height_m: float, prior_c
         return best, elements, True, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
                       "wall(s) agree well enough: too few to check each other")
     return best, elements, len(walls) < 2 and not pair_alone, None
-
-
-def _height_from_corners(candidates: _Candidates, corners: np.ndarray, weights: np.ndarray
-                      ) -> tuple[float, float] | None:
-    """Camera height solved freely (with y) from the corner rows; (z_m, z_std_m), None if degenerate.
-
-    A corner row y_c - cot z_c = y_w - cot z_w is linear in (y_c, z_c).
-    """
-    if len(set(candidates.corner[corners].tolist())) < 2:
-        return None
-    cot = candidates.cot[corners]
-    rhs = candidates.wall_y_m[corners] - cot * candidates.corner_z_m[corners]
-    # 2x2 normal equations of the rows [1, -cot] . (y_c, z_c) = rhs, written out
-    a11, a12, a22 = np.sum(weights), -np.sum(weights * cot), np.sum(weights * cot**2)
-    r1, r2 = np.sum(weights * rhs), -np.sum(weights * cot * rhs)
-    det = a11 * a22 - a12 * a12
-    trace = a11 + a22
-    if det <= 1e-8 * trace * trace:   # condition number above ~1e8: the rays are nearly parallel
-        return None
-    return float((a11 * r2 - a12 * r1) / det), float(math.sqrt(a11 / det))
 
 
 def _lateral_with_covariance(candidates: _Candidates, best: _Hypothesis, weights: np.ndarray, vp_px: np.ndarray,
@@ -507,19 +492,19 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
         prior_camera_y = (prior_lateral[0] + offset, prior_lateral[1])
     floor_seams = _FloorSeams.from_lines(lines_px[classes == TRANSVERSE], to_corridor, vp_cov_px2, height, corridor,
                                          params)
-    best = _best_hypothesis(candidates, height, prior_camera_y, params, floor_seams)
+    corner_std = candidates.corner_std(height, params.lateral_floor_m)
+    best = _best_hypothesis(candidates, corner_std, height, prior_camera_y, params, floor_seams)
     if isinstance(best, NoCornerFit):
         return best
 
-    corner_std = candidates.corner_std(height, params.lateral_floor_m)
     board_std = candidates.baseboard_std(height, best.baseboard_m or 0.0, params.lateral_floor_m)
     weights = 1.0 / np.where(best.baseboards, board_std, corner_std) ** 2
     lateral_m, cov = _lateral_with_covariance(candidates, best, weights, vp_px, vp_cov_px2, camera, mount, params)
 
-    height_fit = _height_from_corners(candidates, best.corners, weights[best.corners])
-    height_from_corners = None
-    if height_fit is not None:
-        height_from_corners, height_std = height_fit
+    solved_height, height_std = solve_height(candidates.cot, candidates.wall_y_m, candidates.corner_z_m,
+                                             candidates.corner, best.corners, weights)
+    height_from_corners = None if math.isnan(solved_height) else float(solved_height)
+    if height_from_corners is not None:
         if abs(height_from_corners - height) > params.height_tolerance_m + 3 * height_std:
             return NoCornerFit(f"corner lines put the camera at height {height_from_corners:.3f} m, "
                                f"but it is mounted at {height:.3f} m")

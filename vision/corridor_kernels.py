@@ -602,3 +602,33 @@ def line_noise_variance(cot, cot_std, corner_z, corners, boards, weights, basebo
         line_std = abs(height_m - row_z) * cot_std[i]
         total += gain * gain * (line_std * line_std + model_std_m * model_std_m)
     return total
+
+
+@_kernel
+def solve_height(cot, wall_y, corner_z, corner_index, corners, weights):
+    """Camera height solved freely (with y) from the corner rows: (z_m, z_std_m), nan if degenerate.
+
+    A corner row y_c - cot z_c = y_w - cot z_w is linear in (y_c, z_c); needs two corners
+    (``corner_index``) and rays that are not nearly parallel (condition number below ~1e8).
+    """
+    a11 = a12 = a22 = r1 = r2 = 0.0
+    first, distinct = -1, False
+    for i in range(len(cot)):
+        if not corners[i]:
+            continue
+        if first < 0:
+            first = corner_index[i]
+        elif corner_index[i] != first:
+            distinct = True
+        w, c = weights[i], cot[i]
+        rhs = wall_y[i] - c * corner_z[i]
+        a11 += w
+        a12 -= w * c
+        a22 += w * c * c
+        r1 += w * rhs
+        r2 -= w * c * rhs
+    det = a11 * a22 - a12 * a12
+    trace = a11 + a22
+    if not distinct or det <= 1e-8 * trace * trace:
+        return math.nan, math.nan
+    return (a11 * r2 - a12 * r1) / det, math.sqrt(a11 / det)
