@@ -19,7 +19,9 @@ Without a prior: a RANSAC-like search over Manhattan frames (two segments give a
 gives a second direction orthogonal to it, their cross product the third), scored by the segment
 length consistent with one of the three (a compiled kernel); each direction of the best frame is
 then refined as above, and the one nearest the optical axis (largest |z|) is returned: the corridor's
-direction for a camera looking along a corridor.
+direction for a camera looking along a corridor. It must still be orthogonal (within
+``frame_skew_rad``) to every refined direction with more supporting length; otherwise the search is repeated with the next
+seed, and after ``search_retries`` repeats the answer is :class:`NoVanishingPoint`.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from .vanishing_kernels import (
     FEW_INLIERS,
     FEW_SEEDS,
     FOUND,
+    NOT_ORTHOGONAL,
     PARALLEL,
     prepare_lines,
     prior_kernel,
@@ -79,6 +82,15 @@ class VanishingParams:
         Only the longest this many segments score the hypotheses (all are used in the refinement).
     seed : int
         Seed of the search's random sampling (the result is deterministic for a given input).
+    frame_skew_rad : float
+        After each direction of the best frame is refitted to its own lines, the one returned must
+        be within this of orthogonal to each refitted direction with more supporting length: a
+        building's directions are orthogonal, so a better-supported direction that is not shows a
+        frame drawn partly from clutter. On the YUD shared half the correct answers deviate by at
+        most 3.2 deg from orthogonal (calibration error and the buildings' own angles; 3.0 deg on
+        the even half, 3.2 on the odd), the wrong one caught by 15 deg.
+    search_retries : int
+        Searches repeated (with the next seeds) when the returned direction fails that test.
     """
 
     gate_rad: float = math.radians(2.0)
@@ -93,6 +105,8 @@ class VanishingParams:
     search_min_length_px: float = 25.0
     search_max_votes: int = 150
     seed: int = 0
+    frame_skew_rad: float = math.radians(6.0)
+    search_retries: int = 2
 
     def __post_init__(self) -> None:
         if self.min_lines < 2:
@@ -158,6 +172,10 @@ def _outcome(status: int, count: int, point: np.ndarray, cov: np.ndarray, inlier
         return NoVanishingPoint(f"only {count} segments of at least {params.search_min_length_px:g} px to search with")
     if status == AT_INFINITY:
         return NoVanishingPoint("vanishing point at infinity")
+    if status == NOT_ORTHOGONAL:
+        return NoVanishingPoint(f"the most forward direction found is more than {math.degrees(params.frame_skew_rad):g} deg "
+                                f"from orthogonal to a better-supported one, in {1 + params.search_retries} searches: "
+                                f"not one Manhattan frame")
     reason = {FEW_INLIERS: f"only {count} lines agree on a vanishing point (need {params.min_lines})",
               PARALLEL: "the lines are parallel in the image: vanishing point at infinity"}.get(status)
     if not searched:
@@ -204,9 +222,14 @@ def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: Came
     sin_inlier = math.sin(params.search_inlier_rad)
     gate_sin = math.sin(min(params.search_inlier_rad, 0.5 * math.pi))
     if prior is None:
-        found = search_kernel(*lines, params.search_min_length_px, params.search_max_votes, params.search_hypotheses,
-                              params.search_expected_hits, sin_inlier, gate_sin, params.search_inlier_px, params.seed,
-                              *fit)
+        # a frame whose refitted directions are not orthogonal was not the scene's: search afresh
+        for attempt in range(1 + params.search_retries):
+            found = search_kernel(*lines, params.search_min_length_px, params.search_max_votes,
+                                  params.search_hypotheses, params.search_expected_hits, sin_inlier, gate_sin,
+                                  params.search_inlier_px, params.seed + attempt,
+                                  math.sin(min(params.frame_skew_rad, 0.5 * math.pi)), *fit)
+            if found[0] != NOT_ORTHOGONAL:
+                break
         return _outcome(*found, searched=True, params=params)
     point = np.asarray(prior.point_px, dtype=np.float64).reshape(2)
     prior_cov = np.ascontiguousarray(prior.cov_px2, dtype=np.float64).reshape(2, 2)

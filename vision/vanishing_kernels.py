@@ -481,6 +481,7 @@ NO_DIRECTION = 2       # every direction of the best frame was undefined
 FEW_INLIERS = 3        # count: how many lines agreed (fewer than min_lines)
 PARALLEL = 4           # the lines are parallel in the image (direction's z ~ 0)
 AT_INFINITY = 5        # the fitted direction projects to a non-finite pixel
+NOT_ORTHOGONAL = 6     # the most forward fitted direction is not orthogonal to another fitted one
 
 
 @njit_cached
@@ -558,14 +559,16 @@ def _point_and_covariance(normals, mid_rays, lengths, weights, K, direction, ind
 @njit_cached
 def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, K, min_length_px,
                   max_votes, n_hypotheses, expected_hits, sin_inlier, gate_sin, inlier_px, seed,
-                  max_residual_px, min_lines, shift_coef, fx, fy, angle_noise_floor_rad):
+                  max_skew_sin, max_residual_px, min_lines, shift_coef, fx, fy, angle_noise_floor_rad):
     """The whole-image search of :func:`vision.vanishing.find_vanishing_point` without a prior.
 
     Seeds (usable, at least ``min_length_px`` long) and votes (the ``max_votes`` longest usable,
     longest first) go to :func:`best_manhattan_frame`; each direction of its frame is gated
     (``gate_sin``, ``inlier_px``) and fitted, then gated and fitted once more from the fitted
     direction (the frame came from three segments only); of the directions found, the most
-    forward (largest z, the first on a tie) gives the VP and its covariance.
+    forward (largest z, the first on a tie) gives the VP and its covariance, unless it is more than
+    asin(``max_skew_sin``) from orthogonal to a fitted direction with more supporting length
+    (NOT_ORTHOGONAL).
 
     Returns (status, count, point (2,), cov (2, 2), inliers): on FOUND the VP; FEW_SEEDS with the
     number of seeds; NO_DIRECTION, or the FEW_INLIERS / PARALLEL (with its count) of the first
@@ -587,6 +590,9 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
     failure, failure_count = NO_DIRECTION, 0
     best_direction = np.full(3, np.nan)
     best_index = nothing
+    fitted = np.full((3, 3), np.nan)
+    support = np.zeros(3)   # summed length of each fitted direction's lines
+    best_support = 0.0
     for a in range(3):
         if not (math.isfinite(frame[a, 0]) and math.isfinite(frame[a, 1]) and math.isfinite(frame[a, 2])):
             continue
@@ -601,10 +607,22 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
         if status != FOUND:
             if failure == NO_DIRECTION:
                 failure, failure_count = status, count
-        elif best_index.size == 0 or guess[2] > best_direction[2]:
-            best_direction, best_index = guess, index
+            continue
+        fitted[a] = guess
+        for k in range(index.size):
+            support[a] += lengths[index[k]]
+        if best_index.size == 0 or guess[2] > best_direction[2]:
+            best_direction, best_index, best_support = guess, index, support[a]
     if best_index.size == 0:
         return failure, failure_count, np.full(2, np.nan), np.full((2, 2), np.nan), nothing
+    # each direction was refitted to its own lines: the one returned must still be orthogonal to
+    # every better-supported one, or the frame was not the scene's (clutter fitted as a direction;
+    # a poorly supported refit that drifted is the suspect, not the returned direction)
+    for a in range(3):
+        cosine = (fitted[a, 0] * best_direction[0] + fitted[a, 1] * best_direction[1]
+                  + fitted[a, 2] * best_direction[2])
+        if math.isfinite(cosine) and support[a] > best_support and abs(cosine) > max_skew_sin:
+            return NOT_ORTHOGONAL, best_index.size, np.full(2, np.nan), np.full((2, 2), np.nan), nothing
     status, point, cov, inliers = _point_and_covariance(normals, mid_rays, lengths, weights, K, best_direction,
                                                         best_index, fx, fy, angle_noise_floor_rad)
     return status, inliers.size, point, cov, inliers

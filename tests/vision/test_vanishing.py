@@ -274,3 +274,31 @@ def test_block_scoring_agrees_exactly_with_the_one_vote_agreement():
                                   for a in range(3))) for q in range(n)])
     assert np.count_nonzero(scalar) >= 20 and np.count_nonzero(scalar == 0.0) >= 20
     assert np.array_equal(block, scalar)
+
+
+def test_a_frame_partly_from_clutter_is_searched_again(yud_dir):
+    # York Urban P1080023 (a hallway): with seed 2 the search's best frame had the true vertical
+    # and a clutter direction 15.5 deg from the true forward one, whose refit came out 15 deg from
+    # orthogonal to the better-supported refit of the third; it was reported with a 0.17 deg std.
+    # A frame that is no longer orthogonal after its refits is searched again with the next seed.
+    import dataclasses
+
+    from robotd.tools.eval.vp_real import angular_errors_deg, forward_index, load_scenes
+    from robotd.vision.hough import detect_segments
+
+    camera, scenes = load_scenes(yud_dir)
+    scene = next(s for s in scenes if s.name == "P1080023")
+    segments = detect_segments(scene.image)
+    ideal, _ = camera.undistort_segments(segments.endpoints_px)
+    lengths = np.hypot(ideal[:, 2] - ideal[:, 0], ideal[:, 3] - ideal[:, 1])
+    weights = segments.support * lengths**2 / np.maximum(segments.residual_px, 0.3) ** 2
+    weights /= weights.max()
+    forward = forward_index(scene.directions)
+    for seed in range(8):
+        found = find_vanishing_point(ideal, weights, camera, params=dataclasses.replace(VanishingParams(), seed=seed))
+        assert isinstance(found, VanishingPoint)
+        assert angular_errors_deg(camera, found.point_px, scene.directions)[forward] < 2.0   # measured 0.6-1.5
+    without = find_vanishing_point(ideal, weights, camera,
+                                   params=dataclasses.replace(VanishingParams(), seed=2, frame_skew_rad=math.pi / 2))
+    assert isinstance(without, VanishingPoint)
+    assert angular_errors_deg(camera, without.point_px, scene.directions)[forward] > 10.0
