@@ -282,7 +282,8 @@ class VisionPipeline:
         timings["matching"] = time.perf_counter() - stage
         if result is not None:
             return failure(result, lines_px, classes, yaw, pitch, vp)
-        yaw_terms = dict(zip(vp_terms, map(float, yaw_var_from_vp(self.camera, vp, np.stack(list(vp_terms.values()))))))
+        yaw_variances = np.asarray(yaw_var_from_vp(self.camera, vp, np.stack(list(vp_terms.values()))))
+        yaw_terms = dict(zip(vp_terms, map(float, yaw_variances)))
         timings["total"] = time.perf_counter() - start
         return VisionMeasurement(t_capture_s, True, yaw, pitch, lateral, cov, vp, corners, lines_px, classes,
                                  None, timings, yaw_terms)
