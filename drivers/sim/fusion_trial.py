@@ -11,7 +11,7 @@ odometry-only errors, when each parameter settles, and the full-state NEES.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -177,6 +177,15 @@ def scene_filter_config(limit_z: float = GATE_LIMIT_Z) -> dict[str, float]:
     return {"vision_covariance_scale": scene + own, "vision_update_scale": 1.0,
             "vision_correlated_share": scene / (scene + own),
             "vision_correlation_m": REALISTIC_CORRELATION_S * CRUISE_MPS}
+
+
+def with_vision_error(spec: RunSpec, vision_error: dict[str, float]) -> RunSpec:
+    """``spec`` with the filter's four vision-error fields from a mapping such as
+    :data:`robotd.fusion.estimator.CAMERA_VISION_ERROR` or :func:`scene_filter_config`'s."""
+    return replace(spec, vision_covariance_scale=vision_error["vision_covariance_scale"],
+                   vision_update_scale=vision_error["vision_update_scale"],
+                   vision_correlated_share=vision_error["vision_correlated_share"],
+                   vision_correlation_m=vision_error["vision_correlation_m"])
 
 
 def stream_covariance_scale(vision_rate_hz: float, error_variance: float = 1.0,

@@ -20,6 +20,7 @@ from robotd.drivers.sim.fusion_trial import (
     scene_filter_config,
     simulate,
     stream_covariance_scale,
+    with_vision_error,
 )
 from robotd.fusion.estimator import CAMERA_VISION_ERROR
 from robotd.tools.eval import vision_correlation
@@ -89,7 +90,7 @@ def test_camera_defaults_keep_the_filter_consistent_on_realistic_vision():
     # overconfident as the filter as-is is, and the lateral / yaw targets hold on these two runs
     base = [RunSpec(seed=1, encoder_rate_hz=500.0, vision_rate_hz=15.0, vision_model="realistic"),
             RunSpec(seed=5, encoder_rate_hz=200.0, vision_rate_hz=30.0, vision_model="realistic")]
-    camera = [simulate(replace(spec, **CAMERA_VISION_ERROR)) for spec in base]
+    camera = [simulate(with_vision_error(spec, CAMERA_VISION_ERROR)) for spec in base]
     mean_nees, low, high, _ = nees_summary(camera)
     assert low <= mean_nees <= high
     for r in camera:

@@ -53,6 +53,7 @@ from robotd.drivers.sim.fusion_trial import (
     nees_summary,
     realistic_filter_scales,
     simulate,
+    with_vision_error,
 )
 from robotd.fusion.estimator import CAMERA_VISION_ERROR
 
@@ -111,7 +112,7 @@ def with_vision(specs: list[RunSpec], vision_model: str, filter_mode: str,
             covariance, update = realistic_filter_scales(spec.vision_rate_hz, correlation_s)
             spec = replace(spec, vision_covariance_scale=covariance, vision_update_scale=update)
         elif filter_mode == "camera":
-            spec = replace(spec, **CAMERA_VISION_ERROR)
+            spec = with_vision_error(spec, CAMERA_VISION_ERROR)
         out.append(spec)
     return out
 
