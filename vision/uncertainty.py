@@ -31,6 +31,24 @@ is the sum of these terms, pixels^2:
 
 The last two describe how well the calibration is known, not the image: a simulated camera's
 calibration is exact (:data:`EXACT_CALIBRATION`).
+
+On the renders (exact calibration, exact world) the covariance is conservative, term by term
+(measured at 1a5d7c4, `python -m robotd.tools.eval.vision_synthetic --seeds 1-6`, and by re-fitting
+each frame's lines about the true VP): the lines' term carries 69-100 % of the yaw variance (the
+lens bow the rest: 31 % in clean barrel frames) and the yaw's median |z| is 0.24-0.40 (a Gaussian
+gives 0.67). Each line's miss of the true VP is heavy-tailed (seed 1): against its modelled std its
+median |z| is 0.2-0.3, but 13 % of the lines classed as through the VP that are not corners or
+baseboards miss it by more than 3 sigma (1-2 % of the corner and baseboard lines), so the median
+chi^2 / dof is 0.2-2.6 while the VP, which those lines barely move, is about 2x closer to the truth
+than the scaled covariance says. Scaling by a robust (median) scatter instead fits the renders but
+not the photographs: on York Urban two images whose lines really scatter (one 2.06 deg off) got a
+std below 0.55 deg, 12 % of the odd half beyond 3 sigma. The lateral variance is 54-69 % the corner
+fit's per-line model error (:class:`vision.corridor.MatchParams` ``lateral_model_std_m``, 1.5 cm),
+17-39 % the VP, 3-7 % the lines' pixel noise (median shares per lens and condition); that model
+term has no world error to stand for in a render, but it covers matching errors that do occur there
+(one-wall fits accepted 2-9 cm off that report 0.2-0.3 cm with a 3 mm model term): without it the
+ideal-lens groups' NEES goes to 8.5-9.6 (seeds 1-3), with 3-5 mm the barrel groups are in [0.5,
+2.0] but the ideal ones are not (2.0-3.4 on seeds 1-3), so it is kept.
 """
 
 from __future__ import annotations
