@@ -353,7 +353,10 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
     if verdict is not None:
         return NoCornerFit(verdict)
     for k in ranked[1:]:
-        if score[k] < best.score - params.ambiguity_score or abs(camera_y[k] - best.camera_y_m) <= params.ambiguity_distance_m:
+        # one wall's lines are checked by nothing else: a rival there counts once it is farther than
+        # the lines' own model error explains (a seam a few cm inside the corner fits as well)
+        distance = params.gate_sigmas * params.lateral_floor_m if one_wall else params.ambiguity_distance_m
+        if score[k] < best.score - params.ambiguity_score or abs(camera_y[k] - best.camera_y_m) <= distance:
             continue
         rival = hypothesis(k)
         # a rival whose lines do not check each other fits by construction (as many unknowns as
