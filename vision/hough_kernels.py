@@ -215,6 +215,10 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
     for j in range(n_theta + 2 * window):
         wrapped_bin[j] = (j - window + n_theta) % n_theta
     tile_seg_start = np.zeros(n_tiles + 1, np.int64)
+    # free pixels per (tile, angle bin): a peak whose bins hold fewer than peak_votes free pixels
+    # cannot have that many candidates (a quarter of the peaks on renders, mostly the neighbours
+    # of a line just taken), so it is passed over without looking at its pixels
+    free_in_key = key_start[1:] - key_start[:-1]
 
     for tile in range(n_tiles):
         tile_seg_start[tile] = n_segments
@@ -277,6 +281,11 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
             # Free pixels in the +-1 bin band whose gradient agrees with the peak (only the angle
             # bins near the peak's are looked at), by polarity (the two sides of a thin stripe
             # are two lines, not one).
+            n_free = 0
+            for db in range(-tolerance_bins, tolerance_bins + 1):
+                n_free += free_in_key[tile * n_theta + (best_t + db + n_theta) % n_theta]
+            if n_free < peak_votes:
+                continue
             n_candidates = 0
             for db in range(-tolerance_bins, tolerance_bins + 1):
                 key = tile * n_theta + (best_t + db + n_theta) % n_theta
@@ -310,6 +319,7 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
                     continue
                 for k in range(n_stored, n_stored + count):
                     removed[seg_pixels[k]] = True
+                    free_in_key[tile * n_theta + theta_bin[seg_pixels[k]]] -= 1
                 seg_first[n_segments] = n_stored
                 seg_count[n_segments] = count
                 seg_tile[n_segments] = tile
@@ -410,6 +420,7 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
     group_sums = sums[:n_segments].copy()
     next_in_group = np.full(n_segments, -1, np.int64)
     group_tail = np.arange(n_segments)
+    merged = np.empty(6, np.float64)  # one buffer: an array expression would allocate per pair
     for q in np.argsort(pair_cost[:n_pairs]):
         a = pair_a[q]
         while parent[a] != a:
@@ -419,7 +430,8 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
             b = parent[b]
         if a == b:
             continue
-        merged = group_sums[a] + group_sums[b]
+        for i in range(6):
+            merged[i] = group_sums[a, i] + group_sums[b, i]
         mx, my, angle, mean_sq = _tls_from_sums(merged[0], merged[1], merged[2], merged[3],
                                                 merged[4], merged[5])
         if mean_sq > merge_rms_px * merge_rms_px:
@@ -437,7 +449,7 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
         if worst > merge_max_px:
             continue
         parent[b] = a
-        group_sums[a] = merged
+        group_sums[a, :] = merged
         next_in_group[group_tail[a]] = b
         group_tail[a] = group_tail[b]
     return parent, group_sums, next_in_group
@@ -459,10 +471,11 @@ def _final_lines(xs, ys, unit_gradient, removed, order, key_start, seg_pixels, s
     extension_index = np.empty(n_pixels, np.uint64)
     extension_along = np.empty(n_pixels, np.float64)
     n_lines = 0
+    g = np.empty(6, np.float64)  # the group's sums, extended; one buffer for all groups
     for root in range(n_segments):
         if parent[root] != root:
             continue
-        g = group_sums[root].copy()
+        g[:] = group_sums[root]
         mx, my, angle, _ = _tls_from_sums(g[0], g[1], g[2], g[3], g[4], g[5])
         ux = math.cos(angle)
         uy = math.sin(angle)
