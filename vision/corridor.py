@@ -236,10 +236,6 @@ class _Candidates:
         """Segments below the horizon: floor corners, or the tops of baseboards."""
         return self.corner_z_m == 0.0
 
-    def corner_camera_y(self, height_m: float) -> np.ndarray:
-        """Camera y if each segment were its quadrant's corner, metres."""
-        return self.wall_y_m - (self.corner_z_m - height_m) * self.cot
-
     def corner_std(self, height_m: float, floor_m: float) -> np.ndarray:
         return np.hypot(np.abs(self.corner_z_m - height_m) * self.cot_std, floor_m)
 
