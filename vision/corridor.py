@@ -19,9 +19,14 @@ modelled: a line along both walls at one unknown height b, so a baseboard-top ro
 y_c + b r_y / r_z = y_i + h r_y / r_z is linear in (y_c, b) too. Hypotheses are grown from every
 candidate and every left/right pair of lower lines: the consensus (y_c, b) of all candidates within
 a gate, scored by the corners and baseboard sides that agree, the segments explained, their
-chi-square and the prior. A winner needs lines that check each other (two corners, three
-elements, or a baseboard pair of plausible height), no rival of nearly the same score elsewhere,
-and, with corners on two rays, a camera height solved freely from them that agrees with the mount.
+chi-square and the prior. A winner needs lines that check each other (lines on both walls with a
+degree of freedom left, a baseboard pair of plausible height, or one wall's floor corner with the
+baseboard top above it while no segment that could be a vertical edge reaches past the VP), no
+rival of nearly the same score elsewhere whose own lines check each other (any rival, when the
+winner rests on one wall), and, with corners on two rays, a camera height solved freely from them
+that agrees with the mount. A baseboard shows the same edges on both walls (one band of one
+material), and a segment above the camera no longer than a door head or light fitting is no
+ceiling corner.
 """
 
 from __future__ import annotations
