@@ -21,7 +21,7 @@ candidate and every left/right pair of lower lines: the consensus (y_c, b) of al
 a gate, scored by the corners and baseboard sides that agree, the segments explained, their
 chi-square and the prior. A winner needs lines that check each other (lines on both walls with a
 degree of freedom left, a baseboard pair of plausible height, or one wall's floor corner with the
-baseboard top above it while no segment that could be a vertical edge reaches past the VP), no
+baseboard top above it while no through-VP segment reaches past the VP, which no corridor line can), no
 rival of nearly the same score elsewhere whose own lines check each other (any rival, when the
 winner rests on one wall), and, with corners on two rays, a camera height solved freely from them
 that agrees with the mount. A baseboard shows the same edges on both walls (one band of one
