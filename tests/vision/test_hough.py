@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from robotd.vision.edges import detect_edges
 from robotd.vision.hough import HoughParams, Segments, detect_segments, rho_lookup_table
 
 SUPERSAMPLE = 8
@@ -167,3 +168,54 @@ def test_numba_cache_goes_to_a_writable_user_directory(tmp_path):
     out = subprocess.run([sys.executable, "-c", probe], env=env, cwd=root, capture_output=True,
                          text=True, check=True).stdout.split()
     assert out == [str(tmp_path / "chosen")] * 2
+
+
+def reference_edges(grey, low, high):
+    """detect_edges written out in numpy: the pixels of OpenCV's Canny map in scan order, each
+    moved to the parabola peak of the gradient magnitude along its dominant gradient axis."""
+    grad_x = cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3).astype(float)
+    grad_y = cv2.Sobel(grey, cv2.CV_16S, 0, 1, ksize=3).astype(float)
+    edge_map = cv2.Canny(cv2.Sobel(grey, cv2.CV_16S, 1, 0, ksize=3),
+                         cv2.Sobel(grey, cv2.CV_16S, 0, 1, ksize=3), low, high)
+    rows, cols = np.nonzero(edge_map)
+    magnitude = np.sqrt(grad_x * grad_x + grad_y * grad_y)
+    padded = np.pad(magnitude, 1)
+    gx, gy = grad_x[rows, cols], grad_y[rows, cols]
+    horizontal = np.abs(gx) >= np.abs(gy)
+    step_x, step_y = horizontal.astype(int), (~horizontal).astype(int)
+    before = padded[rows + 1 - step_y, cols + 1 - step_x]
+    after = padded[rows + 1 + step_y, cols + 1 + step_x]
+    centre = magnitude[rows, cols]
+    curvature = before - 2.0 * centre + after
+    height, width = grey.shape
+    inside = np.where(horizontal, (cols > 0) & (cols < width - 1), (rows > 0) & (rows < height - 1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        offset = np.clip(0.5 * (before - after) / curvature, -0.5, 0.5)
+    offset = np.where(inside & (curvature < 0.0), offset, 0.0)
+    x_px = cols + np.where(horizontal, offset, 0.0)
+    y_px = rows + np.where(horizontal, 0.0, offset)
+    return cols, rows, x_px, y_px, np.column_stack([gx, gy]) / centre[:, None]
+
+
+@pytest.mark.parametrize("shape", [(480, 640), (29, 37), (1, 13), (240, 321)])
+def test_edge_pixels_match_a_numpy_reference_at_any_image_size(shape):
+    # sizes that are not a multiple of 8 bytes exercise the edge-map scan's tail
+    height, width = shape
+    rng = np.random.default_rng(3)
+    bright = [(0.3 * width, -1), (width + 1, 0.6 * height), (0.2 * width, height + 1)]
+    dark = [(0.1 * width, 0.2 * height), (0.5 * width, 0.1 * height), (0.4 * width, 0.9 * height)]
+    image = draw_polygons(shape, [(bright, 190), (dark, 20)], noise_std=3.0)
+    image[rng.random(shape) < 0.002] = 255  # isolated dots: edge pixels at the image border too
+    edges = detect_edges(image, 40.0, 100.0)
+    cols, rows, x_px, y_px, unit_gradient = reference_edges(image, 40.0, 100.0)
+    assert len(edges) == cols.size
+    assert edges.col_px.dtype == np.int32 and edges.x_px.dtype == np.float64
+    np.testing.assert_array_equal(edges.col_px, cols)
+    np.testing.assert_array_equal(edges.row_px, rows)
+    np.testing.assert_array_equal(edges.x_px, x_px)  # the same float64 operations: bit-equal
+    np.testing.assert_array_equal(edges.y_px, y_px)
+    np.testing.assert_allclose(edges.unit_gradient, unit_gradient, rtol=0, atol=1e-12)
+    # direction_rad is the 1e-5 rad approximation of the unit gradient's angle
+    angle_error = np.angle(np.exp(1j * (edges.direction_rad
+                                        - np.arctan2(unit_gradient[:, 1], unit_gradient[:, 0]))))
+    assert np.max(np.abs(angle_error), initial=0.0) < 2e-5
