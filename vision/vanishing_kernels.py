@@ -1,11 +1,12 @@
 """Compiled kernels of the vanishing-point search and fit (:func:`vision.vanishing.find_vanishing_point`).
 
-The method is described in :mod:`vision.vanishing`; this module only runs its inner loops without
-Python overhead: per-line geometry on the Gaussian sphere (:func:`geometry_kernel`), the weighted
-fit with iterative elimination (:func:`eliminate`), the covariance from the lines' scatter
-(:func:`covariance_kernel`), the gate by a direction (:func:`consistent_lines`), the pair
-hypotheses inside a prior's gate (:func:`best_pair_direction`) and the whole-image search over
-Manhattan frames (:func:`best_manhattan_frame`, scored by :func:`consistency`).
+The method is described in :mod:`vision.vanishing`; this module runs it without Python overhead:
+the usable lines and their geometry on the Gaussian sphere (:func:`prepare_lines`,
+:func:`geometry_kernel`), then one kernel per path, :func:`search_kernel` (whole image: Manhattan
+frames by :func:`best_manhattan_frame`, scored by :func:`consistency`, each direction gated by
+:func:`consistent_lines` and fitted) or :func:`prior_kernel` (gated by the prior, started from
+:func:`best_pair_direction`); both fit with iterative elimination (:func:`eliminate`) and give the
+covariance from the lines' scatter (:func:`covariance_kernel`).
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ def _residual_scale(mid_ray, length_px, direction, shift_coef):
 @njit_cached(error_model="numpy")   # a singular information gives an infinite covariance, not an exception
 def covariance_kernel(normals, mid_rays, lengths, weights, index, direction, fx, fy,
                       angle_noise_floor_rad):
-    """:func:`vision.vanishing._covariance_px2`: the Gauss-Newton information of the residuals n_i . d with
+    """The VP covariance of a fitted direction (:func:`_point_and_covariance`): the Gauss-Newton information of the residuals n_i . d with
     respect to the VP's (u, v), scaled by the weighted residual scatter, inverted (2 x 2)."""
     shift_coef = 1.0 / (12.0 * fx * fy)
     scaled = np.empty(index.size)
