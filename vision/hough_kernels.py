@@ -343,6 +343,7 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
     # Per tile segment: centroid, direction and extent along it, for the merge candidates.
     centre = np.empty((n_segments, 2), np.float64)
     seg_angle = np.empty(n_segments, np.float64)
+    seg_direction = np.empty((n_segments, 2), np.float64)  # (cos, sin) of seg_angle
     extent = np.empty((n_segments, 2), np.float64)
     for s in range(n_segments):
         mx, my, angle, _ = _tls_from_sums(sums[s, 0], sums[s, 1], sums[s, 2], sums[s, 3],
@@ -352,6 +353,8 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
         seg_angle[s] = angle
         ux = math.cos(angle)
         uy = math.sin(angle)
+        seg_direction[s, 0] = ux
+        seg_direction[s, 1] = uy
         lo = 1e300
         hi = -1e300
         for k in range(seg_first[s], seg_first[s] + seg_count[s]):
@@ -373,8 +376,8 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
     for s in range(n_segments):
         tx = seg_tile[s] % n_tx
         ty = seg_tile[s] // n_tx
-        ux = math.cos(seg_angle[s])
-        uy = math.sin(seg_angle[s])
+        ux = seg_direction[s, 0]
+        uy = seg_direction[s, 1]
         for j in range(5):
             ntx = tx + neighbour_dx[j]
             nty = ty + neighbour_dy[j]
@@ -392,8 +395,8 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
                 if difference > merge_angle:
                     continue
                 # The other segment's ends, in this segment's line frame.
-                uox = math.cos(seg_angle[o])
-                uoy = math.sin(seg_angle[o])
+                uox = seg_direction[o, 0]
+                uoy = seg_direction[o, 1]
                 lo = 1e300
                 hi = -1e300
                 far = 0.0
