@@ -349,21 +349,29 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
         return _Hypothesis(corners[k], boards[k], float(camera_y[k]), None if math.isnan(baseboard[k]) else float(baseboard[k]),
                            float(chi2[k]), int(n_corners[k]), float(score[k]))
 
-    best, _, one_wall, verdict = _verify(candidates, hypothesis(ranked[0]), corner_std, height_m, prior_camera_y, params,
-                                         floor_seams)
+    best, elements, checks, verdict = _verify(candidates, hypothesis(ranked[0]), corner_std, height_m, prior_camera_y,
+                                              params, floor_seams)
     if verdict is not None:
         return NoCornerFit(verdict)
     for k in ranked[1:]:
         # one wall's lines are checked by nothing else: a rival there counts once it is farther than
         # the lines' own model error explains (a seam a few cm inside the corner fits as well)
-        distance = params.gate_sigmas * params.lateral_floor_m if one_wall else params.ambiguity_distance_m
+        distance = params.gate_sigmas * params.lateral_floor_m if checks == _ONE_WALL else params.ambiguity_distance_m
         if score[k] < best.score - params.ambiguity_score or abs(camera_y[k] - best.camera_y_m) <= distance:
             continue
         rival = hypothesis(k)
-        # a rival whose lines do not check each other fits by construction (as many unknowns as
-        # lines) and does not make the frame ambiguous, unless the best's own lines are on one wall:
-        # a floor seam taken for the corner and the true corner for the baseboard top also fit
-        if one_wall or _verify(candidates, rival, corner_std, height_m, prior_camera_y, params, floor_seams)[3] is None:
+        # A rival whose lines do not check each other fits by construction (as many unknowns as
+        # lines) and makes the frame ambiguous only against a best that fits as exactly: against one
+        # wall's lines (a floor seam taken for the corner, the true corner for the baseboard top),
+        # and against a baseboard pair when it has as many elements (a floor corner and the other
+        # wall's baseboard top also solve as a pair).
+        if checks == _ONE_WALL:
+            ambiguous = True
+        else:
+            _, rival_elements, _, rival_verdict = _verify(candidates, rival, corner_std, height_m, prior_camera_y, params,
+                                                          floor_seams)
+            ambiguous = rival_verdict is None or (checks == _EXACT_PAIR and rival_elements >= elements)
+        if ambiguous:
             return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
                                f"{rival.camera_y_m:+.2f} m fit almost equally well")
     return best
@@ -371,12 +379,12 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
 
 def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, height_m: float,
             prior_camera_y: tuple[float, float] | None, params: MatchParams, floor_seams: _FloorSeams | None
-            ) -> tuple[_Hypothesis, int, bool, str | None]:
+            ) -> tuple[_Hypothesis, int, int, str | None]:
     """Whether a hypothesis's lines check each other.
 
     Returns the hypothesis (marked if it rests on the prior), the number of distinct corners and
-    baseboard sides its well-measured lines show, whether they are all on one wall, and None or why
-    it cannot be trusted.
+    baseboard sides its well-measured lines show, how they are checked (:data:`_ONE_WALL`,
+    :data:`_EXACT_PAIR` or :data:`_TWO_WALLS`), and None or why it cannot be trusted.
     """
     # only well-measured lines check anything: a short, far segment fits any hypothesis
     board_std = candidates.baseboard_std(height_m, best.baseboard_m or 0.0, params.lateral_floor_m)
@@ -395,8 +403,12 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     # height, the top the baseboard's height, which must lie in its plausible range
     floor_walls = set(candidates.wall_y_m[strong & best.corners & candidates.lower].tolist())
     board_walls = set(candidates.wall_y_m[strong & best.baseboards].tolist())
-    # (the two are nearly parallel in the image: they cannot show a VP error along them)
-    corner_and_top = strong_sides == 1 and board_walls <= floor_walls and not candidates.vp_straddled
+    # (the two are nearly parallel in the image: they cannot show a VP error along them, nor whether
+    # the VP is the corridor's or that of the direction across it, whose lines - a tiled floor's
+    # seams, a doorway's edges - pass for them; then the corridor's own lines run "across" and reach
+    # beyond the walls: with nothing else to check them, no such contradiction may stand)
+    corner_and_top = strong_sides == 1 and board_walls <= floor_walls and not candidates.vp_straddled \
+        and (floor_seams is None or floor_seams.outside(np.array([best.camera_y_m]))[0] == 0)
     verified = (len(walls) == 2 and dof >= 1) or pair_alone or corner_and_top
     if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
         verified = True
@@ -414,9 +426,16 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     if not verified:
         # a loose prior does not make one line trustworthy: with one line, an impostor or a VP a
         # few degrees off (the line's own direction cannot tell) goes unnoticed
-        return best, elements, True, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
+        return best, elements, _ONE_WALL, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
                       "wall(s) agree well enough: too few to check each other")
-    return best, elements, len(walls) < 2 and not pair_alone, None
+    checks = _TWO_WALLS if len(walls) == 2 and dof >= 1 else _EXACT_PAIR if pair_alone else _ONE_WALL
+    return best, elements, checks, None
+
+
+#: how a hypothesis's lines are checked: one wall's lines (with the camera height, a baseboard height
+#: in range, a tight prior or floor seams), a baseboard pair fitted exactly (its height in range), or
+#: lines on both walls with a degree of freedom to spare
+_ONE_WALL, _EXACT_PAIR, _TWO_WALLS = 0, 1, 2
 
 
 def _lateral_with_covariance(candidates: _Candidates, best: _Hypothesis, weights: np.ndarray, vp_px: np.ndarray,
