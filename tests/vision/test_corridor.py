@@ -296,3 +296,14 @@ def test_rendered_frames_the_old_matcher_refused_are_measured(seed, setting, pos
     assert measurement.ok, measurement.error
     assert measurement.corners == corners
     assert abs(measurement.lateral_m - y_m) < 0.02 and abs(math.degrees(measurement.yaw_rad) - yaw_deg) < 0.5
+
+
+def test_a_floor_line_across_beyond_a_wall_refutes_one_walls_corner_and_baseboard():
+    """Turned far, the VP found may be the direction across the corridor: tile seams pass for one
+    wall's corner and baseboard top, and the corridor's own lines then seem to run across, beyond
+    a wall. One wall's lines are checked by nothing else, so that contradiction refuses them."""
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12)])
+    across = project_segment([4.0, -0.5, 0.0], [4.0, 1.8, 0.0], yaw, mount, -0.2)   # 0.8 m beyond the left wall
+    result = fit(np.vstack([lines, across]), yaw, mount)
+    assert isinstance(result, NoCornerFit) and "check each other" in result.reason
