@@ -151,6 +151,9 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
     theta_bin = np.empty(n_pixels, np.int64)
     key_of = np.empty(n_pixels, np.int64)
     key_start = np.zeros(n_tiles * n_theta + 1, np.int64)
+    # tile row / column of an image row / column from a table: numba's floor division by a
+    # run-time divisor is an idiv plus sign fix-ups, per pixel twice
+    tile_of = np.arange(max(n_tx, n_tiles // n_tx) * tile_px) // tile_px
     for p in range(n_pixels):
         a = directions[p]
         if a < 0.0:
@@ -159,7 +162,7 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
             a -= math.pi
         b = int(a / bin_rad + 0.5)
         theta_bin[p] = 0 if b >= n_theta else b
-        key_of[p] = ((rows[p] // tile_px) * n_tx + cols[p] // tile_px) * n_theta + theta_bin[p]
+        key_of[p] = (tile_of[rows[p]] * n_tx + tile_of[cols[p]]) * n_theta + theta_bin[p]
         key_start[key_of[p] + 1] += 1
     for key in range(n_tiles * n_theta):
         key_start[key + 1] += key_start[key]
@@ -214,6 +217,10 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
     wrapped_bin = np.empty(n_theta + 2 * window, np.uint64)
     for j in range(n_theta + 2 * window):
         wrapped_bin[j] = (j - window + n_theta) % n_theta
+    # near_bin[b + tolerance_bins + db] = (b + db) mod n_theta: a peak's bins without a modulo
+    near_bin = np.empty(n_theta + 2 * tolerance_bins, np.int64)
+    for j in range(n_theta + 2 * tolerance_bins):
+        near_bin[j] = (j - tolerance_bins + n_theta) % n_theta
     tile_seg_start = np.zeros(n_tiles + 1, np.int64)
     # free pixels per (tile, angle bin): a peak whose bins hold fewer than peak_votes free pixels
     # cannot have that many candidates (a quarter of the peaks on renders, mostly the neighbours
@@ -283,12 +290,12 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
             # are two lines, not one).
             n_free = 0
             for db in range(-tolerance_bins, tolerance_bins + 1):
-                n_free += free_in_key[tile * n_theta + (best_t + db + n_theta) % n_theta]
+                n_free += free_in_key[tile * n_theta + near_bin[best_t + tolerance_bins + db]]
             if n_free < peak_votes:
                 continue
             n_candidates = 0
             for db in range(-tolerance_bins, tolerance_bins + 1):
-                key = tile * n_theta + (best_t + db + n_theta) % n_theta
+                key = tile * n_theta + near_bin[best_t + tolerance_bins + db]
                 for k in range(key_start[key], key_start[key + 1]):
                     p = order[k]
                     if removed[p]:
@@ -552,7 +559,8 @@ def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys,
         for tx in range(tile_x0, tile_x1 + 1):
             tile = ty * n_tx + tx
             for db in range(-tolerance_bins, tolerance_bins + 1):
-                key = tile * n_theta + (line_bin + db + n_theta) % n_theta
+                b = line_bin + db  # |db| < n_theta / 2: one wrap at most, no modulo
+                key = tile * n_theta + (b + n_theta if b < 0 else b - n_theta if b >= n_theta else b)
                 for k in range(key_start[key], key_start[key + 1]):
                     p = order[k]
                     if removed[p]:
