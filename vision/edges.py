@@ -126,10 +126,14 @@ def _subpixel_edges(edge_map, grad_x, grad_y):
     gy_flat = grad_y.reshape(-1)
     one = np.uint64(1)
     row_step = np.uint64(width)
+    row = np.uint64(0)
+    row_start = np.uint64(0)
     for i in range(count):
         c = index[i]
-        row = c // row_step
-        col = c - row * row_step
+        while c - row_start >= row_step:  # the list is in scan order: rows only increase
+            row += one
+            row_start += row_step
+        col = c - row_start
         cols[i] = col
         rows[i] = row
         gx = float(gx_flat[c])
