@@ -3,7 +3,7 @@
 How it works (see docs/vision-lines.md for the parameters and their effect):
 
 1. Edges: Canny on 3x3 Sobel gradients, each edge pixel moved to the sub-pixel peak of the gradient
-   magnitude and kept with its gradient direction (:mod:`vision.edges`).
+   magnitude and kept with its gradient direction and unit gradient vector (:mod:`vision.edges`).
 2. The image is cut into square tiles. Tile-local pixel coordinates repeat from tile to tile, so ONE
    lookup table ``rho_index[local_y, local_x, theta]`` (rho measured from the tile centre, 1 px bins)
    serves every tile: no trigonometry at run time, and the small accumulator stays in cache. With

@@ -6,7 +6,7 @@ their supporting pixels, merge pieces across tiles, extend the ends and fit the 
 module only runs it without Python overhead; the parameters and their effect are in
 ``docs/vision-lines.md``.
 
-:func:`_tile_segments` (about 140 lines) and :func:`_merge_segments` (about 120) stay long on
+:func:`_tile_segments` (about 160 lines) and :func:`_merge_segments` (about 125) stay long on
 purpose: their inner loops share a dozen per-tile and per-segment arrays, and helpers split out of
 them would take those arrays as arguments on every call, per peak or per segment pair; an array
 argument costs a reference-count update per call, which made a helper-per-step version of the
@@ -117,7 +117,9 @@ def segment_kernel(cols, rows, xs, ys, directions, unit_gradient, width, height,
                    merge_gap_px, merge_rms_px, merge_max_px, min_length_px):
     """Steps 2-5 of :mod:`vision.hough` on one image's edge pixels.
 
-    Returns end points (N, 4), support (N,) and RMS residual (N,) of the final lines.
+    The pixel arrays are the fields of :class:`vision.edges.EdgePixels` (``unit_gradient`` (K, 2):
+    the orientation and polarity tests; ``directions``: the angle bins). Returns end points (N, 4),
+    support (N,) and RMS residual (N,) of the final lines.
     """
     n_tx = (width + tile_px - 1) // tile_px
     n_ty = (height + tile_px - 1) // tile_px
