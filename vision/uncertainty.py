@@ -45,10 +45,10 @@ not the photographs: on York Urban two images whose lines really scatter (one 2.
 std below 0.55 deg, 12 % of the odd half beyond 3 sigma. The lateral variance is 54-69 % the corner
 fit's per-line model error (:class:`vision.corridor.MatchParams` ``lateral_model_std_m``, 1.5 cm),
 17-39 % the VP, 3-7 % the lines' pixel noise (median shares per lens and condition); that model
-term has no world error to stand for in a render, but it covers matching errors that do occur there
-(one-wall fits accepted 2-9 cm off that report 0.2-0.3 cm with a 3 mm model term): without it the
-ideal-lens groups' NEES goes to 8.5-9.6 (seeds 1-3), with 3-5 mm the barrel groups are in [0.5,
-2.0] but the ideal ones are not (2.0-3.4 on seeds 1-3), so it is kept.
+term has no world error to stand for in a render. With it at 1.5 cm the barrel groups' NEES is
+0.38-0.53 over seeds 1-6; at 0 it is 3.3 for clean barrel frames (a few nearly singular [yaw,
+lateral] covariances whose errors are not along them); the renders keep 3 mm of it, fitted
+(:func:`robotd.tools.eval.consistency.rendered_pipeline` says how and on what).
 """
 
 from __future__ import annotations

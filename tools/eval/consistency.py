@@ -12,11 +12,12 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from robotd.vision.camera_model import CameraModel
+from robotd.vision.corridor import MatchParams
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.vision.pipeline import VisionPipeline
 from robotd.vision.uncertainty import EXACT_CALIBRATION
@@ -70,10 +71,42 @@ def confidently_wrong(yaw_error_rad: np.ndarray | list[float], yaw_std_rad: np.n
     return (error > WRONG_YAW_RAD) & (std < CONFIDENT_YAW_STD_RAD)
 
 
+#: the corner fit's per-line model error for renders, metres: the image's part of
+#: ``MatchParams.lateral_model_std_m`` (see :func:`rendered_pipeline`)
+RENDER_LINE_MODEL_STD_M = 0.003
+
+#: what the render covariance leaves out and why, for the evaluations to print with their figures
+RENDER_COVARIANCE_NOTE = (
+    "covariance on renders: calibration exact (no principal-point or focal-length term) and the corridor exactly the "
+    f"nominal one (per-line model error {1000 * RENDER_LINE_MODEL_STD_M:g} mm, the image's part, not the real "
+    f"default {1000 * MatchParams().lateral_model_std_m:g} mm): tools/eval/consistency.py rendered_pipeline")
+
+
 def rendered_pipeline(camera: CameraModel, mount: CameraMount, corridor: Corridor) -> VisionPipeline:
-    """The pipeline for frames rendered through ``camera``: told that the calibration is exact (the
-    renderer uses this very one), so the VP covariance holds only the image's own error terms
-    (:mod:`vision.uncertainty`). The corner fit's per-line model error stays: without it the
-    [yaw, lateral] covariance of some rendered frames is nearly singular (correlation -0.975) while
-    their errors are not along it (NEES 214 on one frame of ``vision_synthetic --quick``)."""
-    return VisionPipeline(camera, mount, corridor, uncertainty=EXACT_CALIBRATION, expected_pitch_rad=mount.pitch_rad)
+    """The pipeline for frames rendered through ``camera``, told the truth about the error sources a
+    render does not have, so that its covariance holds only the image's own terms:
+
+    * the calibration is exact (:data:`vision.uncertainty.EXACT_CALIBRATION`: the renderer projects
+      through this very camera model);
+    * the corridor is exactly the nominal one: the rendered walls are planes at the nominal width
+      and their corner lines straight, so the corner fit's per-line model error
+      (``MatchParams.lateral_model_std_m``, 1.5 cm for a real building) keeps only the part a
+      render does have, :data:`RENDER_LINE_MODEL_STD_M`. That part is fitted on renders, not
+      derived. With none at all the lines' pixel noise alone leaves the [yaw, lateral] covariance
+      of some frames nearly singular while their errors are not along it: clean barrel NEES 3.3
+      over ``vision_synthetic --seeds 1-6`` (1a5d7c4 + a6723c9), from frames such as seed 4's
+      result 474, a fit on the left wall's floor and ceiling corners 1.2 cm off that reported
+      0.28 cm at correlation -0.99 (probably the lens-bow residual of its long corner lines, which
+      moves each line and not only the VP). Of 0, 2, 3 and 5 mm, 3 mm keeps every lens x condition
+      group of seeds 1-3 and of seeds 4-6 within NEES [0.5, 2.0] with a margin (0.60-1.27; 2 mm
+      gives 1.80 on seeds 4-6's clean barrel frames, 0 mm is in band on 1-3 only). Checked on
+      what it was not chosen on, ``lens_models``' three lenses: NEES 1.32 / 0.17 / 0.58, was
+      0.95 / 0.09 / 0.41 with 1.5 cm.
+
+    What stays is what a render does have: edge localisation noise on the segments (per pixel from
+    their residuals, with the floor and pixel correlation of :class:`vision.corridor.MatchParams`),
+    few or short lines, the scatter of the lines about the VP, the lens bow left after the segments'
+    bow correction, and those 3 mm per line."""
+    match = replace(MatchParams(), lateral_model_std_m=RENDER_LINE_MODEL_STD_M)
+    return VisionPipeline(camera, mount, corridor, match=match, uncertainty=EXACT_CALIBRATION,
+                          expected_pitch_rad=mount.pitch_rad)

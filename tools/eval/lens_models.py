@@ -10,7 +10,8 @@ the model and measures each frame. Prints, per lens: the share of frames accepte
 and maximum |yaw error| and |lateral error| of the accepted ones; then whether the reported
 covariance covers those errors: the NEES of [yaw, lateral] (2 when honest), the |z| statistics of
 the yaw and the lateral position (error over reported std) and the confidently wrong frames
-(:mod:`robotd.tools.eval.consistency`). Seeded: the same arguments print the same figures.
+(:mod:`robotd.tools.eval.consistency`; its last line says which error sources a render's
+covariance leaves out). Seeded: the same arguments print the same figures.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 
 from robotd.drivers.sim.render import CorridorRenderer
 from robotd.drivers.sim.world import CorridorWorld
-from robotd.tools.eval.consistency import confidently_wrong, rendered_pipeline, z_stats
+from robotd.tools.eval.consistency import RENDER_COVARIANCE_NOTE, confidently_wrong, rendered_pipeline, z_stats
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
 
@@ -95,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--poses must be >= 1")
     for name in LENSES:
         print(evaluate(name, args.poses, args.seed), flush=True)
+    print(RENDER_COVARIANCE_NOTE)
     return 0
 
 
