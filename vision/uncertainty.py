@@ -22,8 +22,9 @@ is the sum of these terms, pixels^2:
   e^2 (vp - c)(vp - c)^T, a yaw error of e sin(yaw) cos(yaw) (0.43 deg at 45 deg for e = 1.5 %).
   Measured, not assumed: on the York Urban photographs (one camera, f = 674.9 px from its
   calibration) the yaw error grows with sin(yaw) cos(yaw) as a focal error does, the least-squares
-  slope being 1.34 % on the images at even positions of the list and 1.51 % on the odd ones
-  (`python -m robotd.tools.eval.vp_real`; each value keeps the other half within the targets); a
+  slope being 1.52 % on the images at even positions of the list and 1.51 % on the odd ones
+  (`python -m robotd.tools.eval.vp_real` at b530f9e; 1.34 % on the even half at 8b7df58, before
+  the VP changes; each value keeps the other half within the targets); a
   cheap camera's calibration is rarely better. The lines' rays in the corner fit scale with f
   too; that effect on the lateral position (e times the distance to the wall, about 1.5 cm) is
   inside the corner fit's per-line model error (:class:`vision.corridor.MatchParams`
