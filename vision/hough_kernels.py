@@ -219,6 +219,12 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
     wrapped_bin = np.empty(n_theta + 2 * window, np.uint64)
     for j in range(n_theta + 2 * window):
         wrapped_bin[j] = (j - window + n_theta) % n_theta
+    # each angle bin's normal (cos, sin), computed once rather than per peak
+    bin_cos = np.empty(n_theta, np.float64)
+    bin_sin = np.empty(n_theta, np.float64)
+    for t in range(n_theta):
+        bin_cos[t] = math.cos(t * bin_rad)
+        bin_sin[t] = math.sin(t * bin_rad)
     # near_bin[b + tolerance_bins + db] = (b + db) mod n_theta: a peak's bins without a modulo
     near_bin = np.empty(n_theta + 2 * tolerance_bins, np.int64)
     for j in range(n_theta + 2 * tolerance_bins):
@@ -285,8 +291,8 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
         for q in range(n_peaks):
             best_r = peak_rho[q]
             best_t = peak_theta_bin[q]
-            peak_cos = math.cos(best_t * bin_rad)
-            peak_sin = math.sin(best_t * bin_rad)
+            peak_cos = bin_cos[best_t]
+            peak_sin = bin_sin[best_t]
             # Free pixels in the +-1 bin band whose gradient agrees with the peak (only the angle
             # bins near the peak's are looked at), by polarity (the two sides of a thin stripe
             # are two lines, not one).
