@@ -37,7 +37,7 @@ from robotd.drivers.sim.calibration import camera_info
 from robotd.drivers.sim.render import CorridorRenderer, degrade
 from robotd.drivers.sim.world import CorridorWorld
 from robotd.tools.cli import ErrorKinds
-from robotd.tools.eval.consistency import ZStats, confidently_wrong, rendered_pipeline, z_stats
+from robotd.tools.eval.consistency import RENDER_COVARIANCE_NOTE, ZStats, confidently_wrong, rendered_pipeline, z_stats
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor
 from robotd.vision.pipeline import Prior, VisionMeasurement
@@ -228,6 +228,7 @@ def report(results: list[Result]) -> Summary:
               f"{'':<40} {'':5}  lat {summary.lateral_z.row()}")
     for lens in sorted({r.group["lens"] for r in results}):
         print(f"median share of the yaw variance, lens={lens}: {variance_shares([r for r in results if r.group['lens'] == lens])}")
+    print(RENDER_COVARIANCE_NOTE)
     failures = ErrorKinds(examples=1, whole=True)
     for r in results:
         if not r.measurement.ok:
