@@ -32,7 +32,8 @@ from .hough import HoughParams, detect_segments
 from .line_classes import BASEBOARD, CORNER_CODES, THROUGH_VP, ClassifyParams, classify_lines
 from .pipeline_kernels import segment_terms
 from .uncertainty import DEFAULT_UNCERTAINTY, UncertaintyParams, vp_cov_terms, vp_lines_terms, yaw_var_from_vp
-from .vanishing import NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior, find_vanishing_point
+from .uncertainty import _through_lines as through_lines
+from .vanishing import NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior, find_vanishing_point, horizon_pairs
 
 #: RMS of a parabola's points about its least-squares line, per unit of sagitta: sqrt(4/45)
 BOW_RMS = math.sqrt(4.0 / 45.0)
@@ -261,7 +262,7 @@ class VisionPipeline:
                                           BOW_RMS, self.match.pixel_noise_floor_px)
 
         stage = time.perf_counter()
-        found, orientation_error = self._vanishing_step(ideal, weights, prior)
+        found, orientation_error, from_pair = self._vanishing_step(ideal, support, residual, weights, prior)
         timings["vp"] = time.perf_counter() - stage
         if isinstance(found, NoVanishingPoint):
             return failure(f"no vanishing point: {found.reason}", lines_px, classes)
@@ -270,7 +271,7 @@ class VisionPipeline:
 
         stage = time.perf_counter()
         classes, vp_terms = self._classify_step(ideal, support, residual, bow, vp,
-                                                np.asarray(found.cov_px2, dtype=np.float64), yaw, pitch)
+                                                np.asarray(found.cov_px2, dtype=np.float64), yaw, pitch, from_pair)
         result = orientation_error
         if result is None and not np.all(np.isfinite(vp_terms["lines"])):
             result = "vanishing point not pinned down: fewer than 3 corridor lines, or all along one direction"
@@ -288,13 +289,15 @@ class VisionPipeline:
         return VisionMeasurement(t_capture_s, True, yaw, pitch, lateral, cov, vp, corners, lines_px, classes,
                                  None, timings, yaw_terms)
 
-    def _vanishing_step(self, ideal: np.ndarray, weights: np.ndarray, prior: Prior | None
-                        ) -> tuple[VanishingPoint | NoVanishingPoint, str | None]:
-        """The corridor VP of the undistorted segments, and why it fails the orientation checks (or None).
+    def _vanishing_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, weights: np.ndarray,
+                        prior: Prior | None) -> tuple[VanishingPoint | NoVanishingPoint, str | None, bool]:
+        """The corridor VP of the undistorted segments, why it fails the orientation checks (or None),
+        and whether it rests on two lines and the calibrated horizon (:meth:`_horizon_pair_step`).
 
         The whole-image search first: gating by a prior that is a few degrees off has been seen
         to lock onto a wrong cluster of lines. The prior (or the calibrated pitch) is only used
-        to retry when the search's answer fails the orientation checks.
+        to retry when the search's answer fails the orientation checks; when that retry finds no
+        VP at all, two lines meeting on the calibrated horizon are the last resort.
         """
         found = find_vanishing_point(ideal, weights, self.camera, None, self.vanishing)
         orientation_error = self._orientation_error(found)
@@ -303,23 +306,57 @@ class VisionPipeline:
             if vp_prior is not None:
                 retry = find_vanishing_point(ideal, weights, self.camera, vp_prior, self.vanishing)
                 if self._orientation_error(retry) is None:
-                    found, orientation_error = retry, None
-        return found, orientation_error
+                    return retry, None, False
+                if isinstance(retry, NoVanishingPoint) and self.expected_pitch_rad is not None:
+                    pair = self._horizon_pair_step(ideal, support, residual, weights, self.expected_pitch_rad)
+                    if isinstance(pair, VanishingPoint) and self._orientation_error(pair) is None:
+                        return pair, None, True
+                    orientation_error += f"; {pair.reason}" if isinstance(pair, NoVanishingPoint) else ""
+        return found, orientation_error, False
+
+    def _horizon_pair_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, weights: np.ndarray,
+                           pitch_rad: float) -> VanishingPoint | NoVanishingPoint:
+        """The VP of the only pair of segments meeting on the calibrated horizon (:func:`vision.vanishing.horizon_pairs`).
+
+        Three constraints for two unknowns: the two lines (each with the variance of how far it
+        passes the VP, :func:`vision.uncertainty.vp_lines_terms`'s) and the horizon
+        v = cy - fy tan(pitch), with the calibrated pitch's std (``prior_pitch_std_rad``) as its
+        v uncertainty. The weighted least-squares point is the VP; its covariance is the inverse
+        information scaled by chi^2 (one degree of freedom) when the three disagree by more than
+        their variances. More than one such pair is ambiguous: no VP.
+        """
+        limits, params = self.limits, self.vanishing
+        pairs = horizon_pairs(ideal, weights, self.camera, pitch_rad, limits.pitch_tolerance_rad, limits.max_abs_yaw_rad,
+                              params.search_min_length_px, 2.0 * params.search_inlier_px)
+        if len(pairs) != 1:
+            return NoVanishingPoint(f"{len(pairs)} pairs of lines meet on the calibrated horizon (need exactly 1)")
+        index = pairs[0, :2].astype(np.int64)
+        horizon_v = self.camera.cy - self.camera.fy * math.tan(pitch_rad)
+        horizon_var = (self.camera.fy * limits.prior_pitch_std_rad / math.cos(pitch_rad)**2)**2
+        normal, mid, variance = through_lines(ideal[index], support[index], residual[index], pairs[0, 2:],
+                                              self.match.pixel_noise_floor_px, self.match.support_correlation)
+        information = (normal / variance[:, None]).T @ normal + np.diag([0.0, 1.0 / horizon_var])
+        moment = (normal * (np.sum(normal * mid, axis=1) / variance)[:, None]).sum(axis=0) + (0.0, horizon_v / horizon_var)
+        point = np.linalg.solve(information, moment)
+        chi2 = float(np.sum(np.sum(normal * (point - mid), axis=1)**2 / variance) + (point[1] - horizon_v)**2 / horizon_var)
+        return VanishingPoint(point_px=point, cov_px2=np.linalg.inv(information) * max(1.0, chi2), inliers=index)
 
     def _classify_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, bow: np.ndarray,
-                       vp: np.ndarray, vp_cov: np.ndarray, yaw: float, pitch: float
+                       vp: np.ndarray, vp_cov: np.ndarray, yaw: float, pitch: float, from_pair: bool = False
                        ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Line classes (N,) int8, and the VP covariance terms for the pose (:func:`vision.uncertainty.vp_cov_terms`).
 
         The lines' term is the search's covariance, or the one from the lines through the VP when
-        that is larger or not finite; the line classes use it alone.
+        that is larger or not finite (kept when ``from_pair``: two lines and the horizon give it, and
+        the lines through the VP alone are too few for one); the line classes use it alone.
         """
         classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
         through = np.flatnonzero(classes == THROUGH_VP)
         lines, line_support, line_residual = ideal[through], support[through], residual[through]
         floor_px, correlation = self.match.pixel_noise_floor_px, self.match.support_correlation
         own_cov, shift = vp_lines_terms(lines, line_support, line_residual, vp, bow[through], floor_px, correlation)
-        if not np.all(np.isfinite(own_cov)) or np.trace(own_cov) > np.trace(vp_cov):
+        finite = bool(np.all(np.isfinite(own_cov)))
+        if (not finite and not from_pair) or (finite and np.trace(own_cov) > np.trace(vp_cov)):
             vp_cov = own_cov
         return classes, vp_cov_terms(self.camera, vp, vp_cov, shift, self.uncertainty)
 

@@ -22,6 +22,9 @@ then refined as above, and the one nearest the optical axis (largest |z|) is ret
 direction for a camera looking along a corridor. It must still be orthogonal (within
 ``frame_skew_rad``) to every refined direction with more supporting length; otherwise the search is repeated with the next
 seed, and after ``search_retries`` repeats the answer is :class:`NoVanishingPoint`.
+
+With a calibrated pitch, :func:`horizon_pairs` lists the pairs of segments meeting on the horizon
+(the pipeline's last resort when too few lines agree for either search).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera_model import CameraModel
+from .geometry import rotation_corridor_from_camera, yaw_pitch_from_vanishing_point
 from .vanishing_kernels import (
     AT_INFINITY,
     FEW_INLIERS,
@@ -242,3 +246,64 @@ def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: Came
                          slack_info, sin_inlier, gate_sin, params.search_inlier_px, fallback_guess, *fit)
     status, count, found_px, found_cov, inliers = found
     return _outcome(status, count, found_px, found_cov, inliers, False, params)
+
+
+def horizon_pairs(lines_px: np.ndarray, weights: np.ndarray, camera: CameraModel, pitch_rad: float,
+                  pitch_tolerance_rad: float, max_abs_yaw_rad: float, min_length_px: float,
+                  overshoot_px: float) -> np.ndarray:
+    """Pairs of segments whose intersection could be the corridor VP of a camera of known pitch.
+
+    With the camera's pitch calibrated and no roll, a horizontal scene direction vanishes on the
+    horizon v = cy - fy tan(pitch): two segments meeting there give a third constraint on their two
+    unknowns (used where only two corridor lines were seen). A pair qualifies when its intersection
+    implies a pitch within ``pitch_tolerance_rad`` of ``pitch_rad`` and a yaw within
+    ``max_abs_yaw_rad``, and lies beyond both segments: the image of a scene line ends short of its
+    VP (points past it would be behind the camera), up to ``overshoot_px`` of end-point error.
+    Segments that point within ``pitch_tolerance_rad`` of the vertical's direction (known from the
+    pitch, no roll) are vertical edges, not corridor lines, and pair with none: a vertical edge
+    extended meets the end of a floor line near the horizon wherever it stands on one.
+
+    Parameters
+    ----------
+    lines_px : ndarray, shape (N, 4)
+        Segment end points x1, y1, x2, y2, undistorted pixels of K.
+    weights : ndarray, shape (N,)
+        Zero excludes a line.
+    camera : CameraModel
+    pitch_rad, pitch_tolerance_rad, max_abs_yaw_rad : float
+        Calibrated pitch, and the largest pitch difference and yaw a corridor VP may imply.
+    min_length_px : float
+        Only segments at least this long pair up.
+    overshoot_px : float
+        How far a segment may reach past the intersection.
+
+    Returns
+    -------
+    ndarray, shape (K, 4)
+        i, j (indices into ``lines_px``, i < j) and the intersection u, v (pixels) of each pair.
+    """
+    lines = np.asarray(lines_px, dtype=np.float64).reshape(-1, 4)
+    direction = lines[:, 2:] - lines[:, :2]
+    length = np.linalg.norm(direction, axis=1)
+    start = np.column_stack([lines[:, :2], np.ones(len(lines))])
+    homogeneous = np.cross(start, np.column_stack([lines[:, 2:], np.ones(len(lines))]))
+    normals = np.cross(start @ camera.K_inv.T, np.column_stack([lines[:, 2:], np.ones(len(lines))]) @ camera.K_inv.T)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
+    up = rotation_corridor_from_camera(0.0, pitch_rad)[2]    # the corridor's up, camera frame
+    vertical = np.abs(normals @ up) < math.sin(pitch_tolerance_rad)
+    usable = np.flatnonzero((np.asarray(weights) > 0) & (length >= min_length_px) & ~vertical)
+    found = []
+    for a, i in enumerate(usable):
+        for j in usable[a + 1:]:
+            point = np.cross(homogeneous[i], homogeneous[j])
+            if abs(point[2]) < 1e-12 * np.linalg.norm(point):
+                continue    # parallel in the image: at infinity, not a forward direction
+            u, v = point[0] / point[2], point[1] / point[2]
+            yaw, pitch = yaw_pitch_from_vanishing_point(camera, u, v)
+            if abs(pitch - pitch_rad) > pitch_tolerance_rad or abs(yaw) > max_abs_yaw_rad:
+                continue
+            along = ((np.array([u, v]) - lines[[i, j], :2]) * direction[[i, j]]).sum(axis=1) / length[[i, j]]
+            if np.any((along > overshoot_px) & (along < length[[i, j]] - overshoot_px)):
+                continue    # the intersection lies on a segment: they cross, they do not vanish together
+            found.append((i, j, u, v))
+    return np.array(found, dtype=np.float64).reshape(-1, 4)

@@ -10,8 +10,16 @@ from robotd.drivers.sim.calibration import camera_info
 from robotd.drivers.sim.render import CorridorRenderer, degrade
 from robotd.drivers.sim.world import CorridorWorld
 from robotd.vision.camera_model import CameraModel
-from robotd.vision.geometry import CameraMount, Corridor
+from robotd.vision.geometry import (
+    CameraMount,
+    Corridor,
+    camera_position,
+    rotation_corridor_from_camera,
+    vanishing_point,
+    yaw_pitch_from_vanishing_point,
+)
 from robotd.vision.pipeline import Prior, VisionPipeline
+from robotd.vision.vanishing import NoVanishingPoint, find_vanishing_point
 
 CORRIDOR = Corridor(width_m=2.0, height_m=2.5)
 WORLD = CorridorWorld.generate(CORRIDOR, length_m=60.0, seed=3)
@@ -137,3 +145,73 @@ def test_one_wall_gives_y_from_its_corner_and_baseboard_top_or_with_a_tight_prio
     tracking = Prior(yaw_rad=math.radians(yaw_deg + 0.3), lateral_m=y_m + 0.02,
                      cov=np.diag([math.radians(0.5) ** 2, 0.03**2]))
     assert_pose(measure(image, tracking), y_m, yaw_deg)
+
+
+def _project(camera, x_m, y_m, yaw_rad, points_m):
+    """Undistorted pixels (N, 2) of corridor-frame points seen from a robot pose with MOUNT."""
+    rotation = rotation_corridor_from_camera(yaw_rad, MOUNT.pitch_rad)
+    rays = (np.asarray(points_m, dtype=np.float64) - camera_position(x_m, y_m, yaw_rad, MOUNT)) @ rotation
+    pixels = rays @ np.asarray(camera.K).T
+    return pixels[:, :2] / pixels[:, 2:]
+
+
+def _segments(camera, x_m, y_m, yaw_rad, ends_m):
+    """Segments (N, 4) of corridor-frame end-point pairs (N, 2, 3), with Hough-like support and residuals."""
+    pixels = _project(camera, x_m, y_m, yaw_rad, np.asarray(ends_m, dtype=np.float64).reshape(-1, 3))
+    lines = pixels.reshape(-1, 4)
+    support = np.linalg.norm(lines[:, 2:] - lines[:, :2], axis=1)
+    return lines, support, np.full(len(lines), 0.3)
+
+
+def _door_edges(y_m, xs_m):
+    return [((x, y_m, 0.1), (x, y_m, 2.0)) for x in xs_m]
+
+
+def test_two_corridor_lines_and_the_calibrated_horizon_give_the_vp():
+    """Only the two floor corners run along the corridor (the door edges are vertical): the search
+    finds the vertical, the pitch retry too few lines, and the two lines meeting on the horizon the VP."""
+    yaw_rad = math.radians(7.0)
+    half = CORRIDOR.width_m / 2
+    ends = [((3.0, half, 0.0), (7.0, half, 0.0)), ((3.5, -half, 0.0), (8.0, -half, 0.0))]
+    ends += _door_edges(half, (4.0, 5.5, 7.0)) + _door_edges(-half, (4.5, 6.0, 7.5))
+    lines, support, residual = _segments(IDEAL, 0.0, 0.1, yaw_rad, ends)
+    vision = pipeline(IDEAL)
+    weights = support / residual**2
+    assert isinstance(find_vanishing_point(lines, weights, IDEAL, vision._vanishing_prior(None)), NoVanishingPoint)
+    found, error, from_pair = vision._vanishing_step(lines, support, residual, weights, None)
+    assert error is None and from_pair, error
+    assert sorted(found.inliers) == [0, 1]
+    truth = vanishing_point(IDEAL, yaw_rad, MOUNT.pitch_rad)
+    miss = found.point_px - truth
+    assert float(miss @ np.linalg.solve(found.cov_px2, miss)) < 9.0
+    yaw, pitch = yaw_pitch_from_vanishing_point(IDEAL, *found.point_px)
+    assert math.degrees(yaw) == pytest.approx(7.0, abs=0.05)
+    assert math.degrees(pitch) == pytest.approx(4.0, abs=0.05)
+    assert np.all(np.linalg.eigvalsh(found.cov_px2) > 0)
+
+
+def _towards(start, target, reach):
+    """A segment from ``start`` a share ``reach`` of the way to ``target`` (pixels)."""
+    start, target = np.asarray(start, dtype=np.float64), np.asarray(target, dtype=np.float64)
+    return (*start, *(start + reach * (target - start)))
+
+
+@pytest.mark.parametrize("case", ["off the horizon", "crossing", "two pairs"])
+def test_two_lines_that_are_not_the_corridors_are_refused(case):
+    """Two lines meeting 8 deg below the horizon, two lines crossing on it, or two pairs meeting on
+    it at different points give no VP (with scene-vertical edges, which the search returns)."""
+    horizon_v = IDEAL.cy - IDEAL.fy * math.tan(MOUNT.pitch_rad)
+    below_v = IDEAL.cy - IDEAL.fy * math.tan(MOUNT.pitch_rad - math.radians(8.0))
+    down_vp = (IDEAL.cx, IDEAL.cy + IDEAL.fy / math.tan(MOUNT.pitch_rad))
+    verticals = [_towards((u, 60.0), down_vp, 0.05) for u in (60.0, 200.0, 420.0, 580.0, 120.0, 500.0)]
+    on_horizon, elsewhere, below = (250.0, horizon_v), (450.0, horizon_v), (320.0, below_v)
+    pairs = {"off the horizon": [_towards((100.0, 470.0), below, 0.8), _towards((600.0, 470.0), below, 0.8)],
+             "crossing": [_towards((150.0, horizon_v - 60.0), on_horizon, 1.9),
+                          _towards((150.0, horizon_v + 80.0), on_horizon, 1.9)],
+             "two pairs": [_towards((30.0, 470.0), on_horizon, 0.8), _towards((30.0, 10.0), on_horizon, 0.8),
+                           _towards((630.0, 470.0), elsewhere, 0.8), _towards((630.0, 10.0), elsewhere, 0.8)]}
+    lines = np.array(pairs[case] + verticals, dtype=np.float64)
+    support = np.linalg.norm(lines[:, 2:] - lines[:, :2], axis=1)
+    residual = np.full(len(lines), 0.3)
+    found, error, from_pair = pipeline(IDEAL)._vanishing_step(lines, support, residual, support / residual**2, None)
+    assert not from_pair and error is not None and "pairs of lines meet on the calibrated horizon" in error, error
