@@ -215,3 +215,27 @@ def test_two_lines_that_are_not_the_corridors_are_refused(case):
     residual = np.full(len(lines), 0.3)
     found, error, from_pair = pipeline(IDEAL)._vanishing_step(lines, support, residual, support / residual**2, None)
     assert not from_pair and error is not None and "pairs of lines meet on the calibrated horizon" in error, error
+
+
+@pytest.mark.parametrize("x_m,y_m,yaw_deg,noise_seed", [(26.49510324331941, -0.07477137515092447, 4.8085380806151115, 1024983737),
+                                                        (40.09026731414186, 0.2991963797161148, -7.108531010406729, 651194369),
+                                                        (19.96565701393249, 0.07690764311626208, 1.112803124499095, 297556289)])
+def test_degraded_render_with_two_corridor_lines_is_measured_from_the_horizon_pair(monkeypatch, x_m, y_m, yaw_deg,
+                                                                                  noise_seed):
+    """Degraded small renders (poses found by scanning random ones) where no search finds three
+    lines along the corridor: the pair meeting on the calibrated horizon gives the VP, and the
+    corner fit confirms the known pose."""
+    used_pair = []
+    step = VisionPipeline._vanishing_step
+
+    def recording_step(self, *args):
+        found = step(self, *args)
+        used_pair.append(found[2])
+        return found
+
+    monkeypatch.setattr(VisionPipeline, "_vanishing_step", recording_step)
+    image = degrade(render(SMALL, x_m, y_m, yaw_deg), np.random.default_rng(noise_seed), noise_std=5.0,
+                    motion_blur_px=3.0, motion_blur_angle_rad=0.5, blur_sigma_px=0.8, jpeg_quality=70)
+    measurement = pipeline(SMALL).measure(image)
+    assert used_pair == [True]
+    assert_pose(measurement, y_m, yaw_deg, yaw_tol_deg=0.3, lateral_tol_m=0.02)
