@@ -169,7 +169,9 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
     for key in range(n_tiles * n_theta):
         key_start[key + 1] += key_start[key]
     order = np.empty(n_pixels, np.uint64)
-    fill = key_start[:-1].copy()
+    fill = np.empty(n_tiles * n_theta, np.int64)
+    for key in range(n_tiles * n_theta):  # a loop: numba copies a slice element by element
+        fill[key] = key_start[key]        # through its generic iterator, 10x slower
     for p in range(n_pixels):
         order[fill[key_of[p]]] = p
         fill[key_of[p]] += 1
@@ -233,7 +235,9 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
     # free pixels per (tile, angle bin): a peak whose bins hold fewer than peak_votes free pixels
     # cannot have that many candidates (a quarter of the peaks on renders, mostly the neighbours
     # of a line just taken), so it is passed over without looking at its pixels
-    free_in_key = key_start[1:] - key_start[:-1]
+    free_in_key = np.empty(n_tiles * n_theta, np.int64)
+    for key in range(n_tiles * n_theta):  # a loop, not an expression on slices (see _bucket_pixels)
+        free_in_key[key] = key_start[key + 1] - key_start[key]
 
     for tile in range(n_tiles):
         tile_seg_start[tile] = n_segments
