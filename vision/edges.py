@@ -34,7 +34,7 @@ class EdgePixels:
     unit_gradient : ndarray, shape (K, 2), float64
         The gradient divided by its length, (cos, sin) of the exact gradient direction (which
         ``direction_rad`` approximates to 1e-5 rad); the Hough's orientation and polarity tests use
-        it, and dividing costs a tenth of a cos and a sin per pixel.
+        it (two divisions here instead of a cos and a sin per pixel there).
     """
 
     col_px: np.ndarray
@@ -94,8 +94,8 @@ def _subpixel_edges(edge_map, grad_x, grad_y):
     height, width = edge_map.shape
     # The edge map is mostly zero: test it eight bytes at a time, and list the edge pixels without
     # a branch per byte; then one pass over the list. Every index is unsigned, so that numba emits
-    # no negative-index wrap-around per access (together about half the time of a loop over
-    # (row, col) doing both).
+    # no negative-index wrap-around per access (together 40 % less time than one loop over
+    # (row, col) doing both on the renders, 10 % less on the photographs' denser edge maps).
     flat = edge_map.reshape(-1)
     n_words = flat.size // 8
     words = flat[:8 * n_words].view(np.uint64)
