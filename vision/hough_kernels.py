@@ -193,8 +193,9 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
     tile_start = key_start[::n_theta]
     n_rho = int(rho_lut.max()) + 1
     acc = np.zeros((n_rho, n_theta), np.int32)
-    # The voting loops index flat views with unsigned offsets: numba then emits no negative-index
-    # wrap-around per access (about a tenth of the kernel's time).
+    # Pixel lists (order, candidates, seg_pixels) are unsigned and the voting loops index flat
+    # views with unsigned offsets: numba then emits no negative-index wrap-around per access
+    # (together a tenth of the kernel's time, measured on renders and photographs).
     acc_flat = acc.reshape(-1)
     lut_flat = rho_lut.reshape(-1)
     theta_stride = np.uint64(n_theta)
