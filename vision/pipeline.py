@@ -31,8 +31,7 @@ from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_van
 from .hough import HoughParams, detect_segments
 from .line_classes import BASEBOARD, CORNER_CODES, THROUGH_VP, ClassifyParams, classify_lines
 from .pipeline_kernels import segment_terms
-from .uncertainty import DEFAULT_UNCERTAINTY, UncertaintyParams, vp_cov_terms, vp_lines_terms, yaw_var_from_vp
-from .uncertainty import _through_lines as through_lines
+from .uncertainty import DEFAULT_UNCERTAINTY, UncertaintyParams, through_lines, vp_cov_terms, vp_lines_terms, yaw_var_from_vp
 from .vanishing import NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior, find_vanishing_point, horizon_pairs
 
 #: RMS of a parabola's points about its least-squares line, per unit of sagitta: sqrt(4/45)

@@ -87,10 +87,35 @@ DEFAULT_UNCERTAINTY = UncertaintyParams()
 EXACT_CALIBRATION = UncertaintyParams(calibration_std_px=0.0, focal_length_rel_std=0.0)
 
 
-def _through_lines(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
-                   noise_floor_px: float, support_correlation: float
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unit normals (M, 2), midpoints (M, 2) and variances (M,) of how far each line passes the VP."""
+def through_lines(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
+                  noise_floor_px: float, support_correlation: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How far each line passes a point, with its variance: the per-line model of the lines term.
+
+    Parameters
+    ----------
+    lines_px : ndarray, shape (M, 4)
+        Segments x1, y1, x2, y2 in undistorted pixels.
+    support : ndarray, shape (M,)
+        Supporting edge pixels of each segment.
+    residual_px : ndarray, shape (M,)
+        RMS orthogonal fit residual of each segment, pixels.
+    vp_px : ndarray, shape (2,)
+        The point (the VP), pixels.
+    noise_floor_px : float
+        Smallest per-pixel noise assumed, pixels.
+    support_correlation : float
+        Neighbouring edge pixels per independent sample.
+
+    Returns
+    -------
+    normal : ndarray, shape (M, 2)
+        Unit normal of each segment.
+    mid : ndarray, shape (M, 2)
+        Midpoint of each segment, pixels.
+    variance : ndarray, shape (M,)
+        Variance of the distance at which each segment's line passes ``vp_px``, pixels^2.
+    """
     direction = lines_px[:, 2:] - lines_px[:, :2]
     length = np.maximum(np.linalg.norm(direction, axis=1), 1e-9)
     normal = np.column_stack([-direction[:, 1], direction[:, 0]]) / length[:, None]
@@ -141,7 +166,7 @@ def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     no_cov, no_shift = np.full((2, 2), np.inf), np.zeros(2)
     if len(lines_px) < 2:
         return no_cov, no_shift
-    normal, mid, variance = _through_lines(lines_px, support, residual_px, vp_px, noise_floor_px, support_correlation)
+    normal, mid, variance = through_lines(lines_px, support, residual_px, vp_px, noise_floor_px, support_correlation)
     inverse = _inverse_2x2((normal / variance[:, None]).T @ normal)
     if inverse is None:
         return no_cov, no_shift
