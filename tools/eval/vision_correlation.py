@@ -37,6 +37,7 @@ from robotd.drivers.sim.render import degrade
 from robotd.factory import build_pipeline
 from robotd.simchild import default_config
 from robotd.simlog import SimSettings, simulate
+from robotd.tools.eval.consistency import z_stats
 from robotd.vision.pipeline import Prior, VisionPipeline
 
 LAGS_FRAMES = (1, 2, 3, 5, 7, 10, 15, 20, 30, 40, 60)
@@ -193,14 +194,12 @@ def component_report(name: str, unit: str, scale: float, gross: float, errors: l
     e = np.concatenate(errors)
     s = np.concatenate(stds)
     ok = np.isfinite(e)
-    z = np.abs(e[ok] / s[ok])
     ordinary_frames = ok & (np.abs(np.nan_to_num(e)) <= gross)
     print(f"{name}: {int(ok.sum())} of {e.size} frames accepted, {int(ok.sum() - ordinary_frames.sum())} off by "
           f"more than {scale * gross:g} {unit}; the others' error mean {scale * np.mean(e[ordinary_frames]):.3f} "
           f"{unit}, std {scale * np.std(e[ordinary_frames]):.3f} {unit}; reported std median "
           f"{scale * np.median(s[ok]):.3f} {unit}", file=out)
-    print(f"  |z| = |error| / reported std: median {np.median(z):.2f} (Gaussian 0.67), beyond 3: "
-          f"{100 * np.mean(z > 3):.1f} %, beyond 5: {100 * np.mean(z > 5):.1f} %, max {np.max(z):.1f}", file=out)
+    print(f"  |z| = |error| / reported std (a Gaussian: median 0.67): {z_stats(e[ok] / s[ok]).row()}", file=out)
     ordinary = [np.where(np.abs(run) > gross, np.nan, run) for run in errors]
     rho = {lag: autocorrelation(ordinary, lag) for lag in LAGS_FRAMES}
     print("  autocorrelation by lag (frames): " + ", ".join(f"{lag}: {rho[lag]:.2f}" for lag in LAGS_FRAMES),
