@@ -330,8 +330,9 @@ class VisionPipeline:
         if len(pairs) != 1:
             return NoVanishingPoint(f"{len(pairs)} pairs of lines meet on the calibrated horizon (need exactly 1)")
         index = pairs[0, :2].astype(np.int64)
-        horizon_v = self.camera.cy - self.camera.fy * math.tan(pitch_rad)
-        horizon_var = (self.camera.fy * limits.prior_pitch_std_rad / math.cos(pitch_rad)**2)**2
+        # the horizon's v and its variance: the VP's v at yaw 0 and the calibrated pitch's std
+        horizon_v = float(vanishing_point(self.camera, 0.0, pitch_rad)[1])
+        horizon_var = float(_vp_cov_from_yaw_pitch(self.camera, 0.0, pitch_rad, 0.0, limits.prior_pitch_std_rad**2)[1, 1])
         normal, mid, variance = through_lines(ideal[index], support[index], residual[index], pairs[0, 2:],
                                               self.match.pixel_noise_floor_px, self.match.support_correlation)
         information = (normal / variance[:, None]).T @ normal + np.diag([0.0, 1.0 / horizon_var])

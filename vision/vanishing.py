@@ -43,6 +43,7 @@ from .vanishing_kernels import (
     FOUND,
     NOT_ORTHOGONAL,
     PARALLEL,
+    geometry_kernel,
     prepare_lines,
     prior_kernel,
     search_kernel,
@@ -282,13 +283,11 @@ def horizon_pairs(lines_px: np.ndarray, weights: np.ndarray, camera: CameraModel
     ndarray, shape (K, 4)
         i, j (indices into ``lines_px``, i < j) and the intersection u, v (pixels) of each pair.
     """
-    lines = np.asarray(lines_px, dtype=np.float64).reshape(-1, 4)
+    lines = np.ascontiguousarray(lines_px, dtype=np.float64).reshape(-1, 4)
     direction = lines[:, 2:] - lines[:, :2]
-    length = np.linalg.norm(direction, axis=1)
-    start = np.column_stack([lines[:, :2], np.ones(len(lines))])
-    homogeneous = np.cross(start, np.column_stack([lines[:, 2:], np.ones(len(lines))]))
-    normals = np.cross(start @ camera.K_inv.T, np.column_stack([lines[:, 2:], np.ones(len(lines))]) @ camera.K_inv.T)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
+    homogeneous = np.cross(np.column_stack([lines[:, :2], np.ones(len(lines))]),
+                           np.column_stack([lines[:, 2:], np.ones(len(lines))]))
+    _, length, normals, _ = geometry_kernel(lines, camera.K_inv)
     up = rotation_corridor_from_camera(0.0, pitch_rad)[2]    # the corridor's up, camera frame
     vertical = np.abs(normals @ up) < math.sin(pitch_tolerance_rad)
     usable = np.flatnonzero((np.asarray(weights) > 0) & (length >= min_length_px) & ~vertical)
