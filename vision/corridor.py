@@ -26,7 +26,8 @@ rival of nearly the same score elsewhere whose own lines check each other (any r
 winner rests on one wall), and, with corners on two rays, a camera height solved freely from them
 that agrees with the mount. A baseboard shows the same edges on both walls (one band of one
 material), and a segment above the camera no longer than a door head or light fitting is no
-ceiling corner.
+ceiling corner. A lower segment that a floor line across the corridor crosses in the image is on the
+floor itself (the floor inside the corridor images to one side of a wall's foot and baseboard top).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ import numpy as np
 from .camera_model import CameraModel
 from .corridor_kernels import (
     candidate_geometry,
+    crossed_by_floor_lines,
     floor_seam_ends,
     grow_hypotheses,
     hypothesis_seeds,
@@ -241,6 +243,13 @@ class _Candidates:
         """Segments below the horizon: floor corners, or the tops of baseboards."""
         return self.corner_z_m == 0.0
 
+    def without(self, dropped: np.ndarray) -> _Candidates:
+        """These candidates but those where ``dropped`` (M,) bool is set."""
+        kept = ~dropped
+        return _Candidates(self.index[kept], self.corner[kept], self.wall_y_m[kept], self.corner_z_m[kept],
+                           self.midpoint_px[kept], self.cot[kept], self.cot_std[kept], self.half_width_m,
+                           self.vp_straddled)
+
     def corner_std(self, height_m: float, floor_m: float) -> np.ndarray:
         return np.hypot(np.abs(self.corner_z_m - height_m) * self.cot_std, floor_m)
 
@@ -394,7 +403,9 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     elements = strong_corners + strong_sides
     # a baseboard top on one wall only just fixes the baseboard's height: it says nothing about y
     walls = set(candidates.wall_y_m[strong & (best.corners if strong_sides < 2 else strong)].tolist())
-    dof = elements - (2 if best.baseboard_m is not None else 1)
+    # the baseboard's height is an unknown only where a well-measured top must be explained by it:
+    # weak tops (short, far) fix it and check nothing, and do not use up a well-measured element
+    dof = elements - (2 if best.baseboard_m is not None and strong_sides > 0 else 1)
     # Lines on one wall check little: a baseboard top and a poster edge can stand in for its floor
     # and ceiling corners (the camera then seems ~30% nearer or farther). A baseboard pair alone
     # fits exactly, but only heights in the baseboard range pass, which seams never reach.
@@ -464,7 +475,12 @@ def _lateral_with_covariance(candidates: _Candidates, best: _Hypothesis, weights
                                      height, params.lateral_model_std_m)
     dof = int(np.count_nonzero(used)) - (2 if best.baseboard_m is not None else 1)
     if dof > 0 and best.chi2 > dof:
-        cov = cov * (best.chi2 / dof)  # scatter larger than modelled: trust the scatter
+        # scatter larger than modelled: trust the scatter, for the lateral position the rows give.
+        # The yaw is the VP's alone (its own scatter is in the VP covariance): scaling the lateral
+        # row and column by sqrt(chi2 / dof) keeps the correlation and leaves the yaw variance as it is
+        scale = math.sqrt(best.chi2 / dof)
+        cov[1, :] *= scale
+        cov[:, 1] *= scale
     return float(nominal[1]), cov
 
 
@@ -509,11 +525,19 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     if len(candidates.index) == 0:
         return NoCornerFit("no segments run to the vanishing point away from the horizon")
 
+    transverse = np.ascontiguousarray(lines_px[classes == TRANSVERSE])
+    crossed = crossed_by_floor_lines(lines_px, candidates.index, candidates.lower, transverse, to_corridor[1:3],
+                                     params.seam_end_error_px)
+    if crossed.any():
+        candidates = candidates.without(crossed)
+        if len(candidates.index) == 0:
+            return NoCornerFit("every segment running to the vanishing point away from the horizon is crossed by a floor line")
+
     prior_camera_y = None
     if prior_lateral is not None:
         offset = mount.forward_m * math.sin(yaw) + mount.left_m * math.cos(yaw)
         prior_camera_y = (prior_lateral[0] + offset, prior_lateral[1])
-    floor_seams = _FloorSeams.from_lines(lines_px[classes == TRANSVERSE], to_corridor, vp_cov_px2, height, corridor,
+    floor_seams = _FloorSeams.from_lines(transverse, to_corridor, vp_cov_px2, height, corridor,
                                          params)
     corner_std = candidates.corner_std(height, params.lateral_floor_m)
     best = _best_hypothesis(candidates, corner_std, height, prior_camera_y, params, floor_seams)

@@ -632,3 +632,63 @@ def solve_height(cot, wall_y, corner_z, corner_index, corners, weights):
     if not distinct or det <= 1e-8 * trace * trace:
         return math.nan, math.nan
     return (a11 * r2 - a12 * r1) / det, math.sqrt(a11 / det)
+
+
+@_kernel
+def crossed_by_floor_lines(lines, index, lower, transverse, to_corridor, end_error_px):
+    """Which lower candidates a transverse floor segment crosses in the image, shape (M,) bool.
+
+    Parameters
+    ----------
+    lines : ndarray, shape (N, 4)
+        All segments' undistorted end points, pixels.
+    index : ndarray, shape (M,) int
+        The candidates' rows in ``lines``; ``lower`` (M,) bool: those below the horizon.
+    transverse : ndarray, shape (K, 4)
+        Segments running across the corridor, pixels; only those wholly below the horizon are
+        floor lines (floor seams, a door's threshold).
+    to_corridor : ndarray, shape (2, 3)
+        The y and z rows of R K^-1.
+    end_error_px : float
+        Pixel error of a segment's end: a crossing counts only when both ends of the transverse
+        segment lie farther than this on either side of the candidate's line, at a point farther
+        than this inside the candidate's ends.
+
+    Notes
+    -----
+    The floor inside the corridor images to one side of a wall's foot line (and of the baseboard
+    top above it), so a floor line cannot cross either where that wall stands, and the wall stands
+    wherever its foot line is seen. A line crossed by a floor line is a floor line itself.
+    """
+    out = np.zeros(len(index), dtype=np.bool_)
+    below = np.zeros(transverse.shape[0], dtype=np.bool_)
+    for t in range(transverse.shape[0]):
+        below[t] = True
+        for e in range(2):
+            x, y = transverse[t, 2 * e], transverse[t, 2 * e + 1]
+            below[t] = below[t] and x * to_corridor[1, 0] + y * to_corridor[1, 1] + to_corridor[1, 2] < 0
+    for k in range(len(index)):
+        if not lower[k]:
+            continue
+        qx, qy = lines[index[k], 0], lines[index[k], 1]
+        dx, dy = lines[index[k], 2] - qx, lines[index[k], 3] - qy
+        length = math.sqrt(dx * dx + dy * dy)
+        if not length > 2 * end_error_px:
+            continue
+        ux, uy = dx / length, dy / length
+        for t in range(transverse.shape[0]):
+            if not below[t]:
+                continue
+            # signed distances of the transverse ends from the candidate's line, and where along it
+            # the transverse segment crosses
+            d1 = (transverse[t, 0] - qx) * -uy + (transverse[t, 1] - qy) * ux
+            d2 = (transverse[t, 2] - qx) * -uy + (transverse[t, 3] - qy) * ux
+            if not (d1 * d2 < 0 and min(abs(d1), abs(d2)) > end_error_px):
+                continue
+            a1 = (transverse[t, 0] - qx) * ux + (transverse[t, 1] - qy) * uy
+            a2 = (transverse[t, 2] - qx) * ux + (transverse[t, 3] - qy) * uy
+            along = a1 + (a2 - a1) * d1 / (d1 - d2)
+            if end_error_px < along < length - end_error_px:
+                out[k] = True
+                break
+    return out

@@ -139,11 +139,24 @@ def test_corner_and_baseboard_top_of_one_wall_give_the_camera_y():
 
 def test_a_floor_seam_beside_one_walls_corner_and_baseboard_makes_it_ambiguous():
     """A seam on the floor, the corner and the baseboard top of one wall: seam = corner and corner =
-    baseboard top fit as well as the truth (the camera 23 cm nearer that wall)."""
+    baseboard top fit as well as the truth (the camera 23 cm nearer that wall), while no floor line
+    across tells the seam from the corner (the last line of ``corridor_lines`` is one: left out)."""
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12), (0.4, 0.0)])
+    result = fit(lines[:-1], yaw, mount)
+    assert isinstance(result, NoCornerFit) and "ambiguous" in result.reason
+
+
+def test_a_floor_line_crossing_a_seam_shows_it_is_no_corner():
+    """The same lines with a floor seam across, from y -0.8 to 0.8 m at 6 m: it crosses the seam at
+    y 0.4 m in the image, which therefore lies on the floor; the floor inside the corridor images to one
+    side of a wall's foot, so no floor line can cross a corner or baseboard top. The truth remains."""
     yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
     lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12), (0.4, 0.0)])
     result = fit(lines, yaw, mount)
-    assert isinstance(result, NoCornerFit) and "ambiguous" in result.reason
+    assert not isinstance(result, NoCornerFit), result
+    assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
+    assert result.baseboard_height_m == pytest.approx(0.12, abs=1e-6)
 
 
 def test_corners_of_one_wall_alone_are_not_enough():
@@ -304,6 +317,8 @@ def test_a_floor_line_across_beyond_a_wall_refutes_one_walls_corner_and_baseboar
     a wall. One wall's lines are checked by nothing else, so that contradiction refuses them."""
     yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
     lines = corridor_lines(yaw, mount, -0.2, corners=("floor_left",), impostors=[(1.0, 0.12)])
-    across = project_segment([4.0, -0.5, 0.0], [4.0, 1.8, 0.0], yaw, mount, -0.2)   # 0.8 m beyond the left wall
+    # 0.8 m beyond the left wall, at 2.5 m: nearer than the corner segment starts (3 m), so it crosses
+    # no line in the image (a crossing alone would show the corner to be a floor line)
+    across = project_segment([2.5, -0.5, 0.0], [2.5, 1.8, 0.0], yaw, mount, -0.2)
     result = fit(np.vstack([lines, across]), yaw, mount)
     assert isinstance(result, NoCornerFit) and "check each other" in result.reason
