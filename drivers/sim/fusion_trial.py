@@ -46,18 +46,32 @@ OUTLIER_FRACTION = 0.05
 #   robotd.tools.eval.vision_correlation``): 320x240 at 15 fps share 0.27 (yaw) / 0.30 (lateral),
 #   tau 1.12 s; 640x480 at 30 fps share 0.37 / 0.26, tau 0.17-0.24 s. Share 0.30 and the longest tau,
 #   1.1 s, are taken (the longer, the less a stream of frames is worth: conservative).
-# - the scale: the reported yaw std is York Urban's median error (0.29 deg, ``eval.vp_real``) over
-#   the model's median |z| (0.82): 0.35 deg; the lateral std 1.5 cm, as for independent vision.
+# - the scale (what vision reports with each frame): a corridor robot's camera looks along the
+#   corridor, so the corridor's vanishing point is near the image centre (within the camera's half
+#   field of view, and within 20 deg while the mission weaves): the York Urban images of that kind are
+#   the "forward" group of ``eval.vp_real`` (a true direction within 25 deg of the optical axis, 23
+#   images), for which the pipeline reports a median yaw std of 0.245 deg (the focal-length term,
+#   84-88 % of the variance, grows with sin 2 yaw and is small near the axis): 0.25 deg. Their errors
+#   are milder than the model says (median 0.13-0.16 deg, halves 0.10 / 0.13-0.18; median |z|
+#   0.47-0.56, halves up to 0.78, none beyond 3, against the model's 0.205 deg, 0.82 and 6.8 %): the
+#   Student-t fitted to all images is kept as a margin. The lateral std 1.5 cm, as for independent
+#   vision. The "stress" model reports 0.35 deg instead: all images' median error (0.29 deg) over
+#   the model's median |z| (0.82), images looking at least 25 deg sideways included (median |z|
+#   0.93-1.01, 12-16 % beyond 3), which a corridor robot does not take.
 REALISTIC_T_DOF = 3.0
 REALISTIC_T_SCALE = 1.07
 REALISTIC_CORRELATED_SHARE = 0.30
 REALISTIC_CORRELATION_S = 1.1
-REALISTIC_YAW_STD_RAD = math.radians(0.35)
+REALISTIC_YAW_STD_RAD = math.radians(0.25)
+STRESS_YAW_STD_RAD = math.radians(0.35)
 # The Bayesian test's Mahalanobis limit for a converged filter fed that vision, in units of the
 # Student-t's scale (d^2 < 2 ln(p0 / (1 - p0) / (2 pi V sqrt|S|)) with p0 0.9, V = pi x 2 m and
 # sqrt|S| of a frame of it): errors beyond it are rejected.
 GATE_LIMIT_Z = 3.75
-VISION_MODELS = ("independent", "realistic")
+VISION_MODELS = ("independent", "realistic", "stress")
+# the reported yaw std of each model (the realistic ones share SceneError)
+VISION_YAW_STD_RAD_BY_MODEL = {"independent": VISION_YAW_STD_RAD, "realistic": REALISTIC_YAW_STD_RAD,
+                               "stress": STRESS_YAW_STD_RAD}
 # a measurement off by more than this is a gross error (the vision issue's threshold): the test
 # should reject it
 GROSS_YAW_RAD, GROSS_LATERAL_M = math.radians(3.0), 0.15
@@ -85,6 +99,7 @@ class RunSpec:
     vision_correlation_s: float = REALISTIC_CORRELATION_S   # tau of the realistic model
     vision_correlated_share: float = 0.0    # FusionConfig.vision_correlated_share of the filter
     vision_correlation_m: float = 0.5       # FusionConfig.vision_correlation_m of the filter
+    wait_localised: bool = True             # stand until the filter accepts an image, as the daemon does
 
 
 @dataclass
@@ -107,6 +122,7 @@ class RunResult:
     gross_rejected: int                            # measurements off by > 3 deg or 15 cm, rejected
     gross_accepted: int                            # ... and accepted by the test
     counters: dict[str, int] = field(default_factory=dict)
+    standing_s: float = 0.0                        # stood before the first accepted image (wait_localised)
 
 
 def student_t_density(t: np.ndarray, dof: float) -> np.ndarray:
@@ -200,11 +216,13 @@ def stream_covariance_scale(vision_rate_hz: float, error_variance: float = 1.0,
 
 
 def vision_measurement(pose: tuple[float, float, float], rng: np.random.Generator,
-                       scene: SceneError | None = None, t_s: float = 0.0) -> tuple[float, float] | None:
+                       scene: SceneError | None = None, t_s: float = 0.0,
+                       yaw_std_rad: float = REALISTIC_YAW_STD_RAD) -> tuple[float, float] | None:
     """(yaw_rad, lateral_m) as vision reports it for a true pose, an outlier, or None if blind.
 
     Without ``scene`` the noise is independent Gaussian with the reported std devs; with it, the
-    scene's error at ``t_s`` times the realistic model's std devs (:func:`reported_covariance`).
+    scene's error at ``t_s`` times the reported std devs of a realistic model (``yaw_std_rad``:
+    :data:`REALISTIC_YAW_STD_RAD` or :data:`STRESS_YAW_STD_RAD`; :func:`reported_covariance`).
     """
     _, y, yaw = pose
     if abs(math.sin(yaw)) > math.sin(CAMERA_HALF_FOV_RAD):
@@ -217,15 +235,14 @@ def vision_measurement(pose: tuple[float, float, float], rng: np.random.Generato
     lateral = -y if facing_back else y
     if scene is not None:
         z = scene.at(t_s)
-        return yaw_meas + z[0] * REALISTIC_YAW_STD_RAD, lateral + z[1] * VISION_LATERAL_STD_M
+        return yaw_meas + z[0] * yaw_std_rad, lateral + z[1] * VISION_LATERAL_STD_M
     return (yaw_meas + rng.normal(0.0, VISION_YAW_STD_RAD),
             lateral + rng.normal(0.0, VISION_LATERAL_STD_M))
 
 
 def reported_covariance(vision_model: str) -> np.ndarray:
     """The covariance (2, 2) that simulated vision reports with each measurement."""
-    yaw_std = REALISTIC_YAW_STD_RAD if vision_model == "realistic" else VISION_YAW_STD_RAD
-    return np.diag([yaw_std**2, VISION_LATERAL_STD_M**2])
+    return np.diag([VISION_YAW_STD_RAD_BY_MODEL[vision_model] ** 2, VISION_LATERAL_STD_M**2])
 
 
 def is_gross(pose: tuple[float, float, float], measured: tuple[float, float]) -> bool:
@@ -297,7 +314,7 @@ def _set_up(spec: RunSpec) -> _Trial:
     x, y, yaw = rng.normal(0.0, [config.x_std_m, config.y_std_m, config.yaw_std_rad])
     plant = DiffDrivePlant(params, float(x), float(y), float(yaw), rng=np.random.default_rng(spec.seed + 1000))
     scene = (SceneError(np.random.default_rng([spec.seed, 3]), spec.vision_correlation_s)
-             if spec.vision_model == "realistic" else None)
+             if spec.vision_model != "independent" else None)
     return _Trial(np.array([scale_r, scale_l, scale_b]), plant, Estimator(config), rng, scene)
 
 
@@ -327,11 +344,18 @@ class _Trace:
         self.params.append(estimate.state[3:].copy())
 
 
-def _drive(spec: RunSpec, trial: _Trial) -> _Trace:
-    """Step the plant once per encoder sample, feed encoders and delayed vision, score at 10 Hz."""
+def _drive(spec: RunSpec, trial: _Trial) -> tuple[_Trace, float]:
+    """Step the plant once per encoder sample, feed encoders and delayed vision, score at 10 Hz.
+
+    With ``spec.wait_localised`` the robot stands until the filter has accepted an image, as the
+    daemon's localisation guard (``robotd.navigation.guard``: ``not_localised``) holds a goal until
+    then, and the run is ``spec.duration_s`` of driving from there, scored on the driving time.
+    Returns the trace and the time stood before driving, seconds.
+    """
     dt_s = 1.0 / spec.encoder_rate_hz
     plant, estimator, rng = trial.plant, trial.estimator, trial.rng
     R = reported_covariance(spec.vision_model)
+    yaw_std_rad = VISION_YAW_STD_RAD_BY_MODEL[spec.vision_model]
     steps_per_frame = max(1, round(spec.encoder_rate_hz / spec.vision_rate_hz))
     delay_steps = round(spec.vision_delay_s / dt_s)
     jitter_steps = round(0.02 / dt_s) + 1              # up to 20 ms more processing time
@@ -342,15 +366,24 @@ def _drive(spec: RunSpec, trial: _Trial) -> _Trace:
     trace = _Trace()
     left, right = plant.ticks
     estimator.add_encoder(0.0, left, right)
-    for step in range(1, round(spec.duration_s / dt_s) + 1):
+    start_step = None if spec.wait_localised else 0   # the step from which the robot drives
+    run_steps = round(spec.duration_s / dt_s)
+    step = 0
+    while start_step is None or step < start_step + run_steps:
+        step += 1
         t = step * dt_s
-        left_cmd, right_cmd, spinning = lane_following_command(plant.pose, t, turn_at_s, turned, NOMINAL_BASE_M)
-        if spinning and math.cos(plant.pose[2]) < -0.999:
-            turned = True
-        plant.step(dt_s, left_cmd, right_cmd)
+        if start_step is None:
+            plant.step(dt_s, 0.0, 0.0)
+        else:
+            t_drive = (step - start_step) * dt_s
+            left_cmd, right_cmd, spinning = lane_following_command(plant.pose, t_drive, turn_at_s, turned,
+                                                                   NOMINAL_BASE_M)
+            if spinning and math.cos(plant.pose[2]) < -0.999:
+                turned = True
+            plant.step(dt_s, left_cmd, right_cmd)
         # a frame exposed now, with a jittered processing time
         if step % steps_per_frame == 0:
-            measured = vision_measurement(plant.pose, rng, trial.scene, t)
+            measured = vision_measurement(plant.pose, rng, trial.scene, t, yaw_std_rad)
             if measured is not None:
                 arrival = step + delay_steps + int(rng.integers(0, jitter_steps))
                 pending.append((arrival, t, measured[0], measured[1], is_gross(plant.pose, measured)))
@@ -361,15 +394,17 @@ def _drive(spec: RunSpec, trial: _Trial) -> _Trace:
             if item[4]:
                 trace.gross[decision.accepted] += 1
             pending.remove(item)
-        if step % eval_every == 0:
-            trace.score(t, trial)
-    return trace
+            if start_step is None and decision.accepted:
+                start_step = step
+        if start_step is not None and step > start_step and (step - start_step) % eval_every == 0:
+            trace.score((step - start_step) * dt_s, trial)
+    return trace, start_step * dt_s
 
 
 def simulate(spec: RunSpec) -> RunResult:
     """Drive one run and score the estimator against the truth."""
     trial = _set_up(spec)
-    trace = _drive(spec, trial)
+    trace, standing_s = _drive(spec, trial)
     scale_r, scale_l, scale_b = trial.scales
     times, errors = np.array(trace.times), np.array(trace.errors)
     odom_errors, params = np.array(trace.odom_errors), np.array(trace.params)
@@ -392,7 +427,7 @@ def simulate(spec: RunSpec) -> RunResult:
                   "(k_r+k_l)/2": settle_time(times, common_rel, SETTLE_COMMON)},
         nees=np.array(trace.nees), normalised_sq=np.mean(trace.normalised_sq, axis=0),
         gross_rejected=trace.gross[0], gross_accepted=trace.gross[1],
-        counters=trial.estimator.counters)
+        counters=trial.estimator.counters, standing_s=standing_s)
 
 
 def chi2_quantile(p: float, dof: float) -> float:

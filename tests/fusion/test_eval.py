@@ -12,14 +12,18 @@ from robotd.drivers.sim.fusion_trial import (
     REALISTIC_CORRELATION_S,
     REALISTIC_T_DOF,
     REALISTIC_T_SCALE,
+    REALISTIC_YAW_STD_RAD,
+    STRESS_YAW_STD_RAD,
     RunSpec,
     SceneError,
     chi2_quantile,
     nees_summary,
     realistic_filter_scales,
+    reported_covariance,
     scene_filter_config,
     simulate,
     stream_covariance_scale,
+    vision_measurement,
     with_vision_error,
 )
 from robotd.fusion.estimator import CAMERA_VISION_ERROR
@@ -133,3 +137,30 @@ def test_correlation_tool_measures_rendered_frames(capsys):
     out = capsys.readouterr().out
     assert "yaw: " in out and "lateral: " in out and "autocorrelation by lag" in out
     assert "fitted by z = 1.07 x Student-t with 3 dof" in out
+
+
+def test_the_robot_stands_until_the_filter_accepts_an_image():
+    # as the daemon's localisation guard holds a goal until then; the run is scored on the driving time
+    spec = RunSpec(seed=1, encoder_rate_hz=500.0, vision_rate_hz=15.0, duration_s=20.0)
+    waiting, at_once = simulate(spec), simulate(replace(spec, wait_localised=False))
+    assert at_once.standing_s == 0.0
+    # the first frame is exposed at 1/15 s and arrives 60-80 ms later (unless it is lost or rejected)
+    assert 1.0 / 15.0 + 0.06 <= waiting.standing_s <= 0.5
+    assert waiting.nees.size == at_once.nees.size == 200          # 20 s of driving at 10 Hz either way
+    # driving at once, the first 0.1 s is scored on the 2 deg prior (this seed: 1.7 deg off)
+    assert waiting.yaw_rms_rad < at_once.yaw_rms_rad
+
+
+def test_stress_model_is_the_realistic_error_on_all_images_reported_std():
+    # the same normalised errors, reported (and drawn) with all York Urban images' yaw std
+    assert reported_covariance("stress")[0, 0] == STRESS_YAW_STD_RAD**2 > reported_covariance("realistic")[0, 0]
+    assert reported_covariance("stress")[1, 1] == reported_covariance("realistic")[1, 1]
+    pose = (0.0, 0.1, 0.02)
+    errors = {}
+    for std in (REALISTIC_YAW_STD_RAD, STRESS_YAW_STD_RAD):
+        scene = SceneError(np.random.default_rng(4))
+        errors[std] = [vision_measurement(pose, np.random.default_rng(k), scene, k / 15.0, std) for k in range(40)]
+    for a, b in zip(errors[REALISTIC_YAW_STD_RAD], errors[STRESS_YAW_STD_RAD]):
+        if a is not None and abs(a[0] - pose[2]) < 0.01:       # not an outlier
+            assert math.isclose((b[0] - pose[2]) / (a[0] - pose[2]), STRESS_YAW_STD_RAD / REALISTIC_YAW_STD_RAD)
+            assert b[1] == a[1]

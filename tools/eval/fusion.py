@@ -16,16 +16,23 @@ squared (NEES) of the full state against its 95 % bounds.
 
 ``--vision realistic`` replaces the independent Gaussian vision errors by the realistic model of
 :class:`robotd.drivers.sim.fusion_trial.SceneError` (heavy-tailed, held while the same scene stays in
-view; parameters from ``python -m robotd.tools.eval.vp_real`` and ``python -m
-robotd.tools.eval.vision_correlation``); ``--filter`` says how the filter treats vision: ``as-is``
-trusts the reported covariance frame by frame (FusionConfig's defaults); ``stream`` sets
-``vision_covariance_scale`` and ``vision_update_scale`` for that model
+view; parameters from ``python -m robotd.tools.eval.vp_real``, its images looking along a scene
+direction as a corridor robot's camera does, and ``python -m robotd.tools.eval.vision_correlation``);
+``--vision stress`` is the same with the reported yaw std of all York Urban images, sideways views
+included (:data:`robotd.drivers.sim.fusion_trial.STRESS_YAW_STD_RAD`). ``--filter`` says how the
+filter treats vision: ``as-is`` trusts the reported covariance frame by frame (FusionConfig's
+defaults); ``stream`` sets ``vision_covariance_scale`` and ``vision_update_scale`` for that model
 (:func:`robotd.drivers.sim.fusion_trial.realistic_filter_scales`: the test sees each frame with
 the error's Student-t scale, the update weighs it by the variance of what passes times what the
 correlation costs a stream of frames at the run's rate); ``camera`` runs the daemon's default
 config for a real camera (:data:`robotd.fusion.estimator.CAMERA_VISION_ERROR`: the scene's error as
 two hidden Gauss-Markov states, a covariance scale for the heavy tail). ``--compare`` prints one
-summary row for each of: independent as-is and camera, realistic as-is, stream and camera.
+summary row for each of: independent as-is and camera, realistic as-is, stream and camera, stress
+camera.
+
+The robot stands until the filter has accepted an image (the daemon's localisation guard holds a
+goal until then: a fraction of a second), then drives for ``--duration-s``, scored over the driving
+time; ``--drive-at-once`` drives from t = 0 instead, scoring the first 0.1 s on the initial prior.
 
 The runs cycle through encoder rates of 1000, 500 and 200 Hz (the plant steps once per encoder
 sample) and vision rates of 15, 10 and 30 Hz. By default the filter's noise and priors match the
@@ -35,7 +42,8 @@ defaults instead, as a user would start.
 Usage::
 
     python -m robotd.tools.eval.fusion [--seeds 9] [--duration-s 60] [--encoder-rate-hz 1000] [--shipped-tuning]
-        [--vision independent|realistic] [--filter as-is|stream|camera] [--correlation-s 1.1] [--compare]
+        [--vision independent|realistic|stress] [--filter as-is|stream|camera] [--correlation-s 1.1] [--compare]
+        [--first-seed 0] [--drive-at-once]
 """
 
 from __future__ import annotations
@@ -92,14 +100,16 @@ def print_report(results: list[RunResult], out=sys.stdout) -> None:
 
 
 def default_specs(seeds: int, duration_s: float, encoder_rate_hz: float | None,
-                  shipped_tuning: bool = False) -> list[RunSpec]:
-    """Seeds cycling through encoder rates 1000/500/200 Hz and vision rates 10/15/30 Hz."""
+                  shipped_tuning: bool = False, first_seed: int = 0, wait_localised: bool = True) -> list[RunSpec]:
+    """Seeds first_seed, first_seed + 1, ... cycling through encoder rates 1000/500/200 Hz and vision
+    rates 10/15/30 Hz (every nine seeds see each pair once)."""
     rates = (1000.0, 500.0, 200.0)
     vision = (15.0, 10.0, 30.0)
     return [RunSpec(seed=seed, duration_s=duration_s,
                     encoder_rate_hz=encoder_rate_hz or rates[seed % 3],
-                    vision_rate_hz=vision[(seed // 3) % 3], shipped_tuning=shipped_tuning)
-            for seed in range(seeds)]
+                    vision_rate_hz=vision[(seed // 3) % 3], shipped_tuning=shipped_tuning,
+                    wait_localised=wait_localised)
+            for seed in range(first_seed, first_seed + seeds)]
 
 
 def with_vision(specs: list[RunSpec], vision_model: str, filter_mode: str,
@@ -108,7 +118,7 @@ def with_vision(specs: list[RunSpec], vision_model: str, filter_mode: str,
     out = []
     for spec in specs:
         spec = replace(spec, vision_model=vision_model, vision_correlation_s=correlation_s)
-        if filter_mode == "stream" and vision_model == "realistic":
+        if filter_mode == "stream" and vision_model != "independent":
             covariance, update = realistic_filter_scales(spec.vision_rate_hz, correlation_s)
             spec = replace(spec, vision_covariance_scale=covariance, vision_update_scale=update)
         elif filter_mode == "camera":
@@ -133,11 +143,12 @@ def summary_row(label: str, results: list[RunResult], out=None) -> None:
 
 
 def compare(specs: list[RunSpec], correlation_s: float = REALISTIC_CORRELATION_S, out=None) -> None:
-    """The summary rows of independent vision (as-is, camera) and realistic vision (as-is, stream, camera)."""
+    """The summary rows of independent vision (as-is, camera), realistic vision (as-is, stream, camera)
+    and the stress model (camera)."""
     print(f"{'vision / filter':<24} {'NEES':>6} {'95 % band':>14} {'inside':>7} {'lat_cm':>9} {'yaw_deg':>9} {'yaw_steady':>10} "
           f"{'base_%':>8} {'rejected':>8} {'gross_acc':>10}  covariance x update scale", file=out)
     for model, mode in (("independent", "as-is"), ("independent", "camera"), ("realistic", "as-is"),
-                        ("realistic", "stream"), ("realistic", "camera")):
+                        ("realistic", "stream"), ("realistic", "camera"), ("stress", "camera")):
         summary_row(f"{model} / {mode}", [simulate(s) for s in with_vision(specs, model, mode, correlation_s)], out)
     print("worst runs: lateral RMS target <= 2 cm, yaw RMS <= 0.3 deg, wheel-base error <= 1 %; yaw_steady: "
           "yaw RMS outside the first 5 s and the turn-around (and 8 s after it); gross_acc: measurements off by "
@@ -161,15 +172,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--correlation-s", type=float, default=REALISTIC_CORRELATION_S,
                         help=f"correlation time of the realistic model's scene error (default {REALISTIC_CORRELATION_S})")
     parser.add_argument("--compare", action="store_true",
-                        help="one summary row each for independent as-is/camera, realistic as-is/stream/camera")
+                        help="one summary row each for independent as-is/camera, realistic as-is/stream/camera, "
+                             "stress camera")
+    parser.add_argument("--first-seed", type=int, default=0, help="seed of the first run (default 0)")
+    parser.add_argument("--drive-at-once", action="store_true",
+                        help="drive from t = 0 instead of standing until the filter accepts an image "
+                             "(what the daemon's localisation guard requires before a goal)")
     args = parser.parse_args(argv)
-    if args.seeds < 1 or not args.duration_s >= 20.0:
-        parser.error("--seeds must be >= 1 and --duration-s >= 20 (the run needs room for a turn-around)")
+    if args.seeds < 1 or args.first_seed < 0 or not args.duration_s >= 20.0:
+        parser.error("--seeds must be >= 1, --first-seed >= 0 and --duration-s >= 20 (the run needs room for a "
+                     "turn-around)")
     if not 0.01 <= args.correlation_s <= 100.0:
         parser.error("--correlation-s must be between 0.01 and 100")
     if args.encoder_rate_hz is not None and not 1.0 <= args.encoder_rate_hz <= 1000.0:
         parser.error("--encoder-rate-hz must be between 1 and 1000")
-    specs = default_specs(args.seeds, args.duration_s, args.encoder_rate_hz, args.shipped_tuning)
+    specs = default_specs(args.seeds, args.duration_s, args.encoder_rate_hz, args.shipped_tuning, args.first_seed,
+                          not args.drive_at_once)
     if args.compare:
         compare(specs, args.correlation_s)
         return 0
