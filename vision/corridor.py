@@ -21,7 +21,8 @@ candidate and every left/right pair of lower lines: the consensus (y_c, b) of al
 a gate, scored by the corners and baseboard sides that agree, the segments explained, their
 chi-square and the prior. A winner needs lines that check each other (lines on both walls with a
 degree of freedom left, a baseboard pair of plausible height, or one wall's floor corner with the
-baseboard top above it while no through-VP segment reaches past the VP, which no corridor line can), no
+baseboard top above it while no through-VP segment reaches past the VP, which no corridor line can,
+and the corner reaches farther along the corridor than a doorway, whose recessed leaf's foot looks alike), no
 rival of nearly the same score elsewhere whose own lines check each other (any rival, when the
 winner rests on one wall), and, with corners on two rays, a camera height solved freely from them
 that agrees with the mount. A baseboard shows the same edges on both walls (one band of one
@@ -141,6 +142,12 @@ class MatchParams:
         (H - h) / (z - h) <= ~1.7 when its head at z ~2 m is put at the ceiling's height H;
         fluorescent fittings 0.6-1.5 m. A segment above the camera spanning no more is not taken
         for a ceiling corner (a corner runs the whole corridor).
+    max_doorway_m : float
+        Widest a doorway can be along the corridor, metres (a single leaf 0.8-1.0 m, an accessible
+        opening 1.2 m). A door leaf's foot behind the wall plane, in its recess, is a floor line
+        against an upright surface as a wall's floor corner is, and runs only across the doorway:
+        one wall's corner and baseboard top, checked by nothing else, need a floor corner reaching
+        farther along the corridor than this.
     """
 
     pixel_noise_floor_px: float = 0.5
@@ -171,6 +178,7 @@ class MatchParams:
     max_segments_per_line: int = 3
     accept_baseboard_pair: bool = True
     max_fitting_length_m: float = 2.0
+    max_doorway_m: float = 1.2
 
 
 @dataclass(frozen=True)
@@ -233,6 +241,7 @@ class _Candidates:
     midpoint_px: np.ndarray    # (M, 2)
     cot: np.ndarray            # (M,) r_y / r_z of the cross-section ray
     cot_std: np.ndarray        # (M,) its standard deviation
+    along_m: np.ndarray        # (M, 2) distance along the corridor of its near and far end, at its corner's height
     half_width_m: float        # half the corridor's width
     # a through-VP segment reaches past the VP (its ends on both sides of it): no line along the
     # corridor can (its image ends at the VP), so the VP may rest on a vertical or transverse edge
@@ -247,7 +256,7 @@ class _Candidates:
         """These candidates but those where ``dropped`` (M,) bool is set."""
         kept = ~dropped
         return _Candidates(self.index[kept], self.corner[kept], self.wall_y_m[kept], self.corner_z_m[kept],
-                           self.midpoint_px[kept], self.cot[kept], self.cot_std[kept], self.half_width_m,
+                           self.midpoint_px[kept], self.cot[kept], self.cot_std[kept], self.along_m[kept], self.half_width_m,
                            self.vp_straddled)
 
     def corner_std(self, height_m: float, floor_m: float) -> np.ndarray:
@@ -267,11 +276,11 @@ def _candidates(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
                 vp_px: np.ndarray, to_corridor: np.ndarray, corridor: Corridor, height_m: float, params: MatchParams
                 ) -> _Candidates:
     """The through-VP segments that can be corners or baseboard tops (``to_corridor``: R K^-1, (3, 3))."""
-    index, corner, wall_y, corner_z, mid, cot, cot_std, straddled = candidate_geometry(
+    index, corner, wall_y, corner_z, mid, cot, cot_std, along, straddled = candidate_geometry(
         lines_px, support, residual_px, np.ascontiguousarray(classes), THROUGH_VP, float(vp_px[0]), float(vp_px[1]),
         to_corridor, corridor.width_m / 2, corridor.height_m, height_m, params.pixel_noise_floor_px,
         params.support_correlation, params.min_elevation_rad, params.max_fitting_length_m, params.seam_end_error_px)
-    return _Candidates(index, corner, wall_y, corner_z, mid, cot, cot_std, corridor.width_m / 2, bool(straddled))
+    return _Candidates(index, corner, wall_y, corner_z, mid, cot, cot_std, along, corridor.width_m / 2, bool(straddled))
 
 
 @dataclass(frozen=True)
@@ -419,7 +428,8 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     # seams, a doorway's edges - pass for them; then the corridor's own lines run "across" and reach
     # beyond the walls: with nothing else to check them, no such contradiction may stand)
     corner_and_top = strong_sides == 1 and board_walls <= floor_walls and not candidates.vp_straddled \
-        and (floor_seams is None or floor_seams.outside(np.array([best.camera_y_m]))[0] == 0)
+        and (floor_seams is None or floor_seams.outside(np.array([best.camera_y_m]))[0] == 0) \
+        and _floor_span_m(candidates, strong & best.corners & candidates.lower) > params.max_doorway_m
     verified = (len(walls) == 2 and dof >= 1) or pair_alone or corner_and_top
     if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
         verified = True
@@ -441,6 +451,17 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
                       "wall(s) agree well enough: too few to check each other")
     checks = _TWO_WALLS if len(walls) == 2 and dof >= 1 else _EXACT_PAIR if pair_alone else _ONE_WALL
     return best, elements, checks, None
+
+
+def _floor_span_m(candidates: _Candidates, members: np.ndarray) -> float:
+    """How far along the corridor the ``members`` (M,) bool among lower candidates reach together, metres.
+
+    A wall's floor corner runs the whole corridor, but a door leaf's foot in its recess (the same
+    pair of floor and upright surface, a recess behind the wall plane) spans only the doorway.
+    """
+    if not members.any():
+        return 0.0
+    return float(candidates.along_m[members, 1].max() - candidates.along_m[members, 0].min())
 
 
 #: how a hypothesis's lines are checked: one wall's lines (with the camera height, a baseboard height

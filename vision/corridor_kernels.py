@@ -290,7 +290,9 @@ def candidate_geometry(lines, support, residual, classes, through_vp, vp_x, vp_y
     ends' rays reach the ceiling corner's height at x = (z - h) r_x / r_z). For those: corner index
     (K,) into :data:`vision.geometry.CORNERS` order from the ray's quadrant, that corner's wall y
     and z (K,), midpoints (K, 2), cot = r_y / r_z (K,) and its standard deviation (K,) from the
-    segment's angle error about the VP. Last, whether some through-VP segment reaches past the VP
+    segment's angle error about the VP, and the distances along the corridor (K, 2) of its near
+    and far end were it at that corner's height, metres (at the floor's for a lower segment: a
+    baseboard top then seems a little nearer). Last, whether some through-VP segment reaches past the VP
     (ends farther than ``end_error_px`` on both sides of it): a line along the corridor cannot.
     """
     n = lines.shape[0]
@@ -301,6 +303,8 @@ def candidate_geometry(lines, support, residual, classes, through_vp, vp_x, vp_y
     mid = np.empty((n, 2))
     cot = np.empty(n)
     cot_std = np.empty(n)
+    along = np.empty((n, 2))
+    ends = np.empty(2)
     straddled = False
     a00, a01, a02 = to_corridor[1, 0], to_corridor[1, 1], to_corridor[1, 2]
     a10, a11, a12 = to_corridor[2, 0], to_corridor[2, 1], to_corridor[2, 2]
@@ -323,14 +327,13 @@ def candidate_geometry(lines, support, residual, classes, through_vp, vp_x, vp_y
         ray_z = mx * a10 + my * a11 + a12
         if not math.atan2(abs(ray_z), abs(ray_y)) >= min_elevation_rad:
             continue
-        if ray_z > 0:
-            span = 0.0
-            for e in range(2):
-                x, y = lines[i, 2 * e], lines[i, 2 * e + 1]
-                along = (x * to_corridor[0, 0] + y * to_corridor[0, 1] + to_corridor[0, 2]) / (x * a10 + y * a11 + a12)
-                span = along - span if e == 1 else along
-            if abs(span) * (corridor_height_m - height_m) <= max_fitting_length_m:
-                continue
+        # the ends' distances along the corridor were the segment at its corner's height
+        rise = corridor_height_m - height_m if ray_z > 0 else -height_m
+        for e in range(2):
+            x, y = lines[i, 2 * e], lines[i, 2 * e + 1]
+            ends[e] = rise * (x * to_corridor[0, 0] + y * to_corridor[0, 1] + to_corridor[0, 2]) / (x * a10 + y * a11 + a12)
+        if ray_z > 0 and abs(ends[1] - ends[0]) <= max_fitting_length_m:
+            continue
         length = math.hypot(lines[i, 2] - lines[i, 0], lines[i, 3] - lines[i, 1])
         noise_px = max(residual[i], noise_floor_px)
         samples = max(support[i] / support_correlation, 2.0)
@@ -352,8 +355,10 @@ def candidate_geometry(lines, support, residual, classes, through_vp, vp_x, vp_y
         mid[k, 1] = my
         cot[k] = ray_y / ray_z
         cot_std[k] = abs(shifted_y / shifted_z - cot[k])
+        along[k, 0] = min(ends[0], ends[1])
+        along[k, 1] = max(ends[0], ends[1])
         k += 1
-    return index[:k], corner[:k], wall_y[:k], corner_z[:k], mid[:k], cot[:k], cot_std[:k], straddled
+    return index[:k], corner[:k], wall_y[:k], corner_z[:k], mid[:k], cot[:k], cot_std[:k], along[:k], straddled
 
 
 @_kernel

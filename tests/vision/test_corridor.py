@@ -322,3 +322,21 @@ def test_a_floor_line_across_beyond_a_wall_refutes_one_walls_corner_and_baseboar
     across = project_segment([2.5, -0.5, 0.0], [2.5, 1.8, 0.0], yaw, mount, -0.2)
     result = fit(np.vstack([lines, across]), yaw, mount)
     assert isinstance(result, NoCornerFit) and "check each other" in result.reason
+
+
+def test_a_door_leafs_foot_in_its_recess_is_no_corner_for_one_wall():
+    """A baseboard top along the left wall and, 23 cm behind the wall plane, the foot of a recessed
+    door leaf 1 m wide (the corner itself unseen): taken for the corner, with the top above it, the
+    two fit exactly with the camera 23 cm off. A floor corner seen over no more than a doorway's width
+    does not carry a one-wall fit. The same lines with the foot running 3 m along are accepted, as
+    that wall's corner (the limit of the rule: nothing in one wall's lines tells a long floor line
+    behind the wall plane from the corner), with the camera 23 cm nearer the right wall."""
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    top = corridor_lines(yaw, mount, -0.2, corners=(), impostors=[(1.0, 0.12)])
+    door_foot = project_segment([6.0, 1.23, 0.0], [7.0, 1.23, 0.0], yaw, mount, -0.2)
+    result = fit(np.vstack([top, door_foot]), yaw, mount)
+    assert isinstance(result, NoCornerFit), result
+    long_foot = project_segment([6.0, 1.23, 0.0], [9.0, 1.23, 0.0], yaw, mount, -0.2)
+    result = fit(np.vstack([top, long_foot]), yaw, mount)
+    assert not isinstance(result, NoCornerFit), result
+    assert result.lateral_m == pytest.approx(-0.2 - 0.23, abs=1e-6)
