@@ -219,3 +219,21 @@ def test_edge_pixels_match_a_numpy_reference_at_any_image_size(shape):
     angle_error = np.angle(np.exp(1j * (edges.direction_rad
                                         - np.arctan2(unit_gradient[:, 1], unit_gradient[:, 0]))))
     assert np.max(np.abs(angle_error), initial=0.0) < 2e-5
+
+
+@pytest.mark.parametrize("blur_px", [0.0, 0.8, 1.5])
+@pytest.mark.parametrize("thresholds", [(40.0, 100.0), (100.0, 40.0), (20.5, 60.7), (0.0, 10.0)])
+def test_edge_pixels_are_opencvs_canny_map_on_noise(blur_px, thresholds):
+    # noise at several scales puts pixels in every non-maximum-suppression sector, on ties and at
+    # the borders; swapped and fractional thresholds as cv2.Canny takes them
+    rng = np.random.default_rng(11)
+    image = rng.integers(0, 256, (97, 131), dtype=np.uint8)
+    if blur_px > 0.0:
+        image = cv2.GaussianBlur(image, (0, 0), blur_px)
+    edges = detect_edges(image, *thresholds)
+    edge_map = cv2.Canny(cv2.Sobel(image, cv2.CV_16S, 1, 0, ksize=3), cv2.Sobel(image, cv2.CV_16S, 0, 1, ksize=3),
+                         *thresholds)
+    rows, cols = np.nonzero(edge_map)
+    assert cols.size > 100
+    np.testing.assert_array_equal(edges.row_px, rows)
+    np.testing.assert_array_equal(edges.col_px, cols)
