@@ -491,17 +491,14 @@ def _lateral_with_covariance(candidates: _Candidates, best: _Hypothesis, weights
     cov = jacobian @ vp_cov_px2 @ jacobian.T
     cov = (cov + cov.T) / 2   # exactly symmetric (rounding leaves the off-diagonal entries a bit apart)
     # the per-line model floor averages down like independent noise
-    cov[1, 1] += line_noise_variance(candidates.cot, candidates.cot_std, candidates.corner_z_m, best.corners,
-                                     best.baseboards, weights, math.nan if best.baseboard_m is None else best.baseboard_m,
-                                     height, params.lateral_model_std_m)
+    line_var, chi2 = line_noise_variance(candidates.cot, candidates.cot_std, candidates.wall_y_m, candidates.corner_z_m,
+                                         best.corners, best.baseboards, weights,
+                                         math.nan if best.baseboard_m is None else best.baseboard_m, height,
+                                         params.lateral_model_std_m, best.camera_y_m)
     dof = int(np.count_nonzero(used)) - (2 if best.baseboard_m is not None else 1)
-    if dof > 0 and best.chi2 > dof:
-        # scatter larger than modelled: trust the scatter, for the lateral position the rows give.
-        # The yaw is the VP's alone (its own scatter is in the VP covariance): scaling the lateral
-        # row and column by sqrt(chi2 / dof) keeps the correlation and leaves the yaw variance as it is
-        scale = math.sqrt(best.chi2 / dof)
-        cov[1, :] *= scale
-        cov[:, 1] *= scale
+    # rows scattered more than that model says: trust the scatter, for the rows' own part only (their
+    # scatter says nothing of the VP's error, which moves them all at once; nor of the yaw)
+    cov[1, 1] += line_var * (max(1.0, chi2 / dof) if dof > 0 else 1.0)
     return float(nominal[1]), cov
 
 

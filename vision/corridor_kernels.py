@@ -577,13 +577,16 @@ def lateral_at_vps(vps, fx, fy, cx, cy, k_inverse, midpoint, used, wall_y, corne
 
 
 @_kernel
-def line_noise_variance(cot, cot_std, corner_z, corners, boards, weights, baseboard_m, height_m, model_std_m):
-    """Variance of the solved camera y from each member row's own error, m^2.
+def line_noise_variance(cot, cot_std, wall_y, corner_z, corners, boards, weights, baseboard_m, height_m, model_std_m,
+                        camera_y_m):
+    """Variance of the solved camera y from each member row's own error, m^2, and the rows' chi-square.
 
     Each row moves the solution by its gain (d camera y / d row's lateral estimate: the first row of
     (A^T W A)^-1 A^T W for rows [1, c], c = cot for a baseboard top and 0 for a corner; w_i / sum(w)
     without baseboard tops) times its error: its cot's (|h - z_row| cot_std) and the per-line model
     error ``model_std_m``, independent from line to line. ``baseboard_m`` nan: no baseboard rows.
+    The chi-square is that of the rows' camera y about ``camera_y_m`` with those same variances (the
+    model the variance reports), to check it against the rows' scatter.
     """
     a11 = a12 = a22 = 0.0
     for i in range(len(cot)):
@@ -594,7 +597,7 @@ def line_noise_variance(cot, cot_std, corner_z, corners, boards, weights, basebo
             a22 += weights[i] * c * c
     with_boards = not math.isnan(baseboard_m) and a12 != 0.0
     det = a11 * a22 - a12 * a12
-    total = 0.0
+    total = chi2 = 0.0
     for i in range(len(cot)):
         if not (corners[i] or boards[i]):
             continue
@@ -605,8 +608,11 @@ def line_noise_variance(cot, cot_std, corner_z, corners, boards, weights, basebo
             gain = weights[i] / a11
         row_z = baseboard_m if boards[i] else corner_z[i]
         line_std = abs(height_m - row_z) * cot_std[i]
-        total += gain * gain * (line_std * line_std + model_std_m * model_std_m)
-    return total
+        variance = line_std * line_std + model_std_m * model_std_m
+        total += gain * gain * variance
+        residual = wall_y[i] + (height_m - row_z) * cot[i] - camera_y_m
+        chi2 += residual * residual / variance
+    return total, chi2
 
 
 @_kernel

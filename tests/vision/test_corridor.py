@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from robotd.vision.camera_model import CameraModel
-from robotd.vision.corridor import NoCornerFit, fit_corners
+from robotd.vision.corridor import MatchParams, NoCornerFit, fit_corners
 from robotd.vision.geometry import (
     CORNERS,
     CameraMount,
@@ -340,3 +340,28 @@ def test_a_door_leafs_foot_in_its_recess_is_no_corner_for_one_wall():
     result = fit(np.vstack([top, long_foot]), yaw, mount)
     assert not isinstance(result, NoCornerFit), result
     assert result.lateral_m == pytest.approx(-0.2 - 0.23, abs=1e-6)
+
+
+def test_rows_scattered_beyond_their_model_widen_the_lateral_not_the_yaw():
+    """A floor seam 3 cm inside the left wall matched with its floor corner (inside the 4.5 cm gate),
+    with a well-pinned VP (0.1 px): the rows disagree by far more than their model (3 mm per line here)
+    says, so the rows' own part of the lateral variance grows with their chi-square and covers the
+    pull of the seam; the yaw variance, the VP's, stays as it is."""
+    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
+    params = MatchParams(lateral_model_std_m=0.003)
+    alone = corridor_lines(yaw, mount, -0.2, impostors=[])
+    seam = project_segment([4.0, 0.97, 0.0], [20.0, 0.97, 0.0], yaw, mount, -0.2)
+    results = []
+    for lines in (alone, np.vstack([alone, seam])):
+        residual = np.full(len(lines), 0.3)
+        classes = classify_lines(lines, residual, CAMERA, yaw, mount.pitch_rad, VP_COV)
+        results.append(fit_corners(lines, np.full(len(lines), 150.0), residual, classes,
+                                   vanishing_point(CAMERA, yaw, mount.pitch_rad), VP_COV * 0.04, CAMERA, mount,
+                                   CORRIDOR, params=params))
+    exact, scattered = results
+    assert not isinstance(exact, NoCornerFit) and not isinstance(scattered, NoCornerFit)
+    assert np.count_nonzero(scattered.line_corner >= 0) == np.count_nonzero(exact.line_corner >= 0) + 1
+    assert scattered.cov[0, 0] == pytest.approx(exact.cov[0, 0], rel=1e-9)
+    assert math.sqrt(scattered.cov[1, 1]) > 2 * math.sqrt(exact.cov[1, 1])
+    # the seam pulls the fit towards the left wall by a fifth of its 3 cm; the std covers it
+    assert 0.003 < scattered.lateral_m - -0.2 < 1.5 * math.sqrt(scattered.cov[1, 1])
