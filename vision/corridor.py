@@ -50,6 +50,7 @@ from .corridor_kernels import (
     rank_hypotheses,
     seams_outside,
     solve_height,
+    solve_rows,
 )
 from .geometry import CORNERS, CameraMount, Corridor, rotation_corridor_from_camera, yaw_pitch_from_vanishing_point
 from .line_classes import THROUGH_VP, TRANSVERSE
@@ -453,6 +454,41 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     return best, elements, checks, None
 
 
+def _without_inner_floor_lines(candidates: _Candidates, best: _Hypothesis, weights: np.ndarray, height_m: float,
+                               params: MatchParams) -> _Hypothesis:
+    """The hypothesis without the floor-corner rows that lie inside the outermost one of their wall.
+
+    A floor seam a few cm inside a wall passes the matching gate (its model error) with the wall's
+    foot, but every floor line lies inside the walls: of lines that disagree by more than their own
+    model (``lateral_model_std_m`` and their cot's error), the one putting the camera farthest from
+    that wall is the foot, and the others are seams. ``weights`` (M,): the rows' matching weights.
+    """
+    floor = best.corners & candidates.lower
+    if np.count_nonzero(floor) < 2:
+        return best
+    camera_y = candidates.wall_y_m + height_m * candidates.cot        # each floor row's own camera y
+    std = np.hypot(height_m * candidates.cot_std, params.lateral_model_std_m)
+    inner = np.zeros_like(floor)
+    for wall in (candidates.half_width_m, -candidates.half_width_m):
+        rows = np.flatnonzero(floor & (candidates.wall_y_m == wall))
+        if len(rows) < 2:
+            continue
+        # nearer that wall = farther in the wall's direction (sign of its y)
+        toward = np.sign(wall) * camera_y[rows]
+        outer = rows[np.argmin(toward)]
+        inner[rows] = toward - np.sign(wall) * camera_y[outer] > params.gate_sigmas * np.hypot(std[rows], std[outer])
+    if not inner.any():
+        return best
+    corners = best.corners & ~inner
+    camera_y_m, baseboard_m = solve_rows(candidates.wall_y_m, candidates.corner_z_m, candidates.cot, corners,
+                                         best.baseboards, weights, height_m)
+    row_z = np.where(best.baseboards, baseboard_m if best.baseboards.any() else 0.0, candidates.corner_z_m)
+    residual = candidates.wall_y_m + (height_m - row_z) * candidates.cot - camera_y_m
+    chi2 = float(np.sum((weights * residual**2)[corners | best.baseboards]))
+    return replace(best, corners=corners, camera_y_m=float(camera_y_m),
+                   baseboard_m=None if math.isnan(baseboard_m) else float(baseboard_m), chi2=chi2)
+
+
 def _floor_span_m(candidates: _Candidates, members: np.ndarray) -> float:
     """How far along the corridor the ``members`` (M,) bool among lower candidates reach together, metres.
 
@@ -539,17 +575,12 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     if not 0.0 < height < corridor.height_m:
         return NoCornerFit(f"camera height {height:.3f} m is not inside the corridor (0..{corridor.height_m} m)")
     yaw, to_corridor = _to_corridor(camera, vp_px)
-    candidates = _candidates(lines_px, support, residual_px, classes, vp_px, to_corridor, corridor, height, params)
-    if len(candidates.index) == 0:
-        return NoCornerFit("no segments run to the vanishing point away from the horizon")
-
     transverse = np.ascontiguousarray(lines_px[classes == TRANSVERSE])
-    crossed = crossed_by_floor_lines(lines_px, candidates.index, candidates.lower, transverse, to_corridor[1:3],
-                                     params.seam_end_error_px)
-    if crossed.any():
-        candidates = candidates.without(crossed)
-        if len(candidates.index) == 0:
-            return NoCornerFit("every segment running to the vanishing point away from the horizon is crossed by a floor line")
+    candidates = _candidates(lines_px, support, residual_px, classes, vp_px, to_corridor, corridor, height, params)
+    candidates = candidates.without(crossed_by_floor_lines(lines_px, candidates.index, candidates.lower, transverse,
+                                                           to_corridor[1:3], params.seam_end_error_px))
+    if len(candidates.index) == 0:
+        return NoCornerFit("no segments run to the vanishing point away from the horizon and the floor lines")
 
     prior_camera_y = None
     if prior_lateral is not None:
@@ -564,6 +595,7 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
 
     board_std = candidates.baseboard_std(height, best.baseboard_m or 0.0, params.lateral_floor_m)
     weights = 1.0 / np.where(best.baseboards, board_std, corner_std) ** 2
+    best = _without_inner_floor_lines(candidates, best, weights, height, params)
     lateral_m, cov = _lateral_with_covariance(candidates, best, weights, vp_px, vp_cov_px2, camera, mount, params)
 
     solved_height, height_std = solve_height(candidates.cot, candidates.wall_y_m, candidates.corner_z_m,

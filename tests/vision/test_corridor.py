@@ -342,26 +342,41 @@ def test_a_door_leafs_foot_in_its_recess_is_no_corner_for_one_wall():
     assert result.lateral_m == pytest.approx(-0.2 - 0.23, abs=1e-6)
 
 
-def test_rows_scattered_beyond_their_model_widen_the_lateral_not_the_yaw():
-    """A floor seam 3 cm inside the left wall matched with its floor corner (inside the 4.5 cm gate),
-    with a well-pinned VP (0.1 px): the rows disagree by far more than their model (3 mm per line here)
-    says, so the rows' own part of the lateral variance grows with their chi-square and covers the
-    pull of the seam; the yaw variance, the VP's, stays as it is."""
+def _fit_with_seam(seam_y_m, vp_cov=VP_COV * 0.04):
+    """The four corners at robot y -0.2 m, with and without a floor seam at ``seam_y_m`` along the
+    left wall, fitted with a well-pinned VP and a 3 mm per-line model error (a render's)."""
     yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
     params = MatchParams(lateral_model_std_m=0.003)
     alone = corridor_lines(yaw, mount, -0.2, impostors=[])
-    seam = project_segment([4.0, 0.97, 0.0], [20.0, 0.97, 0.0], yaw, mount, -0.2)
+    seam = project_segment([4.0, seam_y_m, 0.0], [20.0, seam_y_m, 0.0], yaw, mount, -0.2)
     results = []
     for lines in (alone, np.vstack([alone, seam])):
         residual = np.full(len(lines), 0.3)
         classes = classify_lines(lines, residual, CAMERA, yaw, mount.pitch_rad, VP_COV)
         results.append(fit_corners(lines, np.full(len(lines), 150.0), residual, classes,
-                                   vanishing_point(CAMERA, yaw, mount.pitch_rad), VP_COV * 0.04, CAMERA, mount,
-                                   CORRIDOR, params=params))
-    exact, scattered = results
-    assert not isinstance(exact, NoCornerFit) and not isinstance(scattered, NoCornerFit)
+                                   vanishing_point(CAMERA, yaw, mount.pitch_rad), vp_cov, CAMERA, mount, CORRIDOR,
+                                   params=params))
+    assert not any(isinstance(result, NoCornerFit) for result in results), results
+    return results
+
+
+def test_a_floor_seam_inside_a_walls_foot_is_no_part_of_its_corner():
+    """A seam 3 cm inside the left wall passes the 4.5 cm matching gate with the wall's foot, but
+    every floor line lies inside the walls: of the two, which disagree by more than their model, the
+    outer is the foot. The fit is the one without the seam."""
+    exact, with_seam = _fit_with_seam(0.97)
+    assert np.count_nonzero(with_seam.line_corner >= 0) == np.count_nonzero(exact.line_corner >= 0)
+    assert with_seam.lateral_m == pytest.approx(-0.2, abs=1e-9)
+    np.testing.assert_allclose(with_seam.cov, exact.cov, rtol=1e-9)
+
+
+def test_rows_scattered_beyond_their_model_widen_the_lateral_not_the_yaw():
+    """A seam 1.4 cm inside the left wall is within the lines' model of its foot and stays matched;
+    the rows then disagree by more than that model (3 mm per line) says, so the rows' own part of the
+    lateral variance grows with their chi-square and covers the pull of the seam, while the yaw
+    variance, the VP's, stays as it is."""
+    exact, scattered = _fit_with_seam(0.986)
     assert np.count_nonzero(scattered.line_corner >= 0) == np.count_nonzero(exact.line_corner >= 0) + 1
     assert scattered.cov[0, 0] == pytest.approx(exact.cov[0, 0], rel=1e-9)
-    assert math.sqrt(scattered.cov[1, 1]) > 2 * math.sqrt(exact.cov[1, 1])
-    # the seam pulls the fit towards the left wall by a fifth of its 3 cm; the std covers it
-    assert 0.003 < scattered.lateral_m - -0.2 < 1.5 * math.sqrt(scattered.cov[1, 1])
+    assert math.sqrt(scattered.cov[1, 1]) > 1.3 * math.sqrt(exact.cov[1, 1])
+    assert 0.002 < scattered.lateral_m - -0.2 < 1.5 * math.sqrt(scattered.cov[1, 1])
