@@ -161,6 +161,13 @@ def to_grey(image: np.ndarray) -> np.ndarray | str:
     return f"image has shape {image.shape}; expected height x width (grey) or height x width x 3/4 (colour)"
 
 
+def _all_finite(matrix: np.ndarray) -> bool:
+    """Whether every entry of a small float array is finite (``np.all(np.isfinite(...))`` without
+    numpy's ufunc machinery, which costs tens of microseconds per frame once other work has
+    pushed it out of the CPU caches)."""
+    return all(map(math.isfinite, matrix.ravel().tolist()))
+
+
 def _vp_cov_from_yaw_pitch(camera: CameraModel, yaw_rad: float, pitch_rad: float, var_yaw: float,
                            var_pitch: float) -> np.ndarray:
     """Covariance of the VP predicted by :func:`vision.geometry.vanishing_point`, pixels^2."""
@@ -228,12 +235,12 @@ class VisionPipeline:
         """
         start = time.perf_counter()
         timings = {"edges": 0.0, "lines": 0.0, "vp": 0.0, "matching": 0.0, "total": 0.0}
-        empty_lines = np.zeros((0, 4))
-        empty_classes = np.zeros(0, dtype=np.int8)
 
-        def failure(reason: str, lines=empty_lines, classes=empty_classes, yaw=math.nan, pitch=math.nan,
-                    vp=None) -> VisionMeasurement:
+        def failure(reason: str, lines: np.ndarray | None = None, classes: np.ndarray | None = None, yaw=math.nan,
+                    pitch=math.nan, vp=None) -> VisionMeasurement:
             timings["total"] = time.perf_counter() - start
+            if lines is None or classes is None:
+                lines, classes = np.zeros((0, 4)), np.zeros(0, dtype=np.int8)
             return VisionMeasurement(t_capture_s, False, yaw, pitch, None, None, vp, (), lines, classes,
                                      reason, timings)
 
@@ -250,7 +257,7 @@ class VisionPipeline:
 
         segments = detect_segments(grey, self.hough)
         timings["edges"], timings["lines"] = segments.edges_s, segments.lines_s
-        lines_px = np.asarray(segments.endpoints_px, dtype=np.float64).reshape(-1, 4)
+        lines_px = segments.endpoints_px   # (N, 4) float64
         classes = np.zeros(len(lines_px), dtype=np.int8)
         if len(lines_px) < self.limits.min_segments:
             return failure(f"featureless image: {len(lines_px)} line segment(s) found, "
@@ -272,7 +279,7 @@ class VisionPipeline:
         classes, vp_terms = self._classify_step(ideal, support, residual, bow, vp,
                                                 np.asarray(found.cov_px2, dtype=np.float64), yaw, pitch, from_pair)
         result = orientation_error
-        if result is None and not np.all(np.isfinite(vp_terms["lines"])):
+        if result is None and not _all_finite(vp_terms["lines"]):
             result = "vanishing point not pinned down: fewer than 3 corridor lines, or all along one direction"
         lateral: float | None = None
         corners: tuple[str, ...] = ()
@@ -282,7 +289,7 @@ class VisionPipeline:
         timings["matching"] = time.perf_counter() - stage
         if result is not None:
             return failure(result, lines_px, classes, yaw, pitch, vp)
-        yaw_variances = np.asarray(yaw_var_from_vp(self.camera, vp, np.stack(list(vp_terms.values()))))
+        yaw_variances = np.asarray(yaw_var_from_vp(self.camera, vp, np.array(list(vp_terms.values()))))
         yaw_terms = dict(zip(vp_terms, map(float, yaw_variances)))
         timings["total"] = time.perf_counter() - start
         return VisionMeasurement(t_capture_s, True, yaw, pitch, lateral, cov, vp, corners, lines_px, classes,
@@ -351,12 +358,13 @@ class VisionPipeline:
         the lines through the VP alone are too few for one); the line classes use it alone.
         """
         classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
-        through = np.flatnonzero(classes == THROUGH_VP)
+        through = (classes == THROUGH_VP).nonzero()[0]
         lines, line_support, line_residual = ideal[through], support[through], residual[through]
         floor_px, correlation = self.match.pixel_noise_floor_px, self.match.support_correlation
         own_cov, shift = vp_lines_terms(lines, line_support, line_residual, vp, bow[through], floor_px, correlation)
-        finite = bool(np.all(np.isfinite(own_cov)))
-        if (not finite and not from_pair) or (finite and np.trace(own_cov) > np.trace(vp_cov)):
+        finite = _all_finite(own_cov)
+        # the traces as np.trace sums them: the diagonal in order
+        if (not finite and not from_pair) or (finite and own_cov[0, 0] + own_cov[1, 1] > vp_cov[0, 0] + vp_cov[1, 1]):
             vp_cov = own_cov
         return classes, vp_cov_terms(self.camera, vp, vp_cov, shift, self.uncertainty)
 
@@ -404,7 +412,7 @@ class VisionPipeline:
             return f"no vanishing point: {found.reason}"
         vp, vp_cov = np.asarray(found.point_px, dtype=np.float64), np.asarray(found.cov_px2, dtype=np.float64)
         yaw, pitch = yaw_pitch_from_vanishing_point(self.camera, float(vp[0]), float(vp[1]))
-        if not np.all(np.isfinite(vp_cov)):
+        if not _all_finite(vp_cov):
             return "vanishing point has no finite covariance"
         if abs(yaw) > self.limits.max_abs_yaw_rad:
             return (f"vanishing point ({vp[0]:.1f}, {vp[1]:.1f}) implies a yaw of {math.degrees(yaw):.1f} deg, "
