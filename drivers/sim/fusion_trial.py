@@ -72,6 +72,10 @@ VISION_MODELS = ("independent", "realistic", "stress")
 # the reported yaw std of each model (the realistic ones share SceneError)
 VISION_YAW_STD_RAD_BY_MODEL = {"independent": VISION_YAW_STD_RAD, "realistic": REALISTIC_YAW_STD_RAD,
                                "stress": STRESS_YAW_STD_RAD}
+# vision's "never confidently wrong" requirement (issue 11): an accepted yaw off by more than 2 deg reports
+# a std of at least 0.5 deg (robotd.tools.eval.consistency's WRONG_YAW_RAD and CONFIDENT_YAW_STD_RAD, the
+# rule the vision evaluations check; not imported, the simulator sits below the tools)
+CONFIDENTLY_WRONG_YAW_RAD, CONFIDENT_YAW_STD_RAD = math.radians(2.0), math.radians(0.5)
 # a measurement off by more than this is a gross error (the vision issue's threshold): the test
 # should reject it
 GROSS_YAW_RAD, GROSS_LATERAL_M = math.radians(3.0), 0.15
@@ -132,15 +136,23 @@ def student_t_density(t: np.ndarray, dof: float) -> np.ndarray:
 
 
 class SceneError:
-    """The realistic model's normalised vision error [yaw, lateral] (see REALISTIC_CORRELATED_SHARE)."""
+    """The realistic model's normalised vision error [yaw, lateral] (see REALISTIC_CORRELATED_SHARE).
 
-    def __init__(self, rng: np.random.Generator, correlation_s: float = REALISTIC_CORRELATION_S):
-        self.rng, self.correlation_s = rng, correlation_s
+    ``yaw_limit_z`` bounds the yaw error, in reported std devs: a draw beyond it is drawn again
+    (:func:`yaw_limit_z`: what the vision pipeline is required never to report).
+    """
+
+    def __init__(self, rng: np.random.Generator, correlation_s: float = REALISTIC_CORRELATION_S,
+                 yaw_limit_z: float = math.inf):
+        self.rng, self.correlation_s, self.yaw_limit_z = rng, correlation_s, yaw_limit_z
         self.t_s = -math.inf
         self.scene = np.zeros(2)
 
     def _draw(self) -> np.ndarray:
-        return REALISTIC_T_SCALE * self.rng.standard_t(REALISTIC_T_DOF, size=2)
+        while True:
+            z = REALISTIC_T_SCALE * self.rng.standard_t(REALISTIC_T_DOF, size=2)
+            if abs(z[0]) <= self.yaw_limit_z:
+                return z
 
     def at(self, t_s: float) -> np.ndarray:
         """The error (2,) of a frame exposed at ``t_s`` (times in increasing order)."""
@@ -163,6 +175,19 @@ class SceneError:
         t = np.linspace(0.0, limit_z, 100_001)
         density = student_t_density(t, REALISTIC_T_DOF)
         return REALISTIC_T_SCALE**2 * float(np.trapezoid(t**2 * density, t) / np.trapezoid(density, t))
+
+
+def yaw_limit_z(yaw_std_rad: float) -> float:
+    """The largest yaw error, in units of the reported ``yaw_std_rad``, a realistic model draws.
+
+    Vision is required never to be confidently wrong (issue 11; checked on York Urban and the renders
+    by ``robotd.tools.eval.consistency.confidently_wrong``): an accepted yaw off by more than
+    :data:`CONFIDENTLY_WRONG_YAW_RAD` comes with a reported std of at least
+    :data:`CONFIDENT_YAW_STD_RAD`. A model reporting less than that for every frame must then not
+    be off by more: its Student-t is cut there (at 0.25 deg, 8 std devs: 0.5 % of the draws; the
+    tail beyond is what the pipeline reports with a larger std or not at all). Unbounded otherwise.
+    """
+    return CONFIDENTLY_WRONG_YAW_RAD / yaw_std_rad if yaw_std_rad < CONFIDENT_YAW_STD_RAD else math.inf
 
 
 def realistic_filter_scales(vision_rate_hz: float, correlation_s: float = REALISTIC_CORRELATION_S
@@ -313,7 +338,8 @@ def _set_up(spec: RunSpec) -> _Trial:
                               vision_correlation_m=spec.vision_correlation_m)
     x, y, yaw = rng.normal(0.0, [config.x_std_m, config.y_std_m, config.yaw_std_rad])
     plant = DiffDrivePlant(params, float(x), float(y), float(yaw), rng=np.random.default_rng(spec.seed + 1000))
-    scene = (SceneError(np.random.default_rng([spec.seed, 3]), spec.vision_correlation_s)
+    scene = (SceneError(np.random.default_rng([spec.seed, 3]), spec.vision_correlation_s,
+                        yaw_limit_z(VISION_YAW_STD_RAD_BY_MODEL[spec.vision_model]))
              if spec.vision_model != "independent" else None)
     return _Trial(np.array([scale_r, scale_l, scale_b]), plant, Estimator(config), rng, scene)
 

@@ -8,6 +8,8 @@ from dataclasses import replace
 import numpy as np
 
 from robotd.drivers.sim.fusion_trial import (
+    CONFIDENT_YAW_STD_RAD,
+    CONFIDENTLY_WRONG_YAW_RAD,
     REALISTIC_CORRELATED_SHARE,
     REALISTIC_CORRELATION_S,
     REALISTIC_T_DOF,
@@ -25,9 +27,10 @@ from robotd.drivers.sim.fusion_trial import (
     stream_covariance_scale,
     vision_measurement,
     with_vision_error,
+    yaw_limit_z,
 )
 from robotd.fusion.estimator import CAMERA_VISION_ERROR
-from robotd.tools.eval import vision_correlation
+from robotd.tools.eval import consistency, vision_correlation
 
 
 def test_chi2_quantile_approximation():
@@ -164,3 +167,17 @@ def test_stress_model_is_the_realistic_error_on_all_images_reported_std():
         if a is not None and abs(a[0] - pose[2]) < 0.01:       # not an outlier
             assert math.isclose((b[0] - pose[2]) / (a[0] - pose[2]), STRESS_YAW_STD_RAD / REALISTIC_YAW_STD_RAD)
             assert b[1] == a[1]
+
+
+def test_realistic_yaw_errors_stop_where_vision_would_be_confidently_wrong():
+    # vision never reports an accepted yaw off by > 2 deg with a std < 0.5 deg (the evaluations' rule)
+    assert (CONFIDENTLY_WRONG_YAW_RAD, CONFIDENT_YAW_STD_RAD) == (consistency.WRONG_YAW_RAD,
+                                                                 consistency.CONFIDENT_YAW_STD_RAD)
+    assert yaw_limit_z(REALISTIC_YAW_STD_RAD) == CONFIDENTLY_WRONG_YAW_RAD / REALISTIC_YAW_STD_RAD   # 8 std devs
+    assert yaw_limit_z(math.radians(0.5)) == math.inf
+    limit = yaw_limit_z(REALISTIC_YAW_STD_RAD)
+    scene = SceneError(np.random.default_rng(2), yaw_limit_z=limit)
+    z = np.array([scene.at(k / 30.0) for k in range(60_000)])
+    assert np.abs(z[:, 0]).max() <= limit
+    assert np.abs(z[:, 1]).max() > limit            # the lateral error keeps the whole tail
+    assert 0.78 <= np.median(np.abs(z[:, 0])) <= 0.86 and 0.055 <= np.mean(np.abs(z[:, 0]) > 3.0) <= 0.08
