@@ -5,7 +5,8 @@ is the sum of these terms, pixels^2:
 
 * **lines**: the scatter of the segments through the VP (:func:`vp_lines_terms`: edge noise
   per supporting pixel, few or short lines, scaled up by chi^2 / dof when lines that almost pass
-  the VP scatter more than that), or the search's own covariance when larger
+  the VP scatter more than that; the two edges of a narrow stripe count as their centre line in
+  that test, :func:`stripe_pairs`), or the search's own covariance when larger
   (:mod:`vision.vanishing`);
 * **lens bow**: a straight scene line is a curve in a distorted image, and its segment's end points
   are moved onto the ideal line by :meth:`vision.camera_model.CameraModel.undistort_segments`
@@ -152,7 +153,8 @@ def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     sigma^2 / n + D^2 * 12 sigma^2 / (n L^2) (offset and angle of its fit; n effective samples,
     D distance from its midpoint to the VP, L its length); the information matrix sums
     n_i n_i^T over those variances, and the result is scaled by chi^2 / dof when the lines scatter
-    more than that. Lines all from one direction leave it large along that direction, which a
+    more than that (:func:`_scatter_chi2`: a stripe's two edges, whose errors are opposite, count
+    once, as their mean). Lines all from one direction leave it large along that direction, which a
     search's own covariance has been seen to miss. Inf entries when fewer than 3 lines or a
     singular geometry.
 
@@ -174,9 +176,65 @@ def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     if len(lines_px) < 3:
         return no_cov, shift
     miss = np.sum(normal * (vp_px - mid), axis=1)
-    chi2 = float(np.sum(miss**2 / variance))
-    dof = len(lines_px) - 2
-    return inverse * max(1.0, chi2 / dof), shift
+    chi2, groups = _scatter_chi2(lines_px, vp_px, normal, miss, variance)
+    dof = groups - 2
+    return (inverse * max(1.0, chi2 / dof) if dof > 0 else inverse), shift
+
+
+#: two segments running side by side closer than this are the two edges of one narrow stripe, pixels
+STRIPE_PX = 6.0
+
+
+def stripe_pairs(lines_px: np.ndarray, vp_px: np.ndarray) -> np.ndarray:
+    """Pairs of segments through a point that are the two edges of one narrow stripe, shape (P, 2) int.
+
+    A floor seam, a door frame's edge or a skirting's lip is a stripe whose two edges run to the VP
+    side by side. Where it narrows toward the VP below the edge operator's reach (the 3x3 Sobel
+    and the sub-pixel peak, widened by blur), each edge's gradient is pushed away from the other's
+    opposite-signed one: the two segments are tilted by equal and opposite amounts, and their mean,
+    the stripe's centre line, is not. Measured on renders (vision_synthetic seeds 1-6, each line's
+    miss of the true VP over its modelled std): the two lines' errors correlate -0.75 / -0.82 at
+    1-2 / 2-3 px apart in clean frames, -0.78 / -0.72 / -0.51 at 2-3 / 3-4 / 4-6 px in blurred
+    degraded ones, and about 0 beyond; such lines are 18 % of those through the VP but nearly all
+    of those missing it by more than 3 sigma.
+
+    Side by side: their directions from ``vp_px`` differ by at most :data:`STRIPE_PX` at the nearer
+    midpoint, and their spans of distance from the point overlap by half the shorter one (pieces of
+    one broken line follow each other instead). Each segment is in at most one pair, the closest first.
+    """
+    offset = (lines_px[:, :2] + lines_px[:, 2:]) / 2 - vp_px
+    distance = np.hypot(offset[:, 0], offset[:, 1])
+    angle = np.arctan2(offset[:, 1], offset[:, 0])
+    ends = np.sort(np.column_stack([np.hypot(*(lines_px[:, :2] - vp_px).T), np.hypot(*(lines_px[:, 2:] - vp_px).T)]), axis=1)
+    apart = np.abs(np.angle(np.exp(1j * (angle[:, None] - angle[None, :])))) * np.minimum(distance[:, None], distance[None, :])
+    overlap = np.minimum(ends[:, None, 1], ends[None, :, 1]) - np.maximum(ends[:, None, 0], ends[None, :, 0])
+    shorter = np.minimum((ends[:, 1] - ends[:, 0])[:, None], (ends[:, 1] - ends[:, 0])[None, :])
+    candidate = np.triu((apart < STRIPE_PX) & (overlap > 0.5 * shorter), k=1)
+    first, second = np.nonzero(candidate)
+    pairs, taken = [], np.zeros(len(lines_px), dtype=bool)
+    for k in np.argsort(apart[first, second], kind="stable"):
+        i, j = first[k], second[k]
+        if not (taken[i] or taken[j]):
+            taken[i] = taken[j] = True
+            pairs.append((i, j))
+    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+def _scatter_chi2(lines_px: np.ndarray, vp_px: np.ndarray, normal: np.ndarray, miss: np.ndarray, variance: np.ndarray
+                  ) -> tuple[float, int]:
+    """Chi^2 of the lines' misses of the VP (pixels, with their variances) and the number of independent
+    terms: each stripe's two edges (:func:`stripe_pairs`) count as their mean, variance (v1 + v2) / 4
+    (exact when the two are independent, an upper bound when their errors are opposite)."""
+    pairs = stripe_pairs(lines_px, vp_px)
+    single = np.ones(len(miss), dtype=bool)
+    single[pairs.ravel()] = False
+    chi2 = float(np.sum(miss[single]**2 / variance[single]))
+    if len(pairs):
+        # the normals of the pair may point opposite ways: the miss of the mean line uses one orientation
+        sign = np.sign(np.sum(normal[pairs[:, 0]] * normal[pairs[:, 1]], axis=1))
+        mean_miss = (miss[pairs[:, 0]] + sign * miss[pairs[:, 1]]) / 2
+        chi2 += float(np.sum(mean_miss**2 / ((variance[pairs[:, 0]] + variance[pairs[:, 1]]) / 4)))
+    return chi2, int(np.count_nonzero(single)) + len(pairs)
 
 
 def vp_cov_terms(camera: CameraModel, vp_px: np.ndarray, lines_cov_px2: np.ndarray, bow_shift_px: np.ndarray,

@@ -20,7 +20,15 @@ from robotd.tools.eval.vp_real import evaluate, load_scenes, robotd_vp
 from robotd.vision.camera_model import CameraModel
 from robotd.vision.geometry import CameraMount, Corridor, yaw_pitch_from_vanishing_point
 from robotd.vision.pipeline import VisionPipeline
-from robotd.vision.uncertainty import EXACT_CALIBRATION, UncertaintyParams, vp_cov_terms, vp_lines_terms, yaw_var_from_vp
+from robotd.vision.uncertainty import (
+    EXACT_CALIBRATION,
+    UncertaintyParams,
+    stripe_pairs,
+    through_lines,
+    vp_cov_terms,
+    vp_lines_terms,
+    yaw_var_from_vp,
+)
 
 
 def _fitted_segment(camera: CameraModel, start_px, end_px) -> tuple[np.ndarray, np.ndarray]:
@@ -109,6 +117,45 @@ def test_lines_covariance_is_the_inverse_information_scaled_by_the_scatter():
     np.testing.assert_allclose(shift, np.linalg.solve(information, normal.T @ (2 / 3 * bow / variance)), rtol=1e-12)
     parallel = np.array([[0.0, 0.0, 100.0, 0.0], [0.0, 10.0, 100.0, 10.0], [0.0, 20.0, 100.0, 20.0]])
     assert np.all(np.isinf(vp_lines_terms(parallel, support[:3], residual[:3], vp, bow[:3], 0.5, 4.0)[0]))
+
+
+def _edge(vp, along, across, near_px, far_px):
+    """A segment from (300 px along, near_px across) to (60 px along, far_px across) of the VP."""
+    return np.concatenate([vp + 300.0 * along + near_px * across, vp + 60.0 * along + far_px * across])
+
+
+def test_a_stripes_two_edges_count_as_their_centre_line_in_the_scatter():
+    """A seam 6 px wide near the camera: where it narrows toward the VP each edge is pushed out
+    (2 px instead of 0.6 px off its centre at the far end), so each misses the VP by 1.75 px, the
+    two opposite ways. For the scatter test the two are one line, their mean, which passes the VP:
+    with three exact lines the covariance stays unscaled. The same misses 8.6 px apart are two
+    lines and scale it up; two pieces of one broken line (one after the other) are not a stripe."""
+    vp = np.array([320.0, 200.0])
+    along = np.array([-0.6, 0.8])
+    across = np.array([-along[1], along[0]])
+    exact = [np.concatenate([vp + 250.0 * np.array(d), vp + 50.0 * np.array(d)])
+             for d in ([0.6, 0.8], [0.8, 0.6], [1.0, 0.0])]
+    seam = [_edge(vp, along, across, side * 3.0, side * 2.0) for side in (-1.0, 1.0)]
+    lines = np.array(exact + seam)
+    np.testing.assert_array_equal(stripe_pairs(lines, vp), [[3, 4]])
+    support, residual, bow = np.full(5, 200.0), np.full(5, 0.3), np.zeros(5)
+    normal, mid, variance = through_lines(lines, support, residual, vp, 0.5, 4.0)
+    miss = np.sum(normal * (vp - mid), axis=1)
+    np.testing.assert_allclose(np.abs(miss[3:]), 1.75, rtol=1e-4)   # (normal to the tilted edge)
+    assert np.all(np.abs(miss[3:]) > 3 * np.sqrt(variance[3:]))       # each edge alone is far off
+    information = (normal / variance[:, None]).T @ normal
+    np.testing.assert_allclose(vp_lines_terms(lines, support, residual, vp, bow, 0.5, 4.0)[0],
+                               np.linalg.inv(information), rtol=1e-12)
+    apart = lines.copy()
+    apart[3] = _edge(vp, along, across, -9.0, -3.2)   # misses the VP by -1.75 px, 8.6 px from the other
+    assert len(stripe_pairs(apart, vp)) == 0
+    normal, mid, variance = through_lines(apart, support, residual, vp, 0.5, 4.0)
+    chi2 = np.sum(np.sum(normal * (vp - mid), axis=1) ** 2 / variance)
+    np.testing.assert_allclose(vp_lines_terms(apart, support, residual, vp, bow, 0.5, 4.0)[0],
+                               np.linalg.inv((normal / variance[:, None]).T @ normal) * chi2 / 3, rtol=1e-12)
+    pieces = np.array([np.concatenate([vp + 300.0 * along, vp + 180.0 * along]),
+                       np.concatenate([vp + 170.0 * along + across, vp + 60.0 * along + across])])
+    assert len(stripe_pairs(pieces, vp)) == 0
 
 
 def test_confidently_wrong_is_a_large_error_with_a_small_std():
