@@ -353,18 +353,20 @@ class VisionPipeline:
                        ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Line classes (N,) int8, and the VP covariance terms for the pose (:func:`vision.uncertainty.vp_cov_terms`).
 
-        The lines' term is the search's covariance, or the one from the lines through the VP when
-        that is larger or not finite (kept when ``from_pair``: two lines and the horizon give it, and
-        the lines through the VP alone are too few for one); the line classes use it alone.
+        The lines' term is the covariance of the lines through the VP
+        (:func:`vision.uncertainty.vp_lines_terms`); the search's only when those give none and the
+        VP is a horizon pair's (``from_pair``: two lines and the horizon give it, and the lines
+        through the VP alone are too few for one). The line classes use the search's alone.
         """
         classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
         through = (classes == THROUGH_VP).nonzero()[0]
         lines, line_support, line_residual = ideal[through], support[through], residual[through]
         floor_px, correlation = self.match.pixel_noise_floor_px, self.match.support_correlation
         own_cov, shift = vp_lines_terms(lines, line_support, line_residual, vp, bow[through], floor_px, correlation)
-        finite = _all_finite(own_cov)
-        # the traces as np.trace sums them: the diagonal in order
-        if (not finite and not from_pair) or (finite and own_cov[0, 0] + own_cov[1, 1] > vp_cov[0, 0] + vp_cov[1, 1]):
+        # not the search's covariance when larger (as until 988517e): its scatter holds the two
+        # edges of floor seams and door frames, whose opposite errors cancel in the VP and which
+        # vp_lines_terms counts as one line
+        if not from_pair or _all_finite(own_cov):
             vp_cov = own_cov
         return classes, vp_cov_terms(self.camera, vp, vp_cov, shift, self.uncertainty)
 
