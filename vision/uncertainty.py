@@ -61,6 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera_model import CameraModel
+from .jit import njit_cached
 
 
 @dataclass(frozen=True)
@@ -115,33 +116,49 @@ def through_lines(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nda
     mid : ndarray, shape (M, 2)
         Midpoint of each segment, pixels.
     variance : ndarray, shape (M,)
-        Variance of the distance at which each segment's line passes ``vp_px``, pixels^2.
+        Variance of the distance at which each segment's line passes ``vp_px``, pixels^2:
+        sigma^2 / n (1 + 12 D^2 / L^2) with sigma the residual (at least the floor), n the
+        effective samples (support / correlation, at least 2), D the distance from the midpoint
+        to the point and L the length.
     """
-    direction = lines_px[:, 2:] - lines_px[:, :2]
-    length = np.maximum(np.linalg.norm(direction, axis=1), 1e-9)
-    normal = np.column_stack([-direction[:, 1], direction[:, 0]]) / length[:, None]
-    mid = (lines_px[:, :2] + lines_px[:, 2:]) / 2
-    distance = np.linalg.norm(mid - vp_px, axis=1)
-    noise = np.maximum(residual_px, noise_floor_px)
-    samples = np.maximum(support / support_correlation, 2.0)
-    return normal, mid, noise**2 / samples * (1.0 + 12.0 * distance**2 / length**2)
+    return _through_lines_kernel(*_as_lines(lines_px, support, residual_px), float(vp_px[0]), float(vp_px[1]),
+                                 noise_floor_px, support_correlation)
+
+
+def _as_lines(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The kernels' argument types: (M, 4), (M,), (M,) float64, contiguous."""
+    return (np.ascontiguousarray(lines_px, dtype=np.float64).reshape(-1, 4),
+            np.ascontiguousarray(support, dtype=np.float64).reshape(-1),
+            np.ascontiguousarray(residual_px, dtype=np.float64).reshape(-1))
+
+
+@njit_cached
+def _through_lines_kernel(lines_px, support, residual_px, vp_x, vp_y, noise_floor_px, support_correlation):
+    """:func:`through_lines` compiled (the same float operations as its numpy form at 988517e)."""
+    n = lines_px.shape[0]
+    normal = np.empty((n, 2))
+    mid = np.empty((n, 2))
+    variance = np.empty(n)
+    for i in range(n):
+        dx = lines_px[i, 2] - lines_px[i, 0]
+        dy = lines_px[i, 3] - lines_px[i, 1]
+        length = max(math.sqrt(dx * dx + dy * dy), 1e-9)
+        normal[i, 0] = -dy / length
+        normal[i, 1] = dx / length
+        mid[i, 0] = (lines_px[i, 0] + lines_px[i, 2]) / 2
+        mid[i, 1] = (lines_px[i, 1] + lines_px[i, 3]) / 2
+        ox = mid[i, 0] - vp_x
+        oy = mid[i, 1] - vp_y
+        distance = math.sqrt(ox * ox + oy * oy)
+        residual = residual_px[i]
+        noise = residual if (residual >= noise_floor_px or math.isnan(residual)) else noise_floor_px   # np.maximum
+        samples = max(support[i] / support_correlation, 2.0)
+        variance[i] = noise * noise / samples * (1.0 + 12.0 * (distance * distance) / (length * length))
+    return normal, mid, variance
 
 
 #: a 2x2 information matrix with a larger condition number is singular: the lines pin no point down
 MAX_CONDITION = 1e12
-
-
-def _inverse_2x2(information: np.ndarray) -> np.ndarray | None:
-    """Inverse of a symmetric positive semi-definite 2x2 matrix in closed form; None when its
-    condition number (ratio of its eigenvalues, as ``np.linalg.cond``) exceeds :data:`MAX_CONDITION`.
-    (A tenth of the time of ``np.linalg.cond`` + ``inv``, which each run an SVD or LU in LAPACK.)"""
-    a, b, c = float(information[0, 0]), float(information[0, 1]), float(information[1, 1])
-    half_sum, radius = (a + c) / 2, math.hypot((a - c) / 2, b)
-    largest, smallest = half_sum + radius, half_sum - radius
-    if not (smallest > 0 and largest <= MAX_CONDITION * smallest):
-        return None
-    det = a * c - b * b
-    return np.array([[c, -b], [-b, a]]) / det
 
 
 def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
@@ -153,32 +170,94 @@ def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     sigma^2 / n + D^2 * 12 sigma^2 / (n L^2) (offset and angle of its fit; n effective samples,
     D distance from its midpoint to the VP, L its length); the information matrix sums
     n_i n_i^T over those variances, and the result is scaled by chi^2 / dof when the lines scatter
-    more than that (:func:`_scatter_chi2`: a stripe's two edges, whose errors are opposite, count
-    once, as their mean). Lines all from one direction leave it large along that direction, which a
-    search's own covariance has been seen to miss. Inf entries when fewer than 3 lines or a
-    singular geometry.
+    more than that (a stripe's two edges, whose errors are opposite, count once, as their mean:
+    :func:`stripe_pairs`, variance (v1 + v2) / 4, exact when the two are independent, an upper
+    bound when their errors are opposite). Lines all from one direction leave it large along that
+    direction, which a search's own covariance has been seen to miss. Inf entries when fewer than
+    3 lines or a singular geometry (condition number of the information above
+    :data:`MAX_CONDITION`).
 
     Bow shift (linearised): each line was moved by 2/3 of its bow along its normal (``bow_px`` as
     returned by :meth:`vision.camera_model.CameraModel.undistort_segments`); the VP of a weighted
     least-squares intersection moves by (sum w n n^T)^-1 sum w n (offset). Zeros when fewer than 2
     lines, a singular geometry or no bow.
 
-    Both from one weighted fit of the same lines.
+    Both from one weighted fit of the same lines, in one compiled pass (about 0.15 ms less per
+    frame than the numpy form with its dozens of small array operations).
     """
-    no_cov, no_shift = np.full((2, 2), np.inf), np.zeros(2)
-    if len(lines_px) < 2:
-        return no_cov, no_shift
-    normal, mid, variance = through_lines(lines_px, support, residual_px, vp_px, noise_floor_px, support_correlation)
-    inverse = _inverse_2x2((normal / variance[:, None]).T @ normal)
-    if inverse is None:
-        return no_cov, no_shift
-    shift = inverse @ (normal * ((2.0 / 3.0) * bow_px / variance)[:, None]).sum(axis=0) if np.any(bow_px) else no_shift
-    if len(lines_px) < 3:
-        return no_cov, shift
-    miss = np.sum(normal * (vp_px - mid), axis=1)
-    chi2, groups = _scatter_chi2(lines_px, vp_px, normal, miss, variance)
+    lines, line_support, residual = _as_lines(lines_px, support, residual_px)
+    return _lines_terms_kernel(lines, line_support, residual, float(vp_px[0]), float(vp_px[1]),
+                               np.ascontiguousarray(bow_px, dtype=np.float64).reshape(-1), noise_floor_px,
+                               support_correlation, MAX_CONDITION, STRIPE_PX)
+
+
+@njit_cached
+def _lines_terms_kernel(lines_px, support, residual_px, vp_x, vp_y, bow_px, noise_floor_px, support_correlation,
+                        max_condition, stripe_px):
+    """:func:`vp_lines_terms` compiled: (covariance (2, 2), bow shift (2,))."""
+    n = lines_px.shape[0]
+    cov = np.full((2, 2), np.inf)
+    shift = np.zeros(2)
+    if n < 2:
+        return cov, shift
+    normal, mid, variance = _through_lines_kernel(lines_px, support, residual_px, vp_x, vp_y, noise_floor_px,
+                                                  support_correlation)
+    a = 0.0
+    b = 0.0
+    c = 0.0
+    for i in range(n):
+        a += normal[i, 0] / variance[i] * normal[i, 0]
+        b += normal[i, 0] / variance[i] * normal[i, 1]
+        c += normal[i, 1] / variance[i] * normal[i, 1]
+    # inverse in closed form when the condition number (ratio of the eigenvalues) allows one
+    half_sum = (a + c) / 2
+    radius = math.hypot((a - c) / 2, b)
+    largest = half_sum + radius
+    smallest = half_sum - radius
+    if not (smallest > 0 and largest <= max_condition * smallest):
+        return cov, shift
+    det = a * c - b * b
+    i00 = c / det
+    i01 = -b / det
+    i11 = a / det
+    wx = 0.0
+    wy = 0.0
+    for i in range(n):
+        w = (2.0 / 3.0) * bow_px[i] / variance[i]
+        wx += normal[i, 0] * w
+        wy += normal[i, 1] * w
+    shift[0] = i00 * wx + i01 * wy
+    shift[1] = i01 * wx + i11 * wy
+    if n < 3:
+        return cov, shift
+    miss = np.empty(n)
+    for i in range(n):
+        miss[i] = normal[i, 0] * (vp_x - mid[i, 0]) + normal[i, 1] * (vp_y - mid[i, 1])
+    pairs = _stripe_pairs_kernel(lines_px, vp_x, vp_y, stripe_px)
+    single = np.ones(n, np.bool_)
+    for k in range(pairs.shape[0]):
+        single[pairs[k, 0]] = False
+        single[pairs[k, 1]] = False
+    chi2 = 0.0
+    groups = pairs.shape[0]
+    for i in range(n):
+        if single[i]:
+            chi2 += miss[i] * miss[i] / variance[i]
+            groups += 1
+    for k in range(pairs.shape[0]):
+        i, j = pairs[k, 0], pairs[k, 1]
+        # the normals of the pair may point opposite ways: the miss of the mean line uses one orientation
+        dot = normal[i, 0] * normal[j, 0] + normal[i, 1] * normal[j, 1]
+        sign = 1.0 if dot > 0.0 else (-1.0 if dot < 0.0 else 0.0)
+        mean_miss = (miss[i] + sign * miss[j]) / 2
+        chi2 += mean_miss * mean_miss / ((variance[i] + variance[j]) / 4)
     dof = groups - 2
-    return (inverse * max(1.0, chi2 / dof) if dof > 0 else inverse), shift
+    scale = max(1.0, chi2 / dof) if dof > 0 else 1.0
+    cov[0, 0] = i00 * scale
+    cov[0, 1] = i01 * scale
+    cov[1, 0] = i01 * scale
+    cov[1, 1] = i11 * scale
+    return cov, shift
 
 
 #: two segments running side by side closer than this are the two edges of one narrow stripe, pixels
@@ -202,39 +281,56 @@ def stripe_pairs(lines_px: np.ndarray, vp_px: np.ndarray) -> np.ndarray:
     midpoint, and their spans of distance from the point overlap by half the shorter one (pieces of
     one broken line follow each other instead). Each segment is in at most one pair, the closest first.
     """
-    offset = (lines_px[:, :2] + lines_px[:, 2:]) / 2 - vp_px
-    distance = np.hypot(offset[:, 0], offset[:, 1])
-    angle = np.arctan2(offset[:, 1], offset[:, 0])
-    ends = np.sort(np.column_stack([np.hypot(*(lines_px[:, :2] - vp_px).T), np.hypot(*(lines_px[:, 2:] - vp_px).T)]), axis=1)
-    apart = np.abs(np.angle(np.exp(1j * (angle[:, None] - angle[None, :])))) * np.minimum(distance[:, None], distance[None, :])
-    overlap = np.minimum(ends[:, None, 1], ends[None, :, 1]) - np.maximum(ends[:, None, 0], ends[None, :, 0])
-    shorter = np.minimum((ends[:, 1] - ends[:, 0])[:, None], (ends[:, 1] - ends[:, 0])[None, :])
-    candidate = np.triu((apart < STRIPE_PX) & (overlap > 0.5 * shorter), k=1)
-    first, second = np.nonzero(candidate)
-    pairs, taken = [], np.zeros(len(lines_px), dtype=bool)
-    for k in np.argsort(apart[first, second], kind="stable"):
-        i, j = first[k], second[k]
+    return _stripe_pairs_kernel(np.ascontiguousarray(lines_px, dtype=np.float64).reshape(-1, 4), float(vp_px[0]),
+                                float(vp_px[1]), STRIPE_PX)
+
+
+@njit_cached
+def _stripe_pairs_kernel(lines_px, vp_x, vp_y, stripe_px):
+    """:func:`stripe_pairs` compiled."""
+    n = lines_px.shape[0]
+    distance = np.empty(n)
+    angle = np.empty(n)
+    near = np.empty(n)
+    far = np.empty(n)
+    for i in range(n):
+        ox = (lines_px[i, 0] + lines_px[i, 2]) / 2 - vp_x
+        oy = (lines_px[i, 1] + lines_px[i, 3]) / 2 - vp_y
+        distance[i] = math.hypot(ox, oy)
+        angle[i] = math.atan2(oy, ox)
+        first = math.hypot(lines_px[i, 0] - vp_x, lines_px[i, 1] - vp_y)
+        second = math.hypot(lines_px[i, 2] - vp_x, lines_px[i, 3] - vp_y)
+        near[i] = min(first, second)
+        far[i] = max(first, second)
+    # candidates (i < j) in row-major order, then taken closest first (a stable sort keeps that order on ties)
+    cand_i = np.empty(n * (n - 1) // 2 + 1, np.int64)
+    cand_j = np.empty(cand_i.size, np.int64)
+    cand_apart = np.empty(cand_i.size)
+    count = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            turn = angle[i] - angle[j]
+            apart = abs(math.atan2(math.sin(turn), math.cos(turn))) * min(distance[i], distance[j])
+            overlap = min(far[i], far[j]) - max(near[i], near[j])
+            shorter = min(far[i] - near[i], far[j] - near[j])
+            if apart < stripe_px and overlap > 0.5 * shorter:
+                cand_i[count] = i
+                cand_j[count] = j
+                cand_apart[count] = apart
+                count += 1
+    order = np.argsort(cand_apart[:count], kind="mergesort")
+    taken = np.zeros(n, np.bool_)
+    pairs = np.empty((count, 2), np.int64)
+    n_pairs = 0
+    for k in order:
+        i, j = cand_i[k], cand_j[k]
         if not (taken[i] or taken[j]):
-            taken[i] = taken[j] = True
-            pairs.append((i, j))
-    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
-
-
-def _scatter_chi2(lines_px: np.ndarray, vp_px: np.ndarray, normal: np.ndarray, miss: np.ndarray, variance: np.ndarray
-                  ) -> tuple[float, int]:
-    """Chi^2 of the lines' misses of the VP (pixels, with their variances) and the number of independent
-    terms: each stripe's two edges (:func:`stripe_pairs`) count as their mean, variance (v1 + v2) / 4
-    (exact when the two are independent, an upper bound when their errors are opposite)."""
-    pairs = stripe_pairs(lines_px, vp_px)
-    single = np.ones(len(miss), dtype=bool)
-    single[pairs.ravel()] = False
-    chi2 = float(np.sum(miss[single]**2 / variance[single]))
-    if len(pairs):
-        # the normals of the pair may point opposite ways: the miss of the mean line uses one orientation
-        sign = np.sign(np.sum(normal[pairs[:, 0]] * normal[pairs[:, 1]], axis=1))
-        mean_miss = (miss[pairs[:, 0]] + sign * miss[pairs[:, 1]]) / 2
-        chi2 += float(np.sum(mean_miss**2 / ((variance[pairs[:, 0]] + variance[pairs[:, 1]]) / 4)))
-    return chi2, int(np.count_nonzero(single)) + len(pairs)
+            taken[i] = True
+            taken[j] = True
+            pairs[n_pairs, 0] = i
+            pairs[n_pairs, 1] = j
+            n_pairs += 1
+    return pairs[:n_pairs].copy()
 
 
 def vp_cov_terms(camera: CameraModel, vp_px: np.ndarray, lines_cov_px2: np.ndarray, bow_shift_px: np.ndarray,
