@@ -21,7 +21,9 @@ length consistent with one of the three (a compiled kernel); each direction of t
 then refined as above, and the one nearest the optical axis (largest |z|) is returned: the corridor's
 direction for a camera looking along a corridor. It must still be orthogonal (within
 ``frame_skew_rad``) to every refined direction with more supporting length; otherwise the search is repeated with the next
-seed, and after ``search_retries`` repeats the answer is :class:`NoVanishingPoint`.
+seed, and after ``search_retries`` repeats the answer is :class:`NoVanishingPoint`. Its covariance
+also holds the shift of the VP when its lines that pass the frame's vertical as well (vertical edges
+straight ahead, which pin the VP's u near it) are left out.
 
 With a calibrated pitch, :func:`horizon_pairs` lists the pairs of segments meeting on the horizon
 (the pipeline's last resort when too few lines agree for either search).

@@ -569,7 +569,8 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
     direction (the frame came from three segments only); of the directions found, the most
     forward (largest z, the first on a tie) gives the VP and its covariance, unless it is more than
     asin(``max_skew_sin``) from orthogonal to a fitted direction with more supporting length
-    (NOT_ORTHOGONAL).
+    (NOT_ORTHOGONAL). The covariance also holds how far the inliers that pass the frame's vertical
+    as well move the VP (:func:`_add_ambiguity`).
 
     Returns (status, count, point (2,), cov (2, 2), inliers): on FOUND the VP; FEW_SEEDS with the
     number of seeds; NO_DIRECTION, or the FEW_INLIERS / PARALLEL (with its count) of the first
@@ -591,6 +592,7 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
     failure, failure_count = NO_DIRECTION, 0
     best_direction = np.full(3, np.nan)
     best_index = nothing
+    best_axis = -1
     fitted = np.full((3, 3), np.nan)
     support = np.zeros(3)   # summed length of each fitted direction's lines
     best_support = 0.0
@@ -613,7 +615,7 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
         for k in range(index.size):
             support[a] += lengths[index[k]]
         if best_index.size == 0 or guess[2] > best_direction[2]:
-            best_direction, best_index, best_support = guess, index, support[a]
+            best_direction, best_index, best_support, best_axis = guess, index, support[a], a
     if best_index.size == 0:
         return failure, failure_count, np.full(2, np.nan), np.full((2, 2), np.nan), nothing
     # each direction was refitted to its own lines: the one returned must still be orthogonal to
@@ -626,7 +628,56 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
             return NOT_ORTHOGONAL, best_index.size, np.full(2, np.nan), np.full((2, 2), np.nan), nothing
     status, point, cov, inliers = _point_and_covariance(normals, mid_rays, lengths, weights, K, best_direction,
                                                         best_index, fx, fy, angle_noise_floor_rad)
+    if status == FOUND:
+        _add_ambiguity(normals, mid_rays, lengths, weights, K, best_direction, best_index, point, cov, fitted,
+                       best_axis, midpoints, ends, gate_sin, inlier_px, shift_coef)
     return status, inliers.size, point, cov, inliers
+
+
+@njit_cached
+def _add_ambiguity(normals, mid_rays, lengths, weights, K, direction, index, point, cov, fitted, axis, midpoints,
+                   ends, sin_angle, end_px, shift_coef):
+    """Adds to ``cov`` (in place) the VP's shift when the inliers that also pass the frame's
+    vertical (the fitted direction other than row ``axis`` nearest the image's up-down axis,
+    :func:`consistent_lines` with the search's gate) are left out of the fit.
+
+    Such a line lies near the image line joining the returned VP and the vertical one, which runs
+    up and down through the returned VP: a vertical edge standing straight ahead of the camera (a
+    door frame at the corridor's end) passes both, and along that line a segment's direction cannot
+    tell which it belongs to. Near the VP it pins the VP's u, and with it the yaw, with a large
+    weight, whichever it is; the lines' scatter cannot show that (seed 3 result 683 of
+    ``vision_synthetic``: a 18 px door edge 11 px from the VP moved it 3 px and the yaw 0.6 deg,
+    reported at 0.1 deg), the shift between the fits with and without them does. Nothing is
+    added when fewer than 2 other inliers are left (no fit without them to compare with). The
+    horizon, the line joining the returned VP and the transverse one, is not treated so: lines on
+    it pin v (the pitch, which the pipeline checks against its calibration), and on York Urban,
+    where the camera's height makes such lines common (window rows), leaving them out moved good
+    VPs by up to 16 px."""
+    ambiguous = np.zeros(lengths.size, np.bool_)
+    vertical = -1
+    for a in range(3):
+        if a != axis and math.isfinite(fitted[a, 0]) and math.isfinite(fitted[a, 1]) and math.isfinite(fitted[a, 2]):
+            if vertical < 0 or abs(fitted[a, 1]) > abs(fitted[vertical, 1]):
+                vertical = a
+    if vertical < 0:
+        return
+    ambiguous[consistent_lines(K, fitted[vertical], midpoints, ends, lengths, sin_angle, end_px)] = True
+    active = np.empty(index.size, np.bool_)
+    others = 0
+    for k in range(index.size):
+        active[k] = not ambiguous[index[k]]
+        others += active[k]
+    if others == index.size or others < 2:
+        return
+    without = _weighted_direction(normals, mid_rays, lengths, weights, index, active, direction, shift_coef)
+    if without[2] < 1e-9:
+        return
+    du = (K[0, 0] * without[0] + K[0, 1] * without[1]) / without[2] + K[0, 2] - point[0]
+    dv = K[1, 1] * without[1] / without[2] + K[1, 2] - point[1]
+    cov[0, 0] += du * du
+    cov[0, 1] += du * dv
+    cov[1, 0] += du * dv
+    cov[1, 1] += dv * dv
 
 
 @njit_cached

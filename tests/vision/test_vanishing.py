@@ -302,3 +302,34 @@ def test_a_frame_partly_from_clutter_is_searched_again(yud_dir):
                                    params=dataclasses.replace(VanishingParams(), seed=2, frame_skew_rad=math.pi / 2))
     assert isinstance(without, VanishingPoint)
     assert angular_errors_deg(camera, without.point_px, scene.directions)[forward] > 10.0
+
+
+def test_a_vertical_edge_straight_ahead_that_pins_the_vp_widens_its_covariance():
+    # a corridor seen along its right wall: three floor-level lines from one side (they meet at a
+    # shallow angle, so the VP's u is weakly fixed), door edges (vertical) and floor lines across
+    yaw, pitch = math.radians(10.0), math.radians(2.0)
+    forward = np.array([math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), -math.sin(pitch)])
+    right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
+    world_to_camera = np.vstack([right, np.cross(forward, right), forward])
+
+    def segment(start, end):
+        first, second = (CAMERA.K @ (world_to_camera @ np.asarray(p, float)) for p in (start, end))
+        return np.concatenate([first[:2] / first[2], second[:2] / second[2]])
+
+    lines = [segment([2.5, -1.0, z], [6.0, -1.0, z]) for z in (-0.4, -0.3, -0.2)]
+    lines += [segment([x, y, -0.4], [x, y, 1.0]) for x in (3.0, 4.0, 5.0, 6.5, 8.0) for y in (-1.0, 1.0)]
+    lines += [segment([x, -1.0, -0.4], [x, 1.0, -0.4]) for x in (4.0, 7.0)]
+    truth = CAMERA.K @ world_to_camera[:, 0]    # the VP of the corridor's direction, world x
+    truth = truth[:2] / truth[2]
+    alone = find_vanishing_point(np.array(lines), weights_for(np.array(lines)), CAMERA)
+    assert isinstance(alone, VanishingPoint)
+    np.testing.assert_allclose(alone.point_px, truth, atol=1e-6)
+    # a door edge at the corridor's end, 5 mm beside the line of sight: it passes the VP within the
+    # gate, pins its u and moves it 0.21 px, while the lines' scatter alone would say 0.025 px
+    edge_lines = np.array(lines + [segment([12.0, 0.005, -0.6], [12.0, 0.005, 0.3])])
+    found = find_vanishing_point(edge_lines, weights_for(edge_lines), CAMERA)
+    assert isinstance(found, VanishingPoint)
+    assert len(edge_lines) - 1 in found.inliers
+    miss_u = found.point_px[0] - truth[0]
+    assert abs(miss_u) > 0.15
+    assert abs(miss_u) <= 1.5 * math.sqrt(found.cov_px2[0, 0])
