@@ -653,7 +653,6 @@ def _add_ambiguity(normals, mid_rays, lengths, weights, K, direction, index, poi
     it pin v (the pitch, which the pipeline checks against its calibration), and on York Urban,
     where the camera's height makes such lines common (window rows), leaving them out moved good
     VPs by up to 16 px."""
-    ambiguous = np.zeros(lengths.size, np.bool_)
     vertical = -1
     for a in range(3):
         if a != axis and math.isfinite(fitted[a, 0]) and math.isfinite(fitted[a, 1]) and math.isfinite(fitted[a, 2]):
@@ -661,11 +660,12 @@ def _add_ambiguity(normals, mid_rays, lengths, weights, K, direction, index, poi
                 vertical = a
     if vertical < 0:
         return
-    ambiguous[consistent_lines(K, fitted[vertical], midpoints, ends, lengths, sin_angle, end_px)] = True
     active = np.empty(index.size, np.bool_)
     others = 0
-    for k in range(index.size):
-        active[k] = not ambiguous[index[k]]
+    for k in range(index.size):   # :func:`consistent_lines`' test, on the inliers only
+        i = index[k]
+        miss = _end_residual_px(K, fitted[vertical], midpoints[i], ends[i, :2])
+        active[k] = not (miss <= end_px and 2.0 * miss <= sin_angle * max(lengths[i], 1e-12))
         others += active[k]
     if others == index.size or others < 2:
         return
