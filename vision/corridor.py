@@ -45,8 +45,10 @@ from .corridor_kernels import (
     floor_seam_ends,
     grow_hypotheses,
     hypothesis_seeds,
+    inner_floor_rows,
     lateral_at_vps,
     line_noise_variance,
+    propagate_vp_cov,
     rank_hypotheses,
     seams_outside,
     solve_height,
@@ -463,20 +465,8 @@ def _without_inner_floor_lines(candidates: _Candidates, best: _Hypothesis, weigh
     model (``lateral_model_std_m`` and their cot's error), the one putting the camera farthest from
     that wall is the foot, and the others are seams. ``weights`` (M,): the rows' matching weights.
     """
-    floor = best.corners & candidates.lower
-    if np.count_nonzero(floor) < 2:
-        return best
-    camera_y = candidates.wall_y_m + height_m * candidates.cot        # each floor row's own camera y
-    std = np.hypot(height_m * candidates.cot_std, params.lateral_model_std_m)
-    inner = np.zeros_like(floor)
-    for wall in (candidates.half_width_m, -candidates.half_width_m):
-        rows = np.flatnonzero(floor & (candidates.wall_y_m == wall))
-        if len(rows) < 2:
-            continue
-        # nearer that wall = farther in the wall's direction (sign of its y)
-        toward = np.sign(wall) * camera_y[rows]
-        outer = rows[np.argmin(toward)]
-        inner[rows] = toward - np.sign(wall) * camera_y[outer] > params.gate_sigmas * np.hypot(std[rows], std[outer])
+    inner = inner_floor_rows(candidates.wall_y_m, candidates.corner_z_m, candidates.cot, candidates.cot_std,
+                             best.corners, height_m, params.lateral_model_std_m, params.gate_sigmas)
     if not inner.any():
         return best
     corners = best.corners & ~inner
@@ -523,9 +513,7 @@ def _lateral_with_covariance(candidates: _Candidates, best: _Hypothesis, weights
                               used, candidates.wall_y_m, candidates.corner_z_m, candidates.cot, best.corners,
                               best.baseboards, weights, height, mount.forward_m, mount.left_m)
     nominal = measured[0]
-    jacobian = np.column_stack([(measured[1] - measured[2]) / (2 * step), (measured[3] - measured[4]) / (2 * step)])
-    cov = jacobian @ vp_cov_px2 @ jacobian.T
-    cov = (cov + cov.T) / 2   # exactly symmetric (rounding leaves the off-diagonal entries a bit apart)
+    cov = propagate_vp_cov(measured, step, vp_cov_px2)
     # the per-line model floor averages down like independent noise
     line_var, chi2 = line_noise_variance(candidates.cot, candidates.cot_std, candidates.wall_y_m, candidates.corner_z_m,
                                          best.corners, best.baseboards, weights,
@@ -577,8 +565,10 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     yaw, to_corridor = _to_corridor(camera, vp_px)
     transverse = np.ascontiguousarray(lines_px[classes == TRANSVERSE])
     candidates = _candidates(lines_px, support, residual_px, classes, vp_px, to_corridor, corridor, height, params)
-    candidates = candidates.without(crossed_by_floor_lines(lines_px, candidates.index, candidates.lower, transverse,
-                                                           to_corridor[1:3], params.seam_end_error_px))
+    crossed = crossed_by_floor_lines(lines_px, candidates.index, candidates.lower, transverse, to_corridor[1:3],
+                                     params.seam_end_error_px)
+    if crossed.any():
+        candidates = candidates.without(crossed)
     if len(candidates.index) == 0:
         return NoCornerFit("no segments run to the vanishing point away from the horizon and the floor lines")
 

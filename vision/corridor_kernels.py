@@ -703,3 +703,57 @@ def crossed_by_floor_lines(lines, index, lower, transverse, to_corridor, end_err
                 out[k] = True
                 break
     return out
+
+
+@_kernel
+def inner_floor_rows(wall_y, corner_z, cot, cot_std, corners, height_m, model_std_m, gate_sigmas):
+    """Floor-corner members (``corners`` (M,) bool, lower rows) inside the outermost one of their wall, shape (M,) bool.
+
+    Each floor row's own camera y is y_w + h cot, with std hypot(h cot_std, ``model_std_m``); the
+    row putting the camera farthest from its wall is the outermost; a row nearer that wall by more
+    than ``gate_sigmas`` times the two rows' combined std is inside it (a floor seam).
+    """
+    n = len(cot)
+    inner = np.zeros(n, dtype=np.bool_)
+    for side in (1.0, -1.0):
+        outer, count = -1, 0
+        for i in range(n):
+            if corners[i] and corner_z[i] == 0.0 and wall_y[i] * side > 0:
+                count += 1
+                if outer < 0 or side * (wall_y[i] + height_m * cot[i]) < side * (wall_y[outer] + height_m * cot[outer]):
+                    outer = i
+        if count < 2:
+            continue
+        outer_std = math.hypot(height_m * cot_std[outer], model_std_m)
+        for i in range(n):
+            if corners[i] and corner_z[i] == 0.0 and wall_y[i] * side > 0:
+                toward = side * (wall_y[i] + height_m * cot[i] - (wall_y[outer] + height_m * cot[outer]))
+                inner[i] = toward > gate_sigmas * math.hypot(math.hypot(height_m * cot_std[i], model_std_m), outer_std)
+    return inner
+
+
+@_kernel
+def propagate_vp_cov(measured, step_px, vp_cov):
+    """Covariance (2, 2) of [yaw, lateral] from the VP's (``vp_cov`` (2, 2), px^2), J C J^T.
+
+    ``measured`` (5, 2): :func:`lateral_at_vps` at the VP and at the VP moved by +-``step_px`` in u,
+    then in v; J is their central differences. Made exactly symmetric (rounding leaves the
+    off-diagonal entries a bit apart).
+    """
+    jacobian = np.empty((2, 2))
+    for r in range(2):
+        for c in range(2):
+            jacobian[r, c] = (measured[1 + 2 * c, r] - measured[2 + 2 * c, r]) / (2 * step_px)
+    half = np.empty((2, 2))
+    for r in range(2):
+        for c in range(2):
+            half[r, c] = jacobian[r, 0] * vp_cov[0, c] + jacobian[r, 1] * vp_cov[1, c]
+    cov = np.empty((2, 2))
+    for r in range(2):
+        for c in range(2):
+            cov[r, c] = half[r, 0] * jacobian[c, 0] + half[r, 1] * jacobian[c, 1]
+    out = np.empty((2, 2))
+    for r in range(2):
+        for c in range(2):
+            out[r, c] = (cov[r, c] + cov[c, r]) / 2
+    return out
