@@ -70,12 +70,12 @@ def rotation_corridor_from_camera(yaw_rad: float, pitch_rad: float) -> np.ndarra
     """
     cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
     cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
-    yaw = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    # right = -y_robot; forward tilted down by pitch; down completes the right-handed frame
-    level = np.array([[0.0, -sp, cp],
-                      [-1.0, 0.0, 0.0],
-                      [0.0, -cp, -sp]])
-    return yaw @ level
+    # the yaw rotation about z times the level camera's axes [[0, -sp, cp], [-1, 0, 0], [0, -cp, -sp]]
+    # (right = -y_robot; forward tilted down by pitch; down completes the right-handed frame),
+    # multiplied out: the same numbers as the matrix product, without its two arrays and matmul
+    return np.array([[sy, -cy * sp, cy * cp],
+                     [-cy, -sy * sp, sy * cp],
+                     [0.0, -cp, -sp]])
 
 
 def camera_position(x_m: float, y_m: float, yaw_rad: float, mount: CameraMount) -> np.ndarray:

@@ -218,9 +218,8 @@ def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: Came
     weights = np.asarray(weights, dtype=np.float64).reshape(-1)
     if len(weights) != len(lines_arr):
         raise ValueError(f"find_vanishing_point: {len(lines_arr)} lines but {len(weights)} weights")
-    usable, weights, ends, midpoints, lengths, normals, mid_rays = prepare_lines(
+    usable, usable_count, weights, ends, midpoints, lengths, normals, mid_rays = prepare_lines(
         np.ascontiguousarray(lines_arr), np.ascontiguousarray(weights), camera.K_inv)
-    usable_count = int(np.count_nonzero(usable))
     if usable_count < params.min_lines:
         return NoVanishingPoint(f"only {usable_count} usable lines (need {params.min_lines})")
     lines = (usable, weights, ends, midpoints, lengths, normals, mid_rays, camera.K)

@@ -490,9 +490,10 @@ def prepare_lines(lines, weights, K_inv):
     """The usable segments and their geometry, in one pass.
 
     A segment is usable when its end points and weight are finite, its weight positive and its
-    length above 1e-6 px. Returns (usable (N,) bool, weights with 0 for the unusable, end points
-    (N, 4) with each unusable segment replaced by the unit segment (0, 0)-(1, 0) so that every
-    array stays finite, then :func:`geometry_kernel`'s midpoints, lengths, normals, mid_rays).
+    length above 1e-6 px. Returns (usable (N,) bool, how many are usable, weights with 0 for the
+    unusable, end points (N, 4) with each unusable segment replaced by the unit segment
+    (0, 0)-(1, 0) so that every array stays finite, then :func:`geometry_kernel`'s midpoints,
+    lengths, normals, mid_rays).
     """
     n = lines.shape[0]
     usable = np.empty(n, np.bool_)
@@ -508,7 +509,7 @@ def prepare_lines(lines, weights, K_inv):
         for c in range(4):
             ends[i, c] = lines[i, c] if ok else (1.0 if c == 2 else 0.0)
     midpoints, lengths, normals, mid_rays = geometry_kernel(ends, K_inv)
-    return usable, clean, ends, midpoints, lengths, normals, mid_rays
+    return usable, np.count_nonzero(usable), clean, ends, midpoints, lengths, normals, mid_rays
 
 
 @njit_cached
