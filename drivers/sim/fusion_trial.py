@@ -115,6 +115,7 @@ class RunResult:
     lateral_rms_m: float
     yaw_rms_rad: float
     yaw_rms_steady_rad: float                      # the same outside the first 5 s and the turn-around
+    yaw_rms_turn_rad: float                        # the same over the turn-around (TURN_WINDOW_S from its start)
     odom_lateral_rms_m: float
     odom_yaw_rms_rad: float
     odom_final_lateral_m: float
@@ -278,6 +279,12 @@ def is_gross(pose: tuple[float, float, float], measured: tuple[float, float]) ->
     return abs(yaw_error) > GROSS_YAW_RAD or abs(measured[1] - (-y if back else y)) > GROSS_LATERAL_M
 
 
+#: The turn-around's window for its own yaw RMS: the spin (about 4 s), most of it with the corridor out
+#: of view, and the first frames after it. Its error is the wheel ratio (k_r + k_l) / (2 k_b)'s error
+#: before the turn times the angle turned blind: what the lane changes have taught the filter by then.
+TURN_WINDOW_S = 5.0
+
+
 def turn_start_s(spec: RunSpec) -> float:
     """When the run's turn-around in place begins (it takes about 4 s at the mission's speed)."""
     return 0.5 * spec.duration_s - 3.0
@@ -439,11 +446,13 @@ def simulate(spec: RunSpec) -> RunResult:
     common_rel = (params[:, 0] + params[:, 1]) / (scale_r + scale_l) - 1.0
     # outside the start (the first images correct a 2 deg prior) and the turn-around with the 8 s after
     steady = (times >= 5.0) & ~((times >= turn_start_s(spec)) & (times < turn_start_s(spec) + 8.0))
+    turn = (times >= turn_start_s(spec)) & (times < turn_start_s(spec) + TURN_WINDOW_S)
     return RunResult(
         spec=spec, true_scales=(float(scale_r), float(scale_l), float(scale_b)),
         lateral_rms_m=float(np.sqrt(np.mean(errors[:, 1] ** 2))),
         yaw_rms_rad=float(np.sqrt(np.mean(errors[:, 2] ** 2))),
         yaw_rms_steady_rad=float(np.sqrt(np.mean(errors[steady, 2] ** 2))),
+        yaw_rms_turn_rad=float(np.sqrt(np.mean(errors[turn, 2] ** 2))),
         odom_lateral_rms_m=float(np.sqrt(np.mean(odom_errors[:, 0] ** 2))),
         odom_yaw_rms_rad=float(np.sqrt(np.mean(odom_errors[:, 1] ** 2))),
         odom_final_lateral_m=float(abs(odom_errors[-1, 0])),

@@ -55,6 +55,7 @@ from dataclasses import replace
 
 from robotd.drivers.sim.fusion_trial import (
     REALISTIC_CORRELATION_S,
+    TURN_WINDOW_S,
     VISION_MODELS,
     RunResult,
     RunSpec,
@@ -92,6 +93,11 @@ def print_report(results: list[RunResult], out=sys.stdout) -> None:
           f"{100 * base:.3f} % (target <= 1)", file=out)
     print(f"worst yaw RMS outside the first 5 s and the turn-around (and 8 s after it) "
           f"{math.degrees(max(r.yaw_rms_steady_rad for r in results)):.3f} deg", file=out)
+    worst = max(results, key=lambda r: r.yaw_rms_rad)
+    turn_share = worst.yaw_rms_turn_rad**2 * TURN_WINDOW_S / (worst.yaw_rms_rad**2 * worst.spec.duration_s)
+    print(f"yaw RMS over the turn-around ({TURN_WINDOW_S:g} s from its start) per run "
+          f"{', '.join(f'{math.degrees(r.yaw_rms_turn_rad):.2f}' for r in results)} deg; in the worst run "
+          f"(seed {worst.spec.seed}) {100 * turn_share:.0f} % of the yaw mean square", file=out)
     print(f"NEES (6 dof) averaged over runs and time {mean_nees:.2f}; 95 % bounds of the run average "
           f"[{low:.2f}, {high:.2f}]; run average inside the bounds {100 * inside:.0f} % of the time",
           file=out)
