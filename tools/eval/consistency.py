@@ -101,7 +101,11 @@ def rendered_pipeline(camera: CameraModel, mount: CameraMount, corridor: Corrido
       group of seeds 1-3 and of seeds 4-6 within NEES [0.5, 2.0] with a margin (0.60-1.27; 2 mm
       gives 1.80 on seeds 4-6's clean barrel frames, 0 mm is in band on 1-3 only). Checked on
       what it was not chosen on, ``lens_models``' three lenses: NEES 1.32 / 0.17 / 0.58, was
-      0.95 / 0.09 / 0.41 with 1.5 cm.
+      0.95 / 0.09 / 0.41 with 1.5 cm. Since the corner fit tests its rows' scatter against this
+      same per-row model (68e963e), the floor-seam impostors behind 474 are covered by that test
+      rather than by this constant; with 0 or 1 mm that test then scales often (small dof) and the
+      lateral is more conservative than with 3 mm (clean barrel NEES 0.30-0.54 / 0.32-0.61 per seed
+      against 0.32-0.67, at 68e963e before the VP-term changes), so 3 mm stays.
 
     What stays is what a render does have: edge localisation noise on the segments (per pixel from
     their residuals, with the floor and pixel correlation of :class:`vision.corridor.MatchParams`),
