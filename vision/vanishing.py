@@ -21,9 +21,9 @@ length consistent with one of the three (a compiled kernel); each direction of t
 then refined as above, and the one nearest the optical axis (largest |z|) is returned: the corridor's
 direction for a camera looking along a corridor. It must still be orthogonal (within
 ``frame_skew_rad``) to every refined direction with more supporting length; otherwise the search is repeated with the next
-seed, and after ``search_retries`` repeats the answer is :class:`NoVanishingPoint`. Its covariance
-also holds the shift of the VP when its lines that pass the frame's vertical as well (vertical edges
-straight ahead, which pin the VP's u near it) are left out.
+seed, and after ``search_retries`` repeats the answer is :class:`NoVanishingPoint`. Its
+``ambiguity_px2`` holds the shift of the VP when its lines that pass the frame's vertical as well
+(vertical edges straight ahead, which pin the VP's u near it) are left out.
 
 With a calibrated pitch, :func:`horizon_pairs` lists the pairs of segments meeting on the horizon
 (the pipeline's last resort when too few lines agree for either search).
@@ -32,7 +32,7 @@ With a calibrated pitch, :func:`horizon_pairs` lists the pairs of segments meeti
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -150,11 +150,17 @@ class VanishingPoint:
         Covariance, pixels^2, from the scatter of the inlier lines about it.
     inliers : ndarray, shape (M,), int
         Indices into the lines given of those that define it.
+    ambiguity_px2 : ndarray, shape (2, 2)
+        s s^T, s the VP's shift (pixels) when its inliers that also pass the frame's vertical (a
+        vertical edge straight ahead passes both VPs) are left out: what those lines, which the
+        scatter in ``cov_px2`` counts as sure, may have decided alone. Zeros when no inlier is
+        such a line, and for the prior-gated path (no frame).
     """
 
     point_px: np.ndarray
     cov_px2: np.ndarray
     inliers: np.ndarray
+    ambiguity_px2: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))
 
 
 @dataclass(frozen=True)
@@ -170,11 +176,11 @@ _PAIR_LINES = 40
 _PRIOR_SLACK_PX = 2.0
 
 
-def _outcome(status: int, count: int, point: np.ndarray, cov: np.ndarray, inliers: np.ndarray, searched: bool,
-             params: VanishingParams) -> VanishingPoint | NoVanishingPoint:
-    """The kernels' (status, count, point, covariance, inliers) as a result with its reason."""
+def _outcome(status: int, count: int, point: np.ndarray, cov: np.ndarray, inliers: np.ndarray, ambiguity: np.ndarray,
+             searched: bool, params: VanishingParams) -> VanishingPoint | NoVanishingPoint:
+    """The kernels' (status, count, point, covariance, inliers, ambiguity) as a result with its reason."""
     if status == FOUND:
-        return VanishingPoint(point_px=point, cov_px2=cov, inliers=inliers)
+        return VanishingPoint(point_px=point, cov_px2=cov, inliers=inliers, ambiguity_px2=ambiguity)
     if status == FEW_SEEDS:
         return NoVanishingPoint(f"only {count} segments of at least {params.search_min_length_px:g} px to search with")
     if status == AT_INFINITY:
@@ -236,8 +242,7 @@ def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: Came
                                   math.sin(min(params.frame_skew_rad, 0.5 * math.pi)), *fit)
             if found[0] != NOT_ORTHOGONAL:
                 break
-        status, count, found_px, found_cov, inliers = found
-        return _outcome(status, count, found_px, found_cov, inliers, True, params)
+        return _outcome(*found, True, params)
     point = np.asarray(prior.point_px, dtype=np.float64).reshape(2)
     prior_cov = np.ascontiguousarray(prior.cov_px2, dtype=np.float64).reshape(2, 2)
     if not (np.all(np.isfinite(point)) and np.all(np.isfinite(prior_cov))):
@@ -246,8 +251,7 @@ def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: Came
     slack_info = np.linalg.inv(prior_cov + np.eye(2) * _PRIOR_SLACK_PX**2)
     found = prior_kernel(*lines, point, prior_cov, math.sin(params.gate_rad), params.prior_gate_sigmas, _PAIR_LINES,
                          slack_info, sin_inlier, gate_sin, params.search_inlier_px, fallback_guess, *fit)
-    status, count, found_px, found_cov, inliers = found
-    return _outcome(status, count, found_px, found_cov, inliers, False, params)
+    return _outcome(*found, np.zeros((2, 2)), False, params)
 
 
 def horizon_pairs(lines_px: np.ndarray, weights: np.ndarray, camera: CameraModel, pitch_rad: float,

@@ -570,10 +570,11 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
     direction (the frame came from three segments only); of the directions found, the most
     forward (largest z, the first on a tie) gives the VP and its covariance, unless it is more than
     asin(``max_skew_sin``) from orthogonal to a fitted direction with more supporting length
-    (NOT_ORTHOGONAL). The covariance also holds how far the inliers that pass the frame's vertical
-    as well move the VP (:func:`_add_ambiguity`).
+    (NOT_ORTHOGONAL). The sixth result, the ambiguity (2, 2), is how far the inliers that pass the
+    frame's vertical as well move the VP (:func:`_vertical_ambiguity`; zeros when none does).
 
-    Returns (status, count, point (2,), cov (2, 2), inliers): on FOUND the VP; FEW_SEEDS with the
+    Returns (status, count, point (2,), cov (2, 2), inliers, ambiguity (2, 2)): on FOUND the VP;
+    FEW_SEEDS with the
     number of seeds; NO_DIRECTION, or the FEW_INLIERS / PARALLEL (with its count) of the first
     direction that failed, when none was found; AT_INFINITY.
     """
@@ -584,7 +585,7 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
     seeds = np.flatnonzero(is_seed)
     nothing = np.empty(0, np.int64)
     if seeds.size < 2:
-        return FEW_SEEDS, seeds.size, np.full(2, np.nan), np.full((2, 2), np.nan), nothing
+        return FEW_SEEDS, seeds.size, np.full(2, np.nan), np.full((2, 2), np.nan), nothing, np.zeros((2, 2))
     votes = np.flatnonzero(usable)
     # the longest segments vote, longest first (the score bound then tightens fastest)
     votes = votes[np.argsort(-lengths[votes], kind="mergesort")][:max_votes]
@@ -618,7 +619,7 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
         if best_index.size == 0 or guess[2] > best_direction[2]:
             best_direction, best_index, best_support, best_axis = guess, index, support[a], a
     if best_index.size == 0:
-        return failure, failure_count, np.full(2, np.nan), np.full((2, 2), np.nan), nothing
+        return failure, failure_count, np.full(2, np.nan), np.full((2, 2), np.nan), nothing, np.zeros((2, 2))
     # each direction was refitted to its own lines: the one returned must still be orthogonal to
     # every better-supported one, or the frame was not the scene's (clutter fitted as a direction;
     # a poorly supported refit that drifted is the suspect, not the returned direction)
@@ -626,19 +627,20 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
         cosine = (fitted[a, 0] * best_direction[0] + fitted[a, 1] * best_direction[1]
                   + fitted[a, 2] * best_direction[2])
         if math.isfinite(cosine) and support[a] > best_support and abs(cosine) > max_skew_sin:
-            return NOT_ORTHOGONAL, best_index.size, np.full(2, np.nan), np.full((2, 2), np.nan), nothing
+            return NOT_ORTHOGONAL, best_index.size, np.full(2, np.nan), np.full((2, 2), np.nan), nothing, np.zeros((2, 2))
     status, point, cov, inliers = _point_and_covariance(normals, mid_rays, lengths, weights, K, best_direction,
                                                         best_index, fx, fy, angle_noise_floor_rad)
+    ambiguity = np.zeros((2, 2))
     if status == FOUND:
-        _add_ambiguity(normals, mid_rays, lengths, weights, K, best_direction, best_index, point, cov, fitted,
-                       best_axis, midpoints, ends, gate_sin, inlier_px, shift_coef)
-    return status, inliers.size, point, cov, inliers
+        _vertical_ambiguity(normals, mid_rays, lengths, weights, K, best_direction, best_index, point, fitted,
+                            best_axis, midpoints, ends, gate_sin, inlier_px, shift_coef, ambiguity)
+    return status, inliers.size, point, cov, inliers, ambiguity
 
 
 @njit_cached
-def _add_ambiguity(normals, mid_rays, lengths, weights, K, direction, index, point, cov, fitted, axis, midpoints,
-                   ends, sin_angle, end_px, shift_coef):
-    """Adds to ``cov`` (in place) the VP's shift when the inliers that also pass the frame's
+def _vertical_ambiguity(normals, mid_rays, lengths, weights, K, direction, index, point, fitted, axis, midpoints,
+                        ends, sin_angle, end_px, shift_coef, out):
+    """Sets ``out`` (2, 2) to s s^T, s the VP's shift (pixels) when the inliers that also pass the frame's
     vertical (the fitted direction other than row ``axis`` nearest the image's up-down axis,
     :func:`consistent_lines` with the search's gate) are left out of the fit.
 
@@ -648,8 +650,8 @@ def _add_ambiguity(normals, mid_rays, lengths, weights, K, direction, index, poi
     tell which it belongs to. Near the VP it pins the VP's u, and with it the yaw, with a large
     weight, whichever it is; the lines' scatter cannot show that (seed 3 result 683 of
     ``vision_synthetic``: a 18 px door edge 11 px from the VP moved it 3 px and the yaw 0.6 deg,
-    reported at 0.1 deg), the shift between the fits with and without them does. Nothing is
-    added when fewer than 2 other inliers are left (no fit without them to compare with). The
+    reported at 0.1 deg), the shift between the fits with and without them does. ``out`` stays
+    zero when no inlier is ambiguous or fewer than 2 others are left (no fit to compare with). The
     horizon, the line joining the returned VP and the transverse one, is not treated so: lines on
     it pin v (the pitch, which the pipeline checks against its calibration), and on York Urban,
     where the camera's height makes such lines common (window rows), leaving them out moved good
@@ -675,10 +677,10 @@ def _add_ambiguity(normals, mid_rays, lengths, weights, K, direction, index, poi
         return
     du = (K[0, 0] * without[0] + K[0, 1] * without[1]) / without[2] + K[0, 2] - point[0]
     dv = K[1, 1] * without[1] / without[2] + K[1, 2] - point[1]
-    cov[0, 0] += du * du
-    cov[0, 1] += du * dv
-    cov[1, 0] += du * dv
-    cov[1, 1] += dv * dv
+    out[0, 0] = du * du
+    out[0, 1] = du * dv
+    out[1, 0] = du * dv
+    out[1, 1] = dv * dv
 
 
 @njit_cached
@@ -693,7 +695,8 @@ def prior_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, K
     lines (information ``slack_info``) gives the start, and the gated lines consistent with it the
     candidates (all gated lines and ``fallback_guess`` when no pair qualifies); then the fit.
 
-    Returns (status, count, point (2,), cov (2, 2), inliers) as :func:`search_kernel`.
+    Returns (status, count, point (2,), cov (2, 2), inliers) as :func:`search_kernel`, without the
+    ambiguity (no frame here).
     """
     n = lengths.size
     gated = np.empty(n, np.bool_)

@@ -304,7 +304,7 @@ def test_a_frame_partly_from_clutter_is_searched_again(yud_dir):
     assert angular_errors_deg(camera, without.point_px, scene.directions)[forward] > 10.0
 
 
-def test_a_vertical_edge_straight_ahead_that_pins_the_vp_widens_its_covariance():
+def test_a_vertical_edge_straight_ahead_that_pins_the_vp_is_reported_as_ambiguity():
     # a corridor seen along its right wall: three floor-level lines from one side (they meet at a
     # shallow angle, so the VP's u is weakly fixed), door edges (vertical) and floor lines across
     yaw, pitch = math.radians(10.0), math.radians(2.0)
@@ -324,12 +324,13 @@ def test_a_vertical_edge_straight_ahead_that_pins_the_vp_widens_its_covariance()
     alone = find_vanishing_point(np.array(lines), weights_for(np.array(lines)), CAMERA)
     assert isinstance(alone, VanishingPoint)
     np.testing.assert_allclose(alone.point_px, truth, atol=1e-6)
+    np.testing.assert_array_equal(alone.ambiguity_px2, np.zeros((2, 2)))   # no line passes both VPs
     # a door edge at the corridor's end, 5 mm beside the line of sight: it passes the VP within the
-    # gate, pins its u and moves it 0.21 px, while the lines' scatter alone would say 0.025 px
+    # gate, pins its u and moves it 0.21 px, while the lines' scatter says 0.025 px
     edge_lines = np.array(lines + [segment([12.0, 0.005, -0.6], [12.0, 0.005, 0.3])])
     found = find_vanishing_point(edge_lines, weights_for(edge_lines), CAMERA)
     assert isinstance(found, VanishingPoint)
     assert len(edge_lines) - 1 in found.inliers
     miss_u = found.point_px[0] - truth[0]
-    assert abs(miss_u) > 0.15
-    assert abs(miss_u) <= 1.5 * math.sqrt(found.cov_px2[0, 0])
+    assert abs(miss_u) > 0.15 and abs(miss_u) > 5.0 * math.sqrt(found.cov_px2[0, 0])
+    assert abs(miss_u) <= 1.5 * math.sqrt(found.cov_px2[0, 0] + found.ambiguity_px2[0, 0])
