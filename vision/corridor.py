@@ -296,6 +296,7 @@ class _Hypothesis:
     n_corners: int
     score: float
     relies_on_prior: bool = False
+    rival_spread_m: float = 0.0   # offset of a rival too near to make the frame ambiguous, that fits as well
 
 
 @dataclass(frozen=True)
@@ -374,11 +375,14 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
                                               params, floor_seams)
     if verdict is not None:
         return NoCornerFit(verdict)
+    spread = 0.0
+    near = params.gate_sigmas * params.lateral_floor_m
     for k in ranked[1:]:
         # one wall's lines are checked by nothing else: a rival there counts once it is farther than
         # the lines' own model error explains (a seam a few cm inside the corner fits as well)
-        distance = params.gate_sigmas * params.lateral_floor_m if checks == _ONE_WALL else params.ambiguity_distance_m
-        if score[k] < best.score - params.ambiguity_score or abs(camera_y[k] - best.camera_y_m) <= distance:
+        distance = near if checks == _ONE_WALL else params.ambiguity_distance_m
+        offset = abs(camera_y[k] - best.camera_y_m)
+        if score[k] < best.score - params.ambiguity_score or offset <= near:
             continue
         rival = hypothesis(k)
         # A rival whose lines do not check each other fits by construction (as many unknowns as
@@ -392,10 +396,16 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
             _, rival_elements, _, rival_verdict = _verify(candidates, rival, corner_std, height_m, prior_camera_y, params,
                                                           floor_seams)
             ambiguous = rival_verdict is None or (checks == _EXACT_PAIR and rival_elements >= elements)
-        if ambiguous:
+        if ambiguous and offset <= distance:
+            # nearer than makes the frame ambiguous, but it fits almost as well: the score being a
+            # log-likelihood on the chi-square scale, the rival's odds are exp(-difference / 2), and
+            # its offset with that weight is part of the lateral variance
+            odds = math.exp(-(best.score - score[k]) / 2)
+            spread = max(spread, offset * math.sqrt(odds / (1 + odds)))
+        elif ambiguous:
             return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
                                f"{rival.camera_y_m:+.2f} m fit almost equally well")
-    return best
+    return replace(best, rival_spread_m=spread)
 
 
 def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, height_m: float,
@@ -587,6 +597,7 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     weights = 1.0 / np.where(best.baseboards, board_std, corner_std) ** 2
     best = _without_inner_floor_lines(candidates, best, weights, height, params)
     lateral_m, cov = _lateral_with_covariance(candidates, best, weights, vp_px, vp_cov_px2, camera, mount, params)
+    cov[1, 1] += best.rival_spread_m**2
 
     solved_height, height_std = solve_height(candidates.cot, candidates.wall_y_m, candidates.corner_z_m,
                                              candidates.corner, best.corners, weights)
