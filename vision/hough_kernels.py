@@ -166,8 +166,10 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
         theta_bin[p] = 0 if b >= n_theta else b
         key_of[p] = (tile_of[rows[p]] * n_tx + tile_of[cols[p]]) * n_theta + theta_bin[p]
         key_start[key_of[p] + 1] += 1
-    for key in range(n_tiles * n_theta):
-        key_start[key + 1] += key_start[key]
+    running = 0
+    for key in range(n_tiles * n_theta):   # the running total in a register: a sum re-read from
+        running += key_start[key + 1]      # memory waits for the store each step (15 of 20 us per
+        key_start[key + 1] = running       # frame on an empty 640x480 image, 19200 keys)
     order = np.empty(n_pixels, np.uint64)
     fill = np.empty(n_tiles * n_theta, np.int64)
     for key in range(n_tiles * n_theta):  # a loop: numba copies a slice element by element
