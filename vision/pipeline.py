@@ -303,7 +303,7 @@ class VisionPipeline:
         The whole-image search first: gating by a prior that is a few degrees off has been seen
         to lock onto a wrong cluster of lines. The prior (or the calibrated pitch) is only used
         to retry when the search's answer fails the orientation checks; when that retry finds no
-        VP at all, two lines meeting on the calibrated horizon are the last resort.
+        VP that passes the checks, two lines meeting on the calibrated horizon are the last resort.
         """
         found = find_vanishing_point(ideal, weights, self.camera, None, self.vanishing)
         orientation_error = self._orientation_error(found)
@@ -313,7 +313,7 @@ class VisionPipeline:
                 retry = find_vanishing_point(ideal, weights, self.camera, vp_prior, self.vanishing)
                 if self._orientation_error(retry) is None:
                     return retry, None, False
-                if isinstance(retry, NoVanishingPoint) and self.expected_pitch_rad is not None:
+                if self.expected_pitch_rad is not None:
                     pair = self._horizon_pair_step(ideal, support, residual, weights, self.expected_pitch_rad)
                     if isinstance(pair, VanishingPoint) and self._orientation_error(pair) is None:
                         return pair, None, True
