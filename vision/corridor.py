@@ -377,12 +377,15 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
         return NoCornerFit(verdict)
     spread = 0.0
     near = params.gate_sigmas * params.lateral_floor_m
-    for k in ranked[1:]:
-        # one wall's lines are checked by nothing else: a rival there counts once it is farther than
-        # the lines' own model error explains (a seam a few cm inside the corner fits as well)
-        distance = near if checks == _ONE_WALL else params.ambiguity_distance_m
-        offset = abs(camera_y[k] - best.camera_y_m)
-        if score[k] < best.score - params.ambiguity_score or offset <= near:
+    # one wall's lines are checked by nothing else: a rival there counts once it is farther than
+    # the lines' own model error explains (a seam a few cm inside the corner fits as well)
+    distance = near if checks == _ONE_WALL else params.ambiguity_distance_m
+    scores, ys = score.tolist(), camera_y.tolist()
+    for k in ranked[1:].tolist():
+        if scores[k] < best.score - params.ambiguity_score:
+            break   # ranked by score: none after it comes nearer
+        offset = abs(ys[k] - best.camera_y_m)
+        if offset <= near:
             continue
         rival = hypothesis(k)
         # A rival whose lines do not check each other fits by construction (as many unknowns as
@@ -400,12 +403,12 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
             # nearer than makes the frame ambiguous, but it fits almost as well: the score being a
             # log-likelihood on the chi-square scale, the rival's odds are exp(-difference / 2), and
             # its offset with that weight is part of the lateral variance
-            odds = math.exp(-(best.score - score[k]) / 2)
+            odds = math.exp(-(best.score - scores[k]) / 2)
             spread = max(spread, offset * math.sqrt(odds / (1 + odds)))
         elif ambiguous:
             return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
                                f"{rival.camera_y_m:+.2f} m fit almost equally well")
-    return replace(best, rival_spread_m=spread)
+    return replace(best, rival_spread_m=spread) if spread > 0 else best
 
 
 def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, height_m: float,
