@@ -242,7 +242,8 @@ def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: Came
                                   math.sin(min(params.frame_skew_rad, 0.5 * math.pi)), *fit)
             if found[0] != NOT_ORTHOGONAL:
                 break
-        return _outcome(*found, True, params)
+        status, count, found_px, found_cov, inliers, ambiguity = found
+        return _outcome(status, count, found_px, found_cov, inliers, ambiguity, True, params)
     point = np.asarray(prior.point_px, dtype=np.float64).reshape(2)
     prior_cov = np.ascontiguousarray(prior.cov_px2, dtype=np.float64).reshape(2, 2)
     if not (np.all(np.isfinite(point)) and np.all(np.isfinite(prior_cov))):
@@ -251,7 +252,8 @@ def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: Came
     slack_info = np.linalg.inv(prior_cov + np.eye(2) * _PRIOR_SLACK_PX**2)
     found = prior_kernel(*lines, point, prior_cov, math.sin(params.gate_rad), params.prior_gate_sigmas, _PAIR_LINES,
                          slack_info, sin_inlier, gate_sin, params.search_inlier_px, fallback_guess, *fit)
-    return _outcome(*found, np.zeros((2, 2)), False, params)
+    status, count, found_px, found_cov, inliers = found
+    return _outcome(status, count, found_px, found_cov, inliers, np.zeros((2, 2)), False, params)
 
 
 def horizon_pairs(lines_px: np.ndarray, weights: np.ndarray, camera: CameraModel, pitch_rad: float,
