@@ -31,7 +31,15 @@ from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_van
 from .hough import HoughParams, detect_segments
 from .line_classes import BASEBOARD, CORNER_CODES, THROUGH_VP, ClassifyParams, classify_lines
 from .pipeline_kernels import segment_terms
-from .uncertainty import DEFAULT_UNCERTAINTY, UncertaintyParams, through_lines, vp_cov_terms, vp_lines_terms, yaw_var_from_vp
+from .uncertainty import (
+    DEFAULT_UNCERTAINTY,
+    UncertaintyParams,
+    bow_residual_px,
+    through_lines,
+    vp_cov_terms,
+    vp_lines_terms,
+    yaw_var_from_vp,
+)
 from .vanishing import NoVanishingPoint, VanishingParams, VanishingPoint, VanishingPrior, find_vanishing_point, horizon_pairs
 
 #: RMS of a parabola's points about its least-squares line, per unit of sagitta: sqrt(4/45)
@@ -362,7 +370,8 @@ class VisionPipeline:
         through = (classes == THROUGH_VP).nonzero()[0]
         lines, line_support, line_residual = ideal[through], support[through], residual[through]
         floor_px, correlation = self.match.pixel_noise_floor_px, self.match.support_correlation
-        own_cov, shift = vp_lines_terms(lines, line_support, line_residual, vp, bow[through], floor_px, correlation)
+        own_cov, shift = vp_lines_terms(lines, line_support, line_residual, vp, bow_residual_px(self.camera, lines, vp),
+                                        floor_px, correlation)
         # not the search's covariance when larger (as until 988517e): its scatter holds the two
         # edges of floor seams and door frames, whose opposite errors cancel in the VP and which
         # vp_lines_terms counts as one line

@@ -10,12 +10,16 @@ is the sum of these terms, pixels^2:
   (:mod:`vision.vanishing`);
 * **lens bow**: a straight scene line is a curve in a distorted image, and its segment's end points
   are moved onto the ideal line by :meth:`vision.camera_model.CameraModel.undistort_segments`
-  (2/3 of the bow, exact for a parabolic bow over uniform support). The rest of the bow's effect
-  moves every line of a frame the same way, so it does not average out over lines: the VP shift
-  the correction made (:func:`vp_lines_terms`, linearised) times ``bow_correction_rel_std``. On
-  the rendered lens models the yaw error left after the correction was +33 % (plumb_bob), -24 %
-  (equidistant) and -2 % (rational_polynomial) of the yaw shift the correction made, hence 1/3;
-  zero for a lens without distortion;
+  (2/3 of the bow, exact for a parabolic bow over uniform support). What that rule leaves is
+  computed from the lens model (:func:`bow_residual_px`: the rule applied to the exact curve of a
+  straight line through each segment); it moves lines on the same side of the image the same way,
+  so it does not average out over lines: its VP shift (:func:`vp_lines_terms`, linearised) times
+  ``bow_correction_rel_std``. Measured: the real yaw error's least-squares slope on that shift is
+  0.90 (equidistant, ``lens_models``), 1.16-1.22 (the barrel renders of ``vision_synthetic`` at
+  640x480, correlation 0.57-0.77) and 1.33 (plumb_bob at 90 deg, correlation 0.93), hence 4/3, the
+  largest; 0.18 on the rational_polynomial lens, whose real residual is below its computed one
+  (before: 1/3 of the correction's whole shift, 15x that lens's real residual). Zero for a lens
+  without distortion;
 * **principal point** (``calibration_std_px``, isotropic): the calibration's principal point and
   residual distortion move the VP relative to the camera's axes like a VP error;
 * **focal length** (``focal_length_rel_std``): a relative error e of f reads every pixel's angle e
@@ -34,22 +38,19 @@ is the sum of these terms, pixels^2:
 The last two describe how well the calibration is known, not the image: a simulated camera's
 calibration is exact (:data:`EXACT_CALIBRATION`).
 
-On the renders (exact calibration, exact world) the covariance is conservative, term by term
-(measured at 1a5d7c4, `python -m robotd.tools.eval.vision_synthetic --seeds 1-6`, and by re-fitting
-each frame's lines about the true VP): the lines' term carries 69-100 % of the yaw variance (the
-lens bow the rest: 31 % in clean barrel frames) and the yaw's median |z| is 0.24-0.40 (a Gaussian
-gives 0.67). Each line's miss of the true VP is heavy-tailed (seed 1): against its modelled std its
-median |z| is 0.2-0.3, but 13 % of the lines classed as through the VP that are not corners or
-baseboards miss it by more than 3 sigma (1-2 % of the corner and baseboard lines), so the median
-chi^2 / dof is 0.2-2.6 while the VP, which those lines barely move, is about 2x closer to the truth
-than the scaled covariance says. Scaling by a robust (median) scatter instead fits the renders but
-not the photographs: on York Urban two images whose lines really scatter (one 2.06 deg off) got a
-std below 0.55 deg, 12 % of the odd half beyond 3 sigma. The lateral variance is 54-69 % the corner
-fit's per-line model error (:class:`vision.corridor.MatchParams` ``lateral_model_std_m``, 1.5 cm),
-17-39 % the VP, 3-7 % the lines' pixel noise (median shares per lens and condition); that model
-term has no world error to stand for in a render. With it at 1.5 cm the barrel groups' NEES is
-0.38-0.53 over seeds 1-6; at 0 it is 3.3 for clean barrel frames (a few nearly singular [yaw,
-lateral] covariances whose errors are not along them); the renders keep 3 mm of it, fitted
+On the renders (exact calibration, exact world; `python -m robotd.tools.eval.vision_synthetic
+--seeds 1-6`, and each frame's lines re-fitted about the true VP) what set a group's NEES were single
+frames, and their causes are modelled, not scaled: (1) the two edges of floor seams and door frames
+(18 % of the through-VP lines) miss the VP by opposite amounts (:func:`stripe_pairs`), which
+inflated the chi^2 / dof of clean frames to 2.5 in the median while their VP is fine; (2) long
+lines near the image's edges keep a bow residual (:func:`bow_residual_px`; seed 2 result 756: the
+VP 1.45 px off, yaw z -4.4); (3) a floor seam a few cm inside a wall taken for its floor corner
+(seed 4 results 474 and 492, seed 5 result 54: lateral z 3.8-4.5) shows in the corner rows' scatter
+about the fit, which :mod:`vision.corridor` now tests against the per-row model it reports. The
+other lines' misses are small against their model (median |z| 0.11 in clean renders: the pixel
+noise floor is a real camera's), so the typical rendered frame stays conservative (yaw median |z|
+0.34-0.53). The lateral variance's per-line model error (:class:`vision.corridor.MatchParams`
+``lateral_model_std_m``, 1.5 cm for a real building) is 3 mm on renders, fitted
 (:func:`robotd.tools.eval.consistency.rendered_pipeline` says how and on what).
 """
 
@@ -75,12 +76,13 @@ class UncertaintyParams:
     focal_length_rel_std : float
         Relative error of the focal length, e.g. 0.015 for 1.5 %.
     bow_correction_rel_std : float
-        Relative error of the lens-bow correction of the segments' end points.
+        The lens-bow term's standard deviation over the VP shift that the bow correction's computed
+        residual makes (:func:`bow_residual_px`).
     """
 
     calibration_std_px: float = 0.4
     focal_length_rel_std: float = 0.015
-    bow_correction_rel_std: float = 1.0 / 3.0
+    bow_correction_rel_std: float = 4.0 / 3.0
 
 
 #: the defaults: a real camera with a typical calibration
@@ -162,9 +164,9 @@ MAX_CONDITION = 1e12
 
 
 def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
-                   bow_px: np.ndarray, noise_floor_px: float, support_correlation: float
+                   bow_offset_px: np.ndarray, noise_floor_px: float, support_correlation: float
                    ) -> tuple[np.ndarray, np.ndarray]:
-    """The lines' VP covariance (pixels^2, (2, 2)) and the VP shift of their bow correction (pixels, (2,)).
+    """The lines' VP covariance (pixels^2, (2, 2)) and the VP shift of their bow correction's residual (pixels, (2,)).
 
     Covariance: each segment's own line passes the VP at a distance with variance
     sigma^2 / n + D^2 * 12 sigma^2 / (n L^2) (offset and angle of its fit; n effective samples,
@@ -177,22 +179,22 @@ def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     3 lines or a singular geometry (condition number of the information above
     :data:`MAX_CONDITION`).
 
-    Bow shift (linearised): each line was moved by 2/3 of its bow along its normal (``bow_px`` as
-    returned by :meth:`vision.camera_model.CameraModel.undistort_segments`); the VP of a weighted
-    least-squares intersection moves by (sum w n n^T)^-1 sum w n (offset). Zeros when fewer than 2
-    lines, a singular geometry or no bow.
+    Bow shift (linearised): each line is off by ``bow_offset_px`` along its normal at the VP (what
+    the bow correction leaves, :func:`bow_residual_px`); the VP of a weighted least-squares
+    intersection moves by (sum w n n^T)^-1 sum w n (offset). Zeros when fewer than 2 lines, a
+    singular geometry or no distortion.
 
     Both from one weighted fit of the same lines, in one compiled pass (about 0.15 ms less per
     frame than the numpy form with its dozens of small array operations).
     """
     lines, line_support, residual = _as_lines(lines_px, support, residual_px)
     return _lines_terms_kernel(lines, line_support, residual, float(vp_px[0]), float(vp_px[1]),
-                               np.ascontiguousarray(bow_px, dtype=np.float64).reshape(-1), noise_floor_px,
+                               np.ascontiguousarray(bow_offset_px, dtype=np.float64).reshape(-1), noise_floor_px,
                                support_correlation, MAX_CONDITION, STRIPE_PX)
 
 
 @njit_cached
-def _lines_terms_kernel(lines_px, support, residual_px, vp_x, vp_y, bow_px, noise_floor_px, support_correlation,
+def _lines_terms_kernel(lines_px, support, residual_px, vp_x, vp_y, bow_offset_px, noise_floor_px, support_correlation,
                         max_condition, stripe_px):
     """:func:`vp_lines_terms` compiled: (covariance (2, 2), bow shift (2,))."""
     n = lines_px.shape[0]
@@ -223,7 +225,7 @@ def _lines_terms_kernel(lines_px, support, residual_px, vp_x, vp_y, bow_px, nois
     wx = 0.0
     wy = 0.0
     for i in range(n):
-        w = (2.0 / 3.0) * bow_px[i] / variance[i]
+        w = bow_offset_px[i] / variance[i]
         wx += normal[i, 0] * w
         wy += normal[i, 1] * w
     shift[0] = i00 * wx + i01 * wy
@@ -331,6 +333,67 @@ def _stripe_pairs_kernel(lines_px, vp_x, vp_y, stripe_px):
             pairs[n_pairs, 1] = j
             n_pairs += 1
     return pairs[:n_pairs].copy()
+
+
+#: points per segment at which :func:`bow_residual_px` follows the curve (within 0.01 px of 4000 points)
+BOW_SAMPLES = 33
+
+
+def bow_residual_px(camera: CameraModel, lines_px: np.ndarray, vp_px: np.ndarray) -> np.ndarray:
+    """How far the bow correction leaves each segment's line off a straight scene line, at the VP, pixels.
+
+    For each undistorted, bow-corrected segment the straight ideal line through its ends is imaged
+    through the lens (:data:`BOW_SAMPLES` points), fitted as the Hough stage fits it (total least
+    squares with the edge pixels uniform along the distorted curve, the ends projected onto the
+    fit) and corrected by :meth:`vision.camera_model.CameraModel.undistort_segments`. The result
+    misses that ideal line; the offset is the distance between the two at the VP, along the
+    segment's normal (sign as :func:`vp_lines_terms` uses it). The 2/3 rule is exact for a parabolic
+    bow; a real lens's bow is not one (its higher radial terms, a line far off the image centre), so
+    the rest is largest on long lines near the image's edges. Zeros for a lens without distortion.
+
+    Parameters
+    ----------
+    camera : CameraModel
+    lines_px : ndarray, shape (N, 4)
+        Undistorted, bow-corrected segments x1, y1, x2, y2, pixels.
+    vp_px : ndarray, shape (2,)
+        The VP, undistorted pixels.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+    """
+    lines = np.asarray(lines_px, dtype=np.float64).reshape(-1, 4)
+    n = len(lines)
+    if n == 0 or not camera.has_distortion:
+        return np.zeros(n)
+    t = np.linspace(0.0, 1.0, BOW_SAMPLES)
+    ideal = lines[:, None, :2] + t[None, :, None] * (lines[:, None, 2:] - lines[:, None, :2])
+    rays = np.concatenate([ideal.reshape(-1, 2), np.ones((n * BOW_SAMPLES, 1))], axis=1) @ camera.K_inv.T
+    curve = camera.project(rays).reshape(n, BOW_SAMPLES, 2)
+    # each point weighs its share of the distorted curve's length (edge pixels are uniform along it)
+    step = np.hypot(*np.diff(curve, axis=1).transpose(2, 0, 1))
+    weight = np.zeros((n, BOW_SAMPLES))
+    weight[:, 1:] += step
+    weight[:, :-1] += step
+    weight /= weight.sum(axis=1, keepdims=True)
+    centre = np.einsum("ns,nsi->ni", weight, curve)
+    spread = curve - centre[:, None, :]
+    moments = np.einsum("ns,nsi,nsj->nij", weight, spread, spread)
+    angle = 0.5 * np.arctan2(2 * moments[:, 0, 1], moments[:, 0, 0] - moments[:, 1, 1])
+    direction = np.column_stack([np.cos(angle), np.sin(angle)])
+    ends = [centre + np.sum(spread[:, k] * direction, axis=1)[:, None] * direction for k in (0, -1)]
+    corrected, _ = camera.undistort_segments(np.hstack(ends))
+    normal, miss = _normal_and_miss(lines, vp_px)
+    normal_corrected, miss_corrected = _normal_and_miss(corrected, vp_px)
+    return miss - miss_corrected * np.sign(np.sum(normal * normal_corrected, axis=1))
+
+
+def _normal_and_miss(lines: np.ndarray, vp_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (N, 2) of segments (N, 4) and the signed distance of ``vp_px`` from each line, pixels."""
+    direction = lines[:, 2:] - lines[:, :2]
+    normal = np.column_stack([-direction[:, 1], direction[:, 0]]) / np.maximum(np.hypot(*direction.T), 1e-12)[:, None]
+    return normal, np.sum(normal * (np.asarray(vp_px, dtype=np.float64) - lines[:, :2]), axis=1)
 
 
 def vp_cov_terms(camera: CameraModel, vp_px: np.ndarray, lines_cov_px2: np.ndarray, bow_shift_px: np.ndarray,

@@ -23,6 +23,7 @@ from robotd.vision.pipeline import VisionPipeline
 from robotd.vision.uncertainty import (
     EXACT_CALIBRATION,
     UncertaintyParams,
+    bow_residual_px,
     stripe_pairs,
     through_lines,
     vp_cov_terms,
@@ -94,6 +95,39 @@ def test_yaw_variance_gradient_is_the_derivative_of_the_yaw_of_the_vp():
         np.testing.assert_allclose(yaw_var_from_vp(camera, vp, covs), expected, rtol=1e-7)
 
 
+@pytest.mark.parametrize("lens", ["plumb_bob", "rational_polynomial", "equidistant"])
+def test_bow_residual_is_what_the_two_thirds_rule_leaves_of_a_densely_fitted_curve(lens):
+    """bow_residual_px against the rule applied by brute force: 4000 points of a straight line's
+    curve, resampled uniformly along it in the distorted image (edge pixels), a total least squares
+    fit, its ends corrected, and the corrected line's distance from the ideal one at the VP. Long
+    lines near the image's edges keep tenths of a pixel; the lens without distortion none."""
+    camera = lens_camera(lens)
+    vp = np.array([camera.cx + 40.0, camera.cy - 10.0])
+    ends = np.array([[20.0, 470.0], [620.0, 460.0], [30.0, 20.0], [600.0, 30.0], [330.0, 470.0]])
+    lines = np.column_stack([ends, vp + 0.25 * (ends - vp)])
+    expected = []
+    for line in lines:
+        ideal = line[:2] + np.linspace(0.0, 1.0, 4000)[:, None] * (line[2:] - line[:2])
+        curve = camera.project(np.column_stack([ideal, np.ones(len(ideal))]) @ camera.K_inv.T)
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(curve, axis=0).T))])
+        even = np.linspace(0.0, arc[-1], 4000)
+        pixels = np.column_stack([np.interp(even, arc, curve[:, 0]), np.interp(even, arc, curve[:, 1])])
+        centre = pixels.mean(axis=0)
+        direction = np.linalg.svd(pixels - centre)[2][0]
+        chord = np.concatenate([centre + (pixels[0] - centre) @ direction * direction,
+                                centre + (pixels[-1] - centre) @ direction * direction])
+        corrected = camera.undistort_segments(chord[None, :])[0][0]
+        normal = np.array([-(line[3] - line[1]), line[2] - line[0]]) / np.hypot(line[2] - line[0], line[3] - line[1])
+        along_corrected = corrected[2:] - corrected[:2]
+        normal_corrected = np.array([-along_corrected[1], along_corrected[0]]) / np.linalg.norm(along_corrected)
+        normal_corrected *= np.sign(normal @ normal_corrected)
+        expected.append(normal @ (vp - line[:2]) - normal_corrected @ (vp - corrected[:2]))
+    residual = bow_residual_px(camera, lines, vp)
+    np.testing.assert_allclose(residual, expected, atol=0.01)
+    assert np.abs(residual).max() > 0.03
+    assert np.all(bow_residual_px(CameraModel(640, 480, camera.K, np.zeros(5)), lines, vp) == 0.0)
+
+
 def test_lines_covariance_is_the_inverse_information_scaled_by_the_scatter():
     """Four lines through (400, 200), two of them a pixel off: the closed-form 2x2 inverse and
     condition test against numpy's, and the bow shift from the same fit."""
@@ -114,7 +148,7 @@ def test_lines_covariance_is_the_inverse_information_scaled_by_the_scatter():
     chi2 = np.sum(np.sum(normal * (vp - mid), axis=1) ** 2 / variance)
     assert chi2 / 2 > 1.0   # the two lines a pixel off make the scatter count
     np.testing.assert_allclose(cov, np.linalg.inv(information) * chi2 / 2, rtol=1e-12)
-    np.testing.assert_allclose(shift, np.linalg.solve(information, normal.T @ (2 / 3 * bow / variance)), rtol=1e-12)
+    np.testing.assert_allclose(shift, np.linalg.solve(information, normal.T @ (bow / variance)), rtol=1e-12)
     parallel = np.array([[0.0, 0.0, 100.0, 0.0], [0.0, 10.0, 100.0, 10.0], [0.0, 20.0, 100.0, 20.0]])
     assert np.all(np.isinf(vp_lines_terms(parallel, support[:3], residual[:3], vp, bow[:3], 0.5, 4.0)[0]))
 
@@ -186,12 +220,15 @@ def test_real_photographs_yaw_uncertainty_covers_the_error_on_both_halves(yud_di
         assert sum(s.yaw_var_terms.values()) == pytest.approx(s.yaw_std_rad**2, rel=1e-9)
 
 
-@pytest.mark.parametrize("lens", ["plumb_bob", "equidistant"])
-def test_rendered_wide_lenses_are_not_overconfident(lens):
-    """Without the lens-bow term these lenses gave a NEES of 2.5 and 4.4 (overconfident yaw)."""
-    errors, covs = measure_lens(lens, poses=16, seed=1)
-    assert len(errors) >= 12
-    assert mean_nees(errors, covs) <= 2.0
+@pytest.mark.parametrize("lens", ["plumb_bob", "rational_polynomial", "equidistant"])
+def test_rendered_wide_lenses_have_an_honest_covariance(lens):
+    """NEES within [0.5, 2] on lens_models' 40 poses of seed 1 (1.63 / 0.87 / 0.63). Without a
+    lens-bow term plumb_bob and equidistant gave 2.5 and 4.4 (overconfident yaw); with 1/3 of the
+    correction's whole shift as that term, rational_polynomial gave 0.17 (its real residual is far
+    smaller: the term now is the computed residual of the correction, bow_residual_px)."""
+    errors, covs = measure_lens(lens, poses=40, seed=1)
+    assert len(errors) >= 36
+    assert 0.5 <= mean_nees(errors, covs) <= 2.0
     assert not confidently_wrong(errors[:, 0], np.sqrt(covs[:, 0, 0])).any()
 
 
