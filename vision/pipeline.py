@@ -284,8 +284,8 @@ class VisionPipeline:
         yaw, pitch = yaw_pitch_from_vanishing_point(self.camera, float(vp[0]), float(vp[1]))
 
         stage = time.perf_counter()
-        classes, vp_terms = self._classify_step(ideal, support, residual, bow, vp,
-                                                np.asarray(found.cov_px2, dtype=np.float64), yaw, pitch, from_pair)
+        classes, vp_terms = self._classify_step(ideal, support, residual, vp, np.asarray(found.cov_px2, dtype=np.float64),
+                                                found.ambiguity_px2, yaw, pitch, from_pair)
         result = orientation_error
         if result is None and not _all_finite(vp_terms["lines"]):
             result = "vanishing point not pinned down: fewer than 3 corridor lines, or all along one direction"
@@ -356,15 +356,18 @@ class VisionPipeline:
         chi2 = float(np.sum(np.sum(normal * (point - mid), axis=1)**2 / variance) + (point[1] - horizon_v)**2 / horizon_var)
         return VanishingPoint(point_px=point, cov_px2=np.linalg.inv(information) * max(1.0, chi2), inliers=index)
 
-    def _classify_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, bow: np.ndarray,
-                       vp: np.ndarray, vp_cov: np.ndarray, yaw: float, pitch: float, from_pair: bool = False
+    def _classify_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, vp: np.ndarray,
+                       vp_cov: np.ndarray, ambiguity: np.ndarray, yaw: float, pitch: float, from_pair: bool = False
                        ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Line classes (N,) int8, and the VP covariance terms for the pose (:func:`vision.uncertainty.vp_cov_terms`).
 
         The lines' term is the covariance of the lines through the VP
         (:func:`vision.uncertainty.vp_lines_terms`); the search's only when those give none and the
         VP is a horizon pair's (``from_pair``: two lines and the horizon give it, and the lines
-        through the VP alone are too few for one). The line classes use the search's alone.
+        through the VP alone are too few for one). Either way plus the search's ``ambiguity``
+        (:attr:`vision.vanishing.VanishingPoint.ambiguity_px2`: how far the VP moves without its lines
+        that pass the frame's vertical too, which the lines' scatter about the VP cannot show). The
+        line classes use the search's covariance alone.
         """
         classes = classify_lines(ideal, residual, self.camera, yaw, pitch, vp_cov, self.classify)
         through = (classes == THROUGH_VP).nonzero()[0]
@@ -377,6 +380,7 @@ class VisionPipeline:
         # vp_lines_terms counts as one line
         if not from_pair or _all_finite(own_cov):
             vp_cov = own_cov
+        vp_cov = vp_cov + ambiguity
         return classes, vp_cov_terms(self.camera, vp, vp_cov, shift, self.uncertainty)
 
     def _pose_step(self, ideal: np.ndarray, support: np.ndarray, residual: np.ndarray, classes: np.ndarray,
