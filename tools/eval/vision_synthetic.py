@@ -216,7 +216,13 @@ def groups(results: list[Result]) -> dict[str, list[Result]]:
     return named
 
 
-def report(results: list[Result]) -> Summary:
+def barrel_groups(results: list[Result]) -> list[Summary]:
+    """Summaries of the barrel-lens groups (all barrel frames, and barrel x clean / x degraded)."""
+    return [summarise(subset) for name, subset in groups(results).items() if "lens=barrel" in name]
+
+
+def report(results: list[Result], results_by_seed: dict[int, list[Result]] | None = None) -> Summary:
+    """Print the tables and the targets; the NEES target holds for the pooled groups and each seed's."""
     print(f"{'group':<40} {'frames':>6} {'accepted':>8} {'|yaw| deg':>9} {'|lat| cm':>9} {'1deg+5cm':>9} "
           f"{'gross':>6} {'NEES':>6} {'ms':>7}")
     summaries = {name: summarise(subset) for name, subset in groups(results).items()}
@@ -239,6 +245,8 @@ def report(results: list[Result]) -> Summary:
             print(f"  {count:>5}  {reason}")
     overall = summaries["all"]
     barrel = [s for name, s in summaries.items() if "lens=barrel" in name]
+    for seed_results in (results_by_seed or {}).values():
+        barrel += barrel_groups(seed_results)
     targets = [("median |yaw error| <= 0.1 deg", overall.median_yaw_deg <= 0.1),
                ("median |lateral error| <= 2 cm", overall.median_lateral_m <= 0.02),
                (">= 97% of clean frames with a tracking prior within 1 deg and 5 cm",
@@ -247,7 +255,8 @@ def report(results: list[Result]) -> Summary:
                 summaries["  condition=degraded prior=no prior"].good_share >= 0.90),
                ("no accepted frame off by > 3 deg or 15 cm", overall.gross_accepted == 0),
                ("no confidently wrong frame (off > 2 deg, yaw std < 0.5 deg)", overall.confidently_wrong == 0),
-               ("NEES of the barrel-lens groups within [0.5, 2.0]", all(0.5 <= s.mean_nees <= 2.0 for s in barrel))]
+               ("NEES of the barrel-lens groups within [0.5, 2.0]" + (", pooled and per seed" if results_by_seed else ""),
+                all(0.5 <= s.mean_nees <= 2.0 for s in barrel))]
     for name, met in targets:
         print(f"target {'met   ' if met else 'MISSED'} {name}")
     return overall
@@ -266,14 +275,17 @@ def parse_seeds(text: str) -> list[int]:
 def per_seed_rows(results_by_seed: dict[int, list[Result]]) -> None:
     """The target figures of each seed, one line each."""
     print(f"{'seed':>4} {'clean+tracking':>15} {'degraded+no prior':>18} {'gross':>6} {'conf. wrong':>11} "
-          f"{'|yaw| deg':>9} {'|lat| cm':>8}")
+          f"{'|yaw| deg':>9} {'|lat| cm':>8} {'barrel NEES':>11} {'clean':>6} {'degr.':>6}")
     for seed, results in results_by_seed.items():
         named = groups(results)
         clean = summarise(named["  condition=clean prior=tracking prior"])
         degraded = summarise(named["  condition=degraded prior=no prior"])
         overall = summarise(results)
+        barrel, barrel_clean, barrel_degraded = (summarise(named[f"  lens=barrel{group}"])
+                                                 for group in ("", " condition=clean", " condition=degraded"))
         print(f"{seed:>4} {100 * clean.good_share:>14.1f}% {100 * degraded.good_share:>17.1f}% {overall.gross_accepted:>6} "
-              f"{overall.confidently_wrong:>11} {overall.median_yaw_deg:>9.3f} {100 * overall.median_lateral_m:>8.2f}")
+              f"{overall.confidently_wrong:>11} {overall.median_yaw_deg:>9.3f} {100 * overall.median_lateral_m:>8.2f} "
+              f"{barrel.mean_nees:>11.2f} {barrel_clean.mean_nees:>6.2f} {barrel_degraded.mean_nees:>6.2f}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -293,7 +305,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     results_by_seed = {seed: run(poses, seed) for seed in seeds}
     results = [r for seed_results in results_by_seed.values() for r in seed_results]
-    report(results)
+    report(results, results_by_seed if len(seeds) > 1 else None)
     if len(seeds) > 1:
         print()
         per_seed_rows(results_by_seed)
