@@ -400,11 +400,17 @@ def vp_cov_terms(camera: CameraModel, vp_px: np.ndarray, lines_cov_px2: np.ndarr
                  params: UncertaintyParams) -> dict[str, np.ndarray]:
     """The VP covariance terms for the pose, pixels^2, each (2, 2): "lines", "lens bow",
     "principal point", "focal length" (their sum is the VP covariance the pose uses)."""
-    radial = np.asarray(vp_px, dtype=np.float64) - (camera.cx, camera.cy)
-    bow = params.bow_correction_rel_std * np.asarray(bow_shift_px, dtype=np.float64)
-    return {"lines": lines_cov_px2, "lens bow": np.outer(bow, bow),
-            "principal point": np.eye(2) * params.calibration_std_px**2,
-            "focal length": params.focal_length_rel_std**2 * np.outer(radial, radial)}
+    # 2x2 outer products written out (the same products as np.outer; a few microseconds instead of
+    # tens per frame once the numpy calls are out of the CPU caches)
+    radial_u, radial_v = float(vp_px[0]) - camera.cx, float(vp_px[1]) - camera.cy
+    bow_u = params.bow_correction_rel_std * float(bow_shift_px[0])
+    bow_v = params.bow_correction_rel_std * float(bow_shift_px[1])
+    point_var = params.calibration_std_px**2
+    focal_var = params.focal_length_rel_std**2
+    return {"lines": lines_cov_px2, "lens bow": np.array([[bow_u * bow_u, bow_u * bow_v], [bow_v * bow_u, bow_v * bow_v]]),
+            "principal point": np.array([[point_var, 0.0], [0.0, point_var]]),
+            "focal length": np.array([[focal_var * (radial_u * radial_u), focal_var * (radial_u * radial_v)],
+                                      [focal_var * (radial_v * radial_u), focal_var * (radial_v * radial_v)]])}
 
 
 def yaw_var_from_vp(camera: CameraModel, vp_px: np.ndarray, vp_cov_px2: np.ndarray) -> float | np.ndarray:
@@ -421,6 +427,10 @@ def yaw_var_from_vp(camera: CameraModel, vp_px: np.ndarray, vp_cov_px2: np.ndarr
     root = math.sqrt(1.0 + t * t)
     q = g / root
     scale = 1.0 / (1.0 + q * q)
-    gradient = np.array([scale / (camera.fx * root), -scale * g * t / (camera.fy * root**3)])
-    variance = np.asarray(vp_cov_px2, dtype=np.float64) @ gradient @ gradient
-    return float(variance) if variance.ndim == 0 else variance
+    du, dv = scale / (camera.fx * root), -scale * g * t / (camera.fy * root**3)
+    # (C g) . g written out, in plain floats: numpy's matmul costs tens of microseconds per frame
+    # once it is out of the CPU caches
+    covs = np.asarray(vp_cov_px2, dtype=np.float64)
+    flat = covs.reshape(-1, 4).tolist()
+    variances = [(uu * du + uv * dv) * du + (vu * du + vv * dv) * dv for uu, uv, vu, vv in flat]
+    return variances[0] if covs.ndim == 2 else np.array(variances).reshape(covs.shape[:-2])
