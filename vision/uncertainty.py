@@ -123,11 +123,12 @@ def through_lines(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nda
         effective samples (support / correlation, at least 2), D the distance from the midpoint
         to the point and L the length.
     """
-    return _through_lines_kernel(*_as_lines(lines_px, support, residual_px), float(vp_px[0]), float(vp_px[1]),
-                                 noise_floor_px, support_correlation)
+    lines, line_support, residual = _as_lines(lines_px, support, residual_px)
+    return _through_lines_kernel(lines, line_support, residual, float(vp_px[0]), float(vp_px[1]), noise_floor_px,
+                                 support_correlation)
 
 
-def _as_lines(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray) -> tuple[np.ndarray, ...]:
+def _as_lines(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The kernels' argument types: (M, 4), (M,), (M,) float64, contiguous."""
     return (np.ascontiguousarray(lines_px, dtype=np.float64).reshape(-1, 4),
             np.ascontiguousarray(support, dtype=np.float64).reshape(-1),
