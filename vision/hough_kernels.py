@@ -22,8 +22,13 @@ import numpy as np
 
 from .jit import njit_cached
 
+# numpy's floating-point error model: no zero-divisor test before each division (the divisors here
+# are tile sizes, bin counts and pixel counts, positive for any non-empty image); 2-4 % of the time on renders
+# and photographs, the same results
+_kernel = njit_cached(error_model="numpy")
 
-@njit_cached
+
+@_kernel
 def _tls_from_sums(n, sx, sy, sxx, sxy, syy):
     """Centroid, direction angle and mean squared orthogonal residual of a point set's sums."""
     mx = sx / n
@@ -37,13 +42,13 @@ def _tls_from_sums(n, sx, sy, sxx, sxy, syy):
     return mx, my, angle, max(0.0, half_trace - spread)
 
 
-@njit_cached
+@_kernel
 def _folded_angle(a):
     """Angle difference folded to [-pi/2, pi/2) (line directions are defined modulo pi)."""
     return (a + 0.5 * math.pi) % math.pi - 0.5 * math.pi
 
 
-@njit_cached
+@_kernel
 def _sort_peaks_by_votes(votes, rho, theta, count):
     """Sort the first ``count`` peaks by votes, strongest first, in place (few per tile: an
     insertion sort beats allocating for argsort)."""
@@ -56,7 +61,7 @@ def _sort_peaks_by_votes(votes, rho, theta, count):
         votes[j + 1], rho[j + 1], theta[j + 1] = v, r, t
 
 
-@njit_cached
+@_kernel
 def _insertion_sort(keys, values, count):
     """Sort the first ``count`` keys ascending, carrying values along, in place."""
     for i in range(1, count):
@@ -68,7 +73,7 @@ def _insertion_sort(keys, values, count):
         keys[j + 1], values[j + 1] = key, value
 
 
-@njit_cached
+@_kernel
 def _fit_tile_segment(chosen, n_chosen, xs, ys, unit_gradient, fit_band_px, seg_pixels, store_at,
                       sums_out, grad_out):
     """TLS fit to the chosen pixels, then keep those within the band; returns how many.
@@ -111,7 +116,7 @@ def _fit_tile_segment(chosen, n_chosen, xs, ys, unit_gradient, fit_band_px, seg_
     return count
 
 
-@njit_cached
+@_kernel
 def segment_kernel(cols, rows, xs, ys, directions, unit_gradient, width, height, tile_px, rho_lut,
                    n_theta, window, peak_votes, orientation_tol, fit_band_px, merge_angle,
                    merge_gap_px, merge_rms_px, merge_max_px, min_length_px):
@@ -142,7 +147,7 @@ def segment_kernel(cols, rows, xs, ys, directions, unit_gradient, width, height,
                         min_length_px)
 
 
-@njit_cached
+@_kernel
 def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
     """Normal-angle bin of each pixel, and the pixels sorted by (tile, angle bin)."""
     n_pixels = cols.size
@@ -180,7 +185,7 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
     return theta_bin, order, key_start
 
 
-@njit_cached
+@_kernel
 def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_start, removed,
                    n_tx, n_tiles, tile_px, rho_lut, n_theta, window, tolerance_bins, peak_votes,
                    sin_tol, fit_band_px):
@@ -352,7 +357,7 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
             sums[:n_segments], grad_sum[:n_segments], tile_seg_start)
 
 
-@njit_cached
+@_kernel
 def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, grad_sum,
                     tile_seg_start, n_tx, n_ty, merge_angle, merge_gap_px, merge_rms_px,
                     merge_max_px):
@@ -480,7 +485,7 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
     return parent, group_sums, next_in_group
 
 
-@njit_cached
+@_kernel
 def _final_lines(xs, ys, unit_gradient, removed, order, key_start, seg_pixels, seg_first,
                  seg_count, grad_sum, parent, group_sums, next_in_group, n_tx, n_ty, tile_px,
                  n_theta, tolerance_bins, fit_band_px, sin_tol, min_length_px):
@@ -546,7 +551,7 @@ def _final_lines(xs, ys, unit_gradient, removed, order, key_start, seg_pixels, s
     return endpoints[:n_lines].copy(), support[:n_lines].copy(), residual[:n_lines].copy()
 
 
-@njit_cached
+@_kernel
 def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys, unit_gradient,
                 removed, order, key_start, n_theta, tolerance_bins, n_tx, n_ty,
                 tile_px, band_px, sin_tol, index_buffer, along_buffer, sums):
