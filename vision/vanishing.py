@@ -132,10 +132,24 @@ class VanishingPrior:
         Predicted VP, undistorted pixels of K.
     cov_px2 : ndarray, shape (2, 2)
         Its covariance, pixels^2.
+    vertical : ndarray, shape (3,), optional
+        The scene's vertical as a unit direction of the camera frame, when it is known (a
+        calibrated pitch and no roll). Segments lying along it within ``vertical_tolerance_rad``
+        (their plane holds it) are vertical edges, not lines of a horizontal direction: they are
+        left out of the gated fit. Near the predicted VP such an edge (a door frame at the
+        corridor's end) passes it within the gate and pins its u, the yaw (``vision_synthetic``
+        seed 13 result 399: a 56 px door edge 15 px from the true VP made a 3-line VP 2.7 deg off
+        at 0.2 deg). One standing straight ahead of the camera does pass the VP, but then its
+        direction cannot be told apart, so it is not counted on either way.
+    vertical_tolerance_rad : float
+        How close to the vertical a segment's plane must be to be left out (the pipeline uses its
+        pitch tolerance, as :func:`horizon_pairs` does for the same test).
     """
 
     point_px: np.ndarray
     cov_px2: np.ndarray
+    vertical: np.ndarray | None = None
+    vertical_tolerance_rad: float = math.radians(3.0)
 
 
 @dataclass(frozen=True)
@@ -250,8 +264,14 @@ def find_vanishing_point(lines_px: np.ndarray, weights: np.ndarray, camera: Came
         raise ValueError("find_vanishing_point: the prior's point and covariance must be finite")
     fallback_guess = np.linalg.solve(camera.K, np.array([point[0], point[1], 1.0]))
     slack_info = np.linalg.inv(prior_cov + np.eye(2) * _PRIOR_SLACK_PX**2)
+    if prior.vertical is None:
+        up, vertical_sin = np.zeros(3), 0.0
+    else:
+        up = np.asarray(prior.vertical, dtype=np.float64).reshape(3)
+        vertical_sin = math.sin(min(prior.vertical_tolerance_rad, 0.5 * math.pi))
     found = prior_kernel(*lines, point, prior_cov, math.sin(params.gate_rad), params.prior_gate_sigmas, _PAIR_LINES,
-                         slack_info, sin_inlier, gate_sin, params.search_inlier_px, fallback_guess, *fit)
+                         slack_info, sin_inlier, gate_sin, params.search_inlier_px, fallback_guess, up, vertical_sin,
+                         *fit)
     status, count, found_px, found_cov, inliers = found
     return _outcome(status, count, found_px, found_cov, inliers, np.zeros((2, 2)), False, params)
 

@@ -686,12 +686,15 @@ def _vertical_ambiguity(normals, mid_rays, lengths, weights, K, direction, index
 @njit_cached
 def prior_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, K, prior_px, prior_cov,
                  prior_gate_sin, prior_gate_sigmas, pair_lines, slack_info, sin_inlier, gate_sin, inlier_px,
-                 fallback_guess, max_residual_px, min_lines, shift_coef, fx, fy, angle_noise_floor_rad):
+                 fallback_guess, up, vertical_sin, max_residual_px, min_lines, shift_coef, fx, fy,
+                 angle_noise_floor_rad):
     """The prior-gated search of :func:`vision.vanishing.find_vanishing_point`.
 
     Lines are gated by how closely their extension passes the predicted point ``prior_px``
     (angle ``prior_gate_sin`` from the midpoint, plus ``prior_gate_sigmas`` of the prior's
-    covariance across the line); :func:`best_pair_direction` over the ``pair_lines`` longest gated
+    covariance across the line), and a line whose plane holds the unit direction ``up`` within
+    asin(``vertical_sin``) (|n . up| below it: a vertical edge; 0 admits all) is left out;
+    :func:`best_pair_direction` over the ``pair_lines`` longest gated
     lines (information ``slack_info``) gives the start, and the gated lines consistent with it the
     candidates (all gated lines and ``fallback_guess`` when no pair qualifies); then the fit.
 
@@ -712,7 +715,8 @@ def prior_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, K
         across2 = (-dy * (prior_cov[0, 0] * -dy + prior_cov[0, 1] * dx)
                    + dx * (prior_cov[1, 0] * -dy + prior_cov[1, 1] * dx))
         allowed = distance_to_vp * prior_gate_sin + prior_gate_sigmas * math.sqrt(max(across2, 0.0))
-        gated[i] = usable[i] and miss_px <= allowed
+        along_up = abs(normals[i, 0] * up[0] + normals[i, 1] * up[1] + normals[i, 2] * up[2]) < vertical_sin
+        gated[i] = usable[i] and miss_px <= allowed and not along_up
     candidates = np.flatnonzero(gated)
     # Start from the best-supported intersection of two gated lines that the prior allows, not
     # from a fit to every gated line: with a wide prior the gate also admits lines of other

@@ -304,9 +304,11 @@ def test_a_frame_partly_from_clutter_is_searched_again(yud_dir):
     assert angular_errors_deg(camera, without.point_px, scene.directions)[forward] > 10.0
 
 
-def test_a_vertical_edge_straight_ahead_that_pins_the_vp_is_reported_as_ambiguity():
-    # a corridor seen along its right wall: three floor-level lines from one side (they meet at a
-    # shallow angle, so the VP's u is weakly fixed), door edges (vertical) and floor lines across
+def corridor_with_a_door_edge_ahead():
+    """A corridor seen along its right wall: three floor-level lines from one side (they meet at a
+    shallow angle, so the VP's u is weakly fixed), door edges (vertical), floor lines across, and
+    last a door edge at the corridor's end 5 mm beside the line of sight. Returns the lines, the
+    true VP (pixels) and the scene's up in the camera frame."""
     yaw, pitch = math.radians(10.0), math.radians(2.0)
     forward = np.array([math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), -math.sin(pitch)])
     right = np.array([math.sin(yaw), -math.cos(yaw), 0.0])
@@ -319,18 +321,35 @@ def test_a_vertical_edge_straight_ahead_that_pins_the_vp_is_reported_as_ambiguit
     lines = [segment([2.5, -1.0, z], [6.0, -1.0, z]) for z in (-0.4, -0.3, -0.2)]
     lines += [segment([x, y, -0.4], [x, y, 1.0]) for x in (3.0, 4.0, 5.0, 6.5, 8.0) for y in (-1.0, 1.0)]
     lines += [segment([x, -1.0, -0.4], [x, 1.0, -0.4]) for x in (4.0, 7.0)]
+    lines.append(segment([12.0, 0.005, -0.6], [12.0, 0.005, 0.3]))
     truth = CAMERA.K @ world_to_camera[:, 0]    # the VP of the corridor's direction, world x
-    truth = truth[:2] / truth[2]
-    alone = find_vanishing_point(np.array(lines), weights_for(np.array(lines)), CAMERA)
+    return np.array(lines), truth[:2] / truth[2], world_to_camera[:, 2]
+
+
+def test_a_vertical_edge_straight_ahead_that_pins_the_vp_is_reported_as_ambiguity():
+    lines, truth, _ = corridor_with_a_door_edge_ahead()
+    alone = find_vanishing_point(lines[:-1], weights_for(lines[:-1]), CAMERA)
     assert isinstance(alone, VanishingPoint)
     np.testing.assert_allclose(alone.point_px, truth, atol=1e-6)
     np.testing.assert_array_equal(alone.ambiguity_px2, np.zeros((2, 2)))   # no line passes both VPs
-    # a door edge at the corridor's end, 5 mm beside the line of sight: it passes the VP within the
-    # gate, pins its u and moves it 0.21 px, while the lines' scatter says 0.025 px
-    edge_lines = np.array(lines + [segment([12.0, 0.005, -0.6], [12.0, 0.005, 0.3])])
-    found = find_vanishing_point(edge_lines, weights_for(edge_lines), CAMERA)
+    # the door edge passes the VP within the gate, pins its u and moves it 0.21 px, while the
+    # lines' scatter says 0.025 px
+    found = find_vanishing_point(lines, weights_for(lines), CAMERA)
     assert isinstance(found, VanishingPoint)
-    assert len(edge_lines) - 1 in found.inliers
+    assert len(lines) - 1 in found.inliers
     miss_u = found.point_px[0] - truth[0]
     assert abs(miss_u) > 0.15 and abs(miss_u) > 5.0 * math.sqrt(found.cov_px2[0, 0])
     assert abs(miss_u) <= 1.5 * math.sqrt(found.cov_px2[0, 0] + found.ambiguity_px2[0, 0])
+
+
+def test_a_prior_with_the_vertical_leaves_vertical_edges_out_of_the_fit():
+    lines, truth, up = corridor_with_a_door_edge_ahead()
+    wide = np.diag([30.0**2, 10.0**2])
+    pulled = find_vanishing_point(lines, weights_for(lines), CAMERA, VanishingPrior(truth + [8.0, 3.0], wide))
+    assert isinstance(pulled, VanishingPoint) and len(lines) - 1 in pulled.inliers
+    assert abs(pulled.point_px[0] - truth[0]) > 0.15
+    found = find_vanishing_point(lines, weights_for(lines), CAMERA,
+                                 VanishingPrior(truth + [8.0, 3.0], wide, vertical=up))
+    assert isinstance(found, VanishingPoint)
+    np.testing.assert_array_equal(found.inliers, [0, 1, 2])
+    np.testing.assert_allclose(found.point_px, truth, atol=1e-6)
