@@ -27,7 +27,7 @@ from robotd.angles import wrap_angle_exact
 
 from .camera_model import CameraModel
 from .corridor import CORNER_NAMES, MatchParams, NoCornerFit, fit_corners
-from .geometry import CameraMount, Corridor, vanishing_point, yaw_pitch_from_vanishing_point
+from .geometry import CameraMount, Corridor, rotation_corridor_from_camera, vanishing_point, yaw_pitch_from_vanishing_point
 from .hough import HoughParams, detect_segments
 from .line_classes import BASEBOARD, CORNER_CODES, THROUGH_VP, ClassifyParams, classify_lines
 from .pipeline_kernels import segment_terms
@@ -419,7 +419,13 @@ class VisionPipeline:
         yaw, yaw_var = (0.0, self.limits.unknown_yaw_std_rad**2) if prior is None else (prior.yaw_rad, prior.cov[0, 0])
         point = vanishing_point(self.camera, yaw, pitch)
         cov = _vp_cov_from_yaw_pitch(self.camera, yaw, pitch, max(yaw_var, 0.0), pitch_std**2)
-        return VanishingPrior(point_px=point, cov_px2=cov)
+        if self.expected_pitch_rad is None:
+            return VanishingPrior(point_px=point, cov_px2=cov)
+        # with the pitch calibrated the vertical is known (no roll): the gated fit leaves out the
+        # vertical edges near the predicted VP, which would pin its u (the yaw); the same up vector
+        # and tolerance as horizon_pairs
+        return VanishingPrior(point_px=point, cov_px2=cov, vertical=rotation_corridor_from_camera(0.0, pitch)[2],
+                              vertical_tolerance_rad=self.limits.pitch_tolerance_rad)
 
     def _orientation_error(self, found) -> str | None:
         """Why a VP search result cannot be the corridor's, or None when it passes."""
