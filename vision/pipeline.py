@@ -266,20 +266,18 @@ class VisionPipeline:
         segments = detect_segments(grey, self.hough)
         timings["edges"], timings["lines"] = segments.edges_s, segments.lines_s
         lines_px = segments.endpoints_px   # (N, 4) float64
-        classes = np.zeros(len(lines_px), dtype=np.int8)
         if len(lines_px) < self.limits.min_segments:
             return failure(f"featureless image: {len(lines_px)} line segment(s) found, "
-                           f"need {self.limits.min_segments}", lines_px, classes)
-        support = np.asarray(segments.support, dtype=np.float64)
+                           f"need {self.limits.min_segments}", lines_px, np.zeros(len(lines_px), dtype=np.int8))
         ideal, bow = self.camera.undistort_segments(lines_px)
-        residual, weights = segment_terms(ideal, support, np.asarray(segments.residual_px, dtype=np.float64), bow,
-                                          BOW_RMS, self.match.pixel_noise_floor_px)
+        support, residual, weights = segment_terms(ideal, segments.support, segments.residual_px, bow, BOW_RMS,
+                                                   self.match.pixel_noise_floor_px)
 
         stage = time.perf_counter()
         found, orientation_error, from_pair = self._vanishing_step(ideal, support, residual, weights, prior)
         timings["vp"] = time.perf_counter() - stage
         if isinstance(found, NoVanishingPoint):
-            return failure(f"no vanishing point: {found.reason}", lines_px, classes)
+            return failure(f"no vanishing point: {found.reason}", lines_px, np.zeros(len(lines_px), dtype=np.int8))
         vp = np.asarray(found.point_px, dtype=np.float64)
         yaw, pitch = yaw_pitch_from_vanishing_point(self.camera, float(vp[0]), float(vp[1]))
 
