@@ -29,6 +29,9 @@ that agrees with the mount. A baseboard shows the same edges on both walls (one 
 material), and a segment above the camera no longer than a door head or light fitting is no
 ceiling corner. A lower segment that a floor line across the corridor crosses in the image is on the
 floor itself (the floor inside the corridor images to one side of a wall's foot and baseboard top).
+Corners on the two walls that a small VP error keeps apart (the matching gate leaves the VP's error
+out; a pitch error moves the walls' camera y in opposite senses) are matched again at the VP shift
+they and the VP covariance support, when only one such pair of lines longer than a doorway joins.
 """
 
 from __future__ import annotations
@@ -464,7 +467,7 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
         # a loose prior does not make one line trustworthy: with one line, an impostor or a VP a
         # few degrees off (the line's own direction cannot tell) goes unnoticed
         return best, elements, _ONE_WALL, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
-                      "wall(s) agree well enough: too few to check each other")
+                      "wall(s) agree well enough: " + _TOO_FEW)
     checks = _TWO_WALLS if len(walls) == 2 and dof >= 1 else _EXACT_PAIR if pair_alone else _ONE_WALL
     return best, elements, checks, None
 
@@ -501,6 +504,54 @@ def _floor_span_m(candidates: _Candidates, members: np.ndarray) -> float:
     if not members.any():
         return 0.0
     return float(candidates.along_m[members, 1].max() - candidates.along_m[members, 0].min())
+
+
+_TOO_FEW = "too few to check each other"
+
+
+def _vp_shift_joining_walls(candidates: _Candidates, corner_std: np.ndarray, camera: CameraModel, vp_px: np.ndarray,
+                            vp_cov_px2: np.ndarray, height_m: float, params: MatchParams) -> np.ndarray | None:
+    """The VP shift (2,) pixels, within the VP's covariance, that lets a corner on each wall agree, or None.
+
+    Every corner line passes through the VP, so the corners on the two walls constrain it: a VP
+    error of a fraction of a degree moves the left and right corners' camera y in opposite senses
+    (7-10 cm at 320x240), more than the matching gate, which leaves the VP's error out. Per pair of
+    candidates on opposite walls, the least-squares (camera y, VP shift) with the VP covariance as
+    the shift's prior; the pair with the least chi-square, if within the gate. The shift spends
+    the check the two walls gave, so, as for one wall's corner and baseboard top, each line must
+    reach farther along the corridor than a doorway (a door leaf's foot, a floor tile's seam piece
+    cannot), and pairs that join at camera y farther apart than rivals are ambiguous.
+    """
+    long = (corner_std <= params.check_std_m) & (candidates.along_m[:, 1] - candidates.along_m[:, 0] > params.max_doorway_m)
+    if len(set(candidates.wall_y_m[long].tolist())) < 2:
+        return None
+    lever = height_m - candidates.corner_z_m
+    step = 0.5
+    cots = [_cot_at(camera, vp_px + np.array(d), candidates.midpoint_px) for d in ((0.0, 0.0), (step, 0.0), (0.0, step))]
+    y0 = candidates.wall_y_m + lever * cots[0]
+    jac = np.stack([(cots[1] - cots[0]) / step, (cots[2] - cots[0]) / step], axis=1) * lever[:, None]
+    joins = []   # (chi-square, camera y, VP shift) per pair within the gate
+    for a in np.flatnonzero(long & (candidates.wall_y_m > 0)):
+        for b in np.flatnonzero(long & (candidates.wall_y_m < 0)):
+            g = jac[a] - jac[b]
+            var = corner_std[a] ** 2 + corner_std[b] ** 2 + float(g @ vp_cov_px2 @ g)
+            d = float(y0[a] - y0[b])
+            if d * d / var <= params.gate_sigmas**2:
+                shift = -(vp_cov_px2 @ g) * d / var
+                joins.append((d * d / var, float(y0[a] + jac[a] @ shift), shift))
+    if not joins:
+        return None
+    _, camera_y, shift = min(joins, key=lambda join: join[0])
+    if any(abs(y - camera_y) > params.ambiguity_distance_m for _, y, _ in joins):
+        return None
+    return shift
+
+
+def _cot_at(camera: CameraModel, vp_px: np.ndarray, midpoint_px: np.ndarray) -> np.ndarray:
+    """r_y / r_z of each midpoint's (M, 2) ray with the VP at ``vp_px``, shape (M,)."""
+    to_corridor = _to_corridor(camera, vp_px)[1]
+    ray = midpoint_px @ to_corridor[1:3, :2].T + to_corridor[1:3, 2]
+    return ray[:, 0] / ray[:, 1]
 
 
 #: how a hypothesis's lines are checked: one wall's lines (with the camera height, a baseboard height
@@ -542,7 +593,7 @@ def _lateral_with_covariance(candidates: _Candidates, best: _Hypothesis, weights
 def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, classes: np.ndarray,
                 vp_px: np.ndarray, vp_cov_px2: np.ndarray, camera: CameraModel, mount: CameraMount,
                 corridor: Corridor, prior_lateral: tuple[float, float] | None = None,
-                params: MatchParams = MatchParams()) -> CornerFit | NoCornerFit:
+                params: MatchParams = MatchParams(), refine_vp: bool = True) -> CornerFit | NoCornerFit:
     """Match segments to the corner lines and measure the robot's lateral position.
 
     Parameters
@@ -563,6 +614,11 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
         Calibration, camera placement on the robot, corridor cross-section.
     prior_lateral : (mean_m, std_m), optional
         Predicted robot y; used only to choose between hypotheses, never mixed into the result.
+    params : MatchParams
+    refine_vp : bool
+        When only one wall's lines check each other at ``vp_px`` but a corner of the other wall
+        agrees with the VP moved within ``vp_cov_px2``, match again once at that VP (the lateral
+        and its covariance are then taken there; the yaw stays the caller's).
 
     Returns
     -------
@@ -589,12 +645,15 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     if prior_lateral is not None:
         offset = mount.forward_m * math.sin(yaw) + mount.left_m * math.cos(yaw)
         prior_camera_y = (prior_lateral[0] + offset, prior_lateral[1])
-    floor_seams = _FloorSeams.from_lines(transverse, to_corridor, vp_cov_px2, height, corridor,
-                                         params)
+    floor_seams = _FloorSeams.from_lines(transverse, to_corridor, vp_cov_px2, height, corridor, params)
     corner_std = candidates.corner_std(height, params.lateral_floor_m)
     best = _best_hypothesis(candidates, corner_std, height, prior_camera_y, params, floor_seams)
     if isinstance(best, NoCornerFit):
-        return best
+        # lines on both walls refused as one wall's: matched again at the VP they and its covariance support
+        shift = _vp_shift_joining_walls(candidates, corner_std, camera, vp_px, vp_cov_px2, height, params) \
+            if refine_vp and best.reason.endswith(_TOO_FEW) else None
+        return best if shift is None else fit_corners(lines_px, support, residual_px, classes, vp_px + shift, vp_cov_px2,
+                                                      camera, mount, corridor, prior_lateral, params, refine_vp=False)
 
     board_std = candidates.baseboard_std(height, best.baseboard_m or 0.0, params.lateral_floor_m)
     weights = 1.0 / np.where(best.baseboards, board_std, corner_std) ** 2
@@ -610,11 +669,17 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
             return NoCornerFit(f"corner lines put the camera at height {height_from_corners:.3f} m, "
                                f"but it is mounted at {height:.3f} m")
 
-    line_corner = np.full(len(lines_px), -1, dtype=np.int8)
+    return _corner_fit(candidates, best, len(lines_px), lateral_m, cov, height_from_corners)
+
+
+def _corner_fit(candidates: _Candidates, best: _Hypothesis, n_lines: int, lateral_m: float, cov: np.ndarray,
+                height_from_corners_m: float | None) -> CornerFit:
+    """The result of the chosen hypothesis, with each of the ``n_lines`` input lines' corner."""
+    line_corner = np.full(n_lines, -1, dtype=np.int8)
     line_corner[candidates.index[best.corners]] = candidates.corner[best.corners]
     used_corners = set(candidates.corner[best.corners].tolist())
     names = tuple(name for k, name in enumerate(CORNER_NAMES) if k in used_corners)
     return CornerFit(lateral_m=lateral_m, camera_lateral_m=best.camera_y_m, cov=cov, corners=names,
                      line_corner=line_corner, baseboard_lines=candidates.index[best.baseboards],
                      baseboard_height_m=best.baseboard_m, chi2=best.chi2,
-                     height_from_corners_m=height_from_corners, relies_on_prior=best.relies_on_prior)
+                     height_from_corners_m=height_from_corners_m, relies_on_prior=best.relies_on_prior)

@@ -380,3 +380,35 @@ def test_rows_scattered_beyond_their_model_widen_the_lateral_not_the_yaw():
     assert scattered.cov[0, 0] == pytest.approx(exact.cov[0, 0], rel=1e-9)
     assert math.sqrt(scattered.cov[1, 1]) > 1.3 * math.sqrt(exact.cov[1, 1])
     assert 0.002 < scattered.lateral_m - -0.2 < 1.5 * math.sqrt(scattered.cov[1, 1])
+
+
+def _two_floor_corners(pitch_error_px, right_far_m=25.0):
+    """Exact floor corners of both walls, 3 m to 25 m (right: to ``right_far_m``), fitted with the VP
+    ``pitch_error_px`` below the true one (VP std 2 px)."""
+    yaw, mount, robot_y = math.radians(8.0), CameraMount(height_m=0.3, pitch_rad=math.radians(4.0)), 0.2
+    lines = np.array([project_segment([3, *CORRIDOR.corner("floor_left")], [25, *CORRIDOR.corner("floor_left")],
+                                      yaw, mount, robot_y),
+                      project_segment([3, *CORRIDOR.corner("floor_right")], [right_far_m, *CORRIDOR.corner("floor_right")],
+                                      yaw, mount, robot_y)])
+    vp = vanishing_point(CAMERA, yaw, mount.pitch_rad) + np.array([0.0, pitch_error_px])
+    classes = np.full(2, THROUGH_VP, dtype=np.int8)
+    return lambda **kw: fit_corners(lines, np.full(2, 150.0), np.full(2, 0.3), classes, vp, np.eye(2) * 4.0, CAMERA,
+                                    mount, CORRIDOR, **kw)
+
+
+def test_corners_on_both_walls_that_disagree_through_a_vp_error_are_joined_by_shifting_the_vp():
+    # a 2 px (0.23 deg) pitch error moves the two walls' corners' camera y apart by more than the
+    # matching gate: matched at that VP, each wall's corner stands alone
+    fit_at = _two_floor_corners(2.0)
+    assert isinstance(fit_at(refine_vp=False), NoCornerFit)
+    result = fit_at()
+    assert not isinstance(result, NoCornerFit), result
+    assert result.corners == ("floor_left", "floor_right")
+    assert result.lateral_m == pytest.approx(0.2, abs=0.005)
+
+
+def test_a_vp_shift_joins_no_corner_that_is_shorter_than_a_doorway():
+    # the shift spends the check the two walls gave: a piece of floor line 1 m long (a door leaf's foot) joins nothing
+    result = _two_floor_corners(2.0, right_far_m=4.0)()
+    assert isinstance(result, NoCornerFit)
+    assert "too few to check each other" in result.reason
