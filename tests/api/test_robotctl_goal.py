@@ -194,8 +194,11 @@ def test_rejected_by_the_daemon_is_status_2(scripted):
 
 def test_ctrl_c_while_waiting_cancels_the_goal(scripted):
     daemon = scripted(final=None)
+    # A shell without job control starts background commands with SIGINT ignored, and Python then
+    # installs no KeyboardInterrupt handler: the child gets the default disposition a terminal gives.
     process = subprocess.Popen([sys.executable, "-m", "robotd.tools.robotctl", *daemon.endpoints, "goal", "wait",
-                                "--duration-s", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                "--duration-s", "60"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     lines = []
     reader = threading.Thread(target=lambda: lines.extend(process.stdout), daemon=True)
     reader.start()
