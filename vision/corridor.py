@@ -236,6 +236,10 @@ class NoCornerFit:
     reason: str
 
 
+class _TooFewChecks(NoCornerFit):
+    """The best hypothesis's lines agree but too few of them check each other (one wall's lines)."""
+
+
 @dataclass(frozen=True)
 class _Candidates:
     """Through-VP segments that could be corners (or baseboard tops), with their geometry."""
@@ -377,7 +381,7 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
     best, elements, checks, verdict = _verify(candidates, hypothesis(ranked[0]), corner_std, height_m, prior_camera_y,
                                               params, floor_seams)
     if verdict is not None:
-        return NoCornerFit(verdict)
+        return _TooFewChecks(verdict)
     spread = 0.0
     near = params.gate_sigmas * params.lateral_floor_m
     # one wall's lines are checked by nothing else: a rival there counts once it is farther than
@@ -467,7 +471,7 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
         # a loose prior does not make one line trustworthy: with one line, an impostor or a VP a
         # few degrees off (the line's own direction cannot tell) goes unnoticed
         return best, elements, _ONE_WALL, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
-                      "wall(s) agree well enough: " + _TOO_FEW)
+                      "wall(s) agree well enough: too few to check each other")
     checks = _TWO_WALLS if len(walls) == 2 and dof >= 1 else _EXACT_PAIR if pair_alone else _ONE_WALL
     return best, elements, checks, None
 
@@ -504,9 +508,6 @@ def _floor_span_m(candidates: _Candidates, members: np.ndarray) -> float:
     if not members.any():
         return 0.0
     return float(candidates.along_m[members, 1].max() - candidates.along_m[members, 0].min())
-
-
-_TOO_FEW = "too few to check each other"
 
 
 def _vp_shift_joining_walls(candidates: _Candidates, corner_std: np.ndarray, camera: CameraModel, vp_px: np.ndarray,
@@ -651,9 +652,9 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     if isinstance(best, NoCornerFit):
         # lines on both walls refused as one wall's: matched again at the VP they and its covariance support
         shift = _vp_shift_joining_walls(candidates, corner_std, camera, vp_px, vp_cov_px2, height, params) \
-            if refine_vp and best.reason.endswith(_TOO_FEW) else None
-        return best if shift is None else fit_corners(lines_px, support, residual_px, classes, vp_px + shift, vp_cov_px2,
-                                                      camera, mount, corridor, prior_lateral, params, refine_vp=False)
+            if refine_vp and isinstance(best, _TooFewChecks) else None
+        return NoCornerFit(best.reason) if shift is None else fit_corners(lines_px, support, residual_px, classes,
+            vp_px + shift, vp_cov_px2, camera, mount, corridor, prior_lateral, params, refine_vp=False)
 
     board_std = candidates.baseboard_std(height, best.baseboard_m or 0.0, params.lateral_floor_m)
     weights = 1.0 / np.where(best.baseboards, board_std, corner_std) ** 2
