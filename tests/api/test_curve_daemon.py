@@ -10,7 +10,7 @@ import yaml
 import zmq
 import zmq.auth
 from daemon.robotd_harness import Robotd
-from polling import wait_until
+from polling import WAIT_S, wait_until
 
 from robotd.simchild import default_config
 
@@ -33,16 +33,18 @@ def curve_robotd(tmp_path_factory):
     daemon.stop()
 
 
-def robotctl(daemon, directory, key, *args):
+def robotctl(daemon, directory, key, *args, timeout_s=WAIT_S):
+    """robotctl with ``key``; ``timeout_s`` for its reply: generous where one must come (a daemon busy
+    with vision on a loaded two-core machine has been seen to take over 2 s), short where none may."""
     common = ["--endpoint", daemon.lines["api.cmd"], "--pub-endpoint", daemon.lines["api.pub"],
               "--server-key", str(directory / "keys" / "server.key"), "--key", str(directory / "keys" / key)]
-    return subprocess.run([sys.executable, "-m", "robotd.tools.robotctl", *common, "--timeout-s", "2", *args],
+    return subprocess.run([sys.executable, "-m", "robotd.tools.robotctl", *common, "--timeout-s", str(timeout_s), *args],
                           capture_output=True, text=True, timeout=120)
 
 
 def test_allowed_key_works_wrong_key_gets_nothing(curve_robotd):
     daemon, directory = curve_robotd
-    done = robotctl(daemon, directory, "stranger.key_secret", "status")
+    done = robotctl(daemon, directory, "stranger.key_secret", "status", timeout_s=2)
     assert done.returncode == 4 and "is this client's key in its api.curve_allow_dir?" in done.stderr
     assert wait_until(lambda: "denied a client with CURVE key" in daemon.stderr())
     done = robotctl(daemon, directory, "laptop.key_secret", "status", "--json")
