@@ -9,6 +9,17 @@ machine may be busy);
 the table shows the mean over frames in milliseconds and each time as a ratio to Canny +
 HoughLinesP on the same frames.
 
+Every timed call, robotd's and each OpenCV method's, starts with the same cold caches: the
+bench first touches every cache line of a buffer several times the core's private L2
+(:func:`evict_caches`). That is the daemon's case: between two frames the event loop, the
+estimator, the camera and the simulator run on the same cores and the vision thread never finds
+its data or code still in L1/L2. (Without it each method ran after a different one: robotd after
+LSD, whose 8 ms leave the caches cold, Canny + HoughLinesP after Canny on the same image, which
+leaves them warm; rotating the order instead would let the fastest of the repeats pick each
+method's warmest position, which the daemon never sees. Measured at 640x480 in one run: the
+sweep adds ~0.1 ms to both robotd's total and Canny + HoughLinesP; LSD on another image before
+every call instead gives robotd's ratio ~0.03 higher, a simulator render ~0.0-0.03 higher.)
+
 robotd's stages come from :class:`vision.pipeline.VisionPipeline` ``timings_s``: on corridor frames
 with a prior (the filter's prediction, here the true pose with 2 deg / 10 cm uncertainty: the
 daemon's normal case) and on the photographs without one (whole-image VP search). "matching" holds
@@ -49,6 +60,10 @@ from robotd.vision.hough import HoughParams
 REPO_ROOT = Path(__file__).resolve().parents[2]   # tools/bench/vision.py -> the repository
 DEFAULT_DATA = REPO_ROOT.parent / "shared" / "data" / "yud-train"
 STAGES = ("edges", "lines", "vp", "matching", "total")
+#: bytes :func:`evict_caches` touches: 8x the 2 MiB L2 per core of the machine it was chosen on (64 MiB
+#: gave the same times); the last call's data and code leave L1/L2
+EVICT_BYTES = 16 * 2**20
+_EVICT = np.zeros(EVICT_BYTES, dtype=np.uint8)
 #: what ``total`` holds beyond the named stages (grey conversion, blank check, undistortion, segment
 #: weights, the yaw variance terms, building the result), per run: total minus the named stages
 OTHER = "other (total - stages)"
@@ -111,8 +126,15 @@ def opencv_methods(hough: HoughParams) -> dict:
     }
 
 
+def evict_caches() -> None:
+    """Push the last call's data and code out of the private caches: one write to every 64-byte
+    cache line of :data:`EVICT_BYTES` (ordinary stores, as other work would do)."""
+    _EVICT[::64] += 1
+
+
 def time_frames(frames: list[Frame], pipelines: list, repeats: int) -> tuple[dict, dict]:
-    """Mean over frames of the fastest run: robotd stages and the OpenCV methods, seconds."""
+    """Mean over frames of the fastest run: robotd stages and the OpenCV methods, seconds, each
+    call after :func:`evict_caches`."""
     methods = opencv_methods(pipelines[0].hough)
     ours: dict[str, list[float]] = {stage: [] for stage in (*STAGES, OTHER)}
     theirs: dict[str, list[float]] = {name: [] for name in methods}
@@ -120,6 +142,7 @@ def time_frames(frames: list[Frame], pipelines: list, repeats: int) -> tuple[dic
         best_ours = {stage: math.inf for stage in (*STAGES, OTHER)}
         best_theirs = {name: math.inf for name in methods}
         for _ in range(repeats):
+            evict_caches()
             result = pipeline.measure(frame.image, frame.prior)
             # per stage, the fastest run: a run the scheduler interrupted inflates only its stage
             for stage in STAGES:
@@ -128,6 +151,7 @@ def time_frames(frames: list[Frame], pipelines: list, repeats: int) -> tuple[dic
             named = sum(result.timings_s[stage] for stage in STAGES if stage != "total")
             best_ours[OTHER] = min(best_ours[OTHER], result.timings_s["total"] - named)
             for name, method in methods.items():
+                evict_caches()
                 start = time.perf_counter()
                 method(frame.image)
                 best_theirs[name] = min(best_theirs[name], time.perf_counter() - start)
@@ -194,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     from robotd.vision.pipeline import VisionPipeline
 
     print("robotd vision benchmark: one thread, fastest of "
-          f"{args.repeats} runs per frame, mean over frames")
+          f"{args.repeats} runs per frame, mean over frames; every call after a "
+          f"{EVICT_BYTES >> 20} MiB cache sweep")
     base = CameraModel(640, 480, np.array([[520.0, 0.0, 319.5], [0.0, 520.0, 239.5], [0.0, 0.0, 1.0]]),
                        np.zeros(5), "bench 640x480 f=520")
     for width, height in ((640, 480), (320, 240)):
