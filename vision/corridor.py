@@ -22,7 +22,9 @@ a gate, scored by the corners and baseboard sides that agree, the segments expla
 chi-square and the prior. A winner needs lines that check each other (lines on both walls with a
 degree of freedom left, a baseboard pair of plausible height, or one wall's floor corner with the
 baseboard top above it while no through-VP segment reaches past the VP, which no corridor line can,
-and the corner reaches farther along the corridor than a doorway, whose recessed leaf's foot looks alike), no
+and the corner reaches farther along the corridor than a doorway, whose recessed leaf's foot looks alike;
+a wall whose only such lines are pieces of floor line no longer than a doorway - a recessed leaf's foot,
+a floor seam's piece - checks no other wall's), no
 rival of nearly the same score elsewhere whose own lines check each other (any rival, when the
 winner rests on one wall), and, with corners on two rays, a camera height solved freely from them
 that agrees with the mount. A baseboard shows the same edges on both walls (one band of one
@@ -152,8 +154,10 @@ class MatchParams:
         Widest a doorway can be along the corridor, metres (a single leaf 0.8-1.0 m, an accessible
         opening 1.2 m). A door leaf's foot behind the wall plane, in its recess, is a floor line
         against an upright surface as a wall's floor corner is, and runs only across the doorway:
-        one wall's corner and baseboard top, checked by nothing else, need a floor corner reaching
-        farther along the corridor than this.
+        one wall's corner and baseboard top, checked by nothing else, need a floor corner of that wall
+        reaching farther along the corridor than this, and a wall whose only well-measured lines are
+        floor corner pieces spanning no more checks no other wall's lines (a floor seam's piece passes
+        for a corner as well).
     """
 
     pixel_noise_floor_px: float = 0.5
@@ -434,7 +438,16 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     strong_sides = len(set(candidates.wall_y_m[strong & best.baseboards].tolist()))
     elements = strong_corners + strong_sides
     # a baseboard top on one wall only just fixes the baseboard's height: it says nothing about y
-    walls = set(candidates.wall_y_m[strong & (best.corners if strong_sides < 2 else strong)].tolist())
+    members = strong & (best.corners if strong_sides < 2 else strong)
+    # a wall shown only by floor corner pieces no longer than a doorway may show a recessed leaf's
+    # foot or a seam's piece instead (seed 7: a seam 24 cm inside, 0.8 m of it, checked the other
+    # wall's baseboard top taken for its corner): it checks nothing
+    walls = set()
+    for wall in set(candidates.wall_y_m[members].tolist()):
+        on_wall = members & (candidates.wall_y_m == wall)
+        if not np.all(candidates.lower[on_wall] & best.corners[on_wall]) \
+                or _floor_span_m(candidates, on_wall) > params.max_doorway_m:
+            walls.add(wall)
     # the baseboard's height is an unknown only where a well-measured top must be explained by it:
     # weak tops (short, far) fix it and check nothing, and do not use up a well-measured element
     dof = elements - (2 if best.baseboard_m is not None and strong_sides > 0 else 1)
@@ -452,7 +465,8 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     # beyond the walls: with nothing else to check them, no such contradiction may stand)
     corner_and_top = strong_sides == 1 and board_walls <= floor_walls and not candidates.vp_straddled \
         and (floor_seams is None or floor_seams.outside(np.array([best.camera_y_m]))[0] == 0) \
-        and _floor_span_m(candidates, strong & best.corners & candidates.lower) > params.max_doorway_m
+        and _floor_span_m(candidates, strong & best.corners & candidates.lower
+                          & np.isin(candidates.wall_y_m, list(board_walls))) > params.max_doorway_m
     verified = (len(walls) == 2 and dof >= 1) or pair_alone or corner_and_top
     if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
         verified = True

@@ -412,3 +412,15 @@ def test_a_vp_shift_joins_no_corner_that_is_shorter_than_a_doorway():
     result = _two_floor_corners(2.0, right_far_m=4.0)()
     assert isinstance(result, NoCornerFit)
     assert "too few to check each other" in result.reason
+
+
+def test_a_floor_line_shorter_than_a_doorway_does_not_check_the_other_wall():
+    """Rendered frame (vision_synthetic --seeds 7, clean, no prior) that was accepted 25 cm off: the
+    left baseboard top and two short pieces of a right floor seam fitted as the two floor corners, the
+    right baseboard top as a baseboard 19 cm high, and the camera height solved from them agreed with
+    the mount by chance (0.450 vs 0.452 m). A piece of floor line seen over no more than a doorway
+    (a seam piece, a recessed leaf's foot) is not taken as the check one wall's lines need."""
+    image, pipeline = render_setting(7, (0, 55.0, (320, 240), "barrel"),
+                                     15.4048, -0.09173, -8.7132, 0.45189, 0.062826)
+    measurement = pipeline.measure(image)
+    assert not measurement.ok or abs(measurement.lateral_m + 0.09173) < 0.05, measurement
