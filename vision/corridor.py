@@ -27,7 +27,9 @@ a wall whose only such lines are pieces of floor line no longer than a doorway -
 a floor seam's piece - checks no other wall's), no
 rival of nearly the same score elsewhere whose own lines check each other (any rival, when the
 winner rests on one wall), and, with corners on two rays, a camera height solved freely from them
-that agrees with the mount. A baseboard shows the same edges on both walls (one band of one
+that agrees with the mount. A rival too near to make the frame ambiguous widens the lateral variance
+by its offset at its odds, even within the lines' own model error when it puts other lines in place
+of some of the winner's. A baseboard shows the same edges on both walls (one band of one
 material), and a segment above the camera no longer than a door head or light fitting is no
 ceiling corner. A lower segment that a floor line across the corridor crosses in the image is on the
 floor itself (the floor inside the corridor images to one side of a wall's foot and baseboard top).
@@ -396,9 +398,17 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
         if scores[k] < best.score - params.ambiguity_score:
             break   # ranked by score: none after it comes nearer
         offset = abs(ys[k] - best.camera_y_m)
-        if offset <= near:
-            continue
         rival = hypothesis(k)
+        if offset <= near:
+            # within the lines' own model error: the same lines found from another seed, unless the
+            # rival explains the image with other lines in their place (a recessed leaf's foot for
+            # one wall's baseboard top), which fits as well and puts the camera elsewhere
+            best_lines, rival_lines = best.corners | best.baseboards, rival.corners | rival.baseboards
+            if np.all(rival_lines <= best_lines) or np.all(best_lines <= rival_lines):
+                continue
+            odds = math.exp(-(best.score - scores[k]) / 2)
+            spread = max(spread, offset * math.sqrt(odds / (1 + odds)))
+            continue
         # A rival whose lines do not check each other fits by construction (as many unknowns as
         # lines) and makes the frame ambiguous only against a best that fits as exactly: against one
         # wall's lines (a floor seam taken for the corner, the true corner for the baseboard top),

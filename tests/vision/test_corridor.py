@@ -424,3 +424,18 @@ def test_a_floor_line_shorter_than_a_doorway_does_not_check_the_other_wall():
                                      15.4048, -0.09173, -8.7132, 0.45189, 0.062826)
     measurement = pipeline.measure(image)
     assert not measurement.ok or abs(measurement.lateral_m + 0.09173) < 0.05, measurement
+
+
+def test_a_recessed_leafs_foot_standing_in_for_a_baseboard_top_widens_the_lateral():
+    """Both walls' baseboard tops and, 36 cm behind the right wall plane, 0.6 m of a recessed door
+    leaf's foot: the left top with either right line fits exactly, 3.6 cm apart (inside the lines'
+    own model error, where a rival used to count as the same lines). The rival explains the image
+    with another line in place of one: its offset, at its odds, is part of the lateral variance
+    (seed 9 #346 had been reported at 0.2 cm, 3.3 cm off)."""
+    yaw, mount, robot_y = math.radians(5.0), CameraMount(height_m=0.35, pitch_rad=math.radians(3.0)), 0.2
+    tops = corridor_lines(yaw, mount, robot_y, corners=(), impostors=[(1.0, 0.10), (-1.0, 0.10)])[:2]
+    foot = project_segment([6.0, -1.36, 0.0], [6.6, -1.36, 0.0], yaw, mount, robot_y)
+    result = fit(np.vstack([tops, foot]), yaw, mount)
+    assert not isinstance(result, NoCornerFit), result
+    assert abs(result.lateral_m - robot_y) > 0.03   # (the leaf's foot wins the tie)
+    assert math.sqrt(result.cov[1, 1]) > 0.7 * abs(result.lateral_m - robot_y)
