@@ -6,9 +6,9 @@ wins), the recorder's writer. On the loop, nothing waits on vision, the disk or 
 encoder samples are fused and published as they arrive, and each batch's newest fused pose drives
 the running goal (the localisation guard first, then the navigator, whose command goes to the
 safety arbiter as the goal source); commands are answered from memory, the safety tick runs at
-:data:`TICK_HZ`. Start-up order: recorder, API, vision warm-up (kernels compile or load; none of
-it with ``vision.enabled`` false), link and camera, READY; shutdown reverses it after commanding
-the wheels to zero.
+:data:`TICK_HZ`. Start-up order: recorder, API, warm-up (every kernel of the pipeline and the
+filter compiles or loads, :mod:`robotd.warm_up`; the filter's only with ``vision.enabled`` false),
+link and camera, READY; shutdown reverses it after commanding the wheels to zero.
 """
 
 from __future__ import annotations
@@ -37,13 +37,15 @@ from robotd.safety import MotionRefused, Safety, StopCause
 from robotd.sdnotify import Notifier
 from robotd.server import ApiServer
 from robotd.simchild import SimTruth, follow_truth
+from robotd.vision.jit import compiled_signatures
 from robotd.vision_worker import VisionWorker
+from robotd.warm_up import new_kernels, warm_up
 from robotd.wire import Request, RequestError
 
 if TYPE_CHECKING:
     from robotd.drivers.camera.capture import Camera, CameraStatus
     from robotd.drivers.samples import Frame
-    from robotd.vision.pipeline import Prior, VisionMeasurement
+    from robotd.vision.pipeline import Prior, VisionMeasurement, VisionPipeline
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +119,7 @@ class Daemon:
         self._sent_wheels = (math.nan, math.nan)
         self._command_seq = 0
         self._pose_offset = 0
+        self._warm_kernels: dict[str, int] = {}     # compiled_signatures() after the warm-up
 
     # ---- life cycle ---------------------------------------------------------------------------
     async def run(self) -> int:
@@ -134,15 +137,16 @@ class Daemon:
         items: asyncio.Queue[EncoderSample | LinkEvent] = asyncio.Queue()
         self._sink = asyncio_sink(loop, items, max_items=SINK_MAX_ITEMS)
         self.link = factory.build_link(self.config, self._sink, self._sink, url=self.mcu_url)
-        if self.config.vision.enabled:
-            pipeline = factory.build_pipeline(self.config)
+        pipeline = factory.build_pipeline(self.config) if self.config.vision.enabled else None
+        if pipeline is not None:
             self.camera = factory.build_camera(self.config, self._camera_status_from_thread(loop),
                                                source=self.camera_source)
             self.vision = VisionWorker(loop, self.camera, pipeline, self._take_frame, self._on_vision)
-            warm_s = await self._warm_up(loop, self.vision)
-            log.info("vision warmed up in %.1f s", warm_s)
         else:
             log.info("vision off (vision.enabled false): no camera, odometry only")
+        warm_s = await self._warm_up(loop, pipeline)
+        log.info("%s warmed up in %.1f s", "vision and filter" if pipeline is not None else "filter", warm_s)
+        self._warm_kernels = compiled_signatures()
         self.link.start()
         if self.camera is not None and self.vision is not None:
             self.camera.start()
@@ -156,11 +160,11 @@ class Daemon:
         await self._shutdown(tasks)
         return 0
 
-    async def _warm_up(self, loop: asyncio.AbstractEventLoop, vision: VisionWorker) -> float:
-        """Measure the warm-up image off the loop; while it compiles (minutes on a slow CPU with a
-        cold cache), keep systemd's start timeout ahead of it."""
-        self.notifier.status("warming up vision (compiling or loading kernels)")
-        warming = loop.run_in_executor(None, vision.warm_up)
+    async def _warm_up(self, loop: asyncio.AbstractEventLoop, pipeline: VisionPipeline | None) -> float:
+        """Run :func:`robotd.warm_up.warm_up` off the loop; while it compiles (minutes on a slow CPU
+        with a cold cache), keep systemd's start timeout ahead of it."""
+        self.notifier.status("warming up (compiling or loading kernels)")
+        warming = loop.run_in_executor(None, warm_up, pipeline, self.config.fusion)
         while True:
             self.notifier.extend_timeout(WARM_UP_EXTEND_S + STARTUP_TIMEOUT_S)
             done, _ = await asyncio.wait({warming}, timeout=WARM_UP_EXTEND_S / 2.0)
@@ -409,6 +413,16 @@ class Daemon:
             body = self.status()
             self.server.publish("status", body)
             self.notifier.status(self.summary())
+            self._report_late_kernels()
+
+    def _report_late_kernels(self) -> None:
+        """Log each kernel that compiled or loaded after the warm-up, once: the warm-up missed its path,
+        and on a cold cache its first call held vision (and the loop) for seconds."""
+        late = new_kernels(self._warm_kernels)
+        if late:
+            log.warning("kernel(s) compiled or loaded after the warm-up (robotd.warm_up does not reach "
+                        "them): %s", ", ".join(late))
+            self._warm_kernels = compiled_signatures()
 
     async def _watchdog_task(self) -> None:
         interval_s = self.notifier.watchdog_interval_s

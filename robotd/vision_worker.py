@@ -17,8 +17,6 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 from robotd.localiser import measure
 from robotd.metrics import lower_thread_priority
 
@@ -33,23 +31,6 @@ VISION_NICENESS = 10
 """The vision thread runs this much nicer than the loop: short of CPU, encoders and commands go first."""
 FRAME_WAIT_S = 0.25
 """Longest the worker waits for a frame before looking at its stop flag again."""
-
-
-def warm_up_image(width_px: int, height_px: int, vp_px: tuple[int, int] | None = None) -> np.ndarray:
-    """A synthetic corridor view (four corner lines to the vanishing point ``vp_px``, default the
-    centre, and door edges), so the first measurement compiles or loads every kernel the live ones
-    use. The VP must be where the calibrated pitch puts it: else vision stops at the pitch check
-    and the corner-matching kernels compiled on the first real frame, after READY (31 s in the
-    demo on a cold cache)."""
-    import cv2
-
-    image = np.full((height_px, width_px), 90, dtype=np.uint8)
-    vp = (width_px // 2, height_px // 2) if vp_px is None else vp_px
-    for corner in ((0, 0), (width_px - 1, 0), (0, height_px - 1), (width_px - 1, height_px - 1)):
-        cv2.line(image, corner, vp, 230, 3)
-    for x in (width_px // 5, width_px // 3, 2 * width_px // 3, 4 * width_px // 5):
-        cv2.line(image, (x, height_px // 5), (x, 4 * height_px // 5), 30, 2)
-    return image
 
 
 class VisionWorker:
@@ -79,22 +60,6 @@ class VisionWorker:
         self._thread: threading.Thread | None = None
         self.busy_s = 0.0           # time spent measuring (for the CPU share in status)
         self.measured = 0
-
-    def warm_up(self) -> float:
-        """Measure a synthetic image once (compiles or loads the kernels); returns the seconds it took.
-
-        Call on the worker's thread or an executor: a cold compile takes ~20 s.
-        """
-        from robotd.vision.geometry import vanishing_point
-
-        camera = self._pipeline.camera
-        vp_px = None
-        if self._pipeline.expected_pitch_rad is not None:
-            u_px, v_px = vanishing_point(camera, 0.0, self._pipeline.expected_pitch_rad)
-            vp_px = (int(round(u_px)), int(round(v_px)))
-        started = time.perf_counter()
-        self._pipeline.measure(warm_up_image(camera.width_px, camera.height_px, vp_px))
-        return time.perf_counter() - started
 
     def start(self) -> VisionWorker:
         self._thread = threading.Thread(target=self._run, name="vision", daemon=True)

@@ -42,7 +42,36 @@ def njit_cached(function: Callable[..., Any] | None = None, /, **options: Any) -
     type checkers see a kernel's own signature instead of numba's dispatcher.
     """
     decorator = numba.njit(cache=True, nogil=True, **options)
-    return decorator if function is None else decorator(function)
+
+    def register(python_function: Callable[..., Any]) -> Any:
+        kernel = decorator(python_function)
+        KERNELS.append(kernel)
+        return kernel
+
+    return register if function is None else register(function)
 
 
-__all__ = ["njit_cached", "numba"]
+KERNELS: list[Any] = []
+"""Every kernel made by :func:`njit_cached`, in definition order (numba dispatchers): what the
+daemon's warm-up must have compiled or loaded (``robotd.warm_up`` checks it)."""
+
+
+def kernel_name(kernel: Any) -> str:
+    """``module.qualname`` of a kernel's Python function, e.g. ``robotd.vision.edges._nms_pass``."""
+    return f"{kernel.py_func.__module__}.{kernel.py_func.__qualname__}"
+
+
+def compiled_signatures() -> dict[str, int]:
+    """How many type signatures each registered kernel has compiled or loaded so far, by :func:`kernel_name`.
+
+    A kernel's count grows when it is first called with new argument types; comparing two snapshots
+    shows what compiled (or was loaded from the cache) in between.
+    """
+    counts: dict[str, int] = {}
+    for kernel in KERNELS:
+        name = kernel_name(kernel)
+        counts[name] = counts.get(name, 0) + len(kernel.signatures)
+    return counts
+
+
+__all__ = ["KERNELS", "compiled_signatures", "kernel_name", "njit_cached", "numba"]

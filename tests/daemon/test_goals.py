@@ -88,6 +88,10 @@ def test_a_mission_runs_its_tasks_in_turn(robotd):
     end = latest(robotd, "truth")            # facing along +x again, where it started
     assert abs(math.remainder(end["yaw_rad"], math.tau)) < 0.15
     assert math.hypot(end["x_m"] - start["x_m"], end["y_m"] - start["y_m"]) < 0.05
+    # the views back down the corridor took vision paths the forward views had not: the warm-up
+    # must have compiled them (the daemon checks after each status and logs any it missed)
+    robotd.sub.wait_for("status", since_s=time.monotonic())
+    assert "after the warm-up" not in robotd.stderr(), robotd.stderr()[-3000:]
 
 
 def _no_goal_and_no_motion(robotd: Robotd, since: float) -> None:
