@@ -17,11 +17,17 @@ as stalled. So start-up runs the code the daemon will run, on inputs that take e
 :func:`new_kernels` tells what compiled or loaded since a snapshot of
 :func:`robotd.vision.jit.compiled_signatures`: the daemon checks it after READY and logs any kernel
 the warm-up missed (tests/daemon check that none does, on missions that turn around).
+
+``python -m robotd.warm_up [--config FILE]`` runs the warm-up alone and prints how long it took: to
+measure it, or to fill the cache before the first start (run it as the service's user with the
+unit's ``NUMBA_CACHE_DIR``, e.g. ``sudo -u robotd NUMBA_CACHE_DIR=/var/cache/robotd/numba``).
 """
 
 from __future__ import annotations
 
+import argparse
 import math
+import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -191,3 +197,31 @@ def new_kernels(before: dict[str, int]) -> list[str]:
     """Kernels (by name) that compiled or loaded a type signature since the snapshot ``before``
     (:func:`robotd.vision.jit.compiled_signatures`)."""
     return sorted(name for name, count in compiled_signatures().items() if count > before.get(name, 0))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m robotd.warm_up``: the warm-up of a configuration (default: the simulated robot's),
+    timed; exit status 2 for a bad configuration."""
+    from robotd import factory
+    from robotd.config import config_from_dict, load_config
+    from robotd.errors import RobotdError
+    from robotd.simchild import default_config
+
+    parser = argparse.ArgumentParser(prog="python -m robotd.warm_up", description=main.__doc__)
+    parser.add_argument("--config", help="robot configuration YAML (default: the simulated 640x480 robot)")
+    args = parser.parse_args(argv)
+    try:
+        config = load_config(args.config) if args.config else config_from_dict(default_config(640, 480))
+        pipeline = factory.build_pipeline(config) if config.vision.enabled else None
+    except RobotdError as exc:      # the config, or the calibration it names
+        print(f"robotd.warm_up: {exc}", file=sys.stderr)
+        return 2
+    seconds = warm_up(pipeline, config.fusion)
+    ready = sum(1 for count in compiled_signatures().values() if count)
+    print(f"warm-up: {seconds:.1f} s ({'vision and filter' if pipeline is not None else 'filter'}; "
+          f"{ready} kernels called from Python compiled or loaded)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

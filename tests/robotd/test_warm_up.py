@@ -52,3 +52,12 @@ def test_new_kernels_names_a_kernel_first_called_after_the_snapshot():
     _kernel_for_this_test(1.0)
     assert new_kernels(before) == [f"{__name__}._kernel_for_this_test"]
     assert new_kernels(compiled_signatures()) == []
+
+
+def test_the_warm_up_command_names_a_bad_config_file(tmp_path):
+    bad = tmp_path / "robot.yaml"
+    bad.write_text("robot: {wheel_radius_m: -1}\n")
+    done = subprocess.run([sys.executable, "-m", "robotd.warm_up", "--config", str(bad)], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert str(bad) in done.stderr, done.stderr
