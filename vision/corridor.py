@@ -30,9 +30,11 @@ winner rests on one wall), and, with corners on two rays, a camera height solved
 that agrees with the mount. A rival too near to make the frame ambiguous widens the lateral variance
 by its offset at its odds, even within the lines' own model error when it puts other lines in place
 of some of the winner's. A baseboard shows the same edges on both walls (one band of one
-material), and a segment above the camera no longer than a door head or light fitting is no
-ceiling corner. A lower segment that a floor line across the corridor crosses in the image is on the
-floor itself (the floor inside the corridor images to one side of a wall's foot and baseboard top).
+material: a hypothesis that puts a lower line longer than a doorway on a wall inside that band is
+contradicted, a recessed leaf's foot imaging there spans one doorway), and a segment above the
+camera no longer than a door head or light fitting is no ceiling corner. A lower segment that a
+floor line across the corridor crosses in the image is on the floor itself (the floor inside the
+corridor images to one side of a wall's foot and baseboard top).
 Corners on the two walls that a small VP error keeps apart (the matching gate leaves the VP's error
 out; a pitch error moves the walls' camera y in opposite senses) are matched again at the VP shift
 they and the VP covariance support, when only one such pair of lines longer than a doorway joins.
@@ -121,7 +123,8 @@ class MatchParams:
         a gate no wider than this (one line cannot reveal a VP a few degrees off; checked by
         :class:`vision.pipeline.VisionPipeline`, which has the prior's yaw).
     seam_outside_score : float
-        Penalty for each transverse floor segment a hypothesis puts partly beyond a wall.
+        Penalty for each transverse floor segment a hypothesis puts partly beyond a wall, and for
+        each lower line longer than a doorway it puts on a wall inside the baseboard's band.
     seam_end_error_px : float
         Pixel error of a transverse segment's end, for the tolerance of that test.
     seam_tolerance_m : float
@@ -360,9 +363,11 @@ class _FloorSeams:
 
 def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: float,
                      prior_camera_y: tuple[float, float] | None, params: MatchParams,
-                     floor_seams: _FloorSeams | None = None) -> _Hypothesis | NoCornerFit:
+                     floor_seams: _FloorSeams | None = None,
+                     vp: tuple[CameraModel, np.ndarray, np.ndarray] | None = None) -> _Hypothesis | NoCornerFit:
     """The best-scoring hypothesis, if its lines check each other and no rival fits almost as well
-    elsewhere (``corner_std`` (M,): each candidate's camera-y std taken as its corner, metres)."""
+    elsewhere (``corner_std`` (M,): each candidate's camera-y std taken as its corner, metres; ``vp``:
+    the camera, the VP (2,) and its covariance (2, 2), for the baseboard band's test)."""
     low, high = params.baseboard_height_range_m
     seed_y, seed_b = hypothesis_seeds(np.argsort(candidates.cot_std), candidates.wall_y_m, candidates.corner_z_m,
                                       candidates.cot, height_m, params.max_baseboard_seeds_per_side, low, high,
@@ -375,6 +380,9 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
         params.max_segments_per_line, prior_mean, prior_std)
     if floor_seams is not None:
         score = score - params.seam_outside_score * floor_seams.outside(camera_y)
+    if vp is not None:
+        score = score - params.seam_outside_score * _inside_baseboard_band(candidates, corners | boards, camera_y,
+                                                                           baseboard, height_m, vp, params)
     ranked = rank_hypotheses(valid, corners, boards, camera_y, score,
                              candidates.half_width_m - params.min_wall_clearance_m)
     if len(ranked) == 0:
@@ -430,6 +438,32 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
             return NoCornerFit(f"ambiguous corner lines: camera y {best.camera_y_m:+.2f} m or "
                                f"{rival.camera_y_m:+.2f} m fit almost equally well")
     return replace(best, rival_spread_m=spread) if spread > 0 else best
+
+
+def _inside_baseboard_band(candidates: _Candidates, members: np.ndarray, camera_y_m: np.ndarray,
+                           baseboard_m: np.ndarray, height_m: float, vp: tuple[CameraModel, np.ndarray, np.ndarray],
+                           params: MatchParams) -> np.ndarray:
+    """Per hypothesis (H,): the lower lines, not its members and reaching farther along the corridor
+    than a doorway, that it puts on a wall inside the baseboard's band, shape (H,) int.
+
+    A baseboard is one band of one material between a wall's foot and its top: no edge runs along
+    it. A recessed leaf's foot, behind the wall plane, does image onto that band, but spans one
+    doorway. ``members`` (H, M) bool; ``baseboard_m`` (H,), nan without a baseboard; ``vp``: camera,
+    VP (2,) and its covariance (2, 2), whose error moves a line's height on the wall too.
+    """
+    long = candidates.lower & (candidates.along_m[:, 1] - candidates.along_m[:, 0] > params.max_doorway_m)
+    if not long.any() or np.all(np.isnan(baseboard_m)):
+        return np.zeros(len(camera_y_m), dtype=np.int64)
+    cot = candidates.cot[long]
+    vp_cot_std = _vp_cot_std(cot, candidates.midpoint_px[long], *vp)
+    reach = candidates.wall_y_m[long][None, :] - camera_y_m[:, None]
+    wall_z = height_m + reach / cot
+    # the line's height error on the wall: its angle error and the corner lines' model error
+    z_std = np.hypot(np.abs(reach) * np.hypot(candidates.cot_std[long], vp_cot_std) / cot**2,
+                     params.lateral_floor_m / np.abs(cot))
+    margin = params.gate_sigmas * z_std
+    inside = (wall_z - margin > 0.0) & (wall_z + margin < baseboard_m[:, None]) & ~members[:, long]
+    return np.count_nonzero(inside, axis=1)
 
 
 def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, height_m: float,
@@ -572,6 +606,16 @@ def _vp_shift_joining_walls(candidates: _Candidates, corner_std: np.ndarray, cam
     return shift
 
 
+def _vp_cot_std(cot: np.ndarray, midpoint_px: np.ndarray, camera: CameraModel, vp_px: np.ndarray,
+                vp_cov_px2: np.ndarray) -> np.ndarray:
+    """Standard deviation (K,) of the cot (K,) of lines through ``midpoint_px`` (K, 2) that the VP's
+    covariance (2, 2) alone gives (first order)."""
+    step = 0.5
+    jac = np.stack([(_cot_at(camera, vp_px + np.array(d), midpoint_px) - cot) / step for d in ((step, 0.0), (0.0, step))],
+                   axis=1)
+    return np.sqrt(np.maximum(np.einsum("mi,ij,mj->m", jac, vp_cov_px2, jac), 0.0))
+
+
 def _cot_at(camera: CameraModel, vp_px: np.ndarray, midpoint_px: np.ndarray) -> np.ndarray:
     """r_y / r_z of each midpoint's (M, 2) ray with the VP at ``vp_px``, shape (M,)."""
     to_corridor = _to_corridor(camera, vp_px)[1]
@@ -672,7 +716,7 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
         prior_camera_y = (prior_lateral[0] + offset, prior_lateral[1])
     floor_seams = _FloorSeams.from_lines(transverse, to_corridor, vp_cov_px2, height, corridor, params)
     corner_std = candidates.corner_std(height, params.lateral_floor_m)
-    best = _best_hypothesis(candidates, corner_std, height, prior_camera_y, params, floor_seams)
+    best = _best_hypothesis(candidates, corner_std, height, prior_camera_y, params, floor_seams, (camera, vp_px, vp_cov_px2))
     if isinstance(best, NoCornerFit):
         # lines on both walls refused as one wall's: matched again at the VP they and its covariance support
         shift = _vp_shift_joining_walls(candidates, corner_std, camera, vp_px, vp_cov_px2, height, params) \

@@ -439,3 +439,26 @@ def test_a_recessed_leafs_foot_standing_in_for_a_baseboard_top_widens_the_latera
     assert not isinstance(result, NoCornerFit), result
     assert abs(result.lateral_m - robot_y) > 0.03   # (the leaf's foot wins the tie)
     assert math.sqrt(result.cov[1, 1]) > 0.7 * abs(result.lateral_m - robot_y)
+
+
+@pytest.mark.parametrize("seed,setting,pose,prior_yaw_deg,prior_lateral_m", [
+    # a right seam 5 cm inside the wall's foot, the foot itself inside the baseboard band (before: 5.1 cm off)
+    (16, (1, 55.0, (320, 240), "barrel"), (24.2047, 0.03936, -23.12, 0.48169, 0.133281), -22.4337, 0.0572),
+    # (before: "ambiguous corner lines")
+    (5, (2, 55.0, (640, 480), "ideal"), (11.022, 0.25854, 18.8189, 0.28434, 0.099133), 18.5881, 0.27732),
+])
+def test_a_line_along_the_baseboard_band_refutes_the_hypothesis_that_puts_it_there(seed, setting, pose, prior_yaw_deg,
+                                                                                   prior_lateral_m):
+    """A baseboard is one band of one material from a wall's foot to its top: a hypothesis that puts a
+    lower line reaching farther than a doorway (a recessed leaf's foot images onto the band too, but
+    spans one doorway) on a wall inside that band is contradicted by the image. Rendered clean frames
+    of vision_synthetic with their tracking prior."""
+    from robotd.vision.pipeline import Prior
+
+    image, pipeline = render_setting(seed, setting, *pose)
+    prior = Prior(yaw_rad=math.radians(prior_yaw_deg), lateral_m=prior_lateral_m,
+                  cov=np.diag([math.radians(0.5) ** 2, 0.03**2]))
+    measurement = pipeline.measure(image, prior)
+    x_m, y_m, yaw_deg, *_ = pose
+    assert measurement.ok, measurement.error
+    assert abs(measurement.lateral_m - y_m) < 0.05 and abs(math.degrees(measurement.yaw_rad) - yaw_deg) < 1.0
