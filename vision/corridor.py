@@ -528,8 +528,9 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     if not verified:
         # a loose prior does not make one line trustworthy: with one line, an impostor or a VP a
         # few degrees off (the line's own direction cannot tell) goes unnoticed
-        return best, elements, _ONE_WALL, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(walls)} "
-                      "wall(s) agree well enough: too few to check each other")
+        shown = len(set(candidates.wall_y_m[members].tolist()))
+        return best, elements, _ONE_WALL, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {shown} "
+                                           "wall(s) agree well enough: too few to check each other")
     checks = _TWO_WALLS if len(walls) == 2 and dof >= 1 else _EXACT_PAIR if pair_alone else _ONE_WALL
     return best, elements, checks, None
 
