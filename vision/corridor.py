@@ -55,6 +55,7 @@ from .corridor_kernels import (
     grow_hypotheses,
     hypothesis_seeds,
     inner_floor_rows,
+    inside_baseboard_band,
     lateral_at_vps,
     line_noise_variance,
     propagate_vp_cov,
@@ -452,18 +453,19 @@ def _inside_baseboard_band(candidates: _Candidates, members: np.ndarray, camera_
     VP (2,) and its covariance (2, 2), whose error moves a line's height on the wall too.
     """
     long = candidates.lower & (candidates.along_m[:, 1] - candidates.along_m[:, 0] > params.max_doorway_m)
-    if not long.any() or np.all(np.isnan(baseboard_m)):
+    if not long.any():
         return np.zeros(len(camera_y_m), dtype=np.int64)
-    cot = candidates.cot[long]
-    vp_cot_std = _vp_cot_std(cot, candidates.midpoint_px[long], *vp)
-    reach = candidates.wall_y_m[long][None, :] - camera_y_m[:, None]
-    wall_z = height_m + reach / cot
-    # the line's height error on the wall: its angle error and the corner lines' model error
-    z_std = np.hypot(np.abs(reach) * np.hypot(candidates.cot_std[long], vp_cot_std) / cot**2,
-                     params.lateral_floor_m / np.abs(cot))
-    margin = params.gate_sigmas * z_std
-    inside = (wall_z - margin > 0.0) & (wall_z + margin < baseboard_m[:, None]) & ~members[:, long]
-    return np.count_nonzero(inside, axis=1)
+
+    def inside(cot_std: np.ndarray) -> np.ndarray:
+        return inside_baseboard_band(candidates.wall_y_m, candidates.cot, cot_std, long, members, camera_y_m, baseboard_m,
+                                     height_m, params.lateral_floor_m, params.gate_sigmas)
+
+    # the VP's error moves every line's height too: taken (it costs two rotations) only where the
+    # line's own error leaves some inside
+    found = inside(candidates.cot_std)
+    if found.any():
+        found = inside(np.hypot(candidates.cot_std, _vp_cot_std(candidates.cot, candidates.midpoint_px, *vp)))
+    return found
 
 
 def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, height_m: float,

@@ -446,6 +446,30 @@ def seams_outside(camera_y_m, offset_m, tolerance_m, limit_m):
 
 
 @_kernel
+def inside_baseboard_band(wall_y, cot, cot_std, lines, members, camera_y, baseboard, height_m, floor_m, gate_sigmas):
+    """Per hypothesis (H,): how many of the ``lines`` (M,) bool, not its ``members`` (H, M) bool, it
+    puts on a wall inside the baseboard's band (0, ``baseboard`` (H,), nan: none) beyond their error.
+
+    A line at cot (M,) seen from camera y (H,) at height ``height_m`` meets its wall (wall y (M,))
+    at z = h + (y_w - y_c) / cot; its error there is ``gate_sigmas`` times that of its cot
+    (``cot_std`` (M,)) and of the corner lines' model error ``floor_m`` (metres, across the wall).
+    """
+    out = np.zeros(len(camera_y), np.int64)
+    for k in range(len(camera_y)):
+        if not baseboard[k] > 0.0:
+            continue
+        for i in range(len(cot)):
+            if not lines[i] or members[k, i]:
+                continue
+            reach = wall_y[i] - camera_y[k]
+            z = height_m + reach / cot[i]
+            margin = gate_sigmas * math.hypot(abs(reach) * cot_std[i] / (cot[i] * cot[i]), floor_m / abs(cot[i]))
+            if z - margin > 0.0 and z + margin < baseboard[k]:
+                out[k] += 1
+    return out
+
+
+@_kernel
 def rank_hypotheses(valid, corners, boards, camera_y, score, wall_limit_m):
     """Distinct grown hypotheses that keep the camera off the walls, best score first.
 
