@@ -423,12 +423,13 @@ def test_vision_measures_the_pose_facing_an_end_wall_3_to_6_m_away(seed):
             assert abs(fix.yaw_error_deg) < 0.3 and abs(fix.lateral_error_m) < 0.02, fix
 
 
-@pytest.mark.xfail(strict=True, reason="vision: 1-2 m from the end wall of world seed 6 the pipeline gives lateral "
-                   "fixes 0.55-0.66 m off (python -m robotd.drivers.sim.end_wall_trial counts them)")
+@pytest.mark.xfail(strict=True, reason="vision: 2.5 m from the end wall of world seed 6, at y -0.2 m and yaw 20 deg, "
+                   "the pipeline gives a lateral fix 0.66 m off; at 1-2 m it gives none wrong since session 6's "
+                   "matching rules (python -m robotd.drivers.sim.end_wall_trial counts them)")
 def test_close_to_an_end_wall_vision_gives_a_right_fix_or_none():
     """Close to the wall the corridor lines in view are short: no fix is fine, a wrong one is not
     (it would steer a robot that is about to turn)."""
     from robotd.drivers.sim.end_wall_trial import facing_end_wall
 
-    fixes = facing_end_wall(6, (1.0, 1.5, 2.0))
+    fixes = facing_end_wall(6, (1.0, 1.5, 2.0, 2.5))
     assert [fix for fix in fixes if fix.wrong] == []
