@@ -113,43 +113,55 @@ def _canny_subpixel_edges(grad_x, grad_y, low, high):
     """
     height, width = grad_x.shape
     step = width + 2   # state rows hold one border pixel on each side
+    # Indices are unsigned (np.uint64) in the per-pixel loops: numba then emits no negative-index
+    # wrap-around per array access, which with the register spills it causes was about a third
+    # of the instructions of the suppression and output loops. Mixing them with signed integers
+    # would make numba compute in float64, hence the typed constants.
+    zero = np.uint64(0)
+    one = np.uint64(1)
+    ustep = np.uint64(step)
+    uwidth = np.uint64(width)
     state = np.ones((height + 2) * step, np.uint8)   # 1: cannot be an edge, 0: may be, 2: is one
     ring = np.zeros(3 * step, np.int16)   # magnitude rows r - 1, r, r + 1 (zero borders, zero outside)
     n_words = (width + 7) // 8
     above = np.zeros(8 * n_words, np.uint8)   # m > low in the current row
     words = above.view(np.uint64)
-    listed = np.empty(8 * n_words + 8, np.int64)   # + 8: the branch-free fill writes past the last
-    kept_pix = np.empty(max(1024, width * 8), np.int64)
-    kept_row = np.empty(kept_pix.size, np.int32)
-    n_kept = 0
+    listed = np.empty(8 * n_words + 8, np.uint64)   # + 8: the branch-free fill writes past the last
+    # kept pixels: flat image index and state index (state rows are 2 longer: at = pix + 2 row + step + 1)
+    kept_pix = np.empty(max(1024, width * 8), np.uint64)
+    kept_at = np.empty(kept_pix.size, np.uint64)
+    n_kept = np.uint64(0)
+    # the magnitude is at most 2 x 4 x 255: a threshold clamped to int16 passes the same pixels,
+    # and the row's comparison stays in 16-bit lanes
+    low_16 = np.int16(min(max(low, -32768), 32767))
     gx_flat = grad_x.reshape(-1)
     gy_flat = grad_y.reshape(-1)
     # row r's magnitudes are in ring slot (r + 1) % 3; slot 0 starts as row -1 (zeros)
     if height > 0:
         _magnitudes(gx_flat[:width], gy_flat[:width], ring[step + 1:step + 1 + width])
     for r in range(height):
-        prev = (r % 3) * step + 1
-        cur = ((r + 1) % 3) * step + 1
-        nxt = ((r + 2) % 3) * step + 1
+        prev = np.uint64((r % 3) * step + 1)
+        cur = np.uint64(((r + 1) % 3) * step + 1)
+        nxt = np.uint64(((r + 2) % 3) * step + 1)
         if r + 1 < height:
             source = (r + 1) * width
-            _magnitudes(gx_flat[source:source + width], gy_flat[source:source + width], ring[nxt:nxt + width])
+            _magnitudes(gx_flat[source:source + width], gy_flat[source:source + width], ring[nxt:nxt + uwidth])
         else:
-            ring[nxt:nxt + width] = 0
-        current = ring[cur:cur + width]
+            ring[nxt:nxt + uwidth] = 0
+        current = ring[cur:cur + uwidth]
         for c in range(width):
-            above[c] = current[c] > low
+            above[c] = current[c] > low_16
         n_listed = 0
         for w in range(n_words):
             if words[w] != 0:
                 for c in range(8 * w, 8 * w + 8):
                     listed[n_listed] = c
                     n_listed += above[c]
-        if n_kept + n_listed > kept_pix.size:
-            kept_pix = _grown(kept_pix, n_kept + n_listed)
-            kept_row = _grown(kept_row, n_kept + n_listed)
-        row_pix = r * width
-        row_state = (r + 1) * step + 1
+        if n_kept + np.uint64(n_listed) > np.uint64(kept_pix.size):
+            kept_pix = _grown(kept_pix, np.int64(n_kept) + n_listed)
+            kept_at = _grown(kept_at, np.int64(n_kept) + n_listed)
+        row_pix = np.uint64(r * width)
+        row_state = np.uint64((r + 1) * step + 1)
         for k in range(n_listed):
             c = listed[k]
             m = ring[cur + c]
@@ -160,47 +172,50 @@ def _canny_subpixel_edges(grad_x, grad_y, low, high):
             tg22x = x * _TAN_22_5_Q15
             horizontal = y < tg22x
             vertical = y > tg22x + (x << 16)
-            # neighbours across the edge: (r, c -+ 1), (r -+ 1, c) or a diagonal (r -+ 1, c -+ s)
-            dc = 1 if horizontal else (0 if vertical else (-1 if (xs ^ ys) < 0 else 1))
-            before = ring[(cur if horizontal else prev) + c - dc]
-            after = ring[(cur if horizontal else nxt) + c + dc]
+            # neighbours across the edge: (r, c -+ 1), (r -+ 1, c) or a diagonal (r -+ 1, c -+ s);
+            # shift = 1 + the column step s, in 0..2 (unsigned)
+            shift = np.uint64(2) if horizontal else (one if vertical else (zero if (xs ^ ys) < 0 else np.uint64(2)))
+            before = ring[(cur if horizontal else prev) + c + one - shift]
+            after = ring[(cur if horizontal else nxt) + c - one + shift]
             keep = (m > before) & ((m > after) | ((m == after) & (horizontal | vertical)))
             strong = keep & (m > high)
             state[row_state + c] = np.uint8(1) - np.uint8(keep) + np.uint8(2) * np.uint8(strong)
             kept_pix[n_kept] = row_pix + c
-            kept_row[n_kept] = r
-            n_kept += keep
+            kept_at[n_kept] = row_state + c
+            n_kept += np.uint64(keep)
     # hysteresis: every kept pixel 8-connected to a strong one becomes an edge (each is pushed once)
-    stack = np.empty(n_kept + 1, np.int64)
-    top = 0
+    stack = np.empty(n_kept + one, np.uint64)
+    top = zero
     for k in range(n_kept):
-        at = kept_pix[k] + 2 * np.int64(kept_row[k]) + step + 1
+        at = kept_at[k]
         stack[top] = at
-        top += state[at] == 2
-    while top > 0:
-        top -= 1
+        top += np.uint64(state[at] == 2)
+    while top > zero:
+        top -= one
         at = stack[top]
-        for neighbour in (at - step - 1, at - step, at - step + 1, at - 1, at + 1, at + step - 1, at + step, at + step + 1):
+        for neighbour in (at - ustep - one, at - ustep, at - ustep + one, at - one, at + one, at + ustep - one,
+                          at + ustep, at + ustep + one):
             if state[neighbour] == 0:
                 state[neighbour] = 2
                 stack[top] = neighbour
-                top += 1
+                top += one
     count = 0
     for k in range(n_kept):
-        count += state[kept_pix[k] + 2 * np.int64(kept_row[k]) + step + 1] == 2
+        count += state[kept_at[k]] == 2
     cols = np.empty(count, np.int32)
     rows = np.empty(count, np.int32)
     x_px = np.empty(count, np.float64)
     y_px = np.empty(count, np.float64)
     direction = np.empty(count, np.float64)
     unit_gradient = np.empty((count, 2), np.float64)
-    i = 0
+    i = zero
     for k in range(n_kept):
-        pix = kept_pix[k]
-        row = kept_row[k]
-        if state[pix + 2 * np.int64(row) + step + 1] != 2:
+        at = kept_at[k]
+        if state[at] != 2:
             continue
-        col = pix - np.int64(row) * width
+        pix = kept_pix[k]
+        row = (at - pix - ustep - one) >> one
+        col = pix - row * uwidth
         cols[i] = col
         rows[i] = row
         gx = float(gx_flat[pix])
@@ -212,16 +227,16 @@ def _canny_subpixel_edges(grad_x, grad_y, low, high):
         unit_gradient[i, 1] = gy / centre if centre > 0.0 else 0.0
         x_px[i] = col
         y_px[i] = row
-        i += 1
+        i += one
         horizontal = abs(gx) >= abs(gy)
         if horizontal:
-            if col == 0 or col == width - 1:
+            if col == zero or col == uwidth - one:
                 continue
-            offset_pix = 1
+            offset_pix = one
         else:
-            if row == 0 or row == height - 1:
+            if row == zero or row == np.uint64(height) - one:
                 continue
-            offset_pix = width
+            offset_pix = uwidth
         bx = float(gx_flat[pix - offset_pix])
         by = float(gy_flat[pix - offset_pix])
         ax = float(gx_flat[pix + offset_pix])
@@ -233,9 +248,9 @@ def _canny_subpixel_edges(grad_x, grad_y, low, high):
             continue  # not a maximum along this axis (hysteresis kept a shoulder): no shift
         offset = min(0.5, max(-0.5, 0.5 * (before - after) / curvature))
         if horizontal:
-            x_px[i - 1] += offset
+            x_px[i - one] += offset
         else:
-            y_px[i - 1] += offset
+            y_px[i - one] += offset
     return cols, rows, x_px, y_px, direction, unit_gradient
 
 
