@@ -86,7 +86,7 @@ def _fit_tile_segment(chosen, n_chosen, xs, ys, unit_gradient, fit_band_px, seg_
     sxx = 0.0
     sxy = 0.0
     syy = 0.0
-    for k in range(n_chosen):
+    for k in range(np.uint64(n_chosen)):
         p = chosen[k]
         sx += xs[p]
         sy += ys[p]
@@ -99,11 +99,11 @@ def _fit_tile_segment(chosen, n_chosen, xs, ys, unit_gradient, fit_band_px, seg_
     count = 0
     sums_out[:] = 0.0
     grad_out[:] = 0.0
-    for k in range(n_chosen):
+    for k in range(np.uint64(n_chosen)):
         p = chosen[k]
         if abs((xs[p] - mx) * nx + (ys[p] - my) * ny) > fit_band_px:
             continue
-        seg_pixels[store_at + count] = p
+        seg_pixels[np.uint64(store_at + count)] = p
         count += 1
         sums_out[1] += xs[p]
         sums_out[2] += ys[p]
@@ -200,9 +200,11 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
     tile_start = key_start[::n_theta]
     n_rho = int(rho_lut.max()) + 1
     acc = np.zeros((n_rho, n_theta), np.int32)
-    # Pixel lists (order, candidates, seg_pixels) are unsigned and the voting loops index flat
-    # views with unsigned offsets: numba then emits no negative-index wrap-around per access
-    # (together a tenth of the kernel's time, measured on renders and photographs).
+    # Pixel lists (order, candidates, seg_pixels) are unsigned, and the loops over pixels run over
+    # unsigned ranges and index flat views with unsigned offsets: numba then emits no negative-index
+    # wrap-around per access (in the voting loops a tenth of the kernel's time, measured on renders
+    # and photographs; in the candidate, fit, merge and extension loops another 5 % on renders, 8 %
+    # on photographs).
     acc_flat = acc.reshape(-1)
     lut_flat = rho_lut.reshape(-1)
     theta_stride = np.uint64(n_theta)
@@ -256,10 +258,10 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
         origin_x = (tile % n_tx) * tile_px
         origin_y = (tile // n_tx) * tile_px
         n_hot = 0
-        for k in range(first, last):
+        for k in range(np.uint64(first), np.uint64(last)):
             p = order[k]
             lut_row = np.uint64(((rows[p] - origin_y) * tile_px + cols[p] - origin_x) * n_theta)
-            for j in range(theta_bin[p], theta_bin[p] + 2 * window + 1):
+            for j in range(np.uint64(theta_bin[p]), np.uint64(theta_bin[p] + 2 * window + 1)):
                 t = wrapped_bin[j]
                 r = np.uint64(lut_flat[lut_row + t])
                 cell = r * theta_stride + t
@@ -292,10 +294,10 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
                 peak_theta_bin[n_peaks] = t
                 peak_votes_of[n_peaks] = votes
                 n_peaks += 1
-        for k in range(first, last):
+        for k in range(np.uint64(first), np.uint64(last)):
             p = order[k]
             lut_row = np.uint64(((rows[p] - origin_y) * tile_px + cols[p] - origin_x) * n_theta)
-            for j in range(theta_bin[p], theta_bin[p] + 2 * window + 1):
+            for j in range(np.uint64(theta_bin[p]), np.uint64(theta_bin[p] + 2 * window + 1)):
                 t = wrapped_bin[j]
                 # leave the accumulator zero for the next tile
                 acc_flat[np.uint64(lut_flat[lut_row + t]) * theta_stride + t] = 0
@@ -314,15 +316,15 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
             if n_free < peak_votes:
                 continue
             n_candidates = 0
+            unsigned_t = np.uint64(best_t)
             for db in range(-tolerance_bins, tolerance_bins + 1):
                 key = tile * n_theta + near_bin[best_t + tolerance_bins + db]
-                for k in range(key_start[key], key_start[key + 1]):
+                for k in range(np.uint64(key_start[key]), np.uint64(key_start[key + 1])):
                     p = order[k]
                     if removed[p]:
                         continue
-                    lx = cols[p] - origin_x
-                    ly = rows[p] - origin_y
-                    if abs(int(rho_lut[ly, lx, best_t]) - best_r) > 1:
+                    local = np.uint64((rows[p] - origin_y) * tile_px + cols[p] - origin_x)
+                    if abs(int(lut_flat[local * theta_stride + unsigned_t]) - best_r) > 1:
                         continue
                     if abs(unit_gradient[p, 0] * peak_sin - unit_gradient[p, 1] * peak_cos) > sin_tol:
                         continue
@@ -332,7 +334,7 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
                 continue
             for polarity in (1.0, -1.0):
                 n_chosen = 0
-                for k in range(n_candidates):
+                for k in range(np.uint64(n_candidates)):
                     p = candidates[k]
                     if (unit_gradient[p, 0] * peak_cos + unit_gradient[p, 1] * peak_sin) * polarity > 0.0:
                         chosen[n_chosen] = p
@@ -344,7 +346,7 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
                                           grad_sum[n_segments])
                 if count < peak_votes:
                     continue
-                for k in range(n_stored, n_stored + count):
+                for k in range(np.uint64(n_stored), np.uint64(n_stored + count)):
                     removed[seg_pixels[k]] = True
                     free_in_key[tile * n_theta + theta_bin[seg_pixels[k]]] -= 1
                 seg_first[n_segments] = n_stored
@@ -384,7 +386,7 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
         seg_direction[s, 1] = uy
         lo = 1e300
         hi = -1e300
-        for k in range(seg_first[s], seg_first[s] + seg_count[s]):
+        for k in range(np.uint64(seg_first[s]), np.uint64(seg_first[s] + seg_count[s])):
             p = seg_pixels[k]
             along = (xs[p] - mx) * ux + (ys[p] - my) * uy
             lo = min(lo, along)
@@ -472,7 +474,7 @@ def _merge_segments(xs, ys, seg_pixels, seg_first, seg_count, seg_tile, sums, gr
         for root in (a, b):
             s = root
             while s >= 0 and worst <= merge_max_px:
-                for k in range(seg_first[s], seg_first[s] + seg_count[s]):
+                for k in range(np.uint64(seg_first[s]), np.uint64(seg_first[s] + seg_count[s])):
                     p = seg_pixels[k]
                     worst = max(worst, abs((xs[p] - mx) * nx + (ys[p] - my) * ny))
                 s = next_in_group[s]
@@ -517,7 +519,7 @@ def _final_lines(xs, ys, unit_gradient, removed, order, key_start, seg_pixels, s
         while s >= 0:
             polarity_x += grad_sum[s, 0]
             polarity_y += grad_sum[s, 1]
-            for k in range(seg_first[s], seg_first[s] + seg_count[s]):
+            for k in range(np.uint64(seg_first[s]), np.uint64(seg_first[s] + seg_count[s])):
                 p = seg_pixels[k]
                 along = (xs[p] - mx) * ux + (ys[p] - my) * uy
                 lo = min(lo, along)
@@ -581,7 +583,7 @@ def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys,
             for db in range(-tolerance_bins, tolerance_bins + 1):
                 b = line_bin + db  # |db| < n_theta / 2: one wrap at most, no modulo
                 key = tile * n_theta + (b + n_theta if b < 0 else b - n_theta if b >= n_theta else b)
-                for k in range(key_start[key], key_start[key + 1]):
+                for k in range(np.uint64(key_start[key]), np.uint64(key_start[key + 1])):
                     p = order[k]
                     if removed[p]:
                         continue
