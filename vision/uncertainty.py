@@ -6,8 +6,9 @@ is the sum of these terms, pixels^2:
 * **lines**: the scatter of the segments through the VP (:func:`vp_lines_terms`: edge noise
   per supporting pixel, few or short lines, scaled up by chi^2 / dof when lines that almost pass
   the VP scatter more than that; the two edges of a narrow stripe count as their centre line in
-  that test, :func:`stripe_pairs`), or the search's own covariance when larger
-  (:mod:`vision.vanishing`);
+  that test, :func:`stripe_pairs`; and, left out one at a time, what each line would move the VP
+  by if it were clutter, weighed by the odds the other lines give that it is), or the search's own
+  covariance when larger (:mod:`vision.vanishing`);
 * **lens bow**: a straight scene line is a curve in a distorted image, and its segment's end points
   are moved onto the ideal line by :meth:`vision.camera_model.CameraModel.undistort_segments`
   (2/3 of the bow, exact for a parabolic bow over uniform support). What that rule leaves is
@@ -160,13 +161,19 @@ def _through_lines_kernel(lines_px, support, residual_px, vp_x, vp_y, noise_floo
     return normal, mid, variance
 
 
+#: share of the segments passing a VP that are no line along the corridor (clutter, door frames,
+#: lines of other directions that pass it by chance), the prior of :func:`vp_lines_terms`' mixture;
+#: measured on renders (``vision_synthetic --seeds 1-6``, each unit's miss of the true VP over its
+#: modelled std): beyond 3 sigma 2.1 % of those in clean frames, 1.2 % in degraded ones
+CLUTTER_SHARE = 0.02
+
 #: a 2x2 information matrix with a larger condition number is singular: the lines pin no point down
 MAX_CONDITION = 1e12
 
 
 def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarray, vp_px: np.ndarray,
-                   bow_offset_px: np.ndarray, noise_floor_px: float, support_correlation: float
-                   ) -> tuple[np.ndarray, np.ndarray]:
+                   bow_offset_px: np.ndarray, noise_floor_px: float, support_correlation: float,
+                   clutter_share: float = CLUTTER_SHARE) -> tuple[np.ndarray, np.ndarray]:
     """The lines' VP covariance (pixels^2, (2, 2)) and the VP shift of their bow correction's residual (pixels, (2,)).
 
     Covariance: each segment's own line passes the VP at a distance with variance
@@ -180,6 +187,28 @@ def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     3 lines or a singular geometry (condition number of the information above
     :data:`MAX_CONDITION`).
 
+    Plus what a line of clutter would do (a mixture): a segment that runs along no corridor line but
+    passes the VP within the classes' tolerance (an edge at the corridor's end, a line of another
+    direction through the VP by chance) moves the VP. Where other lines cross it the scatter test
+    sees it; where it alone fixes the VP along its normal nothing does (seed 16 result 678: a 29 px
+    edge 15 px from the VP, the only line across one wall's bundle, put the VP 15 px off: 2.3 deg at
+    a reported 0.07 deg). So each unit (a line, or a stripe's two edges) is left out in turn: the
+    others' VP (linearised about ``vp_px``: shift s, covariance C_k scaled by the others' own scatter
+    about it) predicts where the unit passes, with variance its own plus C_k's along its normal,
+    while a line of random direction through its midpoint, at distance D from the VP, misses it by
+    D sin(phi) with phi uniform: variance D^2 / 2 more. Where the unit's miss is likelier for a
+    random line than for a corridor line, the posterior w that it is clutter (prior
+    :data:`CLUTTER_SHARE`, the two predictions as Gaussians) adds w s s^T, what the unit would have
+    moved the VP by. Elsewhere the scatter term covers it, and a unit without whom the others pin no
+    point adds nothing either (its VP stays at face value). Measured on ``vision_synthetic`` seeds
+    1-16 (13824 measurements): 7 accepted frames 1.3-2.3 deg off are refused (std 1.1-1.5 deg; the
+    three of seed 16 result 678 were confidently wrong), and 12 within 1 deg and 5 cm. Counting w
+    also where the miss does not point to clutter refused 46 such frames instead of 12 (a VP resting
+    on one line across a bundle, whose shift is large but says nothing). The rest of the mixture's
+    second moment about ``vp_px``, w (C_k - C) (the others' own spread), is left out: in an earlier
+    form of this term it refused 42 more frames within 1 deg and 5 cm and one more that was off.
+    ``clutter_share`` is that prior (0: no clutter term).
+
     Bow shift (linearised): each line is off by ``bow_offset_px`` along its normal at the VP (what
     the bow correction leaves, :func:`bow_residual_px`); the VP of a weighted least-squares
     intersection moves by (sum w n n^T)^-1 sum w n (offset). Zeros when fewer than 2 lines, a
@@ -191,12 +220,12 @@ def vp_lines_terms(lines_px: np.ndarray, support: np.ndarray, residual_px: np.nd
     lines, line_support, residual = _as_lines(lines_px, support, residual_px)
     return _lines_terms_kernel(lines, line_support, residual, float(vp_px[0]), float(vp_px[1]),
                                np.ascontiguousarray(bow_offset_px, dtype=np.float64).reshape(-1), noise_floor_px,
-                               support_correlation, MAX_CONDITION, STRIPE_PX)
+                               support_correlation, MAX_CONDITION, STRIPE_PX, clutter_share)
 
 
 @njit_cached
 def _lines_terms_kernel(lines_px, support, residual_px, vp_x, vp_y, bow_offset_px, noise_floor_px, support_correlation,
-                        max_condition, stripe_px):
+                        max_condition, stripe_px, clutter_share):
     """:func:`vp_lines_terms` compiled: (covariance (2, 2), bow shift (2,))."""
     n = lines_px.shape[0]
     cov = np.full((2, 2), np.inf)
@@ -256,11 +285,90 @@ def _lines_terms_kernel(lines_px, support, residual_px, vp_x, vp_y, bow_offset_p
         chi2 += mean_miss * mean_miss / ((variance[i] + variance[j]) / 4)
     dof = groups - 2
     scale = max(1.0, chi2 / dof) if dof > 0 else 1.0
-    cov[0, 0] = i00 * scale
-    cov[0, 1] = i01 * scale
-    cov[1, 0] = i01 * scale
-    cov[1, 1] = i11 * scale
+    clutter = _clutter_kernel(normal, mid, variance, miss, pairs, single, vp_x, vp_y, a, b, c, max_condition,
+                              clutter_share)
+    cov[0, 0] = i00 * scale + clutter[0, 0]
+    cov[0, 1] = i01 * scale + clutter[0, 1]
+    cov[1, 0] = i01 * scale + clutter[0, 1]
+    cov[1, 1] = i11 * scale + clutter[1, 1]
     return cov, shift
+
+
+@njit_cached
+def _clutter_kernel(normal, mid, variance, miss, pairs, single, vp_x, vp_y, a, b, c, max_condition, clutter_share):
+    """The VP covariance a line of clutter among the lines adds, pixels^2, (2, 2): see :func:`vp_lines_terms`."""
+    n = normal.shape[0]
+    out = np.zeros((2, 2))
+    gx = 0.0
+    gy = 0.0
+    for i in range(n):
+        gx += normal[i, 0] * miss[i] / variance[i]
+        gy += normal[i, 1] * miss[i] / variance[i]
+    # units: each single line, then each stripe's two edges together (as in the scatter test)
+    units = pairs.shape[0]
+    for i in range(n):
+        units += 1 if single[i] else 0
+    members = np.full((units, 2), -1, np.int64)
+    u = 0
+    for i in range(n):
+        if single[i]:
+            members[u, 0] = i
+            u += 1
+    for k in range(pairs.shape[0]):
+        members[u, 0] = pairs[k, 0]
+        members[u, 1] = pairs[k, 1]
+        u += 1
+    unit_miss = np.empty(units)
+    unit_var = np.empty(units)
+    for u in range(units):
+        # the information and moment of the other lines, and the spread of a random line's miss
+        ka, kb, kc, kx, ky, spread = a, b, c, gx, gy, 0.0
+        for m in range(2):
+            i = members[u, m]
+            if i >= 0:
+                ka -= normal[i, 0] * normal[i, 0] / variance[i]
+                kb -= normal[i, 0] * normal[i, 1] / variance[i]
+                kc -= normal[i, 1] * normal[i, 1] / variance[i]
+                kx -= normal[i, 0] * miss[i] / variance[i]
+                ky -= normal[i, 1] * miss[i] / variance[i]
+                spread = max(spread, ((mid[i, 0] - vp_x) ** 2 + (mid[i, 1] - vp_y) ** 2) / 2)
+        half_sum = (ka + kc) / 2
+        radius = math.hypot((ka - kc) / 2, kb)
+        if not (half_sum - radius > 0 and half_sum + radius <= max_condition * (half_sum - radius)):
+            continue   # the others alone pin no point down
+        det = ka * kc - kb * kb
+        j00, j01, j11 = kc / det, -kb / det, ka / det
+        # the VP of the others (linearised about vp) as a shift; every unit's miss of it
+        sx = -(j00 * kx + j01 * ky)
+        sy = -(j01 * kx + j11 * ky)
+        for v in range(units):
+            i, j = members[v, 0], members[v, 1]
+            unit_miss[v] = miss[i] + normal[i, 0] * sx + normal[i, 1] * sy
+            unit_var[v] = variance[i]
+            if j >= 0:
+                sign = 1.0 if normal[i, 0] * normal[j, 0] + normal[i, 1] * normal[j, 1] > 0.0 else -1.0
+                unit_miss[v] = (unit_miss[v] + sign * (miss[j] + normal[j, 0] * sx + normal[j, 1] * sy)) / 2
+                unit_var[v] = (variance[i] + variance[j]) / 4
+        # the others' own scatter about their VP scales their prediction (not the unit's own misfit)
+        chi2 = 0.0
+        for v in range(units):
+            if v != u:
+                chi2 += unit_miss[v] * unit_miss[v] / unit_var[v]
+        scale = max(1.0, chi2 / (units - 3)) if units > 3 else 1.0
+        nx, ny = normal[members[u, 0], 0], normal[members[u, 0], 1]
+        predicted = scale * (unit_var[u] + nx * (j00 * nx + j01 * ny) + ny * (j01 * nx + j11 * ny))
+        deleted = unit_miss[u]
+        corridor = math.exp(-0.5 * deleted * deleted / predicted) / math.sqrt(predicted)
+        random = math.exp(-0.5 * deleted * deleted / (predicted + spread)) / math.sqrt(predicted + spread)
+        if random <= corridor:
+            continue   # the miss does not point to clutter: the scatter term covers the line
+        odds = clutter_share * random
+        weight = odds / (odds + (1.0 - clutter_share) * corridor)
+        out[0, 0] += weight * sx * sx
+        out[0, 1] += weight * sx * sy
+        out[1, 1] += weight * sy * sy
+    out[1, 0] = out[0, 1]
+    return out
 
 
 #: two segments running side by side closer than this are the two edges of one narrow stripe, pixels

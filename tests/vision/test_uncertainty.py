@@ -138,7 +138,7 @@ def test_lines_covariance_is_the_inverse_information_scaled_by_the_scatter():
     lines[3, 2] += 1.0
     support, residual = np.array([100.0, 60.0, 80.0, 40.0]), np.array([0.3, 0.6, 0.5, 0.2])
     bow = np.array([0.5, -0.2, 0.0, 1.0])
-    cov, shift = vp_lines_terms(lines, support, residual, vp, bow, 0.5, 4.0)
+    cov, shift = vp_lines_terms(lines, support, residual, vp, bow, 0.5, 4.0, clutter_share=0.0)
     direction = lines[:, 2:] - lines[:, :2]
     length = np.linalg.norm(direction, axis=1)
     normal = np.column_stack([-direction[:, 1], direction[:, 0]]) / length[:, None]
@@ -178,18 +178,81 @@ def test_a_stripes_two_edges_count_as_their_centre_line_in_the_scatter():
     np.testing.assert_allclose(np.abs(miss[3:]), 1.75, rtol=1e-4)   # (normal to the tilted edge)
     assert np.all(np.abs(miss[3:]) > 3 * np.sqrt(variance[3:]))       # each edge alone is far off
     information = (normal / variance[:, None]).T @ normal
-    np.testing.assert_allclose(vp_lines_terms(lines, support, residual, vp, bow, 0.5, 4.0)[0],
+    np.testing.assert_allclose(vp_lines_terms(lines, support, residual, vp, bow, 0.5, 4.0, clutter_share=0.0)[0],
                                np.linalg.inv(information), rtol=1e-12)
     apart = lines.copy()
     apart[3] = _edge(vp, along, across, -9.0, -3.2)   # misses the VP by -1.75 px, 8.6 px from the other
     assert len(stripe_pairs(apart, vp)) == 0
     normal, mid, variance = through_lines(apart, support, residual, vp, 0.5, 4.0)
     chi2 = np.sum(np.sum(normal * (vp - mid), axis=1) ** 2 / variance)
-    np.testing.assert_allclose(vp_lines_terms(apart, support, residual, vp, bow, 0.5, 4.0)[0],
+    np.testing.assert_allclose(vp_lines_terms(apart, support, residual, vp, bow, 0.5, 4.0, clutter_share=0.0)[0],
                                np.linalg.inv((normal / variance[:, None]).T @ normal) * chi2 / 3, rtol=1e-12)
     pieces = np.array([np.concatenate([vp + 300.0 * along, vp + 180.0 * along]),
                        np.concatenate([vp + 170.0 * along + across, vp + 60.0 * along + across])])
     assert len(stripe_pairs(pieces, vp)) == 0
+
+
+def _clutter_reference(lines, support, residual, vp, share):
+    """The clutter mixture of vp_lines_terms in numpy, for lines without stripe pairs: each line left
+    out, the others' linearised VP shift s, the line's miss of their VP against its predicted
+    variance (scaled by the others' scatter about their VP) and a random line's (D^2 / 2 more),
+    and where the random line is likelier the sum of w s s^T."""
+    normal, mid, variance = through_lines(lines, support, residual, vp, 0.5, 4.0)
+    miss = np.sum(normal * (vp - mid), axis=1)
+    weighted = normal / variance[:, None]
+    information, moment = weighted.T @ normal, weighted.T @ miss
+    total = np.zeros((2, 2))
+    for k in range(len(lines)):
+        others = np.linalg.inv(information - np.outer(weighted[k], normal[k]))
+        shift = -others @ (moment - weighted[k] * miss[k])
+        moved = miss + normal @ shift
+        scale = max(1.0, (np.sum(moved**2 / variance) - moved[k] ** 2 / variance[k]) / (len(lines) - 3))
+        predicted = scale * (variance[k] + normal[k] @ others @ normal[k])
+        spread = np.sum((mid[k] - vp) ** 2) / 2
+        corridor = np.exp(-0.5 * moved[k] ** 2 / predicted) / np.sqrt(predicted)
+        random = np.exp(-0.5 * moved[k] ** 2 / (predicted + spread)) / np.sqrt(predicted + spread)
+        if random > corridor:
+            total += share * random / (share * random + (1 - share) * corridor) * np.outer(shift, shift)
+    return total
+
+
+def test_a_short_line_that_alone_fixes_the_vp_counts_as_possible_clutter():
+    """Seed 16 result 678's geometry: five lines of one wall, 8 deg apart, meet at (320, 200); a
+    29 px edge ending 15 px from there on their axis, across them, is the only line across their
+    bundle and pins the VP along it. Passing 15 px beside their meeting point (clutter) it puts the
+    least-squares VP 14.8 px off along the bundle, which the scatter cannot show (16 sigma); the
+    mixture covers it (within 2 sigma). Passing through it, the term is a small part of the
+    covariance. Both equal the numpy form of the mixture."""
+    meet = np.array([320.0, 200.0])
+    lines = [np.concatenate([meet + near * np.array([math.cos(a), math.sin(a)]),
+                             meet + far * np.array([math.cos(a), math.sin(a)])])
+             for a, near, far in ((math.radians(160.0), 60.0, 300.0), (math.radians(160.0), 320.0, 400.0),
+                                  (math.radians(168.0), 50.0, 250.0), (math.radians(168.0), 270.0, 380.0),
+                                  (math.radians(164.0), 330.0, 420.0))]
+    along = np.array([math.cos(math.radians(164.0)), math.sin(math.radians(164.0))])
+    across = np.array([-along[1], along[0]])
+    support = np.array([60.0, 30.0, 85.0, 40.0, 50.0, 28.0])
+    residual = np.array([0.3, 0.3, 0.3, 0.3, 0.3, 0.16])
+    for offset_px, error_within in ((15.0, 2.0), (0.0, None)):
+        centre = meet + offset_px * along     # the short edge's crossing of the bundle's axis
+        edge = np.concatenate([centre + 29.0 * across, centre])    # ending on the bundle's axis
+        all_lines = np.array(lines + [edge])
+        assert len(stripe_pairs(all_lines, centre)) == 0
+        vp, bow = meet.copy(), np.zeros(len(all_lines))
+        for _ in range(3):    # the lines' least-squares VP, as the search's refit gives it
+            normal, mid, variance = through_lines(all_lines, support, residual, vp, 0.5, 4.0)
+            weighted = normal / variance[:, None]
+            vp = np.linalg.solve(weighted.T @ normal, weighted.T @ np.sum(normal * mid, axis=1))
+        cov, _ = vp_lines_terms(all_lines, support, residual, vp, bow, 0.5, 4.0)
+        plain, _ = vp_lines_terms(all_lines, support, residual, vp, bow, 0.5, 4.0, clutter_share=0.0)
+        np.testing.assert_allclose(cov - plain, _clutter_reference(all_lines, support, residual, vp, 0.02),
+                                   rtol=1e-9, atol=1e-12)
+        error_px = abs((vp - meet) @ along)
+        if error_within is not None:
+            assert error_px / math.sqrt(along @ plain @ along) > 10
+            assert error_px / math.sqrt(along @ cov @ along) < error_within
+        else:
+            assert np.trace(cov - plain) < 0.1 * np.trace(plain)
 
 
 def test_confidently_wrong_is_a_large_error_with_a_small_std():
