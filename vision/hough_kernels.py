@@ -161,7 +161,8 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
     # tile row / column of an image row / column from a table: numba's floor division by a
     # run-time divisor is an idiv plus sign fix-ups, per pixel twice
     tile_of = np.arange(max(n_tx, n_tiles // n_tx) * tile_px) // tile_px
-    for p in range(n_pixels):
+    # unsigned pixel and key indices, as in _tile_segments: no negative-index wrap-around
+    for p in range(np.uint64(n_pixels)):
         a = directions[p]
         if a < 0.0:
             a += math.pi
@@ -169,8 +170,8 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
             a -= math.pi
         b = int(a / bin_rad + 0.5)
         theta_bin[p] = 0 if b >= n_theta else b
-        key_of[p] = (tile_of[rows[p]] * n_tx + tile_of[cols[p]]) * n_theta + theta_bin[p]
-        key_start[key_of[p] + 1] += 1
+        key_of[p] = (tile_of[np.uint64(rows[p])] * n_tx + tile_of[np.uint64(cols[p])]) * n_theta + theta_bin[p]
+        key_start[np.uint64(key_of[p] + 1)] += 1
     running = 0
     for key in range(n_tiles * n_theta):   # the running total in a register: a sum re-read from
         running += key_start[key + 1]      # memory waits for the store each step (15 of 20 us per
@@ -179,9 +180,10 @@ def _bucket_pixels(cols, rows, directions, tile_px, n_tx, n_tiles, n_theta):
     fill = np.empty(n_tiles * n_theta, np.int64)
     for key in range(n_tiles * n_theta):  # a loop: numba copies a slice element by element
         fill[key] = key_start[key]        # through its generic iterator, 10x slower
-    for p in range(n_pixels):
-        order[fill[key_of[p]]] = p
-        fill[key_of[p]] += 1
+    for p in range(np.uint64(n_pixels)):
+        key = np.uint64(key_of[p])
+        order[np.uint64(fill[key])] = p
+        fill[key] += 1
     return theta_bin, order, key_start
 
 
