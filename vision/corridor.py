@@ -403,21 +403,23 @@ def _best_hypothesis(candidates: _Candidates, corner_std: np.ndarray, height_m: 
     # the lines' own model error explains (a seam a few cm inside the corner fits as well)
     distance = near if checks == _ONE_WALL else params.ambiguity_distance_m
     scores, ys = score.tolist(), camera_y.tolist()
+    nested = None   # per hypothesis: its lines are a subset or a superset of the best's
     for k in ranked[1:].tolist():
         if scores[k] < best.score - params.ambiguity_score:
             break   # ranked by score: none after it comes nearer
         offset = abs(ys[k] - best.camera_y_m)
-        rival = hypothesis(k)
         if offset <= near:
             # within the lines' own model error: the same lines found from another seed, unless the
             # rival explains the image with other lines in their place (a recessed leaf's foot for
             # one wall's baseboard top), which fits as well and puts the camera elsewhere
-            best_lines, rival_lines = best.corners | best.baseboards, rival.corners | rival.baseboards
-            if np.all(rival_lines <= best_lines) or np.all(best_lines <= rival_lines):
-                continue
-            odds = math.exp(-(best.score - scores[k]) / 2)
-            spread = max(spread, offset * math.sqrt(odds / (1 + odds)))
+            if nested is None:
+                used = corners | boards
+                nested = (~np.any(used & ~used[ranked[0]], axis=1) | ~np.any(used[ranked[0]] & ~used, axis=1)).tolist()
+            if not nested[k]:
+                odds = math.exp(-(best.score - scores[k]) / 2)
+                spread = max(spread, offset * math.sqrt(odds / (1 + odds)))
             continue
+        rival = hypothesis(k)
         # A rival whose lines do not check each other fits by construction (as many unknowns as
         # lines) and makes the frame ambiguous only against a best that fits as exactly: against one
         # wall's lines (a floor seam taken for the corner, the true corner for the baseboard top),
@@ -488,12 +490,11 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     # a wall shown only by floor corner pieces no longer than a doorway may show a recessed leaf's
     # foot or a seam's piece instead (seed 7: a seam 24 cm inside, 0.8 m of it, checked the other
     # wall's baseboard top taken for its corner): it checks nothing
-    walls = set()
-    for wall in set(candidates.wall_y_m[members].tolist()):
-        on_wall = members & (candidates.wall_y_m == wall)
-        if not np.all(candidates.lower[on_wall] & best.corners[on_wall]) \
-                or _floor_span_m(candidates, on_wall) > params.max_doorway_m:
-            walls.add(wall)
+    walls = set(candidates.wall_y_m[members].tolist())
+    if len(walls) == 2:
+        for wall in walls - set(candidates.wall_y_m[members & ~(candidates.lower & best.corners)].tolist()):
+            if _floor_span_m(candidates, members & (candidates.wall_y_m == wall)) <= params.max_doorway_m:
+                walls = walls - {wall}
     # the baseboard's height is an unknown only where a well-measured top must be explained by it:
     # weak tops (short, far) fix it and check nothing, and do not use up a well-measured element
     dof = elements - (2 if best.baseboard_m is not None and strong_sides > 0 else 1)
@@ -512,7 +513,7 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     corner_and_top = strong_sides == 1 and board_walls <= floor_walls and not candidates.vp_straddled \
         and (floor_seams is None or floor_seams.outside(np.array([best.camera_y_m]))[0] == 0) \
         and _floor_span_m(candidates, strong & best.corners & candidates.lower
-                          & np.isin(candidates.wall_y_m, list(board_walls))) > params.max_doorway_m
+                          & (candidates.wall_y_m == next(iter(board_walls)))) > params.max_doorway_m
     verified = (len(walls) == 2 and dof >= 1) or pair_alone or corner_and_top
     if not verified and prior_camera_y is not None and params.accept_two_with_prior and elements == 2:
         verified = True
