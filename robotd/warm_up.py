@@ -38,7 +38,7 @@ from robotd.localiser import Localiser
 from robotd.vision.jit import compiled_signatures
 
 if TYPE_CHECKING:
-    from robotd.vision.pipeline import VisionPipeline
+    from robotd.vision.pipeline import Prior, VisionPipeline
 
 VIEWS: tuple[tuple[float, float], ...] = tuple(
     (y_m, math.radians(yaw_deg)) for y_m, yaw_deg in (
@@ -98,7 +98,7 @@ def warm_up_vision(pipeline: VisionPipeline) -> None:
                   pipeline.match.pixel_noise_floor_px, pipeline.match.support_correlation)
 
 
-def warm_up_views(pipeline: VisionPipeline) -> list[tuple[np.ndarray, object]]:
+def warm_up_views(pipeline: VisionPipeline) -> list[tuple[np.ndarray, Prior | None]]:
     """The warm-up frames: each of :data:`VIEWS` rendered for the pipeline's camera, without and
     with the prior a tracking filter would give (folded to the +x axis as the filter folds it).
 
@@ -115,7 +115,7 @@ def warm_up_views(pipeline: VisionPipeline) -> list[tuple[np.ndarray, object]]:
     corridor = pipeline.corridor or Corridor(width_m=2.0, height_m=2.6)
     renderer = CorridorRenderer(CorridorWorld.generate(corridor, seed=WORLD_SEED), pipeline.camera)
     cov = np.diag(np.square(PRIOR_STD))
-    views: list[tuple[np.ndarray, object]] = []
+    views: list[tuple[np.ndarray, Prior | None]] = []
     for y_m, yaw_rad in VIEWS:
         image = renderer.render(VIEW_X_M, y_m, yaw_rad, mount)
         facing_back = math.cos(yaw_rad) < 0.0
