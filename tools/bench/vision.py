@@ -16,9 +16,13 @@ estimator, the camera and the simulator run on the same cores and the vision thr
 its data or code still in L1/L2. (Without it each method ran after a different one: robotd after
 LSD, whose 8 ms leave the caches cold, Canny + HoughLinesP after Canny on the same image, which
 leaves them warm; rotating the order instead would let the fastest of the repeats pick each
-method's warmest position, which the daemon never sees. Measured at 640x480 in one run: the
-sweep adds ~0.1 ms to both robotd's total and Canny + HoughLinesP; LSD on another image before
-every call instead gives robotd's ratio ~0.03 higher, a simulator render ~0.0-0.03 higher.)
+method's warmest position, which the daemon never sees. Measured at 640x480, robotd's total over
+Canny + HoughLinesP's with each step before every call, three runs at load 1.5-5: this sweep
+0.75-0.76, no step (the old order) 0.74-0.78, 20000 Python dict inserts 0.73-0.75, a simulator
+render 0.74-0.81, LSD on another image 0.77-0.82. The sweep adds ~0.1 ms to both; other code run
+between calls costs robotd more than OpenCV, whose loop is one small C++ function: the daemon's
+loop and estimator are like the dict inserts, the simulator (another process, sim runs only) like
+the render.)
 
 robotd's stages come from :class:`vision.pipeline.VisionPipeline` ``timings_s``: on corridor frames
 with a prior (the filter's prediction, here the true pose with 2 deg / 10 cm uncertainty: the
