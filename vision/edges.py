@@ -162,7 +162,7 @@ def _canny_subpixel_edges(grad_x, grad_y, low, high):
             kept_at = _grown(kept_at, np.int64(n_kept) + n_listed)
         row_pix = np.uint64(r * width)
         row_state = np.uint64((r + 1) * step + 1)
-        for k in range(n_listed):
+        for k in range(np.uint64(n_listed)):
             c = listed[k]
             m = ring[cur + c]
             xs = np.int64(gx_flat[row_pix + c])
@@ -173,10 +173,13 @@ def _canny_subpixel_edges(grad_x, grad_y, low, high):
             horizontal = y < tg22x
             vertical = y > tg22x + (x << 16)
             # neighbours across the edge: (r, c -+ 1), (r -+ 1, c) or a diagonal (r -+ 1, c -+ s);
-            # shift = 1 + the column step s, in 0..2 (unsigned)
-            shift = np.uint64(2) if horizontal else (one if vertical else (zero if (xs ^ ys) < 0 else np.uint64(2)))
-            before = ring[(cur if horizontal else prev) + c + one - shift]
-            after = ring[(cur if horizontal else nxt) + c - one + shift]
+            # shift = 1 + the column step s, in 0..2 (unsigned), and the rows, in arithmetic: a
+            # branch on the sector is mispredicted at random
+            h = np.uint64(horizontal)
+            v = np.uint64(vertical)
+            shift = h + h + v + (one - h - v) * (np.uint64((xs ^ ys) >= 0) << one)
+            before = ring[prev + h * (cur - prev) + c + one - shift]
+            after = ring[nxt + h * (cur - nxt) + c - one + shift]
             keep = (m > before) & ((m > after) | ((m == after) & (horizontal | vertical)))
             strong = keep & (m > high)
             state[row_state + c] = np.uint8(1) - np.uint8(keep) + np.uint8(2) * np.uint8(strong)
