@@ -321,26 +321,23 @@ def _tile_segments(cols, rows, xs, ys, unit_gradient, theta_bin, order, key_star
             unsigned_t = np.uint64(best_t)
             for db in range(-tolerance_bins, tolerance_bins + 1):
                 key = tile * n_theta + near_bin[best_t + tolerance_bins + db]
+                # branch-free (written always, counted when it passes): the tests' outcomes
+                # vary from pixel to pixel, and mispredicted branches cost more than the work
                 for k in range(np.uint64(key_start[key]), np.uint64(key_start[key + 1])):
                     p = order[k]
-                    if removed[p]:
-                        continue
                     local = np.uint64((rows[p] - origin_y) * tile_px + cols[p] - origin_x)
-                    if abs(int(lut_flat[local * theta_stride + unsigned_t]) - best_r) > 1:
-                        continue
-                    if abs(unit_gradient[p, 0] * peak_sin - unit_gradient[p, 1] * peak_cos) > sin_tol:
-                        continue
+                    near = abs(int(lut_flat[local * theta_stride + unsigned_t]) - best_r) <= 1
+                    agrees = abs(unit_gradient[p, 0] * peak_sin - unit_gradient[p, 1] * peak_cos) <= sin_tol
                     candidates[n_candidates] = p
-                    n_candidates += 1
+                    n_candidates += (not removed[p]) & near & agrees
             if n_candidates < peak_votes:
                 continue
             for polarity in (1.0, -1.0):
                 n_chosen = 0
                 for k in range(np.uint64(n_candidates)):
                     p = candidates[k]
-                    if (unit_gradient[p, 0] * peak_cos + unit_gradient[p, 1] * peak_sin) * polarity > 0.0:
-                        chosen[n_chosen] = p
-                        n_chosen += 1
+                    chosen[n_chosen] = p
+                    n_chosen += (unit_gradient[p, 0] * peak_cos + unit_gradient[p, 1] * peak_sin) * polarity > 0.0
                 if n_chosen < peak_votes:
                     continue
                 count = _fit_tile_segment(chosen, n_chosen, xs, ys, unit_gradient, fit_band_px,
