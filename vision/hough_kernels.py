@@ -586,19 +586,17 @@ def _extend_end(mx, my, ux, uy, end_along, side, polarity_x, polarity_y, xs, ys,
                     p = order[k]
                     if removed[p]:
                         continue
+                    # the rest branch-free (written always, counted when it passes): beyond the
+                    # end by at most a tile, within the band, the gradient across the line (sin
+                    # of its angle to the normal small) and of the line's polarity
                     beyond = ((xs[p] - mx) * ux + (ys[p] - my) * uy - end_along) * side
-                    if beyond <= 0.0 or beyond > tile_px:
-                        continue
-                    if abs(-(xs[p] - mx) * uy + (ys[p] - my) * ux) > band_px:
-                        continue
-                    # the gradient must be across the line (sin of its angle to the normal small)
-                    if abs(unit_gradient[p, 0] * ux + unit_gradient[p, 1] * uy) > sin_tol:
-                        continue
-                    if unit_gradient[p, 0] * polarity_x + unit_gradient[p, 1] * polarity_y <= 0.0:
-                        continue
+                    passes = ((beyond > 0.0) & (beyond <= tile_px)
+                              & (abs(-(xs[p] - mx) * uy + (ys[p] - my) * ux) <= band_px)
+                              & (abs(unit_gradient[p, 0] * ux + unit_gradient[p, 1] * uy) <= sin_tol)
+                              & (unit_gradient[p, 0] * polarity_x + unit_gradient[p, 1] * polarity_y > 0.0))
                     index_buffer[n_found] = p
                     along_buffer[n_found] = beyond
-                    n_found += 1
+                    n_found += passes
     _insertion_sort(along_buffer, index_buffer, n_found)
     reached = 0.0
     for k in range(n_found):
