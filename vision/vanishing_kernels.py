@@ -633,16 +633,18 @@ def search_kernel(usable, weights, ends, midpoints, lengths, normals, mid_rays, 
     ambiguity = np.zeros((2, 2))
     if status == FOUND:
         _vertical_ambiguity(normals, mid_rays, lengths, weights, K, best_direction, best_index, point, fitted,
-                            best_axis, midpoints, ends, gate_sin, inlier_px, shift_coef, ambiguity)
+                            best_axis, midpoints, ends, gate_sin, inlier_px, shift_coef, fx, fy,
+                            angle_noise_floor_rad, cov, ambiguity)
     return status, inliers.size, point, cov, inliers, ambiguity
 
 
 @njit_cached
 def _vertical_ambiguity(normals, mid_rays, lengths, weights, K, direction, index, point, fitted, axis, midpoints,
-                        ends, sin_angle, end_px, shift_coef, out):
-    """Sets ``out`` (2, 2) to s s^T, s the VP's shift (pixels) when the inliers that also pass the frame's
-    vertical (the fitted direction other than row ``axis`` nearest the image's up-down axis,
-    :func:`consistent_lines` with the search's gate) are left out of the fit.
+                        ends, sin_angle, end_px, shift_coef, fx, fy, angle_noise_floor_rad, cov, out):
+    """Sets ``out`` (2, 2) to s s^T + (C_o - ``cov``)+, s the VP's shift (pixels) when the inliers that also
+    pass the frame's vertical (the fitted direction other than row ``axis`` nearest the image's up-down
+    axis, :func:`consistent_lines` with the search's gate) are left out of the fit, C_o the covariance
+    of that fit (:func:`covariance_kernel`) and ( )+ a matrix's positive part.
 
     Such a line lies near the image line joining the returned VP and the vertical one, which runs
     up and down through the returned VP: a vertical edge standing straight ahead of the camera (a
@@ -650,7 +652,13 @@ def _vertical_ambiguity(normals, mid_rays, lengths, weights, K, direction, index
     tell which it belongs to. Near the VP it pins the VP's u, and with it the yaw, with a large
     weight, whichever it is; the lines' scatter cannot show that (seed 3 result 683 of
     ``vision_synthetic``: a 18 px door edge 11 px from the VP moved it 3 px and the yaw 0.6 deg,
-    reported at 0.1 deg), the shift between the fits with and without them does. ``out`` stays
+    reported at 0.1 deg), the shift between the fits with and without them does. The shift is one
+    draw, though: where the other inliers leave the VP loose along their common direction (all on
+    one wall, seen at a slant) and happen to meet near the ambiguous line, it is small while nothing
+    but that line pins the VP (``vision_synthetic`` seed 24 result 225: a 47 px door edge 28 px from
+    the VP, four lines of one wall within 5 deg of each other; 3.3 deg off at a reported 0.15 deg).
+    So the information the ambiguous lines add is not trusted either: what the covariance of the
+    others' fit has more than the whole fit's is added too. ``out`` stays
     zero when no inlier is ambiguous or fewer than 2 others are left (no fit to compare with). The
     horizon, the line joining the returned VP and the transverse one, is not treated so: lines on
     it pin v (the pitch, which the pipeline checks against its calibration), and on York Urban,
@@ -681,6 +689,40 @@ def _vertical_ambiguity(normals, mid_rays, lengths, weights, K, direction, index
     out[0, 1] = du * dv
     out[1, 0] = du * dv
     out[1, 1] = dv * dv
+    others_cov = covariance_kernel(normals, mid_rays, lengths, weights, index[active], without, fx, fy,
+                                   angle_noise_floor_rad)
+    _add_positive_part(others_cov[0, 0] - cov[0, 0], others_cov[0, 1] - cov[0, 1], others_cov[1, 1] - cov[1, 1], out)
+
+
+@njit_cached
+def _add_positive_part(a, b, c, out):
+    """Adds the positive part of the symmetric [[a, b], [b, c]] (its eigenvalues floored at 0) to ``out``
+    (2, 2); nothing when an entry is not finite."""
+    if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(c)):
+        return
+    half_sum = (a + c) / 2
+    radius = math.hypot((a - c) / 2, b)
+    large = half_sum + radius
+    if large <= 0.0:
+        return
+    small = half_sum - radius
+    if small >= 0.0:
+        out[0, 0] += a
+        out[0, 1] += b
+        out[1, 0] += b
+        out[1, 1] += c
+        return
+    # rank one: large e e^T, e the eigenvector of the large eigenvalue
+    ex, ey = (b, large - a) if abs(large - a) > abs(large - c) else (large - c, b)
+    norm = math.hypot(ex, ey)
+    if norm == 0.0:
+        ex, ey, norm = (1.0, 0.0, 1.0) if a >= c else (0.0, 1.0, 1.0)
+    ex /= norm
+    ey /= norm
+    out[0, 0] += large * ex * ex
+    out[0, 1] += large * ex * ey
+    out[1, 0] += large * ex * ey
+    out[1, 1] += large * ey * ey
 
 
 @njit_cached

@@ -342,6 +342,21 @@ def test_a_vertical_edge_straight_ahead_that_pins_the_vp_is_reported_as_ambiguit
     assert abs(miss_u) <= 1.5 * math.sqrt(found.cov_px2[0, 0] + found.ambiguity_px2[0, 0])
 
 
+
+def test_a_vp_that_a_vertical_edge_alone_pins_is_reported_no_better_than_the_other_lines_know_it():
+    # the three floor lines meet at a shallow angle: alone they leave the VP's u loose; the door
+    # edge ahead pins it, but a door edge is no corridor line, so its information is not trusted
+    lines, _, _ = corridor_with_a_door_edge_ahead()
+    alone = find_vanishing_point(lines[:-1], weights_for(lines[:-1]), CAMERA)
+    found = find_vanishing_point(lines, weights_for(lines), CAMERA)
+    assert isinstance(alone, VanishingPoint) and isinstance(found, VanishingPoint)
+    assert alone.cov_px2[0, 0] > 4.0 * found.cov_px2[0, 0]
+    shift_u = found.point_px[0] - alone.point_px[0]
+    assert found.ambiguity_px2[0, 0] >= shift_u**2 + 0.99 * (alone.cov_px2[0, 0] - found.cov_px2[0, 0])
+    assert found.cov_px2[0, 0] + found.ambiguity_px2[0, 0] >= 0.99 * alone.cov_px2[0, 0]
+    # a positive semi-definite addition
+    assert np.all(np.linalg.eigvalsh(found.ambiguity_px2) >= -1e-9 * found.ambiguity_px2[0, 0])
+
 def test_a_prior_with_the_vertical_leaves_vertical_edges_out_of_the_fit():
     lines, truth, up = corridor_with_a_door_edge_ahead()
     wide = np.diag([30.0**2, 10.0**2])
