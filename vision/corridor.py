@@ -570,10 +570,7 @@ def _crossed_by_floor_lines(lines_px: np.ndarray, candidates: _Candidates, trans
     short of a long line beyond them that is the wall's foot."""
     crossed = crossed_by_floor_lines(lines_px, candidates.index, candidates.lower, transverse, to_corridor[1:3],
                                      params.seam_end_error_px, height_m, params.max_recess_m)
-    within_recess = crossed == 2
-    if within_recess.any():
-        within_recess &= _long_floor_line_beyond(candidates, height_m, params)
-    return (crossed == 1) | within_recess
+    return (crossed == 1) | ((crossed == 2) & _long_floor_line_beyond(candidates, height_m, params))
 
 
 def _long_floor_line_beyond(candidates: _Candidates, height_m: float, params: MatchParams) -> np.ndarray:
