@@ -34,9 +34,7 @@ material: a hypothesis that puts a lower line longer than a doorway on a wall in
 contradicted, a recessed leaf's foot imaging there spans one doorway), and a segment above the
 camera no longer than a door head or light fitting is no ceiling corner. A lower segment that a
 floor line across the corridor crosses in the image is on the floor itself (the floor inside the
-corridor images to one side of a wall's foot and baseboard top), unless the floor line reaches no
-farther beyond it than a doorway's recess and no long line lies there (a threshold into a recess
-crosses the foot's segment where it bridges the doorway).
+corridor images to one side of a wall's foot and baseboard top).
 Corners on the two walls that a small VP error keeps apart (the matching gate leaves the VP's error
 out; a pitch error moves the walls' camera y in opposite senses) are matched again at the VP shift
 they and the VP covariance support, when only one such pair of lines longer than a doorway joins.
@@ -563,31 +561,6 @@ def _without_inner_floor_lines(candidates: _Candidates, best: _Hypothesis, weigh
                    baseboard_m=None if math.isnan(baseboard_m) else float(baseboard_m), chi2=chi2)
 
 
-def _crossed_by_floor_lines(lines_px: np.ndarray, candidates: _Candidates, transverse: np.ndarray,
-                            to_corridor: np.ndarray, height_m: float, params: MatchParams) -> np.ndarray:
-    """The lower candidates (M,) bool that a transverse floor segment (``transverse`` (K, 4), pixels)
-    shows to lie on the floor: it crosses them reaching beyond farther than a doorway's recess, or
-    short of a long line beyond them that is the wall's foot."""
-    crossed = crossed_by_floor_lines(lines_px, candidates.index, candidates.lower, transverse, to_corridor[1:3],
-                                     params.seam_end_error_px, height_m, params.max_recess_m)
-    return (crossed == 1) | ((crossed == 2) & _long_floor_line_beyond(candidates, height_m, params))
-
-
-def _long_floor_line_beyond(candidates: _Candidates, height_m: float, params: MatchParams) -> np.ndarray:
-    """Per candidate (M,) bool: a lower line longer than a doorway lies beyond it, taken on the floor,
-    within a doorway recess's depth.
-
-    Only a recess's floor lies that near beyond a wall's foot, and it spans one doorway (a recessed
-    leaf's foot): a long line there is the wall's foot, and a candidate a floor line crosses short of
-    it is a floor seam, not a foot that a threshold into a recess crosses.
-    """
-    floor_y = -height_m * candidates.cot
-    long = candidates.lower & (candidates.along_m[:, 1] - candidates.along_m[:, 0] > params.max_doorway_m)
-    beyond = np.sign(floor_y)[:, None] * (floor_y[None, :] - floor_y[:, None])
-    near = (beyond > 0) & (beyond <= params.max_recess_m) & (np.sign(floor_y)[:, None] == np.sign(floor_y)[None, :])
-    return np.any(near & long[None, :], axis=1)
-
-
 def _floor_span_m(candidates: _Candidates, members: np.ndarray) -> float:
     """How far along the corridor the ``members`` (M,) bool among lower candidates reach together, metres.
 
@@ -734,7 +707,8 @@ def fit_corners(lines_px: np.ndarray, support: np.ndarray, residual_px: np.ndarr
     yaw, to_corridor = _to_corridor(camera, vp_px)
     transverse = np.ascontiguousarray(lines_px[classes == TRANSVERSE])
     candidates = _candidates(lines_px, support, residual_px, classes, vp_px, to_corridor, corridor, height, params)
-    crossed = _crossed_by_floor_lines(lines_px, candidates, transverse, to_corridor, height, params)
+    crossed = crossed_by_floor_lines(lines_px, candidates.index, candidates.lower, transverse, to_corridor[1:3],
+                                     params.seam_end_error_px)
     if crossed.any():
         candidates = candidates.without(crossed)
     if len(candidates.index) == 0:

@@ -670,9 +670,8 @@ def solve_height(cot, wall_y, corner_z, corner_index, corners, weights):
 
 
 @_kernel
-def crossed_by_floor_lines(lines, index, lower, transverse, to_corridor, end_error_px, height_m, max_recess_m):
-    """Which lower candidates a transverse floor segment crosses in the image, shape (M,) int8: 0 none,
-    1 crossed, 2 crossed only by segments whose far end reaches no farther than a doorway's recess.
+def crossed_by_floor_lines(lines, index, lower, transverse, to_corridor, end_error_px):
+    """Which lower candidates a transverse floor segment crosses in the image, shape (M,) bool.
 
     Parameters
     ----------
@@ -689,23 +688,14 @@ def crossed_by_floor_lines(lines, index, lower, transverse, to_corridor, end_err
         Pixel error of a segment's end: a crossing counts only when both ends of the transverse
         segment lie farther than this on either side of the candidate's line, at a point farther
         than this inside the candidate's ends.
-    height_m : float
-        Camera height above the floor, metres.
-    max_recess_m : float
-        How far a floor line may reach beyond a wall's foot into a doorway recess, metres: a
-        crossing counts only when the transverse end beyond the candidate, moved ``end_error_px``
-        back towards it, lies on the floor farther than this beyond the candidate taken as a foot
-        (else the candidate is marked 2).
 
     Notes
     -----
     The floor inside the corridor images to one side of a wall's foot line (and of the baseboard
     top above it), so a floor line cannot cross either where that wall stands, and the wall stands
-    wherever its foot line is seen. A line crossed by a floor line is a floor line itself. Except at
-    a doorway: a long foot segment bridges the door's gap, and the recess's floor (its threshold, a
-    seam into it) lies beyond the foot's line by at most the recess's depth.
+    wherever its foot line is seen. A line crossed by a floor line is a floor line itself.
     """
-    out = np.zeros(len(index), dtype=np.int8)
+    out = np.zeros(len(index), dtype=np.bool_)
     below = np.zeros(transverse.shape[0], dtype=np.bool_)
     for t in range(transverse.shape[0]):
         below[t] = True
@@ -733,28 +723,9 @@ def crossed_by_floor_lines(lines, index, lower, transverse, to_corridor, end_err
             a1 = (transverse[t, 0] - qx) * ux + (transverse[t, 1] - qy) * uy
             a2 = (transverse[t, 2] - qx) * ux + (transverse[t, 3] - qy) * uy
             along = a1 + (a2 - a1) * d1 / (d1 - d2)
-            if not end_error_px < along < length - end_error_px:
-                continue
-            # how far beyond the candidate (taken as a foot) the far end reaches on the floor, the
-            # ends moved end_error_px back along the segment: the floor's y relative to the camera is
-            # -h r_y / r_z; the end beyond the line is the one farther out than the foot
-            mx, my = (qx + lines[index[k], 2]) / 2, (qy + lines[index[k], 3]) / 2
-            foot_y = -height_m * (mx * to_corridor[0, 0] + my * to_corridor[0, 1] + to_corridor[0, 2]) \
-                / (mx * to_corridor[1, 0] + my * to_corridor[1, 1] + to_corridor[1, 2])
-            side = 1.0 if foot_y > 0 else -1.0
-            tx, ty = transverse[t, 2] - transverse[t, 0], transverse[t, 3] - transverse[t, 1]
-            step = end_error_px / max(math.sqrt(tx * tx + ty * ty), 1e-9)
-            beyond = -math.inf
-            for e in range(2):
-                sign = 1.0 if e == 0 else -1.0
-                ex, ey = transverse[t, 2 * e] + sign * step * tx, transverse[t, 2 * e + 1] + sign * step * ty
-                end_y = -height_m * (ex * to_corridor[0, 0] + ey * to_corridor[0, 1] + to_corridor[0, 2]) \
-                    / (ex * to_corridor[1, 0] + ey * to_corridor[1, 1] + to_corridor[1, 2])
-                beyond = max(beyond, side * (end_y - foot_y))
-            if beyond > max_recess_m:
-                out[k] = 1
+            if end_error_px < along < length - end_error_px:
+                out[k] = True
                 break
-            out[k] = 2
     return out
 
 

@@ -462,21 +462,3 @@ def test_a_line_along_the_baseboard_band_refutes_the_hypothesis_that_puts_it_the
     x_m, y_m, yaw_deg, *_ = pose
     assert measurement.ok, measurement.error
     assert abs(measurement.lateral_m - y_m) < 0.05 and abs(math.degrees(measurement.yaw_rad) - yaw_deg) < 1.0
-
-
-def test_a_threshold_into_a_doorway_recess_does_not_make_the_foot_a_floor_line():
-    """A floor line across at 6 m from y 0.5 m to 1.18 m, 18 cm beyond the left wall's foot (a
-    doorway's threshold into its recess, which the foot's segment bridges in the image): it crosses the
-    foot's segment, yet the foot stays the left floor corner (seed 21: the foot dropped as a floor line,
-    a recessed leaf's foot took its place, 19 cm off). A seam 20 cm inside the same wall, crossed by a
-    floor line that ends at the foot, is still no corner: the long foot lies beyond it nearer than a
-    recess."""
-    yaw, mount = math.radians(5.0), CameraMount(height_m=0.3, pitch_rad=math.radians(2.0))
-    lines = corridor_lines(yaw, mount, -0.2, impostors=[(1.0, 0.12), (-1.0, 0.12), (0.8, 0.0)])
-    threshold = project_segment([6.0, 0.5, 0.0], [6.0, 1.18, 0.0], yaw, mount, -0.2)
-    result = fit(np.vstack([lines, threshold]), yaw, mount)
-    assert not isinstance(result, NoCornerFit), result
-    foot = list(CORNERS).index("floor_left")   # corridor_lines' order, also the corners' index
-    assert result.line_corner[foot] == foot
-    assert result.line_corner[len(CORNERS) + 2] == -1    # the seam at 0.8 m
-    assert result.lateral_m == pytest.approx(-0.2, abs=1e-6)
