@@ -38,6 +38,7 @@ from robotd.localiser import Localiser
 from robotd.vision.jit import compiled_signatures
 
 if TYPE_CHECKING:
+    from robotd.vision.geometry import CameraMount
     from robotd.vision.pipeline import Prior, VisionPipeline
 
 VIEWS: tuple[tuple[float, float], ...] = tuple(
@@ -108,10 +109,10 @@ def warm_up_views(pipeline: VisionPipeline) -> list[tuple[np.ndarray, Prior | No
     """
     from robotd.drivers.sim.render import CorridorRenderer
     from robotd.drivers.sim.world import CorridorWorld
-    from robotd.vision.geometry import CameraMount, Corridor
+    from robotd.vision.geometry import Corridor
     from robotd.vision.pipeline import Prior
 
-    mount = pipeline.mount or CameraMount(height_m=0.3, pitch_rad=pipeline.expected_pitch_rad or 0.0)
+    mount = _mount(pipeline)
     corridor = pipeline.corridor or Corridor(width_m=2.0, height_m=2.6)
     renderer = CorridorRenderer(CorridorWorld.generate(corridor, seed=WORLD_SEED), pipeline.camera)
     cov = np.diag(np.square(PRIOR_STD))
@@ -138,9 +139,9 @@ def posts_image(pipeline: VisionPipeline) -> np.ndarray:
     from robotd.vision.geometry import rotation_corridor_from_camera
 
     camera = pipeline.camera
-    pitch_rad = pipeline.mount.pitch_rad if pipeline.mount is not None else pipeline.expected_pitch_rad or 0.0
-    height_m = pipeline.mount.height_m if pipeline.mount is not None else 0.3
-    corridor_from_camera = rotation_corridor_from_camera(0.0, pitch_rad)
+    mount = _mount(pipeline)
+    height_m = mount.height_m
+    corridor_from_camera = rotation_corridor_from_camera(0.0, mount.pitch_rad)
     image = np.full((camera.height_px, camera.width_px), 150, dtype=np.uint8)
     z_m = np.linspace(0.0, 2.4, 32)
     for y_m in np.linspace(-1.2, 1.2, 9):
@@ -149,6 +150,14 @@ def posts_image(pipeline: VisionPipeline) -> np.ndarray:
         outline_cam = np.vstack([left, right]) @ corridor_from_camera      # rows: R^T p
         cv2.fillPoly(image, [np.round(camera.project(outline_cam)).astype(np.int32)], 30)
     return image
+
+
+def _mount(pipeline: VisionPipeline) -> CameraMount:
+    """The pipeline's camera mount, or (a pipeline without one measures yaw only) a camera 0.3 m up
+    at the calibrated pitch: the views need some placement to be rendered from."""
+    from robotd.vision.geometry import CameraMount
+
+    return pipeline.mount or CameraMount(height_m=0.3, pitch_rad=pipeline.expected_pitch_rad or 0.0)
 
 
 def warm_up_fusion(fusion: FusionConfig) -> None:
