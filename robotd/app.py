@@ -37,9 +37,9 @@ from robotd.safety import MotionRefused, Safety, StopCause
 from robotd.sdnotify import Notifier
 from robotd.server import ApiServer
 from robotd.simchild import SimTruth, follow_truth
-from robotd.vision.jit import compiled_signatures
+from robotd.vision.jit import compiled_signatures, new_kernels
 from robotd.vision_worker import VisionWorker
-from robotd.warm_up import new_kernels, warm_up
+from robotd.warm_up import warm_up
 from robotd.wire import Request, RequestError
 
 if TYPE_CHECKING:

@@ -14,7 +14,7 @@ as stalled. So start-up runs the code the daemon will run, on inputs that take e
   encoder samples, single samples, delayed fixes with and without a lateral position, a bridged
   link gap and an MCU reset.
 
-:func:`new_kernels` tells what compiled or loaded since a snapshot of
+:func:`robotd.vision.jit.new_kernels` tells what compiled or loaded since a snapshot of
 :func:`robotd.vision.jit.compiled_signatures`: the daemon checks it after READY and logs any kernel
 the warm-up missed (tests/daemon check that none does, on missions that turn around).
 
@@ -200,12 +200,6 @@ def warm_up_fusion(fusion: FusionConfig) -> None:
     localiser.apply_event("mcu_reset", {})
     left, right = 0, 0
     localiser.add_encoders(*samples(5, step_ticks, step_ticks))
-
-
-def new_kernels(before: dict[str, int]) -> list[str]:
-    """Kernels (by name) that compiled or loaded a type signature since the snapshot ``before``
-    (:func:`robotd.vision.jit.compiled_signatures`)."""
-    return sorted(name for name, count in compiled_signatures().items() if count > before.get(name, 0))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -56,22 +56,28 @@ KERNELS: list[Any] = []
 daemon's warm-up must have compiled or loaded (``robotd.warm_up`` checks it)."""
 
 
-def kernel_name(kernel: Any) -> str:
+def _kernel_name(kernel: Any) -> str:
     """``module.qualname`` of a kernel's Python function, e.g. ``robotd.vision.edges._nms_pass``."""
     return f"{kernel.py_func.__module__}.{kernel.py_func.__qualname__}"
 
 
 def compiled_signatures() -> dict[str, int]:
-    """How many type signatures each registered kernel has compiled or loaded so far, by :func:`kernel_name`.
+    """How many type signatures each registered kernel has compiled or loaded so far, by ``module.qualname``.
 
     A kernel's count grows when it is first called with new argument types; comparing two snapshots
     shows what compiled (or was loaded from the cache) in between.
     """
     counts: dict[str, int] = {}
     for kernel in KERNELS:
-        name = kernel_name(kernel)
+        name = _kernel_name(kernel)
         counts[name] = counts.get(name, 0) + len(kernel.signatures)
     return counts
 
 
-__all__ = ["KERNELS", "compiled_signatures", "kernel_name", "njit_cached", "numba"]
+def new_kernels(before: dict[str, int]) -> list[str]:
+    """Kernels (by name) that compiled or loaded a type signature since the snapshot ``before``
+    (:func:`compiled_signatures`)."""
+    return sorted(name for name, count in compiled_signatures().items() if count > before.get(name, 0))
+
+
+__all__ = ["KERNELS", "compiled_signatures", "new_kernels", "njit_cached", "numba"]

@@ -16,8 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from robotd.vision.jit import compiled_signatures, njit_cached
-from robotd.warm_up import new_kernels
+from robotd.vision.jit import compiled_signatures, new_kernels, njit_cached
 
 SWEEP = Path(__file__).with_name("warm_up_sweep.py")
 

@@ -24,8 +24,8 @@ from robotd.factory import build_pipeline
 from robotd.fusion.estimator import Estimator
 from robotd.localiser import Localiser
 from robotd.simchild import default_config
-from robotd.vision.jit import compiled_signatures
-from robotd.warm_up import new_kernels, warm_up
+from robotd.vision.jit import compiled_signatures, new_kernels
+from robotd.warm_up import warm_up
 from robotd.yamlfile import load_yaml
 
 WORLD_SEEDS = (1, 2)
