@@ -490,7 +490,8 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     # a wall shown only by floor corner pieces no longer than a doorway may show a recessed leaf's
     # foot or a seam's piece instead (seed 7: a seam 24 cm inside, 0.8 m of it, checked the other
     # wall's baseboard top taken for its corner): it checks nothing
-    walls = set(candidates.wall_y_m[members].tolist())
+    shown_walls = set(candidates.wall_y_m[members].tolist())
+    walls = shown_walls
     if len(walls) == 2:
         for wall in walls - set(candidates.wall_y_m[members & ~(candidates.lower & best.corners)].tolist()):
             if _floor_span_m(candidates, members & (candidates.wall_y_m == wall)) <= params.max_doorway_m:
@@ -531,8 +532,7 @@ def _verify(candidates: _Candidates, best: _Hypothesis, corner_std: np.ndarray, 
     if not verified:
         # a loose prior does not make one line trustworthy: with one line, an impostor or a VP a
         # few degrees off (the line's own direction cannot tell) goes unnoticed
-        shown = len(set(candidates.wall_y_m[members].tolist()))
-        return best, elements, _ONE_WALL, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {shown} "
+        return best, elements, _ONE_WALL, (f"{strong_corners} corner line(s) and {strong_sides} baseboard(s) on {len(shown_walls)} "
                                            "wall(s) agree well enough: too few to check each other")
     checks = _TWO_WALLS if len(walls) == 2 and dof >= 1 else _EXACT_PAIR if pair_alone else _ONE_WALL
     return best, elements, checks, None
